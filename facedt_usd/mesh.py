@@ -1,0 +1,258 @@
+"""FaceMesh: polygon mesh, its fan triangulation and derived topology.
+
+Pure numpy/scipy. Every array is validated on construction so later stages can index without
+checks. Derived quantities (components, boundary loops, normals) are computed on first use and
+cached.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from facedt_usd.errors import MeshError
+
+__all__ = ["FaceMesh", "triangulate", "triangle_normals", "vertex_normals"]
+
+
+def triangulate(counts: np.ndarray, indices: np.ndarray, n_points: int, name: str = "mesh"):
+    """Fan-triangulate USD-style polygons.
+
+    Parameters
+    ----------
+    counts : (f,) int
+        ``faceVertexCounts``.
+    indices : (sum(counts),) int
+        ``faceVertexIndices``.
+    n_points : int
+        Number of points, for the range check.
+
+    Returns
+    -------
+    triangles : (t, 3) int64
+    tri_to_face : (t,) int64
+        Polygon index of every triangle.
+
+    Raises
+    ------
+    MeshError
+        On counts/indices mismatch, an index outside ``[0, n_points)``, or no triangle at all.
+    """
+    counts = np.asarray(counts, dtype=np.int64).ravel()
+    indices = np.asarray(indices, dtype=np.int64).ravel()
+    if counts.size == 0:
+        raise MeshError("mesh has no faces (faceVertexCounts is empty)", prim=name)
+    if (counts < 0).any():
+        raise MeshError("faceVertexCounts holds negative counts", prim=name)
+    if int(counts.sum()) != indices.size:
+        raise MeshError(
+            f"faceVertexCounts sums to {int(counts.sum())} but faceVertexIndices has "
+            f"{indices.size} entries; re-export the mesh",
+            prim=name,
+        )
+    if indices.size and (indices.min() < 0 or indices.max() >= n_points):
+        bad = int(indices[(indices < 0) | (indices >= n_points)][0])
+        raise MeshError(
+            f"faceVertexIndices refers to point {bad} but the mesh has {n_points} points",
+            prim=name,
+        )
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    ntri = np.maximum(counts - 2, 0)
+    if ntri.sum() == 0:
+        raise MeshError("mesh has no polygon with 3 or more vertices", prim=name)
+    face_of_tri = np.repeat(np.arange(counts.size), ntri)
+    # k-th triangle of a polygon: (v0, v_{k+1}, v_{k+2})
+    first_tri = np.concatenate([[0], np.cumsum(ntri)[:-1]])
+    k = np.arange(ntri.sum()) - first_tri[face_of_tri]
+    s = starts[face_of_tri]
+    tris = np.stack([indices[s], indices[s + k + 1], indices[s + k + 2]], axis=1)
+    return tris.astype(np.int64), face_of_tri.astype(np.int64)
+
+
+def triangle_normals(points: np.ndarray, triangles: np.ndarray, normalize: bool = True):
+    """Triangle normals.
+
+    points : (n, 3) float, triangles : (t, 3) int -> (t, 3) float64 (unit unless
+    ``normalize=False``, then length = 2 × area).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    e1 = p[triangles[:, 1]] - p[triangles[:, 0]]
+    e2 = p[triangles[:, 2]] - p[triangles[:, 0]]
+    n = np.cross(e1, e2)
+    if normalize:
+        ln = np.linalg.norm(n, axis=1, keepdims=True)
+        n = n / np.where(ln > 0, ln, 1.0)
+    return n
+
+
+def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals, (n, 3) float64 unit (zero for isolated points)."""
+    fn = triangle_normals(points, triangles, normalize=False)
+    vn = np.zeros((len(points), 3))
+    for c in range(3):
+        np.add.at(vn, triangles[:, c], fn)
+    ln = np.linalg.norm(vn, axis=1, keepdims=True)
+    return vn / np.where(ln > 0, ln, 1.0)
+
+
+@dataclass(frozen=True, eq=False)
+class FaceMesh:
+    """A polygon mesh with its triangulation.
+
+    Attributes
+    ----------
+    points : (n, 3) float64
+    face_vertex_counts : (f,) int64
+    face_vertex_indices : (sum(counts),) int64
+    name : str
+        Prim path or label, used in error messages.
+    triangles : (t, 3) int64
+        Fan triangulation of the polygons, degenerate (zero-area) triangles kept.
+    tri_to_face : (t,) int64
+        Polygon of each triangle.
+    """
+
+    points: np.ndarray
+    face_vertex_counts: np.ndarray
+    face_vertex_indices: np.ndarray
+    name: str = "mesh"
+    triangles: np.ndarray = field(init=False, repr=False)
+    tri_to_face: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self):
+        pts = np.asarray(self.points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise MeshError(f"points must have shape (n, 3), got {pts.shape}", prim=self.name)
+        if pts.shape[0] < 3:
+            raise MeshError(f"mesh has only {pts.shape[0]} points", prim=self.name)
+        if not np.isfinite(pts).all():
+            raise MeshError("points hold NaN or infinite values", prim=self.name)
+        tris, t2f = triangulate(
+            self.face_vertex_counts, self.face_vertex_indices, pts.shape[0], self.name
+        )
+        area2 = np.linalg.norm(triangle_normals(pts, tris, normalize=False), axis=1)
+        if not (area2 > 0).any():
+            raise MeshError("every triangle of the mesh has zero area", prim=self.name)
+        pts.setflags(write=False)
+        object.__setattr__(self, "points", pts)
+        object.__setattr__(
+            self, "face_vertex_counts", np.asarray(self.face_vertex_counts, dtype=np.int64)
+        )
+        object.__setattr__(
+            self, "face_vertex_indices", np.asarray(self.face_vertex_indices, dtype=np.int64)
+        )
+        object.__setattr__(self, "triangles", tris)
+        object.__setattr__(self, "tri_to_face", t2f)
+
+    @classmethod
+    def from_triangles(cls, points: np.ndarray, triangles: np.ndarray, name: str = "mesh"):
+        """Build from a (t, 3) triangle array."""
+        tri = np.asarray(triangles, dtype=np.int64)
+        if tri.ndim != 2 or tri.shape[1] != 3:
+            raise MeshError(f"triangles must have shape (t, 3), got {tri.shape}", prim=name)
+        return cls(points, np.full(len(tri), 3), tri.ravel(), name)
+
+    def with_points(self, points: np.ndarray) -> "FaceMesh":
+        """Same topology, new points (n, 3)."""
+        p = np.asarray(points, dtype=np.float64)
+        if p.shape != self.points.shape:
+            raise MeshError(
+                f"expected points of shape {self.points.shape}, got {p.shape}", prim=self.name
+            )
+        return FaceMesh(p, self.face_vertex_counts, self.face_vertex_indices, self.name)
+
+    @property
+    def n_points(self) -> int:
+        return int(self.points.shape[0])
+
+    @cached_property
+    def used_vertices(self) -> np.ndarray:
+        """(n,) bool: vertex is referenced by at least one triangle."""
+        m = np.zeros(self.n_points, dtype=bool)
+        m[self.triangles.ravel()] = True
+        return m
+
+    @cached_property
+    def adjacency(self) -> sp.csr_matrix:
+        """(n, n) symmetric vertex adjacency over triangle edges (0/1 entries)."""
+        t = self.triangles
+        i = np.concatenate([t[:, 0], t[:, 1], t[:, 2], t[:, 1], t[:, 2], t[:, 0]])
+        j = np.concatenate([t[:, 1], t[:, 2], t[:, 0], t[:, 0], t[:, 1], t[:, 2]])
+        a = sp.csr_matrix((np.ones(i.size), (i, j)), shape=(self.n_points, self.n_points))
+        a.data[:] = 1.0
+        return a
+
+    @cached_property
+    def components(self) -> np.ndarray:
+        """(n,) int64 connected-component label of every vertex (isolated points get their own)."""
+        _, labels = connected_components(self.adjacency, directed=False)
+        return labels.astype(np.int64)
+
+    @cached_property
+    def triangle_components(self) -> np.ndarray:
+        """(t,) int64 component label of every triangle."""
+        return self.components[self.triangles[:, 0]]
+
+    @cached_property
+    def face_size(self) -> float:
+        """Bounding-box diagonal of the used vertices: the length tolerances are relative to."""
+        p = self.points[self.used_vertices]
+        return float(np.linalg.norm(p.max(0) - p.min(0)))
+
+    @cached_property
+    def boundary_edges(self) -> np.ndarray:
+        """(e, 2) int64 directed boundary edges (edges used by exactly one triangle)."""
+        t = self.triangles
+        e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+        key = np.sort(e, axis=1)
+        _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+        return e[cnt[inv.ravel()] == 1]
+
+    @cached_property
+    def boundary_loops(self) -> tuple[np.ndarray, ...]:
+        """Closed boundary loops as ordered vertex-id arrays, longest first.
+
+        Non-manifold boundary vertices (more than one outgoing boundary edge) are walked greedily;
+        open chains that do not close are dropped.
+        """
+        edges = self.boundary_edges
+        if len(edges) == 0:
+            return ()
+        nxt: dict[int, list[int]] = {}
+        for a, b in edges.tolist():
+            nxt.setdefault(a, []).append(b)
+        used: set[tuple[int, int]] = set()
+        loops = []
+        for a0, b0 in edges.tolist():
+            if (a0, b0) in used:
+                continue
+            loop = [a0]
+            used.add((a0, b0))
+            cur = b0
+            closed = False
+            for _ in range(len(edges) + 1):
+                if cur == a0:
+                    closed = True
+                    break
+                loop.append(cur)
+                cands = [c for c in nxt.get(cur, []) if (cur, c) not in used]
+                if not cands:
+                    break
+                used.add((cur, cands[0]))
+                cur = cands[0]
+            if closed and len(loop) >= 3:
+                loops.append(np.asarray(loop, dtype=np.int64))
+        loops.sort(key=lambda x: (-len(x), int(x.min())))
+        return tuple(loops)
+
+    def vertex_normals(self, points: np.ndarray | None = None) -> np.ndarray:
+        """(n, 3) float64 area-weighted unit vertex normals of ``points`` (default: own)."""
+        return vertex_normals(self.points if points is None else points, self.triangles)
+
+    def submesh_triangles(self, tri_mask: np.ndarray) -> np.ndarray:
+        """(k, 3) triangles selected by a (t,) bool mask (vertex ids unchanged)."""
+        return self.triangles[np.asarray(tri_mask, dtype=bool)]
