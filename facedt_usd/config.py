@@ -48,8 +48,11 @@ class LandmarkConfig:
     correct_eyes_mouth : bool
         Apply the PCA correction of eye and mouth points on the boundary loops.
     subset : str
-        Which landmarks feed the correspondence: ``"inner"`` (the 46 points without the jaw line
-        and outer brows: robust across rigs), ``"all"`` (68).
+        Which landmarks feed the correspondence: ``"inner"`` (46 points, see
+        :mod:`facedt_usd.landmarks.subset`), ``"all"`` (68).
+    try_orientations : bool
+        Always search the candidate view directions (not only when the score is low); use it
+        when the stage's front direction is unknown.
     """
 
     detector: str = "sdm"
@@ -58,6 +61,7 @@ class LandmarkConfig:
     max_ring: int = 64
     correct_eyes_mouth: bool = True
     subset: str = "inner"
+    try_orientations: bool = False
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,171 @@
+"""Console script ``facedt-usd``: a thin argparse layer over :mod:`facedt_usd.api`.
+
+    facedt-usd process shot.usda [-o OUTDIR] [--source PRIM] [--target PRIM ...]
+    facedt-usd landmarks shot.usda [-o OUTDIR] ...
+    facedt-usd validate shot.usda
+    facedt-usd detectors
+
+Exit codes are those of :mod:`facedt_usd.errors` (0 success, 2 usage, 3 input, 4 job, 5 mesh,
+6 landmarks, 7 correspondence, 8 transfer, 9 authoring, 10 strict, 1 a bug).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+from facedt_usd import __version__
+from facedt_usd.errors import FaceDTError, UsageError
+
+log = logging.getLogger("facedt_usd.cli")
+
+
+class _ArgumentParser(argparse.ArgumentParser):
+    def error(self, message):  # exit code 2 like UsageError, one line, no traceback
+        self.print_usage(sys.stderr)
+        raise UsageError(message)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _ArgumentParser(prog="facedt-usd", description=(
+        "Transfer facial blend shapes from a source character to target faces of any topology, "
+        "fully automatically."))
+    p.add_argument("--version", action="version", version=f"facedt-usd {__version__}")
+    sub = p.add_subparsers(dest="command", parser_class=_ArgumentParser)
+
+    def common(sp, outdir=True):
+        sp.add_argument("stage", help="input stage (.usda, .usdc, .usdz); never modified")
+        if outdir:
+            sp.add_argument("-o", "--outdir", help="output folder (default: ./<stem>.facedt)")
+        sp.add_argument("--source", help="source mesh prim (overrides the FaceDTJob prim)")
+        sp.add_argument("--target", action="append", dest="targets", metavar="PRIM",
+                        help="target mesh prim; repeat for several (overrides the job prim)")
+        sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        dest="options", help="config override, e.g. render.resolution=768")
+        sp.add_argument("--strict", action="store_true", default=None,
+                        help="turn warnings into errors (exit code 10)")
+        sp.add_argument("--json", action="store_true", help="print the report as JSON")
+        sp.add_argument("-v", "--verbose", action="count", default=0)
+        sp.add_argument("-q", "--quiet", action="store_true")
+
+    for name, text in (("process", "run the whole transfer"),
+                       ("landmarks", "only detect landmarks: review images and primvars")):
+        sp = sub.add_parser(name, help=text)
+        common(sp)
+        sp.add_argument("--front", help="world direction the faces look towards (+Z, -Y, ...)")
+        sp.add_argument("--landmarks-json", metavar="FILE",
+                        help='{"/prim/path": [68 vertex ids]} used instead of detection')
+    sp = sub.add_parser("validate", help="read the job and check the meshes; writes nothing")
+    common(sp, outdir=False)
+    sub.add_parser("detectors", help="list the available landmark detectors")
+    return p
+
+
+def _options(pairs: list[str]) -> dict:
+    out = {}
+    for item in pairs:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--set expects KEY=VALUE, got {item!r}")
+        out[key.strip()] = value.strip()
+    return out
+
+
+class _ProgressPrinter:
+    """Progress lines on stderr for the long stages (per face, per shape)."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.last = 0.0
+        self.tty = sys.stderr.isatty()
+
+    def __call__(self, stage: str, done: int, total: int, message: str = ""):
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        final = done >= total
+        if not final and now - self.last < 0.2 and done:
+            return
+        self.last = now
+        text = f"{stage:>15} {done}/{total} {message}"[:100]
+        if self.tty:
+            sys.stderr.write("\r" + text.ljust(100) + ("\n" if final else ""))
+        else:
+            sys.stderr.write(text + "\n")
+        sys.stderr.flush()
+
+
+def _setup_logging(verbose: int, quiet: bool) -> None:
+    level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO
+                                           if verbose else logging.WARNING)
+    root = logging.getLogger("facedt_usd")
+    root.handlers[:] = []
+    h = logging.StreamHandler(sys.stderr)
+    h.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    root.addHandler(h)
+    root.setLevel(level)
+    root.propagate = False
+
+
+def _summary(report, args) -> None:
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2, sort_keys=True))
+        return
+    if args.quiet:
+        return
+    for f in report.findings:
+        print(str(f))
+    out = report.outputs
+    if "wrapper" in out:
+        print(f"wrote {out['wrapper']}")
+    if report.command != "validate":
+        print(f"review images in {Path(args.outdir) / 'review'}; report in "
+              f"{Path(args.outdir) / 'report.json'}")
+    else:
+        for prim, info in report.faces.items():
+            print(f"{prim}: {info['points']} points, {info['triangles']} triangles, "
+                  f"{len(info['blend_shapes'])} blend shapes")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the console script; returns the exit code."""
+    from facedt_usd import api
+
+    args = None
+    try:
+        args = _parser().parse_args(argv)
+        if not args.command:
+            _parser().print_help(sys.stderr)
+            return 2
+        if args.command == "detectors":
+            from facedt_usd.landmarks.detector import available_detectors
+            for name in available_detectors():
+                print(name)
+            return 0
+        _setup_logging(args.verbose, args.quiet)
+        options = _options(args.options)
+        if args.command == "validate":
+            report = api.validate(args.stage, source=args.source, targets=args.targets,
+                                  options=options, strict=args.strict)
+        else:
+            if not args.outdir:
+                args.outdir = str(Path.cwd() / (Path(args.stage).stem + ".facedt"))
+            fn = api.process if args.command == "process" else api.landmarks
+            report = fn(args.stage, args.outdir, source=args.source, targets=args.targets,
+                        options=options, front=args.front,
+                        landmarks_json=args.landmarks_json, strict=args.strict,
+                        progress=_ProgressPrinter(not args.quiet and not args.json))
+        _summary(report, args)
+        return report.exit_code
+    except FaceDTError as exc:
+        sys.stderr.write(f"facedt-usd: error: {exc}\n")
+        if args is not None and getattr(args, "json", False):
+            print(json.dumps(exc.to_dict(), indent=2, sort_keys=True))
+        return exc.exit_code
+    except KeyboardInterrupt:
+        sys.stderr.write("facedt-usd: interrupted\n")
+        return 130

@@ -1,0 +1,37 @@
+"""Shared test helpers: where the shared data lives, tiny meshes."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def shared_data() -> Path:
+    env = os.environ.get("FACEDT_SHARED_DATA")
+    return Path(env) if env else (REPO.parent / "shared" / "data").resolve()
+
+
+@pytest.fixture(scope="session")
+def shared():
+    """Path of ../shared/data; skips the test when it is absent."""
+    p = shared_data()
+    if not (p / "ict-facekit" / "ict_facekit.npz").exists():
+        pytest.skip(f"shared data not found at {p}")
+    return p
+
+
+def grid(nx: int = 8, ny: int = 6, size: float = 1.0):
+    """A flat (nx*ny) grid in the XY plane facing +Z: points (n, 3), quads (f, 4)."""
+    xs, ys = np.meshgrid(np.linspace(-size, size, nx), np.linspace(-size, size, ny))
+    pts = np.column_stack([xs.ravel(), ys.ravel(), np.zeros(nx * ny)])
+    quads = []
+    for j in range(ny - 1):
+        for i in range(nx - 1):
+            a = j * nx + i
+            quads.append((a, a + 1, a + nx + 1, a + nx))
+    return pts, np.asarray(quads)
