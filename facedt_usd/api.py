@@ -150,8 +150,10 @@ def _prepare_faces(job: Job, cfg: Config, overrides: dict, front, report: Report
             report.add("info", face.prim_path,
                        f"face found in view {lm.view}; that view is used as the front",
                        "landmarks")
-        for reason in lm.details.get("uncorrected", {}).values():
-            report.add("warning", face.prim_path, str(reason), "landmarks")
+        for region, reason in lm.details.get("correction", {}).items():
+            if not str(reason).startswith("corrected"):
+                report.add("warning", face.prim_path, f"{region} landmarks {reason}",
+                           "landmarks")
         report.faces[face.prim_path] = {
             "role": "source" if i == 0 else "target",
             "points": mesh.n_points,
@@ -166,6 +168,8 @@ def _prepare_faces(job: Job, cfg: Config, overrides: dict, front, report: Report
             "used": np.flatnonzero(lm.used),
             "vertex_ids": lm.vertex_ids,
             "override": override is not None,
+            "correction": lm.details.get("correction", {}),
+            "views_tried": lm.details.get("views_tried", []),
         }
         out.append(_Face(face, mesh, frame, lm, rname))
     progress("landmarks", len(faces), len(faces), "")

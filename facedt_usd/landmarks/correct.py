@@ -1,0 +1,285 @@
+"""Eye and mouth correction with PCA of their boundary loops (paper §3.3, Figure 3).
+
+After the inverse Z-buffer, eye and mouth points sit on whatever vertex the ring search reached:
+an eye corner detected in the opening lands a few pixels off the real corner. For each eye and
+the mouth:
+
+1. the centre of the group's current 3D points picks the nearest plausible *edge circle*
+   (a boundary loop of the surface those points lie on);
+2. PCA of the loop's vertices: the first axis is the width; the two corners (36/39, 42/45, 60/64)
+   are the loop vertices extreme along it;
+3. of the two remaining axes the height is the one at the smaller angle to the image plane (the
+   front view's XY plane). The paper says "the circle plane"; a closed mouth is a slit whose
+   depth (it wraps around the face) exceeds its height, so the best-fit plane would pick the
+   depth axis there: the image plane does not;
+4. the lid / inner-lip points are the loop vertices of the upper and lower arcs (the loop split
+   at the corners; upper = larger mean height) at even fractions: 1/3, 2/3 of the lid's 3D arc
+   length (iBUG spaces contour points evenly along the lid, which wraps round the eyeball, so
+   they sit nearer the corners than thirds of the width), 1/4, 1/2, 3/4 of the mouth's width
+   (a closed lip line is a slit whose 3D length is dominated by the tucks at the corners).
+
+Only the inner lip (60-67) is corrected on the mouth: the mouth loop *is* the inner lip line;
+the outer lip (48-59) lies on skin away from any loop and keeps its detected vertices.
+
+Loops come from :attr:`FaceMesh.boundary_loops` (true holes). Many production heads have no hole
+there: the eye sockets and mouth bag are sewn onto the lid and lip lines (ICT-FaceKit does this).
+When ``visible`` vertex flags are given, the boundary loops of the front-visible part of the
+surface are candidates too: the lid margin and the lip line are where the visible skin ends.
+Loops are matched on the connected piece holding most of the group's points, so shells on other
+pieces (eyelashes, tear film, occlusion shells) never take the markers. A region is left alone,
+with a reason, when it has fewer than 3 points, no candidate loop, or only implausible ones
+(width ratio to the landmarks outside [0.5, 2], centre too far, not horizontal).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from facedt_usd.errors import MeshError
+
+__all__ = ["Region", "REGIONS", "Correction", "correct_eyes_mouth", "vertex_visibility",
+           "loop_axes"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Region:
+    """One corrected feature.
+
+    members : landmarks whose centre selects the loop and whose ids may change
+    centre_from : landmarks whose valid points give the centre
+    width_pair : landmarks whose distance is the expected loop width
+    corners : (low-X landmark, high-X landmark)
+    upper, lower : landmarks along the upper / lower arc, from low X to high X
+    fractions : fractions (0 = low corner, 1 = high corner) of upper[i] and lower[i]
+    spacing : "arc" (fractions of the arc's 3D length) or "width" (of the width axis)
+    """
+
+    members: tuple
+    centre_from: tuple
+    width_pair: tuple
+    corners: tuple
+    upper: tuple
+    lower: tuple
+    fractions: tuple
+    spacing: str = "arc"
+
+
+REGIONS = {
+    "eye_right": Region(tuple(range(36, 42)), tuple(range(36, 42)), (36, 39), (36, 39),
+                        (37, 38), (41, 40), (1 / 3, 2 / 3)),
+    "eye_left": Region(tuple(range(42, 48)), tuple(range(42, 48)), (42, 45), (42, 45),
+                       (43, 44), (47, 46), (1 / 3, 2 / 3)),
+    "mouth": Region(tuple(range(60, 68)), tuple(range(48, 68)), (48, 54), (60, 64),
+                    (61, 62, 63), (67, 66, 65), (0.25, 0.5, 0.75), "width"),
+}
+
+_MIN_RATIO, _MAX_RATIO = 0.5, 2.0
+_MAX_CENTRE = 0.5  # loop centroid within this fraction of the landmark width
+_MAX_TILT_DEG = 30.0  # width axis within this angle of canonical X
+
+
+@dataclass(frozen=True, eq=False)
+class Correction:
+    """Result of :func:`correct_eyes_mouth`.
+
+    vertex_ids : (68,) int64 corrected ids (-1 kept where the input had -1)
+    corrected : (68,) bool the id changed
+    reasons : dict region -> "corrected (...)" or why it was left alone
+    loops : dict region -> (m,) int64 loop used
+    """
+
+    vertex_ids: np.ndarray
+    corrected: np.ndarray
+    reasons: dict = field(default_factory=dict)
+    loops: dict = field(default_factory=dict)
+
+
+def vertex_visibility(raster, points: np.ndarray, tolerance_px: float = 3.0) -> np.ndarray:
+    """(n,) bool: vertex seen by the raster's camera (depth test against the Z-buffer).
+
+    raster : Raster of the same canonical ``points`` (n, 3); ``tolerance_px`` is the depth slack
+    in pixels (converted with ``raster.scale``).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    h, w = raster.face_id.shape
+    ij = np.rint(raster.project(p)).astype(np.int64)
+    inside = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
+    vis = np.zeros(len(p), dtype=bool)
+    c, r = ij[inside, 0], ij[inside, 1]
+    cov = raster.face_id[r, c] >= 0
+    tol = float(tolerance_px) / float(raster.scale)
+    vis[np.flatnonzero(inside)[cov]] = p[inside][cov, 2] >= raster.depth[r[cov], c[cov]] - tol
+    return vis
+
+
+def loop_axes(loop_points: np.ndarray):
+    """PCA of a loop: centroid (3,), width axis (3,) towards +X, height axis (3,) towards +Y.
+
+    The height is whichever of the two minor axes makes the smaller angle with the image plane.
+    """
+    q = np.asarray(loop_points, dtype=np.float64)
+    mu = q.mean(axis=0)
+    _, _, vt = np.linalg.svd(q - mu, full_matrices=False)
+    e1 = vt[0] * (1.0 if vt[0][0] >= 0 else -1.0)
+    e2, e3 = vt[1], vt[2]
+    h = e2 if abs(e2[2]) <= abs(e3[2]) else e3
+    h = h * (1.0 if h[1] >= 0 else -1.0)
+    return mu, e1, h
+
+
+def _loop_candidates(mesh, points, visible):
+    """List of (loop ids, source) from true holes, then from the visible surface."""
+    cands = [(loop, "boundary") for loop in mesh.boundary_loops]
+    if visible is not None:
+        vis = np.asarray(visible, dtype=bool)
+        if vis.shape != (mesh.n_points,):
+            raise MeshError(f"visible must be ({mesh.n_points},) bool, got {vis.shape}",
+                            prim=mesh.name)
+        tv = vis[mesh.triangles].all(axis=1)
+        if tv.any() and not tv.all():
+            from facedt_usd.mesh import FaceMesh
+
+            try:
+                sub = FaceMesh.from_triangles(points, mesh.triangles[tv], name=mesh.name)
+                cands += [(loop, "visible") for loop in sub.boundary_loops]
+            except MeshError:  # every visible triangle degenerate: no loops
+                pass
+    return cands
+
+
+def _choose(region, name, ids, mesh, points, cands):
+    """Best plausible loop for a region, or (None, reason)."""
+    mem = np.array(region.centre_from)
+    vid = ids[mem]
+    vid = vid[vid >= 0]
+    if len(vid) < 3:
+        return None, f"left alone: only {len(vid)} of its points are on the mesh"
+    comps = mesh.components[vid]
+    vals, counts = np.unique(comps, return_counts=True)
+    comp = vals[np.argmax(counts)]
+    centre = points[vid].mean(axis=0)
+    a, b = ids[list(region.width_pair)]
+    if a >= 0 and b >= 0 and a != b:
+        width = float(np.linalg.norm(points[a] - points[b]))
+    else:
+        q = points[vid]
+        width = float(np.max(np.linalg.norm(q[:, None] - q[None], axis=2)))
+    if not width > 0:
+        return None, "left alone: its points collapse onto one vertex"
+    best, best_score, why = None, np.inf, None
+    cos_tilt = np.cos(np.radians(_MAX_TILT_DEG))
+    for loop, source in cands:
+        if len(loop) < 6 or not (mesh.components[loop] == comp).all():
+            continue
+        q = points[loop]
+        mu, e1, h = loop_axes(q)
+        s = (q - mu) @ e1
+        lw = float(s.max() - s.min())
+        dist = float(np.linalg.norm(mu - centre))
+        ratio = lw / width
+        if dist > _MAX_CENTRE * width:
+            why = why or f"nearest loop too far ({dist / width:.2f} x its width)"
+            continue
+        if not _MIN_RATIO <= ratio <= _MAX_RATIO:
+            why = f"loop width is {ratio:.2f} x the landmarks' width"
+            continue
+        if abs(e1[0]) < cos_tilt:
+            why = "loop is not horizontal in the front view"
+            continue
+        hh = (q - mu) @ h
+        if float(hh.max() - hh.min()) > lw:
+            why = "loop is taller than wide"
+            continue
+        score = dist / width + abs(np.log(ratio))
+        if score < best_score - 1e-12:
+            best, best_score = (loop, source), score
+    if best is None:
+        return None, "left alone: " + (why or "no boundary loop on its surface (closed lids "
+                                       "or a sealed mouth?)")
+    return best, None
+
+
+def _place(region, loop, points):
+    """{landmark: vertex id} from the loop's PCA axes."""
+    q = points[loop]
+    mu, e1, h = loop_axes(q)
+    s = (q - mu) @ e1
+    hh = (q - mu) @ h
+    lo, hi = int(np.argmin(s)), int(np.argmax(s))
+    m = len(loop)
+    arc1 = [(lo + k) % m for k in range(1, (hi - lo) % m)]
+    arc2 = [(hi + k) % m for k in range(1, (lo - hi) % m)]
+    if not arc1 or not arc2:
+        return None
+    arc1, arc2 = np.array(arc1), np.array(arc2)
+    upper, lower = (arc1, arc2) if hh[arc1].mean() >= hh[arc2].mean() else (arc2, arc1)
+    out = {region.corners[0]: int(loop[lo]), region.corners[1]: int(loop[hi])}
+    for arc, names in ((upper, region.upper), (lower, region.lower)):
+        # the arc from the low-X corner to the high-X corner, corners included
+        path = np.concatenate([[lo], arc, [hi]]) if s[arc[0]] <= s[arc[-1]] else \
+            np.concatenate([[lo], arc[::-1], [hi]])
+        if region.spacing == "arc":  # 3D length along the loop
+            seg = np.linalg.norm(np.diff(q[path], axis=0), axis=1)
+        else:  # "width": position along the width axis
+            seg = np.abs(np.diff(s[path]))
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        if not cum[-1] > 0:
+            return None
+        inner = np.arange(1, len(path) - 1)
+        for lm, f in zip(names, region.fractions):
+            j = inner[np.argmin(np.abs(cum[inner] - f * cum[-1]))]
+            out[lm] = int(loop[path[j]])
+    return out
+
+
+def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
+                       visible: np.ndarray | None = None, regions=("eye_right", "eye_left",
+                                                                   "mouth")) -> Correction:
+    """Correct eye and inner-lip vertex ids onto their loops.
+
+    Parameters
+    ----------
+    mesh : FaceMesh
+    points : (n, 3) float
+        Canonical points of the mesh (the view the landmarks were found in: +Z to the camera).
+    vertex_ids : (68,) int
+        Ids after the inverse Z-buffer, -1 = none.
+    visible : (n,) bool, optional
+        Front-visible vertices (:func:`vertex_visibility`), enabling loops of the visible surface
+        on meshes whose eyes and mouth have no hole.
+    regions : names from :data:`REGIONS`.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.shape != (mesh.n_points, 3):
+        raise MeshError(f"points must be ({mesh.n_points}, 3), got {p.shape}", prim=mesh.name)
+    ids = np.asarray(vertex_ids, dtype=np.int64).copy()
+    if ids.shape != (68,):
+        raise MeshError(f"vertex_ids must be (68,), got {ids.shape}", prim=mesh.name)
+    if ((ids < -1) | (ids >= mesh.n_points)).any():
+        raise MeshError("vertex_ids hold ids outside the mesh", prim=mesh.name)
+    out = ids.copy()
+    reasons, loops = {}, {}
+    cands = _loop_candidates(mesh, p, visible)
+    for name in regions:
+        region = REGIONS[name]
+        best, why = _choose(region, name, ids, mesh, p, cands)
+        if best is None:
+            reasons[name] = why
+            log.info("%s: %s %s", mesh.name, name, why)
+            continue
+        loop, source = best
+        placed = _place(region, loop, p)
+        if placed is None:
+            reasons[name] = "left alone: degenerate loop (corners adjacent)"
+            continue
+        for lm, v in placed.items():
+            out[lm] = v
+        loops[name] = np.asarray(loop, dtype=np.int64)
+        reasons[name] = f"corrected on a {len(loop)}-vertex {source} loop"
+    corrected = out != ids
+    return Correction(vertex_ids=out, corrected=corrected, reasons=reasons, loops=loops)

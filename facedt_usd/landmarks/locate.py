@@ -1,0 +1,264 @@
+"""One face's whole landmark step: render, detect, ring search, lift, correct, subset.
+
+The face is rendered from +Z of the canonical frame. When the detector's confidence is below
+``LandmarkConfig.min_confidence`` (or ``try_orientations`` is set), other views are tried: the
+canonical points rotated so each axis direction faces the camera (a wrong front or up axis in the
+scene), then small yaw and pitch steps around the best of those. The best-scoring view is kept;
+its rotation is returned in ``details["view_rotation"]`` (row-vector convention,
+``view_points = canonical_points @ R``) so the caller can re-orient its canonical frame. Vertex
+ids always refer to the mesh, whatever the view.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from facedt_usd.errors import LandmarkError, MeshError
+from facedt_usd.frame import rotation_to_canonical
+from facedt_usd.mesh import triangle_normals
+from facedt_usd.landmarks.correct import correct_eyes_mouth, vertex_visibility
+from facedt_usd.landmarks.refine import lift_to_vertices, ring_search
+from facedt_usd.landmarks.subset import N_LANDMARKS
+from facedt_usd.landmarks.subset import mask as subset_mask
+from facedt_usd.raster import Raster, render
+
+__all__ = ["LandmarkResult", "locate_landmarks", "candidate_views", "MIN_FOUND_FRACTION"]
+
+log = logging.getLogger(__name__)
+
+#: fewer of the subset's landmarks on the mesh than this fraction is a LandmarkError
+MIN_FOUND_FRACTION = 0.5
+
+# (name, front direction in the canonical frame, up direction): the axis views
+_AXIS_VIEWS = (
+    ("+Z", (0, 0, 1), (0, 1, 0)),
+    ("-Z", (0, 0, -1), (0, 1, 0)),
+    ("+X", (1, 0, 0), (0, 1, 0)),
+    ("-X", (-1, 0, 0), (0, 1, 0)),
+    ("-Y up+Z", (0, -1, 0), (0, 0, 1)),  # a Z-up face read as Y-up
+    ("+Y up+Z", (0, 1, 0), (0, 0, 1)),
+    ("-Y up-Z", (0, -1, 0), (0, 0, -1)),
+    ("+Y up-Z", (0, 1, 0), (0, 0, -1)),
+)
+_STEPS = (("yaw", 10.0), ("yaw", -10.0), ("yaw", 20.0), ("yaw", -20.0),
+          ("pitch", 10.0), ("pitch", -10.0))
+
+
+@dataclass(frozen=True, eq=False)
+class LandmarkResult:
+    """Landmarks of one face.
+
+    detected : (68, 2) float64 detector pixels (x = col, y = row); NaN for unused overrides
+    refined : (68, 2) int64 pixels after the ring search; -1 where unused
+    moved : (68,) bool the ring search moved the point
+    vertex_ids : (68,) int64 mesh vertex ids after lift and correction; -1 = none
+    corrected : (68,) bool changed by the eye/mouth correction
+    used : (68,) bool feeds the correspondence (subset and on the mesh)
+    confidence : float detector confidence of the view kept (1 for overrides)
+    view : str view used ("+Z", "+Z yaw+10", "override", ...)
+    raster : Raster the render the pixels live on
+    details : dict JSON-able extras: view_rotation (3x3 list), vertex_pixels ((68, 2) list: where
+        each final vertex projects, NaN = none), views_tried, correction reasons, not_found...
+    """
+
+    detected: np.ndarray
+    refined: np.ndarray
+    moved: np.ndarray
+    vertex_ids: np.ndarray
+    corrected: np.ndarray
+    used: np.ndarray
+    confidence: float
+    view: str
+    raster: Raster
+    details: dict
+
+
+def _small_rotation(kind: str, degrees: float) -> np.ndarray:
+    """Row-vector rotation: yaw about +Y, pitch about +X."""
+    a = np.radians(degrees)
+    c, s = np.cos(a), np.sin(a)
+    if kind == "yaw":
+        m = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    else:
+        m = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    return m.T
+
+
+def candidate_views():
+    """The axis views tried after +Z: list of (name, (3, 3) row-vector rotation)."""
+    return [(name, rotation_to_canonical(np.array(up, float), np.array(front, float)))
+            for name, front, up in _AXIS_VIEWS]
+
+
+def _check_override(ids, n, name):
+    ov = np.asarray(ids)
+    if ov.shape != (N_LANDMARKS,) or not np.issubdtype(ov.dtype, np.integer):
+        raise LandmarkError(
+            f"landmark override must be {N_LANDMARKS} integer vertex ids (-1 = unused), got "
+            f"shape {ov.shape} dtype {ov.dtype}; fix primvars:facedt:landmarks or the JSON",
+            prim=name)
+    ov = ov.astype(np.int64)
+    bad = (ov < -1) | (ov >= n)
+    if bad.any():
+        raise LandmarkError(
+            f"landmark override {int(np.flatnonzero(bad)[0])} is vertex {int(ov[bad][0])} but "
+            f"the mesh has {n} points; fix primvars:facedt:landmarks or the JSON", prim=name)
+    return ov
+
+
+def _skin_triangles(mesh) -> np.ndarray:
+    """(t,) bool: triangles of the connected piece with the largest area."""
+    area = np.linalg.norm(triangle_normals(mesh.points, mesh.triangles, normalize=False), axis=1)
+    comp = mesh.triangle_components
+    return comp == int(np.argmax(np.bincount(comp, weights=area)))
+
+
+def _raster_bounds(raster):
+    """Canonical window ((xmin, ymin), (xmax, ymax)) covered by a raster's pixels."""
+    h, w = raster.face_id.shape
+    corners = raster.unproject(np.array([[-0.5, h - 0.5], [w - 0.5, -0.5]]))
+    return (tuple(corners[0]), tuple(corners[1]))
+
+
+def locate_landmarks(mesh, canonical_points, detector, config, render_config,
+                     override_ids=None, try_orientations: bool = False,
+                     triangle_mask=None, visibility_mask=None) -> LandmarkResult:
+    """Landmarks of one face.
+
+    Parameters
+    ----------
+    mesh : FaceMesh
+    canonical_points : (n, 3) float
+        The mesh's points in the canonical frame.
+    detector : Detector
+        ``detect(image (H, W) uint8, valid (H, W) bool) -> Detection``.
+    config : LandmarkConfig
+    render_config : RenderConfig
+    override_ids : (68,) int, optional
+        Authored vertex ids (-1 = unused): detection and correction are skipped.
+    try_orientations : bool
+        Try every candidate view even if the +Z view scores well enough.
+    triangle_mask : (t,) bool, optional
+        Triangles of ``mesh.triangles`` to draw (default all): leave out transparent shells.
+    visibility_mask : (t,) bool, optional
+        Triangles that decide which vertices are visible for the eye/mouth correction (default:
+        the largest-area connected piece, i.e. the skin, so eyelashes, tear and occlusion
+        shells in front of the eyes never hide the lid margin).
+
+    Raises
+    ------
+    LandmarkError
+        Best view below ``config.min_confidence``, too few landmarks on the mesh, bad override.
+    """
+    name = mesh.name
+    pts = np.asarray(canonical_points, dtype=np.float64)
+    if pts.shape != (mesh.n_points, 3) or not np.isfinite(pts).all():
+        raise MeshError(f"canonical points must be finite ({mesh.n_points}, 3), got "
+                        f"{pts.shape}", prim=name)
+    tri_index = np.arange(len(mesh.triangles))
+    if triangle_mask is not None:
+        tm = np.asarray(triangle_mask, dtype=bool)
+        if tm.shape != (len(mesh.triangles),):
+            raise MeshError(f"triangle_mask must be ({len(mesh.triangles)},) bool", prim=name)
+        tri_index = np.flatnonzero(tm)
+    tris = mesh.triangles[tri_index]
+
+    def draw(rot):
+        return render(pts @ rot, tris, resolution=render_config.resolution,
+                      margin=render_config.margin)
+
+    used_subset = subset_mask(config.subset)
+    if override_ids is not None:
+        ids = _check_override(override_ids, mesh.n_points, name)
+        raster = draw(np.eye(3))
+        ok = ids >= 0
+        detected = np.full((N_LANDMARKS, 2), np.nan)
+        detected[ok] = raster.project(pts[ids[ok]])
+        refined = np.full((N_LANDMARKS, 2), -1, dtype=np.int64)
+        refined[ok] = np.rint(detected[ok]).astype(np.int64)
+        return LandmarkResult(
+            detected=detected, refined=refined, moved=np.zeros(N_LANDMARKS, bool),
+            vertex_ids=ids, corrected=np.zeros(N_LANDMARKS, bool), used=used_subset & ok,
+            confidence=1.0, view="override", raster=raster,
+            details={"view_rotation": np.eye(3).tolist(), "source": "override",
+                     "vertex_pixels": detected.tolist()})
+
+    tried = []
+
+    def attempt(view, rot):
+        raster = draw(rot)
+        try:
+            det = detector.detect(raster.image, raster.valid)
+            conf = float(det.confidence)
+        except LandmarkError as exc:
+            det, conf = None, 0.0
+            log.debug("%s: view %s: %s", name, view, exc)
+        if det is not None and not np.isfinite(np.asarray(det.points, float)).all():
+            det, conf = None, 0.0
+        tried.append({"view": view, "confidence": conf})
+        return (conf, view, rot, raster, det)
+
+    best = attempt("+Z", np.eye(3))
+    if try_orientations or best[0] < config.min_confidence:
+        for view, rot in candidate_views()[1:]:
+            cand = attempt(view, rot)
+            if cand[0] > best[0]:
+                best = cand
+        base_view, base_rot = best[1], best[2]
+        for kind, deg in _STEPS:
+            cand = attempt(f"{base_view} {kind}{deg:+.0f}", base_rot @ _small_rotation(kind, deg))
+            if cand[0] > best[0]:
+                best = cand
+    conf, view, rot, raster, det = best
+    if det is None or conf < config.min_confidence:
+        raise LandmarkError(
+            f"landmark confidence {conf:.2f} is below landmarks.min_confidence "
+            f"{config.min_confidence:.2f} (best of {len(tried)} view(s), {view}); look at the "
+            "review image, then author primvars:facedt:landmarks (68 vertex ids, -1 = unused) "
+            "on the mesh or pass a landmarks JSON", prim=name)
+    log.info("%s: landmarks from view %s, confidence %.3f", name, view, conf)
+
+    detected = np.asarray(det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
+    refined, moved, found = ring_search(raster.face_id, detected, config.max_ring)
+    local = lift_to_vertices(raster, tris, refined)
+    view_pts = pts @ rot
+    reasons = {}
+    corrected = np.zeros(N_LANDMARKS, bool)
+    ids = local
+    if config.correct_eyes_mouth:
+        vmask = (_skin_triangles(mesh) if visibility_mask is None
+                 else np.asarray(visibility_mask, dtype=bool))
+        vis_raster = render(view_pts, mesh.triangles[vmask],
+                            resolution=render_config.resolution, margin=render_config.margin,
+                            bounds=_raster_bounds(raster))
+        vis = vertex_visibility(vis_raster, view_pts)
+        corr = correct_eyes_mouth(mesh, view_pts, local, visible=vis)
+        ids, corrected, reasons = corr.vertex_ids, corr.corrected, corr.reasons
+    on_mesh = ids >= 0
+    used = used_subset & on_mesh
+    n_sub = int(used_subset.sum())
+    if used.sum() < MIN_FOUND_FRACTION * n_sub:
+        raise LandmarkError(
+            f"only {int(used.sum())} of the {n_sub} landmarks used landed on the mesh in view "
+            f"{view}; look at the review image, then author primvars:facedt:landmarks or pass a "
+            "landmarks JSON", prim=name)
+    if (used_subset & ~on_mesh).any():
+        log.warning("%s: landmarks %s found no covered pixel within %d rings and are not used",
+                    name, np.flatnonzero(used_subset & ~on_mesh).tolist(), config.max_ring)
+    vpix = np.full((N_LANDMARKS, 2), np.nan)
+    vpix[on_mesh] = raster.project(view_pts[ids[on_mesh]])
+    details = {
+        "view_rotation": rot.tolist(),
+        "vertex_pixels": vpix.tolist(),
+        "views_tried": tried,
+        "correction": reasons,
+        "not_found": np.flatnonzero(~found).tolist(),
+        "detector": dict(det.details),
+        "source": "detector",
+    }
+    return LandmarkResult(
+        detected=detected, refined=refined, moved=moved, vertex_ids=ids, corrected=corrected,
+        used=used, confidence=conf, view=view, raster=raster, details=details)

@@ -1,0 +1,131 @@
+"""Landmarks onto the mesh: ring search to a covered pixel, then inverse Z-buffer to a vertex.
+
+Paper §3.2-3.3. A detected landmark whose pixel is empty (the eye or mouth opening, beyond the
+silhouette, outside the image) moves to the nearest covered pixel: square rings 1, 2, ... n around
+its rounded pixel are searched and, in the first ring holding any covered pixel, the one nearest
+(Euclidean) to the detected sub-pixel position wins; ties go to the smaller row, then column.
+The vertex of a pixel is the vertex of its triangle with the largest barycentric weight.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from facedt_usd.errors import MeshError
+
+__all__ = ["ring_search", "lift_to_vertices"]
+
+log = logging.getLogger(__name__)
+
+
+def ring_search(face_id: np.ndarray, points: np.ndarray, max_ring: int = 64):
+    """Move every landmark onto a covered pixel.
+
+    Parameters
+    ----------
+    face_id : (H, W) int
+        Triangle per pixel, -1 = empty (``Raster.face_id``).
+    points : (k, 2) float
+        Detected positions, x = column, y = row (pixel centres at integers). NaN = no point.
+    max_ring : int
+        Largest Chebyshev ring searched.
+
+    Returns
+    -------
+    pixels : (k, 2) int64
+        (col, row) of the chosen pixel; the rounded input (clipped into the image) when not found.
+    moved : (k,) bool
+        The pixel differs from the rounded input.
+    found : (k,) bool
+        A covered pixel was found (False: nothing within ``max_ring``, or a NaN input).
+    """
+    fid = np.asarray(face_id)
+    if fid.ndim != 2:
+        raise MeshError(f"face_id must be (H, W), got shape {fid.shape}")
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise MeshError(f"landmark points must be (k, 2), got shape {pts.shape}")
+    max_ring = int(max_ring)
+    if max_ring < 0:
+        raise MeshError(f"max_ring must be >= 0, got {max_ring}")
+    h, w = fid.shape
+    valid = fid >= 0
+    k = len(pts)
+    pixels = np.zeros((k, 2), dtype=np.int64)
+    moved = np.zeros(k, dtype=bool)
+    found = np.zeros(k, dtype=bool)
+    for i in range(k):
+        x, y = pts[i]
+        if not (np.isfinite(x) and np.isfinite(y)):
+            continue
+        c0, r0 = int(np.rint(x)), int(np.rint(y))
+        pixels[i] = (min(max(c0, 0), w - 1), min(max(r0, 0), h - 1))
+        if 0 <= c0 < w and 0 <= r0 < h and valid[r0, c0]:
+            pixels[i] = (c0, r0)
+            found[i] = True
+            continue
+        # window of every ring at once, clipped to the image
+        ca, cb = max(c0 - max_ring, 0), min(c0 + max_ring, w - 1)
+        ra, rb = max(r0 - max_ring, 0), min(r0 + max_ring, h - 1)
+        if ca > cb or ra > rb:
+            continue
+        rr, cc = np.nonzero(valid[ra:rb + 1, ca:cb + 1])
+        if len(rr) == 0:
+            continue
+        rr = rr + ra
+        cc = cc + ca
+        ring = np.maximum(np.abs(rr - r0), np.abs(cc - c0))
+        first = ring == ring.min()
+        rr, cc = rr[first], cc[first]
+        d2 = (cc - x) ** 2 + (rr - y) ** 2
+        j = np.lexsort((cc, rr, d2))[0]  # nearest, then smaller row, then smaller column
+        pixels[i] = (cc[j], rr[j])
+        found[i] = True
+        moved[i] = True
+    if (~found).any():
+        log.debug("ring search: %d landmark(s) found no covered pixel within %d rings",
+                  int((~found).sum()), max_ring)
+    return pixels, moved, found
+
+
+def lift_to_vertices(raster, triangles: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """Inverse Z-buffer: the vertex of each pixel's triangle with the largest barycentric weight.
+
+    Parameters
+    ----------
+    raster : Raster
+        Needs ``face_id`` (H, W) and ``bary`` (H, W, 3).
+    triangles : (t, 3) int
+        The triangles that were rendered (``face_id`` indexes them).
+    pixels : (k, 2) int
+        (col, row) per landmark.
+
+    Returns
+    -------
+    (k,) int64 vertex ids; -1 where the pixel is outside the image or empty.
+    Ties between equal weights go to the first vertex of the triangle.
+    """
+    tris = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    px = np.asarray(pixels, dtype=np.int64)
+    if px.ndim != 2 or px.shape[1] != 2:
+        raise MeshError(f"pixels must be (k, 2), got shape {px.shape}")
+    fid = raster.face_id
+    h, w = fid.shape
+    out = np.full(len(px), -1, dtype=np.int64)
+    inside = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
+    idx = np.flatnonzero(inside)
+    if len(idx) == 0:
+        return out
+    c, r = px[idx, 0], px[idx, 1]
+    f = fid[r, c].astype(np.int64)
+    ok = f >= 0
+    if ok.any() and f[ok].max() >= len(tris):
+        raise MeshError(
+            f"raster face id {int(f[ok].max())} is outside the {len(tris)} triangles passed; "
+            "pass the same triangles that were rendered")
+    b = raster.bary[r[ok], c[ok]]
+    corner = np.argmax(b, axis=1)
+    out[idx[ok]] = tris[f[ok], corner]
+    return out

@@ -1,0 +1,184 @@
+"""Multi-part review EXR of one face (OpenImageIO 3.2).
+
+Parts, in order (see docs/review.md):
+
+``beauty``     R, G, B, A half: the grey render the detector saw, premultiplied (A = coverage)
+``landmarks``  R, G, B, A half: the render with the colour-coded landmarks (paper Figure 2)
+``ids``        faceId uint32: triangle index per pixel (into the rendered triangles), empty =
+               0xFFFFFFFF, written from uint32 data so no value is normalized
+``aovs``       bary.R, bary.G, bary.B, Z, N.X, N.Y, N.Z float: barycentrics, canonical depth,
+               canonical normal
+
+faceId has a part of its own: OpenImageIO's Python ``write_image`` takes one buffer type and
+converts it to each channel's format, so a uint32 channel beside float channels would be
+converted (normalized) from float data; alone in its part it is written from uint32 exactly.
+
+The ``beauty`` part carries the typed attributes: ``facedt:detected`` and ``facedt:refined``
+(``float[136]``, x0 y0 x1 y1 ... in pixels, NaN = none), ``facedt:vertexIds``,
+``facedt:used`` / ``facedt:corrected`` / ``facedt:moved`` (strings: comma-separated ids, and 68
+characters of 0/1; EXR has no int-array attribute), ``facedt:confidence`` (float),
+``facedt:view``, ``facedt:title`` and ``facedt:meta:<key>`` (strings). Every part is
+declared when the file is opened, then each is written after ``AppendSubimage``. OpenImageIO's
+``DateTime`` is blanked so the bytes depend on the content only. The file is written under a
+temporary name in the same folder and renamed into place.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+
+from facedt_usd.errors import AuthoringError
+from facedt_usd.review.thumbnail import default_mode, draw_landmarks, write_thumbnail
+
+__all__ = ["write_face_review", "read_face_review", "PARTS", "EMPTY_ID"]
+
+log = logging.getLogger(__name__)
+
+EMPTY_ID = 0xFFFFFFFF
+PARTS = {
+    "beauty": ("R", "G", "B", "A"),
+    "landmarks": ("R", "G", "B", "A"),
+    "ids": ("faceId",),
+    "aovs": ("bary.R", "bary.G", "bary.B", "Z", "N.X", "N.Y", "N.Z"),
+}
+
+
+def _spec(name, w, h, channels, fmt, alpha=-1, z=-1):
+    spec = oiio.ImageSpec(w, h, len(channels), fmt)
+    spec.channelnames = channels
+    spec.alpha_channel = alpha
+    spec.z_channel = z
+    spec.attribute("name", name)
+    spec.attribute("compression", "zip")
+    spec.attribute("DateTime", "")  # blank: OpenImageIO would stamp the write time
+    return spec
+
+
+def _flat(points) -> tuple:
+    a = np.asarray(points, dtype=np.float32).reshape(-1)
+    return tuple(float(v) for v in a)
+
+
+def _attributes(spec, result, title, metadata):
+    spec.attribute("facedt:detected", oiio.TypeDesc("float[136]"), _flat(result.detected))
+    ref = np.asarray(result.refined, dtype=np.float64).copy()
+    ref[(np.asarray(result.refined) < 0).any(axis=1)] = np.nan
+    spec.attribute("facedt:refined", oiio.TypeDesc("float[136]"), _flat(ref))
+    # EXR has no int-array attribute type (OpenImageIO drops int[68] silently): ids go in a
+    # comma-separated string (exact for any mesh size), flags in a string of 0/1
+    spec.attribute("facedt:vertexIds",
+                   ",".join(str(int(v)) for v in np.asarray(result.vertex_ids)))
+    for key, arr in (("used", result.used), ("corrected", result.corrected),
+                     ("moved", result.moved)):
+        spec.attribute(f"facedt:{key}", "".join("1" if v else "0" for v in np.asarray(arr)))
+    spec.attribute("facedt:confidence", float(result.confidence))
+    spec.attribute("facedt:view", str(result.view))
+    spec.attribute("facedt:title", str(title))
+    for key in sorted(metadata or {}):
+        spec.attribute(f"facedt:meta:{key}", str(metadata[key]))
+
+
+def _rgba(rgb01, alpha):
+    """Premultiplied (H, W, 4) float16."""
+    a = alpha.astype(np.float32)[:, :, None]
+    return np.concatenate([rgb01 * a, a], axis=2).astype(np.float16)
+
+
+def write_face_review(exr_path, png_path, result, title: str, metadata: dict) -> None:
+    """Write the review EXR (four parts) and the PNG thumbnail of one face.
+
+    Parameters
+    ----------
+    exr_path, png_path : str or Path (png_path may be None to skip the thumbnail)
+    result : LandmarkResult
+    title : str  shown on the thumbnail, stored as ``facedt:title``
+    metadata : dict  str -> any, stored as ``facedt:meta:<key>`` strings
+
+    Raises
+    ------
+    AuthoringError
+        OpenImageIO could not write the file.
+    """
+    exr_path = Path(exr_path)
+    r = result.raster
+    h, w = r.face_id.shape
+    cov = r.valid
+    grey = r.image.astype(np.float32) / 255.0
+    beauty = _rgba(np.repeat(grey[:, :, None], 3, axis=2), cov)
+    overlay = draw_landmarks(r.image, result).astype(np.float32) / 255.0
+    lmk = _rgba(overlay, np.ones_like(cov))  # points may sit off the surface: opaque part
+    ids = np.where(r.face_id >= 0, r.face_id.astype(np.int64), EMPTY_ID).astype(np.uint32)
+    aovs = np.concatenate([r.bary.astype(np.float32), r.depth.astype(np.float32)[:, :, None],
+                           r.normal.astype(np.float32)], axis=2)
+    specs = [
+        _spec("beauty", w, h, PARTS["beauty"], oiio.HALF, alpha=3),
+        _spec("landmarks", w, h, PARTS["landmarks"], oiio.HALF, alpha=3),
+        _spec("ids", w, h, PARTS["ids"], oiio.UINT32),
+        _spec("aovs", w, h, PARTS["aovs"], oiio.FLOAT, z=3),
+    ]
+    _attributes(specs[0], result, title, metadata)
+    data = [beauty, lmk, ids[:, :, None], aovs]
+
+    exr_path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{exr_path.stem}.", suffix=".exr", dir=exr_path.parent)
+    os.close(fd)
+    try:
+        out = oiio.ImageOutput.create(tmp)
+        if out is None:
+            raise AuthoringError(f"OpenImageIO has no EXR writer: {oiio.geterror()}",
+                                 prim=str(exr_path))
+        ok = out.open(tmp, specs)
+        for k, (spec, pixels) in enumerate(zip(specs, data)):
+            if ok and k:
+                ok = out.open(tmp, spec, "AppendSubimage")
+            ok = ok and out.write_image(np.ascontiguousarray(pixels))
+        err = out.geterror()
+        ok = out.close() and ok
+        if not ok:
+            raise AuthoringError(f"could not write the review EXR: {err or out.geterror()}",
+                                 prim=str(exr_path))
+        default_mode(tmp)
+        os.replace(tmp, exr_path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    log.debug("wrote %s", exr_path)
+    if png_path is not None:
+        write_thumbnail(png_path, result, title)
+
+
+def read_face_review(exr_path) -> dict:
+    """Read a review EXR back: ``{"parts": {part: {channel: (H, W) array}}, "attributes":
+    {name: value}}`` (the beauty part's attributes). Channels are looked up by name; faceId
+    comes back as uint32, the rest as float32."""
+    inp = oiio.ImageInput.open(str(exr_path))
+    if inp is None:
+        raise AuthoringError(f"cannot open: {oiio.geterror()}", prim=str(exr_path))
+    parts, attrs = {}, {}
+    try:
+        k = 0
+        while inp.seek_subimage(k, 0):
+            spec = inp.spec()
+            name = spec.getattribute("name") or f"part{k}"
+            chans = {}
+            for ch in spec.channelnames:
+                ci = spec.channelindex(ch)
+                fmt = "uint32" if ch == "faceId" else "float"
+                px = inp.read_image(k, 0, ci, ci + 1, fmt)
+                if px is None:
+                    raise AuthoringError(f"cannot read {name}.{ch}: {inp.geterror()}",
+                                         prim=str(exr_path))
+                chans[ch] = np.asarray(px).reshape(spec.height, spec.width)
+            parts[name] = chans
+            if k == 0:
+                attrs = {a.name: a.value for a in spec.extra_attribs}
+            k += 1
+    finally:
+        inp.close()
+    return {"parts": parts, "attributes": attrs}

@@ -1,0 +1,208 @@
+"""Eye/mouth PCA correction on a synthetic face with elliptical holes, and on ICT (shared data)."""
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from facedt_usd.errors import MeshError
+from facedt_usd.landmarks.correct import (
+    REGIONS,
+    correct_eyes_mouth,
+    loop_axes,
+    vertex_visibility,
+)
+from facedt_usd.mesh import FaceMesh
+
+HOLES = {
+    "eye_right": (-0.4, 0.3, 0.16, 0.06),
+    "eye_left": (0.4, 0.3, 0.16, 0.06),
+    "mouth": (0.0, -0.45, 0.26, 0.05),
+}
+
+
+def face_mesh(n=81, holes=HOLES, name="/Synth/Face"):
+    """Domed grid over [-1, 1]^2 (z up to 0.3) with elliptical holes cut out."""
+    xs = np.linspace(-1, 1, n)
+    x, y = np.meshgrid(xs, xs)
+    z = 0.3 * (1 - 0.5 * x**2 - 0.5 * y**2)
+    pts = np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = (
+        idx[:-1, :-1].ravel(),
+        idx[:-1, 1:].ravel(),
+        idx[1:, 1:].ravel(),
+        idx[1:, :-1].ravel(),
+    )
+    tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    cen = pts[tris].mean(1)
+    keep = np.ones(len(tris), bool)
+    for cx, cy, rx, ry in holes.values():
+        keep &= ((cen[:, 0] - cx) / rx) ** 2 + ((cen[:, 1] - cy) / ry) ** 2 > 1
+    return FaceMesh.from_triangles(pts, tris[keep], name=name)
+
+
+def _nearest(mesh, xy):
+    d = np.linalg.norm(mesh.points[:, :2] - xy, axis=1)
+    d[~mesh.used_vertices] = np.inf
+    return int(np.argmin(d))
+
+
+def truth_ids(mesh):
+    """Landmark vertices of the synthetic face: corners at the hole ends, lids on the hole's
+    rim at thirds (quarters for the lips), outer lips on an ellipse 1.3 x the hole."""
+    ids = np.full(68, -1, np.int64)
+    for name, (cx, cy, rx, ry) in HOLES.items():
+        reg = REGIONS[name]
+        ids[reg.corners[0]] = _nearest(mesh, [cx - rx, cy])
+        ids[reg.corners[1]] = _nearest(mesh, [cx + rx, cy])
+        for lms, sign in ((reg.upper, 1), (reg.lower, -1)):
+            for lm, f in zip(lms, reg.fractions):
+                x = cx - rx + 2 * rx * f
+                y = cy + sign * ry * np.sqrt(max(0.0, 1 - ((x - cx) / rx) ** 2))
+                ids[lm] = _nearest(mesh, [x, y])
+        if name == "mouth":
+            t = np.linspace(np.pi, -np.pi, 12, endpoint=False)
+            for lm, tt in zip(range(48, 60), t):
+                ids[lm] = _nearest(mesh, [cx + 1.3 * rx * np.cos(tt), cy + 3 * ry * np.sin(tt)])
+    return ids
+
+
+def perturbed(mesh, ids, rng, radius=0.06):
+    """Every eye/mouth id replaced by a random vertex within ``radius`` of it."""
+    out = ids.copy()
+    p = mesh.points
+    for name in HOLES:
+        for lm in REGIONS[name].centre_from:
+            d = np.linalg.norm(p - p[ids[lm]], axis=1)
+            cand = np.flatnonzero((d < radius) & (d > radius / 3) & mesh.used_vertices)
+            out[lm] = rng.choice(cand)
+    return out
+
+
+def test_corners_return_to_loop_extremes():
+    mesh = face_mesh()
+    rng = np.random.default_rng(3)
+    ids = perturbed(mesh, truth_ids(mesh), rng)
+    res = correct_eyes_mouth(mesh, mesh.points, ids)
+    p = mesh.points
+    for name, (cx, cy, rx, ry) in HOLES.items():
+        assert res.reasons[name].startswith("corrected"), res.reasons
+        reg = REGIONS[name]
+        loop = res.loops[name]
+        assert np.linalg.norm(p[loop, :2].mean(0) - [cx, cy]) < 0.02
+        lo, hi = res.vertex_ids[list(reg.corners)]
+        step = 2.0 / 80  # grid spacing: PCA's width axis may pick either of two tied vertices
+        assert lo in loop and hi in loop
+        assert p[lo, 0] - p[loop, 0].min() <= step + 1e-9
+        assert p[loop, 0].max() - p[hi, 0] <= step + 1e-9
+        assert abs(p[lo, 0] - (cx - rx)) < 0.04 and abs(p[hi, 0] - (cx + rx)) < 0.04
+        for lm in reg.upper:
+            assert res.vertex_ids[lm] in loop and p[res.vertex_ids[lm], 1] > cy
+        for lm in reg.lower:
+            assert res.vertex_ids[lm] in loop and p[res.vertex_ids[lm], 1] < cy
+        # left-to-right order along the lids
+        xs_up = p[res.vertex_ids[list(reg.upper)], 0]
+        assert (np.diff(xs_up) > 0).all()
+    assert res.corrected[[36, 39, 42, 45, 60, 64]].all()
+    assert not res.corrected[:36].any() and not res.corrected[48:60].any()
+
+
+def test_result_independent_of_perturbation():
+    mesh = face_mesh()
+    ids = truth_ids(mesh)
+    a = correct_eyes_mouth(mesh, mesh.points, perturbed(mesh, ids, np.random.default_rng(1)))
+    b = correct_eyes_mouth(mesh, mesh.points, perturbed(mesh, ids, np.random.default_rng(2)))
+    members = [i for r in REGIONS.values() for i in r.members]
+    assert (a.vertex_ids[members] == b.vertex_ids[members]).all()
+
+
+def test_sealed_mesh_left_alone_with_reason():
+    mesh = face_mesh(holes={})
+    ids = np.arange(68, dtype=np.int64) * 50
+    res = correct_eyes_mouth(mesh, mesh.points, ids)
+    assert (res.vertex_ids == ids).all() and not res.corrected.any()
+    assert all(v.startswith("left alone") for v in res.reasons.values())
+
+
+def test_implausible_loop_rejected():
+    # one huge hole under the right eye's landmarks: far wider than the landmark spread
+    holes = {"eye_right": (-0.4, 0.3, 0.55, 0.1)}
+    mesh = face_mesh(holes=holes)
+    p = mesh.points
+    ids = np.full(68, -1, np.int64)
+    for k, lm in enumerate(range(36, 42)):
+        ids[lm] = int(np.argmin(np.linalg.norm(p[:, :2] - [-0.4 + 0.03 * (k - 3), 0.42], axis=1)))
+    res = correct_eyes_mouth(mesh, p, ids, regions=("eye_right",))
+    assert "width" in res.reasons["eye_right"] and not res.corrected.any()
+
+
+def test_too_few_points_and_bad_input():
+    mesh = face_mesh()
+    res = correct_eyes_mouth(mesh, mesh.points, np.full(68, -1, np.int64))
+    assert "only 0" in res.reasons["mouth"]
+    with pytest.raises(MeshError):
+        correct_eyes_mouth(mesh, mesh.points, np.full(67, -1))
+    with pytest.raises(MeshError):
+        correct_eyes_mouth(mesh, mesh.points, np.full(68, mesh.n_points))
+    with pytest.raises(MeshError):
+        correct_eyes_mouth(mesh, mesh.points[:-1], np.full(68, -1))
+
+
+def test_loop_axes_height_is_in_image_plane():
+    # a slit: 1.0 wide, 0.02 high, 0.3 deep (wraps back): height must still be Y, not Z
+    t = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+    q = np.stack([0.5 * np.cos(t), 0.01 * np.sin(t), -0.3 * np.cos(t) ** 2], 1)
+    mu, e1, h = loop_axes(q)
+    assert abs(e1[0]) > 0.99 and abs(h[1]) > 0.99 and h[1] > 0
+
+
+def _shared():
+    env = os.environ.get("FACEDT_SHARED_DATA")
+    root = Path(env) if env else Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
+    return root / "ict-facekit" / "ict_facekit.npz"
+
+
+def test_ict_perturbed_ground_truth_pulled_back():
+    path = _shared()
+    if not path.exists():
+        pytest.skip("shared data (ICT-FaceKit) not available")
+    from facedt_usd.frame import canonical_frame
+    from facedt_usd.raster import render
+
+    d = np.load(path)
+    mesh = FaceMesh(d["neutral"], d["face_vertex_counts"], d["face_vertex_indices"], name="/ICT")
+    gt = d["landmarks68"].astype(np.int64)
+    fr = canonical_frame(mesh.points)
+    p = fr.to_canonical(mesh.points)
+    mm = 10.0 / fr.scale  # canonical -> millimetres (ICT is in cm)
+    names = [str(n) for n in d["component_names"]]
+    comp = np.zeros(mesh.n_points, int)
+    for i, (a, b) in enumerate(d["component_vertex_ranges"]):
+        comp[a : b + 1] = i
+    shells = [
+        i
+        for i, n in enumerate(names)
+        if n.startswith(("Lacrimal", "EyeBlend", "EyeOcclusion", "Eyelashes"))
+    ]
+    tri = mesh.triangles[~np.isin(comp[mesh.triangles[:, 0]], shells)]
+    vis = vertex_visibility(render(p, tri, 512), p)
+    rng = np.random.default_rng(0)
+    face = np.flatnonzero(comp == 0)
+    members = [i for r in REGIONS.values() for i in r.members]
+    ids = gt.copy()
+    for i in members:
+        dist = np.linalg.norm(p[face] - p[gt[i]], axis=1) * mm
+        ids[i] = rng.choice(face[(dist > 2) & (dist < 5)])
+    res = correct_eyes_mouth(mesh, p, ids, visible=vis)
+    assert all(v.startswith("corrected") for v in res.reasons.values()), res.reasons
+    before = np.linalg.norm(p[ids[members]] - p[gt[members]], axis=1) * mm
+    after = np.linalg.norm(p[res.vertex_ids[members]] - p[gt[members]], axis=1) * mm
+    assert after.mean() < 0.5 * before.mean()
+    # outer eye corners and inner mouth corners land on ICT's own vertices' neighbourhood
+    for lm in (36, 45, 60, 64):
+        assert np.linalg.norm(p[res.vertex_ids[lm]] - p[gt[lm]]) * mm < 1.5
+    # markers stay on the skin's connected piece (ICT sews the sockets on), never on a shell
+    assert (mesh.components[res.vertex_ids[members]] == mesh.components[gt[36]]).all()
+    assert not np.isin(comp[res.vertex_ids[members]], shells).any()

@@ -1,0 +1,181 @@
+"""One face's landmark step on a synthetic face, with fake detectors that read the render."""
+
+import numpy as np
+import pytest
+
+from facedt_usd.config import LandmarkConfig, RenderConfig
+from facedt_usd.errors import LandmarkError
+from facedt_usd.landmarks.detector import Detection
+from facedt_usd.landmarks.locate import locate_landmarks
+from facedt_usd.landmarks.subset import mask
+from facedt_usd.mesh import FaceMesh
+
+EYES = ((-0.4, 0.3), (0.4, 0.3))
+RX, RY = 0.16, 0.06
+MOUTH = (0.0, -0.45, 0.26, 0.05)
+
+
+def face_mesh(n=81):
+    xs = np.linspace(-1, 1, n)
+    x, y = np.meshgrid(xs, xs)
+    pts = np.stack([x.ravel(), y.ravel(), (0.3 * (1 - 0.5 * x**2 - 0.5 * y**2)).ravel()], 1)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = (
+        idx[:-1, :-1].ravel(),
+        idx[:-1, 1:].ravel(),
+        idx[1:, 1:].ravel(),
+        idx[1:, :-1].ravel(),
+    )
+    tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    cen = pts[tris].mean(1)
+    keep = np.ones(len(tris), bool)
+    for cx, cy, rx, ry in ((*EYES[0], RX, RY), (*EYES[1], RX, RY), MOUTH):
+        keep &= ((cen[:, 0] - cx) / rx) ** 2 + ((cen[:, 1] - cy) / ry) ** 2 > 1
+    return FaceMesh.from_triangles(pts, tris[keep], name="/Synth/Face")
+
+
+def layout():
+    """(68, 2) canonical XY of the fake detections: lids and inner lips on the hole's centre line
+    (empty pixels), corners slightly inside the holes, the rest on the skin."""
+    p = np.zeros((68, 2))
+    p[0:17] = np.stack(
+        [np.linspace(-0.9, 0.9, 17), -0.2 - 0.6 * np.cos(np.linspace(-1.2, 1.2, 17))], 1
+    )
+    p[17:27] = np.stack(
+        [np.r_[np.linspace(-0.6, -0.2, 5), np.linspace(0.2, 0.6, 5)], np.full(10, 0.55)], 1
+    )
+    p[27:36] = np.stack(
+        [
+            np.r_[0, 0, 0, 0, -0.1, -0.05, 0, 0.05, 0.1],
+            np.r_[0.25, 0.15, 0.05, -0.05, -0.15, -0.16, -0.17, -0.16, -0.15],
+        ],
+        1,
+    )
+    for base, (cx, cy) in ((36, EYES[0]), (42, EYES[1])):
+        p[base : base + 6] = [
+            (cx - RX + 0.02, cy),
+            (cx - RX / 3, cy + 0.01),
+            (cx + RX / 3, cy + 0.01),
+            (cx + RX - 0.02, cy),
+            (cx + RX / 3, cy - 0.01),
+            (cx - RX / 3, cy - 0.01),
+        ]
+    cx, cy, rx, ry = MOUTH
+    t = np.linspace(np.pi, -np.pi, 12, endpoint=False)
+    p[48:60] = np.stack([cx + 1.3 * rx * np.cos(t), cy + 3 * ry * np.sin(t)], 1)
+    p[60:68] = [
+        (cx - rx + 0.02, cy),
+        (cx - rx / 2, cy + 0.01),
+        (cx, cy + 0.01),
+        (cx + rx / 2, cy + 0.01),
+        (cx + rx - 0.02, cy),
+        (cx + rx / 2, cy - 0.01),
+        (cx, cy - 0.01),
+        (cx - rx / 2, cy - 0.01),
+    ]
+    return p
+
+
+class BoxDetector:
+    """Places the layout in the bounding box of the coverage mask; confidence = coverage."""
+
+    name = "box"
+
+    def __init__(self, scale=1.0):
+        self.scale = scale
+        self.calls = 0
+
+    def detect(self, image, valid):
+        self.calls += 1
+        rows, cols = np.nonzero(valid)
+        if len(rows) == 0:
+            raise LandmarkError("empty render")
+        x0, x1, y0, y1 = cols.min(), cols.max(), rows.min(), rows.max()
+        lay = layout()
+        pts = np.stack(
+            [x0 + (lay[:, 0] + 1) / 2 * (x1 - x0), y0 + (1 - lay[:, 1]) / 2 * (y1 - y0)], 1
+        )
+        conf = float(min(1.0, valid.mean() / 0.7)) * self.scale
+        return Detection(points=pts, confidence=conf, details={"coverage": float(valid.mean())})
+
+
+RC = RenderConfig(resolution=256)
+
+
+def test_front_view_pipeline():
+    mesh = face_mesh()
+    res = locate_landmarks(mesh, mesh.points, BoxDetector(), LandmarkConfig(), RC)
+    assert res.view == "+Z" and res.confidence > 0.9
+    assert np.allclose(res.details["view_rotation"], np.eye(3))
+    assert res.moved[[37, 38, 40, 41, 61, 62, 63]].all()  # detected inside the holes
+    assert not res.moved[27:36].any()
+    assert (res.vertex_ids >= 0).all()
+    p = mesh.points
+    for base, (cx, cy) in ((36, EYES[0]), (42, EYES[1])):
+        assert abs(p[res.vertex_ids[base], 0] - (cx - RX)) < 0.04
+        assert abs(p[res.vertex_ids[base + 3], 0] - (cx + RX)) < 0.04
+        assert p[res.vertex_ids[base + 1], 1] > cy and p[res.vertex_ids[base + 4], 1] < cy
+    assert res.corrected.any() and not res.corrected[:36].any()
+    assert (res.used == mask("inner")).all() and res.used.sum() == 46
+    assert res.details["correction"]["mouth"].startswith("corrected")
+    assert res.refined.dtype == np.int64 and res.detected.shape == (68, 2)
+
+
+def test_no_correction_option():
+    mesh = face_mesh()
+    res = locate_landmarks(
+        mesh, mesh.points, BoxDetector(), LandmarkConfig(correct_eyes_mouth=False, subset="all"), RC
+    )
+    assert not res.corrected.any() and res.used.all()
+
+
+def test_override_skips_detection():
+    mesh = face_mesh()
+    det = BoxDetector()
+    ids = np.arange(68, dtype=np.int64) * 10
+    ids[:17] = -1
+    res = locate_landmarks(
+        mesh, mesh.points, det, LandmarkConfig(subset="all"), RC, override_ids=ids
+    )
+    assert det.calls == 0 and res.view == "override" and res.confidence == 1.0
+    assert (res.vertex_ids == ids).all() and (res.used == (ids >= 0)).all()
+    assert np.isnan(res.detected[0]).all() and np.isfinite(res.detected[20]).all()
+    with pytest.raises(LandmarkError, match="/Synth/Face"):
+        locate_landmarks(
+            mesh, mesh.points, det, LandmarkConfig(), RC, override_ids=np.full(68, mesh.n_points)
+        )
+    with pytest.raises(LandmarkError):
+        locate_landmarks(
+            mesh, mesh.points, det, LandmarkConfig(), RC, override_ids=np.zeros(5, int)
+        )
+
+
+def test_low_confidence_everywhere_raises():
+    mesh = face_mesh()
+    det = BoxDetector(scale=0.1)
+    with pytest.raises(LandmarkError) as err:
+        locate_landmarks(mesh, mesh.points, det, LandmarkConfig(min_confidence=0.5), RC)
+    msg = str(err.value)
+    assert "/Synth/Face" in msg and "primvars:facedt:landmarks" in msg and "review image" in msg
+    assert det.calls == 14  # +Z, 7 other axis views, 6 yaw/pitch steps
+
+
+def test_wrong_front_finds_the_face():
+    mesh = face_mesh()
+    # the face now looks along +X: (x, y, z) -> (z, y, -x)
+    rot = np.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]])
+    pts = mesh.points @ rot
+    res = locate_landmarks(mesh, pts, BoxDetector(), LandmarkConfig(), RC)
+    assert res.view == "+X", res.details["views_tried"]
+    r = np.asarray(res.details["view_rotation"])
+    assert np.allclose(pts @ r, mesh.points, atol=1e-9)
+    p = mesh.points  # ids refer to the mesh whatever the view
+    assert abs(p[res.vertex_ids[36], 0] - (EYES[0][0] - RX)) < 0.04
+
+
+def test_try_orientations_keeps_best():
+    mesh = face_mesh()
+    det = BoxDetector()
+    res = locate_landmarks(mesh, mesh.points, det, LandmarkConfig(), RC, try_orientations=True)
+    assert det.calls == 14 and res.view == "+Z"
+    assert len(res.details["views_tried"]) == 14
