@@ -400,7 +400,8 @@ def process(path: str, outdir: str, *, source: str | None = None,
 
     def body(job, cfg, report, out, progress):
         from facedt_usd.usd.author import write_outputs
-        from facedt_usd.usd.check import validate_layer, verify_outputs
+        from facedt_usd.usd.check import validate as validate_layer
+        from facedt_usd.usd.check import verify_outputs
 
         faces = _prepare_faces(job, cfg, overrides, front, report, progress)
         results = []

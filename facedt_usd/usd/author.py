@@ -1,0 +1,382 @@
+"""Author transfer results as USD: a delta layer over the untouched input plus a wrapper.
+
+``OUTDIR/<stem>.facedt.usdc`` (delta) holds ``over``s on the input's prims and ``def``s only
+for the prims it adds (BlendShapes, a joint-less Skeleton and its SkelAnimation).
+``OUTDIR/<stem>.facedt.usda`` (wrapper) sublayers the delta over the input (relative paths) and
+copies the input's stage metadata. See docs/usd.md for the SkelRoot rule.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import math
+import os
+import tempfile
+
+import numpy as np
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
+
+from facedt_usd.errors import AuthoringError
+from facedt_usd.job import Job, TargetResult
+from facedt_usd.usd.schema import CORRESPONDENCE_API, SCHEMA_VERSION, register
+
+__all__ = ["write_outputs", "write_landmarks_only", "output_paths", "file_sha256"]
+
+log = logging.getLogger(__name__)
+
+_STAGE_KEYS = ("upAxis", "metersPerUnit", "defaultPrim", "startTimeCode", "endTimeCode",
+               "timeCodesPerSecond", "framesPerSecond", "kilogramsPerUnit")
+_RETYPABLE = ("", "Xform", "Scope")
+SKEL_NAME = "FaceDT_Skel"
+ANIM_NAME = "FaceDT_Anim"
+
+
+def file_sha256(path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def output_paths(stage_path: str, outdir: str) -> dict:
+    """``dict(wrapper=OUTDIR/<stem>.facedt.usda, delta=OUTDIR/<stem>.facedt.usdc)``."""
+    stem = os.path.splitext(os.path.basename(stage_path))[0]
+    return {"wrapper": os.path.join(outdir, f"{stem}.facedt.usda"),
+            "delta": os.path.join(outdir, f"{stem}.facedt.usdc")}
+
+
+def _plain(value):
+    """Provenance values as VtDictionary-friendly data (dicts, lists, str, int, float, bool)."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in sorted(value.items(), key=lambda kv: str(kv[0]))}
+    if isinstance(value, (list, tuple)):
+        items = [_plain(v) for v in value]
+        if items and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in items):
+            return Vt.DoubleArray([float(v) for v in items])
+        return Vt.StringArray([str(v) for v in items])
+    if value is None:
+        return ""
+    if isinstance(value, (bool, int, str)):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else str(value)
+    if isinstance(value, np.generic):
+        return _plain(value.item())
+    return str(value)
+
+
+class _Session:
+    """An in-memory stage: root = [delta, input]; every edit goes to the delta."""
+
+    def __init__(self, job: Job):
+        register()
+        self.input_layer = Sdf.Layer.FindOrOpen(job.stage_path)
+        if self.input_layer is None:
+            raise AuthoringError("cannot reopen the input layer", prim=job.stage_path)
+        self.delta = Sdf.Layer.CreateAnonymous("facedt_delta.usdc")
+        self.root = Sdf.Layer.CreateAnonymous("facedt_root.usda")
+        self.root.subLayerPaths = [self.delta.identifier, self.input_layer.identifier]
+        self.stage = Usd.Stage.Open(self.root, Usd.Stage.LoadAll)
+        self.stage.SetEditTarget(Usd.EditTarget(self.delta))
+
+    def prim(self, path: str):
+        p = self.stage.GetPrimAtPath(path)
+        if not p:
+            raise AuthoringError("prim not found on the input stage", prim=path)
+        if p.IsInstanceProxy():
+            raise AuthoringError(
+                "is inside an instance: overs cannot be authored there; set instanceable = "
+                "false on the instance (or transfer onto its prototype's asset)", prim=path)
+        return p
+
+
+def _apply_correspondence(prim, landmarks, source_prim=None, closest=None, dist=None):
+    prim.ApplyAPI(CORRESPONDENCE_API)
+    pv = UsdGeom.PrimvarsAPI(prim)
+    lm = np.asarray(landmarks, dtype=np.int64).ravel()
+    if lm.shape != (68,):
+        raise AuthoringError(f"landmarks must hold 68 ids, got {lm.shape}",
+                             prim=str(prim.GetPath()))
+    pv.CreatePrimvar("facedt:landmarks", Sdf.ValueTypeNames.IntArray,
+                     UsdGeom.Tokens.constant).Set(Vt.IntArray([int(v) for v in lm]))
+    prim.CreateAttribute("facedt:schemaVersion", Sdf.ValueTypeNames.Int,
+                         variability=Sdf.VariabilityUniform).Set(SCHEMA_VERSION)
+    if source_prim is not None:
+        prim.CreateRelationship("facedt:correspondence:source").SetTargets([source_prim])
+    if closest is not None:
+        pv.CreatePrimvar("facedt:closestSourceVertex", Sdf.ValueTypeNames.IntArray,
+                         UsdGeom.Tokens.vertex).Set(
+            Vt.IntArray.FromNumpy(np.asarray(closest, dtype=np.int32)))
+    if dist is not None:
+        pv.CreatePrimvar("facedt:closestDistance", Sdf.ValueTypeNames.FloatArray,
+                         UsdGeom.Tokens.vertex).Set(
+            Vt.FloatArray.FromNumpy(np.asarray(dist, dtype=np.float32)))
+
+
+def _skel_root_for(sess: _Session, mesh_prim):
+    """The SkelRoot the target evaluates under: an ancestor SkelRoot, else the retyped parent."""
+    p = mesh_prim.GetParent()
+    while p and not p.IsPseudoRoot():
+        if p.IsA(UsdSkel.Root):
+            return p
+        p = p.GetParent()
+    parent = mesh_prim.GetParent()
+    if parent.IsPseudoRoot() or parent.GetTypeName() not in _RETYPABLE:
+        raise AuthoringError(
+            f"the target is not under a SkelRoot and its parent is a "
+            f"{'stage root' if parent.IsPseudoRoot() else parent.GetTypeName()}: blend shapes "
+            "cannot evaluate; put the mesh under an Xform (or a SkelRoot) and rerun",
+            prim=str(mesh_prim.GetPath()))
+    parent.SetTypeName("SkelRoot")  # an over in the delta; SkelRoot is Xformable like Xform
+    return parent
+
+
+def _source_animation(sess: _Session, src_path: str):
+    """(names, default weights or None, {time: weights}) of the source's SkelAnimation."""
+    prim = sess.stage.GetPrimAtPath(src_path)
+    if not prim or not prim.HasAPI(UsdSkel.BindingAPI):
+        return None
+    skel = UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
+    if not skel:
+        return None
+    anim_prim = UsdSkel.BindingAPI(skel.GetPrim()).GetInheritedAnimationSource()
+    anim = UsdSkel.Animation(anim_prim) if anim_prim else None
+    if not anim:
+        return None
+    names = [str(n) for n in (anim.GetBlendShapesAttr().Get() or [])]
+    attr = anim.GetBlendShapeWeightsAttr()
+    default = attr.Get(Usd.TimeCode.Default())
+    samples = {t: np.asarray(attr.Get(t), dtype=np.float32) for t in attr.GetTimeSamples()}
+    return names, (None if default is None else np.asarray(default, np.float32)), samples
+
+
+def _bind_skeleton(sess: _Session, mesh_prim, names: list[str], src_anim):
+    """Bind ``mesh_prim`` to a Skeleton whose animation drives ``names``.
+
+    Reuses the target's existing skeleton (and animation, extended with our channels) when it has
+    one; else defines a joint-less Skeleton + SkelAnimation under the SkelRoot.
+    """
+    root = _skel_root_for(sess, mesh_prim)
+    binding = UsdSkel.BindingAPI.Apply(mesh_prim)
+    skel = binding.GetInheritedSkeleton()
+    if not skel:
+        base = root.GetPath().AppendChild(SKEL_NAME)
+        skel = UsdSkel.Skeleton.Define(sess.stage, base)
+        skel.CreateJointsAttr(Vt.TokenArray([]))
+        skel.CreateBindTransformsAttr(Vt.Matrix4dArray([]))
+        skel.CreateRestTransformsAttr(Vt.Matrix4dArray([]))
+        binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    skel_binding = UsdSkel.BindingAPI.Apply(skel.GetPrim())
+    anim_prim = skel_binding.GetInheritedAnimationSource()
+    if anim_prim:
+        anim = UsdSkel.Animation(anim_prim)
+    else:
+        anim = UsdSkel.Animation.Define(sess.stage, skel.GetPath().AppendChild(ANIM_NAME))
+        skel_binding.CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+    old_names = [str(n) for n in (anim.GetBlendShapesAttr().Get() or [])]
+    ours_already = anim.GetPrim().GetName() == ANIM_NAME and \
+        sess.delta.GetPrimAtPath(anim.GetPath()) is not None
+    if ours_already:  # a sibling target shares this animation: same source weights
+        names = [nm for nm in names if nm not in old_names]
+    clash = sorted(set(old_names) & set(names))
+    if clash and anim_prim:
+        raise AuthoringError(f"the target's animation already drives channels {clash}: "
+                             "rename the target's shapes or remove its animation",
+                             prim=str(mesh_prim.GetPath()))
+    all_names = old_names + names
+    anim.CreateBlendShapesAttr(Vt.TokenArray(all_names))
+    wattr = anim.CreateBlendShapeWeightsAttr()
+    old_default = wattr.Get(Usd.TimeCode.Default())
+    old_default = np.zeros(len(old_names), np.float32) if old_default is None else \
+        np.asarray(old_default, np.float32)
+    old_times = list(wattr.GetTimeSamples())
+
+    def ours(values_by_name):
+        return np.array([values_by_name.get(n, 0.0) for n in names], np.float32)
+
+    new_default = np.zeros(len(names), np.float32)
+    new_times: dict = {}
+    if src_anim is not None:
+        s_names, s_default, s_samples = src_anim
+        if s_default is not None:
+            new_default = ours(dict(zip(s_names, s_default.tolist())))
+        for t, w in s_samples.items():
+            new_times[t] = ours(dict(zip(s_names, w.tolist())))
+    times = sorted(set(old_times) | set(new_times))
+    # the existing channels' values at every time, read before anything is overwritten
+    old_at = {t: (np.asarray(wattr.Get(t), np.float32) if old_times else old_default)
+              for t in times}
+    wattr.Set(Vt.FloatArray.FromNumpy(np.concatenate([old_default, new_default])))
+    for t in times:
+        n = new_times.get(t, new_default)
+        wattr.Set(Vt.FloatArray.FromNumpy(np.concatenate([old_at[t], n])), Usd.TimeCode(t))
+    return skel, anim
+
+
+def _author_shape(sess: _Session, mesh_prim, shape, n_points: int):
+    """Define one BlendShape child; sparse pointIndices when that is smaller."""
+    offsets = np.asarray(shape.offsets, dtype=np.float64)
+    if offsets.shape != (n_points, 3) or not np.isfinite(offsets).all():
+        raise AuthoringError(f"shape {shape.name}: offsets must be finite (n={n_points}, 3), "
+                             f"got {offsets.shape}", prim=str(mesh_prim.GetPath()))
+    arrays = [offsets] + [np.asarray(ib.offsets, np.float64) for ib in shape.inbetweens]
+    if shape.normal_offsets is not None:
+        arrays.append(np.asarray(shape.normal_offsets, np.float64))
+    arrays += [np.asarray(ib.normal_offsets, np.float64) for ib in shape.inbetweens
+               if ib.normal_offsets is not None]
+    moved = np.zeros(n_points, bool)
+    for a in arrays:
+        moved |= np.any(a.astype(np.float32) != 0, axis=1)
+    idx = np.flatnonzero(moved)
+    if idx.size == 0:  # a shape that moves nothing: one explicit zero offset keeps it sparse
+        idx = np.array([0])
+    m = len(arrays)
+    sparse = idx.size * (4 + 12 * m) < n_points * 12 * m  # bytes: indices + values vs dense
+    name = Tf.MakeValidIdentifier(shape.name)
+    path = mesh_prim.GetPath().AppendChild(name)
+    existing = sess.stage.GetPrimAtPath(path)
+    if existing and not existing.IsA(UsdSkel.BlendShape):
+        path = mesh_prim.GetPath().AppendChild(name + "_facedt")
+    bs = UsdSkel.BlendShape.Define(sess.stage, path)
+
+    def pick(a):
+        return Vt.Vec3fArray.FromNumpy((a[idx] if sparse else a).astype(np.float32))
+
+    bs.CreateOffsetsAttr(pick(offsets))
+    if sparse:
+        bs.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
+    if shape.normal_offsets is not None:
+        bs.CreateNormalOffsetsAttr(pick(np.asarray(shape.normal_offsets, np.float64)))
+    for ib in sorted(shape.inbetweens, key=lambda s: s.name):
+        w = float(ib.weight)
+        if w in (0.0, 1.0) or not math.isfinite(w):
+            raise AuthoringError(f"inbetween {ib.name} of {shape.name} has weight {w}: must be "
+                                 "finite and not 0 or 1", prim=str(mesh_prim.GetPath()))
+        inb = bs.CreateInbetween(Tf.MakeValidIdentifier(ib.name))
+        inb.SetWeight(w)
+        inb.SetOffsets(pick(np.asarray(ib.offsets, np.float64)))
+        if ib.normal_offsets is not None:
+            inb.SetNormalOffsets(pick(np.asarray(ib.normal_offsets, np.float64)))
+    return bs
+
+
+def _author_target(sess: _Session, job: Job, res: TargetResult, src_anim):
+    prim = sess.prim(res.prim_path)
+    if not prim.IsA(UsdGeom.Mesh):
+        raise AuthoringError("target is not a Mesh", prim=res.prim_path)
+    n = len(UsdGeom.Mesh(prim).GetPointsAttr().Get(Usd.TimeCode.Default()) or
+            UsdGeom.Mesh(prim).GetPointsAttr().Get(Usd.TimeCode.EarliestTime()) or [])
+    _apply_correspondence(prim, res.landmarks, res.source_prim, res.closest_source_vertex,
+                          res.correspondence_distance)
+    if res.time_samples is not None:
+        times, pts = res.time_samples
+        pattr = UsdGeom.Mesh(prim).GetPointsAttr()
+        for t, p in zip(np.asarray(times, np.float64), np.asarray(pts, np.float64)):
+            pattr.Set(Vt.Vec3fArray.FromNumpy(p.astype(np.float32)), Usd.TimeCode(float(t)))
+    if not res.shapes:
+        return
+    names = [s.name for s in res.shapes]
+    if len(set(names)) != len(names):
+        raise AuthoringError("duplicate shape names", prim=res.prim_path)
+    binding = UsdSkel.BindingAPI(prim)
+    old_names = [str(x) for x in (binding.GetBlendShapesAttr().Get() or [])] \
+        if prim.HasAPI(UsdSkel.BindingAPI) else []
+    old_targets = list(binding.GetBlendShapeTargetsRel().GetTargets()) if old_names else []
+    if set(old_names) & set(names):
+        raise AuthoringError(f"the target already has shapes named "
+                             f"{sorted(set(old_names) & set(names))}", prim=res.prim_path)
+    paths = [_author_shape(sess, prim, s, n).GetPath() for s in res.shapes]
+    binding = UsdSkel.BindingAPI.Apply(prim)
+    binding.CreateBlendShapesAttr(Vt.TokenArray(old_names + names))
+    binding.CreateBlendShapeTargetsRel().SetTargets(old_targets + paths)
+    _bind_skeleton(sess, prim, names, src_anim)
+
+
+def _save_layer(layer, path: str) -> None:
+    """Export ``layer`` to a temp file in the same folder, then rename it into place."""
+    d = os.path.dirname(os.path.abspath(path))
+    ext = os.path.splitext(path)[1]
+    fd, tmp = tempfile.mkstemp(prefix=".facedt-", suffix=ext, dir=d)
+    os.close(fd)
+    try:
+        if not layer.Export(tmp):
+            raise AuthoringError("USD could not write the layer", prim=path)
+        os.replace(tmp, path)
+    except (OSError, Tf.ErrorException) as exc:
+        raise AuthoringError(f"cannot write the output ({exc}); check the folder", prim=path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _finish(sess: _Session, job: Job, outdir: str, provenance: dict) -> dict:
+    try:
+        os.makedirs(outdir, exist_ok=True)
+    except OSError as exc:
+        raise AuthoringError(f"cannot create the output folder ({exc})", prim=outdir)
+    if not os.access(outdir, os.W_OK):
+        raise AuthoringError("output folder is not writable", prim=outdir)
+    out = output_paths(job.stage_path, outdir)
+    prov = dict(provenance)
+    prov.setdefault("schemaVersion", SCHEMA_VERSION)
+    sess.delta.customLayerData = {"facedt": _plain(prov)}
+    src_root = sess.input_layer.pseudoRoot
+    for key in ("upAxis", "metersPerUnit", "defaultPrim"):  # lets the delta validate alone
+        if src_root.HasInfo(key):
+            sess.delta.pseudoRoot.SetInfo(key, src_root.GetInfo(key))
+    _save_layer(sess.delta, out["delta"])
+
+    wrapper = Sdf.Layer.CreateAnonymous("facedt_wrapper.usda")
+    rel_in = os.path.relpath(os.path.abspath(job.stage_path), os.path.abspath(outdir))
+    wrapper.subLayerPaths = ["./" + os.path.basename(out["delta"]),
+                             rel_in if rel_in.startswith(".") else "./" + rel_in]
+    for key in _STAGE_KEYS:
+        if src_root.HasInfo(key):
+            wrapper.pseudoRoot.SetInfo(key, src_root.GetInfo(key))
+    wrapper.documentation = "facedt-usd output: the transfer delta over the untouched input"
+    _save_layer(wrapper, out["wrapper"])
+    log.info("wrote %s and %s", out["wrapper"], out["delta"])
+    return out
+
+
+def write_outputs(job: Job, results: list[TargetResult], outdir: str, provenance: dict) -> dict:
+    """Author every TargetResult into a delta layer and write the wrapper.
+
+    Parameters
+    ----------
+    job : Job
+    results : list of TargetResult (offsets in each target's local space)
+    outdir : str
+    provenance : dict (tool version, input hash, resolved config...) -> customLayerData
+
+    Returns
+    -------
+    dict(wrapper=path, delta=path)
+
+    Raises
+    ------
+    AuthoringError
+    """
+    sess = _Session(job)
+    src_prim = sess.prim(job.source.prim_path)
+    if results:
+        _apply_correspondence(src_prim, results[0].source_landmarks)
+    src_anim = _source_animation(sess, job.source.prim_path)
+    for res in sorted(results, key=lambda r: r.prim_path):
+        _author_target(sess, job, res, src_anim)
+    return _finish(sess, job, outdir, provenance)
+
+
+def write_landmarks_only(job: Job, per_face_landmarks: dict, outdir: str,
+                         provenance: dict) -> dict:
+    """Author ``primvars:facedt:landmarks`` (68 ids, -1 unused) on each named mesh.
+
+    per_face_landmarks : {prim_path: (68,) int}
+    """
+    sess = _Session(job)
+    for path in sorted(per_face_landmarks):
+        _apply_correspondence(sess.prim(path), per_face_landmarks[path])
+    return _finish(sess, job, outdir, provenance)

@@ -1,0 +1,217 @@
+"""Check outputs with Pixar's own code: UsdSkel skinning (baked into a session layer) and
+pxr.UsdValidation.
+
+:func:`verify_outputs` opens the wrapper, and in the stage's *session layer only* (nothing is
+saved) drives every authored shape and inbetween to its weight, one per time code, runs
+``UsdSkel.BakeSkinning`` and compares the baked points with ``rest + offsets``. It then bakes the
+real animation (when the target's SkelAnimation has time samples) and compares every frame with
+the pure-numpy evaluation of :mod:`facedt_usd.usd.evaluate`. BakeSkinning reports success even
+when it skinned nothing, so only the comparison counts.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from pxr import Gf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt
+
+from facedt_usd.errors import AuthoringError
+from facedt_usd.job import BlendShapeData, TargetResult
+from facedt_usd.usd.evaluate import evaluate_points
+from facedt_usd.usd.schema import register
+
+__all__ = ["verify_outputs", "validate"]
+
+log = logging.getLogger(__name__)
+
+
+def _open(path):
+    register()
+    stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
+    if stage is None:
+        raise AuthoringError("the written wrapper does not open", prim=path)
+    stage.SetEditTarget(Usd.EditTarget(stage.GetSessionLayer()))
+    return stage
+
+
+def _anim_of(stage, res: TargetResult):
+    prim = stage.GetPrimAtPath(res.prim_path)
+    if not prim or not prim.HasAPI(UsdSkel.BindingAPI):
+        raise AuthoringError("the output has no skel binding on the target", prim=res.prim_path)
+    skel = UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
+    anim_prim = UsdSkel.BindingAPI(skel.GetPrim()).GetInheritedAnimationSource() if skel else None
+    if not anim_prim:
+        raise AuthoringError("the target's skeleton has no SkelAnimation", prim=res.prim_path)
+    return prim, UsdSkel.Animation(anim_prim)
+
+
+def _rest(stage, path):
+    attr = UsdGeom.Mesh(stage.GetPrimAtPath(path)).GetPointsAttr()
+    return np.asarray(attr.Get(Usd.TimeCode.Default()), np.float64).reshape(-1, 3)
+
+
+def _bake(stage, times):
+    ok = UsdSkel.BakeSkinning(stage.Traverse(), Gf.Interval(min(times), max(times)))
+    if not ok:
+        raise AuthoringError("UsdSkel.BakeSkinning failed on the output",
+                             prim=stage.GetRootLayer().identifier)
+
+
+def _as_data(res: TargetResult):
+    return [BlendShapeData(name=s.name, prim_path="", offsets=np.asarray(s.offsets, np.float64),
+                           inbetweens=tuple(s.inbetweens)) for s in res.shapes]
+
+
+def _check_probes(wrapper_path, results, tol) -> dict:
+    stage = _open(wrapper_path)
+    probes: dict = {}  # anim path -> list of (name, weight)
+    targets = []
+    for res in results:
+        if not res.shapes:
+            continue
+        prim, anim = _anim_of(stage, res)
+        lst = probes.setdefault(anim.GetPath(), [])
+        for s in res.shapes:
+            for w in [1.0] + [float(ib.weight) for ib in s.inbetweens]:
+                if (s.name, w) not in lst:
+                    lst.append((s.name, w))
+        targets.append((res, anim.GetPath()))
+    if not targets:
+        return {}
+    n_frames = max(len(v) for v in probes.values())
+    for apath, lst in probes.items():
+        anim = UsdSkel.Animation(stage.GetPrimAtPath(apath))
+        names = [str(n) for n in anim.GetBlendShapesAttr().Get()]
+        attr = anim.GetBlendShapeWeightsAttr()
+        attr.Clear()  # session-layer spec only
+        for f in range(n_frames + 1):  # frame 0 = rest
+            w = np.zeros(len(names), np.float32)
+            if 1 <= f <= len(lst):
+                w[names.index(lst[f - 1][0])] = lst[f - 1][1]
+            attr.Set(Vt.FloatArray.FromNumpy(w), Usd.TimeCode(float(f)))
+    rests = {res.prim_path: _rest(stage, res.prim_path) for res, _ in targets}
+    _bake(stage, [0.0, float(n_frames)])
+    out = {}
+    for res, apath in targets:
+        shapes = {s.name: s for s in res.shapes}
+        attr = UsdGeom.Mesh(stage.GetPrimAtPath(res.prim_path)).GetPointsAttr()
+        rest = rests[res.prim_path]
+        worst = 0.0
+        for f, (name, w) in enumerate([("", 0.0)] + probes[apath]):
+            baked = np.asarray(attr.Get(Usd.TimeCode(float(f))), np.float64).reshape(-1, 3)
+            if name not in shapes and f:
+                expect = rest
+            elif f == 0:
+                expect = rest
+            else:
+                s = shapes[name]
+                off = s.offsets if w == 1.0 else next(
+                    ib.offsets for ib in s.inbetweens if float(ib.weight) == w)
+                expect = rest + np.asarray(off, np.float64)
+            err = float(np.abs(baked - expect).max())
+            worst = max(worst, err)
+            if not err <= tol:
+                label = "rest pose" if f == 0 else f"shape {name} at weight {w:g}"
+                raise AuthoringError(f"UsdSkel evaluates {label} {err:.3g} away from the solved "
+                                     f"points (tolerance {tol:.3g})", prim=res.prim_path)
+        out[res.prim_path] = {"shapes_checked": len(res.shapes),
+                              "probes_checked": len(probes[apath]), "max_error": worst}
+    return out
+
+
+def _check_animation(wrapper_path, results, tol, report) -> None:
+    stage = _open(wrapper_path)
+    jobs = []
+    for res in results:
+        if not res.shapes:
+            continue
+        prim, anim = _anim_of(stage, res)
+        attr = anim.GetBlendShapeWeightsAttr()
+        times = list(attr.GetTimeSamples())
+        if times:
+            jobs.append((res, anim, times, _rest(stage, res.prim_path)))
+    if not jobs:
+        return
+    all_times = sorted({t for j in jobs for t in j[2]})
+    expected = {}
+    for res, anim, times, rest in jobs:
+        names = [str(n) for n in anim.GetBlendShapesAttr().Get()]
+        data = _as_data(res)
+        for t in times:
+            w_all = np.asarray(anim.GetBlendShapeWeightsAttr().Get(t), np.float64)
+            w = [w_all[names.index(d.name)] for d in data]
+            expected[(res.prim_path, t)] = evaluate_points(rest, data, w)
+    _bake(stage, all_times)
+    for res, anim, times, rest in jobs:
+        attr = UsdGeom.Mesh(stage.GetPrimAtPath(res.prim_path)).GetPointsAttr()
+        worst = 0.0
+        for t in times:
+            baked = np.asarray(attr.Get(Usd.TimeCode(t)), np.float64).reshape(-1, 3)
+            err = float(np.abs(baked - expected[(res.prim_path, t)]).max())
+            worst = max(worst, err)
+            if not err <= tol:
+                raise AuthoringError(f"UsdSkel evaluates the animation at time {t:g} "
+                                     f"{err:.3g} away from the expected points", prim=res.prim_path)
+        report[res.prim_path].update(frames_checked=len(times), animation_max_error=worst)
+
+
+def verify_outputs(wrapper_path: str, results: list[TargetResult], tolerance_abs: float) -> dict:
+    """Evaluate every authored shape, inbetween and animated frame with UsdSkel.
+
+    Parameters
+    ----------
+    wrapper_path : str
+    results : list of TargetResult (what the shapes must evaluate to, target local space)
+    tolerance_abs : float, in the target's local units (float32 storage: keep it >~1e-6 * size)
+
+    Returns
+    -------
+    {target prim: {"shapes_checked", "probes_checked", "max_error", ["frames_checked",
+    "animation_max_error"]}}
+
+    Raises
+    ------
+    AuthoringError on any mismatch (names the shape and the error).
+    """
+    report = _check_probes(wrapper_path, results, tolerance_abs)
+    _check_animation(wrapper_path, results, tolerance_abs, report)
+    for res in results:
+        if res.time_samples is not None:
+            stage = _open(wrapper_path)
+            attr = UsdGeom.Mesh(stage.GetPrimAtPath(res.prim_path)).GetPointsAttr()
+            times, pts = res.time_samples
+            err = max(float(np.abs(np.asarray(attr.Get(Usd.TimeCode(float(t))), np.float64)
+                                   - np.asarray(p)).max()) for t, p in zip(times, pts))
+            if not err <= tolerance_abs:
+                raise AuthoringError(f"point cache on the output is {err:.3g} away from the "
+                                     "solved points", prim=res.prim_path)
+            report.setdefault(res.prim_path, {})["point_cache_max_error"] = err
+    return report
+
+
+def validate(path: str) -> list[str]:
+    """Run every registered pxr.UsdValidation validator on the stage at ``path``.
+
+    Returns
+    -------
+    list of "ErrorType: message (sites)" strings for findings of type Error (warnings logged).
+    """
+    register()
+    stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
+    if stage is None:
+        return [f"{path}: does not open"]
+    registry = UsdValidation.ValidationRegistry()
+    ctx = UsdValidation.ValidationContext(registry.GetOrLoadAllValidators())
+    errors = []
+    for err in ctx.Validate(stage):
+        if err.HasNoError():
+            continue
+        sites = ", ".join(str(s.GetPrim().GetPath()) if s.IsPrim() else str(s.GetLayer())
+                          for s in err.GetSites()) if hasattr(err, "GetSites") else ""
+        text = f"{err.GetName()}: {err.GetMessage()}" + (f" ({sites})" if sites else "")
+        if err.GetType() == UsdValidation.ValidationErrorType.Error:
+            errors.append(text)
+        else:
+            log.warning("validation %s", text)
+    return errors

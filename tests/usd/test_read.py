@@ -1,0 +1,114 @@
+import hashlib
+
+import numpy as np
+import pytest
+
+from facedt_usd.errors import InputError, JobError, MeshError
+from facedt_usd.usd.read import read_job
+
+
+def digest(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_skel_source_dense_sparse_inbetweens(fixtures):
+    job = read_job(fixtures / "skel_basic.usda")
+    src = job.source
+    assert src.prim_path == "/World/Src/Face"
+    assert [t.prim_path for t in job.targets] == ["/World/Tgt/Face"]
+    names = [s.name for s in src.blend_shapes]
+    assert names == ["dense", "sparse", "ib"]
+    dense, sparse, ib = src.blend_shapes
+    n = len(src.points)
+    assert dense.point_indices is None and dense.normal_offsets.shape == (n, 3)
+    assert list(sparse.point_indices) == [5, 6, 9]
+    assert np.count_nonzero(np.abs(sparse.offsets).sum(1)) == 3
+    np.testing.assert_allclose(sparse.offsets[6], [0, 0.1, 0.2], atol=1e-7)
+    assert sorted(i.weight for i in ib.inbetweens) == pytest.approx([-0.3, 0.5, 1.5])
+    half = next(i for i in ib.inbetweens if i.name == "half")
+    np.testing.assert_allclose(half.offsets[15], [0, 0, -0.7], atol=1e-7)
+    assert job.up_axis == "Y" and job.meters_per_unit == pytest.approx(0.01)
+    assert job.time_codes == (1.0, 4.0, 24.0)
+    assert job.targets[0].face_vertex_counts.tolist() == [3] * 32
+
+
+def test_job_prim_and_flags(fixtures):
+    job = read_job(fixtures / "skel_job.usda")
+    assert job.job_prim == "/World/Job"
+    assert job.options == {"render.resolution": 256}
+    assert job.front == "+Z"
+    assert [t.prim_path for t in job.targets] == ["/World/Tgt/Face"]
+    job2 = read_job(fixtures / "skel_job.usda", targets=["/World/Tgt2/Face"])
+    assert [t.prim_path for t in job2.targets] == ["/World/Tgt2/Face"]
+
+
+def test_zup_world_transform(fixtures):
+    job = read_job(fixtures / "zup.usda")
+    assert job.up_axis == "Z" and job.meters_per_unit == 1.0
+    l2w = job.targets[0].local_to_world
+    np.testing.assert_allclose(l2w[3, :3], [10, 0, 0])  # row-vector convention
+    rot = job.source.local_to_world[:3, :3]
+    np.testing.assert_allclose(np.array([0, 1, 0]) @ rot, [0, 0, 1], atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["composed.usda", "composed.usdz"])
+def test_composed_reference_sublayer_payload_variant(fixtures, name):
+    before = {p.name: digest(p) for p in fixtures.iterdir()}
+    job = read_job(fixtures / name)
+    assert job.source.prim_path == "/World/Char/Src/Face"
+    assert len(job.source.blend_shapes) == 3
+    assert [t.prim_path for t in job.targets] == ["/World/Other/Payloaded/Geo/Face"]
+    assert before == {p.name: digest(p) for p in fixtures.iterdir()}  # inputs never written
+
+
+def test_instance_proxy_target(fixtures):
+    job = read_job(fixtures / "instanced.usda")
+    assert [t.prim_path for t in job.targets] == ["/World/Inst/Geo/Face"]
+    assert len(job.targets[0].points) == 16
+
+
+def test_expression_mesh_set(fixtures):
+    job = read_job(fixtures / "expressions.usda")
+    names = [s.name for s in job.source.blend_shapes]
+    assert names == ["smile", "frown"]
+    smile = job.source.blend_shapes[0]
+    assert smile.offsets[0, 2] == pytest.approx(0.1) and smile.offsets[1, 2] == 0
+    # found by topology match without the job's rel too
+    job2 = read_job(fixtures / "expressions.usda", source="/World/Src/Neutral",
+                    targets=["/World/Tgt/Face"])
+    assert [s.name for s in job2.source.blend_shapes] == names
+
+
+def test_point_cache(fixtures):
+    job = read_job(fixtures / "pointcache.usda")
+    times, pts = job.source.time_samples
+    assert times.tolist() == [1.0, 2.0, 3.0] and pts.shape == (3, 16, 3)
+    np.testing.assert_allclose(pts[2] - pts[0], np.tile([0, 0, 0.1], (16, 1)), atol=1e-6)
+    # the authored default (the rest pose) wins over the samples
+    np.testing.assert_allclose(job.source.points, pts[0] - [0, 0, 0.05], atol=1e-6)
+
+
+@pytest.mark.parametrize("name,exc,words", [
+    ("bad_missing_prim.usda", JobError, "/World/Nope"),
+    ("bad_ambiguous.usda", JobError, "/World/Src2/Face"),
+    ("bad_two_jobs.usda", JobError, "/World/Job2"),
+    ("bad_not_mesh.usda", JobError, "not a Mesh"),
+    ("bad_no_triangles.usda", MeshError, "/World/Tgt/Face"),
+    ("bad_only_source.usda", JobError, "--target"),
+    ("bad_corrupted.usda", InputError, "bad_corrupted.usda"),
+    ("bad_corrupted.usdc", InputError, "bad_corrupted.usdc"),
+    ("bad_not_usd.txt", InputError, "not a USD file"),
+    ("does_not_exist.usda", InputError, "not found"),
+])
+def test_bad_inputs(fixtures, name, exc, words):
+    with pytest.raises(exc) as info:
+        read_job(fixtures / name)
+    assert words in str(info.value)
+
+
+def test_flags_resolve_two_jobs_and_missing_flag_prim(fixtures):
+    job = read_job(fixtures / "bad_two_jobs.usda", source="/World/Src/Face",
+                   targets=["/World/Tgt/Face"])
+    assert job.source.prim_path == "/World/Src/Face"
+    with pytest.raises(JobError, match="/World/Missing"):
+        read_job(fixtures / "skel_basic.usda", targets=["/World/Missing"])
