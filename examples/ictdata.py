@@ -137,3 +137,92 @@ def component_labels(ict: dict) -> np.ndarray:
     for i, (a, b) in enumerate(ict["component_vertex_ranges"]):
         lab[a: b + 1] = i
     return lab
+
+
+def decimate(points: np.ndarray, triangles: np.ndarray, target_vertices: int):
+    """Quadric decimation (fast-simplification, a development dependency) to about
+    ``target_vertices`` vertices. Returns new points (m, 3) float64 and triangles (u, 3) int64;
+    the new vertices do not coincide with the old ones (use :func:`closest_on_surface`)."""
+    import fast_simplification
+
+    reduction = float(np.clip(1.0 - target_vertices / len(points), 0.0, 0.99))
+    p, f = fast_simplification.simplify(points.astype(np.float64), triangles.astype(np.int32),
+                                        target_reduction=reduction)
+    return np.asarray(p, np.float64), np.asarray(f, np.int64)
+
+
+def closest_on_surface(points: np.ndarray, triangles: np.ndarray, query: np.ndarray,
+                       k: int = 24):
+    """Closest point on a triangle mesh for every query point.
+
+    points (n, 3), triangles (t, 3), query (m, 3) -> tri (m,) int64, bary (m, 3) float64,
+    dist (m,) float64. Exact point-triangle distance over the ``k`` triangles with the nearest
+    centroids.
+    """
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(points, np.float64)
+    q = np.asarray(query, np.float64)
+    a, b, c = p[triangles[:, 0]], p[triangles[:, 1]], p[triangles[:, 2]]
+    tree = cKDTree((a + b + c) / 3.0)
+    _, cand = tree.query(q, k=min(k, len(triangles)))
+    best_d = np.full(len(q), np.inf)
+    best_t = np.zeros(len(q), np.int64)
+    best_b = np.zeros((len(q), 3))
+    for j in range(cand.shape[1]):
+        t = cand[:, j]
+        bary, d = _closest_bary(q, a[t], b[t], c[t])
+        better = d < best_d
+        best_d[better], best_t[better], best_b[better] = d[better], t[better], bary[better]
+    return best_t, best_b, best_d
+
+
+def _closest_bary(p, a, b, c):
+    """Barycentrics (m, 3) of the closest point of triangles (a, b, c) to p, and distance."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = (ab * ap).sum(1), (ac * ap).sum(1)
+    bp = p - b
+    d3, d4 = (ab * bp).sum(1), (ac * bp).sum(1)
+    cp = p - c
+    d5, d6 = (ab * cp).sum(1), (ac * cp).sum(1)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    denom = va + vb + vc
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = vb / denom
+        w = vc / denom
+    bary = np.stack([1 - v - w, v, w], axis=1)
+    # regions (Ericson, Real-Time Collision Detection 5.1.5)
+    cases = [
+        ((d1 <= 0) & (d2 <= 0), lambda: (1, 0, 0)),
+        ((d3 >= 0) & (d4 <= d3), lambda: (0, 1, 0)),
+        ((d6 >= 0) & (d5 <= d6), lambda: (0, 0, 1)),
+    ]
+    done = np.zeros(len(p), bool)
+    for m, val in cases:
+        sel = m & ~done
+        bary[sel] = val()
+        done |= sel
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sel = (vc <= 0) & (d1 >= 0) & (d3 <= 0) & ~done
+        t = d1 / (d1 - d3)
+        bary[sel] = np.stack([1 - t, t, 0 * t], 1)[sel]
+        done |= sel
+        sel = (vb <= 0) & (d2 >= 0) & (d6 <= 0) & ~done
+        t = d2 / (d2 - d6)
+        bary[sel] = np.stack([1 - t, 0 * t, t], 1)[sel]
+        done |= sel
+        sel = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0) & ~done
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        bary[sel] = np.stack([0 * t, 1 - t, t], 1)[sel]
+    bary = np.nan_to_num(bary, nan=1.0 / 3.0)
+    x = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
+    return bary, np.linalg.norm(p - x, axis=1)
+
+
+def sample(values: np.ndarray, triangles: np.ndarray, tri: np.ndarray, bary: np.ndarray):
+    """Interpolate per-vertex values (..., n, 3) at surface samples (tri (m,), bary (m, 3))."""
+    v = np.asarray(values)
+    corners = triangles[tri]  # (m, 3)
+    return (v[..., corners, :] * bary[..., :, :, None]).sum(axis=-2)

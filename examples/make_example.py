@@ -7,13 +7,14 @@ The shot is deliberately awkward, as real shots are:
 * ``source_head.usdc``: ICT identity A (head, eyeballs, teeth, mouth interior), Y-up, centimetres
   (``metersPerUnit = 0.01``), 26 ARKit-style expressions as sparse UsdSkel BlendShapes driven by a
   48-frame SkelAnimation.
-* ``target_head.usdc``: ICT identity B, re-meshed by vertex clustering to another topology
+* ``target_head.usdc``: ICT identity B, re-meshed by quadric decimation to another topology
   (about 10k vertices), in metres, Z-up (front = -Y, Blender's convention), no blend shapes.
 * ``shot.usda``: Z-up, metres; references both assets (the source through a corrective
   rotate/scale, as a pipeline does when it brings a Y-up centimetre asset into a Z-up metre
   shot) and holds a ``FaceDTJob`` prim naming the source and the target.
 
-The ICT-FaceKit data is MIT-licensed (USC Institute for Creative Technologies); see NOTICE.
+Needs the development extra (``pip install -e '.[dev]'``: fast-simplification for the
+decimation). The ICT-FaceKit data is MIT-licensed (USC Institute for Creative Technologies); see NOTICE.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ SHAPES = (
     "noseSneer_R", "mouthFrown_L", "mouthFrown_R",
 )
 SOURCE_SEED, TARGET_SEED = 1, 2
-TARGET_CELL_CM = 0.4
+TARGET_VERTICES = 10_000
 FRAMES = 48
 
 
@@ -55,9 +56,7 @@ def build_target(ict):
     ids, counts, indices = ictdata.polygons_subset(ict, keep)
     head = ictdata.random_identity(ict, TARGET_SEED)[ids]
     tris = ictdata.triangulate(counts, indices)
-    labels = ictdata.component_labels(ict)[ids]
-    sub, new_tris = ictdata.cluster_remesh(head, tris, TARGET_CELL_CM, labels)
-    cm = head[sub]
+    cm, new_tris = ictdata.decimate(head, tris, TARGET_VERTICES)
     # Y-up centimetres -> Z-up metres (x, y, z) -> (x, -z, y); the face now looks along -Y
     m = np.stack([cm[:, 0], -cm[:, 2], cm[:, 1]], axis=1) * 0.01
     return m, new_tris
@@ -143,17 +142,24 @@ def write(outdir: Path) -> None:
     stage.SetTimeCodesPerSecond(24)
     shot = UsdGeom.Xform.Define(stage, "/Shot")
     stage.SetDefaultPrim(shot.GetPrim())
-    src = UsdGeom.Xform.Define(stage, "/Shot/Source")
+    # typeless def: the SkelRoot type comes through the reference
+    src = UsdGeom.Xformable(stage.DefinePrim("/Shot/Source"))
     src.GetPrim().GetReferences().AddReference("./source_head.usdc")
     src.AddTranslateOp().Set(Gf.Vec3d(-0.2, 0.0, 0.0))
     src.AddRotateXOp().Set(90.0)
     src.AddScaleOp().Set(Gf.Vec3f(0.01, 0.01, 0.01))
-    tgt = UsdGeom.Xform.Define(stage, "/Shot/Target")
+    tgt = UsdGeom.Xformable(stage.DefinePrim("/Shot/Target"))
     tgt.GetPrim().GetReferences().AddReference("./target_head.usdc")
     tgt.AddTranslateOp().Set(Gf.Vec3d(0.2, 0.0, 0.0))
     job = stage.DefinePrim("/Shot/FaceDTJob", "FaceDTJob")
     job.CreateRelationship("facedt:source").SetTargets([Sdf.Path("/Shot/Source/Face")])
     job.CreateRelationship("facedt:targets").SetTargets([Sdf.Path("/Shot/Target/Head")])
+    job.CreateAttribute("facedt:front", Sdf.ValueTypeNames.Token, variability=Sdf.VariabilityUniform
+                        ).Set("")
+    job.CreateAttribute("facedt:options", Sdf.ValueTypeNames.String,
+                        variability=Sdf.VariabilityUniform).Set("{}")
+    job.CreateAttribute("facedt:schemaVersion", Sdf.ValueTypeNames.Int,
+                        variability=Sdf.VariabilityUniform).Set(1)
     stage.GetRootLayer().Save()
 
 

@@ -27,6 +27,7 @@ from typing import Callable
 
 import numpy as np
 
+import facedt_usd.usd  # noqa: F401  (registers the USD schema before any stage is opened)
 from facedt_usd import __version__
 from facedt_usd.config import Config
 from facedt_usd.errors import FaceDTError, JobError, StrictError, UsageError
@@ -199,13 +200,32 @@ def _normal_offsets(target_local: FaceMesh, offsets: np.ndarray) -> np.ndarray:
     return vertex_normals(target_local.points + offsets, target_local.triangles) - base
 
 
+def _drop_duplicate_pairs(use: np.ndarray, s_ids: np.ndarray, t_ids: np.ndarray, prim: str,
+                          report: Report) -> np.ndarray:
+    """(68,) bool: ``use`` without landmarks whose source or target vertex an earlier landmark
+    already took (a coarse mesh can put two landmarks on one vertex)."""
+    use = use.copy()
+    seen_s, seen_t, dropped = set(), set(), []
+    for k in np.flatnonzero(use):
+        if int(s_ids[k]) in seen_s or int(t_ids[k]) in seen_t:
+            use[k] = False
+            dropped.append(int(k))
+        seen_s.add(int(s_ids[k]))
+        seen_t.add(int(t_ids[k]))
+    if dropped:
+        report.add("info", prim, f"landmarks {dropped} share a vertex with another landmark on "
+                   "the source or the target and are not used as markers", "correspondence")
+    return use
+
+
 def _transfer_target(job: Job, cfg: Config, src: _Face, tgt: _Face, report: Report,
                      progress: Progress) -> TargetResult:
     from facedt_usd.correspondence import align_similarity
-    from facedt_usd.transfer import transfer_shapes
+    from facedt_usd.pieces import transfer_shapes
 
     s_ids, t_ids = src.landmarks.vertex_ids, tgt.landmarks.vertex_ids
     use = src.landmarks.used & tgt.landmarks.used & (s_ids >= 0) & (t_ids >= 0)
+    use = _drop_duplicate_pairs(use, s_ids, t_ids, tgt.input.prim_path, report)
     if use.sum() < 6:
         from facedt_usd.errors import CorrespondenceError
         raise CorrespondenceError(
@@ -415,8 +435,9 @@ def process(path: str, outdir: str, *, source: str | None = None,
         report.outputs.update({k: str(v) for k, v in paths.items()})
         if cfg.output.verify:
             with report.timed("verify"):
-                tol = {r.prim_path: cfg.output.verify_tolerance * f.mesh.face_size
-                       / f.frame.scale for r, f in zip(results, faces[1:])}
+                # tolerance relative to the smallest target (local units)
+                tol = min(cfg.output.verify_tolerance * f.mesh.face_size / f.frame.scale
+                          for f in faces[1:])
                 report.outputs["verify"] = verify_outputs(paths["wrapper"], results, tol)
         with report.timed("validate"):
             counts = {}

@@ -94,7 +94,14 @@ class _Session:
 
 
 def _apply_correspondence(prim, landmarks, source_prim=None, closest=None, dist=None):
-    prim.ApplyAPI(CORRESPONDENCE_API)
+    if Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(CORRESPONDENCE_API) is not None:
+        prim.ApplyAPI(CORRESPONDENCE_API)
+    else:
+        # the schema registry was built before our plugin was registered (a stage was opened
+        # before facedt_usd was imported): record the same apiSchemas entry by name
+        log.warning("%s is not in this process's schema registry (import facedt_usd before "
+                    "opening stages); recording it by name", CORRESPONDENCE_API)
+        prim.AddAppliedSchema(CORRESPONDENCE_API)
     pv = UsdGeom.PrimvarsAPI(prim)
     lm = np.asarray(landmarks, dtype=np.int64).ravel()
     if lm.shape != (68,):

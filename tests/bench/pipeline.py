@@ -3,11 +3,11 @@
     python tests/bench/pipeline.py [--cell 0.35] [--resolution 512] [--renders 40]
 
 Source: ICT identity A, the full 26,719-vertex head with all 17 pieces and all 57 expressions as
-sparse UsdSkel BlendShapes (Y-up, centimetres). Target: identity B re-meshed by vertex clustering
+sparse UsdSkel BlendShapes (Y-up, centimetres). Target: identity B re-meshed by quadric decimation
 (another topology), in metres and Z-up. The stage goes through the real product path
 (``api.process``): once with detected landmarks, once with ICT's ground-truth landmark ids given
 as a landmarks JSON. The authored BlendShapes are read back from the output wrapper and compared
-with the ground truth (B's surface + the same ICT delta, at the re-meshed vertices) over the skin
+with the ground truth (the ICT delta interpolated where each re-meshed vertex lies on B's surface) over the skin
 (Face + HeadAndNeck) in mm. Then the detector's 2D NME on held-out ICT renders.
 """
 
@@ -33,7 +33,7 @@ ALL = tuple(str(n) for n in np.load(ictdata.shared_data() / "ict-facekit" / "ict
     "component_names"])
 
 
-def build_stage(folder: Path, cell: float):
+def build_stage(folder: Path, target_vertices: int):
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
     ict = ictdata.load_ict()
@@ -46,7 +46,8 @@ def build_stage(folder: Path, cell: float):
     names = [str(x) for x in ict["expression_names"]]
     labels = ictdata.component_labels(ict)
     tris = ictdata.triangulate(counts, indices)
-    sub, new_tris = ictdata.cluster_remesh(head_b, tris, cell, labels)
+    tgt_m, new_tris = ictdata.decimate(head_b, tris, target_vertices)
+    s_tri, s_bary, _ = ictdata.closest_on_surface(head_b, tris, tgt_m)
 
     stage = Usd.Stage.CreateNew(str(folder / "bench.usda"))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
@@ -76,7 +77,6 @@ def build_stage(folder: Path, cell: float):
     skel.CreateJointsAttr(Vt.TokenArray([]))
     binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
 
-    tgt_m = head_b[sub]
     tgt_pts = np.stack([tgt_m[:, 0], -tgt_m[:, 2], tgt_m[:, 1]], axis=1) * 0.01
     tm = UsdGeom.Mesh.Define(stage, "/World/Target/Head")
     tm.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(tgt_pts.astype(np.float32)))
@@ -88,16 +88,16 @@ def build_stage(folder: Path, cell: float):
 
     # ground-truth landmark ids on the target: the re-meshed vertex nearest each ICT landmark
     lm = ict["landmarks68"].astype(np.int64)
-    gt_t = np.array([int(np.argmin(np.linalg.norm(head_b[sub] - head_b[i], axis=1)))
-                     for i in lm])
-    # target-local ground-truth offsets of every expression
-    deltas = ict["expression_modes"][:, sub]
+    gt_t = np.array([int(np.argmin(np.linalg.norm(tgt_m - head_b[i], axis=1))) for i in lm])
+    # target-local ground-truth offsets: the ICT deltas sampled where each new vertex lies on B
+    deltas = ictdata.sample(ict["expression_modes"], tris, s_tri, s_bary)
     gt = np.stack([deltas[..., 0], -deltas[..., 2], deltas[..., 1]], axis=-1) * 0.01
-    skin = np.isin(labels[sub], [ALL.index("Face"), ALL.index("HeadAndNeck")])
+    tri_label = labels[tris[s_tri, 0]]
+    skin = np.isin(tri_label, [ALL.index("Face"), ALL.index("HeadAndNeck")])
     return {
         "path": folder / "bench.usda", "names": names, "gt": gt, "skin": skin,
         "landmarks_json": {"/World/Source/Head": lm.tolist(), "/World/Target/Head": gt_t.tolist()},
-        "n_source": n, "n_target": len(sub),
+        "n_source": n, "n_target": len(tgt_m),
     }
 
 
@@ -152,14 +152,15 @@ def errors(setup: dict, shapes: dict):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cell", type=float, default=0.35, help="re-mesh cell size in cm")
+    ap.add_argument("--target-vertices", type=int, default=10_000,
+                    help="vertex count of the re-meshed target")
     ap.add_argument("--resolution", type=int, default=512)
     ap.add_argument("--renders", type=int, default=40, help="held-out renders for the NME")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         t0 = time.perf_counter()
-        setup = build_stage(tmp, args.cell)
+        setup = build_stage(tmp, args.target_vertices)
         print(f"stage: source {setup['n_source']} points, 57 shapes; target "
               f"{setup['n_target']} points (re-meshed, metres, Z-up); built in "
               f"{time.perf_counter() - t0:.1f} s\n")

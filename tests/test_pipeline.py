@@ -1,0 +1,249 @@
+"""End to end through api.process and the CLI on small generated stages.
+
+Landmarks are given as ``primvars:facedt:landmarks`` on the meshes so the detector is not
+involved (the detector has its own tests and the shipped example covers it end to end).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from facedt_usd import api, cli
+from facedt_usd.errors import InputError, JobError, LandmarkError, UsageError
+
+pxr = pytest.importorskip("pxr")
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt  # noqa: E402
+
+
+def ellipsoid(nu: int, nv: int, radii=(1.0, 1.3, 0.9)):
+    """Closed UV ellipsoid (quads + pole triangles): points (n, 3), counts, indices."""
+    pts = [(0.0, radii[1], 0.0)]
+    for i in range(1, nv):
+        th = np.pi * i / nv
+        for j in range(nu):
+            ph = 2 * np.pi * j / nu
+            pts.append((radii[0] * np.sin(th) * np.sin(ph), radii[1] * np.cos(th),
+                        radii[2] * np.sin(th) * np.cos(ph)))
+    pts.append((0.0, -radii[1], 0.0))
+    pts = np.asarray(pts)
+    counts, idx = [], []
+    ring = lambda i, j: 1 + (i - 1) * nu + (j % nu)  # noqa: E731
+    for j in range(nu):
+        counts.append(3)
+        idx += [0, ring(1, j + 1), ring(1, j)]
+    for i in range(1, nv - 1):
+        for j in range(nu):
+            counts.append(4)
+            idx += [ring(i, j), ring(i, j + 1), ring(i + 1, j + 1), ring(i + 1, j)]
+    last = len(pts) - 1
+    for j in range(nu):
+        counts.append(3)
+        idx += [last, ring(nv - 1, j), ring(nv - 1, j + 1)]
+    return pts, np.asarray(counts), np.asarray(idx)
+
+
+def template_landmarks(points: np.ndarray) -> np.ndarray:
+    """68 ids: front-facing vertices nearest a fixed 2D layout (only needs to be consistent)."""
+    xs, ys = np.meshgrid(np.linspace(-0.55, 0.55, 17), np.linspace(-0.6, 0.6, 4))
+    layout = np.column_stack([xs.ravel(), ys.ravel()])[:68]
+    front = np.flatnonzero(points[:, 2] > 0.2)
+    out = []
+    for x, y in layout:
+        d = (points[front, 0] - x) ** 2 + (points[front, 1] - y * 1.3) ** 2
+        out.append(int(front[np.argmin(d)]))
+    return np.asarray(out)
+
+
+def bump(points: np.ndarray, centre, amount: float, radius: float = 0.35) -> np.ndarray:
+    d = np.linalg.norm(points - np.asarray(centre), axis=1)
+    w = np.exp(-(d / radius) ** 2)
+    w[w < 1e-3] = 0.0
+    return np.outer(w, [0.0, 0.0, amount])
+
+
+def write_mesh(stage, path, pts, counts, idx, landmarks=None):
+    mesh = UsdGeom.Mesh.Define(stage, path)
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(counts.astype(np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
+    if landmarks is not None:
+        pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(
+            "facedt:landmarks", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.constant)
+        pv.Set(Vt.IntArray.FromNumpy(np.asarray(landmarks, np.int32)))
+    return mesh
+
+
+SHAPES = {"bulgeL": (0.4, 0.2, 0.8), "bulgeR": (-0.4, 0.2, 0.8), "chin": (0.0, -0.7, 0.6)}
+
+
+def make_shot(folder: Path, target_same_as_source: bool = False, z_up_target=False) -> Path:
+    """A source ellipsoid with 3 sparse shapes (one with an inbetween) and a target of another
+    tessellation and scale; landmark ids authored on both."""
+    src_pts, src_c, src_i = ellipsoid(28, 20)
+    if target_same_as_source:
+        tgt_pts, tgt_c, tgt_i = src_pts.copy(), src_c, src_i
+    else:
+        tgt_pts, tgt_c, tgt_i = ellipsoid(37, 23, radii=(1.1, 1.25, 0.95))
+    stage = Usd.Stage.CreateNew(str(folder / "shot.usda"))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
+    UsdSkel.Root.Define(stage, "/World/Src")
+    mesh = write_mesh(stage, "/World/Src/Face", src_pts, src_c, src_i,
+                      template_landmarks(src_pts))
+    binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+    targets = []
+    for name, c in SHAPES.items():
+        off = bump(src_pts, c, 0.15)
+        nz = np.flatnonzero(np.linalg.norm(off, axis=1) > 0)
+        bs = UsdSkel.BlendShape.Define(stage, f"/World/Src/Face/{name}")
+        bs.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(off[nz].astype(np.float32)))
+        bs.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(nz.astype(np.int32)))
+        if name == "chin":
+            ib = bs.CreateInbetween("half")
+            ib.SetWeight(0.5)
+            ib.SetOffsets(Vt.Vec3fArray.FromNumpy((0.3 * off[nz]).astype(np.float32)))
+        targets.append(bs.GetPath())
+    binding.CreateBlendShapesAttr(Vt.TokenArray(list(SHAPES)))
+    binding.CreateBlendShapeTargetsRel().SetTargets(targets)
+    skel = UsdSkel.Skeleton.Define(stage, "/World/Src/Skel")
+    skel.CreateJointsAttr(Vt.TokenArray([]))
+    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    tx = UsdGeom.Xform.Define(stage, "/World/Tgt")
+    tx.AddTranslateOp().Set(Gf.Vec3d(5, 0, 0))
+    tx.AddScaleOp().Set(Gf.Vec3f(2.0, 2.0, 2.0))
+    write_mesh(stage, "/World/Tgt/Face", tgt_pts, tgt_c, tgt_i, template_landmarks(tgt_pts))
+    stage.GetRootLayer().Save()
+    return folder / "shot.usda"
+
+
+def _digest(folder: Path) -> dict:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in folder.iterdir()
+            if p.is_file()}
+
+
+def read_offsets(wrapper: str, prim: str) -> dict:
+    stage = Usd.Stage.Open(wrapper)
+    mesh = stage.GetPrimAtPath(prim)
+    n = len(UsdGeom.Mesh(mesh).GetPointsAttr().Get())
+    b = UsdSkel.BindingAPI(mesh)
+    out = {}
+    for name, path in zip(b.GetBlendShapesAttr().Get(), b.GetBlendShapeTargetsRel().GetTargets()):
+        bs = UsdSkel.BlendShape(stage.GetPrimAtPath(path))
+        dense = np.zeros((n, 3))
+        off = np.asarray(bs.GetOffsetsAttr().Get())
+        idx = bs.GetPointIndicesAttr().Get()
+        if idx is not None and len(idx):
+            dense[np.asarray(idx)] = off
+        else:
+            dense[:] = off
+        out[name] = (dense, [(ib.GetWeight(), ib.GetOffsets()) for ib in bs.GetInbetweens()])
+    return out
+
+
+def test_process_authors_every_shape_and_leaves_input_untouched(tmp_path):
+    shot = make_shot(tmp_path)
+    before = _digest(tmp_path)
+    out = tmp_path / "out"
+    report = api.process(str(shot), str(out), options={"output.review": False})
+    assert _digest(tmp_path) == before
+    assert report.exit_code == 0
+    wrapper = report.outputs["wrapper"]
+    shapes = read_offsets(wrapper, "/World/Tgt/Face")
+    assert sorted(shapes) == sorted(SHAPES)
+    # a bump on the source's left side shows up on the target's left side
+    stage = Usd.Stage.Open(wrapper)
+    pts = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath("/World/Tgt/Face")).GetPointsAttr().Get())
+    for name, (cx, cy, _) in SHAPES.items():
+        off, _ = shapes[name]
+        mag = np.linalg.norm(off, axis=1)
+        assert mag.max() > 0.02
+        peak = pts[np.argmax(mag)]
+        assert np.sign(peak[0]) == np.sign(cx) or cx == 0
+        assert np.sign(peak[1]) == np.sign(cy)
+    w, ib = shapes["chin"][1][0]
+    assert w == pytest.approx(0.5)
+    assert report.outputs["verify"]["/World/Tgt/Face"]["max_error"] < 1e-4
+    assert report.outputs["validation_errors"] == {"wrapper": 0, "delta": 0}
+    data = json.loads((out / "report.json").read_text())
+    assert data["exit_code"] == 0
+    assert set(data["targets"]["/World/Tgt/Face"]["shapes"]) == set(SHAPES)
+
+
+def test_face_onto_itself_returns_its_own_shapes(tmp_path):
+    shot = make_shot(tmp_path, target_same_as_source=True)
+    report = api.process(str(shot), str(tmp_path / "out"), source="/World/Src/Face",
+                         targets=["/World/Tgt/Face"], options={"output.review": False})
+    got = read_offsets(report.outputs["wrapper"], "/World/Tgt/Face")
+    src_pts, _, _ = ellipsoid(28, 20)
+    size = np.linalg.norm(src_pts.max(0) - src_pts.min(0))
+    for name, c in SHAPES.items():
+        want = bump(src_pts, c, 0.15)
+        err = np.abs(got[name][0] - want).max()
+        assert err < 1e-6 * size * 10, (name, err)  # float32 storage of the offsets
+
+
+def test_outputs_are_byte_identical_on_rerun(tmp_path):
+    shot = make_shot(tmp_path)
+    a = api.process(str(shot), str(tmp_path / "a"), options={"output.review": False})
+    b = api.process(str(shot), str(tmp_path / "b"), options={"output.review": False})
+    for key in ("wrapper", "delta"):
+        assert Path(a.outputs[key]).read_bytes() == Path(b.outputs[key]).read_bytes()
+
+
+def test_cli_exit_codes(tmp_path, capsys):
+    shot = make_shot(tmp_path)
+    assert cli.main(["process", str(tmp_path / "missing.usda"), "-o", str(tmp_path / "o")]) == \
+        InputError.exit_code
+    assert cli.main(["process", str(shot), "--source", "/World/Nope", "-o",
+                     str(tmp_path / "o")]) == JobError.exit_code
+    err = capsys.readouterr().err
+    assert "/World/Nope" in err and "Traceback" not in err
+    assert cli.main(["process", str(shot), "--set", "render.bogus=1", "-o",
+                     str(tmp_path / "o")]) == UsageError.exit_code
+    assert cli.main(["validate", str(shot)]) == 0
+    assert json.loads((tmp_path / "o" / "report.json").read_text())["exit_code"] == 2
+
+
+def test_bad_landmark_override_is_a_usage_error(tmp_path):
+    shot = make_shot(tmp_path)
+    bad = tmp_path / "lm.json"
+    bad.write_text(json.dumps({"/World/Tgt/Face": [1, 2, 3]}))
+    with pytest.raises(UsageError, match="68 integers"):
+        api.process(str(shot), str(tmp_path / "o"), landmarks_json=str(bad))
+
+
+def test_no_face_found_is_a_landmark_error(tmp_path):
+    """An ellipsoid without landmark ids goes to the detector, which must refuse it."""
+    src_pts, c, i = ellipsoid(20, 14)
+    stage = Usd.Stage.CreateNew(str(tmp_path / "blob.usda"))
+    write_mesh(stage, "/Src", src_pts, c, i, template_landmarks(src_pts))
+    b = UsdSkel.BindingAPI.Apply(stage.GetPrimAtPath("/Src"))
+    bs = UsdSkel.BlendShape.Define(stage, "/Src/s")
+    bs.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(bump(src_pts, (0, 0, 1), 0.1).astype(
+        np.float32)))
+    b.CreateBlendShapesAttr(Vt.TokenArray(["s"]))
+    b.CreateBlendShapeTargetsRel().SetTargets([bs.GetPath()])
+    blob, bc, bi = ellipsoid(23, 17)
+    write_mesh(stage, "/Blob", blob * [1, 1, 0.3], bc, bi)
+    stage.GetRootLayer().Save()
+    with pytest.raises(LandmarkError) as e:
+        api.process(str(tmp_path / "blob.usda"), str(tmp_path / "o"))
+    assert str(e.value).startswith("/Blob:")
+    assert json.loads((tmp_path / "o" / "report.json").read_text())["exit_code"] == 6
+
+
+def test_console_script_runs_as_a_subprocess(tmp_path):
+    shot = make_shot(tmp_path)
+    r = subprocess.run([sys.executable, "-m", "facedt_usd", "process", str(shot), "-o",
+                        str(tmp_path / "o"), "--set", "output.review=false", "-q"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "o" / "shot.facedt.usda").exists()
