@@ -1,0 +1,292 @@
+"""Built-in 68-point detector: a Supervised Descent Method cascade (Xiong & De la Torre 2013).
+
+Inference on ``(image, valid)``:
+
+1. **Start hypotheses** from the silhouette's bounding box: the mean shape placed at a few face
+   sizes along the top of the silhouette (a mask fills its box, a head with neck and shoulders
+   does not). The silhouette only seeds the search; it does not fix the face box.
+2. **Coarse stages**: a crop of twice the current face extent around the current shape is resized
+   to 64 px; a global descriptor (orientation-histogram grid + thumbnail) drives linear stages
+   trained on large offsets (face size x0.55..1.8, shifts of +/-30 %).
+3. **Fine stages**: the image is warped into a 128 px frame by the similarity that maps the current
+   shape onto the mean shape; SIFT-like 4x4x8 histograms at the 68 points (integral images) drive
+   ridge-regressed shape updates, patch sizes shrinking from 32 to 16 px.
+4. **Choice and confidence**: each hypothesis is scored by a linear face/non-face classifier on
+   the final descriptors; the best one is re-run from perturbed starts (spread) and on the
+   mirrored image (mirror agreement). The points returned are the mean of the direct and the
+   un-mirrored result. ``confidence = sigmoid(classifier) * exp(-(spread/s0)^2) *
+   exp(-(mirror/m0)^2)`` with spread and mirror distances as fractions of the outer-eye distance.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from facedt_usd.errors import LandmarkError, UsageError
+from facedt_usd.landmarks.detector import Detection, mirror_points
+from facedt_usd.landmarks.features import grid_descriptor, local_descriptors, orientation_integrals
+
+__all__ = ["SDMModel", "SDMDetector", "DEFAULT_MODEL", "FORMAT_VERSION", "similarity",
+           "fine_features", "coarse_features", "nme"]
+
+log = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "sdm68.npz"
+FRAME = 128          # fine-stage frame side (px)
+CROP = 64            # coarse-stage crop side (px)
+CONTEXT = 2.0        # coarse crop side / face extent
+MEAN_EXTENT = 84.0   # mean shape extent in the fine frame (px)
+
+
+def nme(pred: np.ndarray, truth: np.ndarray) -> float:
+    """Mean point error / outer-eye-corner distance (iBUG 36-45). (68, 2) each."""
+    d = np.linalg.norm(truth[36] - truth[45])
+    return float(np.linalg.norm(pred - truth, axis=1).mean() / max(d, 1e-9))
+
+
+def similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Least-squares similarity (2, 3) mapping src (k, 2) onto dst (k, 2) (Umeyama, no flip)."""
+    ms, md = src.mean(axis=0), dst.mean(axis=0)
+    a, b = src - ms, dst - md
+    var = (a * a).sum()
+    sxx = (a * b).sum()
+    cross = (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum()
+    ang = np.arctan2(cross, sxx)
+    s = np.hypot(sxx, cross) / max(var, 1e-12)
+    r = s * np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    return np.hstack([r, (md - r @ ms)[:, None]])
+
+
+def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ m[:, :2].T + m[:, 2]
+
+
+def _invert(m: np.ndarray) -> np.ndarray:
+    return cv2.invertAffineTransform(m)
+
+
+def _extent(shape: np.ndarray) -> float:
+    return float(max(np.ptp(shape, axis=0)))
+
+
+def _crop_transform(shape: np.ndarray) -> np.ndarray:
+    """(2, 3) axis-aligned map image -> coarse crop for the current shape."""
+    c = 0.5 * (shape.min(axis=0) + shape.max(axis=0))
+    side = CONTEXT * max(_extent(shape), 4.0)
+    s = CROP / side
+    return np.array([[s, 0, CROP / 2 - 0.5 - s * c[0]], [0, s, CROP / 2 - 0.5 - s * c[1]]])
+
+
+def coarse_features(image: np.ndarray, shape: np.ndarray):
+    """Global descriptor of the context crop around ``shape`` (68, 2).
+
+    Returns (features (D,) float32, transform (2, 3) image -> crop).
+    """
+    m = _crop_transform(shape)
+    crop = cv2.warpAffine(image, m, (CROP, CROP), flags=cv2.INTER_AREA,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return grid_descriptor(crop), m
+
+
+def fine_features(image: np.ndarray, shape: np.ndarray, mean_shape: np.ndarray, patch: float):
+    """Local descriptors of ``shape`` (68, 2) in the similarity-normalised frame.
+
+    Returns (features (68*128,) float32, transform (2, 3) image -> frame, shape in the frame).
+    """
+    m = similarity(shape, mean_shape)
+    scale = np.hypot(m[0, 0], m[1, 0])
+    flags = cv2.INTER_AREA if scale < 0.8 else cv2.INTER_LINEAR
+    frame = cv2.warpAffine(image, m, (FRAME, FRAME), flags=flags,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    local = _apply(m, shape)
+    integ = orientation_integrals(frame)
+    return local_descriptors(integ, local, patch), m, local
+
+
+@dataclass
+class LinearStage:
+    """Update = ((x - mu) @ C) @ B + b. mu (D,), C (D, r), B (r, out), b (out,)."""
+
+    mu: np.ndarray
+    C: np.ndarray
+    B: np.ndarray
+    b: np.ndarray
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return ((x - self.mu) @ self.C) @ self.B + self.b
+
+
+@dataclass
+class SDMModel:
+    """Trained cascade (see module docstring)."""
+
+    mean_shape: np.ndarray            # (68, 2) in the fine frame
+    coarse: list                      # LinearStage, output: delta / crop side (136,)
+    fine: list                        # LinearStage, output: delta in the frame (136,)
+    patches: list                     # fine patch size per stage
+    classifier: LinearStage           # output (1,): ~+1 face, ~-1 not a face
+    hypotheses: np.ndarray            # (h, 3): face extent / box width, centre y offset / width
+    calibration: dict = field(default_factory=dict)
+    config: dict = field(default_factory=dict)
+
+    # ------------------------------------------------------------------ io
+    def save(self, path) -> None:
+        arrays = {"format_version": np.array(FORMAT_VERSION), "mean_shape": self.mean_shape,
+                  "patches": np.asarray(self.patches, np.float64),
+                  "hypotheses": np.asarray(self.hypotheses, np.float64),
+                  "config": np.array(json.dumps({"config": self.config,
+                                                 "calibration": self.calibration},
+                                                sort_keys=True))}
+        for name, stages in (("coarse", self.coarse), ("fine", self.fine),
+                             ("cls", [self.classifier])):
+            arrays[f"{name}_n"] = np.array(len(stages))
+            for i, st in enumerate(stages):
+                arrays[f"{name}{i}_mu"] = st.mu.astype(np.float32)
+                arrays[f"{name}{i}_C"] = st.C.astype(np.float16 if name == "fine" else np.float32)
+                arrays[f"{name}{i}_B"] = st.B.astype(np.float32)
+                arrays[f"{name}{i}_b"] = st.b.astype(np.float32)
+        with open(path, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+
+    @classmethod
+    def load(cls, path) -> "SDMModel":
+        path = Path(path)
+        if not path.is_file():
+            raise UsageError(f"SDM model file {str(path)!r} does not exist; retrain with "
+                             "`python -m facedt_usd.landmarks.train`", prim=str(path))
+        with np.load(path, allow_pickle=False) as z:
+            ver = int(z["format_version"]) if "format_version" in z else -1
+            if ver != FORMAT_VERSION:
+                raise UsageError(f"SDM model format {ver} is not the supported {FORMAT_VERSION}; "
+                                 "retrain with `python -m facedt_usd.landmarks.train`",
+                                 prim=str(path))
+
+            def stages(name):
+                return [LinearStage(z[f"{name}{i}_mu"], z[f"{name}{i}_C"].astype(np.float32),
+                                    z[f"{name}{i}_B"], z[f"{name}{i}_b"])
+                        for i in range(int(z[f"{name}_n"]))]
+
+            meta = json.loads(str(z["config"]))
+            return cls(mean_shape=z["mean_shape"].astype(np.float64), coarse=stages("coarse"),
+                       fine=stages("fine"), patches=[float(p) for p in z["patches"]],
+                       classifier=stages("cls")[0], hypotheses=z["hypotheses"],
+                       calibration=meta["calibration"], config=meta["config"])
+
+    # ------------------------------------------------------------------ cascade
+    def start_shapes(self, valid: np.ndarray) -> list:
+        """Mean shape placed at each hypothesis on the silhouette box -> list of (68, 2)."""
+        rows, cols = np.nonzero(valid)
+        x0, x1, y0 = cols.min(), cols.max(), rows.min()
+        w = max(float(x1 - x0 + 1), 4.0)
+        unit = self.mean_shape - 0.5 * (self.mean_shape.min(0) + self.mean_shape.max(0))
+        unit = unit / _extent(self.mean_shape)
+        out = []
+        for ext, cy, cx in self.hypotheses:
+            c = np.array([0.5 * (x0 + x1) + cx * w, y0 + cy * w])
+            out.append(unit * (ext * w) + c)
+        return out
+
+    def run_coarse(self, image, shape):
+        for st in self.coarse:
+            f, m = coarse_features(image, shape)
+            local = _apply(m, shape) + st(f).reshape(68, 2) * CROP
+            shape = _apply(_invert(m), local)
+        return shape
+
+    def run_fine(self, image, shape, start: int = 0, stop: int | None = None):
+        """Fine stages ``start..stop-1`` from ``shape`` (68, 2) -> (68, 2)."""
+        for k in range(start, len(self.fine) if stop is None else stop):
+            f, m, local = fine_features(image, shape, self.mean_shape, self.patches[k])
+            local = local + self.fine[k](f).reshape(68, 2)
+            shape = _apply(_invert(m), local)
+        return shape
+
+    def score(self, image, shape) -> float:
+        f, _, _ = fine_features(image, shape, self.mean_shape, self.patches[-1])
+        return float(self.classifier(f)[0])
+
+
+class SDMDetector:
+    """The built-in ``sdm`` detector (see the module docstring)."""
+
+    name = "sdm"
+
+    def __init__(self, model: SDMModel):
+        self.model = model
+
+    @classmethod
+    def load(cls, path=None) -> "SDMDetector":
+        return cls(SDMModel.load(DEFAULT_MODEL if path is None else path))
+
+    def _best(self, image, valid, only: int | None = None):
+        """Run every start hypothesis (or only hypothesis ``only``) through the cascade.
+
+        Hypotheses are compared by the classifier after two fine stages; the best one finishes.
+        Returns (shape (68, 2), classifier score, hypothesis index).
+        """
+        m = self.model
+        early = min(2, len(m.fine))
+        best = None
+        for h, start in enumerate(m.start_shapes(valid)):
+            if only is not None and h != only:
+                continue
+            s = m.run_fine(image, m.run_coarse(image, start), 0, early)
+            sc = m.score(image, s)
+            if best is None or sc > best[1]:
+                best = (s, sc, h)
+        shape = m.run_fine(image, best[0], early)
+        return shape, m.score(image, shape), best[2]
+
+    def detect(self, image: np.ndarray, valid: np.ndarray) -> Detection:
+        """image (H, W) uint8, valid (H, W) bool -> Detection (68 points, confidence)."""
+        t0 = time.perf_counter()
+        image = np.ascontiguousarray(image, dtype=np.uint8)
+        valid = np.asarray(valid, dtype=bool)
+        if image.ndim != 2 or image.shape != valid.shape:
+            raise LandmarkError(f"detector needs a (H, W) grey image and mask of the same shape, "
+                                f"got {image.shape} and {valid.shape}")
+        if valid.sum() < 64:
+            raise LandmarkError("the render covers almost no pixels: nothing to detect on")
+        m = self.model
+        cal = m.calibration
+        shape, sc, hyp = self._best(image, valid)
+        # spread: re-run the later fine stages from perturbed starts
+        c = shape.mean(axis=0)
+        ext = _extent(shape)
+        runs = []
+        for f, dx, dy in ((1.06, 0.03, -0.02), (0.94, -0.025, 0.03)):
+            runs.append(m.run_fine(image, (shape - c) * f + c + np.array([dx, dy]) * ext, 1))
+        eye = max(np.linalg.norm(shape[36] - shape[45]), 1e-6)
+        spread = float(np.mean([np.linalg.norm(r - shape, axis=1).mean() for r in runs]) / eye)
+        # mirror agreement
+        w = image.shape[1]
+        fimg = np.ascontiguousarray(image[:, ::-1])
+        fval = np.ascontiguousarray(valid[:, ::-1])
+        fshape, fsc, _ = self._best(fimg, fval, only=hyp)
+        back = mirror_points(fshape, w)
+        mirror = float(np.linalg.norm(back - shape, axis=1).mean() / eye)
+        points = 0.5 * (shape + back)
+        s_cls = 0.5 * (sc + fsc)
+        z = (s_cls - cal.get("cls_mid", 0.0)) / cal.get("cls_width", 0.15)
+        p_cls = 1.0 / (1.0 + np.exp(-z))
+        p_spread = float(np.exp(-((spread / cal.get("spread0", 0.05)) ** 2)))
+        p_mirror = float(np.exp(-((mirror / cal.get("mirror0", 0.06)) ** 2)))
+        conf = float(np.clip(p_cls * p_spread * p_mirror, 0.0, 1.0))
+        ms = (time.perf_counter() - t0) * 1e3
+        details = {"hypothesis": int(hyp), "classifier": round(float(s_cls), 4),
+                   "spread": round(spread, 5),
+                   "mirror": round(mirror, 5), "p_classifier": round(float(p_cls), 4),
+                   "p_spread": round(p_spread, 4), "p_mirror": round(p_mirror, 4),
+                   "ms": round(ms, 2), "model_version": FORMAT_VERSION}
+        log.debug("sdm detection: %s", details)
+        return Detection(points=points, confidence=conf, details=details)
+
+

@@ -1,0 +1,323 @@
+"""Orthographic Z-buffer rasterizer (pure numpy).
+
+The camera sits at +Z of the canonical frame and looks along -Z; +Y is up. Projection is
+orthographic: pixel x (column) = ``X * scale + offset[0]``, pixel y (row) = ``-Y * scale +
+offset[1]``; pixel centres are at integer coordinates (OpenCV convention), so pixel ``(r, c)``
+covers ``[c - 0.5, c + 0.5] x [r - 0.5, r + 0.5]``.
+
+Algorithm: every triangle's pixel bounding box gives candidate pixel centres, edge functions give
+barycentrics (inside = all three >= 0), the nearest candidate per pixel wins (``np.maximum.at`` on
+the depth buffer). Triangles are processed in chunks so the candidate arrays stay bounded whatever
+the triangle sizes. Degenerate triangles (zero projected area) and triangles outside the window are
+skipped. The shaded image uses smooth (area-weighted vertex) normals, a Lambert term and an ambient
+term; an unwelded mesh therefore renders flat-shaded.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from facedt_usd.errors import MeshError
+
+__all__ = ["Raster", "render", "DEFAULT_LIGHT"]
+
+log = logging.getLogger(__name__)
+
+#: default light direction (towards the light), from the upper left front
+DEFAULT_LIGHT = np.array([-0.3, 0.35, 1.0])
+_AMBIENT = 0.18
+_DEFAULT_ALBEDO = 0.85
+_CHUNK = 1 << 21  # candidate pixels per chunk (bounded memory: ~100 MB of temporaries at most)
+
+
+@dataclass(frozen=True, eq=False)
+class Raster:
+    """Result of :func:`render`.
+
+    face_id : (H, W) int32
+        Index into the ``triangles`` passed to :func:`render`; -1 = empty pixel.
+    bary : (H, W, 3) float32
+        Barycentric weights of the visible triangle's vertices (0 where empty).
+    depth : (H, W) float32
+        Canonical Z of the visible surface (larger = nearer); 0 where empty.
+    normal : (H, W, 3) float32
+        Unit canonical normal of the visible triangle; 0 where empty.
+    image : (H, W) uint8
+        Shaded grey image (what detectors see); 0 where empty.
+    scale : float
+        Pixels per canonical unit.
+    offset : (2,) float64
+        Pixel x = X * scale + offset[0]; pixel y = -Y * scale + offset[1].
+    """
+
+    face_id: np.ndarray
+    bary: np.ndarray
+    depth: np.ndarray
+    normal: np.ndarray
+    image: np.ndarray
+    scale: float
+    offset: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(H, W) bool: pixels covered by a triangle."""
+        return self.face_id >= 0
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.face_id.shape
+
+    def project(self, points) -> np.ndarray:
+        """Canonical points (n, 3) (or (n, 2) X, Y) -> pixels (n, 2) float64 (x=col, y=row)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, np.shape(points)[-1])
+        out = np.empty((len(p), 2))
+        out[:, 0] = p[:, 0] * self.scale + self.offset[0]
+        out[:, 1] = -p[:, 1] * self.scale + self.offset[1]
+        return out
+
+    def unproject(self, pixels) -> np.ndarray:
+        """Pixel coordinates (n, 2) (x=col, y=row) -> canonical X, Y (n, 2) float64."""
+        q = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+        out = np.empty((len(q), 2))
+        out[:, 0] = (q[:, 0] - self.offset[0]) / self.scale
+        out[:, 1] = -(q[:, 1] - self.offset[1]) / self.scale
+        return out
+
+
+def _frame(points, triangles, resolution, margin, bounds):
+    """Scale and offset mapping the window onto a square ``resolution`` image."""
+    if bounds is None:
+        used = points[np.unique(triangles)] if len(triangles) else points
+        lo = used[:, :2].min(axis=0)
+        hi = used[:, :2].max(axis=0)
+        side = float(max(hi - lo))
+        side = side if side > 0 else 1.0
+        side *= 1.0 + 2.0 * margin
+    else:
+        (x0, y0), (x1, y1) = np.asarray(bounds, dtype=np.float64)
+        lo = np.array([min(x0, x1), min(y0, y1)])
+        hi = np.array([max(x0, x1), max(y0, y1)])
+        side = float(max(hi - lo))
+        if not np.isfinite(side) or side <= 0:
+            raise MeshError(f"render bounds {bounds!r} enclose no area; pass (min, max) corners")
+    centre = 0.5 * (lo + hi)
+    scale = resolution / side
+    # window [cx - side/2, cx + side/2] maps to [-0.5, resolution - 0.5]
+    offset = np.array(
+        [
+            -0.5 + resolution / 2.0 - centre[0] * scale,
+            -0.5 + resolution / 2.0 + centre[1] * scale,
+        ]
+    )
+    return scale, offset
+
+
+def _edge_coefficients(p2):
+    """Per-triangle affine barycentric functions in pixel space.
+
+    p2 : (t, 3, 2) pixel coordinates -> coef (t, 3, 3) with lambda_i = a*x + b*y + c, and the
+    signed doubled area (t,).
+    """
+    x0, y0 = p2[:, 0, 0], p2[:, 0, 1]
+    x1, y1 = p2[:, 1, 0], p2[:, 1, 1]
+    x2, y2 = p2[:, 2, 0], p2[:, 2, 1]
+    area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+    inv = 1.0 / np.where(area != 0, area, 1.0)
+    coef = np.empty((len(p2), 3, 3))
+    # lambda0 = edge(v1, v2, p) / area, etc.
+    for i, (ja, jb) in enumerate(((1, 2), (2, 0), (0, 1))):
+        xa, ya = p2[:, ja, 0], p2[:, ja, 1]
+        xb, yb = p2[:, jb, 0], p2[:, jb, 1]
+        coef[:, i, 0] = -(yb - ya) * inv
+        coef[:, i, 1] = (xb - xa) * inv
+        coef[:, i, 2] = ((yb - ya) * xa - (xb - xa) * ya) * inv
+    return coef, area
+
+
+def _vertex_normals(points, triangles):
+    fn = np.cross(points[triangles[:, 1]] - points[triangles[:, 0]],
+                  points[triangles[:, 2]] - points[triangles[:, 0]])
+    vn = np.zeros((len(points), 3))
+    for c in range(3):
+        vn[:, 0] += np.bincount(triangles[:, c], fn[:, 0], minlength=len(points))
+        vn[:, 1] += np.bincount(triangles[:, c], fn[:, 1], minlength=len(points))
+        vn[:, 2] += np.bincount(triangles[:, c], fn[:, 2], minlength=len(points))
+    ln = np.linalg.norm(vn, axis=1, keepdims=True)
+    return vn / np.where(ln > 0, ln, 1.0)
+
+
+def render(
+    points,
+    triangles,
+    resolution: int = 512,
+    margin: float = 0.05,
+    albedo=None,
+    light=None,
+    cull_backfaces: bool = True,
+    bounds=None,
+) -> Raster:
+    """Rasterize a triangle mesh orthographically along -Z.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        Canonical points (+Y up, the face looks along +Z at the camera).
+    triangles : (t, 3) int
+        Vertex indices; counter-clockwise seen from the camera = front facing.
+    resolution : int
+        Output is ``resolution x resolution`` pixels.
+    margin : float
+        Default framing only: border added on each side, as a fraction of the larger extent.
+    albedo : (t,) float, optional
+        Per-triangle grey albedo in [0, 1] (default uniform 0.85).
+    light : (3,) float, optional
+        Direction towards the light (default :data:`DEFAULT_LIGHT`).
+    cull_backfaces : bool
+        Skip triangles facing away from the camera (normal Z <= 0).
+    bounds : ((xmin, ymin), (xmax, ymax)), optional
+        Canonical window to frame (the larger side fills the image, centred); default = bounding
+        box of the points used by ``triangles``, made square, plus ``margin``.
+
+    Returns
+    -------
+    Raster
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    tris = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    res = int(resolution)
+    if pts.ndim != 2 or pts.shape[1] != 3 or not np.isfinite(pts).all():
+        raise MeshError("render needs finite (n, 3) points")
+    if res < 1:
+        raise MeshError(f"render resolution must be >= 1, got {resolution}")
+    if len(tris) and (tris.min() < 0 or tris.max() >= len(pts)):
+        raise MeshError(f"triangles index outside the {len(pts)} points")
+    scale, offset = _frame(pts, tris, res, margin, bounds)
+
+    face_id = np.full((res, res), -1, np.int32)
+    depth = np.full(res * res, -np.inf)
+    n_tri = len(tris)
+    if n_tri:
+        fn = np.cross(pts[tris[:, 1]] - pts[tris[:, 0]], pts[tris[:, 2]] - pts[tris[:, 0]])
+        ln = np.linalg.norm(fn, axis=1)
+        tri_normal = fn / np.where(ln > 0, ln, 1.0)[:, None]
+        pix = np.empty((len(pts), 2))
+        pix[:, 0] = pts[:, 0] * scale + offset[0]
+        pix[:, 1] = -pts[:, 1] * scale + offset[1]
+        p2 = pix[tris]  # (t, 3, 2)
+        coef, area = _edge_coefficients(p2)
+        keep = np.abs(area) > 1e-12
+        if cull_backfaces:
+            keep &= fn[:, 2] > 0
+        bx0 = np.ceil(p2[:, :, 0].min(axis=1))
+        bx1 = np.floor(p2[:, :, 0].max(axis=1))
+        by0 = np.ceil(p2[:, :, 1].min(axis=1))
+        by1 = np.floor(p2[:, :, 1].max(axis=1))
+        bx0 = np.clip(bx0, 0, res)
+        by0 = np.clip(by0, 0, res)
+        bx1 = np.clip(bx1, -1, res - 1)
+        by1 = np.clip(by1, -1, res - 1)
+        w = (bx1 - bx0 + 1).astype(np.int64)
+        h = (by1 - by0 + 1).astype(np.int64)
+        keep &= (w > 0) & (h > 0)
+        idx = np.flatnonzero(keep)
+        zc = pts[:, 2][tris]  # (t, 3)
+        _zbuffer(idx, w, h, bx0.astype(np.int64), by0.astype(np.int64), coef, zc, res,
+                 depth, face_id.reshape(-1))
+    valid = face_id >= 0
+    depth_img = np.where(valid.reshape(-1), depth, 0.0).reshape(res, res).astype(np.float32)
+
+    bary = np.zeros((res, res, 3), np.float32)
+    normal = np.zeros((res, res, 3), np.float32)
+    image = np.zeros((res, res), np.uint8)
+    rows, cols = np.nonzero(valid)
+    if len(rows):
+        fid = face_id[rows, cols]
+        c = coef[fid]  # (m, 3, 3)
+        b = c[:, :, 0] * cols[:, None] + c[:, :, 1] * rows[:, None] + c[:, :, 2]
+        b = np.clip(b, 0.0, None)
+        b /= np.maximum(b.sum(axis=1, keepdims=True), 1e-12)
+        bary[rows, cols] = b
+        normal[rows, cols] = tri_normal[fid]
+        vn = _vertex_normals(pts, tris)
+        sn = np.einsum("mk,mkd->md", b, vn[tris[fid]])
+        sn /= np.maximum(np.linalg.norm(sn, axis=1, keepdims=True), 1e-12)
+        # two-sided shading: orient the shading normal towards the camera
+        sn *= np.where(sn[:, 2] < 0, -1.0, 1.0)[:, None]
+        lt = np.asarray(DEFAULT_LIGHT if light is None else light, dtype=np.float64)
+        lt = lt / max(np.linalg.norm(lt), 1e-12)
+        lam = np.clip(sn @ lt, 0.0, 1.0)
+        alb = (
+            np.full(len(fid), _DEFAULT_ALBEDO)
+            if albedo is None
+            else np.asarray(albedo, dtype=np.float64).reshape(-1)[fid]
+        )
+        shade = alb * (_AMBIENT + (1.0 - _AMBIENT) * lam)
+        image[rows, cols] = np.clip(np.rint(shade * 255.0), 1, 255).astype(np.uint8)
+    return Raster(face_id=face_id, bary=bary, depth=depth_img, normal=normal, image=image,
+                  scale=float(scale), offset=offset)
+
+
+def _zbuffer(idx, w, h, bx0, by0, coef, zc, res, depth, face_flat):
+    """Fill ``depth`` and ``face_flat`` (res*res,) with the nearest triangle per pixel."""
+    counts = w[idx] * h[idx]
+    # split big triangles alone into their own chunk; group the rest
+    csum = np.cumsum(counts)
+    start = 0
+    while start < len(idx):
+        base = csum[start - 1] if start else 0
+        stop = int(np.searchsorted(csum, base + _CHUNK, side="right"))
+        stop = max(stop, start + 1)
+        sel = idx[start:stop]
+        if counts[start] > _CHUNK and stop == start + 1:
+            _big_triangle(sel[0], w, h, bx0, by0, coef, zc, res, depth, face_flat)
+        else:
+            _chunk(sel, counts[start:stop], w, h, bx0, by0, coef, zc, res, depth, face_flat)
+        start = stop
+
+
+def _chunk(sel, cnt, w, h, bx0, by0, coef, zc, res, depth, face_flat):
+    total = int(cnt.sum())
+    owner = np.repeat(np.arange(len(sel)), cnt)
+    first = np.cumsum(cnt) - cnt
+    k = np.arange(total) - first[owner]
+    t = sel[owner]
+    ww = w[t]
+    x = bx0[t] + k % ww
+    y = by0[t] + k // ww
+    _test(t, x, y, coef, zc, res, depth, face_flat)
+
+
+def _big_triangle(t0, w, h, bx0, by0, coef, zc, res, depth, face_flat):
+    rows_per = max(1, _CHUNK // int(w[t0]))
+    for r0 in range(0, int(h[t0]), rows_per):
+        nr = min(rows_per, int(h[t0]) - r0)
+        yy, xx = np.mgrid[0:nr, 0 : int(w[t0])]
+        x = (bx0[t0] + xx).ravel()
+        y = (by0[t0] + r0 + yy).ravel()
+        t = np.full(len(x), t0)
+        _test(t, x, y, coef, zc, res, depth, face_flat)
+
+
+def _test(t, x, y, coef, zc, res, depth, face_flat):
+    c = coef[t]
+    xf = x.astype(np.float64)
+    yf = y.astype(np.float64)
+    l0 = c[:, 0, 0] * xf + c[:, 0, 1] * yf + c[:, 0, 2]
+    l1 = c[:, 1, 0] * xf + c[:, 1, 1] * yf + c[:, 1, 2]
+    l2 = 1.0 - l0 - l1
+    eps = -1e-9
+    inside = (l0 >= eps) & (l1 >= eps) & (l2 >= eps)
+    if not inside.any():
+        return
+    t = t[inside]
+    z = zc[t, 0] * l0[inside] + zc[t, 1] * l1[inside] + zc[t, 2] * l2[inside]
+    p = y[inside] * res + x[inside]
+    np.maximum.at(depth, p, z)
+    win = z >= depth[p]
+    # ties: the highest triangle index wins (stable, deterministic)
+    pw, tw = p[win], t[win]
+    order = np.lexsort((tw, pw))
+    face_flat[pw[order]] = tw[order].astype(np.int32)

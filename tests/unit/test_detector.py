@@ -1,0 +1,196 @@
+"""Tests of the landmark detector API, the SDM descriptors, training and the shipped model."""
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from facedt_usd.errors import LandmarkError, UsageError
+from facedt_usd.landmarks import (
+    MIRROR_68,
+    Detection,
+    available_detectors,
+    get_detector,
+    mirror_points,
+    register_detector,
+)
+from facedt_usd.landmarks.features import grid_descriptor, local_descriptors, orientation_integrals
+from facedt_usd.landmarks.sdm import DEFAULT_MODEL, SDMModel, nme, similarity
+from facedt_usd.landmarks.train import fit_fine_stages, ridge
+
+ROOT = Path(__file__).resolve().parents[2]
+DATA = Path(os.environ.get("FACEDT_SHARED_DATA", ROOT / ".." / "shared" / "data"))
+ICT = DATA / "ict-facekit" / "ict_facekit.npz"
+
+
+def test_mirror_permutation_is_an_involution():
+    assert sorted(MIRROR_68) == list(range(68))
+    np.testing.assert_array_equal(MIRROR_68[MIRROR_68], np.arange(68))
+    assert MIRROR_68[36] == 45 and MIRROR_68[48] == 54 and MIRROR_68[30] == 30
+    p = np.random.default_rng(1).random((68, 2)) * 100
+    np.testing.assert_allclose(mirror_points(mirror_points(p, 120), 120), p)
+
+
+def test_orientation_integrals_and_descriptors():
+    rng = np.random.default_rng(0)
+    img = (rng.random((60, 80)) * 255).astype(np.uint8)
+    integ = orientation_integrals(img)
+    assert integ.shape == (8, 61, 81)
+    assert (integ[:, 0, :] == 0).all() and (integ[:, :, 0] == 0).all()
+    pts = np.array([[10.0, 10.0], [40.0, 30.0], [79.0, 59.0], [-20.0, 5.0]])
+    d = local_descriptors(integ, pts, patch=16)
+    assert d.shape == (4 * 128,) and d.dtype == np.float32
+    np.testing.assert_array_equal(d, local_descriptors(orientation_integrals(img), pts, 16))
+    blocks = d.reshape(4, 128)
+    np.testing.assert_allclose(np.linalg.norm(blocks[:3], axis=1), 1.0, atol=1e-5)
+    assert np.all(blocks[3] == 0)  # entirely outside the image
+    # a vertical edge puts its energy into the horizontal-gradient bins
+    edge = np.zeros((64, 64), np.uint8)
+    edge[:, 32:] = 200
+    h = local_descriptors(orientation_integrals(edge), np.array([[32.0, 32.0]]), 16, cells=1)
+    assert h.argmax() == 0
+    g = grid_descriptor(np.zeros((64, 64), np.uint8))
+    assert g.shape == (8 * 8 * 8 + 16 * 16,) and np.isfinite(g).all()
+
+
+def test_similarity_recovers_transform():
+    rng = np.random.default_rng(2)
+    src = rng.random((68, 2)) * 50
+    a, s, t = 0.3, 1.7, np.array([5.0, -3.0])
+    r = s * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    m = similarity(src, src @ r.T + t)
+    np.testing.assert_allclose(m[:, :2], r, atol=1e-9)
+    np.testing.assert_allclose(m[:, 2], t, atol=1e-9)
+
+
+def test_ridge_recovers_a_linear_map():
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(400, 30)).astype(np.float32)
+    W = rng.normal(size=(30, 4))
+    Y = X @ W + 2.0
+    st = ridge(X, Y, factor=1e-6)
+    np.testing.assert_allclose(st(X), Y, atol=1e-2)
+    st2 = ridge(X[:20], Y[:20], factor=1e-6)  # dual branch (N < D)
+    np.testing.assert_allclose(st2(X[:20]), Y[:20], atol=1e-2)
+
+
+def _synthetic(rng, base, n):
+    """Cartoon faces: the 68-point shape drawn as polylines under a random similarity."""
+    images, truths = [], []
+    groups = [range(0, 17), range(17, 22), range(22, 27), range(27, 31), range(31, 36),
+              range(36, 42), range(42, 48), range(48, 60), range(60, 68)]
+    for _ in range(n):
+        a = np.radians(rng.normal(0, 8))
+        s = rng.uniform(0.8, 1.2)
+        r = s * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        c = base.mean(0)
+        t = (base - c) @ r.T + c + rng.normal(0, 4, 2) + rng.normal(0, 0.8, base.shape)
+        img = np.zeros((128, 128), np.uint8)
+        for g in groups:
+            cv2.polylines(img, [np.round(t[list(g)] * 4).astype(np.int32)], len(g) > 5 and
+                          g.start >= 36, 200, 2, cv2.LINE_AA, shift=2)
+        images.append(img)
+        truths.append(t)
+    return images, truths
+
+
+@pytest.fixture(scope="module")
+def mean68():
+    ang = np.linspace(0, 2 * np.pi, 68, endpoint=False)
+    rng = np.random.default_rng(4)
+    return np.stack([64 + 36 * np.cos(ang), 64 + 40 * np.sin(ang)], 1) + rng.normal(0, 6, (68, 2))
+
+
+def test_tiny_sdm_converges_on_synthetic_shapes(mean68):
+    rng = np.random.default_rng(5)
+    images, truths = _synthetic(rng, mean68, 160)
+    starts = np.array([mean68 + rng.normal(0, 3, 2) for _ in images])
+    owners = np.arange(len(images))
+    stages, out = fit_fine_stages(images, truths, owners, starts, mean68, [24.0, 16.0, 12.0],
+                                  ridge_factor=0.05)
+    before = np.mean([nme(s, t) for s, t in zip(starts, truths)])
+    train_after = np.mean([nme(s, t) for s, t in zip(out, truths)])
+    assert train_after < 0.5 * before
+    # held-out synthetic images
+    model = SDMModel(mean_shape=mean68, coarse=[], fine=stages, patches=[24.0, 16.0, 12.0],
+                     classifier=None, hypotheses=np.zeros((1, 3)))
+    ti, tt = _synthetic(rng, mean68, 20)
+    ts = [mean68 + rng.normal(0, 3, 2) for _ in ti]
+    e0 = np.mean([nme(s, t) for s, t in zip(ts, tt)])
+    e1 = np.mean([nme(model.run_fine(i, s), t) for i, s, t in zip(ti, ts, tt)])
+    assert e1 < 0.7 * e0
+
+
+def test_registry_errors_and_custom_detector():
+    assert "sdm" in available_detectors()
+    with pytest.raises(UsageError, match="available: .*sdm"):
+        get_detector("no-such-detector")
+
+    class Fixed:
+        name = "fixed"
+
+        def __init__(self, model):
+            self.model = model
+
+        def detect(self, image, valid):
+            return Detection(points=np.zeros((68, 2)), confidence=1.0, details={})
+
+    register_detector("fixed-test", Fixed)
+    det = get_detector("fixed-test", "m.bin")
+    assert det.model == "m.bin" and "fixed-test" in available_detectors()
+    with pytest.raises(UsageError):
+        register_detector("", Fixed)
+    with pytest.raises(UsageError, match="model file"):
+        get_detector("sdm", "/nonexistent/model.npz")
+    if "lbf" in available_detectors():
+        with pytest.raises(UsageError, match="lbfmodel"):
+            get_detector("lbf")
+
+
+@pytest.fixture(scope="module")
+def sdm():
+    assert DEFAULT_MODEL.is_file(), "the shipped model is missing: run facedt_usd.landmarks.train"
+    return get_detector("sdm")
+
+
+def test_shipped_model_metadata(sdm):
+    cfg = sdm.model.config
+    assert cfg["format_version"] == 1 and cfg["renders"] > 0
+    assert len(sdm.model.fine) == len(sdm.model.patches) >= 3
+    assert DEFAULT_MODEL.stat().st_size < 15e6
+
+
+def test_detector_rejects_empty_and_mismatched_input(sdm):
+    with pytest.raises(LandmarkError):
+        sdm.detect(np.zeros((64, 64), np.uint8), np.zeros((64, 64), bool))
+    with pytest.raises(LandmarkError):
+        sdm.detect(np.zeros((64, 64), np.uint8), np.ones((32, 64), bool))
+
+
+@pytest.mark.slow
+def test_shipped_model_on_heldout_ict_render(sdm):
+    if not ICT.is_file():
+        pytest.skip("shared ICT data absent")
+    from facedt_usd.landmarks.synth import HELDOUT_STREAM, ICTModel, make_scene
+    from facedt_usd.raster import render
+
+    ict = ICTModel(ICT)
+    errs, confs = [], []
+    for i, yaw in enumerate((0.0, 18.0)):
+        s = make_scene(ict, HELDOUT_STREAM, 50 + i, resolution=384, kind="default", yaw=yaw)
+        d = sdm.detect(s.image, s.valid)
+        assert d.points.shape == (68, 2) and 0.0 <= d.confidence <= 1.0
+        errs.append(nme(d.points, s.truth))
+        confs.append(d.confidence)
+    assert max(errs) < 0.06, errs
+    # a sphere is not a face
+    u, v = np.meshgrid(np.linspace(0, np.pi, 30), np.linspace(0, 2 * np.pi, 60, endpoint=False))
+    p = np.stack([np.sin(u) * np.cos(v), np.cos(u), np.sin(u) * np.sin(v)], -1).reshape(-1, 3)
+    iu, iv = np.meshgrid(np.arange(29), np.arange(60))
+    a = (iv * 30 + iu).ravel()
+    b = (((iv + 1) % 60) * 30 + iu).ravel()
+    tris = np.concatenate([np.stack([a, a + 1, b + 1], 1), np.stack([a, b + 1, b], 1)])
+    r = render(p, tris, resolution=384, cull_backfaces=False)
+    assert sdm.detect(r.image, r.valid).confidence < min(confs)
