@@ -48,8 +48,9 @@ class LandmarkConfig:
     correct_eyes_mouth : bool
         Apply the PCA correction of eye and mouth points on the boundary loops.
     subset : str
-        Which landmarks feed the correspondence: ``"inner"`` (46 points, see
-        :mod:`facedt_usd.landmarks.subset`), ``"all"`` (68).
+        Which landmarks feed the correspondence: ``"inner"`` (46 points: all but the jaw line,
+        the brow tips 17/26, the outer mouth corners 48/54 and the nose-ridge point 29; see
+        docs/landmarks.md), ``"all"`` (68).
     try_orientations : bool
         Always search the candidate view directions (not only when the score is low); use it
         when the stage's front direction is unknown.
