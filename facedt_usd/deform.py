@@ -1,0 +1,216 @@
+"""Shared sparse operators of the deformation-gradient formulation (Sumner & Popović 2004).
+
+Every triangle ``(v1, v2, v3)`` gets a fourth vertex ``v4 = v1 + n / sqrt(|n|)`` (``n`` the
+unnormalized normal), so that its frame ``V = [v2 - v1, v3 - v1, v4 - v1]`` is invertible and
+the affine map of a deformed triangle is ``T = Ṽ V⁻¹``. With the deformed vertices (and fourth
+vertices) as unknowns ``x`` (``n`` vertices then ``t`` fourth vertices), ``T`` is linear in
+``x`` and, coordinate by coordinate, ``T[d, k] = (A x[:, d])[3 j + k]``: one sparse matrix ``A``
+serves the three coordinates, so one factorization serves three right-hand sides per shape.
+
+Also here: the sparse symmetric positive-definite factorization used by the correspondence and
+the transfer (CHOLMOD through the optional ``cholespy`` package, SciPy's SuperLU otherwise).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+__all__ = [
+    "triangle_frames", "inverse_frames", "fourth_vertices", "gradient_operator",
+    "deformation_gradients",
+    "triangle_adjacency", "available_solvers", "factorize", "Factor",
+]
+
+log = logging.getLogger(__name__)
+
+_DEGENERATE = 1e-14
+
+
+def triangle_frames(points: np.ndarray, triangles: np.ndarray):
+    """Fourth-vertex frames.
+
+    points : (..., n, 3) float, triangles : (t, 3) int
+
+    Returns
+    -------
+    frames : (..., t, 3, 3) float64
+        Columns ``v2 - v1``, ``v3 - v1``, ``v4 - v1``.
+    valid : (t,) bool or (..., t) bool
+        Triangle has non-negligible area (its frame is invertible).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    a = p[..., triangles[:, 0], :]
+    e1 = p[..., triangles[:, 1], :] - a
+    e2 = p[..., triangles[:, 2], :] - a
+    n = _cross(e1, e2)
+    ln = np.linalg.norm(n, axis=-1, keepdims=True)
+    scale = np.maximum(np.linalg.norm(e1, axis=-1), np.linalg.norm(e2, axis=-1))[..., None]
+    valid = (ln > _DEGENERATE * np.maximum(scale, 1e-300) ** 2)[..., 0]
+    e4 = n / np.sqrt(np.where(ln > 0, ln, 1.0))
+    return np.stack([e1, e2, e4], axis=-1), valid
+
+
+def _cross(a, b):
+    """np.cross for (..., 3) arrays, without its axis juggling (3x faster on big arrays)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+def inverse_frames(points: np.ndarray, triangles: np.ndarray):
+    """(t, 3, 3) inverse fourth-vertex frames (zero for degenerate triangles), (t,) valid."""
+    frames, valid = triangle_frames(points, triangles)
+    winv = np.zeros_like(frames)
+    if valid.any():
+        winv[valid] = np.linalg.inv(frames[valid])
+    return winv, valid
+
+
+def fourth_vertices(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(t, 3) float64 fourth vertex of every triangle (``v1 + n / sqrt(|n|)``)."""
+    frames, _ = triangle_frames(points, triangles)
+    return np.asarray(points, dtype=np.float64)[triangles[:, 0]] + frames[:, :, 2]
+
+
+def gradient_operator(points: np.ndarray, triangles: np.ndarray):
+    """Linear map from unknown positions to per-triangle affine maps.
+
+    points : (n, 3) float rest positions, triangles : (t, 3) int
+
+    Returns
+    -------
+    A : (3 t, n + t) csr_matrix
+        ``(A @ x)[3 j + k] = T_j[d, k]`` for ``x = deformed[:, d]`` of the stacked vertices and
+        fourth vertices. Rows of degenerate triangles are zero.
+    valid : (t,) bool
+        Triangles with an invertible frame.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    n, t = len(pts), len(tri)
+    frames, valid = triangle_frames(pts, tri)
+    winv = np.zeros((t, 3, 3))
+    if valid.any():
+        winv[valid] = np.linalg.inv(frames[valid])
+    # T[d, k] = sum_m W[m, k] (x_{m+1} - x_1), m over (v2, v3, v4)
+    cols = np.stack([tri[:, 1], tri[:, 2], n + np.arange(t)], axis=1)  # (t, 3)
+    rows = 3 * np.arange(t)[:, None] + np.arange(3)[None, :]  # (t, 3) row of (j, k)
+    r_list = [np.repeat(rows[:, :, None], 3, axis=2).transpose(0, 2, 1)]  # (t, m, k)
+    c_list = [np.repeat(cols[:, :, None], 3, axis=2)]  # (t, m, k)
+    v_list = [winv]
+    r_list.append(rows)
+    c_list.append(np.repeat(tri[:, :1], 3, axis=1))
+    v_list.append(-winv.sum(axis=1))  # (t, k)
+    r = np.concatenate([x.ravel() for x in r_list])
+    c = np.concatenate([x.ravel() for x in c_list])
+    v = np.concatenate([x.ravel() for x in v_list])
+    a = sp.csr_matrix((v, (r, c)), shape=(3 * t, n + t))
+    a.sum_duplicates()
+    return a, valid
+
+
+def deformation_gradients(rest: np.ndarray, deformed: np.ndarray, triangles: np.ndarray,
+                          rest_inverse=None):
+    """Affine maps of every triangle from ``rest`` to each of ``deformed``.
+
+    rest : (n, 3), deformed : (s, n, 3) or (n, 3), triangles : (t, 3)
+    rest_inverse : optional ``inverse_frames(rest, triangles)`` computed once by the caller.
+
+    Returns (s, t, 3, 3) or (t, 3, 3) float64 ``S = Ṽ V⁻¹`` (identity for degenerate triangles).
+    """
+    winv, valid = rest_inverse if rest_inverse is not None else inverse_frames(rest, triangles)
+    dframes, _ = triangle_frames(deformed, triangles)
+    s = dframes @ winv
+    s[..., ~valid, :, :] = np.eye(3)
+    return s
+
+
+def triangle_adjacency(triangles: np.ndarray) -> np.ndarray:
+    """(a, 2) int64 pairs of triangles sharing an edge (each pair once, i < j)."""
+    tri = np.asarray(triangles, dtype=np.int64)
+    t = len(tri)
+    e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
+    e = np.sort(e, axis=1)
+    owner = np.tile(np.arange(t), 3)
+    order = np.lexsort((owner, e[:, 1], e[:, 0]))
+    e, owner = e[order], owner[order]
+    same = (e[1:] == e[:-1]).all(axis=1)
+    pairs = np.stack([owner[:-1][same], owner[1:][same]], axis=1)
+    pairs = np.sort(pairs, axis=1)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    return np.unique(pairs, axis=0)
+
+
+# --------------------------------------------------------------------------- factorization
+
+
+def available_solvers() -> list[str]:
+    """Solver names usable here, fastest first (``"cholmod"`` needs the cholespy package)."""
+    out = []
+    try:
+        import cholespy  # noqa: F401
+
+        out.append("cholmod")
+    except ImportError:
+        pass
+    out.append("superlu")
+    return out
+
+
+class Factor:
+    """A factorized symmetric positive-definite sparse matrix.
+
+    Attributes
+    ----------
+    solver : str
+        ``"cholmod"`` or ``"superlu"``.
+    n : int
+    factor_seconds : float
+    """
+
+    def __init__(self, matrix: sp.spmatrix, solver: str = "auto"):
+        m = sp.csc_matrix(matrix, dtype=np.float64)
+        self.n = m.shape[0]
+        names = available_solvers()
+        if solver == "auto":
+            solver = names[0]
+        if solver not in ("cholmod", "superlu"):
+            raise ValueError(f"unknown solver {solver!r}; use auto, cholmod or superlu")
+        if solver == "cholmod" and "cholmod" not in names:
+            log.warning("cholespy is not installed; falling back to SuperLU")
+            solver = "superlu"
+        self.solver = solver
+        t0 = time.perf_counter()
+        if solver == "cholmod":
+            import cholespy
+
+            coo = m.tocoo()
+            self._chol = cholespy.CholeskySolverD(
+                self.n, coo.row.astype(np.int32), coo.col.astype(np.int32),
+                np.ascontiguousarray(coo.data), cholespy.MatrixType.COO)
+        else:
+            # COLAMD (SciPy's default): MMD on AᵀA + symmetric mode filled 6x more and took
+            # minutes on the fourth-vertex systems
+            self._lu = spla.splu(m, permc_spec="COLAMD")
+        self.factor_seconds = time.perf_counter() - t0
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """b : (n,) or (n, k) float -> x of the same shape with ``M x = b``."""
+        b = np.ascontiguousarray(b, dtype=np.float64)
+        if self.solver == "cholmod":
+            x = np.zeros_like(b)
+            self._chol.solve(b, x)
+            return x
+        return self._lu.solve(b)
+
+
+def factorize(matrix: sp.spmatrix, solver: str = "auto") -> Factor:
+    """Factor an SPD sparse matrix with ``solver`` (``auto``, ``cholmod``, ``superlu``)."""
+    return Factor(matrix, solver)

@@ -1,0 +1,434 @@
+"""Faces made of several pieces: skin by deformation transfer, rigid pieces by rigid motion.
+
+A face is one mesh whose connected components are its pieces (skin, eyeballs, teeth, tongue,
+lashes...; several prims are concatenated into one :class:`FaceMesh` by the caller).
+
+Rules
+-----
+* **Skin** = every connected component holding at least 10 % of the landmarks (at least one),
+  plus components welded to it (vertices coinciding with skin vertices within 1e-6 of the face
+  size: split seams). Coincident vertices are merged into one unknown. The skin gets the
+  correspondence and the deformation-gradient transfer.
+* **Matching**: every other source piece's centroid is carried into the target by the
+  correspondence's skin displacement field (inverse-distance weights over the 8 nearest source
+  skin vertices); target and source pieces are then paired by a one-to-one assignment
+  (Hungarian) on ``distance / target face size + 0.25 |log(size ratio)|``, accepted when the
+  distance is below half the larger piece size (plus 1 % of the face size) and the sizes are
+  within a factor of 2.
+* **rigid**: a matched piece moves, in each shape, by the source piece's best-fit rotation
+  (Kabsch), applied about the target piece's own centre, plus the translation of the source
+  piece's centre.
+* **rigid+residual**: when the source piece also deforms (Kabsch residual above 2 % of its
+  size in some shape: a pupil dilating, a tongue), its non-rigid residual is added, copied from
+  the nearest source piece vertex in the piece's own frame (centres matched, sizes normalized).
+* **follow_skin**: every unmatched piece takes the transferred displacement of the target skin,
+  interpolated from its 4 nearest skin vertices (inverse-distance weights).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+
+from facedt_usd.config import CorrespondenceConfig
+from facedt_usd.correspondence import (
+    Correspondence,
+    build_correspondence,
+    closest_points_on_mesh,
+)
+from facedt_usd.errors import CorrespondenceError
+from facedt_usd.mesh import FaceMesh, triangle_normals
+from facedt_usd.transfer import TransferSolver
+
+__all__ = [
+    "Pieces", "split_pieces", "match_pieces", "kabsch", "TransferOutput", "transfer_shapes",
+    "static_anchors", "source_under", "low_motion_guides", "RIGID_TOLERANCE",
+]
+
+log = logging.getLogger(__name__)
+
+RIGID_TOLERANCE = 0.02
+GUIDE_WEIGHT = 1.0  # relative to the mean diagonal of the transfer normal matrix
+GUIDE_LIMIT = 2e-3  # source peak motion (× face size) below which the soft guides act
+_WELD = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class Pieces:
+    """A mesh split into skin and other pieces.
+
+    Attributes
+    ----------
+    skin : FaceMesh
+        Welded skin submesh (its own vertex numbering).
+    skin_vertices : (k,) int64
+        Original vertex of every skin vertex.
+    skin_index : (n,) int64
+        Skin vertex of every original vertex (-1 when not skin; welded duplicates share one).
+    others : list of (p_i,) int64
+        Original vertex ids of every other piece (one connected component each), ordered by
+        their first vertex.
+    """
+
+    skin: FaceMesh
+    skin_vertices: np.ndarray
+    skin_index: np.ndarray
+    others: list = field(default_factory=list)
+
+
+def split_pieces(mesh: FaceMesh, markers: np.ndarray) -> Pieces:
+    """Split ``mesh`` into its skin (the components carrying the markers) and other pieces.
+
+    mesh : FaceMesh, markers : (k,) int landmark vertex ids (-1 entries ignored).
+    """
+    markers = np.asarray(markers, dtype=np.int64).ravel()
+    markers = markers[(markers >= 0) & (markers < mesh.n_points)]
+    if len(markers) == 0:
+        raise CorrespondenceError("no landmark lies on the mesh; cannot tell its skin",
+                                  prim=mesh.name)
+    comp = mesh.components
+    used = mesh.used_vertices
+    ncomp = int(comp.max()) + 1
+    counts = np.bincount(comp[markers], minlength=ncomp)
+    skin_c = counts >= max(1, int(np.ceil(0.1 * len(markers))))
+    if not skin_c.any():
+        skin_c[np.argmax(counts)] = True
+    # weld duplicates: each used vertex -> lowest-id vertex at the same position
+    tol = _WELD * mesh.face_size
+    rep = np.arange(mesh.n_points)
+    pairs = cKDTree(mesh.points).query_pairs(tol, output_type="ndarray")
+    if len(pairs):
+        import scipy.sparse as sp
+        from scipy.sparse.csgraph import connected_components
+
+        g = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
+                          shape=(mesh.n_points,) * 2)
+        _, lab = connected_components(g, directed=False)
+        first = np.full(lab.max() + 1, mesh.n_points)
+        np.minimum.at(first, lab, np.arange(mesh.n_points))
+        rep = first[lab]
+        # components welded to the skin join it
+        changed = True
+        while changed:
+            skin_v = skin_c[comp]
+            rep_skin = np.zeros(mesh.n_points, dtype=bool)
+            rep_skin[rep[skin_v]] = True
+            touch = np.unique(comp[rep_skin[rep] & ~skin_v])
+            changed = len(touch) > 0
+            skin_c[touch] = True
+    skin_v = skin_c[comp] & used
+    reps = np.unique(rep[skin_v])
+    skin_index = np.full(mesh.n_points, -1, dtype=np.int64)
+    local = np.full(mesh.n_points, -1, dtype=np.int64)
+    local[reps] = np.arange(len(reps))
+    skin_index[skin_v] = local[rep[skin_v]]
+    tri = mesh.triangles
+    tmask = skin_c[comp[tri[:, 0]]]
+    stri = skin_index[tri[tmask]]
+    skin = FaceMesh.from_triangles(mesh.points[reps], stri, name=f"{mesh.name}:skin")
+    others = [np.flatnonzero((comp == c) & used) for c in range(ncomp) if not skin_c[c]]
+    others = [o for o in others if len(o)]
+    others.sort(key=lambda o: int(o[0]))
+    return Pieces(skin, reps.astype(np.int64), skin_index, others)
+
+
+def kabsch(rest: np.ndarray, moved: np.ndarray):
+    """Best-fit rigid motion ``moved ≈ (rest - c) @ R + c + t`` (row vectors).
+
+    rest : (p, 3), moved : (s, p, 3) or (p, 3)
+
+    Returns R (s, 3, 3), t (s, 3) translation of the centre c = rest.mean(0), residual (s,)
+    RMS distance after the fit.
+    """
+    rest = np.asarray(rest, dtype=np.float64)
+    mv = np.asarray(moved, dtype=np.float64)
+    single = mv.ndim == 2
+    if single:
+        mv = mv[None]
+    c = rest.mean(0)
+    a = rest - c
+    cm = mv.mean(1)
+    b = mv - cm[:, None]
+    h = np.einsum("pi,spj->sij", a, b)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(u @ vt))
+    u[:, :, 2] *= d[:, None]
+    r = u @ vt
+    res = np.sqrt((((a @ r) - b) ** 2).sum(-1).mean(-1))
+    t = cm - c
+    if single:
+        return r[0], t[0], res[0]
+    return r, t, res
+
+
+def _barycentric(p, a, b, c):
+    """(k, 3) barycentric weights of points p in triangles (a, b, c), clipped to [0, 1]."""
+    v0, v1, v2 = b - a, c - a, p - a
+    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
+    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    den = np.where(np.abs(den) > 1e-300, den, 1.0)
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    out = np.clip(np.c_[1 - v - w, v, w], 0, 1)
+    return out / np.maximum(out.sum(1, keepdims=True), 1e-300)
+
+
+def _size(p):
+    return float(np.linalg.norm(p.max(0) - p.min(0))) if len(p) else 0.0
+
+
+def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
+                 target_pieces: Pieces, corr: Correspondence) -> list[int]:
+    """Source piece matched to every target piece (index into ``source_pieces.others``, -1)."""
+    so, to = source_pieces.others, target_pieces.others
+    if not so or not to:
+        return [-1] * len(to)
+    skin_rest = source_pieces.skin.points
+    disp = corr.deformed_source - skin_rest
+    k = min(8, len(skin_rest))
+    tree = cKDTree(skin_rest)
+    sc = np.array([source.points[o].mean(0) for o in so])
+    dd, ii = tree.query(sc, k=k)
+    w = 1.0 / np.maximum(dd.reshape(len(sc), k), 1e-12)
+    sc = sc + (disp[ii.reshape(len(sc), k)] * w[:, :, None]).sum(1) / w.sum(1, keepdims=True)
+    ss = np.array([_size(source.points[o]) for o in so])
+    tc = np.array([target.points[o].mean(0) for o in to])
+    tsz = np.array([_size(target.points[o]) for o in to])
+    fs = target.face_size
+    dist = np.linalg.norm(tc[:, None] - sc[None], axis=2)
+    ratio = np.log(np.maximum(tsz[:, None], 1e-12) / np.maximum(ss[None], 1e-12))
+    cost = dist / fs + 0.25 * np.abs(ratio)
+    near = dist <= 0.5 * np.maximum(tsz[:, None], ss[None]) + 0.01 * fs
+    ok = near & (np.abs(ratio) < np.log(2))
+    cost = np.where(ok, cost, 1e6)
+    r, c = linear_sum_assignment(cost)
+    out = [-1] * len(to)
+    for i, j in zip(r, c):
+        if ok[i, j]:
+            out[i] = int(j)
+    return out
+
+
+def source_under(source_skin: FaceMesh, target_skin: FaceMesh, fitted_source: np.ndarray):
+    """Source surface point under every target skin vertex.
+
+    Returns source vertex ids (nt, 3) int64 and barycentric weights (nt, 3) of the closest
+    point of each target vertex on the fitted source skin (fitted_source : (ns, 3)).
+    """
+    st = source_skin.triangles
+    cp, under, _ = closest_points_on_mesh(
+        target_skin.points, None, fitted_source, st, triangle_normals(fitted_source, st), np.inf)
+    a, b, c = (fitted_source[st[under, k]] for k in range(3))
+    return st[under], _barycentric(cp, a, b, c)
+
+
+def static_anchors(source_skin: FaceMesh, target_skin: FaceMesh, pairs: np.ndarray,
+                   source_offsets: np.ndarray, tolerance: float,
+                   fitted_source: np.ndarray | None = None, under=None) -> np.ndarray:
+    """Target skin vertices the source does not move in any shape.
+
+    source_offsets : (s, ns, 3) skin offsets; tolerance : length below which a vertex is static;
+    fitted_source : (ns, 3) source skin fitted onto the target (default: its rest points);
+    pairs : (m, 2) triangle map (target triangles without a partner never anchor);
+    under : optional :func:`source_under` result.
+    A target vertex qualifies when the source motion interpolated at its closest point on the
+    fitted source (barycentric weights of the per-vertex peak offsets) is below the tolerance,
+    or when it sits on a static source vertex (within a quarter of its mean edge length).
+    Returns (a,) int64 target skin vertex ids.
+    """
+    covered = np.zeros(len(target_skin.triangles), dtype=bool)
+    covered[pairs[:, 1]] = True
+    bad_v = np.ones(target_skin.n_points, dtype=bool)
+    bad_v[target_skin.triangles[covered].ravel()] = False
+    fs = source_skin.points if fitted_source is None else fitted_source
+    st = source_skin.triangles
+    sv, w = under if under is not None else source_under(source_skin, target_skin, fs)
+    peak = _peak(source_offsets, source_skin.n_points)
+    moving = (w * peak[sv]).sum(1) > tolerance
+    # a vertex sitting on its own static source counterpart (nearest fitted-source vertex within
+    # a quarter of that vertex's mean edge length) is static too: the fit lands vertices a
+    # fraction of an edge off, and a still vertex at the border of the moving region would drift
+    e = np.concatenate([st[:, [0, 1]], st[:, [1, 2]], st[:, [2, 0]]])
+    el = np.linalg.norm(fs[e[:, 0]] - fs[e[:, 1]], axis=1)
+    local = np.bincount(e.ravel(), np.repeat(el, 2), minlength=len(fs)) / np.maximum(
+        np.bincount(e.ravel(), minlength=len(fs)), 1)
+    dn, vn = cKDTree(fs).query(target_skin.points)
+    moving &= ~((dn < 0.25 * local[vn]) & (peak[vn] <= tolerance))
+    bad_v |= moving
+    return np.flatnonzero(~bad_v & target_skin.used_vertices).astype(np.int64)
+
+
+def _peak(offsets, n):
+    """(n,) largest offset length of every vertex over the shapes."""
+    if len(offsets) == 0:
+        return np.zeros(n)
+    return np.linalg.norm(offsets, axis=-1).max(axis=0)
+
+
+def low_motion_guides(source_skin: FaceMesh, source_offsets: np.ndarray, under, anchors,
+                      limit: float, weight: float = GUIDE_WEIGHT):
+    """Soft guides for target vertices the source barely moves (see TransferSolver ``guides``).
+
+    Every unanchored target vertex whose interpolated source peak motion ``m`` is below
+    ``limit`` is pulled towards the source motion under it with weight
+    ``weight * (1 - m / limit)²``: regions the source hardly moves cannot drift more than the
+    source moves them. Returns (ids, source_vertices (h, 3), bary (h, 3), weights (h,)).
+    """
+    sv, w = under
+    m = (w * _peak(source_offsets, source_skin.n_points)[sv]).sum(1)
+    sel = m < limit
+    sel[np.asarray(anchors, dtype=np.int64)] = False
+    ids = np.flatnonzero(sel)
+    return ids, sv[ids], w[ids], weight * (1.0 - m[ids] / limit) ** 2
+
+
+@dataclass(frozen=True, eq=False)
+class TransferOutput:
+    """Result of :func:`transfer_shapes`.
+
+    target_offsets : (s, nt, 3) float64 (exact zeros below the sparse tolerance)
+    correspondence : Correspondence of the skins (skin vertex / triangle numbering)
+    pieces : list of dict, one per target piece (skin first)
+    timings : dict (correspondence_s, factorize_s, solve_s, solve_s_per_shape list, pieces_s)
+    stats : dict
+    """
+
+    target_offsets: np.ndarray
+    correspondence: Correspondence
+    pieces: list
+    timings: dict
+    stats: dict
+
+
+def _follow_skin(points_t, skin_t_points, skin_offsets, ids, k=4):
+    """(s, len(ids), 3) displacement interpolated from the k nearest target skin vertices."""
+    k = min(k, len(skin_t_points))
+    d, i = cKDTree(skin_t_points).query(points_t[ids], k=k)
+    d, i = d.reshape(len(ids), k), i.reshape(len(ids), k)
+    w = 1.0 / np.maximum(d, 1e-12)
+    w /= w.sum(1, keepdims=True)
+    return (skin_offsets[:, i] * w[None, :, :, None]).sum(2)
+
+
+def transfer_shapes(
+    source: FaceMesh, target: FaceMesh, source_markers: np.ndarray, target_markers: np.ndarray,
+    source_offsets: np.ndarray, config: CorrespondenceConfig | None = None,
+    solver: str = "auto", sparse_tolerance: float = 1e-5, progress=None,
+) -> TransferOutput:
+    """The whole transfer of a shape set onto one target face.
+
+    source, target : FaceMesh in one canonical space (source aligned onto the target).
+    source_markers, target_markers : (k,) int landmark vertex ids (-1 = unused).
+    source_offsets : (s, ns, 3) float canonical-space deltas of the source shapes.
+    config : CorrespondenceConfig; solver : ``auto`` / ``cholmod`` / ``superlu``.
+    sparse_tolerance : offsets shorter than this × target.face_size become exact zeros.
+    progress : callable(stage, done, total), optional.
+    """
+    cfg = config or CorrespondenceConfig()
+    offs = np.asarray(source_offsets, dtype=np.float64)
+    if offs.ndim != 3 or offs.shape[1:] != (source.n_points, 3):
+        raise CorrespondenceError(
+            f"source offsets must be (s, {source.n_points}, 3), got {offs.shape}",
+            prim=source.name)
+    sm = np.asarray(source_markers, dtype=np.int64).ravel()
+    tm = np.asarray(target_markers, dtype=np.int64).ravel()
+    if sm.shape != tm.shape:
+        raise CorrespondenceError(f"{sm.size} source markers but {tm.size} target markers",
+                                  prim=f"{source.name} -> {target.name}")
+    timings: dict = {}
+    t0 = time.perf_counter()
+    sp_, tp_ = split_pieces(source, sm), split_pieces(target, tm)
+    if (sm >= source.n_points).any() or (tm >= target.n_points).any():
+        raise CorrespondenceError("marker ids out of range",
+                                  prim=f"{source.name} -> {target.name}")
+    ok = (sm >= 0) & (tm >= 0)
+    ssk = np.where(ok, sp_.skin_index[np.where(ok, sm, 0)], -1)
+    tsk = np.where(ok, tp_.skin_index[np.where(ok, tm, 0)], -1)
+    keep = (ssk >= 0) & (tsk >= 0)
+    if (~keep & ok).any():
+        log.warning("%d landmark pairs off the skin were ignored", int((~keep & ok).sum()))
+    # two landmarks on one vertex (a coarse mesh, lips that touch): keep the first pair
+    dup = np.zeros(len(sm), dtype=bool)
+    seen_s, seen_t = set(), set()
+    for i in np.flatnonzero(keep):
+        if int(ssk[i]) in seen_s or int(tsk[i]) in seen_t:
+            dup[i] = True
+        seen_s.add(int(ssk[i]))
+        seen_t.add(int(tsk[i]))
+    if dup.any():
+        log.warning("%s -> %s: %d landmark pairs share a vertex with an earlier pair; dropped",
+                    source.name, target.name, int(dup.sum()))
+    keep &= ~dup
+    corr = build_correspondence(sp_.skin, tp_.skin, ssk[keep], tsk[keep], cfg, progress,
+                                solver=solver)
+    timings["correspondence_s"] = time.perf_counter() - t0
+
+    skin_offs = offs[:, sp_.skin_vertices]
+    static_tol = sparse_tolerance * source.face_size
+    under = source_under(sp_.skin, tp_.skin, corr.deformed_source)
+    anchors = static_anchors(sp_.skin, tp_.skin, corr.triangle_pairs, skin_offs, static_tol,
+                             corr.deformed_source, under)
+    guides = low_motion_guides(sp_.skin, skin_offs, under, anchors,
+                               GUIDE_LIMIT * source.face_size)
+    t1 = time.perf_counter()
+    ts = TransferSolver(sp_.skin, tp_.skin, corr.triangle_pairs, anchors, solver, guides)
+    timings["factorize_s"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    skin_t = ts.solve_offsets(skin_offs, progress)
+    solve_s = time.perf_counter() - t2
+    timings["solve_s"] = solve_s
+    timings["solve_s_per_shape"] = list(ts.timings.get("solve_s_per_shape", []))
+
+    t3 = time.perf_counter()
+    out = np.zeros((len(offs), target.n_points, 3))
+    sv = tp_.skin_index >= 0
+    out[:, sv] = skin_t[:, tp_.skin_index[sv]]
+    report = [{"piece": "skin", "target_vertices": int(sv.sum()), "rule": "transfer",
+               "source_vertices": int((sp_.skin_index >= 0).sum()),
+               "anchors": int(len(anchors)), "guided": int(len(guides[0]))}]
+    match = match_pieces(source, sp_, target, tp_, corr)
+    for i, ids in enumerate(tp_.others):
+        j = match[i]
+        entry = {"piece": f"component@{int(ids[0])}", "target_vertices": int(len(ids)),
+                 "source_piece": None if j < 0 else f"component@{int(sp_.others[j][0])}"}
+        rule = "follow_skin"
+        if j >= 0:
+            sids = sp_.others[j]
+            rest = source.points[sids]
+            r, t, res = kabsch(rest, rest + offs[:, sids])
+            rel = float(res.max()) / max(_size(rest), 1e-12) if len(offs) else 0.0
+            entry["rigid_residual"] = rel
+            pt = target.points[ids]
+            ct, cs = pt.mean(0), rest.mean(0)
+            moved = np.einsum("pi,sij->spj", pt - ct, r) + ct + t[:, None]
+            rule = "rigid"
+            if rel > RIGID_TOLERANCE:
+                # the source piece also deforms (a pupil dilating, a tongue): add its
+                # non-rigid residual, copied from the nearest source piece vertex in the
+                # piece's own frame (centres matched, sizes normalized)
+                rule = "rigid+residual"
+                ratio = _size(pt) / max(_size(rest), 1e-12)
+                fit = np.einsum("pi,sij->spj", rest - cs, r) + cs + t[:, None]
+                resid = rest + offs[:, sids] - fit  # (s, p, 3)
+                near = cKDTree(rest - cs).query((pt - ct) / ratio)[1]
+                moved = moved + ratio * resid[:, near]
+            out[:, ids] = moved - pt
+        if rule == "follow_skin":
+            out[:, ids] = _follow_skin(target.points, tp_.skin.points, skin_t, ids)
+        entry["rule"] = rule
+        report.append(entry)
+    timings["pieces_s"] = time.perf_counter() - t3
+    small = np.linalg.norm(out, axis=-1) < sparse_tolerance * target.face_size
+    out[small] = 0.0
+    stats = {"correspondence": corr.stats, "transfer": ts.stats,
+             "dropped_duplicate_markers": int(dup.sum()),
+             "matched_pieces": int(sum(m >= 0 for m in match)),
+             "target_pieces": len(tp_.others), "source_pieces": len(sp_.others)}
+    timings["total_s"] = time.perf_counter() - t0
+    return TransferOutput(out, corr, report, timings, stats)

@@ -1,0 +1,404 @@
+"""Benchmark: ICT identity A -> identity B (full resolution and re-meshed), all 57 shapes.
+
+Run:  python tests/bench/transfer.py [--res full,10k,50k] [--baseline 6] [--solver auto]
+
+Prints per target: per-shape mean/max skin error in mm against ground truth (B + the same ICT
+delta, sampled at the target's vertices), eyeBlink lid gaps, jawOpen+mouthClose lip gap, the
+largest displacement of the vertices the ground truth keeps still (back of head, neck, ears),
+the eyeLook eyeball rotation error, the times of the stages and the peak memory, and a baseline
+that re-solves every shape from scratch (factor + solve per shape, SuperLU) side by side.
+
+The landmark source is a function argument of :func:`run` (``landmarks(target_name, points,
+gt_ids) -> ids``); the default maps ICT's ground-truth landmark ids to the nearest vertex.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+from facedt_usd.config import CorrespondenceConfig  # noqa: E402
+from facedt_usd.correspondence import align_similarity  # noqa: E402
+from facedt_usd.deform import available_solvers  # noqa: E402
+from facedt_usd.frame import canonical_frame  # noqa: E402
+from facedt_usd.mesh import FaceMesh  # noqa: E402
+from facedt_usd.pieces import kabsch, split_pieces, transfer_shapes  # noqa: E402
+from facedt_usd.transfer import TransferSolver  # noqa: E402
+
+SHARED = Path(os.environ.get("FACEDT_SHARED_DATA", ROOT / ".." / "shared" / "data"))
+SKIN_END = 11248  # Face + HeadAndNeck vertices of ICT: the skin the errors are measured on
+
+
+def load_ict():
+    d = np.load(SHARED / "ict-facekit" / "ict_facekit.npz")
+    return {k: d[k] for k in d.files}
+
+
+def identity(d, seed):
+    w = np.random.default_rng(seed).normal(size=len(d["identity_modes"]))
+    return d["neutral"].astype(np.float64) + np.tensordot(w, d["identity_modes"].astype(
+        np.float64), 1)
+
+
+# ---------------------------------------------------------------------------- re-meshing
+
+
+def _bary(p, a, b, c):
+    v0, v1, v2 = b - a, c - a, p - a
+    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
+    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    return np.c_[1 - v - w, v, w]
+
+
+def remesh(points, triangles, comp0_vertices, mode):
+    """Re-mesh ICT component 0 (skin); other pieces keep their topology.
+
+    Returns new points (n', 3), triangles (t', 3), and the sampling of B: (n', 3) vertex ids
+    and (n', 3) barycentric weights (ground truth = weights · (B + delta)[ids]).
+    """
+    in0 = np.zeros(len(points), dtype=bool)
+    in0[comp0_vertices] = True
+    t0 = triangles[in0[triangles[:, 0]]]
+    rest_t = triangles[~in0[triangles[:, 0]]]
+    used0 = np.unique(t0)
+    if mode == "50k":  # midpoint subdivision: new vertices lie on B's surface exactly
+        e = np.sort(np.concatenate([t0[:, [0, 1]], t0[:, [1, 2]], t0[:, [2, 0]]]), axis=1)
+        ue, inv = np.unique(e, axis=0, return_inverse=True)
+        inv = inv.ravel()
+        m = len(t0)
+        mid = len(points) + np.arange(len(ue))
+        ab, bc, ca = mid[inv[:m]], mid[inv[m:2 * m]], mid[inv[2 * m:]]
+        a, b, c = t0.T
+        new_t0 = np.concatenate([np.c_[a, ab, ca], np.c_[b, bc, ab], np.c_[c, ca, bc],
+                                 np.c_[ab, bc, ca]])
+        pts = np.vstack([points, points[ue].mean(1)])
+        ids = np.vstack([np.repeat(np.arange(len(points))[:, None], 3, 1),
+                         np.c_[ue, ue[:, :1]]])
+        w = np.vstack([np.tile([1.0, 0, 0], (len(points), 1)),
+                       np.tile([0.5, 0.5, 0], (len(ue), 1))])
+        tri = np.vstack([new_t0, rest_t])
+    else:  # quadric decimation, vertices projected back onto B
+        import fast_simplification
+
+        target = {"10k": 10000}[mode]
+        red = 1.0 - target / len(used0)
+        p0, f0, coll = fast_simplification.simplify(
+            points.astype(np.float64), t0.astype(np.int64), target_reduction=red,
+            return_collapses=True)
+        _, f_r, mapping = fast_simplification.replay_simplification(
+            points.astype(np.float32), t0.astype(np.int32), coll)
+        p0 = np.asarray(p0, dtype=np.float64)
+        assert len(np.asarray(f_r)) == len(f0), "replay does not reproduce the decimation"
+        # project each new vertex onto B, among the original triangles around the vertices
+        # that collapsed into it (a plain closest point can jump across the lips' slit)
+        mapping = np.asarray(mapping, dtype=np.int64)
+        cand_v = np.repeat(np.arange(len(t0)), 3)
+        cand_new = mapping[t0.ravel()]
+        key = np.unique(np.c_[cand_new, cand_v], axis=0)
+        key = key[(key[:, 0] >= 0) & (key[:, 0] < len(p0))]
+        from facedt_usd.correspondence import _closest_on_triangles
+
+        tt_all = t0[key[:, 1]]
+        q = p0[key[:, 0]]
+        cpk = _closest_on_triangles(q, points[tt_all[:, 0]], points[tt_all[:, 1]],
+                                    points[tt_all[:, 2]])
+        dk = np.linalg.norm(cpk - q, axis=1)
+        order = np.lexsort((dk, key[:, 0]))
+        first = order[np.r_[True, key[order[1:], 0] != key[order[:-1], 0]]]
+        assert len(first) == len(p0), "a decimated vertex has no source triangle"
+        cp = cpk[first]
+        tt = tt_all[first]
+        w = np.clip(_bary(cp, points[tt[:, 0]], points[tt[:, 1]], points[tt[:, 2]]), 0, 1)
+        w /= w.sum(1, keepdims=True)
+        others = np.flatnonzero(~in0)
+        remap = np.full(len(points), -1)
+        remap[others] = len(p0) + np.arange(len(others))
+        pts = np.vstack([cp, points[others]])
+        ids = np.vstack([tt, np.c_[others, others, others]])
+        w = np.vstack([w, np.tile([1.0, 0, 0], (len(others), 1))])
+        tri = np.vstack([np.asarray(f0, dtype=np.int64), remap[rest_t]])
+    return pts, tri, ids, w
+
+
+# ---------------------------------------------------------------------------- metrics
+
+
+def contact_pairs(rest, closed, movers, min_rest=0.3, max_closed=0.1):
+    """Vertex pairs (i, j) that the ground truth brings together (cm thresholds)."""
+    tree = cKDTree(closed)
+    out = []
+    for i in movers:
+        for j in tree.query_ball_point(closed[i], max_closed):
+            if j != i and np.linalg.norm(rest[i] - rest[j]) > min_rest:
+                out.append((i, j))
+    return np.array(out, dtype=np.int64).reshape(-1, 2)
+
+
+_TURNS = {"eyeLookUp": (0, -1), "eyeLookDown": (0, 1), "eyeLookIn": (1, 1),
+          "eyeLookOut": (1, -1)}
+
+
+def eyeball_turns(d, head, E, deg=15.0):
+    """E with the eyeballs of ``head`` turned by ``deg`` in the eyeLook shapes: (57, n, 3)."""
+    E = E.copy()
+    rng, cn = d["component_vertex_ranges"], list(d["component_names"])
+    for s, nm in enumerate(d["expression_names"]):
+        key = nm[:-2]
+        if key not in _TURNS:
+            continue
+        side = "Left" if nm.endswith("_L") else "Right"
+        lo, hi = rng[cn.index(f"Eyeball{side}")]
+        ids = np.arange(lo, hi + 1)
+        axis, sign = _TURNS[key]
+        if axis == 1 and side == "Right":
+            sign = -sign
+        a = np.radians(deg) * sign
+        c, s_ = np.cos(a), np.sin(a)
+        r = np.array([[1, 0, 0], [0, c, s_], [0, -s_, c]]) if axis == 0 else np.array(
+            [[c, 0, -s_], [0, 1, 0], [s_, 0, c]])
+        p = head[ids]
+        ctr = p.mean(0)
+        E[s, ids] = (p - ctr) @ r + ctr - p
+    return E
+
+
+def rot_angle(r):
+    return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1))))
+
+
+def gt_landmarks(name, points, gt_points):
+    """Default landmark source: nearest target vertex of each ICT landmark position."""
+    return cKDTree(points).query(gt_points)[1]
+
+
+def jittered_landmarks(rings=1, seed=0):
+    """A landmark source for the ratio column: ground truth moved ``rings`` random edges."""
+    def fn(name, points, gt_points):
+        ids = gt_landmarks(name, points, gt_points)
+        return ids, rings, seed
+    return fn
+
+
+def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2)):
+    d = load_ict()
+    names = list(d["expression_names"])
+    fc, fi = d["face_vertex_counts"], d["face_vertex_indices"]
+    lm = d["landmarks68"].astype(np.int64)
+    E = d["expression_modes"].astype(np.float64)
+    A, B = identity(d, seeds[0]), identity(d, seeds[1])
+    # ICT's eyeLook shapes leave the eyeballs still (its rig turns them separately): add a
+    # 15° eyeball turn to them, about each head's own eyeball centre, so the rigid-piece rule
+    # can be measured; the ground truth of B turns B's eyeballs the same way
+    E_src, E = eyeball_turns(d, A, E), eyeball_turns(d, B, E)
+    b_full = FaceMesh(B, fc, fi, "B")
+    comp = b_full.components
+    comp0 = np.flatnonzero(comp == comp[lm[0]])
+    if res == "full":
+        pts, tri = B, b_full.triangles
+        ids = np.repeat(np.arange(len(B))[:, None], 3, 1)
+        w = np.tile([1.0, 0, 0], (len(B), 1))
+    else:
+        pts, tri, ids, w = remesh(B, b_full.triangles, comp0, res)
+    tgt_local = FaceMesh.from_triangles(pts, tri, name=f"B_{res}")
+    gt_rest = (w[:, :, None] * B[ids]).sum(1)
+    gt_off = (w[None, :, :, None] * E[:, ids]).sum(2)  # (s, nt, 3) cm
+    got = landmarks(tgt_local.name, tgt_local.points, B[lm])
+    if isinstance(got, tuple):  # jittered: walk random edges from the ground-truth ids
+        ids0, rings, seed = got
+        rng_ = np.random.default_rng(seed)
+        adj = tgt_local.adjacency
+        cur = np.asarray(ids0, dtype=np.int64).copy()
+        for _ in range(rings):
+            for k in range(len(cur)):
+                nb = adj[cur[k]].indices
+                cur[k] = nb[rng_.integers(len(nb))]
+        got = cur
+    t_lm = np.asarray(got, dtype=np.int64)
+
+    fa, fb = canonical_frame(A), canonical_frame(pts)
+    ac, bc = fa.to_canonical(A), fb.to_canonical(pts)
+    m = align_similarity(ac[lm], bc[t_lm])
+    ac = ac @ m[:3, :3] + m[3, :3]
+    lin = fa.matrix[:3, :3] @ m[:3, :3]
+    offs = np.einsum("snj,jk->snk", E_src, lin)
+    src = FaceMesh(ac, fc, fi, "A")
+    tgt = FaceMesh.from_triangles(bc, tri, name=tgt_local.name)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    t0 = time.perf_counter()
+    out = transfer_shapes(src, tgt, lm, t_lm, offs, CorrespondenceConfig(), solver=solver)
+    wall = time.perf_counter() - t0
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    to = np.einsum("snk,kj->snj", out.target_offsets, np.linalg.inv(fb.matrix[:3, :3]))
+    to_mm, gt_mm = to * 10.0, gt_off * 10.0
+
+    skin = (ids < SKIN_END).all(1) & (w.sum(1) > 0)
+    err = np.linalg.norm(to_mm - gt_mm, axis=-1)[:, skin]
+    gtn = np.linalg.norm(gt_mm, axis=-1)
+    still = (gtn.max(0) < 1e-4) & skin  # vertices no shape moves in the ground truth
+    # ... and those of them at least 10 mm from any vertex the ground truth moves by > 0.01 mm
+    # (ICT's back of head has 5-10 mm edges: a still vertex may be one edge from a moving one)
+    mov_pts = gt_rest[gtn.max(0) > 0.01] * 10
+    far = np.zeros_like(still)
+    if len(mov_pts):
+        far[still] = cKDTree(mov_pts).query(gt_rest[still] * 10)[0] > 10.0
+    moving = gtn[:, skin] > 0.1
+    rel = np.array([np.linalg.norm((to_mm - gt_mm)[s][skin][moving[s]]) /
+                    max(np.linalg.norm(gt_mm[s][skin][moving[s]]), 1e-12)
+                    for s in range(len(names))])
+    rows = []
+    for s, nm in enumerate(names):
+        rows.append((nm, err[s].mean(), err[s].max(), rel[s]))
+
+    def gap(shape_ids, region):
+        closed_gt = gt_rest * 10 + gt_mm[shape_ids].sum(0)
+        rest_mm = gt_rest * 10
+        mv = np.flatnonzero(region & (np.linalg.norm(gt_mm[shape_ids].sum(0), axis=1) > 2.0))
+        pr = contact_pairs(rest_mm, closed_gt, mv, min_rest=3.0, max_closed=1.0)
+        if len(pr) == 0:
+            return float("nan"), float("nan"), 0
+        got = rest_mm + to_mm[shape_ids].sum(0)
+        dg = np.linalg.norm(got[pr[:, 0]] - got[pr[:, 1]], axis=1)
+        dgt = np.linalg.norm(closed_gt[pr[:, 0]] - closed_gt[pr[:, 1]], axis=1)
+        return float(dg.mean()), float(dgt.mean()), len(pr)
+
+    x = gt_rest[:, 0]
+    gaps = {
+        "eyeBlink_L": gap([names.index("eyeBlink_L")], skin & (x > 0)),
+        "eyeBlink_R": gap([names.index("eyeBlink_R")], skin & (x < 0)),
+        "jawOpen+mouthClose": gap([names.index("jawOpen"), names.index("mouthClose")], skin),
+    }
+    # eyeballs: ICT EyeballLeft/Right are vertex ranges 21451..23020 / 23021..24590 of A
+    rng = d["component_vertex_ranges"]
+    cn = list(d["component_names"])
+    eye_err = []
+    for side in ("Left", "Right"):
+        lo, hi = rng[cn.index(f"Eyeball{side}")]
+        s_ids = np.arange(lo, hi + 1)
+        t_ids = np.flatnonzero((ids[:, 0] >= lo) & (ids[:, 0] <= hi) & (w[:, 0] == 1))
+        for s, nm in enumerate(names):
+            if not nm.startswith("eyeLook"):
+                continue
+            rs, _, _ = kabsch(src.points[s_ids], src.points[s_ids] + offs[s, s_ids])
+            rt, _, _ = kabsch(tgt.points[t_ids],
+                              tgt.points[t_ids] + out.target_offsets[s, t_ids])
+            if rot_angle(rs) > 0.5:
+                eye_err.append((nm, side, rot_angle(rs), rot_angle(rt @ rs.T)))
+
+    base = {}
+    if baseline:
+        sp_, tp_ = split_pieces(src, lm), split_pieces(tgt, t_lm)
+        so = offs[:, sp_.skin_vertices]
+        pairs = out.correspondence.triangle_pairs
+        tb = time.perf_counter()
+        for s in range(baseline):
+            TransferSolver(sp_.skin, tp_.skin, pairs, [0], "superlu").solve_offsets(so[s])
+        base["scratch_superlu_s_per_shape"] = (time.perf_counter() - tb) / baseline
+        for name in available_solvers():
+            tf = time.perf_counter()
+            ts = TransferSolver(sp_.skin, tp_.skin, pairs, [0], name)
+            f = time.perf_counter() - tf
+            tsv = time.perf_counter()
+            ts.solve_offsets(so)
+            base[f"{name}_factor_s"] = f
+            base[f"{name}_solve_s_per_shape"] = (time.perf_counter() - tsv) / len(so)
+    return {
+        "res": res, "target_vertices": tgt.n_points, "skin_vertices": int(skin.sum()),
+        "rows": rows, "gaps": gaps, "still_max_mm": float(np.abs(to_mm[:, still]).max())
+        if still.any() else float("nan"), "still_count": int(still.sum()),
+        "still_far_max_mm": float(np.abs(to_mm[:, far]).max()) if far.any() else float("nan"),
+        "still_far_count": int(far.sum()),
+        "eye": eye_err, "timings": out.timings, "wall": wall, "stats": out.stats,
+        "pieces": out.pieces, "rss_mb": rss / 1024, "rss_delta_mb": (rss - rss0) / 1024,
+        "baseline": base,
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--res", default="full,10k,50k")
+    ap.add_argument("--baseline", type=int, default=6, help="shapes for the scratch baseline")
+    ap.add_argument("--solver", default="auto")
+    ap.add_argument("--per-shape", action="store_true", help="print every shape's row")
+    ap.add_argument("--jitter", type=int, default=0,
+                    help="also run with landmarks moved N random edges and print the error "
+                         "ratio against the ground-truth landmark run")
+    args = ap.parse_args(argv)
+    results = [run(r, solver=args.solver, baseline=args.baseline)
+               for r in args.res.split(",")]
+    if args.jitter:
+        for r in results:
+            j = run(r["res"], landmarks=jittered_landmarks(args.jitter), solver=args.solver,
+                    baseline=0)
+            a = np.array([x[1] for x in j["rows"]])
+            b = np.array([x[1] for x in r["rows"]])
+            ok = b > 1e-6
+            r["ratio"] = (float(np.mean(a[ok] / b[ok])), float(a.mean() / b.mean()))
+    for r in results:
+        t = r["timings"]
+        sv = r["stats"]["transfer"]
+        print(f"\n=== target {r['res']}: {r['target_vertices']} vertices "
+              f"({r['skin_vertices']} measured skin), solver {sv['solver']}, "
+              f"{sv['unknowns']} unknowns, {sv['anchors']} anchors ===")
+        rows = r["rows"]
+        me = np.array([x[1] for x in rows])
+        mx = np.array([x[2] for x in rows])
+        rl = np.array([x[3] for x in rows])
+        if args.per_shape:
+            print(f"{'shape':18s} {'mean mm':>8s} {'max mm':>8s} {'rel':>6s}")
+            for nm, a, b, c in rows:
+                print(f"{nm:18s} {a:8.3f} {b:8.3f} {c:6.3f}")
+        worst = np.argsort(-mx)[:5]
+        print(f"skin error over 57 shapes: mean of means {me.mean():.3f} mm, worst mean "
+              f"{me.max():.3f} mm, worst max {mx.max():.2f} mm ({rows[worst[0]][0]}), "
+              f"relative error on moving vertices: median {np.nanmedian(rl):.3f}")
+        print("  worst max:", ", ".join(f"{rows[i][0]} {mx[i]:.2f}" for i in worst))
+        if "ratio" in r:
+            print(f"  error ratio, landmarks moved {args.jitter} edge(s) / ground-truth ids: "
+                  f"mean per shape {r['ratio'][0]:.3f}, of the overall mean {r['ratio'][1]:.3f}")
+        for k, (g, ggt, n) in r["gaps"].items():
+            print(f"  {k:20s} gap {g:6.3f} mm (ground truth {ggt:.3f} mm, excess {g - ggt:.3f} mm,"
+                  f" {n} pairs)")
+        print(f"  still vertices ({r['still_count']}): max displacement {r['still_max_mm']:.2e}"
+              f" mm; those >= 10 mm from moving ones ({r['still_far_count']}): "
+              f"{r['still_far_max_mm']:.2e} mm")
+        if r["eye"]:
+            ee = np.array([e[3] for e in r["eye"]])
+            print(f"  eyeLook eyeball rotation error: max {ee.max():.4f} deg over {len(ee)} "
+                  f"(shape, eye) with source rotations {min(e[2] for e in r['eye']):.1f}-"
+                  f"{max(e[2] for e in r['eye']):.1f} deg")
+        rules = {}
+        for p in r["pieces"]:
+            rules[p["rule"]] = rules.get(p["rule"], 0) + 1
+        print(f"  pieces: {rules}, matched {r['stats']['matched_pieces']}/"
+              f"{r['stats']['target_pieces']}")
+        per = np.mean(t["solve_s_per_shape"]) * 1000
+        print(f"  times: correspondence {t['correspondence_s']:.2f} s, factorize "
+              f"{t['factorize_s']:.2f} s, solve {per:.1f} ms/shape (57 shapes "
+              f"{t['solve_s']:.2f} s), pieces {t['pieces_s']:.2f} s, total {r['wall']:.2f} s; "
+              f"peak RSS {r['rss_mb']:.0f} MB")
+        b = r["baseline"]
+        if b:
+            line = [f"scratch SuperLU {b['scratch_superlu_s_per_shape'] * 1000:.0f} ms/shape"]
+            for name in ("cholmod", "superlu"):
+                if f"{name}_factor_s" in b:
+                    line.append(f"{name}: factor {b[name + '_factor_s']:.2f} s + "
+                                f"{b[name + '_solve_s_per_shape'] * 1000:.1f} ms/shape")
+            sp = b["scratch_superlu_s_per_shape"] * 57 / (t["factorize_s"] + t["solve_s"])
+            print("  baseline: " + "; ".join(line) + f"; speed-up vs scratch x{sp:.0f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,232 @@
+"""Correspondence phase: similarity alignment, fit, triangle map, closest points, bad markers."""
+
+import numpy as np
+import pytest
+
+from facedt_usd.config import CorrespondenceConfig
+from facedt_usd.correspondence import (
+    _closest_on_triangles,
+    align_similarity,
+    build_correspondence,
+    closest_points_on_mesh,
+)
+from facedt_usd.errors import CorrespondenceError
+from facedt_usd.mesh import FaceMesh, triangle_normals
+
+
+def height_grid(n, m=None, name="grid", scale=(1.0, 1.0, 1.0)):
+    """Bumpy open surface over [-1, 1]², optionally scaled per axis."""
+    m = m or n
+    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, m))
+    x, y = x.ravel(), y.ravel()
+    p = np.c_[x, y, 0.25 * np.exp(-2 * (x ** 2 + y ** 2)) + 0.05 * x * y] * scale
+    tris = []
+    for i in range(m - 1):
+        for j in range(n - 1):
+            a = i * n + j
+            tris += [[a, a + 1, a + n + 1], [a, a + n + 1, a + n]]
+    return FaceMesh.from_triangles(p, np.array(tris), name=name)
+
+
+def icosphere(level, name="sphere"):
+    t = (1 + 5 ** 0.5) / 2
+    v = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
+                  [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]],
+                 dtype=float)
+    f = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9],
+                  [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2],
+                  [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
+                  [8, 6, 7], [9, 8, 1]])
+    v = list(v / np.linalg.norm(v, axis=1, keepdims=True))
+    for _ in range(level):
+        cache, nf = {}, []
+
+        def mid(a, b):
+            key = (min(a, b), max(a, b))
+            if key not in cache:
+                p = v[a] + v[b]
+                v.append(p / np.linalg.norm(p))
+                cache[key] = len(v) - 1
+            return cache[key]
+
+        for a, b, c in f:
+            ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
+            nf += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
+        f = np.array(nf)
+    return FaceMesh.from_triangles(np.array(v), f, name=name)
+
+
+def uv_sphere(n_lat, n_lon, name="uvsphere"):
+    pts = [[0, 0, 1.0]]
+    for i in range(1, n_lat):
+        th = np.pi * i / n_lat
+        for j in range(n_lon):
+            ph = 2 * np.pi * (j + 0.5 * (i % 2)) / n_lon
+            pts.append([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)])
+    pts.append([0, 0, -1.0])
+    pts = np.array(pts)
+    tris = []
+    ring = lambda i, j: 1 + (i - 1) * n_lon + (j % n_lon)  # noqa: E731
+    for j in range(n_lon):
+        tris.append([0, ring(1, j), ring(1, j + 1)])
+    for i in range(1, n_lat - 1):
+        for j in range(n_lon):
+            a, b = ring(i, j), ring(i, j + 1)
+            c, d = ring(i + 1, j), ring(i + 1, j + 1)
+            tris += [[a, c, d], [a, d, b]] if i % 2 == 0 else [[a, c, b], [b, c, d]]
+    last = len(pts) - 1
+    for j in range(n_lon):
+        tris.append([last, ring(n_lat - 1, j + 1), ring(n_lat - 1, j)])
+    m = FaceMesh.from_triangles(pts, np.array(tris), name=name)
+    # orient outwards
+    n = triangle_normals(m.points, m.triangles)
+    c = m.points[m.triangles].mean(1)
+    tri = np.where(((n * c).sum(1) < 0)[:, None], m.triangles[:, ::-1], m.triangles)
+    return FaceMesh.from_triangles(pts, tri, name=name)
+
+
+def test_align_similarity_recovers_transform():
+    rng = np.random.default_rng(1)
+    src = rng.normal(size=(20, 3))
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    if np.linalg.det(q) < 0:
+        q[:, 0] *= -1
+    dst = 2.5 * src @ q + [1.0, -2.0, 0.5]
+    m = align_similarity(src, dst)
+    np.testing.assert_allclose(src @ m[:3, :3] + m[3, :3], dst, atol=1e-10)
+    np.testing.assert_allclose(m[:, 3], [0, 0, 0, 1])
+    with pytest.raises(CorrespondenceError):
+        align_similarity(src[:2], dst[:2])
+
+
+def test_closest_point_on_triangles_matches_brute_force():
+    rng = np.random.default_rng(2)
+    a, b, c = (rng.normal(size=(200, 3)) for _ in range(3))
+    p = 2 * rng.normal(size=(200, 3))
+    got = _closest_on_triangles(p, a, b, c)
+    u, v = np.meshgrid(np.linspace(0, 1, 301), np.linspace(0, 1, 301))
+    keep = (u + v) <= 1
+    u, v = u[keep], v[keep]
+    for i in range(0, 200, 10):
+        samples = a[i] + u[:, None] * (b[i] - a[i]) + v[:, None] * (c[i] - a[i])
+        best = np.linalg.norm(samples - p[i], axis=1).min()
+        assert np.linalg.norm(got[i] - p[i]) <= best + 1e-9
+        assert np.linalg.norm(got[i] - p[i]) >= best - 0.02
+
+
+def test_closest_points_respect_normals_and_distance():
+    m = height_grid(10)
+    n = triangle_normals(m.points, m.triangles)
+    q = m.points + [0, 0, 0.01]
+    up = np.tile([0, 0, 1.0], (len(q), 1))
+    cp, tri, d = closest_points_on_mesh(q, up, m.points, m.triangles, n, 0.1)
+    assert (tri >= 0).all() and np.abs(d - 0.01).max() < 0.01
+    _, tri2, d2 = closest_points_on_mesh(q, -up, m.points, m.triangles, n, 0.1)
+    assert (tri2 == -1).all() and np.isinf(d2).all()
+    _, tri3, _ = closest_points_on_mesh(q + [0, 0, 1], up, m.points, m.triangles, n, 0.1)
+    assert (tri3 == -1).all()
+
+
+def test_mesh_onto_itself_is_identity():
+    m = height_grid(12)
+    markers = np.array([0, 11, 132, 143, 66, 30])
+    c = build_correspondence(m, m, markers, markers, CorrespondenceConfig())
+    assert np.abs(c.deformed_source - m.points).max() < 1e-6
+    ident = set(map(tuple, np.c_[np.arange(len(m.triangles)), np.arange(len(m.triangles))]))
+    assert ident <= set(map(tuple, c.triangle_pairs.tolist()))
+    np.testing.assert_array_equal(c.closest_source_vertex, np.arange(m.n_points))
+    assert c.triangle_pairs.dtype == np.int64 and c.stats["marker_residual"] == 0
+
+
+def _marker_pairs(src_pts, tgt_pts, dirs_src, dirs_tgt):
+    s = [int(np.argmin(np.linalg.norm(src_pts - d, axis=1))) for d in dirs_src]
+    t = [int(np.argmin(np.linalg.norm(tgt_pts - d, axis=1))) for d in dirs_tgt]
+    return np.array(s), np.array(t)
+
+
+def test_grid_onto_scaled_remeshed_grid():
+    scale = np.array([1.4, 0.8, 1.2])
+    src = height_grid(15, name="src")
+    tgt = height_grid(23, 19, name="tgt", scale=scale)
+    corners = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1], [0, 0], [0, 1], [1, 0], [-1, 0]])
+    sm, tm = _marker_pairs(src.points[:, :2], tgt.points[:, :2], corners, corners * scale[:2])
+    c = build_correspondence(src, tgt, sm, tm, CorrespondenceConfig())
+    # the fitted source lies on the target surface and where the scaling puts it
+    expected = src.points * scale
+    assert np.abs(c.deformed_source - expected)[:, :2].max() < 0.1
+    ct = tgt.points[tgt.triangles].mean(1)
+    cmapped = expected[src.triangles].mean(1)
+    gap = np.linalg.norm(ct[c.triangle_pairs[:, 1]] - cmapped[c.triangle_pairs[:, 0]], axis=1)
+    edge = np.linalg.norm(tgt.points[1] - tgt.points[0]) * 3
+    assert np.percentile(gap, 95) < edge
+    assert c.stats["target_triangles_covered"] == 1.0
+    assert set(c.triangle_pairs[:, 0]) == set(range(len(src.triangles)))
+
+
+def test_sphere_onto_ellipsoid_of_other_topology():
+    src = icosphere(3, name="ico")
+    scale = np.array([1.3, 1.0, 0.85])
+    tgt0 = uv_sphere(20, 36)
+    tgt = FaceMesh.from_triangles(tgt0.points * scale, tgt0.triangles, name="ellipsoid")
+    dirs = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1],
+                     [1, 1, 1], [-1, 1, -1], [1, -1, -1], [-1, -1, 1]], dtype=float)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    sm, tm = _marker_pairs(src.points, tgt0.points, dirs, dirs)
+    c = build_correspondence(src, tgt, sm, tm, CorrespondenceConfig(max_distance=0.3))
+    # every fitted vertex lies on the ellipsoid
+    r = np.linalg.norm(c.deformed_source / scale, axis=1)
+    assert np.abs(r - 1).max() < 0.03
+    # and near its own direction (no sliding): angle between the direction before and after
+    back = c.deformed_source / scale
+    cosang = (back / np.linalg.norm(back, axis=1, keepdims=True) * src.points).sum(1)
+    ang = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
+    assert np.median(ang) < 5.0 and ang.max() < 12.0  # markers 60-90° apart hold the fit
+    # mapped triangles face the same way on the ellipsoid as their sources on the sphere
+    ns = src.points[src.triangles].mean(1)
+    nt = tgt0.points[tgt0.triangles].mean(1)
+    cos_pairs = (ns[c.triangle_pairs[:, 0]] * nt[c.triangle_pairs[:, 1]]).sum(1)
+    assert np.degrees(np.arccos(np.clip(cos_pairs / 0.99, -1, 1))).max() < 20.0
+    assert c.stats["target_triangles_covered"] == 1.0
+
+
+def test_bad_markers_raise():
+    m = height_grid(6, name="/World/Face")
+    cfg = CorrespondenceConfig()
+    good = np.array([0, 5, 30, 35, 14])
+    with pytest.raises(CorrespondenceError, match="/World/Face"):
+        build_correspondence(m, m, good[:3], good[:3], cfg)
+    with pytest.raises(CorrespondenceError, match="out of range"):
+        build_correspondence(m, m, good, np.r_[good[:4], 99], cfg)
+    with pytest.raises(CorrespondenceError, match="duplicate"):
+        build_correspondence(m, m, np.r_[good, 0], np.r_[good, 1], cfg)
+    with pytest.raises(CorrespondenceError):
+        build_correspondence(m, m, good, good[:4], cfg)
+    # -1 entries are unused landmarks: four usable pairs remain and the fit runs
+    c = build_correspondence(m, m, np.r_[good, -1], np.r_[good[:4], -1, 7], cfg)
+    assert c.stats["markers"] == 4
+
+
+def test_factor_reuse_matches_refactoring_every_step(monkeypatch):
+    import facedt_usd.correspondence as corr
+
+    src = icosphere(2, name="ico")
+    tgt0 = uv_sphere(12, 20)
+    tgt = FaceMesh.from_triangles(tgt0.points * [1.2, 1.0, 0.9], tgt0.triangles, name="ell")
+    dirs = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+    sm, tm = _marker_pairs(src.points, tgt0.points, dirs, dirs)
+    cfg = CorrespondenceConfig(max_distance=0.3)
+    reused = build_correspondence(src, tgt, sm, tm, cfg)
+    assert any(s["solve"].startswith("pcg") for s in reused.stats["steps"])
+    monkeypatch.setattr(corr, "_PCG_MAX_RATIO", 0.0)
+    monkeypatch.setattr(corr, "_PCG_TOL", -1.0)  # never converges: always refactor
+    fresh = build_correspondence(src, tgt, sm, tm, cfg)
+    assert all(s["solve"] == "factor" for s in fresh.stats["steps"])
+    # both paths solve every step to round-off ...
+    for st in reused.stats["steps"] + fresh.stats["steps"]:
+        assert st["residual"] < 1e-10
+    # ... and give the same fit up to a weakly determined local mode (0.3 % of the size here;
+    # identical skin errors to 1e-8 mm on the ICT benchmark)
+    assert np.abs(reused.deformed_source - fresh.deformed_source).max() < 0.01
+    a = set(map(tuple, reused.triangle_pairs.tolist()))
+    b = set(map(tuple, fresh.triangle_pairs.tolist()))
+    assert len(a & b) >= 0.98 * max(len(a), len(b))

@@ -1,0 +1,180 @@
+"""Faces made of several pieces: split, weld, match, rigid pieces, transfer_shapes."""
+
+import numpy as np
+import pytest
+
+from facedt_usd.config import CorrespondenceConfig
+from facedt_usd.errors import CorrespondenceError
+from facedt_usd.mesh import FaceMesh
+from facedt_usd.pieces import kabsch, split_pieces, transfer_shapes
+
+
+def grid(n, m=None, scale=(1.0, 1.0, 1.0)):
+    m = m or n
+    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, m))
+    x, y = x.ravel(), y.ravel()
+    p = np.c_[x, y, 0.3 * np.exp(-1.5 * (x ** 2 + y ** 2))] * scale
+    t = []
+    for i in range(m - 1):
+        for j in range(n - 1):
+            a = i * n + j
+            t += [[a, a + 1, a + n + 1], [a, a + n + 1, a + n]]
+    return p, np.array(t)
+
+
+def octa_sphere(level):
+    """Unit sphere from a subdivided octahedron: (points, triangles)."""
+    v = [np.array(x, float) for x in
+         [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]]
+    f = [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]
+    for _ in range(level):
+        cache, nf = {}, []
+
+        def mid(a, b):
+            k = (min(a, b), max(a, b))
+            if k not in cache:
+                q = v[a] + v[b]
+                v.append(q / np.linalg.norm(q))
+                cache[k] = len(v) - 1
+            return cache[k]
+
+        for a, b, c in f:
+            ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
+            nf += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
+        f = nf
+    return np.array(v), np.array(f)
+
+
+def assemble(parts, name):
+    pts, tris, starts = [], [], []
+    off = 0
+    for p, t in parts:
+        starts.append(off)
+        pts.append(p)
+        tris.append(t + off)
+        off += len(p)
+    return FaceMesh.from_triangles(np.vstack(pts), np.vstack(tris), name=name), starts
+
+
+def rot_y(deg):
+    a = np.radians(deg)
+    return np.array([[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]])
+
+
+EYE = np.array([0.4, 0.3, -0.3])
+TOOTH = np.array([-0.4, -0.5, -0.2])
+
+
+def face(n_grid, eye_level, scale=(1.0, 1.0, 1.0), extra=False, name="face"):
+    s = np.asarray(scale)
+    g = grid(*n_grid, scale=s)
+    e, et = octa_sphere(eye_level)
+    parts = [g, (0.15 * e + EYE * s, et), (0.1 * e + TOOTH * s, et)]
+    if extra:
+        parts.append((0.05 * e + np.array([0.0, 0.0, -0.6]) * s, et))
+    return assemble(parts, name)
+
+
+def markers(mesh, n_skin, scale=(1.0, 1.0, 1.0)):
+    probes = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1], [0, 0], [0.5, 0], [0, 0.5],
+                       [-0.5, -0.5]]) * np.asarray(scale)[:2]
+    p = mesh.points[:n_skin, :2]
+    return np.array([int(np.argmin(np.linalg.norm(p - q, axis=1))) for q in probes])
+
+
+def source_shapes(mesh, starts):
+    """(3, n, 3): eye rotates 20° about its centre, skin bump, tooth translates."""
+    n = mesh.n_points
+    out = np.zeros((3, n, 3))
+    eye = np.arange(starts[1], starts[2])
+    pe = mesh.points[eye]
+    out[0, eye] = (pe - EYE) @ rot_y(20) + EYE - pe
+    p = mesh.points[: starts[1]]
+    r2 = (p[:, 0] + 0.2) ** 2 + p[:, 1] ** 2
+    out[1, : starts[1], 2] = 0.1 * np.clip(1 - r2 / 0.25, 0, None) ** 2
+    tooth = np.arange(starts[2], starts[3] if len(starts) > 3 else n)
+    out[2, tooth] = [0.0, -0.05, 0.02]
+    return out
+
+
+def test_split_pieces_finds_skin_and_welds_seams():
+    m, starts = face((10,), 1)
+    sk = split_pieces(m, markers(m, starts[1]))
+    assert sk.skin.n_points == starts[1]
+    assert [o[0] for o in sk.others] == starts[1:]
+    # cut the grid into two halves with duplicated seam vertices: both halves are skin
+    p, t = grid(10)
+    left = t[p[t].mean(1)[:, 0] < 0]
+    right = t[p[t].mean(1)[:, 0] >= 0]
+    seam = np.unique(right)
+    dup = np.full(len(p), -1)
+    dup[seam] = len(p) + np.arange(len(seam))
+    pts = np.r_[p, p[seam]]
+    cut = FaceMesh.from_triangles(pts, np.r_[left, dup[right]], name="cut")
+    assert np.unique(cut.components[cut.used_vertices]).size == 2
+    left_markers = np.array([0, 1, 10, 11, 20])
+    sk = split_pieces(cut, left_markers)
+    assert sk.skin.n_points == len(p) and sk.others == []
+    assert sk.skin_index[len(p):].min() >= 0
+    with pytest.raises(CorrespondenceError):
+        split_pieces(cut, np.array([-1, -1]))
+
+
+def test_kabsch_recovers_rotation_about_centre():
+    rng = np.random.default_rng(4)
+    rest = rng.normal(size=(50, 3))
+    r_true = rot_y(33)
+    c = rest.mean(0)
+    moved = (rest - c) @ r_true + c + [0.1, 0.2, 0.3]
+    r, t, res = kabsch(rest, moved)
+    np.testing.assert_allclose(r, r_true, atol=1e-12)
+    np.testing.assert_allclose(t, [0.1, 0.2, 0.3], atol=1e-12)
+    assert res < 1e-12
+
+
+def test_face_onto_itself_returns_its_shapes():
+    m, starts = face((12,), 2)
+    mk = markers(m, starts[1])
+    offs = source_shapes(m, starts)
+    out = transfer_shapes(m, m, mk, mk, offs, CorrespondenceConfig())
+    assert np.abs(out.target_offsets - offs).max() < 1e-6 * m.face_size
+    assert [p["rule"] for p in out.pieces] == ["transfer", "rigid", "rigid"]
+    assert out.target_offsets.dtype == np.float64
+
+
+def test_rigid_pieces_follow_source_rotation_on_other_topology():
+    src, ss = face((13,), 2, name="src")
+    scale = (1.15, 0.9, 1.05)
+    tgt, ts = face((17, 15), 1, scale=scale, extra=True, name="tgt")
+    offs = source_shapes(src, ss)
+    out = transfer_shapes(src, tgt, markers(src, ss[1]), markers(tgt, ts[1], scale), offs,
+                          CorrespondenceConfig(), sparse_tolerance=1e-7)
+    rules = {p["piece"]: p for p in out.pieces}
+    eye = rules[f"component@{ts[1]}"]
+    assert eye["rule"] == "rigid" and eye["source_piece"] == f"component@{ss[1]}"
+    assert rules[f"component@{ts[2]}"]["source_piece"] == f"component@{ss[2]}"
+    extra = rules[f"component@{ts[3]}"]
+    assert extra["source_piece"] is None and extra["rule"] == "follow_skin"
+    ids = np.arange(ts[1], ts[2])
+    rest = tgt.points[ids]
+    r, t, res = kabsch(rest, rest + out.target_offsets[0, ids])
+    np.testing.assert_allclose(r, rot_y(20), atol=1e-9)  # same rotation
+    assert np.linalg.norm(t) < 1e-9 and res < 1e-9  # about the target eye's own centre
+    # the eye-only shape leaves the skin exactly at rest; the tooth shape translates the tooth
+    assert np.abs(out.target_offsets[0, : ts[1]]).max() == 0.0
+    tooth = np.arange(ts[2], ts[3])
+    np.testing.assert_allclose(out.target_offsets[2, tooth], np.tile([0, -0.05, 0.02],
+                                                                     (len(tooth), 1)))
+    # the skin bump transfers (non-zero near the bump, zero at the far corner)
+    bump = np.linalg.norm(out.target_offsets[1, : ts[1]], axis=1)
+    assert bump.max() > 0.05 and bump[0] == 0.0
+    assert out.timings["correspondence_s"] > 0 and len(out.timings["solve_s_per_shape"]) == 3
+
+
+def test_transfer_shapes_rejects_bad_input():
+    m, starts = face((8,), 1)
+    mk = markers(m, starts[1])
+    with pytest.raises(CorrespondenceError):
+        transfer_shapes(m, m, mk, mk, np.zeros((1, 5, 3)))
+    with pytest.raises(CorrespondenceError):
+        transfer_shapes(m, m, mk[:3], mk[:3], np.zeros((1, m.n_points, 3)))
