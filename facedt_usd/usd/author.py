@@ -319,6 +319,19 @@ def _save_layer(layer, path: str) -> None:
             os.unlink(tmp)
 
 
+def _stage_info(src_root, key: str):
+    """The input's stage metadata ``key``; for upAxis and metersPerUnit the value USD falls
+    back to when the input leaves it unset (written explicitly so the outputs validate and
+    mean the same in every client)."""
+    if src_root.HasInfo(key):
+        return src_root.GetInfo(key)
+    if key == "upAxis":
+        return str(UsdGeom.GetFallbackUpAxis())
+    if key == "metersPerUnit":
+        return float(UsdGeom.LinearUnits.centimeters)
+    return None
+
+
 def _finish(sess: _Session, job: Job, outdir: str, provenance: dict) -> dict:
     try:
         os.makedirs(outdir, exist_ok=True)
@@ -332,8 +345,9 @@ def _finish(sess: _Session, job: Job, outdir: str, provenance: dict) -> dict:
     sess.delta.customLayerData = {"facedt": _plain(prov)}
     src_root = sess.input_layer.pseudoRoot
     for key in ("upAxis", "metersPerUnit", "defaultPrim"):  # lets the delta validate alone
-        if src_root.HasInfo(key):
-            sess.delta.pseudoRoot.SetInfo(key, src_root.GetInfo(key))
+        value = _stage_info(src_root, key)
+        if value is not None:
+            sess.delta.pseudoRoot.SetInfo(key, value)
     _save_layer(sess.delta, out["delta"])
 
     wrapper = Sdf.Layer.CreateAnonymous("facedt_wrapper.usda")
@@ -341,8 +355,9 @@ def _finish(sess: _Session, job: Job, outdir: str, provenance: dict) -> dict:
     wrapper.subLayerPaths = ["./" + os.path.basename(out["delta"]),
                              rel_in if rel_in.startswith(".") else "./" + rel_in]
     for key in _STAGE_KEYS:
-        if src_root.HasInfo(key):
-            wrapper.pseudoRoot.SetInfo(key, src_root.GetInfo(key))
+        value = _stage_info(src_root, key)
+        if value is not None:
+            wrapper.pseudoRoot.SetInfo(key, value)
     wrapper.documentation = "facedt-usd output: the transfer delta over the untouched input"
     _save_layer(wrapper, out["wrapper"])
     log.info("wrote %s and %s", out["wrapper"], out["delta"])
