@@ -14,7 +14,8 @@ The shot is deliberately awkward, as real shots are:
   shot) and holds a ``FaceDTJob`` prim naming the source and the target.
 
 Needs the development extra (``pip install -e '.[dev]'``: fast-simplification for the
-decimation). The ICT-FaceKit data is MIT-licensed (USC Institute for Creative Technologies); see NOTICE.
+decimation). The ICT-FaceKit data is MIT-licensed (USC Institute for Creative
+Technologies); see NOTICE.
 """
 
 from __future__ import annotations

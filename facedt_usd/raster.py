@@ -90,7 +90,12 @@ class Raster:
 def _frame(points, triangles, resolution, margin, bounds):
     """Scale and offset mapping the window onto a square ``resolution`` image."""
     if bounds is None:
-        used = points[np.unique(triangles)] if len(triangles) else points
+        if len(triangles):
+            mask = np.zeros(len(points), bool)
+            mask[triangles.ravel()] = True
+            used = points[mask]
+        else:
+            used = points
         lo = used[:, :2].min(axis=0)
         hi = used[:, :2].max(axis=0)
         side = float(max(hi - lo))

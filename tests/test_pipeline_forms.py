@@ -7,8 +7,14 @@ import numpy as np
 import pytest
 
 from facedt_usd import api
-from tests.test_pipeline import (SHAPES, bump, ellipsoid, read_offsets, template_landmarks,
-                                 write_mesh)
+from tests.test_pipeline import (
+    SHAPES,
+    bump,
+    ellipsoid,
+    read_offsets,
+    template_landmarks,
+    write_mesh,
+)
 
 pxr = pytest.importorskip("pxr")
 from pxr import Sdf, Usd, UsdGeom  # noqa: E402

@@ -18,11 +18,11 @@ import numpy as np
 
 from facedt_usd.errors import LandmarkError, MeshError
 from facedt_usd.frame import rotation_to_canonical
-from facedt_usd.mesh import triangle_normals
 from facedt_usd.landmarks.correct import correct_eyes_mouth, vertex_visibility
 from facedt_usd.landmarks.refine import lift_to_vertices, ring_search
 from facedt_usd.landmarks.subset import N_LANDMARKS
 from facedt_usd.landmarks.subset import mask as subset_mask
+from facedt_usd.mesh import triangle_normals
 from facedt_usd.raster import Raster, render
 
 __all__ = ["LandmarkResult", "locate_landmarks", "candidate_views", "MIN_FOUND_FRACTION"]

@@ -8,12 +8,15 @@ Inference on ``(image, valid)``:
 2. **Coarse stages**: a crop of twice the current face extent around the current shape is resized
    to 64 px; a global descriptor (orientation-histogram grid + thumbnail) drives linear stages
    trained on large offsets (face size x0.55..1.8, shifts of +/-30 %).
-3. **Fine stages**: the image is warped into a 128 px frame by the similarity that maps the current
-   shape onto the mean shape; SIFT-like 4x4x8 histograms at the 68 points (integral images) drive
-   ridge-regressed shape updates, patch sizes shrinking from 32 to 16 px.
+3. **Fine stages**: the image is warped into a ``model.frame`` px frame (160 for new models) by
+   the similarity that maps the current shape onto the mean shape; SIFT-like 4x4x8 histograms at
+   the 68 points (integral images) drive ridge-regressed shape updates, patch sizes shrinking
+   per stage (40 -> 16 px). Warps that shrink the image area-average it first (:func:`_warp`), so
+   a 512 px render gives the descriptors of the ~288 px training renders.
 4. **Choice and confidence**: each hypothesis is scored by a linear face/non-face classifier on
-   the final descriptors; the best one is re-run from perturbed starts (spread) and on the
-   mirrored image (mirror agreement). The points returned are the mean of the direct and the
+   the descriptors after ``select_after`` fine stages; the best one finishes. It is re-run from
+   two perturbed starts (spread) and on the mirrored image (mirror agreement). The points
+   returned are the mean of the direct result (averaged with the perturbed re-runs) and the
    un-mirrored result. ``confidence = sigmoid(classifier) * exp(-(spread/s0)^2) *
    exp(-(mirror/m0)^2)`` with spread and mirror distances as fractions of the outer-eye distance.
 """
@@ -40,10 +43,12 @@ log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "sdm68.npz"
-FRAME = 128          # fine-stage frame side (px)
+FRAME = 160          # fine-stage frame side (px) of newly trained models (a model stores its own)
 CROP = 64            # coarse-stage crop side (px)
 CONTEXT = 2.0        # coarse crop side / face extent
-MEAN_EXTENT = 84.0   # mean shape extent in the fine frame (px)
+MEAN_EXTENT = 105.0  # mean shape extent in the fine frame (px), = FRAME * 0.656
+PREFILTER = True     # area-average before strongly shrinking warps (see _warp)
+LEGACY_FRAME = 128   # frame of models saved before the frame size was stored
 
 
 def nme(pred: np.ndarray, truth: np.ndarray) -> float:
@@ -77,6 +82,27 @@ def _extent(shape: np.ndarray) -> float:
     return float(max(np.ptp(shape, axis=0)))
 
 
+def _warp(image: np.ndarray, m: np.ndarray, size: int) -> np.ndarray:
+    """``image`` (H, W) uint8 warped by ``m`` (2, 3) into a (size, size) image.
+
+    A warp that shrinks by more than 1/0.8 first area-averages the image down to about the
+    target scale (warpAffine itself only interpolates, which aliases), so a large render yields
+    the same descriptors as the training renders near scale 1.
+    """
+    s = float(np.sqrt(abs(np.linalg.det(m[:, :2]))))
+    if s < 0.8 and PREFILTER:
+        h, w = image.shape
+        nw, nh = max(int(round(w * s)), 1), max(int(round(h * s)), 1)
+        small = cv2.resize(image, (nw, nh), interpolation=cv2.INTER_AREA)
+        # small pixel x' = (x + 0.5) * nw / w - 0.5  ->  x = (x' + 0.5) * w / nw - 0.5
+        fx, fy = w / nw, h / nh
+        up = np.array([[fx, 0.0, 0.5 * fx - 0.5], [0.0, fy, 0.5 * fy - 0.5], [0.0, 0.0, 1.0]])
+        m = m @ up
+        image = small
+    return cv2.warpAffine(image, m, (size, size), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
 def _crop_transform(shape: np.ndarray) -> np.ndarray:
     """(2, 3) axis-aligned map image -> coarse crop for the current shape."""
     c = 0.5 * (shape.min(axis=0) + shape.max(axis=0))
@@ -91,21 +117,19 @@ def coarse_features(image: np.ndarray, shape: np.ndarray):
     Returns (features (D,) float32, transform (2, 3) image -> crop).
     """
     m = _crop_transform(shape)
-    crop = cv2.warpAffine(image, m, (CROP, CROP), flags=cv2.INTER_AREA,
-                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    crop = _warp(image, m, CROP)
     return grid_descriptor(crop), m
 
 
-def fine_features(image: np.ndarray, shape: np.ndarray, mean_shape: np.ndarray, patch: float):
+def fine_features(image: np.ndarray, shape: np.ndarray, mean_shape: np.ndarray, patch: float,
+                  frame_size: int = FRAME):
     """Local descriptors of ``shape`` (68, 2) in the similarity-normalised frame.
 
+    ``frame_size`` is the side (px) of the square frame the mean shape lives in.
     Returns (features (68*128,) float32, transform (2, 3) image -> frame, shape in the frame).
     """
     m = similarity(shape, mean_shape)
-    scale = np.hypot(m[0, 0], m[1, 0])
-    flags = cv2.INTER_AREA if scale < 0.8 else cv2.INTER_LINEAR
-    frame = cv2.warpAffine(image, m, (FRAME, FRAME), flags=flags,
-                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    frame = _warp(image, m, frame_size)
     local = _apply(m, shape)
     integ = orientation_integrals(frame)
     return local_descriptors(integ, local, patch), m, local
@@ -121,6 +145,14 @@ class LinearStage:
     b: np.ndarray
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
+        """x (D,) or (N, D) -> (out,) or (N, out).
+
+        One vector goes through ``einsum`` (single-threaded, no BLAS): a threaded BLAS
+        matrix-vector product stalls for milliseconds when the cores are busy.
+        """
+        if np.ndim(x) == 1:
+            h = np.einsum("i,ij->j", x - self.mu, self.C)
+            return np.einsum("i,ij->j", h, self.B) + self.b
         return ((x - self.mu) @ self.C) @ self.B + self.b
 
 
@@ -136,12 +168,14 @@ class SDMModel:
     hypotheses: np.ndarray            # (h, 3): face extent / box width, centre y offset / width
     calibration: dict = field(default_factory=dict)
     config: dict = field(default_factory=dict)
+    frame: int = FRAME                # fine frame side (px)
 
     # ------------------------------------------------------------------ io
     def save(self, path) -> None:
         arrays = {"format_version": np.array(FORMAT_VERSION), "mean_shape": self.mean_shape,
                   "patches": np.asarray(self.patches, np.float64),
                   "hypotheses": np.asarray(self.hypotheses, np.float64),
+                  "frame": np.array(int(self.frame)),
                   "config": np.array(json.dumps({"config": self.config,
                                                  "calibration": self.calibration},
                                                 sort_keys=True))}
@@ -178,7 +212,8 @@ class SDMModel:
             return cls(mean_shape=z["mean_shape"].astype(np.float64), coarse=stages("coarse"),
                        fine=stages("fine"), patches=[float(p) for p in z["patches"]],
                        classifier=stages("cls")[0], hypotheses=z["hypotheses"],
-                       calibration=meta["calibration"], config=meta["config"])
+                       calibration=meta["calibration"], config=meta["config"],
+                       frame=int(z["frame"]) if "frame" in z else LEGACY_FRAME)
 
     # ------------------------------------------------------------------ cascade
     def start_shapes(self, valid: np.ndarray) -> list:
@@ -204,13 +239,14 @@ class SDMModel:
     def run_fine(self, image, shape, start: int = 0, stop: int | None = None):
         """Fine stages ``start..stop-1`` from ``shape`` (68, 2) -> (68, 2)."""
         for k in range(start, len(self.fine) if stop is None else stop):
-            f, m, local = fine_features(image, shape, self.mean_shape, self.patches[k])
+            f, m, local = fine_features(image, shape, self.mean_shape, self.patches[k],
+                                        self.frame)
             local = local + self.fine[k](f).reshape(68, 2)
             shape = _apply(_invert(m), local)
         return shape
 
     def score(self, image, shape) -> float:
-        f, _, _ = fine_features(image, shape, self.mean_shape, self.patches[-1])
+        f, _, _ = fine_features(image, shape, self.mean_shape, self.patches[-1], self.frame)
         return float(self.classifier(f)[0])
 
 
@@ -218,6 +254,12 @@ class SDMDetector:
     """The built-in ``sdm`` detector (see the module docstring)."""
 
     name = "sdm"
+    #: fine stages every start hypothesis runs before the classifier picks one
+    select_after = 1
+    #: first fine stage re-run from the perturbed starts that measure the spread
+    spread_from = 1
+    #: average the perturbed re-runs into the direct result (test-time augmentation)
+    average_spread = True
 
     def __init__(self, model: SDMModel):
         self.model = model
@@ -233,7 +275,7 @@ class SDMDetector:
         Returns (shape (68, 2), classifier score, hypothesis index).
         """
         m = self.model
-        early = min(2, len(m.fine))
+        early = min(self.select_after, len(m.fine))
         best = None
         for h, start in enumerate(m.start_shapes(valid)):
             if only is not None and h != only:
@@ -263,7 +305,8 @@ class SDMDetector:
         ext = _extent(shape)
         runs = []
         for f, dx, dy in ((1.06, 0.03, -0.02), (0.94, -0.025, 0.03)):
-            runs.append(m.run_fine(image, (shape - c) * f + c + np.array([dx, dy]) * ext, 1))
+            runs.append(m.run_fine(image, (shape - c) * f + c + np.array([dx, dy]) * ext,
+                                   self.spread_from))
         eye = max(np.linalg.norm(shape[36] - shape[45]), 1e-6)
         spread = float(np.mean([np.linalg.norm(r - shape, axis=1).mean() for r in runs]) / eye)
         # mirror agreement
@@ -273,7 +316,8 @@ class SDMDetector:
         fshape, fsc, _ = self._best(fimg, fval, only=hyp)
         back = mirror_points(fshape, w)
         mirror = float(np.linalg.norm(back - shape, axis=1).mean() / eye)
-        points = 0.5 * (shape + back)
+        direct = np.mean([shape] + runs, axis=0) if self.average_spread else shape
+        points = 0.5 * (direct + back)
         s_cls = 0.5 * (sc + fsc)
         z = (s_cls - cal.get("cls_mid", 0.0)) / cal.get("cls_width", 0.15)
         p_cls = 1.0 / (1.0 + np.exp(-z))

@@ -120,8 +120,8 @@ def main():
             raise SystemExit(f"Blender side failed ({r.returncode})")
         data = json.loads(result.read_text())
         errs = data["errors"]
-        print(f"\n| Blender | shape keys on target | matched to solver | max position error "
-              f"| largest offset |")
+        print("\n| Blender | shape keys on target | matched to solver | max position error "
+              "| largest offset |")
         print("|---|---|---|---|---|")
         print(f"| {data['blender']} | {len(data['keys'])} | {len(errs)} of "
               f"{data['solver_shapes']} | {max(errs.values()):.3g} | {data['max_offset']:.3g} |")

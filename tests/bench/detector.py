@@ -68,12 +68,45 @@ def run(det, image, valid, truth=None):
     return (nme(d.points, truth) if truth is not None else np.nan), d.confidence, ms
 
 
+def heldout_nme(count: int = 40, model: str | None = None, resolution: int = 512) -> dict:
+    """NME of the shipped (or ``model``) SDM detector on ``count`` held-out frontal ICT faces.
+
+    Scenes are ``make_scene(HELDOUT_STREAM, 20000 + i, kind="default", yaw=0)`` (default render
+    style, identities and expressions drawn as in the held-out stream). Prints a one-line markdown
+    table and returns ``{"n", "nme_mean", "nme_median", "nme_max", "failures", "ms_mean",
+    "nme"}`` (NME as fractions of the outer-eye distance, ``nme`` the per-face list).
+    """
+    det = SDMDetector.load(model or DEFAULT_MODEL)
+    ict = ICTModel(shared_data() / "ict-facekit" / "ict_facekit.npz")
+    errs, mss = [], []
+    for i in range(count):
+        s = make_scene(ict, HELDOUT_STREAM, 20000 + i, resolution=resolution, kind="default",
+                       yaw=0.0)
+        e, _, ms = run(det, s.image, s.valid, s.truth)
+        errs.append(e)
+        mss.append(ms)
+    e = np.array(errs)
+    out = {"n": int(count), "nme_mean": float(e.mean()), "nme_median": float(np.median(e)),
+           "nme_max": float(e.max()), "failures": int((e > 0.1).sum()),
+           "ms_mean": float(np.mean(mss)), "nme": [float(x) for x in e]}
+    print("| held-out frontal ICT | n | NME mean | NME median | NME max | fail >10% | ms mean |\n"
+          "|---|---|---|---|---|---|---|\n"
+          f"| sdm | {count} | {100 * out['nme_mean']:.2f} % | {100 * out['nme_median']:.2f} % | "
+          f"{100 * out['nme_max']:.2f} % | {out['failures']} | {out['ms_mean']:.1f} |")
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default=str(DEFAULT_MODEL))
     ap.add_argument("--per-set", type=int, default=8)
     ap.add_argument("--resolution", type=int, default=512)
+    ap.add_argument("--heldout", type=int, default=0,
+                    help="only run heldout_nme(N) on N frontal faces")
     a = ap.parse_args()
+    if a.heldout:
+        heldout_nme(a.heldout, a.model, a.resolution)
+        return
     data = shared_data()
     det = SDMDetector.load(a.model)
     ict = ICTModel(data / "ict-facekit" / "ict_facekit.npz")

@@ -7,8 +7,9 @@ sparse UsdSkel BlendShapes (Y-up, centimetres). Target: identity B re-meshed by 
 (another topology), in metres and Z-up. The stage goes through the real product path
 (``api.process``): once with detected landmarks, once with ICT's ground-truth landmark ids given
 as a landmarks JSON. The authored BlendShapes are read back from the output wrapper and compared
-with the ground truth (the ICT delta interpolated where each re-meshed vertex lies on B's surface) over the skin
-(Face + HeadAndNeck) in mm. Then the detector's 2D NME on held-out ICT renders.
+with the ground truth (the ICT delta interpolated where each re-meshed vertex lies on B's
+surface) over the skin (Face + HeadAndNeck) in mm. Then the detector's 2D NME on held-out
+ICT renders.
 """
 
 from __future__ import annotations

@@ -76,6 +76,20 @@ def test_ridge_recovers_a_linear_map():
     np.testing.assert_allclose(st2(X[:20]), Y[:20], atol=1e-2)
 
 
+def test_ridge_picks_the_factor_by_validation():
+    rng = np.random.default_rng(6)
+    X = rng.normal(size=(300, 40)).astype(np.float32)
+    W = rng.normal(size=(40, 2))
+    val = np.arange(300) % 5 == 0
+    clean = X @ W
+    st = ridge(X, clean, [10.0, 1e-6], val=val)  # noiseless: the tiny factor must win
+    np.testing.assert_allclose(st(X), clean, atol=1e-2)
+    noise = rng.normal(size=(300, 2)) * 50.0  # pure noise: the large factor must win
+    st = ridge(X, noise, [1e-6, 100.0], val=val)
+    assert np.abs(st(X) - noise.mean(0)).max() < 0.5 * np.abs(noise - noise.mean(0)).max()
+    assert np.linalg.norm(st.C @ st.B) < 0.1 * np.linalg.norm(ridge(X, noise, 1e-6).C)
+
+
 def _synthetic(rng, base, n):
     """Cartoon faces: the 68-point shape drawn as polylines under a random similarity."""
     images, truths = [], []
@@ -116,6 +130,11 @@ def test_tiny_sdm_converges_on_synthetic_shapes(mean68):
     # held-out synthetic images
     model = SDMModel(mean_shape=mean68, coarse=[], fine=stages, patches=[24.0, 16.0, 12.0],
                      classifier=None, hypotheses=np.zeros((1, 3)))
+    # the forked workers give the same stages, bit for bit
+    stages2, out2 = fit_fine_stages(images, truths, owners, starts, mean68, [24.0, 16.0, 12.0],
+                                    ridge_factor=0.05, workers=2)
+    np.testing.assert_array_equal(out, out2)
+    np.testing.assert_array_equal(stages[-1].C, stages2[-1].C)
     ti, tt = _synthetic(rng, mean68, 20)
     ts = [mean68 + rng.normal(0, 3, 2) for _ in ti]
     e0 = np.mean([nme(s, t) for s, t in zip(ts, tt)])
@@ -160,6 +179,17 @@ def test_shipped_model_metadata(sdm):
     assert cfg["format_version"] == 1 and cfg["renders"] > 0
     assert len(sdm.model.fine) == len(sdm.model.patches) >= 3
     assert DEFAULT_MODEL.stat().st_size < 15e6
+
+
+def test_model_save_load_roundtrip(sdm, tmp_path):
+    path = tmp_path / "m.npz"
+    sdm.model.save(path)
+    back = SDMModel.load(path)
+    assert back.frame == sdm.model.frame and back.patches == sdm.model.patches
+    np.testing.assert_allclose(back.mean_shape, sdm.model.mean_shape)
+    # the mean shape fits inside the stored frame
+    assert 0 < back.mean_shape.min() and back.mean_shape.max() < back.frame
+    np.testing.assert_array_equal(back.fine[-1].C, sdm.model.fine[-1].C)
 
 
 def test_detector_rejects_empty_and_mismatched_input(sdm):
