@@ -30,6 +30,8 @@ sys.path.insert(0, str(REPO / "examples"))
 
 import ictdata  # noqa: E402
 
+import facedt_usd.api  # noqa: E402,F401  (registers the schema before any stage is made)
+
 ALL = tuple(str(n) for n in np.load(ictdata.shared_data() / "ict-facekit" / "ict_facekit.npz")[
     "component_names"])
 
