@@ -34,6 +34,7 @@ from facedt_usd.errors import FaceDTError, JobError, StrictError, UsageError
 from facedt_usd.frame import CanonicalFrame, canonical_frame
 from facedt_usd.job import FaceInput, Inbetween, Job, ShapeResult, TargetResult
 from facedt_usd.mesh import FaceMesh, vertex_normals
+from facedt_usd.parts import split_ids, split_result
 from facedt_usd.report import Report
 
 log = logging.getLogger(__name__)
@@ -317,12 +318,14 @@ def _transfer_target(job: Job, cfg: Config, src: _Face, tgt: _Face, report: Repo
         correspondence_distance=dist.astype(np.float32), time_samples=time_samples)
 
 
-def _write_reviews(faces: list[_Face], outdir: Path, report: Report) -> None:
-    from facedt_usd.review import write_face_review
+def _write_reviews(faces: list[_Face], outdir: Path, report: Report,
+                   progress: Progress = _noop) -> None:
+    from facedt_usd.review import write_contact_sheet, write_face_review
 
     folder = outdir / "review"
     folder.mkdir(parents=True, exist_ok=True)
-    for f in faces:
+    for i, f in enumerate(faces):
+        progress("review", i, len(faces), f.input.prim_path)
         exr = folder / f"{f.review_name}.exr"
         png = folder / f"{f.review_name}.png"
         write_face_review(str(exr), str(png), f.landmarks, title=f.input.prim_path,
@@ -330,6 +333,11 @@ def _write_reviews(faces: list[_Face], outdir: Path, report: Report) -> None:
                                     "facedt:version": __version__})
         report.faces[f.input.prim_path]["review_exr"] = str(exr)
         report.faces[f.input.prim_path]["review_png"] = str(png)
+    sheet = folder / "contact_sheet.png"
+    write_contact_sheet(str(sheet), [(f.input.prim_path, str(folder / f"{f.review_name}.png"))
+                                     for f in faces])
+    report.outputs["contact_sheet"] = str(sheet)
+    progress("review", len(faces), len(faces), "")
 
 
 def _provenance(path: str, cfg: Config, job: Job) -> dict:
@@ -429,10 +437,14 @@ def process(path: str, outdir: str, *, source: str | None = None,
             progress("transfer", i, len(faces) - 1, tgt.input.prim_path)
             results.append(_transfer_target(job, cfg, faces[0], tgt, report, progress))
         progress("transfer", len(faces) - 1, len(faces) - 1, "")
+        # faces made of several prims: one result per part mesh, in its own local space
+        results = [r for res, tgt in zip(results, job.targets)
+                   for r in (split_result(res, tgt) if tgt.parts else [res])]
         progress("author", 0, 1, "")
         with report.timed("author"):
             paths = write_outputs(job, results, str(out), _provenance(job.stage_path, cfg, job))
         report.outputs.update({k: str(v) for k, v in paths.items()})
+        progress("author", 1, 1, str(paths["wrapper"]))
         if cfg.output.verify:
             with report.timed("verify"):
                 # tolerance relative to the smallest target (local units)
@@ -448,10 +460,8 @@ def process(path: str, outdir: str, *, source: str | None = None,
                     report.add("warning", str(paths[key]), f"UsdValidation: {e}", "validate")
             report.outputs["validation_errors"] = counts
         if cfg.output.review:
-            progress("review", 0, 1, "")
             with report.timed("review"):
-                _write_reviews(faces, out, report)
-        progress("author", 1, 1, "")
+                _write_reviews(faces, out, report, progress)
 
     return _run("process", path, outdir, body, source=source, targets=targets,
                 options=options, strict=strict, progress=progress)
@@ -472,13 +482,16 @@ def landmarks(path: str, outdir: str, *, source: str | None = None,
         for f in faces:
             v = f.landmarks.vertex_ids.copy()
             v[~f.landmarks.used] = -1
-            ids[f.input.prim_path] = v
+            if f.input.parts:  # a face made of several prims: ids per part mesh
+                ids.update(split_ids(v, f.input))
+            else:
+                ids[f.input.prim_path] = v
         with report.timed("author"):
             paths = write_landmarks_only(job, ids, str(out),
                                          _provenance(job.stage_path, cfg, job))
         report.outputs.update({k: str(v) for k, v in paths.items()})
         with report.timed("review"):
-            _write_reviews(faces, out, report)
+            _write_reviews(faces, out, report, progress)
 
     return _run("landmarks", path, outdir, body, source=source, targets=targets,
                 options=options, strict=strict, progress=progress)
