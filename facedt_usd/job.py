@@ -68,6 +68,10 @@ class FaceInput:
         instead of detection.
     time_samples : (times (k,) float64, points (k, n, 3) float64) or None
         Animated points (a point cache).
+    parts : tuple of (prim_path str, start int, count int, part_to_root (4, 4) float64)
+        Set when the face is several Mesh prims under ``prim_path`` (see
+        :mod:`facedt_usd.parts`): vertices ``start:start+count`` are that part's, in this
+        (the root's) space; ``part_to_root`` maps its local points here (row vectors).
     """
 
     prim_path: str
@@ -78,6 +82,7 @@ class FaceInput:
     blend_shapes: tuple = ()
     landmarks: np.ndarray | None = None
     time_samples: tuple | None = None
+    parts: tuple = ()
 
     @property
     def name(self) -> str:

@@ -19,6 +19,7 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
 from facedt_usd.errors import AuthoringError
 from facedt_usd.job import Job, TargetResult
+from facedt_usd.parts import split_ids
 from facedt_usd.usd.schema import CORRESPONDENCE_API, SCHEMA_VERSION, register
 
 __all__ = ["write_outputs", "write_landmarks_only", "output_paths", "file_sha256"]
@@ -123,14 +124,17 @@ def _apply_correspondence(prim, landmarks, source_prim=None, closest=None, dist=
             Vt.FloatArray.FromNumpy(np.asarray(dist, dtype=np.float32)))
 
 
-def _skel_root_for(sess: _Session, mesh_prim):
-    """The SkelRoot the target evaluates under: an ancestor SkelRoot, else the retyped parent."""
+def _skel_root_for(sess: _Session, mesh_prim, face_root: str | None = None):
+    """The SkelRoot the target evaluates under: an ancestor SkelRoot, else the retyped parent
+    (for a face made of several prims: the retyped face root, so its meshes share one)."""
     p = mesh_prim.GetParent()
     while p and not p.IsPseudoRoot():
         if p.IsA(UsdSkel.Root):
             return p
         p = p.GetParent()
     parent = mesh_prim.GetParent()
+    if face_root is not None:
+        parent = sess.prim(face_root)
     if parent.IsPseudoRoot() or parent.GetTypeName() not in _RETYPABLE:
         raise AuthoringError(
             f"the target is not under a SkelRoot and its parent is a "
@@ -141,9 +145,7 @@ def _skel_root_for(sess: _Session, mesh_prim):
     return parent
 
 
-def _source_animation(sess: _Session, src_path: str):
-    """(names, default weights or None, {time: weights}) of the source's SkelAnimation."""
-    prim = sess.stage.GetPrimAtPath(src_path)
+def _anim_of(prim):
     if not prim or not prim.HasAPI(UsdSkel.BindingAPI):
         return None
     skel = UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
@@ -151,22 +153,62 @@ def _source_animation(sess: _Session, src_path: str):
         return None
     anim_prim = UsdSkel.BindingAPI(skel.GetPrim()).GetInheritedAnimationSource()
     anim = UsdSkel.Animation(anim_prim) if anim_prim else None
-    if not anim:
+    return anim or None
+
+
+def _source_animation(sess: _Session, src_paths: list[str]):
+    """(names, default weights or None, {time: weights}) of the source's SkelAnimation(s).
+
+    ``src_paths``: the source mesh, or every part mesh of a source made of several prims (their
+    animations merged by channel name, first animation wins on a clash).
+    """
+    anims = []
+    for path in src_paths:
+        anim = _anim_of(sess.stage.GetPrimAtPath(path))
+        if anim is not None and all(a.GetPath() != anim.GetPath() for a in anims):
+            anims.append(anim)
+    if not anims:
         return None
-    names = [str(n) for n in (anim.GetBlendShapesAttr().Get() or [])]
-    attr = anim.GetBlendShapeWeightsAttr()
-    default = attr.Get(Usd.TimeCode.Default())
-    samples = {t: np.asarray(attr.Get(t), dtype=np.float32) for t in attr.GetTimeSamples()}
-    return names, (None if default is None else np.asarray(default, np.float32)), samples
+    names: list[str] = []
+    columns = []  # (anim index, channel index) per merged name
+    for k, anim in enumerate(anims):
+        for j, n in enumerate(str(x) for x in (anim.GetBlendShapesAttr().Get() or [])):
+            if n not in names:
+                names.append(n)
+                columns.append((k, j))
+    attrs = [a.GetBlendShapeWeightsAttr() for a in anims]
+    times = sorted({t for a in attrs for t in a.GetTimeSamples()})
+
+    def gather(code):
+        vals = [a.Get(code) for a in attrs]
+        if all(v is None for v in vals):
+            return None
+        out = np.zeros(len(names), np.float32)
+        for i, (k, j) in enumerate(columns):
+            v = vals[k]
+            if v is not None and j < len(v):
+                out[i] = v[j]
+        return out
+
+    default = gather(Usd.TimeCode.Default())
+    samples = {t: gather(Usd.TimeCode(t)) for t in times}
+    return names, default, samples
 
 
-def _bind_skeleton(sess: _Session, mesh_prim, names: list[str], src_anim):
+def _bind_skeleton(sess: _Session, mesh_prim, names: list[str], src_anim, face_root=None):
     """Bind ``mesh_prim`` to a Skeleton whose animation drives ``names``.
 
     Reuses the target's existing skeleton (and animation, extended with our channels) when it has
     one; else defines a joint-less Skeleton + SkelAnimation under the SkelRoot.
     """
-    root = _skel_root_for(sess, mesh_prim)
+    root = _skel_root_for(sess, mesh_prim, face_root)
+    p = mesh_prim.GetParent()
+    while p and p != root and not p.IsPseudoRoot():
+        if p.GetTypeName() == "":  # UsdSkel stops its traversal at non-Imageable prims
+            log.info("%s: typeless prim between the SkelRoot and %s retyped to Xform so "
+                     "UsdSkel reaches the mesh", p.GetPath(), mesh_prim.GetPath())
+            p.SetTypeName("Xform")
+        p = p.GetParent()
     binding = UsdSkel.BindingAPI.Apply(mesh_prim)
     skel = binding.GetInheritedSkeleton()
     if not skel:
@@ -270,7 +312,7 @@ def _author_shape(sess: _Session, mesh_prim, shape, n_points: int):
     return bs
 
 
-def _author_target(sess: _Session, job: Job, res: TargetResult, src_anim):
+def _author_target(sess: _Session, job: Job, res: TargetResult, src_anim, face_root=None):
     prim = sess.prim(res.prim_path)
     if not prim.IsA(UsdGeom.Mesh):
         raise AuthoringError("target is not a Mesh", prim=res.prim_path)
@@ -299,7 +341,7 @@ def _author_target(sess: _Session, job: Job, res: TargetResult, src_anim):
     binding = UsdSkel.BindingAPI.Apply(prim)
     binding.CreateBlendShapesAttr(Vt.TokenArray(old_names + names))
     binding.CreateBlendShapeTargetsRel().SetTargets(old_targets + paths)
-    _bind_skeleton(sess, prim, names, src_anim)
+    _bind_skeleton(sess, prim, names, src_anim, face_root)
 
 
 def _save_layer(layer, path: str) -> None:
@@ -383,12 +425,18 @@ def write_outputs(job: Job, results: list[TargetResult], outdir: str, provenance
     AuthoringError
     """
     sess = _Session(job)
-    src_prim = sess.prim(job.source.prim_path)
+    src = job.source
     if results:
-        _apply_correspondence(src_prim, results[0].source_landmarks)
-    src_anim = _source_animation(sess, job.source.prim_path)
+        lm = results[0].source_landmarks
+        per_part = split_ids(lm, src) if src.parts else {src.prim_path: lm}
+        for path in sorted(per_part):
+            _apply_correspondence(sess.prim(path), per_part[path])
+    else:
+        sess.prim(src.prim_path)
+    src_anim = _source_animation(sess, [p[0] for p in src.parts] or [src.prim_path])
+    face_root = {p[0]: t.prim_path for t in job.targets for p in t.parts}
     for res in sorted(results, key=lambda r: r.prim_path):
-        _author_target(sess, job, res, src_anim)
+        _author_target(sess, job, res, src_anim, face_root.get(res.prim_path))
     return _finish(sess, job, outdir, provenance)
 
 

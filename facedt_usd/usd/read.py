@@ -14,6 +14,16 @@ Source forms: UsdSkel blend shapes (dense or sparse, inbetweens, normal offsets)
 expression-mesh set (a prim whose child meshes share the neutral's topology, named by the job's
 ``facedt:expressions`` rel or found by topology match when the source has no skel shapes), and
 point caches (time-sampled points -> ``FaceInput.time_samples``).
+
+Faces made of several prims: when the source or a target names a prim that is not a Mesh (an
+Xform, SkelRoot, Scope...), every Mesh under it (instance proxies included, guides and the
+job's expression set left out) is a part, in path order; they are merged by
+:func:`facedt_usd.parts.merge_parts` into one FaceInput in the root prim's space
+(``FaceInput.parts`` records them). A source part brings its own UsdSkel blend shapes.
+
+Schema version: ``facedt:schemaVersion`` on job prims and on meshes carrying our
+correspondence data, and ``customLayerData["facedt"]["schemaVersion"]`` of facedt outputs
+read back: newer than this code -> JobError (upgrade), older -> read with a logged note.
 """
 
 from __future__ import annotations
@@ -28,9 +38,10 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel
 from facedt_usd.errors import InputError, JobError
 from facedt_usd.job import BlendShapeData, FaceInput, Inbetween, Job
 from facedt_usd.mesh import triangulate
-from facedt_usd.usd.schema import FRONT_TOKENS, JOB_TYPE, register
+from facedt_usd.parts import merge_parts
+from facedt_usd.usd.schema import FRONT_TOKENS, JOB_TYPE, check_schema_version, register
 
-__all__ = ["open_stage", "read_job", "read_face", "mesh_prims", "find_jobs"]
+__all__ = ["open_stage", "read_job", "read_face", "mesh_prims", "find_jobs", "part_meshes"]
 
 log = logging.getLogger(__name__)
 
@@ -193,23 +204,70 @@ def _find_expression_group(neutral_prim):
     return found[0] if found else None
 
 
+def _schema_attr(prim) -> None:
+    attr = prim.GetAttribute("facedt:schemaVersion")
+    if attr and attr.HasAuthoredValue():
+        check_schema_version(attr.Get(), str(prim.GetPath()))
+
+
+def part_meshes(root, exclude: tuple = ()) -> list:
+    """Every Mesh under ``root`` (not root itself), instance proxies included, guides and the
+    subtrees at the ``exclude`` paths left out, sorted by path."""
+    out = []
+    it = iter(Usd.PrimRange(root, _PRED))
+    for p in it:
+        if p == root:
+            continue
+        if any(p.GetPath().HasPrefix(e) for e in exclude):
+            it.PruneChildren()
+            continue
+        if p.IsA(UsdGeom.Mesh) and \
+                UsdGeom.Imageable(p).ComputePurpose() != UsdGeom.Tokens.guide:
+            out.append(p)
+    return sorted(out, key=lambda p: p.GetPath())
+
+
 def read_face(stage: Usd.Stage, path: str, with_shapes: bool = False,
               expressions: str | None = None, xform_cache=None) -> FaceInput:
-    """Read one Mesh prim as a FaceInput (points at the default time, local space).
+    """Read one face: a Mesh prim, or a prim whose Mesh descendants make the face (merged,
+    see :mod:`facedt_usd.parts`). Points at the default time, in the prim's local space.
 
     Raises
     ------
     JobError
-        The prim is missing or not a Mesh; a source without any shape.
+        The prim is missing, or neither a Mesh nor a prim holding meshes; a source without
+        any shape.
     MeshError
         Bad topology (no triangle, index out of range).
     """
     prim = stage.GetPrimAtPath(path) if Sdf.Path.IsValidPathString(path) else None
     if not prim:
         raise JobError("no such prim on the stage: check the path (e.g. with usdview)", prim=path)
-    if not prim.IsA(UsdGeom.Mesh):
-        raise JobError(f"is a {prim.GetTypeName() or 'typeless prim'}, not a Mesh: name the "
-                       "face mesh itself", prim=path)
+    cache = xform_cache or UsdGeom.XformCache(Usd.TimeCode.Default())
+    if prim.IsA(UsdGeom.Mesh):
+        return _read_mesh(stage, prim, path, with_shapes, expressions, cache, True)
+    exclude = (Sdf.Path(expressions),) if expressions else ()
+    kids = part_meshes(prim, exclude)
+    if not kids:
+        raise JobError(f"is a {prim.GetTypeName() or 'typeless prim'}, not a Mesh, and holds "
+                       "no Mesh: name the face mesh itself or the prim that holds its meshes",
+                       prim=path)
+    parts = [_read_mesh(stage, k, str(k.GetPath()), with_shapes, expressions, cache, False)
+             for k in kids]
+    r2w = np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4)
+    face = merge_parts(parts, path, r2w)
+    if with_shapes and not face.blend_shapes and face.time_samples is None:
+        raise JobError("no mesh under this prim has blend shapes or a point cache: nothing to "
+                       "transfer (meshes: " + ", ".join(p.prim_path for p in parts) + ")",
+                       prim=path)
+    log.info("%s: face of %d meshes (%s), %d points", path, len(parts),
+             ", ".join(p.name for p in parts), len(face.points))
+    return face
+
+
+def _read_mesh(stage, prim, path, with_shapes, expressions, cache, require_shapes) -> FaceInput:
+    """One Mesh prim as a FaceInput (``require_shapes``: a lone source must bring shapes)."""
+    _schema_attr(prim)
     mesh = UsdGeom.Mesh(prim)
     pattr = mesh.GetPointsAttr()
     points = _points_at_default(pattr)
@@ -218,7 +276,6 @@ def read_face(stage: Usd.Stage, path: str, with_shapes: bool = False,
     counts = _np(mesh.GetFaceVertexCountsAttr().Get(), np.int64)
     indices = _np(mesh.GetFaceVertexIndicesAttr().Get(), np.int64)
     triangulate(counts, indices, points.shape[0], name=path)  # raises MeshError
-    cache = xform_cache or UsdGeom.XformCache(Usd.TimeCode.Default())
     l2w = np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4)
 
     time_samples = None
@@ -240,23 +297,29 @@ def read_face(stage: Usd.Stage, path: str, with_shapes: bool = False,
 
     shapes = ()
     if with_shapes:
-        if expressions:
-            group = stage.GetPrimAtPath(expressions)
-            if not group:
-                raise JobError("expression set prim not found", prim=expressions)
+        group = stage.GetPrimAtPath(expressions) if expressions else None
+        if expressions and not group:
+            raise JobError("expression set prim not found", prim=expressions)
+        if group is not None and (require_shapes or _matches_group(group, prim)):
             shapes = _expression_shapes(group, prim, points)
         elif _has_skel_shapes(prim):
             shapes = _skel_shapes(prim, points.shape[0])
-        elif time_samples is None:
+        elif time_samples is None and require_shapes:
             group = _find_expression_group(prim)
             if group is not None:
                 shapes = _expression_shapes(group, prim, points)
-        if not shapes and time_samples is None:
+        if not shapes and time_samples is None and require_shapes:
             raise JobError("the source has no blend shapes, no expression meshes and no "
                            "point cache: nothing to transfer", prim=path)
     return FaceInput(prim_path=path, points=points, face_vertex_counts=counts,
                      face_vertex_indices=indices, local_to_world=l2w, blend_shapes=shapes,
                      landmarks=landmarks, time_samples=time_samples)
+
+
+def _matches_group(group, prim) -> bool:
+    topo = _topology(prim)
+    return any(c.IsA(UsdGeom.Mesh) and _topology(c) == topo
+               for c in group.GetFilteredChildren(_PRED))
 
 
 def _skel_root_of(prim):
@@ -314,6 +377,10 @@ def read_job(path, source: str | None = None, targets: list[str] | None = None) 
     InputError, JobError, MeshError
     """
     stage = open_stage(path)
+    for layer in stage.GetUsedLayers():
+        data = layer.customLayerData.get("facedt")
+        if isinstance(data, dict) and "schemaVersion" in data:
+            check_schema_version(data["schemaVersion"], layer.identifier)
     jobs = find_jobs(stage)
     job_prim = None
     options: dict = {}
@@ -329,6 +396,7 @@ def read_job(path, source: str | None = None, targets: list[str] | None = None) 
         jt = _rel_targets(job_prim, "facedt:targets")
         je = _rel_targets(job_prim, "facedt:expressions")
         jp = str(job_prim.GetPath())
+        _schema_attr(job_prim)
         if len(js) > 1:
             raise JobError(f"facedt:source has {len(js)} targets; name exactly one", prim=jp)
         source = source or (js[0] if js else None)
@@ -361,6 +429,7 @@ def read_job(path, source: str | None = None, targets: list[str] | None = None) 
     cache = UsdGeom.XformCache(Usd.TimeCode.Default())
     src = read_face(stage, source, with_shapes=True, expressions=expressions, xform_cache=cache)
     tgts = tuple(read_face(stage, t, xform_cache=cache) for t in targets)
+    _check_disjoint(src, tgts)
     time_codes = None
     if stage.HasAuthoredTimeCodeRange():
         time_codes = (float(stage.GetStartTimeCode()), float(stage.GetEndTimeCode()),
@@ -373,11 +442,22 @@ def read_job(path, source: str | None = None, targets: list[str] | None = None) 
                job_prim=str(job_prim.GetPath()) if job_prim else None, time_codes=time_codes)
 
 
+def _check_disjoint(src: FaceInput, tgts: tuple) -> None:
+    """No mesh may belong to two faces (a target inside the source's root, nested roots)."""
+    owner: dict = {}
+    for face in (src, *tgts):
+        for mesh in ([p[0] for p in face.parts] or [face.prim_path]):
+            if mesh in owner:
+                raise JobError(f"is part of both {owner[mesh]} and {face.prim_path}: name "
+                               "faces whose meshes do not overlap", prim=mesh)
+            owner[mesh] = face.prim_path
+
+
 def _auto_targets_for(stage, source: str) -> list[str]:
     prim = stage.GetPrimAtPath(source)
     if not prim:
         raise JobError("no such prim on the stage: check the path", prim=source)
-    root = _skel_root_of(prim) if prim.IsA(UsdGeom.Mesh) else None
+    root = _skel_root_of(prim) if prim.IsA(UsdGeom.Mesh) else prim
     topo = _topology(prim) if prim.IsA(UsdGeom.Mesh) else None
     out = []
     for m in mesh_prims(stage):

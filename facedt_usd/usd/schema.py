@@ -20,11 +20,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-from facedt_usd.errors import FaceDTError
+from facedt_usd.errors import FaceDTError, JobError
 
 __all__ = [
     "SCHEMA_VERSION", "JOB_TYPE", "CORRESPONDENCE_API", "FRONT_TOKENS", "schema_dir",
-    "register", "generate", "is_registered",
+    "register", "generate", "is_registered", "check_schema_version",
 ]
 
 log = logging.getLogger(__name__)
@@ -35,6 +35,43 @@ CORRESPONDENCE_API = "FaceDTCorrespondenceAPI"
 FRONT_TOKENS = ("", "+X", "-X", "+Y", "-Y", "+Z", "-Z")
 
 _registered = False
+
+
+def check_schema_version(version, where: str) -> int:
+    """Accept data written with facedt schema ``version`` (None = not authored: current).
+
+    Older versions are read (every older field is still understood) with an info note; a newer
+    one means the data was written by a newer facedt-usd whose fields this one may misread.
+
+    Parameters
+    ----------
+    version : int or None
+    where : str, the prim path or layer it was read from (named in the message)
+
+    Returns
+    -------
+    int, the version the data is read as.
+
+    Raises
+    ------
+    JobError
+        ``version`` is newer than :data:`SCHEMA_VERSION`, or not an integer.
+    """
+    if version is None:
+        return SCHEMA_VERSION
+    try:
+        v = int(version)
+    except (TypeError, ValueError):
+        raise JobError(f"facedt:schemaVersion {version!r} is not an integer; fix or remove it",
+                       prim=where) from None
+    if v > SCHEMA_VERSION:
+        raise JobError(f"was written with facedt schema version {v} but this facedt-usd reads "
+                       f"versions up to {SCHEMA_VERSION}: upgrade facedt-usd "
+                       "(pip install -U facedt-usd)", prim=where)
+    if v < SCHEMA_VERSION:
+        log.info("%s: facedt schema version %d (older than %d), read with the current rules",
+                 where, v, SCHEMA_VERSION)
+    return v
 
 
 def schema_dir() -> Path:

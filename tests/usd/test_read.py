@@ -61,6 +61,15 @@ def test_composed_reference_sublayer_payload_variant(fixtures, name):
     assert before == {p.name: digest(p) for p in fixtures.iterdir()}  # inputs never written
 
 
+def test_usdz_fixture_is_byte_stable(fixtures):
+    """make_fixtures.py fixes the zip timestamps: regenerating gives the same bytes."""
+    import zipfile
+
+    with zipfile.ZipFile(fixtures / "composed.usdz") as z:
+        assert z.testzip() is None
+        assert {i.date_time for i in z.infolist()} == {(1980, 1, 1, 0, 0, 0)}
+
+
 def test_instance_proxy_target(fixtures):
     job = read_job(fixtures / "instanced.usda")
     assert [t.prim_path for t in job.targets] == ["/World/Inst/Geo/Face"]
