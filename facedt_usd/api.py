@@ -219,6 +219,28 @@ def _drop_duplicate_pairs(use: np.ndarray, s_ids: np.ndarray, t_ids: np.ndarray,
     return use
 
 
+def _name_pieces(pieces: list, source: FaceInput, target: FaceInput) -> list:
+    """Add the prim each piece comes from (faces made of several prims) to the piece report."""
+
+    def prim_of(face: FaceInput, label):
+        if not face.parts or not str(label).startswith("component@"):
+            return face.prim_path
+        v = int(str(label).split("@", 1)[1])
+        for path, start, count, _ in face.parts:
+            if start <= v < start + count:
+                return path
+        return face.prim_path
+
+    out = []
+    for p in pieces:
+        q = dict(p)
+        q["prim"] = prim_of(target, p.get("piece"))
+        if "source_piece" in p:
+            q["source_prim"] = prim_of(source, p["source_piece"])
+        out.append(q)
+    return out
+
+
 def _transfer_target(job: Job, cfg: Config, src: _Face, tgt: _Face, report: Report,
                      progress: Progress) -> TargetResult:
     from facedt_usd.correspondence import align_similarity
@@ -301,7 +323,7 @@ def _transfer_target(job: Job, cfg: Config, src: _Face, tgt: _Face, report: Repo
         "landmark_pairs": int(use.sum()),
         "alignment_scale": float(np.cbrt(abs(np.linalg.det(align[:3, :3])))),
         "correspondence": {**corr.stats, **{k: v for k, v in corr.timings.items()}},
-        "pieces": out.pieces,
+        "pieces": _name_pieces(out.pieces, job.source, tgt.input),
         "timings": {k: v for k, v in out.timings.items() if k != "solve_s_per_shape"},
         "shapes": per_shape,
         "frames": 0 if frames is None else int(len(frames)),

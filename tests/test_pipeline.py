@@ -247,3 +247,20 @@ def test_console_script_runs_as_a_subprocess(tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "o" / "shot.facedt.usda").exists()
+
+
+def test_strict_turns_a_warning_into_exit_code_10(tmp_path, monkeypatch, capsys):
+    """A validation finding is a warning; --strict makes it fatal (exit 10) and the report says
+    so. The finding is injected: real outputs validate clean (asserted above)."""
+    import facedt_usd.usd.check as check
+
+    shot = make_shot(tmp_path)
+    monkeypatch.setattr(check, "validate", lambda path: ["SomeValidator: injected"])
+    report = api.process(str(shot), str(tmp_path / "lenient"), options={"output.review": False})
+    assert report.exit_code == 0 and report.warnings()
+    code = cli.main(["process", str(shot), "-o", str(tmp_path / "strict"), "--strict",
+                     "--set", "output.review=false", "--json"])
+    assert code == 10
+    data = json.loads((tmp_path / "strict" / "report.json").read_text())
+    assert data["error"]["error"] == "StrictError" and data["exit_code"] == 10
+    assert '"exit_code": 10' in capsys.readouterr().out
