@@ -1,0 +1,280 @@
+"""The core pipeline stages between reading and authoring (no pxr, no OpenImageIO).
+
+:func:`prepare_faces` puts every face in its canonical frame and lands its landmarks;
+:func:`transfer_target` aligns the source onto one target, runs the correspondence and the
+transfer of every shape, inbetween and point-cache frame, and returns the
+:class:`~facedt_usd.job.TargetResult` the USD layer authors. Both fill the run's
+:class:`~facedt_usd.report.Report` and call ``progress(stage, done, total, message)``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from facedt_usd.config import Config
+from facedt_usd.errors import CorrespondenceError, JobError, UsageError
+from facedt_usd.frame import CanonicalFrame, canonical_frame
+from facedt_usd.job import FaceInput, Inbetween, Job, ShapeResult, TargetResult
+from facedt_usd.mesh import FaceMesh, vertex_normals
+from facedt_usd.report import Report
+
+log = logging.getLogger(__name__)
+
+__all__ = ["PreparedFace", "prepare_faces", "transfer_target", "review_names", "Progress"]
+
+Progress = Callable[[str, int, int, str], None]
+"""progress(stage, done, total, message): called as long stages advance."""
+
+
+@dataclass
+class PreparedFace:
+    """A face prepared for the pipeline (all arrays in its canonical frame)."""
+
+    input: FaceInput
+    mesh: FaceMesh          # canonical points
+    frame: CanonicalFrame
+    landmarks: object       # LandmarkResult
+    review_name: str
+
+
+def review_names(faces: list[FaceInput]) -> list[str]:
+    names = [f.name for f in faces]
+    out = []
+    for f, n in zip(faces, names):
+        out.append(n if names.count(n) == 1 else f.prim_path.strip("/").replace("/", "_"))
+    return out
+
+
+def prepare_faces(job: Job, cfg: Config, overrides: dict, front, report: Report,
+                   progress: Progress) -> list[PreparedFace]:
+    from facedt_usd.landmarks.detector import get_detector
+    from facedt_usd.landmarks.locate import locate_landmarks
+
+    detector = None
+    faces = [job.source, *job.targets]
+    names = review_names(faces)
+    out = []
+    for i, (face, rname) in enumerate(zip(faces, names)):
+        progress("landmarks", i, len(faces), face.prim_path)
+        with report.timed("mesh"):
+            local = FaceMesh(face.points, face.face_vertex_counts, face.face_vertex_indices,
+                             name=face.prim_path)
+            frame = canonical_frame(face.points, face.local_to_world, job.up_axis,
+                                    front if front is not None else job.front,
+                                    mask=local.used_vertices, name=face.prim_path)
+            mesh = local.with_points(frame.to_canonical(face.points))
+        override = overrides.get(face.prim_path, face.landmarks)
+        if override is not None:
+            override = np.asarray(override, dtype=np.int64)
+            bad = (override >= mesh.n_points) | (override < -1)
+            if override.shape != (68,) or bad.any():
+                raise UsageError(
+                    f"landmark override must be 68 vertex ids in [-1, {mesh.n_points - 1}]",
+                    prim=face.prim_path)
+        elif detector is None:
+            detector = get_detector(cfg.landmarks.detector, cfg.landmarks.model)
+        with report.timed("landmarks"):
+            lm = locate_landmarks(mesh, mesh.points, detector, cfg.landmarks, cfg.render,
+                                  override_ids=override,
+                                  try_orientations=bool(cfg.landmarks.try_orientations))
+        rot = lm.details.get("view_rotation")
+        if rot is not None and not np.allclose(rot, np.eye(3)):
+            # the face was found in another view: make that view the canonical front
+            r = np.asarray(rot, dtype=np.float64)
+            m = frame.matrix.copy()
+            m[:3, :3] = m[:3, :3] @ r
+            m[3, :3] = m[3, :3] @ r
+            frame = CanonicalFrame(matrix=m, scale=frame.scale)
+            mesh = local.with_points(frame.to_canonical(face.points))
+            report.add("info", face.prim_path,
+                       f"face found in view {lm.view}; that view is used as the front",
+                       "landmarks")
+        for region, reason in lm.details.get("correction", {}).items():
+            if not str(reason).startswith("corrected"):
+                report.add("warning", face.prim_path, f"{region} landmarks {reason}",
+                           "landmarks")
+        report.faces[face.prim_path] = {
+            "role": "source" if i == 0 else "target",
+            "points": mesh.n_points,
+            "triangles": int(len(mesh.triangles)),
+            "review": rname,
+            "view": lm.view,
+            "confidence": float(lm.confidence),
+            "detected_2d": lm.detected,
+            "refined_2d": lm.refined,
+            "moved": np.flatnonzero(lm.moved),
+            "corrected": np.flatnonzero(lm.corrected),
+            "used": np.flatnonzero(lm.used),
+            "vertex_ids": lm.vertex_ids,
+            "override": override is not None,
+            "correction": lm.details.get("correction", {}),
+            "views_tried": lm.details.get("views_tried", []),
+        }
+        out.append(PreparedFace(face, mesh, frame, lm, rname))
+    progress("landmarks", len(faces), len(faces), "")
+    return out
+
+
+def _shape_batch(source: FaceInput):
+    """Flatten shapes and inbetweens into one (s, n, 3) batch of local offsets.
+
+    Returns the batch and, per shape, the row of its full-weight offsets and of each inbetween.
+    """
+    rows, layout = [], []
+    for bs in source.blend_shapes:
+        entry = {"shape": bs, "row": len(rows), "inbetweens": []}
+        rows.append(bs.offsets)
+        for ib in bs.inbetweens:
+            entry["inbetweens"].append((ib, len(rows)))
+            rows.append(ib.offsets)
+        layout.append(entry)
+    batch = np.asarray(rows, dtype=np.float64).reshape(len(rows), source.points.shape[0], 3)
+    return batch, layout
+
+
+def _normal_offsets(target_local: FaceMesh, offsets: np.ndarray) -> np.ndarray:
+    """(n, 3) normal offsets of a target shape: normals(neutral + offsets) - normals(neutral)."""
+    base = vertex_normals(target_local.points, target_local.triangles)
+    return vertex_normals(target_local.points + offsets, target_local.triangles) - base
+
+
+def _drop_duplicate_pairs(use: np.ndarray, s_ids: np.ndarray, t_ids: np.ndarray, prim: str,
+                          report: Report) -> np.ndarray:
+    """(68,) bool: ``use`` without landmarks whose source or target vertex an earlier landmark
+    already took (a coarse mesh can put two landmarks on one vertex)."""
+    use = use.copy()
+    seen_s, seen_t, dropped = set(), set(), []
+    for k in np.flatnonzero(use):
+        if int(s_ids[k]) in seen_s or int(t_ids[k]) in seen_t:
+            use[k] = False
+            dropped.append(int(k))
+        seen_s.add(int(s_ids[k]))
+        seen_t.add(int(t_ids[k]))
+    if dropped:
+        report.add("info", prim, f"landmarks {dropped} share a vertex with another landmark on "
+                   "the source or the target and are not used as markers", "correspondence")
+    return use
+
+
+def _name_pieces(pieces: list, source: FaceInput, target: FaceInput) -> list:
+    """Add the prim each piece comes from (faces made of several prims) to the piece report."""
+
+    def prim_of(face: FaceInput, label):
+        if not face.parts or not str(label).startswith("component@"):
+            return face.prim_path
+        v = int(str(label).split("@", 1)[1])
+        for path, start, count, _ in face.parts:
+            if start <= v < start + count:
+                return path
+        return face.prim_path
+
+    out = []
+    for p in pieces:
+        q = dict(p)
+        q["prim"] = prim_of(target, p.get("piece"))
+        if "source_piece" in p:
+            q["source_prim"] = prim_of(source, p["source_piece"])
+        out.append(q)
+    return out
+
+
+def transfer_target(job: Job, cfg: Config, src: PreparedFace, tgt: PreparedFace, report: Report,
+                     progress: Progress) -> TargetResult:
+    from facedt_usd.correspondence import align_similarity
+    from facedt_usd.pieces import transfer_shapes
+
+    s_ids, t_ids = src.landmarks.vertex_ids, tgt.landmarks.vertex_ids
+    use = src.landmarks.used & tgt.landmarks.used & (s_ids >= 0) & (t_ids >= 0)
+    use = _drop_duplicate_pairs(use, s_ids, t_ids, tgt.input.prim_path, report)
+    if use.sum() < 6:
+        raise CorrespondenceError(
+            f"only {int(use.sum())} landmark pairs are usable (need 6); check the review images "
+            "or give landmark ids", prim=tgt.input.prim_path)
+    align = align_similarity(src.mesh.points[s_ids[use]], tgt.mesh.points[t_ids[use]])
+    src_pts = src.mesh.points @ align[:3, :3] + align[3, :3]
+    src_mesh = src.mesh.with_points(src_pts)
+    lin = src.frame.matrix[:3, :3] @ align[:3, :3]
+
+    shapes_in = job.source.blend_shapes
+    cache = job.source.time_samples
+    batch, layout = _shape_batch(job.source) if shapes_in else (np.zeros((0,) + src_pts.shape),
+                                                               [])
+    n_shape_rows = len(batch)
+    frames = None
+    if cache is not None:
+        times, pts = cache
+        frames = np.asarray(pts, dtype=np.float64) - job.source.points[None]
+        batch = np.concatenate([batch, frames], axis=0)
+    if len(batch) == 0:
+        raise JobError("the source has neither blend shapes nor animated points",
+                       prim=job.source.prim_path)
+
+    def relay(stage, done, total, message=""):
+        progress(stage, done, total, message or tgt.input.prim_path)
+
+    with report.timed("transfer"):
+        out = transfer_shapes(
+            src_mesh, tgt.mesh, s_ids[use], t_ids[use], batch @ lin,
+            cfg.correspondence, solver=cfg.transfer.solver,
+            sparse_tolerance=cfg.transfer.sparse_tolerance, progress=relay)
+    inv = np.linalg.inv(tgt.frame.matrix[:3, :3])
+    local_off = out.target_offsets @ inv  # (s, nt, 3) target local offsets
+    tol = cfg.transfer.sparse_tolerance * FaceMesh(
+        tgt.input.points, tgt.input.face_vertex_counts, tgt.input.face_vertex_indices,
+        tgt.input.prim_path).face_size
+    local_off[np.linalg.norm(local_off, axis=2) <= tol] = 0.0
+
+    tgt_local = tgt.mesh.with_points(tgt.input.points)
+    to_world = tgt.input.local_to_world[:3, :3]
+    mm = 1000.0 * job.meters_per_unit
+    solve_times = list(out.timings.get("solve_s_per_shape", []))
+    shapes, per_shape = [], {}
+    for entry in layout:
+        bs = entry["shape"]
+        off = local_off[entry["row"]]
+        nrm = _normal_offsets(tgt_local, off) if bs.normal_offsets is not None else None
+        inbs = []
+        for ib, row in entry["inbetweens"]:
+            ioff = local_off[row]
+            inrm = (_normal_offsets(tgt_local, ioff)
+                    if ib.normal_offsets is not None else None)
+            inbs.append(Inbetween(ib.name, ib.weight, ioff, inrm))
+        shapes.append(ShapeResult(bs.name, off, tuple(inbs), nrm))
+        disp = np.linalg.norm(off @ to_world, axis=1)
+        per_shape[bs.name] = {
+            "max_displacement_mm": float(disp.max() * mm) if disp.size else 0.0,
+            "moving_points": int((disp > 0).sum()),
+            "inbetweens": len(inbs),
+            "solve_s": (float(solve_times[entry["row"]])
+                        if entry["row"] < len(solve_times) else None),
+        }
+    time_samples = None
+    if frames is not None:
+        times = np.asarray(cache[0], dtype=np.float64)
+        time_samples = (times, tgt.input.points[None] + local_off[n_shape_rows:])
+
+    corr = out.correspondence
+    report.targets[tgt.input.prim_path] = {
+        "source": job.source.prim_path,
+        "landmark_pairs": int(use.sum()),
+        "alignment_scale": float(np.cbrt(abs(np.linalg.det(align[:3, :3])))),
+        "correspondence": {**corr.stats, **{k: v for k, v in corr.timings.items()}},
+        "pieces": _name_pieces(out.pieces, job.source, tgt.input),
+        "timings": {k: v for k, v in out.timings.items() if k != "solve_s_per_shape"},
+        "shapes": per_shape,
+        "frames": 0 if frames is None else int(len(frames)),
+    }
+    t_lm = tgt.landmarks.vertex_ids.copy()
+    s_lm = src.landmarks.vertex_ids.copy()
+    t_lm[~tgt.landmarks.used] = -1
+    s_lm[~src.landmarks.used] = -1
+    dist = corr.closest_distance / tgt.frame.scale
+    return TargetResult(
+        prim_path=tgt.input.prim_path, shapes=tuple(shapes), landmarks=t_lm,
+        source_landmarks=s_lm, source_prim=job.source.prim_path,
+        closest_source_vertex=corr.closest_source_vertex.astype(np.int64),
+        correspondence_distance=dist.astype(np.float32), time_samples=time_samples)
