@@ -43,7 +43,7 @@ from facedt_usd.correspondence import (
 )
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.mesh import FaceMesh, triangle_normals
-from facedt_usd.transfer import TransferSolver
+from facedt_usd.transfer import TransferSolver, contact_pairs
 
 __all__ = [
     "Pieces", "split_pieces", "match_pieces", "kabsch", "TransferOutput", "transfer_shapes",
@@ -55,6 +55,11 @@ log = logging.getLogger(__name__)
 RIGID_TOLERANCE = 0.02
 GUIDE_WEIGHT = 1.0  # relative to the mean diagonal of the transfer normal matrix
 GUIDE_LIMIT = 2e-3  # source peak motion (× face size) below which the soft guides act
+CONTACT_MIN_MOTION = 1e-3  # a vertex moving less (× face size) in a shape starts no contact
+# contact rows in the pipeline's transfer: off until the correspondence at the inner lips is
+# reliable (on ICT A -> B they pair inner-lip points whose source motion disagrees with the
+# target's and raise the worst mouthClose error from 2.9 to 13 mm; see docs/transfer.md)
+CONTACTS = False
 _WELD = 1e-6
 
 
@@ -219,11 +224,20 @@ def source_under(source_skin: FaceMesh, target_skin: FaceMesh, fitted_source: np
     """Source surface point under every target skin vertex.
 
     Returns source vertex ids (nt, 3) int64 and barycentric weights (nt, 3) of the closest
-    point of each target vertex on the fitted source skin (fitted_source : (ns, 3)).
+    point of each target vertex on the fitted source skin (fitted_source : (ns, 3)) among the
+    triangles facing the same way (normals less than 90° apart: at a lip or lid slit, a vertex
+    of one lip never lands on the other lip); vertices with no such triangle take the plain
+    closest point.
     """
     st = source_skin.triangles
+    tn = triangle_normals(fitted_source, st)
     cp, under, _ = closest_points_on_mesh(
-        target_skin.points, None, fitted_source, st, triangle_normals(fitted_source, st), np.inf)
+        target_skin.points, target_skin.vertex_normals(), fitted_source, st, tn, np.inf, 0.0)
+    miss = under < 0
+    if miss.any():
+        cp2, under2, _ = closest_points_on_mesh(
+            target_skin.points[miss], None, fitted_source, st, tn, np.inf)
+        cp[miss], under[miss] = cp2, under2
     a, b, c = (fitted_source[st[under, k]] for k in range(3))
     return st[under], _barycentric(cp, a, b, c)
 
@@ -377,7 +391,13 @@ def transfer_shapes(
     guides = low_motion_guides(sp_.skin, skin_offs, under, anchors,
                                GUIDE_LIMIT * source.face_size)
     t1 = time.perf_counter()
-    ts = TransferSolver(sp_.skin, tp_.skin, corr.triangle_pairs, anchors, solver, guides)
+    contacts = contact_pairs(sp_.skin, tp_.skin, skin_offs, under,
+                             CONTACT_MIN_MOTION * source.face_size) if CONTACTS else None
+    timings["contacts_s"] = time.perf_counter() - t1
+    n_contacts = 0 if contacts is None else len(contacts)
+    t1 = time.perf_counter()
+    ts = TransferSolver(sp_.skin, tp_.skin, corr.triangle_pairs, anchors, solver, guides,
+                        contacts)
     timings["factorize_s"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     skin_t = ts.solve_offsets(skin_offs, progress)
@@ -391,7 +411,8 @@ def transfer_shapes(
     out[:, sv] = skin_t[:, tp_.skin_index[sv]]
     report = [{"piece": "skin", "target_vertices": int(sv.sum()), "rule": "transfer",
                "source_vertices": int((sp_.skin_index >= 0).sum()),
-               "anchors": int(len(anchors)), "guided": int(len(guides[0]))}]
+               "anchors": int(len(anchors)), "guided": int(len(guides[0])),
+               "contacts": int(n_contacts)}]
     match = match_pieces(source, sp_, target, tp_, corr)
     for i, ids in enumerate(tp_.others):
         j = match[i]
@@ -428,6 +449,7 @@ def transfer_shapes(
     out[small] = 0.0
     stats = {"correspondence": corr.stats, "transfer": ts.stats,
              "dropped_duplicate_markers": int(dup.sum()),
+             "contact_pairs": int(n_contacts),
              "matched_pieces": int(sum(m >= 0 for m in match)),
              "target_pieces": len(tp_.others), "source_pieces": len(sp_.others)}
     timings["total_s"] = time.perf_counter() - t0

@@ -20,9 +20,11 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from facedt_usd.deform import (
     deformation_gradients,
@@ -33,7 +35,7 @@ from facedt_usd.deform import (
 from facedt_usd.errors import TransferError
 from facedt_usd.mesh import FaceMesh
 
-__all__ = ["TransferSolver", "REGULARIZATION"]
+__all__ = ["TransferSolver", "REGULARIZATION", "Contacts", "contact_pairs", "CONTACT_WEIGHT"]
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +62,15 @@ class TransferSolver:
         target vertex ``ids[i]`` is pulled towards the source offset interpolated with ``bary``
         over ``source_vertices``, with ``weights`` relative to the mean diagonal (see
         :func:`facedt_usd.pieces.low_motion_guides`). Changes the matrix only on the diagonal.
+    contacts : Contacts, optional
+        Soft contact rows (:func:`contact_pairs`): in every shape, the separation of each pair
+        follows the source's relative displacement, corrected by the rest-separation
+        difference in proportion to the source's closure (capped at 1), weight
+        ``contact_weight`` (default ``CONTACT_WEIGHT``) relative to the mean diagonal. The rows
+        are the same for every shape (one factorization); only the right-hand side changes.
+        A shape that pushes the source pair through (closure > 1, ICT's mouthClose alone) gets
+        the full correction, so a combination that makes the contact (jawOpen + mouthClose)
+        is a contact on the target too.
 
     Attributes
     ----------
@@ -71,7 +82,8 @@ class TransferSolver:
     """
 
     def __init__(self, source: FaceMesh, target: FaceMesh, triangle_pairs: np.ndarray,
-                 anchors: np.ndarray | None = None, solver: str = "auto", guides=None):
+                 anchors: np.ndarray | None = None, solver: str = "auto", guides=None,
+                 contacts: "Contacts | None" = None, contact_weight: float | None = None):
         t0 = time.perf_counter()
         self.source, self.target = source, target
         names = f"{source.name} -> {target.name}"
@@ -115,6 +127,18 @@ class TransferSolver:
             np.add.at(reg, gid.astype(np.int64), gw)
             self._guides = (gid.astype(np.int64), gsv.astype(np.int64),
                             gbw.astype(np.float64) * gw[:, None])
+        self._contacts = None
+        if contacts is not None and len(contacts):
+            cw = (CONTACT_WEIGHT if contact_weight is None else contact_weight) * diag_scale
+            c = len(contacts)
+            cm = sp.csr_matrix(
+                (np.r_[np.ones(c), -contacts.partner_weights.ravel()],
+                 (np.r_[np.arange(c), np.repeat(np.arange(c), 3)],
+                  np.r_[contacts.vertex, contacts.partner.ravel()])), shape=(c, nvar))
+            reg_m = cw * (cm.T @ cm)
+            m = m + reg_m
+            self._contacts = (cw * cm.T.tocsr(), contacts.source, contacts.rest_source,
+                              contacts.rest_target - contacts.rest_source)
         m = (m + sp.diags(reg)).tocsr()
         free = np.ones(nvar, dtype=bool)
         free[anchors] = False
@@ -135,6 +159,7 @@ class TransferSolver:
             "unknowns": int(len(self._free)), "pairs": int(len(pairs)),
             "anchors": int(len(anchors)), "uncovered_target_triangles": int(len(rest_tris)),
             "guided": 0 if self._guides is None else int(len(self._guides[0])),
+            "contacts": 0 if self._contacts is None else int(len(contacts)),
             "unanchored_components": int((~anchored_comp[np.unique(comp[target.used_vertices])]
                                           ).sum()),
             "solver": self._factor.solver,
@@ -156,6 +181,20 @@ class TransferSolver:
             off = deformed[:, gsv] - self.source.points[gsv]  # (c, h, 3, 3)
             want = (gbw[None, :, :, None] * off).sum(2)  # (c, h, 3) weighted targets
             np.add.at(b, gid, want.transpose(1, 0, 2).reshape(len(gid), nc * 3))
+        if self._contacts is not None:
+            ct, g, r_s, dr = self._contacts
+            off = (deformed - self.source.points).transpose(1, 0, 2).reshape(len(
+                self.source.points), nc * 3)
+            rel = (g @ off).reshape(-1, nc, 3)  # (c, nc, 3) source relative displacement
+            # closure: how much of its rest separation the source pair closes in this shape
+            # (along the rest direction; 1 = touching, > 1 = pushed through). The target pair
+            # moves like the source pair, plus the difference of the rest separations in
+            # proportion to the closure (capped at 1): a source contact is a target contact,
+            # an opening or a sliding pair just follows the source's relative motion
+            close = np.clip(-(rel * r_s[:, None]).sum(-1) / np.maximum(
+                (r_s * r_s).sum(-1), 1e-300)[:, None], 0.0, 1.0)
+            want = rel - close[:, :, None] * dr[:, None]
+            b += ct @ want.reshape(-1, nc * 3)
         return b
 
     def solve(self, source_deformed_points: np.ndarray, progress=None) -> np.ndarray:
@@ -203,3 +242,183 @@ class TransferSolver:
                 progress("transfer", lo + len(chunk), len(d))
         self.timings["solve_s_per_shape"] = per_shape  # batched: the batch time / its size
         return out[0] if single else out
+
+
+# --------------------------------------------------------------------------- contacts
+
+CONTACT_WEIGHT = 1.0  # relative to the mean diagonal of the transfer normal matrix
+CONTACT_CLOSE = 0.5  # source separation (× local target edge) that counts as a contact
+CONTACT_APART = 2.0  # rest separation (× local target edge) a contact pair needs
+_TEAR = 2.5  # source/target edge length ratio above which the map tears
+_CONTACT_SEARCH = 1.5  # candidate partners within this many local edges in the shape
+
+
+@dataclass(frozen=True, eq=False)
+class Contacts:
+    """Soft contact constraints of a target (shape-independent rows, see ``contact_pairs``).
+
+    Attributes
+    ----------
+    vertex : (c,) int64
+        Target vertex ``p`` of every pair.
+    partner : (c, 3) int64, partner_weights : (c, 3) float64
+        Target surface point ``Q = Σ β_k x[partner_k]`` it touches.
+    source : sp.csr_matrix (c, ns)
+        Relative source displacement of the pair: ``(source @ offsets)[i]`` is the source
+        motion of p's counterpart minus that of Q's counterpart.
+    rest_source, rest_target : (c, 3) float64
+        Rest separation vectors ``p - Q`` of the source counterparts and of the target.
+    shape : (c,) int64
+        Shape where the source contact is the tightest; ``gap`` (c,) its source separation.
+    """
+
+    vertex: np.ndarray
+    partner: np.ndarray
+    partner_weights: np.ndarray
+    source: sp.csr_matrix
+    rest_source: np.ndarray
+    rest_target: np.ndarray
+    shape: np.ndarray
+    gap: np.ndarray
+
+    def __len__(self):
+        return len(self.vertex)
+
+
+def _local_edge(points, triangles):
+    """(n,) mean length of the edges around every vertex."""
+    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    el = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
+    cnt = np.bincount(e.ravel(), minlength=len(points))
+    return np.bincount(e.ravel(), np.repeat(el, 2), minlength=len(points)) / np.maximum(cnt, 1)
+
+
+def contact_pairs(source: FaceMesh, target: FaceMesh, source_offsets: np.ndarray,
+                  under, min_motion: float) -> Contacts:
+    """Target vertex pairs whose source counterparts come into contact in some shape.
+
+    source, target : rest skins; source_offsets : (s, ns, 3); under : ``(ids (nt, 3),
+    bary (nt, 3))`` source surface point of every target vertex
+    (:func:`facedt_usd.pieces.source_under`); min_motion : a vertex must move at least this
+    much in a shape to start a contact in it.
+
+    Every target vertex ``p`` is placed where its source counterpart is, in each shape (the
+    target "posed by the source", ``Z_s``). A target surface point ``Q`` is p's contact
+    partner when, in some shape, ``Z_s(p)`` comes within ``CONTACT_CLOSE`` local target edges
+    of ``Z_s(Q)`` (closest point on the posed target's triangles around a vertex within
+    ``_CONTACT_SEARCH`` edges) while at rest they are at least ``CONTACT_APART`` edges apart and
+    the shape closed at least three quarters of the rest separation: an eyelid meeting the
+    other lid, a lip meeting the other lip, whatever the two tessellations. Each p keeps the
+    partner of its tightest contact.
+    """
+    from facedt_usd.correspondence import _closest_on_triangles
+
+    sv, bw = under
+    nt, ns = target.n_points, source.n_points
+    w = sp.csr_matrix((bw.ravel(), (np.repeat(np.arange(nt), 3), sv.ravel())), shape=(nt, ns))
+    z0 = w @ source.points
+    h = _local_edge(target.points, target.triangles)
+    # where the map from target to source tears (two neighbours land far apart on the source:
+    # a vertex of one lip mapped onto the other lip) the source motion under the target says
+    # nothing reliable about the pair: such vertices and their neighbours start no contact
+    adj = target.adjacency.tocoo()
+    stretch = np.linalg.norm(z0[adj.row] - z0[adj.col], axis=1) / np.maximum(
+        np.linalg.norm(target.points[adj.row] - target.points[adj.col], axis=1), 1e-300)
+    torn = np.zeros(nt, dtype=bool)
+    torn[adj.row[stretch > _TEAR]] = True
+    torn |= (target.adjacency @ torn.astype(np.float64)) > 0
+    used = target.used_vertices & (h > 0)
+    used_ids = np.flatnonzero(used)
+    offs = np.asarray(source_offsets, dtype=np.float64)
+    best_d = np.full(nt, np.inf)
+    best_q = np.full(nt, -1, dtype=np.int64)
+    best_s = np.full(nt, -1, dtype=np.int64)
+    for s in range(len(offs)):
+        d = w @ offs[s]
+        mov = np.flatnonzero((np.linalg.norm(d, axis=1) > min_motion) & used & ~torn)
+        if len(mov) == 0:
+            continue
+        zs = z0 + d
+        tree = cKDTree(zs[used_ids])
+        lists = tree.query_ball_point(zs[mov], _CONTACT_SEARCH * h[mov])
+        for p, qs in zip(mov.tolist(), lists):
+            if len(qs) < 2:
+                continue
+            q = used_ids[np.asarray(qs, dtype=np.int64)]
+            rest = np.linalg.norm(z0[q] - z0[p], axis=1)
+            now = np.linalg.norm(zs[q] - zs[p], axis=1)
+            ok = (rest > CONTACT_APART * h[p]) & (now < 0.25 * rest) & ~torn[q]
+            if not ok.any():
+                continue
+            k = int(np.argmin(np.where(ok, now, np.inf)))
+            if now[k] < best_d[p]:
+                best_d[p], best_q[p], best_s[p] = now[k], q[k], s
+    cand = np.flatnonzero(best_q >= 0)
+    # refine each partner vertex to the closest point of the triangles around it (posed)
+    tri = target.triangles
+    inc = sp.csr_matrix((np.ones(tri.size), (tri.ravel(), np.repeat(np.arange(len(tri)), 3))),
+                        shape=(nt, len(tri)))
+    rows, tris, cps, gaps = [], [], [], []
+    for s in np.unique(best_s[cand]):
+        ps = cand[best_s[cand] == s]
+        zs = z0 + w @ offs[s]
+        sub = inc[best_q[ps]].tocoo()
+        pr, tr = ps[sub.row], sub.col
+        cp = _closest_on_triangles(zs[pr], *(zs[tri[tr, k]] for k in range(3)))
+        dist = np.linalg.norm(cp - zs[pr], axis=1)
+        order = np.lexsort((dist, pr))
+        first = order[np.r_[True, pr[order[1:]] != pr[order[:-1]]]]
+        rows.append(pr[first])
+        tris.append(tr[first])
+        cps.append(cp[first])
+        gaps.append(dist[first])
+    if not rows:
+        return _no_contacts(ns)
+    p = np.concatenate(rows)
+    t = np.concatenate(tris)
+    gap = np.concatenate(gaps)
+    cp = np.concatenate(cps)
+    keep = (gap <= CONTACT_CLOSE * h[p]) & ~torn[tri[t]].any(1)
+    p, t, gap, cp = p[keep], t[keep], gap[keep], cp[keep]
+    order = np.argsort(p, kind="stable")
+    p, t, gap, cp = p[order], t[order], gap[order], cp[order]
+    if len(p) == 0:
+        return _no_contacts(ns)
+    shp = best_s[p]
+    # barycentric weights of the partner point in its (posed) triangle
+    beta = np.empty((len(p), 3))
+    for s in np.unique(shp):
+        m = shp == s
+        zs = z0 + w @ offs[s]
+        beta[m] = _bary(cp[m], *(zs[tri[t[m], k]] for k in range(3)))
+    partner = tri[t]
+    # source-side operator: counterpart of p minus Σ β counterpart of partner vertices
+    c = len(p)
+    g = sp.csr_matrix((np.ones(c), (np.arange(c), p)), shape=(c, nt))
+    g = g - sp.csr_matrix((beta.ravel(), (np.repeat(np.arange(c), 3), partner.ravel())),
+                          shape=(c, nt))
+    g = (g @ w).tocsr()
+    r_s = g @ source.points
+    r_t = target.points[p] - (beta[:, :, None] * target.points[partner]).sum(1)
+    return Contacts(p.astype(np.int64), partner.astype(np.int64), beta, g, r_s, r_t,
+                    shp.astype(np.int64), gap)
+
+
+def _no_contacts(ns):
+    return Contacts(np.zeros(0, np.int64), np.zeros((0, 3), np.int64), np.zeros((0, 3)),
+                    sp.csr_matrix((0, ns)), np.zeros((0, 3)), np.zeros((0, 3)),
+                    np.zeros(0, np.int64),
+                    np.zeros(0))
+
+
+def _bary(p, a, b, c):
+    """(k, 3) barycentric weights of p (k, 3) in triangles (a, b, c), clipped to [0, 1]."""
+    v0, v1, v2 = b - a, c - a, p - a
+    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
+    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    den = np.where(np.abs(den) > 1e-300, den, 1.0)
+    v = (d11 * d20 - d01 * d21) / den
+    ww = (d00 * d21 - d01 * d20) / den
+    out = np.clip(np.c_[1 - v - ww, v, ww], 0, 1)
+    return out / np.maximum(out.sum(1, keepdims=True), 1e-300)

@@ -192,7 +192,21 @@ def jittered_landmarks(rings=1, seed=0):
     return fn
 
 
-def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2)):
+def detect_landmarks(mesh):
+    """(68,) vertex ids (-1 = unused) of the real landmark stage on a canonical FaceMesh."""
+    from facedt_usd.config import Config
+    from facedt_usd.landmarks.detector import get_detector
+    from facedt_usd.landmarks.locate import locate_landmarks
+
+    cfg = Config()
+    lm = locate_landmarks(mesh, mesh.points, get_detector(cfg.landmarks.detector,
+                                                          cfg.landmarks.model),
+                          cfg.landmarks, cfg.render)
+    return np.where(lm.used, lm.vertex_ids, -1).astype(np.int64)
+
+
+def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
+        detected=False):
     d = load_ict()
     names = list(d["expression_names"])
     fc, fi = d["face_vertex_counts"], d["face_vertex_indices"]
@@ -230,7 +244,12 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2)):
 
     fa, fb = canonical_frame(A), canonical_frame(pts)
     ac, bc = fa.to_canonical(A), fb.to_canonical(pts)
-    m = align_similarity(ac[lm], bc[t_lm])
+    s_lm = lm
+    if detected:  # the real landmark stage on both canonical heads
+        s_lm = detect_landmarks(FaceMesh(ac, fc, fi, "A"))
+        t_lm = detect_landmarks(FaceMesh.from_triangles(bc, tri, name=tgt_local.name))
+    use = (s_lm >= 0) & (t_lm >= 0)
+    m = align_similarity(ac[s_lm[use]], bc[t_lm[use]])
     ac = ac @ m[:3, :3] + m[3, :3]
     lin = fa.matrix[:3, :3] @ m[:3, :3]
     offs = np.einsum("snj,jk->snk", E_src, lin)
@@ -238,7 +257,8 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2)):
     tgt = FaceMesh.from_triangles(bc, tri, name=tgt_local.name)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t0 = time.perf_counter()
-    out = transfer_shapes(src, tgt, lm, t_lm, offs, CorrespondenceConfig(), solver=solver)
+    out = transfer_shapes(src, tgt, np.where(use, s_lm, -1), np.where(use, t_lm, -1), offs,
+                          CorrespondenceConfig(), solver=solver)
     wall = time.perf_counter() - t0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     to = np.einsum("snk,kj->snj", out.target_offsets, np.linalg.inv(fb.matrix[:3, :3]))
@@ -262,17 +282,47 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2)):
     for s, nm in enumerate(names):
         rows.append((nm, err[s].mean(), err[s].max(), rel[s]))
 
+    tri_all = tgt.triangles
+    inc = None
+
+    def surface_gap(pos, rest_mm, pr):
+        """Per lid/lip vertex i: distance to the surface around its partners (1-ring of j),
+        and its signed version (negative = crossed: on the other side than at rest)."""
+        nonlocal inc
+        import scipy.sparse as sps
+
+        from facedt_usd.correspondence import _closest_on_triangles
+        from facedt_usd.transfer import _bary
+        if inc is None:
+            inc = sps.csr_matrix((np.ones(tri_all.size), (tri_all.ravel(), np.repeat(
+                np.arange(len(tri_all)), 3))), shape=(len(pos), len(tri_all)))
+        sub = inc[pr[:, 1]].tocoo()
+        vi, tr = pr[sub.row, 0], sub.col
+        cp = _closest_on_triangles(pos[vi], *(pos[tri_all[tr, k]] for k in range(3)))
+        dist = np.linalg.norm(cp - pos[vi], axis=1)
+        bw = _bary(cp, *(pos[tri_all[tr, k]] for k in range(3)))
+        cp0 = (bw[:, :, None] * rest_mm[tri_all[tr]]).sum(1)
+        side = np.sign(((pos[vi] - cp) * (rest_mm[vi] - cp0)).sum(1))
+        order = np.lexsort((dist, vi))
+        first = order[np.r_[True, vi[order[1:]] != vi[order[:-1]]]]
+        return dist[first], (side * dist)[first]
+
     def gap(shape_ids, region):
         closed_gt = gt_rest * 10 + gt_mm[shape_ids].sum(0)
         rest_mm = gt_rest * 10
         mv = np.flatnonzero(region & (np.linalg.norm(gt_mm[shape_ids].sum(0), axis=1) > 2.0))
         pr = contact_pairs(rest_mm, closed_gt, mv, min_rest=3.0, max_closed=1.0)
         if len(pr) == 0:
-            return float("nan"), float("nan"), 0
+            return {"n": 0}
         got = rest_mm + to_mm[shape_ids].sum(0)
         dg = np.linalg.norm(got[pr[:, 0]] - got[pr[:, 1]], axis=1)
         dgt = np.linalg.norm(closed_gt[pr[:, 0]] - closed_gt[pr[:, 1]], axis=1)
-        return float(dg.mean()), float(dgt.mean()), len(pr)
+        sg, ssg = surface_gap(got, rest_mm, pr)
+        sgt, ssgt = surface_gap(closed_gt, rest_mm, pr)
+        return {"n": len(pr), "vertex": float(dg.mean()), "vertex_gt": float(dgt.mean()),
+                "surface": float(sg.mean()), "surface_gt": float(sgt.mean()),
+                "surface_max": float(sg.max()), "cross": float(max(0.0, -ssg.min())),
+                "cross_gt": float(max(0.0, -ssgt.min()))}
 
     x = gt_rest[:, 0]
     gaps = {
@@ -332,6 +382,9 @@ def main(argv=None):
     ap.add_argument("--baseline", type=int, default=6, help="shapes for the scratch baseline")
     ap.add_argument("--solver", default="auto")
     ap.add_argument("--per-shape", action="store_true", help="print every shape's row")
+    ap.add_argument("--landmarks", default="gt", choices=("gt", "detected"),
+                    help="detected: also run the real landmark stage (SDM) on both heads and "
+                         "print the error ratio against the ground-truth landmark run")
     ap.add_argument("--jitter", type=int, default=0,
                     help="also run with landmarks moved N random edges and print the error "
                          "ratio against the ground-truth landmark run")
@@ -346,6 +399,15 @@ def main(argv=None):
             b = np.array([x[1] for x in r["rows"]])
             ok = b > 1e-6
             r["ratio"] = (float(np.mean(a[ok] / b[ok])), float(a.mean() / b.mean()))
+    if args.landmarks == "detected":
+        for r in results:
+            j = run(r["res"], solver=args.solver, baseline=0, detected=True)
+            a = np.array([x[1] for x in j["rows"]])
+            b = np.array([x[1] for x in r["rows"]])
+            ok = b > 1e-6
+            r["detected_ratio"] = (float(np.mean(a[ok] / b[ok])), float(a.mean() / b.mean()),
+                                   [(x[0], x[1], y[1]) for x, y in zip(j["rows"], r["rows"])],
+                                   j)
     for r in results:
         t = r["timings"]
         sv = r["stats"]["transfer"]
@@ -368,9 +430,25 @@ def main(argv=None):
         if "ratio" in r:
             print(f"  error ratio, landmarks moved {args.jitter} edge(s) / ground-truth ids: "
                   f"mean per shape {r['ratio'][0]:.3f}, of the overall mean {r['ratio'][1]:.3f}")
-        for k, (g, ggt, n) in r["gaps"].items():
-            print(f"  {k:20s} gap {g:6.3f} mm (ground truth {ggt:.3f} mm, excess {g - ggt:.3f} mm,"
-                  f" {n} pairs)")
+        if "detected_ratio" in r:
+            dr = r["detected_ratio"]
+            print(f"  error ratio, detected landmarks / ground-truth ids: mean per shape "
+                  f"{dr[0]:.3f}, of the overall mean {dr[1]:.3f}; detected-run gaps "
+                  + ", ".join(f"{k} {g.get('vertex', float('nan')) - g.get('vertex_gt', 0):.3f}"
+                              for k, g in dr[3]["gaps"].items()))
+            if args.per_shape:
+                for nm, a, b in dr[2]:
+                    print(f"    {nm:18s} detected {a:.3f} mm / gt ids {b:.3f} mm = "
+                          f"{a / max(b, 1e-12):.2f}")
+        for k, g in r["gaps"].items():
+            if not g["n"]:
+                print(f"  {k:20s} no ground-truth contact pairs")
+                continue
+            print(f"  {k:20s} vertex gap {g['vertex']:.3f} mm (ground truth {g['vertex_gt']:.3f},"
+                  f" excess {g['vertex'] - g['vertex_gt']:.3f}); surface gap mean "
+                  f"{g['surface']:.3f} max {g['surface_max']:.3f} mm (ground truth "
+                  f"{g['surface_gt']:.3f}); crossing {g['cross']:.3f} mm (ground truth "
+                  f"{g['cross_gt']:.3f}); {g['n']} pairs")
         print(f"  still vertices ({r['still_count']}): max displacement {r['still_max_mm']:.2e}"
               f" mm; those >= 10 mm from moving ones ({r['still_far_count']}): "
               f"{r['still_far_max_mm']:.2e} mm")
