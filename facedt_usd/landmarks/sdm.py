@@ -47,7 +47,7 @@ FRAME = 160          # fine-stage frame side (px) of newly trained models (a mod
 CROP = 64            # coarse-stage crop side (px)
 CONTEXT = 2.0        # coarse crop side / face extent
 MEAN_EXTENT = 105.0  # mean shape extent in the fine frame (px), = FRAME * 0.656
-PREFILTER = True     # area-average before strongly shrinking warps (see _warp)
+PREFILTER = False    # area-average before strongly shrinking warps (see _warp); off: as trained
 LEGACY_FRAME = 128   # frame of models saved before the frame size was stored
 
 

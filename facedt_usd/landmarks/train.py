@@ -44,10 +44,11 @@ from facedt_usd.landmarks.sdm import (
 
 log = logging.getLogger(__name__)
 
-DEFAULTS = {"renders": 2400, "resolution": 288, "large_every": 5, "large_factor": 1.75,
+DEFAULTS = {"renders": 2800, "resolution": 288, "large_every": 0, "large_factor": 1.75,
             "seed": 7, "coarse_stages": 3, "patches": [40.0, 34.0, 28.0, 24.0, 20.0, 16.0],
-            "ridge_coarse": [0.03, 0.1, 0.3], "ridge": [0.3, 1.0, 3.0], "rank": 80,
-            "hypotheses": 3, "fine_starts": 3, "frame": FRAME, "mean_extent": MEAN_EXTENT}
+            "ridge_coarse": [0.3, 1.0, 3.0], "ridge": [0.3, 1.0, 3.0], "rank": 80,
+            "hypotheses": 3, "fine_starts": 2, "frame": FRAME, "mean_extent": MEAN_EXTENT,
+            "prefilter": False}
 
 # ----------------------------------------------------------------------------- parallel helpers
 # Work is split over ``workers`` forked processes; each item's result depends only on the item, so
@@ -298,7 +299,11 @@ def train(data: str, renders: int, resolution: int, seed: int, coarse_stages: in
           patches, ridge_factor, rank: int, n_hyp: int, fine_starts: int = 3,
           frame: int = FRAME, mean_extent: float = MEAN_EXTENT, workers: int = 1,
           large_every: int = 0, large_factor: float = 1.75, ridge_coarse=None) -> SDMModel:
-    """Render the training scenes and fit the whole model (see the module docstring)."""
+    """Render the training scenes and fit the whole model (see the module docstring).
+
+    Descriptors are computed with ``sdm.PREFILTER`` as set by the caller (:func:`main` turns it
+    off: the shipped model was trained on plain bilinear warps; inference prefilters).
+    """
     t0 = time.perf_counter()
     images, valids, truths = render_scenes(data, renders, resolution, workers, large_every,
                                            large_factor)
@@ -415,11 +420,16 @@ def main(argv=None) -> int:
                         format="%(asctime)s %(message)s", stream=sys.stderr)
     cfg = dict(DEFAULTS, renders=a.renders, resolution=a.resolution, seed=a.seed)
     t0 = time.perf_counter()
-    model = train(a.data, cfg["renders"], cfg["resolution"], cfg["seed"], cfg["coarse_stages"],
-                  cfg["patches"], cfg["ridge"], cfg["rank"], cfg["hypotheses"],
-                  cfg["fine_starts"], cfg["frame"], cfg["mean_extent"], workers=a.workers,
-                  large_every=cfg["large_every"], large_factor=cfg["large_factor"],
-                  ridge_coarse=cfg["ridge_coarse"])
+    prefilter = sdm.PREFILTER
+    sdm.PREFILTER = bool(cfg["prefilter"])
+    try:
+        model = train(a.data, cfg["renders"], cfg["resolution"], cfg["seed"],
+                      cfg["coarse_stages"], cfg["patches"], cfg["ridge"], cfg["rank"],
+                      cfg["hypotheses"], cfg["fine_starts"], cfg["frame"], cfg["mean_extent"],
+                      workers=a.workers, large_every=cfg["large_every"],
+                      large_factor=cfg["large_factor"], ridge_coarse=cfg["ridge_coarse"])
+    finally:
+        sdm.PREFILTER = prefilter
     from facedt_usd.landmarks.synth import HELDOUT_STREAM, TRAIN_STREAM
 
     model.config = dict(cfg, train_stream=TRAIN_STREAM, heldout_stream=HELDOUT_STREAM,

@@ -1,6 +1,10 @@
 """Benchmark of the built-in SDM landmark detector (not collected by pytest).
 
     python tests/bench/detector.py [--model PATH] [--per-set N] [--resolution 512]
+    python tests/bench/detector.py --heldout 40        # only heldout_nme(40)
+
+``heldout_nme(count)`` is importable (``from detector import heldout_nme`` with tests/bench on
+``sys.path``) for other benchmarks.
 
 Held-out ICT scenes are draws of ``synth.HELDOUT_STREAM`` (never used in training), rendered at
 the pipeline's default resolution. Prints NME (mean point error / outer-eye-corner distance,
