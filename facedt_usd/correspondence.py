@@ -2,8 +2,8 @@
 
 Both meshes are in one canonical space (the source already aligned onto the target, e.g. with
 :func:`align_similarity` on the landmark pairs). The unknowns are the source vertices and the
-fourth vertices of its triangles; source marker vertex ``k`` is held exactly on target marker
-vertex ``k`` (eliminated from the system). The energy
+fourth vertices of its triangles; source marker vertex ``k`` is held on (near) target marker
+vertex ``k`` (eliminated from the system; see "Marker noise" below). The energy
 
     w_S · E_smooth (adjacent triangles deform alike) + w_I · E_identity (affine maps near I)
     + w_C · E_closest (each source vertex to its closest compatible target surface point)
@@ -14,7 +14,18 @@ normal matrix's structure and its smoothness/identity part are built once; each 
 diagonal. A step whose ``w_C`` is at most 10× the last factored one (or below 1 % of the mean
 diagonal after the ``w_C = 0`` factor) is solved by block CG preconditioned with that factor
 (condition number <= the ratio: a few tens of solves instead of a factorization); other steps
-refactor. The triangle map then pairs source and target triangles whose centroids are close
+refactor.
+
+Marker noise: landmarks detected on a render sit about one edge (a few mm) off their true
+vertices, and a hard marker bakes that error into the fitted source. So the first solve
+(``w_C = 0``: smoothness and identity only) treats the markers as **soft** constraints: through
+the Schur complement ``S`` of the marker vertices in the already factored system (one
+k-column solve, no new factorization), marker ``k`` gets weight ``MARKER_SOFTNESS · S_kk`` (its
+own stiffness when the others are held), so a marker inconsistent with a smooth deformation of
+the others gives way about halfway while consistent ones barely move. The markers are then
+re-snapped to the target surface where that soft fit puts them and held there (hard, as in the
+paper) for the closest-point steps. ``MARKER_SOFTNESS = None`` is the paper's hard markers.
+The triangle map then pairs source and target triangles whose centroids are close
 with normals less than 90° apart, in both directions.
 """
 
@@ -45,6 +56,9 @@ _CANDIDATES = 12  # nearest triangle centroids examined per closest-point query
 _PCG_MAX_RATIO = 10.0  # w_C steps up to this ratio reuse the previous factor (PCG)
 _PCG_TOL = 1e-12
 _PCG_MAXITER = 80
+#: soft-marker weight relative to each marker's Schur stiffness in the w_C = 0 solve
+#: (None: hard markers as in Sumner & Popović); measured on ICT in docs/transfer.md
+MARKER_SOFTNESS = 1.0
 
 
 def _pcg(mat, rhs, fac, x0):
@@ -286,6 +300,34 @@ def triangle_map(
 # --------------------------------------------------------------------------- the fit
 
 
+def _soft_markers(fac, base, free, sm, b_base, x_fixed, tpts, ttri, tnormals, ttree, min_cos,
+                  softness):
+    """Markers as soft constraints of the ``w_C = 0`` energy, re-snapped onto the target.
+
+    fac : factor of ``base[free][:, free]``; base : (nvar, nvar) normal matrix; free : (nf,)
+    free unknowns; sm : (k,) marker vertices; b_base : (nvar, 3) right-hand side;
+    x_fixed : (k, 3) marker positions on the target; tpts, ttri, tnormals, ttree: the target.
+
+    Eliminating the free unknowns leaves ``S x_m = r`` on the markers (``S`` the (k, k) Schur
+    complement, ``x_f = y_f - G x_m``); soft markers solve ``(S + W) x_m = r + W x_fixed`` with
+    ``W = softness · diag(S)``. Returns new marker positions (k, 3) on the target surface (the
+    closest point of the soft solution), the free unknowns (nf, 3) held by them, and the
+    displacement of every marker (k,).
+    """
+    m_fm = base[free][:, sm].toarray()  # (nf, k)
+    g = fac.solve(m_fm)
+    s_mat = base[sm][:, sm].toarray() - m_fm.T @ g
+    s_mat = 0.5 * (s_mat + s_mat.T)
+    y_f = fac.solve(np.ascontiguousarray(b_base[free]))
+    r = b_base[sm] - m_fm.T @ y_f
+    w = softness * np.diag(s_mat)
+    x_m = np.linalg.solve(s_mat + np.diag(w), r + w[:, None] * x_fixed)
+    cp, ctri, _ = closest_points_on_mesh(x_m, None, tpts, ttri, tnormals, np.inf, min_cos, ttree)
+    new = np.where((ctri >= 0)[:, None], cp, x_fixed)
+    return new, y_f - g @ new, np.linalg.norm(new - x_fixed, axis=1)
+
+
+
 def _check_markers(source, target, sm, tm):
     sm = np.asarray(sm).ravel()
     tm = np.asarray(tm).ravel()
@@ -384,6 +426,7 @@ def build_correspondence(
     schedule = (0.0,) + tuple(float(w) for w in cfg.closest_weights)
     x = x0.copy()
     x[sm] = x_fixed
+    moved = np.zeros(len(sm))
     steps = []
     fac, prev_w = None, 0.0
     t_fact = t_solve = t_closest = 0.0
@@ -431,6 +474,13 @@ def build_correspondence(
             prev_w = w_c
         else:
             t_solve += time.perf_counter() - tf
+        if it == 0 and MARKER_SOFTNESS is not None:
+            x_fixed, xf, moved = _soft_markers(
+                fac, base, free, sm, b_base, x_fixed, tpts, ttri_v, tnormals, ttree, min_cos,
+                MARKER_SOFTNESS)
+            coupling = base[free][:, sm] @ x_fixed
+            rhs = b_base[free] - coupling
+            x[sm] = x_fixed
         if not np.isfinite(xf).all():
             raise CorrespondenceError(
                 f"the correspondence solve gave non-finite positions at w_C = {w_c}; the source "
@@ -471,6 +521,8 @@ def build_correspondence(
         "unknowns": int(len(free)), "pairs": int(len(pairs)),
         "target_triangles_covered": float(covered.mean()),
         "marker_residual": float(np.linalg.norm(deformed[sm] - x_fixed, axis=1).max()),
+        "marker_softness": MARKER_SOFTNESS,
+        "marker_moved_max": float(moved.max()), "marker_moved_median": float(np.median(moved)),
         "mean_closest_distance": float(d.mean()), "steps": steps, "radius": radius,
     }
     return Correspondence(deformed, pairs, cv.astype(np.int64), d.astype(np.float64),

@@ -135,7 +135,7 @@ def test_mesh_onto_itself_is_identity():
     ident = set(map(tuple, np.c_[np.arange(len(m.triangles)), np.arange(len(m.triangles))]))
     assert ident <= set(map(tuple, c.triangle_pairs.tolist()))
     np.testing.assert_array_equal(c.closest_source_vertex, np.arange(m.n_points))
-    assert c.triangle_pairs.dtype == np.int64 and c.stats["marker_residual"] == 0
+    assert c.triangle_pairs.dtype == np.int64 and c.stats["marker_residual"] < 1e-9
 
 
 def _marker_pairs(src_pts, tgt_pts, dirs_src, dirs_tgt):
@@ -230,3 +230,31 @@ def test_factor_reuse_matches_refactoring_every_step(monkeypatch):
     a = set(map(tuple, reused.triangle_pairs.tolist()))
     b = set(map(tuple, fresh.triangle_pairs.tolist()))
     assert len(a & b) >= 0.98 * max(len(a), len(b))
+
+
+def test_soft_markers_resist_one_edge_of_marker_noise(monkeypatch):
+    """Markers moved one edge on a re-tessellated copy: the soft-marker fit stays closer to the
+    unperturbed correspondence than the paper's hard markers do."""
+    import facedt_usd.correspondence as corr
+
+    src = height_grid(17, name="src")
+    tgt = height_grid(25, 21, name="tgt")  # the same surface, another tessellation
+    g = np.array([-0.75, -0.25, 0.25, 0.75])
+    grid = np.array([[a, b] for a in g for b in g])
+    sm, tm = _marker_pairs(src.points[:, :2], tgt.points[:, :2], grid, grid)
+    rng = np.random.default_rng(3)
+    adj = tgt.adjacency
+    noisy = np.array([rng.choice(adj[t].indices) for t in tm])  # one edge off, seeded
+    cfg = CorrespondenceConfig()
+    clean = build_correspondence(src, tgt, sm, tm, cfg).deformed_source
+    soft = build_correspondence(src, tgt, sm, noisy, cfg)
+    monkeypatch.setattr(corr, "MARKER_SOFTNESS", None)
+    hard = build_correspondence(src, tgt, sm, noisy, cfg)
+    assert hard.stats["marker_residual"] == 0 and hard.stats["marker_moved_max"] == 0
+    assert soft.stats["marker_moved_max"] > 0
+    e_soft = np.linalg.norm(soft.deformed_source - clean, axis=1)
+    e_hard = np.linalg.norm(hard.deformed_source - clean, axis=1)
+    assert e_soft.mean() < 0.8 * e_hard.mean(), (e_soft.mean(), e_hard.mean())
+    # and the correspondence itself (the same surface: the identity) is closer too
+    assert np.linalg.norm(soft.deformed_source - src.points, axis=1).mean() < np.linalg.norm(
+        hard.deformed_source - src.points, axis=1).mean()
