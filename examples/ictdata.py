@@ -152,12 +152,14 @@ def decimate(points: np.ndarray, triangles: np.ndarray, target_vertices: int):
 
 
 def closest_on_surface(points: np.ndarray, triangles: np.ndarray, query: np.ndarray,
-                       k: int = 24):
+                       k: int = 24, query_normals: np.ndarray | None = None):
     """Closest point on a triangle mesh for every query point.
 
     points (n, 3), triangles (t, 3), query (m, 3) -> tri (m,) int64, bary (m, 3) float64,
     dist (m,) float64. Exact point-triangle distance over the ``k`` triangles with the nearest
-    centroids.
+    centroids. With ``query_normals`` (m, 3), triangles facing away (normal · n < 0.3) are
+    skipped where a facing one is among the candidates, so a point on the upper lip never
+    lands on the lower lip across the mouth slit.
     """
     from scipy.spatial import cKDTree
 
@@ -169,11 +171,17 @@ def closest_on_surface(points: np.ndarray, triangles: np.ndarray, query: np.ndar
     best_d = np.full(len(q), np.inf)
     best_t = np.zeros(len(q), np.int64)
     best_b = np.zeros((len(q), 3))
+    tn = np.cross(b - a, c - a)
+    tn /= np.maximum(np.linalg.norm(tn, axis=1, keepdims=True), 1e-300)
     for j in range(cand.shape[1]):
         t = cand[:, j]
         bary, d = _closest_bary(q, a[t], b[t], c[t])
+        if query_normals is not None:
+            d = d + np.where((tn[t] * query_normals).sum(1) < 0.3, 1e6, 0.0)
         better = d < best_d
         best_d[better], best_t[better], best_b[better] = d[better], t[better], bary[better]
+    if query_normals is not None:
+        best_d = np.linalg.norm(q - sample(p, triangles, best_t, best_b), axis=1)
     return best_t, best_b, best_d
 
 

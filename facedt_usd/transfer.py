@@ -19,7 +19,9 @@ mean displacement instead of an arbitrary pin.
 from __future__ import annotations
 
 import logging
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,7 +42,8 @@ __all__ = ["TransferSolver", "REGULARIZATION", "Contacts", "contact_pairs", "CON
 log = logging.getLogger(__name__)
 
 REGULARIZATION = 1e-10  # relative weight of the pull to rest on unanchored components
-_CHUNK = 16  # shapes per batched solve (bounds memory: 3 * 16 right-hand sides)
+_CHUNK = 8  # shapes per batched solve (bounds memory: 3 * 8 right-hand sides)
+_THREADS = max(1, min(2, os.cpu_count() or 1))  # right-hand-side builders
 
 
 class TransferSolver:
@@ -227,19 +230,32 @@ class TransferSolver:
                                 prim=self.source.name)
         out = np.empty((len(d), nt, 3))
         per_shape = []
-        for lo in range(0, len(d), _CHUNK):
-            tc = time.perf_counter()
-            chunk = d[lo:lo + _CHUNK] + self.source.points
-            b = self._rhs(chunk)[self._free]
-            u = np.zeros((self._nvar, b.shape[1]))
-            u[self._free] = self._factor.solve(b)
-            if not np.isfinite(u).all():
-                raise TransferError("the transfer solve gave non-finite points",
-                                    prim=self.target.name)
-            out[lo:lo + len(chunk)] = u[:nt].reshape(nt, len(chunk), 3).transpose(1, 0, 2)
-            per_shape += [(time.perf_counter() - tc) / len(chunk)] * len(chunk)
-            if progress:
-                progress("transfer", lo + len(chunk), len(d))
+        starts = list(range(0, len(d), _CHUNK))
+
+        def rhs(lo):
+            return self._rhs(d[lo:lo + _CHUNK] + self.source.points)[self._free]
+
+        # the right-hand sides (deformation gradients of every source triangle) cost ~8x the
+        # solve with the factor: build them on a second thread while the solves run here
+        with ThreadPoolExecutor(max_workers=_THREADS) as pool:
+            window = 2 * _THREADS  # chunks in flight: bounds memory for long point caches
+            pending = {lo: pool.submit(rhs, lo) for lo in starts[:window]}
+            for i, lo in enumerate(starts):
+                tc = time.perf_counter()
+                b = pending.pop(lo).result()
+                if i + window < len(starts):
+                    nxt = starts[i + window]
+                    pending[nxt] = pool.submit(rhs, nxt)
+                u = np.zeros((self._nvar, b.shape[1]))
+                u[self._free] = self._factor.solve(b)
+                if not np.isfinite(u).all():
+                    raise TransferError("the transfer solve gave non-finite points",
+                                        prim=self.target.name)
+                k = min(_CHUNK, len(d) - lo)
+                out[lo:lo + k] = u[:nt].reshape(nt, k, 3).transpose(1, 0, 2)
+                per_shape += [(time.perf_counter() - tc) / k] * k
+                if progress:
+                    progress("transfer", lo + k, len(d))
         self.timings["solve_s_per_shape"] = per_shape  # batched: the batch time / its size
         return out[0] if single else out
 

@@ -50,7 +50,9 @@ def build_stage(folder: Path, target_vertices: int):
     labels = ictdata.component_labels(ict)
     tris = ictdata.triangulate(counts, indices)
     tgt_m, new_tris = ictdata.decimate(head_b, tris, target_vertices)
-    s_tri, s_bary, _ = ictdata.closest_on_surface(head_b, tris, tgt_m)
+    from facedt_usd.mesh import vertex_normals
+    s_tri, s_bary, _ = ictdata.closest_on_surface(head_b, tris, tgt_m, k=48,
+                                                  query_normals=vertex_normals(tgt_m, new_tris))
 
     stage = Usd.Stage.CreateNew(str(folder / "bench.usda"))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
