@@ -187,7 +187,7 @@ def test_face_onto_itself_returns_its_own_shapes(tmp_path):
     for name, c in SHAPES.items():
         want = bump(src_pts, c, 0.15)
         err = np.abs(got[name][0] - want).max()
-        assert err < 1e-6 * size * 10, (name, err)  # float32 storage of the offsets
+        assert err < 1e-6 * size, (name, err)  # offsets are stored as float32
 
 
 def test_outputs_are_byte_identical_on_rerun(tmp_path):
