@@ -1,0 +1,71 @@
+"""The shipped demo shot, end to end with the built-in detector (what the README's first
+command runs): every shape lands on the other-topology, metre, Z-up target, moves the right
+region, and the outputs check out."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from facedt_usd import api
+
+pxr = pytest.importorskip("pxr")
+from pxr import Usd, UsdGeom  # noqa: E402
+
+from tests.test_pipeline import read_offsets  # noqa: E402
+
+SHOT = Path(__file__).resolve().parents[1] / "examples" / "demo" / "shot.usda"
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    report = api.process(str(SHOT), str(out))
+    return report, out
+
+
+def test_demo_runs_with_detected_landmarks(demo):
+    report, out = demo
+    assert report.exit_code == 0
+    for prim, face in report.faces.items():
+        assert face["confidence"] > 0.5, prim
+        assert face["view"] == "+Z"
+        assert len(face["used"]) >= 40
+    assert report.outputs["validation_errors"] == {"wrapper": 0, "delta": 0}
+    assert report.outputs["verify"]["/Shot/Target/Head"]["shapes_checked"] == 26
+    for name in ("Face", "Head"):
+        assert (out / "review" / f"{name}.exr").stat().st_size > 0
+        assert (out / "review" / f"{name}.png").stat().st_size > 0
+    data = json.loads((out / "report.json").read_text())
+    assert len(data["targets"]["/Shot/Target/Head"]["shapes"]) == 26
+
+
+def test_demo_shapes_move_the_right_regions(demo):
+    report, _ = demo
+    shapes = read_offsets(report.outputs["wrapper"], "/Shot/Target/Head")
+    stage = Usd.Stage.Open(report.outputs["wrapper"])
+    pts = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath("/Shot/Target/Head")).GetPointsAttr()
+                     .Get(), dtype=np.float64)
+    # target is Z-up, metres, looking along -Y: +X is the character's left, +Z up
+    centre = (pts.min(0) + pts.max(0)) / 2
+    height = pts[:, 2].max() - pts[:, 2].min()
+
+    def peak(name):
+        off = shapes[name][0]
+        return pts[np.argmax(np.linalg.norm(off, axis=1))] - centre, np.linalg.norm(off, axis=1)
+
+    p, mag = peak("eyeBlink_L")
+    assert p[0] > 0 and p[2] > 0  # the character's left eye, upper half of the head
+    assert 0.003 < mag.max() < 0.03  # a lid closing: millimetres, in metres
+    p, _ = peak("eyeBlink_R")
+    assert p[0] < 0
+    p, mag = peak("jawOpen")
+    assert p[2] < 0 and mag.max() > 0.005  # the chin goes down
+    # the crown barely moves (the source's browInnerUp moves its own crown 0.23 mm; no source
+    # shape moves it more)
+    top = pts[:, 2] > pts[:, 2].max() - 0.05 * height
+    for name, (off, _) in shapes.items():
+        assert np.linalg.norm(off[top], axis=1).max() < 5e-4, name
