@@ -214,3 +214,18 @@ class Factor:
 def factorize(matrix: sp.spmatrix, solver: str = "auto") -> Factor:
     """Factor an SPD sparse matrix with ``solver`` (``auto``, ``cholmod``, ``superlu``)."""
     return Factor(matrix, solver)
+
+
+def barycentric(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """(k, 3) barycentric weights of points p (k, 3) in triangles (a, b, c), each (k, 3),
+    clipped to [0, 1] and renormalized (a point off the triangle gets its nearest-corner-ish
+    weights; degenerate triangles do not divide by zero)."""
+    v0, v1, v2 = b - a, c - a, p - a
+    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
+    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    den = np.where(np.abs(den) > 1e-300, den, 1.0)
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    out = np.clip(np.c_[1 - v - w, v, w], 0, 1)
+    return out / np.maximum(out.sum(1, keepdims=True), 1e-300)

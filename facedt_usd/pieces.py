@@ -41,6 +41,7 @@ from facedt_usd.correspondence import (
     build_correspondence,
     closest_points_on_mesh,
 )
+from facedt_usd.deform import barycentric
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.mesh import FaceMesh, triangle_normals
 from facedt_usd.transfer import TransferSolver, contact_pairs
@@ -171,19 +172,6 @@ def kabsch(rest: np.ndarray, moved: np.ndarray):
     return r, t, res
 
 
-def _barycentric(p, a, b, c):
-    """(k, 3) barycentric weights of points p in triangles (a, b, c), clipped to [0, 1]."""
-    v0, v1, v2 = b - a, c - a, p - a
-    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
-    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
-    den = d00 * d11 - d01 * d01
-    den = np.where(np.abs(den) > 1e-300, den, 1.0)
-    v = (d11 * d20 - d01 * d21) / den
-    w = (d00 * d21 - d01 * d20) / den
-    out = np.clip(np.c_[1 - v - w, v, w], 0, 1)
-    return out / np.maximum(out.sum(1, keepdims=True), 1e-300)
-
-
 def _size(p):
     return float(np.linalg.norm(p.max(0) - p.min(0))) if len(p) else 0.0
 
@@ -239,7 +227,7 @@ def source_under(source_skin: FaceMesh, target_skin: FaceMesh, fitted_source: np
             target_skin.points[miss], None, fitted_source, st, tn, np.inf)
         cp[miss], under[miss] = cp2, under2
     a, b, c = (fitted_source[st[under, k]] for k in range(3))
-    return st[under], _barycentric(cp, a, b, c)
+    return st[under], barycentric(cp, a, b, c)
 
 
 def static_anchors(source_skin: FaceMesh, target_skin: FaceMesh, pairs: np.ndarray,

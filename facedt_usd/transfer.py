@@ -29,6 +29,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from facedt_usd.deform import (
+    barycentric,
     deformation_gradients,
     factorize,
     gradient_operator,
@@ -406,7 +407,7 @@ def contact_pairs(source: FaceMesh, target: FaceMesh, source_offsets: np.ndarray
     for s in np.unique(shp):
         m = shp == s
         zs = z0 + w @ offs[s]
-        beta[m] = _bary(cp[m], *(zs[tri[t[m], k]] for k in range(3)))
+        beta[m] = barycentric(cp[m], *(zs[tri[t[m], k]] for k in range(3)))
     partner = tri[t]
     # source-side operator: counterpart of p minus Σ β counterpart of partner vertices
     c = len(p)
@@ -427,14 +428,3 @@ def _no_contacts(ns):
                     np.zeros(0))
 
 
-def _bary(p, a, b, c):
-    """(k, 3) barycentric weights of p (k, 3) in triangles (a, b, c), clipped to [0, 1]."""
-    v0, v1, v2 = b - a, c - a, p - a
-    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
-    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
-    den = d00 * d11 - d01 * d01
-    den = np.where(np.abs(den) > 1e-300, den, 1.0)
-    v = (d11 * d20 - d01 * d21) / den
-    ww = (d00 * d21 - d01 * d20) / den
-    out = np.clip(np.c_[1 - v - ww, v, ww], 0, 1)
-    return out / np.maximum(out.sum(1, keepdims=True), 1e-300)
