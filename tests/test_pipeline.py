@@ -17,48 +17,17 @@ import pytest
 
 from facedt_usd import api, cli
 from facedt_usd.errors import InputError, JobError, LandmarkError, UsageError
+from tests.fixtures.make_fixtures import ellipsoid as _ellipsoid
+from tests.fixtures.make_fixtures import template_landmarks
 
 pxr = pytest.importorskip("pxr")
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt  # noqa: E402
 
 
 def ellipsoid(nu: int, nv: int, radii=(1.0, 1.3, 0.9)):
-    """Closed UV ellipsoid (quads + pole triangles): points (n, 3), counts, indices."""
-    pts = [(0.0, radii[1], 0.0)]
-    for i in range(1, nv):
-        th = np.pi * i / nv
-        for j in range(nu):
-            ph = 2 * np.pi * j / nu
-            pts.append((radii[0] * np.sin(th) * np.sin(ph), radii[1] * np.cos(th),
-                        radii[2] * np.sin(th) * np.cos(ph)))
-    pts.append((0.0, -radii[1], 0.0))
-    pts = np.asarray(pts)
-    counts, idx = [], []
-    ring = lambda i, j: 1 + (i - 1) * nu + (j % nu)  # noqa: E731
-    for j in range(nu):
-        counts.append(3)
-        idx += [0, ring(1, j + 1), ring(1, j)]
-    for i in range(1, nv - 1):
-        for j in range(nu):
-            counts.append(4)
-            idx += [ring(i, j), ring(i, j + 1), ring(i + 1, j + 1), ring(i + 1, j)]
-    last = len(pts) - 1
-    for j in range(nu):
-        counts.append(3)
-        idx += [last, ring(nv - 1, j), ring(nv - 1, j + 1)]
-    return pts, np.asarray(counts), np.asarray(idx)
-
-
-def template_landmarks(points: np.ndarray) -> np.ndarray:
-    """68 ids: front-facing vertices nearest a fixed 2D layout (only needs to be consistent)."""
-    xs, ys = np.meshgrid(np.linspace(-0.55, 0.55, 17), np.linspace(-0.6, 0.6, 4))
-    layout = np.column_stack([xs.ravel(), ys.ravel()])[:68]
-    front = np.flatnonzero(points[:, 2] > 0.2)
-    out = []
-    for x, y in layout:
-        d = (points[front, 0] - x) ** 2 + (points[front, 1] - y * 1.3) ** 2
-        out.append(int(front[np.argmin(d)]))
-    return np.asarray(out)
+    """The fixtures' UV ellipsoid as arrays: points (n, 3), counts (f,), indices (sum,)."""
+    pts, counts, idx = _ellipsoid(nu, nv, radii)
+    return np.asarray(pts, np.float64), np.asarray(counts), np.asarray(idx)
 
 
 def bump(points: np.ndarray, centre, amount: float, radius: float = 0.35) -> np.ndarray:
