@@ -63,6 +63,20 @@ def build_target(ict):
     return m, new_tris
 
 
+def _mesh(stage, path: str, points: np.ndarray, counts: np.ndarray, indices: np.ndarray):
+    """A polygonal (subdivision none) Mesh prim with its extent."""
+    from pxr import Gf, UsdGeom, Vt
+
+    mesh = UsdGeom.Mesh.Define(stage, path)
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(counts.astype(np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(indices.astype(np.int32)))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    lo, hi = points.min(0), points.max(0)
+    mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
+    return mesh
+
+
 def write(outdir: Path) -> None:
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
@@ -82,13 +96,7 @@ def write(outdir: Path) -> None:
     stage.SetTimeCodesPerSecond(24)
     root = UsdSkel.Root.Define(stage, "/Head")
     stage.SetDefaultPrim(root.GetPrim())
-    mesh = UsdGeom.Mesh.Define(stage, "/Head/Face")
-    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(head.astype(np.float32)))
-    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(counts.astype(np.int32)))
-    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(indices.astype(np.int32)))
-    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-    lo, hi = head.min(0), head.max(0)
-    mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
+    mesh = _mesh(stage, "/Head/Face", head, counts, indices)
     binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
     targets = []
     for name in SHAPES:
@@ -124,13 +132,7 @@ def write(outdir: Path) -> None:
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
     char = UsdGeom.Xform.Define(stage, "/Character")
     stage.SetDefaultPrim(char.GetPrim())
-    mesh = UsdGeom.Mesh.Define(stage, "/Character/Head")
-    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
-    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(tris), 3, np.int32)))
-    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(tris.ravel().astype(np.int32)))
-    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-    lo, hi = pts.min(0), pts.max(0)
-    mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]))
+    _mesh(stage, "/Character/Head", pts, np.full(len(tris), 3), tris.ravel())
     stage.GetRootLayer().Save()
 
     # ---- shot -----------------------------------------------------------------------------
