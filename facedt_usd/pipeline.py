@@ -223,9 +223,8 @@ def transfer_target(job: Job, cfg: Config, src: PreparedFace, tgt: PreparedFace,
             sparse_tolerance=cfg.transfer.sparse_tolerance, progress=relay)
     inv = np.linalg.inv(tgt.frame.matrix[:3, :3])
     local_off = out.target_offsets @ inv  # (s, nt, 3) target local offsets
-    tol = cfg.transfer.sparse_tolerance * FaceMesh(
-        tgt.input.points, tgt.input.face_vertex_counts, tgt.input.face_vertex_indices,
-        tgt.input.prim_path).face_size
+    # the same relative tolerance the transfer applied in canonical space, in local units
+    tol = cfg.transfer.sparse_tolerance * tgt.mesh.face_size / tgt.frame.scale
     local_off[np.linalg.norm(local_off, axis=2) <= tol] = 0.0
 
     tgt_local = tgt.mesh.with_points(tgt.input.points)
