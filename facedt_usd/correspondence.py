@@ -25,6 +25,11 @@ own stiffness when the others are held), so a marker inconsistent with a smooth 
 the others gives way about halfway while consistent ones barely move. The markers are then
 re-snapped to the target surface where that soft fit puts them and held there (hard, as in the
 paper) for the closest-point steps. ``MARKER_SOFTNESS = None`` is the paper's hard markers.
+
+Symmetric closest points: in the steps with ``w_C >= SYMMETRIC_FROM`` every target vertex also
+pulls its closest compatible point on the current fitted source surface (a barycentric row over
+one source triangle, weight ``SYMMETRIC_WEIGHT · w_C · ns / nt``), so the fit follows target
+features no source vertex projects onto; same sparsity pattern, face onto itself still exact.
 The triangle map then pairs source and target triangles whose centroids are close
 with normals less than 90° apart, in both directions.
 """
@@ -40,7 +45,13 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from facedt_usd.config import CorrespondenceConfig
-from facedt_usd.deform import factorize, fourth_vertices, gradient_operator, triangle_adjacency
+from facedt_usd.deform import (
+    barycentric,
+    factorize,
+    fourth_vertices,
+    gradient_operator,
+    triangle_adjacency,
+)
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.mesh import FaceMesh, triangle_normals
 
@@ -58,7 +69,12 @@ _PCG_TOL = 1e-12
 _PCG_MAXITER = 80
 #: soft-marker weight relative to each marker's Schur stiffness in the w_C = 0 solve
 #: (None: hard markers as in Sumner & Popović); measured on ICT in docs/transfer.md
-MARKER_SOFTNESS = 1.0
+MARKER_SOFTNESS = 0.4
+#: weight of the target -> source closest-point rows (relative to w_C, per target vertex scaled
+#: by ns / nt) in the closest-point steps with w_C >= SYMMETRIC_FROM; 0: source -> target only
+#: (the paper); measured on ICT in docs/transfer.md
+SYMMETRIC_WEIGHT = 10.0
+SYMMETRIC_FROM = 500.0
 
 
 def _pcg(mat, rhs, fac, x0):
@@ -300,6 +316,25 @@ def triangle_map(
 # --------------------------------------------------------------------------- the fit
 
 
+def _reverse_rows(xs, stri, tpts, tvn, max_distance, min_cos, nvar):
+    """Target -> source closest-point rows: each target vertex to its closest compatible point
+    on the current fitted source surface, as a barycentric combination of source vertices.
+
+    xs : (ns, 3) current source vertices, stri : (ts, 3) valid source triangles, tpts : (nt, 3)
+    target vertices, tvn : (nt, 3) their unit normals, nvar : number of unknowns.
+
+    Returns (P (r, nvar) csr, goal (r, 3)): the energy rows ``|P x - goal|²``.
+    """
+    sn = triangle_normals(xs, stri)
+    cp, tri, _ = closest_points_on_mesh(tpts, tvn, xs, stri, sn, max_distance, min_cos)
+    ok = np.flatnonzero(tri >= 0)
+    t3 = stri[tri[ok]]
+    bw = barycentric(cp[ok], xs[t3[:, 0]], xs[t3[:, 1]], xs[t3[:, 2]])
+    rows = np.repeat(np.arange(len(ok)), 3)
+    pmat = sp.csr_matrix((bw.ravel(), (rows, t3.ravel())), shape=(len(ok), nvar))
+    return pmat, tpts[ok]
+
+
 def _soft_markers(fac, base, free, sm, b_base, x_fixed, tpts, ttri, tnormals, ttree, min_cos,
                   softness):
     """Markers as soft constraints of the ``w_C = 0`` energy, re-snapped onto the target.
@@ -424,6 +459,10 @@ def build_correspondence(
     ttree = cKDTree(tpts[ttri_v].mean(1))
     min_cos = float(np.cos(np.deg2rad(cfg.normal_angle_deg)))
     schedule = (0.0,) + tuple(float(w) for w in cfg.closest_weights)
+    tvn = target.vertex_normals(tpts)
+    stri_v = ts[valid]
+    # per target vertex, so the two directions weigh alike whatever the resolution ratio
+    sym_scale = SYMMETRIC_WEIGHT * ns / max(target.n_points, 1)
     x = x0.copy()
     x[sm] = x_fixed
     moved = np.zeros(len(sm))
@@ -451,6 +490,20 @@ def build_correspondence(
         tf = time.perf_counter()
         mat = (base_ff + sp.diags(diag[free])).tocsr() if w_c > 0 else base_ff
         rhs = (b_base + rhs_c)[free] - coupling
+        n_rev = 0
+        if w_c > 0 and SYMMETRIC_WEIGHT and w_c >= SYMMETRIC_FROM:
+            # symmetric closest points: the target's vertices pull the fitted source surface
+            # too (rows inside source triangles: within the existing sparsity pattern)
+            tc = time.perf_counter()
+            pmat, goal = _reverse_rows(x[:ns], stri_v, tpts, tvn, cfg.max_distance, min_cos,
+                                       nvar)
+            n_rev = pmat.shape[0]
+            wr = w_c * sym_scale
+            p_f = pmat[:, free]
+            mat = (mat + wr * (p_f.T @ p_f)).tocsr()
+            rhs = rhs + wr * (p_f.T @ (goal - pmat[:, sm] @ x_fixed))
+            t_closest += time.perf_counter() - tc
+            tf = time.perf_counter()
         xf, how = None, "factor"
         small = prev_w == 0 and w_c <= 0.01 * diag_scale
         if fac is not None and w_c > 0 and (small or (
@@ -487,7 +540,8 @@ def build_correspondence(
                 "mesh may have degenerate triangles or markers far off the target", prim=names)
         x[free] = xf
         resid = float(np.abs(mat @ xf - rhs).max() / max(np.abs(rhs).max(), 1e-300))
-        steps.append({"w_c": w_c, "matched": matched, "mean_closest_distance": mean_d,
+        steps.append({"w_c": w_c, "matched": matched, "reverse_matched": n_rev,
+                      "mean_closest_distance": mean_d,
                       "solve": how, "residual": resid})
         log.debug("correspondence %s: w_C=%g matched %d/%d vertices (mean distance %.4g)",
                   names, w_c, matched, ns, mean_d)
@@ -521,7 +575,7 @@ def build_correspondence(
         "unknowns": int(len(free)), "pairs": int(len(pairs)),
         "target_triangles_covered": float(covered.mean()),
         "marker_residual": float(np.linalg.norm(deformed[sm] - x_fixed, axis=1).max()),
-        "marker_softness": MARKER_SOFTNESS,
+        "marker_softness": MARKER_SOFTNESS, "symmetric_weight": SYMMETRIC_WEIGHT,
         "marker_moved_max": float(moved.max()), "marker_moved_median": float(np.median(moved)),
         "mean_closest_distance": float(d.mean()), "steps": steps, "radius": radius,
     }

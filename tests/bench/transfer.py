@@ -292,7 +292,7 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
         import scipy.sparse as sps
 
         from facedt_usd.correspondence import _closest_on_triangles
-        from facedt_usd.transfer import _bary
+        from facedt_usd.deform import barycentric as _bary
         if inc is None:
             inc = sps.csr_matrix((np.ones(tri_all.size), (tri_all.ravel(), np.repeat(
                 np.arange(len(tri_all)), 3))), shape=(len(pos), len(tri_all)))

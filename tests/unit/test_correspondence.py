@@ -258,3 +258,37 @@ def test_soft_markers_resist_one_edge_of_marker_noise(monkeypatch):
     # and the correspondence itself (the same surface: the identity) is closer too
     assert np.linalg.norm(soft.deformed_source - src.points, axis=1).mean() < np.linalg.norm(
         hard.deformed_source - src.points, axis=1).mean()
+
+
+def test_symmetric_closest_points_cover_a_narrow_target_ridge(monkeypatch):
+    """A narrow ridge on the target that no source vertex projects onto (a coarse source on a
+    fine target): source -> target closest points leave the fitted surface below the ridge;
+    the target -> source rows pull the source surface up onto it."""
+    import facedt_usd.correspondence as corr
+
+    src = height_grid(11, name="src")
+    tgt = height_grid(41, name="tgt")
+    tp = tgt.points.copy()
+    ridge = 0.12 * np.exp(-((tp[:, 0] - 0.1) / 0.06) ** 2)
+    tp[:, 2] += ridge
+    tgt = FaceMesh.from_triangles(tp, tgt.triangles, name="tgt")
+    corners = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1], [0, -1], [0, 1]])
+    sm, tm = _marker_pairs(src.points[:, :2], tgt.points[:, :2], corners, corners)
+    cfg = CorrespondenceConfig()
+
+    def gap_to_fit(c):
+        fit = c.deformed_source
+        n = triangle_normals(fit, src.triangles)
+        on_ridge = (np.abs(tp[:, :2]) < 0.8).all(1) & (ridge > 0.06)
+        _, _, d = closest_points_on_mesh(tp[on_ridge], None, fit, src.triangles, n, np.inf)
+        return d
+
+    sym = build_correspondence(src, tgt, sm, tm, cfg)
+    assert all(s["reverse_matched"] > 0 for s in sym.stats["steps"] if s["w_c"] >= 500)
+    monkeypatch.setattr(corr, "SYMMETRIC_WEIGHT", 0.0)
+    one = build_correspondence(src, tgt, sm, tm, cfg)
+    assert all(s["reverse_matched"] == 0 for s in one.stats["steps"])
+    d_sym, d_one = gap_to_fit(sym), gap_to_fit(one)
+    # (0.079 vs 0.121 max, 0.076 vs 0.114 mean: the 11×11 source cannot follow it fully)
+    assert d_sym.max() < 0.75 * d_one.max(), (d_sym.max(), d_one.max())
+    assert d_sym.mean() < 0.75 * d_one.mean(), (d_sym.mean(), d_one.mean())
