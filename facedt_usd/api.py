@@ -16,7 +16,6 @@ is written (with the error) before it propagates, so a hook always finds ``repor
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -34,6 +33,7 @@ from facedt_usd.mesh import FaceMesh
 from facedt_usd.parts import split_ids, split_result
 from facedt_usd.pipeline import PreparedFace, Progress, prepare_faces, transfer_target
 from facedt_usd.report import Report
+from facedt_usd.usd.author import file_sha256
 
 log = logging.getLogger(__name__)
 
@@ -49,14 +49,6 @@ def _config(job: Job, options: dict | None, strict: bool | None) -> Config:
     if strict is not None:
         cfg = Config.from_dict({"strict": strict}, base=cfg)
     return cfg
-
-
-def _file_hash(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _read_landmarks_json(path: str | None) -> dict:
@@ -108,7 +100,7 @@ def _provenance(path: str, cfg: Config, job: Job) -> dict:
         "tool": "facedt-usd",
         "version": __version__,
         "input": os.path.basename(path),
-        "input_sha256": _file_hash(path),
+        "input_sha256": file_sha256(path),
         "config": cfg.to_dict(),
         "source": job.source.prim_path,
         "targets": [t.prim_path for t in job.targets],
