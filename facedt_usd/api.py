@@ -39,6 +39,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["process", "landmarks", "validate", "Progress"]
 
+
 def _noop(stage: str, done: int, total: int, message: str = "") -> None:
     pass
 
