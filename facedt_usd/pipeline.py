@@ -16,10 +16,14 @@ from typing import Callable
 import numpy as np
 
 from facedt_usd.config import Config
+from facedt_usd.correspondence import align_similarity
 from facedt_usd.errors import CorrespondenceError, JobError, UsageError
 from facedt_usd.frame import CanonicalFrame, canonical_frame
 from facedt_usd.job import FaceInput, Inbetween, Job, ShapeResult, TargetResult
+from facedt_usd.landmarks.detector import get_detector
+from facedt_usd.landmarks.locate import locate_landmarks
 from facedt_usd.mesh import FaceMesh, vertex_normals
+from facedt_usd.pieces import transfer_shapes
 from facedt_usd.report import Report
 
 log = logging.getLogger(__name__)
@@ -42,6 +46,8 @@ class PreparedFace:
 
 
 def review_names(faces: list[FaceInput]) -> list[str]:
+    """File stem of each face's review images: its prim name, or its whole path (``/`` → ``_``)
+    where two faces share a name."""
     names = [f.name for f in faces]
     out = []
     for f, n in zip(faces, names):
@@ -50,9 +56,15 @@ def review_names(faces: list[FaceInput]) -> list[str]:
 
 
 def prepare_faces(job: Job, cfg: Config, overrides: dict, front, report: Report,
-                   progress: Progress) -> list[PreparedFace]:
-    from facedt_usd.landmarks.detector import get_detector
-    from facedt_usd.landmarks.locate import locate_landmarks
+                  progress: Progress) -> list[PreparedFace]:
+    """Source first, then every target: mesh, canonical frame, landmarks.
+
+    overrides : {prim path: (68,) int64} landmark ids used instead of detection (the mesh's own
+        ``primvars:facedt:landmarks`` are used when it has no entry here).
+    front : world direction the faces look towards, or None for the job's / stage's default.
+
+    Raises MeshError, UsageError (bad override), LandmarkError (no face found).
+    """
 
     detector = None
     faces = [job.source, *job.targets]
@@ -184,8 +196,12 @@ def _name_pieces(pieces: list, source: FaceInput, target: FaceInput) -> list:
 
 def transfer_target(job: Job, cfg: Config, src: PreparedFace, tgt: PreparedFace, report: Report,
                      progress: Progress) -> TargetResult:
-    from facedt_usd.correspondence import align_similarity
-    from facedt_usd.pieces import transfer_shapes
+    """Align the source onto one target, build the correspondence, transfer every shape,
+    inbetween and point-cache frame, and return the target-local result to author.
+
+    Raises CorrespondenceError (too few landmark pairs), JobError (nothing to transfer),
+    TransferError.
+    """
 
     s_ids, t_ids = src.landmarks.vertex_ids, tgt.landmarks.vertex_ids
     use = src.landmarks.used & tgt.landmarks.used & (s_ids >= 0) & (t_ids >= 0)
