@@ -27,7 +27,7 @@ import numpy as np
 import facedt_usd.usd  # noqa: F401  (registers the USD schema before any stage is opened)
 from facedt_usd import __version__
 from facedt_usd.config import Config
-from facedt_usd.errors import FaceDTError, StrictError, UsageError
+from facedt_usd.errors import AuthoringError, FaceDTError, StrictError, UsageError
 from facedt_usd.job import Job
 from facedt_usd.mesh import FaceMesh
 from facedt_usd.parts import split_ids, split_result
@@ -129,7 +129,11 @@ def _run(command: str, path: str, outdir: str, body, *, source=None, targets=Non
     t0 = time.perf_counter()
     try:
         if not read_only:
-            out.mkdir(parents=True, exist_ok=True)
+            try:
+                out.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise AuthoringError(f"cannot create the output folder ({exc.strerror}); choose "
+                                     "another -o OUTDIR", prim=str(out)) from None
         with report.timed("read"):
             job = read_job(str(path), source=source, targets=list(targets) if targets else None)
         cfg = _config(job, options, strict)

@@ -177,6 +177,10 @@ def test_cli_exit_codes(tmp_path, capsys):
     assert "/World/Nope" in err and "Traceback" not in err
     assert cli.main(["process", str(shot), "--set", "render.bogus=1", "-o",
                      str(tmp_path / "o")]) == UsageError.exit_code
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    assert cli.main(["process", str(shot), "-o", str(blocker / "out")]) == 9
+    assert "cannot create the output folder" in capsys.readouterr().err
     assert cli.main(["validate", str(shot)]) == 0
     assert json.loads((tmp_path / "o" / "report.json").read_text())["exit_code"] == 2
 
