@@ -135,7 +135,8 @@ def _run(command: str, path: str, outdir: str, body, *, source=None, targets=Non
                 raise AuthoringError(f"cannot create the output folder ({exc.strerror}); choose "
                                      "another -o OUTDIR", prim=str(out)) from None
         with report.timed("read"):
-            job = read_job(str(path), source=source, targets=list(targets) if targets else None)
+            job = read_job(str(path), source=source, targets=list(targets) if targets else None,
+                           authoring=command == "process")
         cfg = _config(job, options, strict)
         report.config = cfg.to_dict()
         report.inputs.update({

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from facedt_usd import api, cli
-from facedt_usd.errors import InputError, JobError, LandmarkError, UsageError
+from facedt_usd.errors import AuthoringError, InputError, JobError, LandmarkError, UsageError
 from tests.fixtures.make_fixtures import ellipsoid as _ellipsoid
 from tests.fixtures.make_fixtures import template_landmarks
 
@@ -205,12 +205,18 @@ def test_no_face_found_is_a_landmark_error(tmp_path):
     b.CreateBlendShapesAttr(Vt.TokenArray(["s"]))
     b.CreateBlendShapeTargetsRel().SetTargets([bs.GetPath()])
     blob, bc, bi = ellipsoid(23, 17)
-    write_mesh(stage, "/Blob", blob * [1, 1, 0.3], bc, bi)
+    write_mesh(stage, "/Props/Blob", blob * [1, 1, 0.3], bc, bi)
+    write_mesh(stage, "/Loose", blob, bc, bi)  # at the stage root: nowhere to evaluate shapes
     stage.GetRootLayer().Save()
     with pytest.raises(LandmarkError) as e:
-        api.process(str(tmp_path / "blob.usda"), str(tmp_path / "o"))
-    assert str(e.value).startswith("/Blob:")
+        api.process(str(tmp_path / "blob.usda"), str(tmp_path / "o"), targets=["/Props/Blob"])
+    assert str(e.value).startswith("/Props/Blob:")
     assert json.loads((tmp_path / "o" / "report.json").read_text())["exit_code"] == 6
+    # refused before any landmark or solve work
+    with pytest.raises(AuthoringError, match="not under a SkelRoot") as e:
+        api.process(str(tmp_path / "blob.usda"), str(tmp_path / "o2"), targets=["/Loose"])
+    report = json.loads((tmp_path / "o2" / "report.json").read_text())
+    assert report["exit_code"] == 9 and "landmarks" not in report["timings"]
 
 
 def test_console_script_runs_as_a_subprocess(tmp_path):

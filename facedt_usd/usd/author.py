@@ -22,7 +22,8 @@ from facedt_usd.job import Job, TargetResult
 from facedt_usd.parts import split_ids
 from facedt_usd.usd.schema import CORRESPONDENCE_API, SCHEMA_VERSION, register
 
-__all__ = ["write_outputs", "write_landmarks_only", "output_paths", "file_sha256"]
+__all__ = ["write_outputs", "write_landmarks_only", "output_paths", "file_sha256",
+           "skel_root_problem"]
 
 log = logging.getLogger(__name__)
 
@@ -124,23 +125,36 @@ def _apply_correspondence(prim, landmarks, source_prim=None, closest=None, dist=
             Vt.FloatArray.FromNumpy(np.asarray(dist, dtype=np.float32)))
 
 
+def skel_root_problem(mesh_prim, face_root_prim=None) -> str | None:
+    """Why blend shapes authored on ``mesh_prim`` could not evaluate (None when they can): the
+    mesh needs an ancestor SkelRoot, or a parent (the face root for a face made of several
+    prims) that may be retyped to one."""
+    p = mesh_prim.GetParent()
+    while p and not p.IsPseudoRoot():
+        if p.IsA(UsdSkel.Root):
+            return None
+        p = p.GetParent()
+    parent = face_root_prim if face_root_prim is not None else mesh_prim.GetParent()
+    if parent.IsPseudoRoot() or parent.GetTypeName() not in _RETYPABLE:
+        kind = "stage root" if parent.IsPseudoRoot() else parent.GetTypeName()
+        return (f"the target is not under a SkelRoot and its parent is a {kind}: blend shapes "
+                "cannot evaluate; put the mesh under an Xform (or a SkelRoot) and rerun")
+    return None
+
+
 def _skel_root_for(sess: _Session, mesh_prim, face_root: str | None = None):
     """The SkelRoot the target evaluates under: an ancestor SkelRoot, else the retyped parent
     (for a face made of several prims: the retyped face root, so its meshes share one)."""
+    root_prim = sess.prim(face_root) if face_root is not None else None
+    problem = skel_root_problem(mesh_prim, root_prim)
+    if problem:
+        raise AuthoringError(problem, prim=str(mesh_prim.GetPath()))
     p = mesh_prim.GetParent()
     while p and not p.IsPseudoRoot():
         if p.IsA(UsdSkel.Root):
             return p
         p = p.GetParent()
-    parent = mesh_prim.GetParent()
-    if face_root is not None:
-        parent = sess.prim(face_root)
-    if parent.IsPseudoRoot() or parent.GetTypeName() not in _RETYPABLE:
-        raise AuthoringError(
-            f"the target is not under a SkelRoot and its parent is a "
-            f"{'stage root' if parent.IsPseudoRoot() else parent.GetTypeName()}: blend shapes "
-            "cannot evaluate; put the mesh under an Xform (or a SkelRoot) and rerun",
-            prim=str(mesh_prim.GetPath()))
+    parent = root_prim if root_prim is not None else mesh_prim.GetParent()
     parent.SetTypeName("SkelRoot")  # an over in the delta; SkelRoot is Xformable like Xform
     return parent
 

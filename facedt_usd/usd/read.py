@@ -35,7 +35,7 @@ import os
 import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel
 
-from facedt_usd.errors import InputError, JobError
+from facedt_usd.errors import AuthoringError, InputError, JobError
 from facedt_usd.job import BlendShapeData, FaceInput, Inbetween, Job
 from facedt_usd.mesh import triangulate
 from facedt_usd.parts import merge_parts
@@ -140,14 +140,21 @@ def _skel_shapes(prim, n: int) -> tuple:
             if value is None:  # e.g. a shape with only normalOffsets (Pixar's twirl_a)
                 return np.zeros((n, 3))
             arr = _np(value, np.float64, (-1, 3))
+            if not np.isfinite(arr).all():
+                raise JobError(f"{what} of {name} hold NaN or infinite values; fix the shape "
+                               "or remove it from skel:blendShapes", prim=str(path))
             if idx is None:
                 if arr.shape[0] != n:
                     raise JobError(f"{what} of {name} has {arr.shape[0]} entries for {n} points",
                                    prim=str(path))
                 return arr
-            if arr.shape[0] != idx.size or (idx.size and (idx.min() < 0 or idx.max() >= n)):
-                raise JobError(f"{what} of {name} do not match its pointIndices",
-                               prim=str(path))
+            if arr.shape[0] != idx.size:
+                raise JobError(f"{what} of {name} has {arr.shape[0]} entries but pointIndices "
+                               f"{idx.size}", prim=str(path))
+            if idx.size and (idx.min() < 0 or idx.max() >= n):
+                bad = int(idx[(idx < 0) | (idx >= n)][0])
+                raise JobError(f"pointIndices of {name} refer to point {bad} but the mesh has "
+                               f"{n} points", prim=str(path))
             full = np.zeros((n, 3))
             np.add.at(full, idx, arr)
             return full
@@ -363,7 +370,24 @@ def _rel_targets(prim, name) -> list[str]:
     return [str(p) for p in rel.GetForwardedTargets()] if rel else []
 
 
-def read_job(path, source: str | None = None, targets: list[str] | None = None) -> Job:
+def _check_authorable(stage, targets) -> None:
+    """Refuse, before any work, a target whose blend shapes could not evaluate once authored."""
+    from facedt_usd.usd.author import skel_root_problem
+
+    for t in targets:
+        if t.parts:
+            root = stage.GetPrimAtPath(t.prim_path)
+            meshes = [stage.GetPrimAtPath(p[0]) for p in t.parts]
+        else:
+            root, meshes = None, [stage.GetPrimAtPath(t.prim_path)]
+        for m in meshes:
+            problem = skel_root_problem(m, root)
+            if problem:
+                raise AuthoringError(problem, prim=str(m.GetPath()))
+
+
+def read_job(path, source: str | None = None, targets: list[str] | None = None,
+             authoring: bool = False) -> Job:
     """Read the shot at ``path`` into a Job.
 
     Parameters
@@ -371,6 +395,8 @@ def read_job(path, source: str | None = None, targets: list[str] | None = None) 
     path : str
         The shot (.usda/.usdc/.usdz), opened read-only.
     source, targets : optional prim paths overriding the job prim / automatic choice.
+    authoring : also refuse (AuthoringError), before any work, a target whose blend shapes
+        could not evaluate once authored (no SkelRoot above it and no parent to retype).
 
     Raises
     ------
@@ -430,6 +456,8 @@ def read_job(path, source: str | None = None, targets: list[str] | None = None) 
     src = read_face(stage, source, with_shapes=True, expressions=expressions, xform_cache=cache)
     tgts = tuple(read_face(stage, t, xform_cache=cache) for t in targets)
     _check_disjoint(src, tgts)
+    if authoring:
+        _check_authorable(stage, tgts)
     time_codes = None
     if stage.HasAuthoredTimeCodeRange():
         time_codes = (float(stage.GetStartTimeCode()), float(stage.GetEndTimeCode()),
