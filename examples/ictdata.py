@@ -187,46 +187,11 @@ def closest_on_surface(points: np.ndarray, triangles: np.ndarray, query: np.ndar
 
 def _closest_bary(p, a, b, c):
     """Barycentrics (m, 3) of the closest point of triangles (a, b, c) to p, and distance."""
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = (ab * ap).sum(1), (ac * ap).sum(1)
-    bp = p - b
-    d3, d4 = (ab * bp).sum(1), (ac * bp).sum(1)
-    cp = p - c
-    d5, d6 = (ab * cp).sum(1), (ac * cp).sum(1)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    denom = va + vb + vc
-    with np.errstate(divide="ignore", invalid="ignore"):
-        v = vb / denom
-        w = vc / denom
-    bary = np.stack([1 - v - w, v, w], axis=1)
-    # regions (Ericson, Real-Time Collision Detection 5.1.5)
-    cases = [
-        ((d1 <= 0) & (d2 <= 0), lambda: (1, 0, 0)),
-        ((d3 >= 0) & (d4 <= d3), lambda: (0, 1, 0)),
-        ((d6 >= 0) & (d5 <= d6), lambda: (0, 0, 1)),
-    ]
-    done = np.zeros(len(p), bool)
-    for m, val in cases:
-        sel = m & ~done
-        bary[sel] = val()
-        done |= sel
-    with np.errstate(divide="ignore", invalid="ignore"):
-        sel = (vc <= 0) & (d1 >= 0) & (d3 <= 0) & ~done
-        t = d1 / (d1 - d3)
-        bary[sel] = np.stack([1 - t, t, 0 * t], 1)[sel]
-        done |= sel
-        sel = (vb <= 0) & (d2 >= 0) & (d6 <= 0) & ~done
-        t = d2 / (d2 - d6)
-        bary[sel] = np.stack([1 - t, 0 * t, t], 1)[sel]
-        done |= sel
-        sel = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0) & ~done
-        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        bary[sel] = np.stack([0 * t, 1 - t, t], 1)[sel]
-    bary = np.nan_to_num(bary, nan=1.0 / 3.0)
-    x = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
-    return bary, np.linalg.norm(p - x, axis=1)
+    from facedt_usd.correspondence import closest_on_triangles
+    from facedt_usd.deform import barycentric
+
+    cp = closest_on_triangles(p, a, b, c)
+    return barycentric(cp, a, b, c), np.linalg.norm(p - cp, axis=1)
 
 
 def sample(values: np.ndarray, triangles: np.ndarray, tri: np.ndarray, bary: np.ndarray):

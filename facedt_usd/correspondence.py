@@ -167,7 +167,7 @@ def align_similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- closest points
 
 
-def _closest_on_triangles(p, a, b, c):
+def closest_on_triangles(p, a, b, c):
     """Closest points on triangles (a, b, c) to p, all (k, 3) (Ericson, Real-Time Coll. Det.)."""
     ab, ac, ap = b - a, c - a, p - a
     d1, d2 = (ab * ap).sum(1), (ac * ap).sum(1)
@@ -227,7 +227,7 @@ def closest_points_on_mesh(
     qq = np.repeat(q, k, axis=0)
     cf = cand.ravel()
     tri = triangles[cf]
-    cp = _closest_on_triangles(qq, points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]])
+    cp = closest_on_triangles(qq, points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]])
     dist = np.linalg.norm(cp - qq, axis=1).reshape(len(q), k)
     ok = dist <= max_distance
     if query_normals is not None:

@@ -328,7 +328,7 @@ def contact_pairs(source: FaceMesh, target: FaceMesh, source_offsets: np.ndarray
     other lid, a lip meeting the other lip, whatever the two tessellations. Each p keeps the
     partner of its tightest contact.
     """
-    from facedt_usd.correspondence import _closest_on_triangles
+    from facedt_usd.correspondence import closest_on_triangles
 
     sv, bw = under
     nt, ns = target.n_points, source.n_points
@@ -381,7 +381,7 @@ def contact_pairs(source: FaceMesh, target: FaceMesh, source_offsets: np.ndarray
         zs = z0 + w @ offs[s]
         sub = inc[best_q[ps]].tocoo()
         pr, tr = ps[sub.row], sub.col
-        cp = _closest_on_triangles(zs[pr], *(zs[tri[tr, k]] for k in range(3)))
+        cp = closest_on_triangles(zs[pr], *(zs[tri[tr, k]] for k in range(3)))
         dist = np.linalg.norm(cp - zs[pr], axis=1)
         order = np.lexsort((dist, pr))
         first = order[np.r_[True, pr[order[1:]] != pr[order[:-1]]]]

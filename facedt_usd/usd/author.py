@@ -125,15 +125,22 @@ def _apply_correspondence(prim, landmarks, source_prim=None, closest=None, dist=
             Vt.FloatArray.FromNumpy(np.asarray(dist, dtype=np.float32)))
 
 
+def _ancestor_skel_root(prim):
+    """The nearest SkelRoot above ``prim``, or None."""
+    p = prim.GetParent()
+    while p and not p.IsPseudoRoot():
+        if p.IsA(UsdSkel.Root):
+            return p
+        p = p.GetParent()
+    return None
+
+
 def skel_root_problem(mesh_prim, face_root_prim=None) -> str | None:
     """Why blend shapes authored on ``mesh_prim`` could not evaluate (None when they can): the
     mesh needs an ancestor SkelRoot, or a parent (the face root for a face made of several
     prims) that may be retyped to one."""
-    p = mesh_prim.GetParent()
-    while p and not p.IsPseudoRoot():
-        if p.IsA(UsdSkel.Root):
-            return None
-        p = p.GetParent()
+    if _ancestor_skel_root(mesh_prim) is not None:
+        return None
     parent = face_root_prim if face_root_prim is not None else mesh_prim.GetParent()
     if parent.IsPseudoRoot() or parent.GetTypeName() not in _RETYPABLE:
         kind = "stage root" if parent.IsPseudoRoot() else parent.GetTypeName()
@@ -149,11 +156,9 @@ def _skel_root_for(sess: _Session, mesh_prim, face_root: str | None = None):
     problem = skel_root_problem(mesh_prim, root_prim)
     if problem:
         raise AuthoringError(problem, prim=str(mesh_prim.GetPath()))
-    p = mesh_prim.GetParent()
-    while p and not p.IsPseudoRoot():
-        if p.IsA(UsdSkel.Root):
-            return p
-        p = p.GetParent()
+    existing = _ancestor_skel_root(mesh_prim)
+    if existing is not None:
+        return existing
     parent = root_prim if root_prim is not None else mesh_prim.GetParent()
     parent.SetTypeName("SkelRoot")  # an over in the delta; SkelRoot is Xformable like Xform
     return parent

@@ -109,11 +109,11 @@ def remesh(points, triangles, comp0_vertices, mode):
         cand_new = mapping[t0.ravel()]
         key = np.unique(np.c_[cand_new, cand_v], axis=0)
         key = key[(key[:, 0] >= 0) & (key[:, 0] < len(p0))]
-        from facedt_usd.correspondence import _closest_on_triangles
+        from facedt_usd.correspondence import closest_on_triangles
 
         tt_all = t0[key[:, 1]]
         q = p0[key[:, 0]]
-        cpk = _closest_on_triangles(q, points[tt_all[:, 0]], points[tt_all[:, 1]],
+        cpk = closest_on_triangles(q, points[tt_all[:, 0]], points[tt_all[:, 1]],
                                     points[tt_all[:, 2]])
         dk = np.linalg.norm(cpk - q, axis=1)
         order = np.lexsort((dk, key[:, 0]))
@@ -291,14 +291,14 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
         nonlocal inc
         import scipy.sparse as sps
 
-        from facedt_usd.correspondence import _closest_on_triangles
+        from facedt_usd.correspondence import closest_on_triangles
         from facedt_usd.deform import barycentric as _bary
         if inc is None:
             inc = sps.csr_matrix((np.ones(tri_all.size), (tri_all.ravel(), np.repeat(
                 np.arange(len(tri_all)), 3))), shape=(len(pos), len(tri_all)))
         sub = inc[pr[:, 1]].tocoo()
         vi, tr = pr[sub.row, 0], sub.col
-        cp = _closest_on_triangles(pos[vi], *(pos[tri_all[tr, k]] for k in range(3)))
+        cp = closest_on_triangles(pos[vi], *(pos[tri_all[tr, k]] for k in range(3)))
         dist = np.linalg.norm(cp - pos[vi], axis=1)
         bw = _bary(cp, *(pos[tri_all[tr, k]] for k in range(3)))
         cp0 = (bw[:, :, None] * rest_mm[tri_all[tr]]).sum(1)

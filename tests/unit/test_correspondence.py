@@ -5,9 +5,9 @@ import pytest
 
 from facedt_usd.config import CorrespondenceConfig
 from facedt_usd.correspondence import (
-    _closest_on_triangles,
     align_similarity,
     build_correspondence,
+    closest_on_triangles,
     closest_points_on_mesh,
 )
 from facedt_usd.errors import CorrespondenceError
@@ -103,7 +103,7 @@ def test_closest_point_on_triangles_matches_brute_force():
     rng = np.random.default_rng(2)
     a, b, c = (rng.normal(size=(200, 3)) for _ in range(3))
     p = 2 * rng.normal(size=(200, 3))
-    got = _closest_on_triangles(p, a, b, c)
+    got = closest_on_triangles(p, a, b, c)
     u, v = np.meshgrid(np.linspace(0, 1, 301), np.linspace(0, 1, 301))
     keep = (u + v) <= 1
     u, v = u[keep], v[keep]
