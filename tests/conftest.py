@@ -35,3 +35,11 @@ def grid(nx: int = 8, ny: int = 6, size: float = 1.0):
             a = j * nx + i
             quads.append((a, a + 1, a + nx + 1, a + nx))
     return pts, np.asarray(quads)
+
+
+def grid_triangles(n: int, m: int) -> np.ndarray:
+    """(2 (n-1)(m-1), 3) triangles of an n-wide, m-tall row-major vertex grid."""
+    idx = np.arange(n * m).reshape(m, n)
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    return np.stack([np.stack([a, b, c], 1), np.stack([a, c, d], 1)], 1).reshape(-1, 3)

@@ -12,6 +12,7 @@ from facedt_usd.correspondence import (
 )
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.mesh import FaceMesh, triangle_normals
+from tests.conftest import grid_triangles
 
 
 def height_grid(n, m=None, name="grid", scale=(1.0, 1.0, 1.0)):
@@ -20,12 +21,7 @@ def height_grid(n, m=None, name="grid", scale=(1.0, 1.0, 1.0)):
     x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, m))
     x, y = x.ravel(), y.ravel()
     p = np.c_[x, y, 0.25 * np.exp(-2 * (x ** 2 + y ** 2)) + 0.05 * x * y] * scale
-    tris = []
-    for i in range(m - 1):
-        for j in range(n - 1):
-            a = i * n + j
-            tris += [[a, a + 1, a + n + 1], [a, a + n + 1, a + n]]
-    return FaceMesh.from_triangles(p, np.array(tris), name=name)
+    return FaceMesh.from_triangles(p, grid_triangles(n, m), name=name)
 
 
 def icosphere(level, name="sphere"):

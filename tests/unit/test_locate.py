@@ -8,30 +8,11 @@ from facedt_usd.errors import LandmarkError
 from facedt_usd.landmarks.detector import Detection
 from facedt_usd.landmarks.locate import locate_landmarks
 from facedt_usd.landmarks.subset import mask
-from facedt_usd.mesh import FaceMesh
+from tests.unit.test_correct import HOLES, face_mesh
 
-EYES = ((-0.4, 0.3), (0.4, 0.3))
-RX, RY = 0.16, 0.06
-MOUTH = (0.0, -0.45, 0.26, 0.05)
-
-
-def face_mesh(n=81):
-    xs = np.linspace(-1, 1, n)
-    x, y = np.meshgrid(xs, xs)
-    pts = np.stack([x.ravel(), y.ravel(), (0.3 * (1 - 0.5 * x**2 - 0.5 * y**2)).ravel()], 1)
-    idx = np.arange(n * n).reshape(n, n)
-    a, b, c, d = (
-        idx[:-1, :-1].ravel(),
-        idx[:-1, 1:].ravel(),
-        idx[1:, 1:].ravel(),
-        idx[1:, :-1].ravel(),
-    )
-    tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    cen = pts[tris].mean(1)
-    keep = np.ones(len(tris), bool)
-    for cx, cy, rx, ry in ((*EYES[0], RX, RY), (*EYES[1], RX, RY), MOUTH):
-        keep &= ((cen[:, 0] - cx) / rx) ** 2 + ((cen[:, 1] - cy) / ry) ** 2 > 1
-    return FaceMesh.from_triangles(pts, tris[keep], name="/Synth/Face")
+EYES = (HOLES["eye_right"][:2], HOLES["eye_left"][:2])
+RX, RY = HOLES["eye_right"][2:]
+MOUTH = HOLES["mouth"]
 
 
 def layout():

@@ -13,18 +13,14 @@ from facedt_usd.errors import TransferError
 from facedt_usd.mesh import FaceMesh
 from facedt_usd.pieces import static_anchors
 from facedt_usd.transfer import TransferSolver
+from tests.conftest import grid_triangles
 
 
 def grid(n=12, m=None, bump=0.15, name="grid"):
     m = m or n
     x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, m))
     p = np.c_[x.ravel(), y.ravel(), bump * np.cos(1.5 * x.ravel()) * np.cos(1.5 * y.ravel())]
-    tris = []
-    for i in range(m - 1):
-        for j in range(n - 1):
-            a = i * n + j
-            tris += [[a, a + 1, a + n + 1], [a, a + n + 1, a + n]]
-    return FaceMesh.from_triangles(p, np.array(tris), name=name)
+    return FaceMesh.from_triangles(p, grid_triangles(n, m), name=name)
 
 
 def shapes(mesh):
