@@ -47,6 +47,10 @@ class LandmarkConfig:
         Largest ring searched for a valid pixel when a landmark lands on an empty one.
     correct_eyes_mouth : bool
         Apply the PCA correction of eye and mouth points on the boundary loops.
+    correction_blend : float
+        In [0, 1]: how far the corrected points are pulled from the PCA placement towards the
+        detector's own points along the loop (0 = the paper's pure PCA placement, 1 = the
+        detected point snapped onto its arc; see facedt_usd/landmarks/correct.py).
     subset : str
         Which landmarks feed the correspondence: ``"inner"`` (46 points: all but the jaw line,
         the brow tips 17/26, the outer mouth corners 48/54 and the nose-ridge point 29; see
@@ -61,6 +65,7 @@ class LandmarkConfig:
     min_confidence: float = 0.5
     max_ring: int = 64
     correct_eyes_mouth: bool = True
+    correction_blend: float = 0.7
     subset: str = "inner"
     try_orientations: bool = False
 
@@ -179,6 +184,9 @@ class Config:
             raise UsageError(f"render.margin must be within [0, 0.45), got {r.margin}")
         if self.landmarks.subset not in ("inner", "all"):
             raise UsageError("landmarks.subset must be 'inner' or 'all'")
+        if not 0.0 <= self.landmarks.correction_blend <= 1.0:
+            raise UsageError("landmarks.correction_blend must be within [0, 1], got "
+                             f"{self.landmarks.correction_blend}")
         if self.landmarks.max_ring < 1:
             raise UsageError("landmarks.max_ring must be at least 1")
         if self.transfer.solver not in ("auto", "cholmod", "superlu"):

@@ -56,6 +56,7 @@ log = logging.getLogger(__name__)
 RIGID_TOLERANCE = 0.02
 GUIDE_WEIGHT = 1.0  # relative to the mean diagonal of the transfer normal matrix
 GUIDE_LIMIT = 2e-3  # source peak motion (× face size) below which the soft guides act
+STATIC_SNAP = 0.25  # a target vertex this close (× local edge) to a static source vertex is static
 CONTACT_MIN_MOTION = 1e-3  # a vertex moving less (× face size) in a shape starts no contact
 # contact rows in the pipeline's transfer: off until the correspondence at the inner lips is
 # reliable (on ICT A -> B they pair inner-lip points whose source motion disagrees with the
@@ -261,7 +262,7 @@ def static_anchors(source_skin: FaceMesh, target_skin: FaceMesh, pairs: np.ndarr
     local = np.bincount(e.ravel(), np.repeat(el, 2), minlength=len(fs)) / np.maximum(
         np.bincount(e.ravel(), minlength=len(fs)), 1)
     dn, vn = cKDTree(fs).query(target_skin.points)
-    moving &= ~((dn < 0.25 * local[vn]) & (peak[vn] <= tolerance))
+    moving &= ~((dn < STATIC_SNAP * local[vn]) & (peak[vn] <= tolerance))
     bad_v |= moving
     return np.flatnonzero(~bad_v & target_skin.used_vertices).astype(np.int64)
 

@@ -18,6 +18,16 @@ the mouth:
    they sit nearer the corners than thirds of the width), 1/4, 1/2, 3/4 of the mouth's width
    (a closed lip line is a slit whose 3D length is dominated by the tucks at the corners).
 
+5. when the detector's image points are given (``detected`` and ``to_image``), each corrected
+   point is the loop vertex, on its own arc (corners: anywhere on the loop), whose image
+   position is nearest ``blend · detected + (1 - blend) · image position of the PCA vertex``.
+   ``blend = 0`` is the paper's pure PCA placement; ``blend = 1`` snaps the detected point onto
+   its arc. The PCA rule fixes *which arc* and roughly *where*; the detector knows where this
+   character's lid or lip points sit along it, which the loop's shape alone does not (rigs
+   differ in how far the inner eye corner lies beyond the lid loop, how the lid points are
+   spaced). Measured on held-out renders (docs/landmarks-accuracy.md), 0.7 halves the gap
+   between the pure PCA placement and the best of both on every set.
+
 Only the inner lip (60-67) is corrected on the mouth: the mouth loop *is* the inner lip line;
 the outer lip (48-59) lies on skin away from any loop and keeps its detected vertices.
 
@@ -25,8 +35,11 @@ Loops come from :attr:`FaceMesh.boundary_loops` (true holes). Many production he
 there: the eye sockets and mouth bag are sewn onto the lid and lip lines (ICT-FaceKit does this).
 When ``visible`` vertex flags are given, the boundary loops of the front-visible part of the
 surface are candidates too: the lid margin and the lip line are where the visible skin ends.
-Loops are matched on the connected piece holding most of the group's points, so shells on other
-pieces (eyelashes, tear film, occlusion shells) never take the markers. A region is left alone,
+Loops are matched on the connected piece holding most of the group's points. Where the points
+were lifted onto a shell in front of the eye (ICT's tear film and occlusion meshes), that is the
+shell's own lid-shaped hole: trying the skin's visible rim first was measured and is worse (the
+shell's hole follows the lid margin more closely than the rim of the visible skin does; see
+docs/landmarks-accuracy.md). A region is left alone,
 with a reason, when it has fewer than 3 points, no candidate loop, or only implausible ones
 (width ratio to the landmarks outside [0.5, 2], centre too far, not horizontal).
 """
@@ -161,7 +174,7 @@ def _choose(region, name, ids, mesh, points, cands):
         return None, f"left alone: only {len(vid)} of its points are on the mesh"
     comps = mesh.components[vid]
     vals, counts = np.unique(comps, return_counts=True)
-    comp = vals[np.argmax(counts)]
+    comp = int(vals[np.argmax(counts)])
     centre = points[vid].mean(axis=0)
     a, b = ids[list(region.width_pair)]
     if a >= 0 and b >= 0 and a != b:
@@ -171,6 +184,15 @@ def _choose(region, name, ids, mesh, points, cands):
         width = float(np.max(np.linalg.norm(q[:, None] - q[None], axis=2)))
     if not width > 0:
         return None, "left alone: its points collapse onto one vertex"
+    best, why = _best_loop(cands, mesh, points, comp, centre, width)
+    if best is not None:
+        return best, None
+    return None, "left alone: " + (why or "no boundary loop on its surface (closed lids "
+                                   "or a sealed mouth?)")
+
+
+def _best_loop(cands, mesh, points, comp, centre, width):
+    """((loop, source) or None, why) on piece ``comp``, nearest the landmarks' centre and width."""
     best, best_score, why = None, np.inf, None
     cos_tilt = np.cos(np.radians(_MAX_TILT_DEG))
     for loop, source in cands:
@@ -198,14 +220,15 @@ def _choose(region, name, ids, mesh, points, cands):
         score = dist / width + abs(np.log(ratio))
         if score < best_score - 1e-12:
             best, best_score = (loop, source), score
-    if best is None:
-        return None, "left alone: " + (why or "no boundary loop on its surface (closed lids "
-                                       "or a sealed mouth?)")
-    return best, None
+    return best, why
 
 
-def _place(region, loop, points):
-    """{landmark: vertex id} from the loop's PCA axes."""
+def _place(region, loop, points, detected=None, to_image=None, blend=0.0):
+    """{landmark: vertex id} from the loop's PCA axes, pulled towards the detection if given.
+
+    detected : (68, 2) image points; to_image : (k, 3) -> (k, 2) projection; blend : weight of
+    the detected point (see the module docstring, step 5).
+    """
     q = points[loop]
     mu, e1, h = loop_axes(q)
     s = (q - mu) @ e1
@@ -234,12 +257,31 @@ def _place(region, loop, points):
         for lm, f in zip(names, region.fractions):
             j = inner[np.argmin(np.abs(cum[inner] - f * cum[-1]))]
             out[lm] = int(loop[path[j]])
-    return out
+    if detected is None or to_image is None or not blend > 0:
+        return out
+    det = np.asarray(detected, dtype=np.float64)
+    img = np.asarray(to_image(q), dtype=np.float64)
+    pos = {int(v): k for k, v in enumerate(loop)}
+    allowed = {region.corners[0]: np.arange(m), region.corners[1]: np.arange(m)}
+    allowed.update({lm: upper for lm in region.upper})
+    allowed.update({lm: lower for lm in region.lower})
+    pulled = {}
+    for lm, v in out.items():
+        if not np.isfinite(det[lm]).all():
+            pulled[lm] = v
+            continue
+        goal = blend * det[lm] + (1.0 - blend) * img[pos[v]]
+        cand = allowed[lm]
+        d = np.linalg.norm(img[cand] - goal, axis=1)
+        pulled[lm] = int(loop[cand[int(np.argmin(d))]])
+    return pulled
 
 
 def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
                        visible: np.ndarray | None = None, regions=("eye_right", "eye_left",
-                                                                   "mouth")) -> Correction:
+                                                                   "mouth"),
+                       detected: np.ndarray | None = None, to_image=None,
+                       blend: float = 0.0) -> Correction:
     """Correct eye and inner-lip vertex ids onto their loops.
 
     Parameters
@@ -253,7 +295,19 @@ def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
         Front-visible vertices (:func:`vertex_visibility`), enabling loops of the visible surface
         on meshes whose eyes and mouth have no hole.
     regions : names from :data:`REGIONS`.
+    detected : (68, 2) float, optional
+        The detector's image points (NaN = none); with ``to_image`` and ``blend`` > 0 the PCA
+        placement is pulled towards them along the loop (module docstring, step 5).
+    to_image : callable, optional
+        ``(k, 3) points -> (k, 2)`` image positions, in the image ``detected`` lives on.
+    blend : float
+        Weight of the detected point, in [0, 1] (0 = the paper's PCA placement).
     """
+    if not 0.0 <= float(blend) <= 1.0:
+        raise MeshError(f"blend must be in [0, 1], got {blend}", prim=mesh.name)
+    if detected is not None and np.asarray(detected).shape != (68, 2):
+        raise MeshError(f"detected must be (68, 2), got {np.asarray(detected).shape}",
+                        prim=mesh.name)
     p = np.asarray(points, dtype=np.float64)
     if p.shape != (mesh.n_points, 3):
         raise MeshError(f"points must be ({mesh.n_points}, 3), got {p.shape}", prim=mesh.name)
@@ -273,7 +327,7 @@ def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
             log.info("%s: %s %s", mesh.name, name, why)
             continue
         loop, source = best
-        placed = _place(region, loop, p)
+        placed = _place(region, loop, p, detected, to_image, float(blend))
         if placed is None:
             reasons[name] = "left alone: degenerate loop (corners adjacent)"
             continue

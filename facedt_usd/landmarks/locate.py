@@ -235,7 +235,8 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
                             resolution=render_config.resolution, margin=render_config.margin,
                             bounds=_raster_bounds(raster))
         vis = vertex_visibility(vis_raster, view_pts)
-        corr = correct_eyes_mouth(mesh, view_pts, local, visible=vis)
+        corr = correct_eyes_mouth(mesh, view_pts, local, visible=vis, detected=detected,
+                                  to_image=raster.project, blend=config.correction_blend)
         ids, corrected, reasons = corr.vertex_ids, corr.corrected, corr.reasons
     on_mesh = ids >= 0
     used = used_subset & on_mesh

@@ -206,3 +206,38 @@ def test_ict_perturbed_ground_truth_pulled_back():
     # markers stay on the skin's connected piece (ICT sews the sockets on), never on a shell
     assert (mesh.components[res.vertex_ids[members]] == mesh.components[gt[36]]).all()
     assert not np.isin(comp[res.vertex_ids[members]], shells).any()
+
+
+def _to_image(q):
+    """Orthographic image of the synthetic face: 100 px per unit, rows downwards."""
+    q = np.asarray(q, dtype=np.float64)
+    return np.stack([100.0 * q[:, 0], -100.0 * q[:, 1]], axis=1)
+
+
+def test_blend_pulls_points_along_their_arc_towards_the_detection():
+    mesh = face_mesh()
+    p = mesh.points
+    ids = truth_ids(mesh)
+    pca = correct_eyes_mouth(mesh, p, ids)
+    cx, cy, rx, ry = HOLES["eye_right"]
+    # the detector puts 37 (upper lid) near the low corner and slightly *below* the centre line:
+    # the pull must move it towards x = cx - 0.8 rx yet keep it on the upper arc
+    det = np.full((68, 2), np.nan)
+    det[37] = _to_image(np.array([[cx - 0.8 * rx, cy - 0.01, 0.0]]))[0]
+    xs = []
+    for blend in (0.0, 0.5, 1.0):
+        res = correct_eyes_mouth(mesh, p, ids, detected=det, to_image=_to_image, blend=blend)
+        v = res.vertex_ids[37]
+        assert v in res.loops["eye_right"] and p[v, 1] > cy
+        xs.append(p[v, 0])
+        # points without a detection keep the PCA placement
+        assert res.vertex_ids[38] == pca.vertex_ids[38]
+    assert xs[0] == p[pca.vertex_ids[37], 0]
+    assert xs[0] > xs[1] > xs[2]
+    assert abs(xs[2] - (cx - 0.8 * rx)) < 0.04
+
+
+def test_blend_out_of_range_is_an_error():
+    mesh = face_mesh()
+    with pytest.raises(MeshError):
+        correct_eyes_mouth(mesh, mesh.points, truth_ids(mesh), blend=1.5)
