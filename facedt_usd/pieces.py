@@ -56,7 +56,7 @@ log = logging.getLogger(__name__)
 RIGID_TOLERANCE = 0.02
 GUIDE_WEIGHT = 1.0  # relative to the mean diagonal of the transfer normal matrix
 GUIDE_LIMIT = 2e-3  # source peak motion (× face size) below which the soft guides act
-STATIC_SNAP = 0.25  # a target vertex this close (× local edge) to a static source vertex is static
+STATIC_SNAP = 0.5  # a target vertex this close (× local edge) to a static source vertex is static
 CONTACT_MIN_MOTION = 1e-3  # a vertex moving less (× face size) in a shape starts no contact
 # contact rows in the pipeline's transfer: off until the correspondence at the inner lips is
 # reliable (on ICT A -> B they pair inner-lip points whose source motion disagrees with the
@@ -242,7 +242,7 @@ def static_anchors(source_skin: FaceMesh, target_skin: FaceMesh, pairs: np.ndarr
     under : optional :func:`source_under` result.
     A target vertex qualifies when the source motion interpolated at its closest point on the
     fitted source (barycentric weights of the per-vertex peak offsets) is below the tolerance,
-    or when it sits on a static source vertex (within a quarter of its mean edge length).
+    or when it sits on a static source vertex (within half of its mean edge length).
     Returns (a,) int64 target skin vertex ids.
     """
     covered = np.zeros(len(target_skin.triangles), dtype=bool)
@@ -255,8 +255,10 @@ def static_anchors(source_skin: FaceMesh, target_skin: FaceMesh, pairs: np.ndarr
     peak = _peak(source_offsets, source_skin.n_points)
     moving = (w * peak[sv]).sum(1) > tolerance
     # a vertex sitting on its own static source counterpart (nearest fitted-source vertex within
-    # a quarter of that vertex's mean edge length) is static too: the fit lands vertices a
-    # fraction of an edge off, and a still vertex at the border of the moving region would drift
+    # half of that vertex's mean edge length) is static too: the fit lands vertices a fraction of
+    # an edge off, and a still vertex at the border of the moving region would drift (measured in
+    # docs/transfer.md: a quarter edge left 0.064 mm of drift at ICT's full resolution, half an
+    # edge 0.009 mm, with the same error on the moving vertices)
     e = np.concatenate([st[:, [0, 1]], st[:, [1, 2]], st[:, [2, 0]]])
     el = np.linalg.norm(fs[e[:, 0]] - fs[e[:, 1]], axis=1)
     local = np.bincount(e.ravel(), np.repeat(el, 2), minlength=len(fs)) / np.maximum(

@@ -7,6 +7,13 @@ scene), then small yaw and pitch steps around the best of those. The best-scorin
 its rotation is returned in ``details["view_rotation"]`` (row-vector convention,
 ``view_points = canonical_points @ R``) so the caller can re-orient its canonical frame. Vertex
 ids always refer to the mesh, whatever the view.
+
+Points that end on another piece than the skin (the largest-area connected piece, or the
+``visibility_mask`` triangles) but within ``SKIN_SNAP`` of the face size of a skin vertex move to
+that skin vertex: a thin shell lying on the lid margin (tear line, occlusion mesh, eyelashes) or
+an eyeball seen through the lids catches the lift of most eye points, and the correspondence
+needs markers on the skin, which it deforms (a marker on a shell would make the shell a piece of
+the skin of its own). Points farther from the skin stay where they are.
 """
 
 from __future__ import annotations
@@ -25,12 +32,15 @@ from facedt_usd.landmarks.subset import mask as subset_mask
 from facedt_usd.mesh import triangle_normals
 from facedt_usd.raster import Raster, render
 
-__all__ = ["LandmarkResult", "locate_landmarks", "candidate_views", "MIN_FOUND_FRACTION"]
+__all__ = ["LandmarkResult", "locate_landmarks", "candidate_views", "MIN_FOUND_FRACTION",
+           "SKIN_SNAP"]
 
 log = logging.getLogger(__name__)
 
 #: fewer of the subset's landmarks on the mesh than this fraction is a LandmarkError
 MIN_FOUND_FRACTION = 0.5
+#: off-skin points within this fraction of the face size of a skin vertex move onto it
+SKIN_SNAP = 0.01
 
 # (name, front direction in the canonical frame, up direction): the axis views
 _AXIS_VIEWS = (
@@ -114,6 +124,28 @@ def _skin_triangles(mesh) -> np.ndarray:
     area = np.linalg.norm(triangle_normals(mesh.points, mesh.triangles, normalize=False), axis=1)
     comp = mesh.triangle_components
     return comp == int(np.argmax(np.bincount(comp, weights=area)))
+
+
+def _onto_skin(ids, points, skin_vertices, tolerance):
+    """(68,) ids with off-skin points moved to the nearest skin vertex within ``tolerance``.
+
+    ids : (68,) int64 (-1 = none); points : (n, 3); skin_vertices : (n,) bool.
+    Returns (new ids, (68,) bool moved).
+    """
+    from scipy.spatial import cKDTree
+
+    out = ids.copy()
+    off = (ids >= 0) & ~skin_vertices[np.maximum(ids, 0)]
+    moved = np.zeros(len(ids), dtype=bool)
+    sk = np.flatnonzero(skin_vertices)
+    if not off.any() or len(sk) == 0:
+        return out, moved
+    d, j = cKDTree(points[sk]).query(points[ids[off]])
+    near = d <= tolerance
+    which = np.flatnonzero(off)[near]
+    out[which] = sk[j[near]]
+    moved[which] = True
+    return out, moved
 
 
 def _raster_bounds(raster):
@@ -228,9 +260,9 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     reasons = {}
     corrected = np.zeros(N_LANDMARKS, bool)
     ids = local
+    vmask = (_skin_triangles(mesh) if visibility_mask is None
+             else np.asarray(visibility_mask, dtype=bool))
     if config.correct_eyes_mouth:
-        vmask = (_skin_triangles(mesh) if visibility_mask is None
-                 else np.asarray(visibility_mask, dtype=bool))
         vis_raster = render(view_pts, mesh.triangles[vmask],
                             resolution=render_config.resolution, margin=render_config.margin,
                             bounds=_raster_bounds(raster))
@@ -238,6 +270,11 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
         corr = correct_eyes_mouth(mesh, view_pts, local, visible=vis, detected=detected,
                                   to_image=raster.project, blend=config.correction_blend)
         ids, corrected, reasons = corr.vertex_ids, corr.corrected, corr.reasons
+    skin_v = np.zeros(mesh.n_points, dtype=bool)
+    skin_v[mesh.triangles[vmask].ravel()] = True
+    used_pts = view_pts[mesh.used_vertices]
+    size = float(np.linalg.norm(used_pts.max(0) - used_pts.min(0)))  # face size, view units
+    ids, to_skin = _onto_skin(ids, view_pts, skin_v, SKIN_SNAP * size)
     on_mesh = ids >= 0
     used = used_subset & on_mesh
     n_sub = int(used_subset.sum())
@@ -256,6 +293,7 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
         "vertex_pixels": vpix.tolist(),
         "views_tried": tried,
         "correction": reasons,
+        "moved_onto_skin": np.flatnonzero(to_skin).tolist(),
         "not_found": np.flatnonzero(~found).tolist(),
         "detector": dict(det.details),
         "source": "detector",

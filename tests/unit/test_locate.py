@@ -160,3 +160,37 @@ def test_try_orientations_keeps_best():
     res = locate_landmarks(mesh, mesh.points, det, LandmarkConfig(), RC, try_orientations=True)
     assert det.calls == 14 and res.view == "+Z"
     assert len(res.details["views_tried"]) == 14
+
+
+def _with_shell(mesh, lift):
+    """The face plus a small separate patch ``lift`` in front of its nose (a shell piece)."""
+    xs = np.linspace(-0.15, 0.15, 7)
+    ys = np.linspace(-0.22, 0.12, 9)
+    x, y = np.meshgrid(xs, ys)
+    z = 0.3 * (1 - 0.5 * x**2 - 0.5 * y**2) + lift
+    sp = np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
+    idx = np.arange(sp.shape[0]).reshape(len(ys), len(xs)) + mesh.n_points
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    tris = np.concatenate([mesh.triangles, np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    from facedt_usd.mesh import FaceMesh
+
+    return FaceMesh.from_triangles(np.concatenate([mesh.points, sp]), tris, name="/Synth/Shell")
+
+
+def test_points_lifted_onto_a_thin_shell_move_onto_the_skin():
+    base = face_mesh()
+    thin = _with_shell(base, 0.004)
+    res = locate_landmarks(thin, thin.points, BoxDetector(), LandmarkConfig(), RC)
+    nose = np.arange(27, 36)
+    assert res.details["moved_onto_skin"], "the shell caught no landmark"
+    assert set(res.details["moved_onto_skin"]) <= set(range(68))
+    assert (res.vertex_ids[nose] < base.n_points).all()  # every nose point back on the skin
+    plain = locate_landmarks(base, base.points, BoxDetector(), LandmarkConfig(), RC)
+    d = np.linalg.norm(base.points[res.vertex_ids[nose]] - base.points[plain.vertex_ids[nose]],
+                       axis=1)
+    assert d.max() < 0.06  # within about a grid step of where the bare face puts them
+    # a piece well in front of the skin (a mask, a prop) is not the skin's: points stay on it
+    far = _with_shell(base, 0.2)
+    res = locate_landmarks(far, far.points, BoxDetector(), LandmarkConfig(), RC)
+    assert (res.vertex_ids[nose] >= base.n_points).any() and not res.details["moved_onto_skin"]
