@@ -364,8 +364,17 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
             ts.solve_offsets(so)
             base[f"{name}_factor_s"] = f
             base[f"{name}_solve_s_per_shape"] = (time.perf_counter() - tsv) / len(so)
+    still_worst = None
+    if still.any():  # the still vertex that moves most: where it is, how far from motion
+        sid = np.flatnonzero(still)
+        k = int(sid[np.argmax(np.abs(to_mm[:, sid]).max(axis=(0, 2)))])
+        dmov = float(cKDTree(mov_pts).query(gt_rest[k] * 10)[0]) if len(mov_pts) else np.nan
+        still_worst = {"vertex": k, "mm": float(np.abs(to_mm[:, k]).max()),
+                       "shape": names[int(np.argmax(np.abs(to_mm[:, k]).max(axis=1)))],
+                       "mm_to_moving": dmov}
     return {
         "res": res, "target_vertices": tgt.n_points, "skin_vertices": int(skin.sum()),
+        "still_worst": still_worst,
         "rows": rows, "gaps": gaps, "still_max_mm": float(np.abs(to_mm[:, still]).max())
         if still.any() else float("nan"), "still_count": int(still.sum()),
         "still_far_max_mm": float(np.abs(to_mm[:, far]).max()) if far.any() else float("nan"),
@@ -452,6 +461,10 @@ def main(argv=None):
         print(f"  still vertices ({r['still_count']}): max displacement {r['still_max_mm']:.2e}"
               f" mm; those >= 10 mm from moving ones ({r['still_far_count']}): "
               f"{r['still_far_max_mm']:.2e} mm")
+        if r.get("still_worst"):
+            sw = r["still_worst"]
+            print(f"  worst still vertex {sw['vertex']}: {sw['mm']:.3f} mm in {sw['shape']}, "
+                  f"{sw['mm_to_moving']:.1f} mm from a vertex the ground truth moves > 0.01 mm")
         if r["eye"]:
             ee = np.array([e[3] for e in r["eye"]])
             print(f"  eyeLook eyeball rotation error: max {ee.max():.4f} deg over {len(ee)} "
