@@ -56,7 +56,8 @@ log = logging.getLogger(__name__)
 RIGID_TOLERANCE = 0.02
 GUIDE_WEIGHT = 1.0  # relative to the mean diagonal of the transfer normal matrix
 GUIDE_LIMIT = 2e-3  # source peak motion (× face size) below which the soft guides act
-STATIC_SNAP = 0.5  # a target vertex this close (× local edge) to a static source vertex is static
+ON_VERTEX = 0.25  # a target vertex this close (× local edge) to a source vertex sits on it
+STATIC_SNAP = 0.5  # else: within this many local edges of a static source vertex = static
 CONTACT_MIN_MOTION = 1e-3  # a vertex moving less (× face size) in a shape starts no contact
 # contact rows in the pipeline's transfer: off until the correspondence at the inner lips is
 # reliable (on ICT A -> B they pair inner-lip points whose source motion disagrees with the
@@ -242,7 +243,9 @@ def static_anchors(source_skin: FaceMesh, target_skin: FaceMesh, pairs: np.ndarr
     under : optional :func:`source_under` result.
     A target vertex qualifies when the source motion interpolated at its closest point on the
     fitted source (barycentric weights of the per-vertex peak offsets) is below the tolerance,
-    or when it sits on a static source vertex (within half of its mean edge length).
+    or, sitting on a source vertex (within a quarter edge), when that vertex is static, or, sitting
+    between source vertices, when a static one is within half an edge (the larger of the two
+    meshes' local mean edge lengths).
     Returns (a,) int64 target skin vertex ids.
     """
     covered = np.zeros(len(target_skin.triangles), dtype=bool)
@@ -254,19 +257,32 @@ def static_anchors(source_skin: FaceMesh, target_skin: FaceMesh, pairs: np.ndarr
     sv, w = under if under is not None else source_under(source_skin, target_skin, fs)
     peak = _peak(source_offsets, source_skin.n_points)
     moving = (w * peak[sv]).sum(1) > tolerance
-    # a vertex sitting on its own static source counterpart (nearest fitted-source vertex within
-    # half of that vertex's mean edge length) is static too: the fit lands vertices a fraction of
-    # an edge off, and a still vertex at the border of the moving region would drift (measured in
-    # docs/transfer.md: a quarter edge left 0.064 mm of drift at ICT's full resolution, half an
-    # edge 0.009 mm, with the same error on the moving vertices)
-    e = np.concatenate([st[:, [0, 1]], st[:, [1, 2]], st[:, [2, 0]]])
-    el = np.linalg.norm(fs[e[:, 0]] - fs[e[:, 1]], axis=1)
-    local = np.bincount(e.ravel(), np.repeat(el, 2), minlength=len(fs)) / np.maximum(
-        np.bincount(e.ravel(), minlength=len(fs)), 1)
+    # the fit lands vertices a fraction of an edge off, and a still vertex at the border of the
+    # moving region would take the motion of the moving source triangle it lands on. So a target
+    # vertex sitting on a source vertex (within ON_VERTEX of its edge) is static when that vertex
+    # is; one between source vertices (a re-meshed target) is static when a static source vertex
+    # is within STATIC_SNAP edges, an edge being the larger of the two meshes' local edges: a
+    # coarser target cannot place the border of the moving region more finely than its own
+    # edges (docs/transfer.md has the measurements)
+    local = _mean_edge(fs, st)
     dn, vn = cKDTree(fs).query(target_skin.points)
-    moving &= ~((dn < STATIC_SNAP * local[vn]) & (peak[vn] <= tolerance))
+    on_vertex = dn < ON_VERTEX * local[vn]
+    moving &= ~(on_vertex & (peak[vn] <= tolerance))
+    still = np.flatnonzero(peak <= tolerance)
+    if len(still):
+        ds, vs = cKDTree(fs[still]).query(target_skin.points)
+        reach = np.maximum(local[still[vs]], _mean_edge(target_skin.points, target_skin.triangles))
+        moving &= ~(~on_vertex & (ds < STATIC_SNAP * reach))
     bad_v |= moving
     return np.flatnonzero(~bad_v & target_skin.used_vertices).astype(np.int64)
+
+
+def _mean_edge(points, triangles):
+    """(n,) mean length of the edges around every vertex (0 for unused vertices)."""
+    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    el = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
+    return np.bincount(e.ravel(), np.repeat(el, 2), minlength=len(points)) / np.maximum(
+        np.bincount(e.ravel(), minlength=len(points)), 1)
 
 
 def _peak(offsets, n):

@@ -283,3 +283,18 @@ def test_contact_closes_slit_on_other_tessellation():
     d = ts.solve_offsets(wide)[0] - TransferSolver(src, tgt, pairs, anchors).solve_offsets(
         wide)[0]
     assert np.abs(d).max() < 0.1 * np.abs(wide).max()
+
+
+def test_still_border_of_a_coarser_target_is_anchored():
+    # the source moves only left of x = -0.13 (smoothly, exactly zero beyond); its vertices sit
+    # every 1/12, so the target vertex at x = -0.125 (still in truth) lies on a source triangle
+    # whose left vertex moves a little: interpolating would make it drift
+    src = grid(25, bump=0.0, name="src")
+    tgt = grid(17, bump=0.0, name="tgt")
+    offs = np.zeros((1, src.n_points, 3))
+    offs[0, :, 2] = 0.1 * np.clip(-0.13 - src.points[:, 0], 0, None) ** 2
+    pairs = np.c_[np.zeros(len(tgt.triangles), int), np.arange(len(tgt.triangles))]
+    anchors = set(static_anchors(src, tgt, pairs, offs, 1e-6).tolist())
+    x = tgt.points[:, 0]
+    assert set(np.flatnonzero(x > -0.13).tolist()) <= anchors
+    assert not set(np.flatnonzero(x < -0.2).tolist()) & anchors  # what moves is never held
