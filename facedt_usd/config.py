@@ -82,6 +82,12 @@ class CorrespondenceConfig:
         Closest-point and triangle-map matches need normals within this angle.
     max_distance : float
         Closest-point matches farther than this (canonical units, face width = 2) are dropped.
+    hold_markers : str
+        Which landmark pairs stay hard constraints through the closest-point steps:
+        ``"authored"`` (default: pairs whose ids were authored on both faces, in the primvar or
+        a landmarks JSON; detected pairs are released after the first fit, pulled towards
+        where it put them, so the detector's millimetre of noise does not stay baked into the
+        fit), ``"all"`` (the paper: every pair held), ``"none"``.
     """
 
     smoothness_weight: float = 1.0
@@ -89,6 +95,7 @@ class CorrespondenceConfig:
     closest_weights: tuple = (1.0, 500.0, 1000.0, 5000.0)
     normal_angle_deg: float = 90.0
     max_distance: float = 0.1
+    hold_markers: str = "authored"
 
 
 @dataclass(frozen=True)
@@ -189,6 +196,9 @@ class Config:
                              f"{self.landmarks.correction_blend}")
         if self.landmarks.max_ring < 1:
             raise UsageError("landmarks.max_ring must be at least 1")
+        if self.correspondence.hold_markers not in ("authored", "all", "none"):
+            raise UsageError("correspondence.hold_markers must be authored, all or none, got "
+                             f"{self.correspondence.hold_markers!r}")
         if self.transfer.solver not in ("auto", "cholmod", "superlu"):
             raise UsageError("transfer.solver must be auto, cholmod or superlu")
 

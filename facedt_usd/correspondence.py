@@ -75,6 +75,9 @@ MARKER_SOFTNESS = 0.4
 #: (the paper); measured on ICT in docs/transfer.md
 SYMMETRIC_WEIGHT = 10.0
 SYMMETRIC_FROM = 500.0
+#: markers not held (``hold`` False) are unknowns again in the closest-point steps, pulled
+#: towards where the first fit put them with MARKER_RELEASE · w_C; measured in docs/transfer.md
+MARKER_RELEASE = 1.0
 
 
 def _pcg(mat, rhs, fac, x0):
@@ -363,7 +366,7 @@ def _soft_markers(fac, base, free, sm, b_base, x_fixed, tpts, ttri, tnormals, tt
 
 
 
-def _check_markers(source, target, sm, tm):
+def _check_markers(source, target, sm, tm, hold=None):
     sm = np.asarray(sm).ravel()
     tm = np.asarray(tm).ravel()
     names = f"{source.name} -> {target.name}"
@@ -380,7 +383,13 @@ def _check_markers(source, target, sm, tm):
         raise CorrespondenceError(
             f"marker ids out of range (source has {source.n_points} points, target "
             f"{target.n_points}); the landmarks do not belong to these meshes", prim=names)
-    sm, tm = sm[keep], tm[keep]
+    if hold is None:
+        hold = np.ones(sm.shape, dtype=bool)
+    hold = np.asarray(hold, dtype=bool).ravel()
+    if hold.shape != sm.shape:
+        raise CorrespondenceError(f"hold must be one flag per marker ({sm.size}), got "
+                                  f"{hold.size}", prim=names)
+    sm, tm, hold = sm[keep], tm[keep], hold[keep]
     if len(np.unique(sm)) != len(sm) or len(np.unique(tm)) != len(tm):
         raise CorrespondenceError(
             "duplicate marker vertices (two landmarks on one vertex); re-run the landmark "
@@ -389,12 +398,13 @@ def _check_markers(source, target, sm, tm):
         raise CorrespondenceError(
             f"only {len(sm)} usable markers, at least {MIN_MARKERS} are needed; check the "
             "landmark detection on both faces", prim=names)
-    return sm, tm
+    return sm, tm, hold
 
 
 def build_correspondence(
     source: FaceMesh, target: FaceMesh, source_markers: np.ndarray, target_markers: np.ndarray,
     config: CorrespondenceConfig | None = None, progress=None, solver: str = "auto",
+    hold: np.ndarray | None = None,
 ) -> Correspondence:
     """Fit the source neutral onto the target and build the triangle map.
 
@@ -408,6 +418,9 @@ def build_correspondence(
     progress : callable(stage: str, done: int, total: int), optional
     solver : str
         ``auto``, ``cholmod`` or ``superlu``.
+    hold : (k,) bool, optional
+        Per marker pair: held on its target point to the end (True, the default for all, as in
+        the paper) or released in the steps with ``w_C >= MARKER_RELEASE_FROM``.
 
     Raises
     ------
@@ -416,7 +429,7 @@ def build_correspondence(
     """
     cfg = config or CorrespondenceConfig()
     names = f"{source.name} -> {target.name}"
-    sm, tm = _check_markers(source, target, source_markers, target_markers)
+    sm, tm, hold = _check_markers(source, target, source_markers, target_markers, hold)
     timings: dict = {}
     t0 = time.perf_counter()
     ps, ts = source.points, source.triangles
@@ -469,21 +482,37 @@ def build_correspondence(
     steps = []
     fac, prev_w = None, 0.0
     t_fact = t_solve = t_closest = 0.0
+    fixed_ids, fixed_x = sm, x_fixed  # the vertices eliminated from the system
+    rel_ids = sm[~hold]
+    rel_x = None
     for it, w_c in enumerate(schedule):
         if progress:
             progress("correspondence", it, len(schedule))
+        if w_c > 0 and rel_x is None and len(rel_ids) and MARKER_RELEASE is not None:
+            # the markers not held become unknowns from the first closest-point step on
+            rel_x = x_fixed[~hold]
+            fixed_ids, fixed_x = sm[hold], x_fixed[hold]
+            keep_fixed = np.zeros(nvar, dtype=bool)
+            keep_fixed[fixed_ids] = True
+            free = np.flatnonzero(~keep_fixed)
+            base_ff = base[free][:, free].tocsc()
+            coupling = base[free][:, fixed_ids] @ fixed_x
+            fac, prev_w = None, 0.0  # another system: factor it afresh
         diag = np.zeros(nvar)
         rhs_c = np.zeros((nvar, 3))
         matched = 0
         mean_d = 0.0
+        if rel_x is not None:
+            diag[rel_ids] = MARKER_RELEASE * w_c
+            rhs_c[rel_ids] = MARKER_RELEASE * w_c * rel_x
         if w_c > 0:
             tc = time.perf_counter()
             vn = source.vertex_normals(x[:ns])
             cp, ctri, cd = closest_points_on_mesh(
                 x[:ns], vn, tpts, ttri_v, tnormals, cfg.max_distance, min_cos, ttree)
             ok = ctri >= 0
-            diag[:ns][ok] = w_c
-            rhs_c[:ns][ok] = w_c * cp[ok]
+            diag[:ns][ok] += w_c
+            rhs_c[:ns][ok] += w_c * cp[ok]
             matched = int(ok.sum())
             mean_d = float(cd[ok].mean()) if matched else float("nan")
             t_closest += time.perf_counter() - tc
@@ -501,7 +530,7 @@ def build_correspondence(
             wr = w_c * sym_scale
             p_f = pmat[:, free]
             mat = (mat + wr * (p_f.T @ p_f)).tocsr()
-            rhs = rhs + wr * (p_f.T @ (goal - pmat[:, sm] @ x_fixed))
+            rhs = rhs + wr * (p_f.T @ (goal - pmat[:, fixed_ids] @ fixed_x))
             t_closest += time.perf_counter() - tc
             tf = time.perf_counter()
         xf, how = None, "factor"
@@ -531,6 +560,7 @@ def build_correspondence(
             x_fixed, xf, moved = _soft_markers(
                 fac, base, free, sm, b_base, x_fixed, tpts, ttri_v, tnormals, ttree, min_cos,
                 MARKER_SOFTNESS)
+            fixed_x = x_fixed
             coupling = base[free][:, sm] @ x_fixed
             rhs = b_base[free] - coupling
             x[sm] = x_fixed
@@ -575,6 +605,7 @@ def build_correspondence(
         "unknowns": int(len(free)), "pairs": int(len(pairs)),
         "target_triangles_covered": float(covered.mean()),
         "marker_residual": float(np.linalg.norm(deformed[sm] - x_fixed, axis=1).max()),
+        "markers_released": int(len(rel_ids)) if rel_x is not None else 0,
         "marker_softness": MARKER_SOFTNESS, "symmetric_weight": SYMMETRIC_WEIGHT,
         "marker_moved_max": float(moved.max()), "marker_moved_median": float(np.median(moved)),
         "mean_closest_distance": float(d.mean()), "steps": steps, "radius": radius,

@@ -341,6 +341,7 @@ def transfer_shapes(
     source: FaceMesh, target: FaceMesh, source_markers: np.ndarray, target_markers: np.ndarray,
     source_offsets: np.ndarray, config: CorrespondenceConfig | None = None,
     solver: str = "auto", sparse_tolerance: float = 1e-5, progress=None,
+    hold_markers: np.ndarray | None = None,
 ) -> TransferOutput:
     """The whole transfer of a shape set onto one target face.
 
@@ -350,6 +351,9 @@ def transfer_shapes(
     config : CorrespondenceConfig; solver : ``auto`` / ``cholmod`` / ``superlu``.
     sparse_tolerance : offsets shorter than this × target.face_size become exact zeros.
     progress : callable(stage, done, total), optional.
+    hold_markers : (k,) bool, optional
+        Per marker: held to the end of the correspondence fit (default all) or released in
+        its last steps (see :data:`facedt_usd.correspondence.MARKER_RELEASE`).
     """
     cfg = config or CorrespondenceConfig()
     offs = np.asarray(source_offsets, dtype=np.float64)
@@ -386,8 +390,13 @@ def transfer_shapes(
         log.warning("%s -> %s: %d landmark pairs share a vertex with an earlier pair; dropped",
                     source.name, target.name, int(dup.sum()))
     keep &= ~dup
+    hm = np.ones(len(sm), dtype=bool) if hold_markers is None else np.asarray(
+        hold_markers, dtype=bool).ravel()
+    if hm.shape != sm.shape:
+        raise CorrespondenceError(f"hold_markers must be one flag per marker ({sm.size}), got "
+                                  f"{hm.size}", prim=f"{source.name} -> {target.name}")
     corr = build_correspondence(sp_.skin, tp_.skin, ssk[keep], tsk[keep], cfg, progress,
-                                solver=solver)
+                                solver=solver, hold=hm[keep])
     timings["correspondence_s"] = time.perf_counter() - t0
 
     skin_offs = offs[:, sp_.skin_vertices]

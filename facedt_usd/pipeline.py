@@ -232,11 +232,14 @@ def transfer_target(job: Job, cfg: Config, src: PreparedFace, tgt: PreparedFace,
     def relay(stage, done, total, message=""):
         progress(stage, done, total, message or tgt.input.prim_path)
 
+    mode = cfg.correspondence.hold_markers
+    authored = src.landmarks.view == "override" and tgt.landmarks.view == "override"
+    hold = np.full(int(use.sum()), mode == "all" or (mode == "authored" and authored))
     with report.timed("transfer"):
         out = transfer_shapes(
             src_mesh, tgt.mesh, s_ids[use], t_ids[use], batch @ lin,
             cfg.correspondence, solver=cfg.transfer.solver,
-            sparse_tolerance=cfg.transfer.sparse_tolerance, progress=relay)
+            sparse_tolerance=cfg.transfer.sparse_tolerance, progress=relay, hold_markers=hold)
     inv = np.linalg.inv(tgt.frame.matrix[:3, :3])
     local_off = out.target_offsets @ inv  # (s, nt, 3) target local offsets
     # the same relative tolerance the transfer applied in canonical space, in local units

@@ -257,8 +257,11 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
     tgt = FaceMesh.from_triangles(bc, tri, name=tgt_local.name)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t0 = time.perf_counter()
+    # as the pipeline does (correspondence.hold_markers = "authored"): ground-truth ids are held
+    # through the fit, detected ones released after the first fit
     out = transfer_shapes(src, tgt, np.where(use, s_lm, -1), np.where(use, t_lm, -1), offs,
-                          CorrespondenceConfig(), solver=solver)
+                          CorrespondenceConfig(), solver=solver,
+                          hold_markers=np.full(len(use), not detected))
     wall = time.perf_counter() - t0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     to = np.einsum("snk,kj->snj", out.target_offsets, np.linalg.inv(fb.matrix[:3, :3]))

@@ -288,3 +288,31 @@ def test_symmetric_closest_points_cover_a_narrow_target_ridge(monkeypatch):
     # (0.079 vs 0.121 max, 0.076 vs 0.114 mean: the 11×11 source cannot follow it fully)
     assert d_sym.max() < 0.75 * d_one.max(), (d_sym.max(), d_one.max())
     assert d_sym.mean() < 0.75 * d_one.mean(), (d_sym.mean(), d_one.mean())
+
+
+def test_released_markers_give_way_to_the_surface():
+    """Markers two edges off on a re-tessellated copy: released after the first fit, the fitted
+    source ends nearer the true correspondence (the identity) than with every marker held, and
+    a face onto itself is still exact with released markers."""
+    src = height_grid(17, name="src")
+    tgt = height_grid(25, 21, name="tgt")
+    g = np.array([-0.75, -0.25, 0.25, 0.75])
+    grid = np.array([[a, b] for a in g for b in g])
+    sm, tm = _marker_pairs(src.points[:, :2], tgt.points[:, :2], grid, grid)
+    rng = np.random.default_rng(5)
+    adj = tgt.adjacency
+    noisy = tm.copy()
+    for _ in range(2):
+        noisy = np.array([rng.choice(adj[t].indices) for t in noisy])
+    cfg = CorrespondenceConfig()
+    held = build_correspondence(src, tgt, sm, noisy, cfg)
+    free = build_correspondence(src, tgt, sm, noisy, cfg, hold=np.zeros(len(sm), bool))
+    assert held.stats["markers_released"] == 0 and free.stats["markers_released"] == len(sm)
+    e_held = np.linalg.norm(held.deformed_source - src.points, axis=1)
+    e_free = np.linalg.norm(free.deformed_source - src.points, axis=1)
+    assert e_free.mean() < 0.95 * e_held.mean(), (e_free.mean(), e_held.mean())
+    assert e_free[sm].mean() < 0.95 * e_held[sm].mean(), (e_free[sm].mean(), e_held[sm].mean())
+    same = build_correspondence(src, src, sm, sm, cfg, hold=np.zeros(len(sm), bool))
+    assert np.abs(same.deformed_source - src.points).max() < 1e-6
+    with pytest.raises(CorrespondenceError):
+        build_correspondence(src, tgt, sm, noisy, cfg, hold=np.zeros(3, bool))
