@@ -44,7 +44,7 @@ from facedt_usd.correspondence import (
 from facedt_usd.deform import barycentric
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.mesh import FaceMesh, triangle_normals
-from facedt_usd.transfer import TransferSolver, contact_pairs
+from facedt_usd.transfer import TransferSolver, consistent_contacts, contact_pairs
 
 __all__ = [
     "Pieces", "split_pieces", "match_pieces", "kabsch", "TransferOutput", "transfer_shapes",
@@ -59,10 +59,11 @@ GUIDE_LIMIT = 2e-3  # source peak motion (× face size) below which the soft gui
 ON_VERTEX = 0.25  # a target vertex this close (× local edge) to a source vertex sits on it
 STATIC_SNAP = 0.5  # else: within this many local edges of a static source vertex = static
 CONTACT_MIN_MOTION = 1e-3  # a vertex moving less (× face size) in a shape starts no contact
-# contact rows in the pipeline's transfer: off until the correspondence at the inner lips is
-# reliable (on ICT A -> B they pair inner-lip points whose source motion disagrees with the
-# target's and raise the worst mouthClose error from 2.9 to 13 mm; see docs/transfer.md)
+# contact rows in the pipeline's transfer: off. On ICT A -> B, with the consistency check, they
+# lower the mean error by 6-10 % but do not close the lips better (surface gap and crossing
+# slightly worse) and cost ~4 s; see docs/transfer.md
 CONTACTS = False
+CONTACT_CHECK = 0.5  # see transfer.consistent_contacts; None: keep every pair found
 _WELD = 1e-6
 
 
@@ -409,6 +410,14 @@ def transfer_shapes(
     t1 = time.perf_counter()
     contacts = contact_pairs(sp_.skin, tp_.skin, skin_offs, under,
                              CONTACT_MIN_MOTION * source.face_size) if CONTACTS else None
+    if contacts is not None and len(contacts) and CONTACT_CHECK is not None:
+        # a plain transfer of the shapes where contacts close tells which pairs are real
+        plain_ts = TransferSolver(sp_.skin, tp_.skin, corr.triangle_pairs, anchors, solver,
+                                  guides)
+        need = np.unique(contacts.shape)
+        plain = np.zeros((len(skin_offs), tp_.skin.n_points, 3))
+        plain[need] = plain_ts.solve_offsets(skin_offs[need])
+        contacts = consistent_contacts(contacts, plain, skin_offs, CONTACT_CHECK)
     timings["contacts_s"] = time.perf_counter() - t1
     n_contacts = 0 if contacts is None else len(contacts)
     t1 = time.perf_counter()

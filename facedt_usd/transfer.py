@@ -421,6 +421,37 @@ def contact_pairs(source: FaceMesh, target: FaceMesh, source_offsets: np.ndarray
                     shp.astype(np.int64), gap)
 
 
+def consistent_contacts(contacts: Contacts, plain: np.ndarray, source_offsets: np.ndarray,
+                        tolerance: float = 0.5) -> Contacts:
+    """The contact pairs whose source motion agrees with the plain transfer of the target.
+
+    contacts : from :func:`contact_pairs`; plain : (s, nt, 3) the target transferred without
+    contact rows; source_offsets : (s, ns, 3). A pair is kept when, in its tightest shape,
+    the plain relative motion of ``p`` and ``Q`` differs from the source pair's relative motion
+    by at most ``tolerance`` × its length. Where the map from target to source folds (a vertex
+    of one lip mapped onto the other lip, as a fitted correspondence does at lips that touch
+    at rest) the "source pair" moves apart while the target pair, carried by its own skin,
+    moves together: a contact row there would drag one lip onto the other.
+    """
+    if len(contacts) == 0:
+        return contacts
+    plain = np.asarray(plain, dtype=np.float64)
+    offs = np.asarray(source_offsets, dtype=np.float64)
+    keep = np.zeros(len(contacts), dtype=bool)
+    for s in np.unique(contacts.shape):
+        m = np.flatnonzero(contacts.shape == s)
+        rel_s = contacts.source[m] @ offs[s]
+        u = plain[s]
+        rel_t = u[contacts.vertex[m]] - (contacts.partner_weights[m][:, :, None]
+                                         * u[contacts.partner[m]]).sum(1)
+        dev = np.linalg.norm(rel_t - rel_s, axis=1)
+        keep[m] = dev <= tolerance * np.linalg.norm(rel_s, axis=1)
+    k = np.flatnonzero(keep)
+    return Contacts(contacts.vertex[k], contacts.partner[k], contacts.partner_weights[k],
+                    contacts.source[k], contacts.rest_source[k], contacts.rest_target[k],
+                    contacts.shape[k], contacts.gap[k])
+
+
 def _no_contacts(ns):
     return Contacts(np.zeros(0, np.int64), np.zeros((0, 3), np.int64), np.zeros((0, 3)),
                     sp.csr_matrix((0, ns)), np.zeros((0, 3)), np.zeros((0, 3)),

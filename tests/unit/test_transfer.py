@@ -298,3 +298,28 @@ def test_still_border_of_a_coarser_target_is_anchored():
     x = tgt.points[:, 0]
     assert set(np.flatnonzero(x > -0.13).tolist()) <= anchors
     assert not set(np.flatnonzero(x < -0.2).tolist()) & anchors  # what moves is never held
+
+
+def test_contacts_whose_source_motion_disagrees_with_the_target_are_dropped():
+    from facedt_usd.correspondence import triangle_map
+    from facedt_usd.pieces import source_under
+    from facedt_usd.transfer import consistent_contacts, contact_pairs
+
+    src, _ = _eye_mesh(25, 1, "src")
+    tgt, _ = _eye_mesh(18, 2, "tgt")
+    offs = _blink(src)[None]
+    pairs = triangle_map(src.points, src.triangles, tgt.points, tgt.triangles, 0.02)
+    under = source_under(src, tgt, src.points)
+    anchors = static_anchors(src, tgt, pairs, offs, 1e-6, src.points, under)
+    contacts = contact_pairs(src, tgt, offs, under, 1e-3 * src.face_size)
+    plain = TransferSolver(src, tgt, pairs, anchors).solve_offsets(offs)
+    kept = consistent_contacts(contacts, plain, offs, 0.5)
+    assert len(kept) >= 0.9 * len(contacts)  # a clean blink: the pairs agree with the skin
+    # the target's lower lid carried the other way (what a folded map would give): its pairs go
+    bad = plain.copy()
+    v = np.unique(contacts.vertex)
+    bad[0, v] = -plain[0, v]
+    gone = consistent_contacts(contacts, bad, offs, 0.5)
+    moving = np.linalg.norm(plain[0, contacts.vertex], axis=1) > 1e-3 * tgt.face_size
+    assert len(gone) <= len(contacts) - int(moving.sum())
+    assert set(gone.vertex.tolist()) <= set(kept.vertex.tolist())
