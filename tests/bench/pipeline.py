@@ -91,14 +91,17 @@ def build_stage(folder: Path, target_vertices: int):
     stage.GetRootLayer().Save()
     del Sdf
 
-    # ground-truth landmark ids on the target: the re-meshed vertex nearest each ICT landmark
-    lm = ict["landmarks68"].astype(np.int64)
-    gt_t = np.array([int(np.argmin(np.linalg.norm(tgt_m - head_b[i], axis=1))) for i in lm])
     # target-local ground-truth offsets: the ICT deltas sampled where each new vertex lies on B
     deltas = ictdata.sample(ict["expression_modes"], tris, s_tri, s_bary)
     gt = np.stack([deltas[..., 0], -deltas[..., 2], deltas[..., 1]], axis=-1) * 0.01
     tri_label = labels[tris[s_tri, 0]]
     skin = np.isin(tri_label, [ALL.index("Face"), ALL.index("HeadAndNeck")])
+    # ground-truth landmark ids on the target: the re-meshed skin vertex nearest each ICT
+    # landmark (a shell vertex in front of the lids can be nearer)
+    lm = ict["landmarks68"].astype(np.int64)
+    sk = np.flatnonzero(skin)
+    gt_t = np.array([int(sk[np.argmin(np.linalg.norm(tgt_m[sk] - head_b[i], axis=1))])
+                     for i in lm])
     return {
         "path": folder / "bench.usda", "names": names, "gt": gt, "skin": skin,
         "landmarks_json": {"/World/Source/Head": lm.tolist(), "/World/Target/Head": gt_t.tolist()},
