@@ -15,6 +15,11 @@ Rules
   (Hungarian) on ``distance / target face size + 0.25 |log(size ratio)|``, accepted when the
   distance is below half the larger piece size (plus 1 % of the face size) and the sizes are
   within a factor of 2.
+  **By name first**: when the caller gives per-vertex part names (a face made of several prims:
+  the pipeline passes each prim's leaf name), a piece whose name (case-insensitive) exists on
+  both sides is paired only with its namesakes, whatever the distance and size; the position
+  rule still decides among several pieces of one name (a Teeth prim holding both jaws). The
+  report says ``matched_by: name | position`` per piece.
 * **rigid**: a matched piece moves, in each shape, by the source piece's best-fit rotation
   (Kabsch), applied about the target piece's own centre, plus the translation of the source
   piece's centre.
@@ -179,12 +184,33 @@ def _size(p):
     return float(np.linalg.norm(p.max(0) - p.min(0))) if len(p) else 0.0
 
 
+def _piece_names(pieces: Pieces, labels):
+    """(p,) normalized name of every other piece (its first vertex's label), None = unnamed."""
+    if labels is None:
+        return [None] * len(pieces.others)
+    out = []
+    for o in pieces.others:
+        lab = labels[int(o[0])]
+        out.append(None if lab is None or str(lab) == "" else str(lab).strip().lower())
+    return out
+
+
 def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
-                 target_pieces: Pieces, corr: Correspondence) -> list[int]:
-    """Source piece matched to every target piece (index into ``source_pieces.others``, -1)."""
+                 target_pieces: Pieces, corr: Correspondence, source_labels=None,
+                 target_labels=None) -> tuple[list[int], list[str]]:
+    """Source piece matched to every target piece (index into ``source_pieces.others``, -1).
+
+    source_labels, target_labels : optional (n,) per-vertex names (the prim a vertex came from
+    in a face made of several prims). A piece named on both sides ("LeftEye" and "lefteye")
+    is matched only among the other side's pieces of that name; pieces whose name has no
+    namesake (or no name) are matched among the rest by position. Returns (matches, how) with
+    ``how[i]`` ``"name"``, ``"position"`` or ``""`` (unmatched).
+    """
     so, to = source_pieces.others, target_pieces.others
+    sn, tn = _piece_names(source_pieces, source_labels), _piece_names(target_pieces,
+                                                                      target_labels)
     if not so or not to:
-        return [-1] * len(to)
+        return [-1] * len(to), [""] * len(to)
     skin_rest = source_pieces.skin.points
     disp = corr.deformed_source - skin_rest
     k = min(8, len(skin_rest))
@@ -202,13 +228,25 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     cost = dist / fs + 0.25 * np.abs(ratio)
     near = dist <= 0.5 * np.maximum(tsz[:, None], ss[None]) + 0.01 * fs
     ok = near & (np.abs(ratio) < np.log(2))
+    # names shared by both sides: such pieces pair only with their namesakes (position and size
+    # still decide among several pieces of one name, e.g. a Teeth prim with two jaws), and a
+    # named pair may be farther apart than the position rule allows
+    shared = {n for n in sn if n is not None} & {n for n in tn if n is not None}
+    by_name = np.zeros_like(ok)
+    for i, a in enumerate(tn):
+        for j, b in enumerate(sn):
+            if a in shared or b in shared:
+                same = a == b
+                by_name[i, j] = same
+                ok[i, j] = same
     cost = np.where(ok, cost, 1e6)
     r, c = linear_sum_assignment(cost)
-    out = [-1] * len(to)
+    out, how = [-1] * len(to), [""] * len(to)
     for i, j in zip(r, c):
         if ok[i, j]:
             out[i] = int(j)
-    return out
+            how[i] = "name" if by_name[i, j] else "position"
+    return out, how
 
 
 def source_under(source_skin: FaceMesh, target_skin: FaceMesh, fitted_source: np.ndarray):
@@ -342,7 +380,7 @@ def transfer_shapes(
     source: FaceMesh, target: FaceMesh, source_markers: np.ndarray, target_markers: np.ndarray,
     source_offsets: np.ndarray, config: CorrespondenceConfig | None = None,
     solver: str = "auto", sparse_tolerance: float = 1e-5, progress=None,
-    hold_markers: np.ndarray | None = None,
+    hold_markers: np.ndarray | None = None, source_labels=None, target_labels=None,
 ) -> TransferOutput:
     """The whole transfer of a shape set onto one target face.
 
@@ -355,6 +393,8 @@ def transfer_shapes(
     hold_markers : (k,) bool, optional
         Per marker: held to the end of the correspondence fit (default all) or released in
         its last steps (see :data:`facedt_usd.correspondence.MARKER_RELEASE`).
+    source_labels, target_labels : (n,) per-vertex part names, optional
+        Pieces named alike on both faces are matched by name (:func:`match_pieces`).
     """
     cfg = config or CorrespondenceConfig()
     offs = np.asarray(source_offsets, dtype=np.float64)
@@ -438,11 +478,12 @@ def transfer_shapes(
                "source_vertices": int((sp_.skin_index >= 0).sum()),
                "anchors": int(len(anchors)), "guided": int(len(guides[0])),
                "contacts": int(n_contacts)}]
-    match = match_pieces(source, sp_, target, tp_, corr)
+    match, how = match_pieces(source, sp_, target, tp_, corr, source_labels, target_labels)
     for i, ids in enumerate(tp_.others):
         j = match[i]
         entry = {"piece": f"component@{int(ids[0])}", "target_vertices": int(len(ids)),
-                 "source_piece": None if j < 0 else f"component@{int(sp_.others[j][0])}"}
+                 "source_piece": None if j < 0 else f"component@{int(sp_.others[j][0])}",
+                 "matched_by": how[i] or None}
         rule = "follow_skin"
         if j >= 0:
             sids = sp_.others[j]

@@ -178,3 +178,33 @@ def test_transfer_shapes_rejects_bad_input():
         transfer_shapes(m, m, mk, mk, np.zeros((1, 5, 3)))
     with pytest.raises(CorrespondenceError):
         transfer_shapes(m, m, mk[:3], mk[:3], np.zeros((1, m.n_points, 3)))
+
+
+def test_pieces_named_alike_are_matched_by_name():
+    src, ss = face((13,), 2, name="src")
+    tgt, ts = face((13,), 1, extra=True, name="tgt")
+    offs = source_shapes(src, ss)
+    s_lab = np.full(src.n_points, None, dtype=object)
+    s_lab[ss[1]:ss[2]], s_lab[ss[2]:] = "Eye", "TOOTH"
+    t_lab = np.full(tgt.n_points, None, dtype=object)
+    t_lab[ts[1]:ts[2]], t_lab[ts[2]:ts[3]], t_lab[ts[3]:] = "eye", "Tongue", "Tooth"
+    sm, tm = markers(src, ss[1]), markers(tgt, ts[1])
+    out = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(), sparse_tolerance=1e-7,
+                          source_labels=s_lab, target_labels=t_lab)
+    rules = {p["piece"]: p for p in out.pieces}
+    eye, real_tooth, named_tooth = (rules[f"component@{ts[k]}"] for k in (1, 2, 3))
+    assert eye["source_piece"] == f"component@{ss[1]}" and eye["matched_by"] == "name"
+    # "Tooth" is matched by its name although it is small and far from the source tooth...
+    assert named_tooth["source_piece"] == f"component@{ss[2]}"
+    assert named_tooth["matched_by"] == "name" and named_tooth["rule"] == "rigid"
+    ids = np.arange(ts[3], tgt.n_points)
+    np.testing.assert_allclose(out.target_offsets[2, ids], np.tile([0, -0.05, 0.02],
+                                                                   (len(ids), 1)), atol=1e-12)
+    # ... and "Tongue", whose name the source lacks, finds no unnamed source piece left
+    assert real_tooth["source_piece"] is None and real_tooth["rule"] == "follow_skin"
+    # without names the position rule pairs the real tooth with the source tooth
+    plain = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(), sparse_tolerance=1e-7)
+    rules = {p["piece"]: p for p in plain.pieces}
+    assert rules[f"component@{ts[2]}"]["source_piece"] == f"component@{ss[2]}"
+    assert rules[f"component@{ts[2]}"]["matched_by"] == "position"
+    assert rules[f"component@{ts[3]}"]["source_piece"] is None

@@ -132,6 +132,13 @@ def test_process_face_of_several_prims(fixtures, tmp_path):
     assert sorted(anim.GetBlendShapesAttr().Get()) == sorted(
         ["eyeLookLeft", "eyeLookUp", "cheekL", "jawOpen"])
     assert list(anim.GetBlendShapeWeightsAttr().GetTimeSamples()) == [1.0, 2.0, 3.0]
+    # the eyes and the teeth carry the source parts' names: matched by name, reported per prim
+    (tgt_report,) = report.targets.values()
+    pieces = {q["prim"]: q for q in tgt_report["pieces"] if q.get("prim")}
+    for part in ("EyeL", "EyeR", "Teeth"):
+        tgt_prim = next(t for t in TGT_PARTS if t.endswith(part))
+        q = pieces[tgt_prim]
+        assert q["matched_by"] == "name" and q["source_prim"] == f"/World/Src/Geo/{part}", q
     # landmarks per part: the skin holds them, the others are all -1
     lm = {p: np.asarray(UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(p)).GetPrimvar(
         "facedt:landmarks").Get()) for p in TGT_PARTS + SRC_PARTS}
