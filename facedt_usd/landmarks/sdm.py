@@ -13,6 +13,11 @@ Inference on ``(image, valid)``:
    the 68 points (integral images) drive ridge-regressed shape updates, patch sizes shrinking
    per stage (40 -> 16 px). Warps that shrink the image area-average it first (:func:`_warp`), so
    a 512 px render gives the descriptors of the ~288 px training renders.
+   A model may carry **pose-selected late stages** (``model.side``): after the first
+   ``model.split`` fine stages a linear regressor estimates the yaw from the similarity-normalised
+   shape; within +/-``model.pose_bin`` degrees the remaining stages are ``model.fine[split:]``
+   (trained on near-frontal samples), beyond it ``model.side`` (trained on samples turned to the
+   viewer's right; a face turned left is mirrored, run through them and mirrored back).
 4. **Choice and confidence**: each hypothesis is scored by a linear face/non-face classifier on
    the descriptors after ``select_after`` fine stages; the best one finishes. It is re-run from
    two perturbed starts (spread) and on the mirrored image (mirror agreement). The points
@@ -121,6 +126,12 @@ def coarse_features(image: np.ndarray, shape: np.ndarray):
     return grid_descriptor(crop), m
 
 
+def pose_features(shape: np.ndarray, mean_shape: np.ndarray) -> np.ndarray:
+    """(136,) float64: ``shape`` (68, 2) mapped onto ``mean_shape`` by similarity, minus it."""
+    m = similarity(shape, mean_shape)
+    return (_apply(m, shape) - mean_shape).ravel()
+
+
 def fine_features(image: np.ndarray, shape: np.ndarray, mean_shape: np.ndarray, patch: float,
                   frame_size: int = FRAME):
     """Local descriptors of ``shape`` (68, 2) in the similarity-normalised frame.
@@ -169,6 +180,18 @@ class SDMModel:
     calibration: dict = field(default_factory=dict)
     config: dict = field(default_factory=dict)
     frame: int = FRAME                # fine frame side (px)
+    side: list = field(default_factory=list)  # LinearStage: late stages for |yaw| > pose_bin
+    pose: LinearStage | None = None   # pose_features (136,) -> yaw (1,) degrees
+    pose_bin: float = 10.0            # |yaw| above which the side stages run
+
+    @property
+    def split(self) -> int:
+        """Index of the first pose-selected fine stage (= len(fine) without side stages)."""
+        return len(self.fine) - len(self.side)
+
+    def yaw(self, shape: np.ndarray) -> float:
+        """Estimated yaw (degrees, > 0 turned to the image's right) of ``shape`` (68, 2)."""
+        return float(self.pose(pose_features(shape, self.mean_shape))[0])
 
     # ------------------------------------------------------------------ io
     def save(self, path) -> None:
@@ -176,15 +199,19 @@ class SDMModel:
                   "patches": np.asarray(self.patches, np.float64),
                   "hypotheses": np.asarray(self.hypotheses, np.float64),
                   "frame": np.array(int(self.frame)),
+                  "pose_bin": np.array(float(self.pose_bin)),
                   "config": np.array(json.dumps({"config": self.config,
                                                  "calibration": self.calibration},
                                                 sort_keys=True))}
-        for name, stages in (("coarse", self.coarse), ("fine", self.fine),
-                             ("cls", [self.classifier])):
+        groups = [("coarse", self.coarse), ("fine", self.fine), ("cls", [self.classifier])]
+        if self.side:
+            groups += [("side", self.side), ("pose", [self.pose])]
+        for name, stages in groups:
             arrays[f"{name}_n"] = np.array(len(stages))
             for i, st in enumerate(stages):
                 arrays[f"{name}{i}_mu"] = st.mu.astype(np.float32)
-                arrays[f"{name}{i}_C"] = st.C.astype(np.float16 if name == "fine" else np.float32)
+                arrays[f"{name}{i}_C"] = st.C.astype(np.float16 if name in ("fine", "side")
+                                                 else np.float32)
                 arrays[f"{name}{i}_B"] = st.B.astype(np.float32)
                 arrays[f"{name}{i}_b"] = st.b.astype(np.float32)
         with open(path, "wb") as fh:
@@ -213,7 +240,10 @@ class SDMModel:
                        fine=stages("fine"), patches=[float(p) for p in z["patches"]],
                        classifier=stages("cls")[0], hypotheses=z["hypotheses"],
                        calibration=meta["calibration"], config=meta["config"],
-                       frame=int(z["frame"]) if "frame" in z else LEGACY_FRAME)
+                       frame=int(z["frame"]) if "frame" in z else LEGACY_FRAME,
+                       side=stages("side") if "side_n" in z else [],
+                       pose=stages("pose")[0] if "pose_n" in z else None,
+                       pose_bin=float(z["pose_bin"]) if "pose_bin" in z else 10.0)
 
     # ------------------------------------------------------------------ cascade
     def start_shapes(self, valid: np.ndarray) -> list:
@@ -236,14 +266,40 @@ class SDMModel:
             shape = _apply(_invert(m), local)
         return shape
 
+    def fine_step(self, stage: LinearStage, k: int, image, shape):
+        """One fine stage (patch ``patches[k]``) on ``shape`` (68, 2) -> (68, 2)."""
+        f, m, local = fine_features(image, shape, self.mean_shape, self.patches[k], self.frame)
+        return _apply(_invert(m), local + stage(f).reshape(68, 2))
+
+    def pose_branch(self, shape) -> tuple:
+        """(use the side stages, mirror first) for the late stages of ``shape`` (68, 2)."""
+        y = self.yaw(shape)
+        side = abs(y) > self.pose_bin
+        return side, bool(side and y < 0)
+
     def run_fine(self, image, shape, start: int = 0, stop: int | None = None):
-        """Fine stages ``start..stop-1`` from ``shape`` (68, 2) -> (68, 2)."""
-        for k in range(start, len(self.fine) if stop is None else stop):
-            f, m, local = fine_features(image, shape, self.mean_shape, self.patches[k],
-                                        self.frame)
-            local = local + self.fine[k](f).reshape(68, 2)
-            shape = _apply(_invert(m), local)
-        return shape
+        """Fine stages ``start..stop-1`` from ``shape`` (68, 2) -> (68, 2).
+
+        The pose branch of the late stages is chosen once, on the shape entering the first
+        late stage run (see the module docstring).
+        """
+        stop = len(self.fine) if stop is None else stop
+        split = self.split
+        k = start
+        while k < min(stop, split):
+            shape = self.fine_step(self.fine[k], k, image, shape)
+            k += 1
+        if k >= stop:
+            return shape
+        side, flip = self.pose_branch(shape) if self.side else (False, False)
+        w = image.shape[1]
+        if flip:
+            image = np.ascontiguousarray(image[:, ::-1])
+            shape = mirror_points(shape, w)
+        for k in range(k, stop):
+            st = self.side[k - split] if side else self.fine[k]
+            shape = self.fine_step(st, k, image, shape)
+        return mirror_points(shape, w) if flip else shape
 
     def score(self, image, shape) -> float:
         f, _, _ = fine_features(image, shape, self.mean_shape, self.patches[-1], self.frame)

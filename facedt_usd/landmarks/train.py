@@ -11,6 +11,10 @@ mirrored (iBUG permutation). Rendering and descriptors run in ``--workers`` fork
 worker count. Each fine stage trains on ``fine_starts`` starts per image (the coarse result and
 perturbed mean shapes); the ridge factor of every stage is chosen among candidates on every 10th
 scene (and its mirror) held out, then refitted on all.
+
+Options measured but off by default (see docs/landmarks-detector.md): ``--pose-split K`` trains
+pose-selected late stages (centre / side branches from fine stage K, see
+``sdm.SDMModel.side``), ``--frontal-extra N`` adds N scenes with yaw within +/-22 deg.
 """
 
 from __future__ import annotations
@@ -48,7 +52,8 @@ DEFAULTS = {"renders": 2800, "resolution": 288, "large_every": 0, "large_factor"
             "seed": 7, "coarse_stages": 3, "patches": [40.0, 34.0, 28.0, 24.0, 20.0, 16.0],
             "ridge_coarse": [0.3, 1.0, 3.0], "ridge": [0.3, 1.0, 3.0], "rank": 80,
             "hypotheses": 3, "fine_starts": 2, "frame": FRAME, "mean_extent": MEAN_EXTENT,
-            "prefilter": False}
+            "prefilter": False, "pose_split": 0, "pose_bin": 10.0, "pose_margin": 6.0,
+            "frontal_extra": 0, "frontal_yaw": 22.0}
 
 # ----------------------------------------------------------------------------- parallel helpers
 # Work is split over ``workers`` forked processes; each item's result depends only on the item, so
@@ -81,8 +86,10 @@ def _render_one(i):
     every = _SHARED.get("large_every", 0)
     if every and i % every == every - 1:  # a share of large renders (shrunk at inference)
         res = int(round(res * _SHARED["large_factor"]))
-    s = make_scene(_SHARED["ict"], TRAIN_STREAM, i, resolution=res)
-    return s.image, s.valid, s.truth
+    # scenes past the base set: near-frontal yaw (what the canonical +Z view mostly shows)
+    yr = 32.0 if i < _SHARED.get("base", i + 1) else _SHARED["frontal_yaw"]
+    s = make_scene(_SHARED["ict"], TRAIN_STREAM, i, resolution=res, yaw_range=yr)
+    return s.image, s.valid, s.truth, float(s.params["yaw"])
 
 
 def _fine_chunk(ab):
@@ -164,14 +171,10 @@ def ridge(X: np.ndarray, Y: np.ndarray, factor, rank: int | None = None,
     b = Y.mean(axis=0)
     Yc = np.asarray(Y - b, dtype=np.float32)
     n, d = Xc.shape
+    pick = len(factors) > 1 and val is not None and val.any() and (~val).any()
     if n < d:
-        Xc64 = Xc.astype(np.float64)
-        lam = factors[0] * float((Xc64 ** 2).sum()) / d
-        K = Xc64 @ Xc64.T
-        K[np.diag_indices(n)] += lam
-        A = scipy.linalg.solve(K, Yc.astype(np.float64), assume_a="pos")
-        return _stage(mu, Xc64.T @ A, b, rank)
-    if len(factors) > 1 and val is not None and val.any() and (~val).any():
+        return _ridge_dual(Xc, Yc, mu, b, factors, rank, val if pick else None)
+    if pick:
         tr = ~val
         G = Xc[tr].T @ Xc[tr]
         XtY = Xc[tr].T @ Yc[tr]
@@ -179,9 +182,7 @@ def ridge(X: np.ndarray, Y: np.ndarray, factor, rank: int | None = None,
         errs = []
         for f in factors:
             W = _solve(G, XtY, f * scale)
-            r = Xc[val] @ W - Yc[val]
-            errs.append(float(np.sqrt((r.reshape(len(r), -1, 2) ** 2).sum(-1)).mean())
-                        if r.shape[1] % 2 == 0 else float((r ** 2).mean()))
+            errs.append(_val_error(Xc[val] @ W - Yc[val]))
         best = factors[int(np.argmin(errs))]
         log.info("ridge factors %s: validation error %s -> %.3g", factors,
                  [round(e, 4) for e in errs], best)
@@ -193,6 +194,39 @@ def ridge(X: np.ndarray, Y: np.ndarray, factor, rank: int | None = None,
         XtY = Xc.T @ Yc
     W = _solve(G, XtY, best * np.trace(G) / d)
     return _stage(mu, W, b, rank)
+
+
+def _val_error(r):
+    """Mean point error of residuals (m, K) (K even: 2D points), else the mean squared error."""
+    if r.shape[1] % 2 == 0:
+        return float(np.sqrt((r.reshape(len(r), -1, 2) ** 2).sum(-1)).mean())
+    return float((r ** 2).mean())
+
+
+def _ridge_dual(Xc, Yc, mu, b, factors, rank, val):
+    """:func:`ridge` through the (N, N) kernel system (N < D), same factor selection."""
+    X64 = Xc.astype(np.float64)
+    Y64 = Yc.astype(np.float64)
+    n, d = X64.shape
+    K = X64 @ X64.T
+    best = factors[0]
+    if val is not None:
+        tr = np.flatnonzero(~val)
+        va = np.flatnonzero(val)
+        Ktr = K[np.ix_(tr, tr)]
+        scale = float(np.trace(Ktr)) / d
+        errs = []
+        for f in factors:
+            Kl = Ktr.copy()
+            Kl[np.diag_indices(len(tr))] += f * scale
+            A = scipy.linalg.solve(Kl, Y64[tr], assume_a="pos")
+            errs.append(_val_error(K[np.ix_(va, tr)] @ A - Y64[va]))
+        best = factors[int(np.argmin(errs))]
+        log.info("ridge factors %s (dual, n=%d): validation error %s -> %.3g", factors, n,
+                 [round(e, 4) for e in errs], best)
+    K[np.diag_indices(n)] += best * float(np.trace(K)) / d
+    A = scipy.linalg.solve(K, Y64, assume_a="pos")
+    return _stage(mu, X64.T @ A, b, rank)
 
 
 def _solve(G, rhs, lam):
@@ -234,6 +268,57 @@ def fit_fine_stages(images, truths, owners, starts, mean_shape, patches, ridge_f
     return stages, cur
 
 
+def fit_pose(shapes, yaws, mean_shape, val=None) -> LinearStage:
+    """Linear yaw estimator: pose_features of ``shapes`` (N, 68, 2) -> ``yaws`` (N,) degrees."""
+    X = np.array([sdm.pose_features(s, mean_shape) for s in shapes], np.float32)
+    st = ridge(X, np.asarray(yaws, np.float64)[:, None], [1e-4, 1e-3, 1e-2, 1e-1], val=val)
+    err = np.abs(st(X)[:, 0] - yaws)
+    log.info("yaw estimator: mean abs error %.2f deg, p95 %.2f deg", err.mean(),
+             np.percentile(err, 95))
+    return st
+
+
+def fit_pose_stages(images, truths, owners, cur, est, mean_shape, patches, split, ridge_factor,
+                    rank, frame, val, workers, pose_bin=10.0, margin=6.0):
+    """Pose-selected late fine stages ``split..len(patches)-1`` (see ``sdm.SDMModel.side``).
+
+    ``cur`` (N, 68, 2) shapes after stage ``split - 1``, ``est`` (N,) their estimated yaw. The
+    centre branch trains on samples with ``|est| <= pose_bin + margin``, the side branch on
+    ``|est| > pose_bin - margin`` turned to positive yaw (a negative-yaw sample is replaced by
+    the mirror image ``owner ^ 1`` and its mirrored shape), each on its own trajectory, as at
+    inference. Returns (centre stages, side stages, (N, 68, 2) shapes after the branch each
+    sample takes at inference: side when ``|est| > pose_bin``).
+    """
+    owners = np.asarray(owners)
+    flip = est < 0
+    widths = np.array([images[i].shape[1] for i in owners])
+    out = np.array(cur, dtype=np.float64)
+    branches = {}
+    for name, rows in (("centre", np.abs(est) <= pose_bin + margin),
+                       ("side", np.abs(est) > pose_bin - margin)):
+        idx = np.flatnonzero(rows)
+        own = owners[idx]
+        start = out[idx].copy()
+        if name == "side":
+            f = flip[idx]
+            own = np.where(f, own ^ 1, own)
+            start[f] = mirror_points(start[f], widths[idx][f][:, None])
+        log.info("%s branch: %d samples", name, len(idx))
+        st, res = fit_fine_stages(images, truths, own, start, mean_shape, patches[split:],
+                                  ridge_factor, rank, frame, val=val[idx], workers=workers)
+        if name == "side":
+            res[f] = mirror_points(res[f], widths[idx][f][:, None])
+        branches[name] = (st, idx, res)
+    use_side = np.abs(est) > pose_bin
+    for name, (st, idx, res) in branches.items():
+        take = use_side[idx] if name == "side" else ~use_side[idx]
+        out[idx[take]] = res[take]
+    err = np.array([sdm.nme(c, truths[i]) for c, i in zip(out, owners)])
+    log.info("pose stages: %d side / %d centre; NME mean %.4f, validation %.4f",
+             use_side.sum(), (~use_side).sum(), err.mean(), err[val].mean())
+    return branches["centre"][0], branches["side"][0], out
+
+
 def _mean_shape(truths, frame=FRAME, mean_extent=MEAN_EXTENT):
     norm = []
     for t in truths:
@@ -269,45 +354,55 @@ def _perturb(unit, truth, rng, scale_sd, shift, rot_sd):
 
 
 def render_scenes(data: str, renders: int, resolution: int, workers: int = 1,
-                  large_every: int = 0, large_factor: float = 1.75):
-    """Training scenes 0..renders-1 of TRAIN_STREAM, each also mirrored.
+                  large_every: int = 0, large_factor: float = 1.75, frontal_extra: int = 0,
+                  frontal_yaw: float = 22.0):
+    """Training scenes 0..renders+frontal_extra-1 of TRAIN_STREAM, each also mirrored.
+
+    Scenes ``renders..`` (``frontal_extra`` of them) draw their yaw in +/-``frontal_yaw``
+    degrees instead of +/-32 (every other factor drawn as usual).
 
     Every ``large_every``-th scene is rendered at ``resolution * large_factor`` (0 = never), so
     the cascade also learns from faces it must shrink, as at inference on 512 px renders.
 
-    Returns (images list of (H, W) uint8, valids list of (H, W) bool, truths list of (68, 2)),
-    image ``2 i`` is scene i, ``2 i + 1`` its mirror.
+    Returns (images list of (H, W) uint8, valids list of (H, W) bool, truths list of (68, 2),
+    yaws (2 renders,) float64 degrees), image ``2 i`` is scene i, ``2 i + 1`` its mirror (yaw
+    negated).
     """
     from facedt_usd.landmarks.synth import ICTModel
 
     _SHARED.update(ict=ICTModel(data), resolution=resolution, large_every=large_every,
-                   large_factor=large_factor)
+                   large_factor=large_factor, base=renders, frontal_yaw=frontal_yaw)
     try:
-        scenes = _pmap(_render_one, range(renders), workers)
+        scenes = _pmap(_render_one, range(renders + frontal_extra), workers)
     finally:
-        _SHARED.pop("ict", None)
-    images, valids, truths = [], [], []
-    for image, valid, truth in scenes:
+        for k in ("ict", "base", "frontal_yaw"):
+            _SHARED.pop(k, None)
+    images, valids, truths, yaws = [], [], [], []
+    for image, valid, truth, yaw in scenes:
         w = image.shape[1]
         images += [image, np.ascontiguousarray(image[:, ::-1])]
         valids += [valid, np.ascontiguousarray(valid[:, ::-1])]
         truths += [truth, mirror_points(truth, w)]
-    return images, valids, truths
+        yaws += [yaw, -yaw]
+    return images, valids, truths, np.array(yaws)
 
 
 def train(data: str, renders: int, resolution: int, seed: int, coarse_stages: int,
           patches, ridge_factor, rank: int, n_hyp: int, fine_starts: int = 3,
           frame: int = FRAME, mean_extent: float = MEAN_EXTENT, workers: int = 1,
-          large_every: int = 0, large_factor: float = 1.75, ridge_coarse=None) -> SDMModel:
+          large_every: int = 0, large_factor: float = 1.75, ridge_coarse=None,
+          pose_split: int = 0, pose_bin: float = 10.0, pose_margin: float = 6.0,
+          frontal_extra: int = 0, frontal_yaw: float = 22.0) -> SDMModel:
     """Render the training scenes and fit the whole model (see the module docstring).
 
     Descriptors are computed with ``sdm.PREFILTER`` as set by the caller (:func:`main` turns it
     off: the shipped model was trained on plain bilinear warps; inference prefilters).
     """
     t0 = time.perf_counter()
-    images, valids, truths = render_scenes(data, renders, resolution, workers, large_every,
-                                           large_factor)
-    log.info("rendered %d scenes in %.1f s", renders, time.perf_counter() - t0)
+    images, valids, truths, yaws = render_scenes(data, renders, resolution, workers,
+                                                 large_every, large_factor, frontal_extra,
+                                                 frontal_yaw)
+    log.info("rendered %d scenes in %.1f s", len(images) // 2, time.perf_counter() - t0)
     rng = np.random.default_rng(seed)
     mean_shape = _mean_shape(truths, frame, mean_extent)
     unit = mean_shape - 0.5 * (mean_shape.min(0) + mean_shape.max(0))
@@ -357,10 +452,20 @@ def train(data: str, renders: int, resolution: int, seed: int, coarse_stages: in
             f_owner.append(i)
     f_owner = np.array(f_owner)
     f_cur = np.array(f_cur)
-    stages, f_cur = fit_fine_stages(images, truths, f_owner, f_cur, mean_shape, patches,
+    split = pose_split if 0 < pose_split < len(patches) else len(patches)
+    stages, f_cur = fit_fine_stages(images, truths, f_owner, f_cur, mean_shape, patches[:split],
                                     ridge_factor, rank, frame, val=img_val[f_owner],
                                     workers=workers)
     proto.fine.extend(stages)
+    if split < len(patches):
+        proto.pose = fit_pose(f_cur, yaws[f_owner], mean_shape, img_val[f_owner])
+        proto.pose_bin = float(pose_bin)
+        est = np.array([proto.yaw(c) for c in f_cur])
+        centre, side, f_cur = fit_pose_stages(images, truths, f_owner, f_cur, est, mean_shape,
+                                              patches, split, ridge_factor, rank, frame,
+                                              img_val[f_owner], workers, pose_bin, pose_margin)
+        proto.fine.extend(centre)
+        proto.side = side
     err = np.array([sdm.nme(c, truths[i]) for c, i in zip(f_cur, f_owner)])
     val_err = err[img_val[f_owner]]
 
@@ -412,13 +517,23 @@ def main(argv=None) -> int:
     ap.add_argument("--renders", type=int, default=DEFAULTS["renders"])
     ap.add_argument("--resolution", type=int, default=DEFAULTS["resolution"])
     ap.add_argument("--seed", type=int, default=DEFAULTS["seed"])
+    ap.add_argument("--frontal-extra", type=int, default=DEFAULTS["frontal_extra"],
+                    help="extra scenes with yaw within +/-frontal_yaw (after the --renders ones)")
+    ap.add_argument("--pose-split", type=int, default=DEFAULTS["pose_split"],
+                    help="first pose-selected fine stage (0: one cascade, no pose branches)")
+    ap.add_argument("--patches", type=float, nargs="+", default=DEFAULTS["patches"],
+                    help="fine stage patch sizes (px in the fine frame), one per stage")
+    ap.add_argument("--ridge", type=float, nargs="+", default=DEFAULTS["ridge"],
+                    help="ridge factor candidates of the fine stages")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                     help="processes for rendering and descriptors (output does not depend on it)")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
                         format="%(asctime)s %(message)s", stream=sys.stderr)
-    cfg = dict(DEFAULTS, renders=a.renders, resolution=a.resolution, seed=a.seed)
+    cfg = dict(DEFAULTS, renders=a.renders, resolution=a.resolution, seed=a.seed,
+               frontal_extra=a.frontal_extra, pose_split=a.pose_split,
+               patches=list(a.patches), ridge=list(a.ridge))
     t0 = time.perf_counter()
     prefilter = sdm.PREFILTER
     sdm.PREFILTER = bool(cfg["prefilter"])
@@ -427,7 +542,10 @@ def main(argv=None) -> int:
                       cfg["coarse_stages"], cfg["patches"], cfg["ridge"], cfg["rank"],
                       cfg["hypotheses"], cfg["fine_starts"], cfg["frame"], cfg["mean_extent"],
                       workers=a.workers, large_every=cfg["large_every"],
-                      large_factor=cfg["large_factor"], ridge_coarse=cfg["ridge_coarse"])
+                      large_factor=cfg["large_factor"], ridge_coarse=cfg["ridge_coarse"],
+                      pose_split=cfg["pose_split"], pose_bin=cfg["pose_bin"],
+                      pose_margin=cfg["pose_margin"], frontal_extra=cfg["frontal_extra"],
+                      frontal_yaw=cfg["frontal_yaw"])
     finally:
         sdm.PREFILTER = prefilter
     from facedt_usd.landmarks.synth import HELDOUT_STREAM, TRAIN_STREAM

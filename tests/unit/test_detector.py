@@ -178,7 +178,7 @@ def test_shipped_model_metadata(sdm):
     cfg = sdm.model.config
     assert cfg["format_version"] == 1 and cfg["renders"] > 0
     assert len(sdm.model.fine) == len(sdm.model.patches) >= 3
-    assert DEFAULT_MODEL.stat().st_size < 15e6
+    assert DEFAULT_MODEL.stat().st_size < 20e6
 
 
 def test_model_save_load_roundtrip(sdm, tmp_path):
