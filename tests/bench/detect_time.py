@@ -1,0 +1,60 @@
+"""Time of the built-in detector's +Z ``detect`` call with all its checks (not collected by pytest).
+
+    python tests/bench/detect_time.py [--repeats 8]
+
+Renders 4 held-out ICT heads frontal, 2 at 20° yaw and the MediaPipe canonical face at the
+pipeline's default resolution, warms the detector up once per face, then times ``repeats``
+calls each (three starts, the cascade, the perturbed re-runs, the mirror check and the
+classifier). Prints the machine's load average with the table: run it on an idle machine to
+measure the detector, not its neighbours.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import landmarks3d as L  # noqa: E402
+
+from facedt_usd.config import RenderConfig  # noqa: E402
+from facedt_usd.landmarks.detector import get_detector  # noqa: E402
+from facedt_usd.raster import render  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=8)
+    args = ap.parse_args()
+    det = get_detector("sdm")
+    rc = RenderConfig()
+    sets = L.ICTSets()
+    faces = [("ICT frontal", sets.face(100_000 + i)) for i in range(4)]
+    faces += [("ICT yaw 20", sets.face(102_000 + i, yaw=20.0)) for i in range(2)]
+    faces += [("MediaPipe", L.mediapipe_face())]
+    load0 = os.getloadavg()[0]
+    print("| face | median ms | max ms |\n|---|---|---|")
+    allt = []
+    for name, (m, canon, _) in faces:
+        r = render(canon, m.triangles, resolution=rc.resolution, margin=rc.margin)
+        det.detect(r.image, r.valid)
+        ts = []
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            det.detect(r.image, r.valid)
+            ts.append((time.perf_counter() - t) * 1e3)
+        allt += ts
+        print(f"| {name} | {np.median(ts):.1f} | {max(ts):.1f} |")
+    a = np.array(allt)
+    print(f"\n{a.size} calls: median {np.median(a):.1f} ms, p95 {np.percentile(a, 95):.1f} ms, "
+          f"max {a.max():.1f} ms; load average {load0:.2f} at start, "
+          f"{os.getloadavg()[0]:.2f} at end")
+
+
+if __name__ == "__main__":
+    main()
