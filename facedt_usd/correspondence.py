@@ -25,6 +25,10 @@ own stiffness when the others are held), so a marker inconsistent with a smooth 
 the others gives way about halfway while consistent ones barely move. The markers are then
 re-snapped to the target surface where that soft fit puts them and held there (hard, as in the
 paper) for the closest-point steps. ``MARKER_SOFTNESS = None`` is the paper's hard markers.
+Markers whose ``hold`` flag is False (the pipeline: detected landmarks; authored ids are held)
+are released after that first solve: unknowns again, pulled towards their re-snapped positions
+with ``MARKER_RELEASE · w_C`` alongside the closest-point term, so the detector's error does not
+stay baked into the fit (the system changes once: one more factorization).
 
 Symmetric closest points: in the steps with ``w_C >= SYMMETRIC_FROM`` every target vertex also
 pulls its closest compatible point on the current fitted source surface (a barycentric row over
@@ -420,7 +424,7 @@ def build_correspondence(
         ``auto``, ``cholmod`` or ``superlu``.
     hold : (k,) bool, optional
         Per marker pair: held on its target point to the end (True, the default for all, as in
-        the paper) or released in the steps with ``w_C >= MARKER_RELEASE_FROM``.
+        the paper) or released from the first closest-point step on (``MARKER_RELEASE``).
 
     Raises
     ------
