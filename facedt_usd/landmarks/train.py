@@ -14,7 +14,8 @@ scene (and its mirror) held out, then refitted on all.
 
 Options measured but off by default (see docs/landmarks-detector.md): ``--pose-split K`` trains
 pose-selected late stages (centre / side branches from fine stage K, see
-``sdm.SDMModel.side``), ``--frontal-extra N`` adds N scenes with yaw within +/-22 deg.
+``sdm.SDMModel.side``), ``--frontal-extra N`` adds N scenes with yaw within +/-22 deg,
+``--ridge-per-group`` picks each fine stage's ridge factor per point group (:data:`POINT_GROUPS`).
 """
 
 from __future__ import annotations
@@ -156,13 +157,17 @@ def _stage(mu, W, b, rank):
 
 
 def ridge(X: np.ndarray, Y: np.ndarray, factor, rank: int | None = None,
-          val: np.ndarray | None = None) -> LinearStage:
+          val: np.ndarray | None = None, groups=None) -> LinearStage:
     """Ridge regression Y ~ (X - mu) W + b with lambda = factor * mean Gram diagonal.
 
     X : (N, D) float32, Y : (N, K). ``factor`` is a float or a list of candidates; with several
     candidates and ``val`` ((N,) bool, validation rows) each candidate is fitted on the other
     rows, the one with the lowest validation error is kept and refitted on all rows. W is
     optionally truncated to ``rank`` by SVD. Uses the dual (N x N) system when N < D.
+    ``groups`` (list of int arrays of output columns covering all K, e.g. :data:`POINT_GROUPS`
+    through :func:`group_columns`): the factor is chosen per group, on that group's validation
+    error, and each group's columns come from the solve with its own factor (one solve per
+    distinct factor, the Gram matrix is shared). None: one factor for all columns.
     Returns a LinearStage (its ``factor`` chosen is logged).
     """
     factors = [float(f) for f in np.atleast_1d(factor)]
@@ -173,7 +178,10 @@ def ridge(X: np.ndarray, Y: np.ndarray, factor, rank: int | None = None,
     n, d = Xc.shape
     pick = len(factors) > 1 and val is not None and val.any() and (~val).any()
     if n < d:
-        return _ridge_dual(Xc, Yc, mu, b, factors, rank, val if pick else None)
+        return _ridge_dual(Xc, Yc, mu, b, factors, rank, val if pick else None,
+                           groups if pick else None)
+    if pick and groups is not None:
+        return _ridge_groups(Xc, Yc, mu, b, factors, rank, val, groups)
     if pick:
         tr = ~val
         G = Xc[tr].T @ Xc[tr]
@@ -196,6 +204,46 @@ def ridge(X: np.ndarray, Y: np.ndarray, factor, rank: int | None = None,
     return _stage(mu, W, b, rank)
 
 
+POINT_GROUPS = {"jaw": range(0, 17), "brows": range(17, 27), "nose": range(27, 36),
+                "eyes": range(36, 48), "mouth": range(48, 68)}
+
+
+def group_columns(groups=POINT_GROUPS):
+    """Output columns (x, y of point i = 2 i, 2 i + 1) of each point group: list of int arrays."""
+    return [np.array([c for i in pts for c in (2 * i, 2 * i + 1)]) for pts in groups.values()]
+
+
+def _pick_per_group(factors, errs, groups):
+    """Per-group factor: errs[f][g] validation error of group g with factor f -> (G,) floats."""
+    e = np.asarray(errs)
+    best = [factors[int(np.argmin(e[:, g]))] for g in range(len(groups))]
+    log.info("ridge factors %s per group: validation error %s -> %s", factors,
+             [[round(float(x), 4) for x in row] for row in e.T], best)
+    return best
+
+
+def _ridge_groups(Xc, Yc, mu, b, factors, rank, val, groups):
+    """Primal :func:`ridge` with the factor picked per output group (see ``groups`` there)."""
+    d = Xc.shape[1]
+    tr = ~val
+    G = Xc[tr].T @ Xc[tr]
+    XtY = Xc[tr].T @ Yc[tr]
+    scale = np.trace(G) / d
+    errs = []
+    for f in factors:
+        r = Xc[val] @ _solve(G, XtY, f * scale) - Yc[val]
+        errs.append([_val_error(r[:, cols]) for cols in groups])
+    best = _pick_per_group(factors, errs, groups)
+    G += Xc[val].T @ Xc[val]
+    XtY += Xc[val].T @ Yc[val]
+    scale = np.trace(G) / d
+    W = np.empty((d, Yc.shape[1]), np.float32)
+    for f in sorted(set(best)):
+        cols = np.concatenate([c for c, g in zip(groups, best) if g == f])
+        W[:, cols] = _solve(G, XtY[:, cols], f * scale)
+    return _stage(mu, W, b, rank)
+
+
 def _val_error(r):
     """Mean point error of residuals (m, K) (K even: 2D points), else the mean squared error."""
     if r.shape[1] % 2 == 0:
@@ -203,7 +251,7 @@ def _val_error(r):
     return float((r ** 2).mean())
 
 
-def _ridge_dual(Xc, Yc, mu, b, factors, rank, val):
+def _ridge_dual(Xc, Yc, mu, b, factors, rank, val, groups=None):
     """:func:`ridge` through the (N, N) kernel system (N < D), same factor selection."""
     X64 = Xc.astype(np.float64)
     Y64 = Yc.astype(np.float64)
@@ -220,7 +268,19 @@ def _ridge_dual(Xc, Yc, mu, b, factors, rank, val):
             Kl = Ktr.copy()
             Kl[np.diag_indices(len(tr))] += f * scale
             A = scipy.linalg.solve(Kl, Y64[tr], assume_a="pos")
-            errs.append(_val_error(K[np.ix_(va, tr)] @ A - Y64[va]))
+            r = K[np.ix_(va, tr)] @ A - Y64[va]
+            errs.append(_val_error(r) if groups is None
+                        else [_val_error(r[:, cols]) for cols in groups])
+        if groups is not None:
+            best = _pick_per_group(factors, errs, groups)
+            scale = float(np.trace(K)) / d
+            A = np.empty_like(Y64)
+            for f in sorted(set(best)):
+                cols = np.concatenate([c for c, g in zip(groups, best) if g == f])
+                Kl = K.copy()
+                Kl[np.diag_indices(n)] += f * scale
+                A[:, cols] = scipy.linalg.solve(Kl, Y64[:, cols], assume_a="pos")
+            return _stage(mu, X64.T @ A, b, rank)
         best = factors[int(np.argmin(errs))]
         log.info("ridge factors %s (dual, n=%d): validation error %s -> %.3g", factors, n,
                  [round(e, 4) for e in errs], best)
@@ -237,22 +297,25 @@ def _solve(G, rhs, lam):
 
 
 def fit_fine_stages(images, truths, owners, starts, mean_shape, patches, ridge_factor=0.3,
-                    rank=None, frame: int = FRAME, val=None, workers: int = 1):
+                    rank=None, frame: int = FRAME, val=None, workers: int = 1,
+                    per_group: bool = False):
     """Train the fine SDM stages.
 
     images : list of (H, W) uint8; truths : list of (68, 2); owners : (N,) image index of each
     start; starts : (N, 68, 2) initial shapes; ``frame`` the fine frame side (px) the mean shape
     (68, 2) lives in; ``ridge_factor`` a float or candidates chosen per stage on ``val`` ((N,)
-    bool). Returns (list of LinearStage, (N, 68, 2) shapes after the last stage).
+    bool), per point group (:data:`POINT_GROUPS`) when ``per_group``. Returns (list of
+    LinearStage, (N, 68, 2) shapes after the last stage).
     """
     cur = np.array(starts, dtype=np.float64)
+    groups = group_columns() if per_group else None
     owners = np.asarray(owners)
     stages = []
     t0 = time.perf_counter()
     for k, patch in enumerate(patches):
         X, Y = _features("fine", len(cur), workers, images=images, truths=truths, owners=owners,
                          cur=cur, mean_shape=mean_shape, patch=patch, frame=frame)
-        st = ridge(X, Y, ridge_factor, rank=rank, val=val)
+        st = ridge(X, Y, ridge_factor, rank=rank, val=val, groups=groups)
         stages.append(st)
         upd = st(X).reshape(-1, 68, 2)
         for q, s in enumerate(cur):
@@ -279,7 +342,7 @@ def fit_pose(shapes, yaws, mean_shape, val=None) -> LinearStage:
 
 
 def fit_pose_stages(images, truths, owners, cur, est, mean_shape, patches, split, ridge_factor,
-                    rank, frame, val, workers, pose_bin=10.0, margin=6.0):
+                    rank, frame, val, workers, pose_bin=10.0, margin=6.0, per_group=False):
     """Pose-selected late fine stages ``split..len(patches)-1`` (see ``sdm.SDMModel.side``).
 
     ``cur`` (N, 68, 2) shapes after stage ``split - 1``, ``est`` (N,) their estimated yaw. The
@@ -305,7 +368,8 @@ def fit_pose_stages(images, truths, owners, cur, est, mean_shape, patches, split
             start[f] = mirror_points(start[f], widths[idx][f][:, None])
         log.info("%s branch: %d samples", name, len(idx))
         st, res = fit_fine_stages(images, truths, own, start, mean_shape, patches[split:],
-                                  ridge_factor, rank, frame, val=val[idx], workers=workers)
+                                  ridge_factor, rank, frame, val=val[idx], workers=workers,
+                                  per_group=per_group)
         if name == "side":
             res[f] = mirror_points(res[f], widths[idx][f][:, None])
         branches[name] = (st, idx, res)
@@ -392,7 +456,8 @@ def train(data: str, renders: int, resolution: int, seed: int, coarse_stages: in
           frame: int = FRAME, mean_extent: float = MEAN_EXTENT, workers: int = 1,
           large_every: int = 0, large_factor: float = 1.75, ridge_coarse=None,
           pose_split: int = 0, pose_bin: float = 10.0, pose_margin: float = 6.0,
-          frontal_extra: int = 0, frontal_yaw: float = 22.0) -> SDMModel:
+          frontal_extra: int = 0, frontal_yaw: float = 22.0,
+          ridge_per_group: bool = False) -> SDMModel:
     """Render the training scenes and fit the whole model (see the module docstring).
 
     Descriptors are computed with ``sdm.PREFILTER`` as set by the caller (:func:`main` turns it
@@ -455,7 +520,7 @@ def train(data: str, renders: int, resolution: int, seed: int, coarse_stages: in
     split = pose_split if 0 < pose_split < len(patches) else len(patches)
     stages, f_cur = fit_fine_stages(images, truths, f_owner, f_cur, mean_shape, patches[:split],
                                     ridge_factor, rank, frame, val=img_val[f_owner],
-                                    workers=workers)
+                                    workers=workers, per_group=ridge_per_group)
     proto.fine.extend(stages)
     if split < len(patches):
         proto.pose = fit_pose(f_cur, yaws[f_owner], mean_shape, img_val[f_owner])
@@ -463,7 +528,8 @@ def train(data: str, renders: int, resolution: int, seed: int, coarse_stages: in
         est = np.array([proto.yaw(c) for c in f_cur])
         centre, side, f_cur = fit_pose_stages(images, truths, f_owner, f_cur, est, mean_shape,
                                               patches, split, ridge_factor, rank, frame,
-                                              img_val[f_owner], workers, pose_bin, pose_margin)
+                                              img_val[f_owner], workers, pose_bin, pose_margin,
+                                              ridge_per_group)
         proto.fine.extend(centre)
         proto.side = side
     err = np.array([sdm.nme(c, truths[i]) for c, i in zip(f_cur, f_owner)])
@@ -525,6 +591,10 @@ def main(argv=None) -> int:
                     help="fine stage patch sizes (px in the fine frame), one per stage")
     ap.add_argument("--ridge", type=float, nargs="+", default=DEFAULTS["ridge"],
                     help="ridge factor candidates of the fine stages")
+    ap.add_argument("--ridge-per-group", action=argparse.BooleanOptionalAction,
+                    default=DEFAULTS.get("ridge_per_group", False),
+                    help="choose the fine stages' ridge factor per point group (jaw, brows, "
+                         "nose, eyes, mouth) instead of one per stage")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                     help="processes for rendering and descriptors (output does not depend on it)")
     ap.add_argument("-v", "--verbose", action="store_true")
@@ -534,6 +604,8 @@ def main(argv=None) -> int:
     cfg = dict(DEFAULTS, renders=a.renders, resolution=a.resolution, seed=a.seed,
                frontal_extra=a.frontal_extra, pose_split=a.pose_split,
                patches=list(a.patches), ridge=list(a.ridge))
+    if a.ridge_per_group or "ridge_per_group" in DEFAULTS:  # key absent: older models' config
+        cfg["ridge_per_group"] = bool(a.ridge_per_group)
     t0 = time.perf_counter()
     prefilter = sdm.PREFILTER
     sdm.PREFILTER = bool(cfg["prefilter"])
@@ -545,7 +617,8 @@ def main(argv=None) -> int:
                       large_factor=cfg["large_factor"], ridge_coarse=cfg["ridge_coarse"],
                       pose_split=cfg["pose_split"], pose_bin=cfg["pose_bin"],
                       pose_margin=cfg["pose_margin"], frontal_extra=cfg["frontal_extra"],
-                      frontal_yaw=cfg["frontal_yaw"])
+                      frontal_yaw=cfg["frontal_yaw"],
+                      ridge_per_group=cfg.get("ridge_per_group", False))
     finally:
         sdm.PREFILTER = prefilter
     from facedt_usd.landmarks.synth import HELDOUT_STREAM, TRAIN_STREAM
