@@ -77,6 +77,20 @@ def _mesh(stage, path: str, points: np.ndarray, counts: np.ndarray, indices: np.
     return mesh
 
 
+def _new_stage(path: Path, up_axis, meters_per_unit: float, animated: bool):
+    """A new stage with its up axis and units, and the shot's frame range when animated."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, up_axis)
+    UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
+    if animated:
+        stage.SetStartTimeCode(1)
+        stage.SetEndTimeCode(FRAMES)
+        stage.SetTimeCodesPerSecond(24)
+    return stage
+
+
 def write(outdir: Path) -> None:
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
@@ -88,12 +102,7 @@ def write(outdir: Path) -> None:
     # ---- source asset ---------------------------------------------------------------------
     head, counts, indices, deltas = build_source(ict)
     path = outdir / "source_head.usdc"
-    stage = Usd.Stage.CreateNew(str(path))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
-    stage.SetStartTimeCode(1)
-    stage.SetEndTimeCode(FRAMES)
-    stage.SetTimeCodesPerSecond(24)
+    stage = _new_stage(path, UsdGeom.Tokens.y, 0.01, animated=True)
     root = UsdSkel.Root.Define(stage, "/Head")
     stage.SetDefaultPrim(root.GetPrim())
     mesh = _mesh(stage, "/Head/Face", head, counts, indices)
@@ -127,9 +136,7 @@ def write(outdir: Path) -> None:
     # ---- target asset ---------------------------------------------------------------------
     pts, tris = build_target(ict)
     path = outdir / "target_head.usdc"
-    stage = Usd.Stage.CreateNew(str(path))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    stage = _new_stage(path, UsdGeom.Tokens.z, 1.0, animated=False)
     char = UsdGeom.Xform.Define(stage, "/Character")
     stage.SetDefaultPrim(char.GetPrim())
     _mesh(stage, "/Character/Head", pts, np.full(len(tris), 3), tris.ravel())
@@ -137,12 +144,7 @@ def write(outdir: Path) -> None:
 
     # ---- shot -----------------------------------------------------------------------------
     path = outdir / "shot.usda"
-    stage = Usd.Stage.CreateNew(str(path))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    stage.SetStartTimeCode(1)
-    stage.SetEndTimeCode(FRAMES)
-    stage.SetTimeCodesPerSecond(24)
+    stage = _new_stage(path, UsdGeom.Tokens.z, 1.0, animated=True)
     shot = UsdGeom.Xform.Define(stage, "/Shot")
     stage.SetDefaultPrim(shot.GetPrim())
     # typeless def: the SkelRoot type comes through the reference

@@ -49,7 +49,7 @@ from facedt_usd.correspondence import (
 from facedt_usd.deform import barycentric
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.mesh import FaceMesh, triangle_normals
-from facedt_usd.transfer import TransferSolver, consistent_contacts, contact_pairs
+from facedt_usd.transfer import TransferSolver, consistent_contacts, contact_pairs, local_edge
 
 __all__ = [
     "Pieces", "split_pieces", "match_pieces", "kabsch", "TransferOutput", "transfer_shapes",
@@ -303,25 +303,17 @@ def static_anchors(source_skin: FaceMesh, target_skin: FaceMesh, pairs: np.ndarr
     # is within STATIC_SNAP edges, an edge being the larger of the two meshes' local edges: a
     # coarser target cannot place the border of the moving region more finely than its own
     # edges (docs/transfer.md has the measurements)
-    local = _mean_edge(fs, st)
+    local = local_edge(fs, st)
     dn, vn = cKDTree(fs).query(target_skin.points)
     on_vertex = dn < ON_VERTEX * local[vn]
     moving &= ~(on_vertex & (peak[vn] <= tolerance))
     still = np.flatnonzero(peak <= tolerance)
     if len(still):
         ds, vs = cKDTree(fs[still]).query(target_skin.points)
-        reach = np.maximum(local[still[vs]], _mean_edge(target_skin.points, target_skin.triangles))
+        reach = np.maximum(local[still[vs]], local_edge(target_skin.points, target_skin.triangles))
         moving &= ~(~on_vertex & (ds < STATIC_SNAP * reach))
     bad_v |= moving
     return np.flatnonzero(~bad_v & target_skin.used_vertices).astype(np.int64)
-
-
-def _mean_edge(points, triangles):
-    """(n,) mean length of the edges around every vertex (0 for unused vertices)."""
-    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
-    el = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
-    return np.bincount(e.ravel(), np.repeat(el, 2), minlength=len(points)) / np.maximum(
-        np.bincount(e.ravel(), minlength=len(points)), 1)
 
 
 def _peak(offsets, n):

@@ -194,6 +194,16 @@ def _name_pieces(pieces: list, source: FaceInput, target: FaceInput) -> list:
     return out
 
 
+def _part_labels(face: FaceInput):
+    """(n,) object: leaf name of the prim each vertex came from; None for a one-prim face."""
+    if not face.parts:
+        return None
+    lab = np.full(len(face.points), None, dtype=object)
+    for path, start, count, _ in face.parts:
+        lab[start:start + count] = str(path).rsplit("/", 1)[-1]
+    return lab
+
+
 def transfer_target(job: Job, cfg: Config, src: PreparedFace, tgt: PreparedFace, report: Report,
                      progress: Progress) -> TargetResult:
     """Align the source onto one target, build the correspondence, transfer every shape,
@@ -232,15 +242,6 @@ def transfer_target(job: Job, cfg: Config, src: PreparedFace, tgt: PreparedFace,
     def relay(stage, done, total, message=""):
         progress(stage, done, total, message or tgt.input.prim_path)
 
-    def part_labels(face):
-        """(n,) leaf name of the prim every vertex came from, or None for a one-prim face."""
-        if not face.parts:
-            return None
-        lab = np.full(len(face.points), None, dtype=object)
-        for path, start, count, _ in face.parts:
-            lab[start:start + count] = str(path).rsplit("/", 1)[-1]
-        return lab
-
     mode = cfg.correspondence.hold_markers
     authored = src.landmarks.view == "override" and tgt.landmarks.view == "override"
     hold = np.full(int(use.sum()), mode == "all" or (mode == "authored" and authored))
@@ -249,7 +250,7 @@ def transfer_target(job: Job, cfg: Config, src: PreparedFace, tgt: PreparedFace,
             src_mesh, tgt.mesh, s_ids[use], t_ids[use], batch @ lin,
             cfg.correspondence, solver=cfg.transfer.solver,
             sparse_tolerance=cfg.transfer.sparse_tolerance, progress=relay, hold_markers=hold,
-            source_labels=part_labels(job.source), target_labels=part_labels(tgt.input))
+            source_labels=_part_labels(job.source), target_labels=_part_labels(tgt.input))
     inv = np.linalg.inv(tgt.frame.matrix[:3, :3])
     local_off = out.target_offsets @ inv  # (s, nt, 3) target local offsets
     # the same relative tolerance the transfer applied in canonical space, in local units

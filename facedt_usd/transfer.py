@@ -38,7 +38,8 @@ from facedt_usd.deform import (
 from facedt_usd.errors import TransferError
 from facedt_usd.mesh import FaceMesh
 
-__all__ = ["TransferSolver", "REGULARIZATION", "Contacts", "contact_pairs", "CONTACT_WEIGHT"]
+__all__ = ["TransferSolver", "REGULARIZATION", "Contacts", "contact_pairs", "consistent_contacts",
+           "local_edge", "CONTACT_WEIGHT"]
 
 log = logging.getLogger(__name__)
 
@@ -302,8 +303,11 @@ class Contacts:
         return len(self.vertex)
 
 
-def _local_edge(points, triangles):
-    """(n,) mean length of the edges around every vertex."""
+def local_edge(points, triangles):
+    """(n,) mean length of the edges around every vertex (0 for unused ones).
+
+    points : (n, 3) float, triangles : (t, 3) int.
+    """
     e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
     el = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
     cnt = np.bincount(e.ravel(), minlength=len(points))
@@ -334,7 +338,7 @@ def contact_pairs(source: FaceMesh, target: FaceMesh, source_offsets: np.ndarray
     nt, ns = target.n_points, source.n_points
     w = sp.csr_matrix((bw.ravel(), (np.repeat(np.arange(nt), 3), sv.ravel())), shape=(nt, ns))
     z0 = w @ source.points
-    h = _local_edge(target.points, target.triangles)
+    h = local_edge(target.points, target.triangles)
     # where the map from target to source tears (two neighbours land far apart on the source:
     # a vertex of one lip mapped onto the other lip) the source motion under the target says
     # nothing reliable about the pair: such vertices and their neighbours start no contact

@@ -43,3 +43,26 @@ def grid_triangles(n: int, m: int) -> np.ndarray:
     a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
     c, d = idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
     return np.stack([np.stack([a, b, c], 1), np.stack([a, c, d], 1)], 1).reshape(-1, 3)
+
+
+def subdivided_sphere(points, triangles, level: int):
+    """Unit sphere from a polyhedron: every level splits each triangle in four at its edge
+    midpoints, pushed onto the sphere. points (v, 3), triangles (t, 3) -> (points, triangles)."""
+    v = [np.asarray(x, dtype=float) / np.linalg.norm(x) for x in np.asarray(points, float)]
+    f = [tuple(int(i) for i in t) for t in triangles]
+    for _ in range(level):
+        cache, nf = {}, []
+
+        def mid(a, b):
+            key = (min(a, b), max(a, b))
+            if key not in cache:
+                q = v[a] + v[b]
+                v.append(q / np.linalg.norm(q))
+                cache[key] = len(v) - 1
+            return cache[key]
+
+        for a, b, c in f:
+            ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
+            nf += [(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)]
+        f = nf
+    return np.array(v), np.array(f)

@@ -18,7 +18,7 @@ import pytest
 from facedt_usd import api, cli
 from facedt_usd.errors import AuthoringError, InputError, JobError, LandmarkError, UsageError
 from tests.fixtures.make_fixtures import ellipsoid as _ellipsoid
-from tests.fixtures.make_fixtures import template_landmarks
+from tests.fixtures.make_fixtures import sparse_blend_shape, template_landmarks
 
 pxr = pytest.importorskip("pxr")
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt  # noqa: E402
@@ -70,15 +70,8 @@ def make_shot(folder: Path, target_same_as_source: bool = False, z_up_target=Fal
     binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
     targets = []
     for name, c in SHAPES.items():
-        off = bump(src_pts, c, 0.15)
-        nz = np.flatnonzero(np.linalg.norm(off, axis=1) > 0)
-        bs = UsdSkel.BlendShape.Define(stage, f"/World/Src/Face/{name}")
-        bs.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(off[nz].astype(np.float32)))
-        bs.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(nz.astype(np.int32)))
-        if name == "chin":
-            ib = bs.CreateInbetween("half")
-            ib.SetWeight(0.5)
-            ib.SetOffsets(Vt.Vec3fArray.FromNumpy((0.3 * off[nz]).astype(np.float32)))
+        bs = sparse_blend_shape(stage, f"/World/Src/Face/{name}", bump(src_pts, c, 0.15),
+                                0.3 if name == "chin" else None)
         targets.append(bs.GetPath())
     binding.CreateBlendShapesAttr(Vt.TokenArray(list(SHAPES)))
     binding.CreateBlendShapeTargetsRel().SetTargets(targets)

@@ -22,6 +22,7 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from facedt_usd.errors import LandmarkError, MeshError
 from facedt_usd.frame import rotation_to_canonical
@@ -132,8 +133,6 @@ def _onto_skin(ids, points, skin_vertices, tolerance):
     ids : (68,) int64 (-1 = none); points : (n, 3); skin_vertices : (n,) bool.
     Returns (new ids, (68,) bool moved).
     """
-    from scipy.spatial import cKDTree
-
     out = ids.copy()
     off = (ids >= 0) & ~skin_vertices[np.maximum(ids, 0)]
     moved = np.zeros(len(ids), dtype=bool)

@@ -183,19 +183,11 @@ def ridge(X: np.ndarray, Y: np.ndarray, factor, rank: int | None = None,
     if pick and groups is not None:
         return _ridge_groups(Xc, Yc, mu, b, factors, rank, val, groups)
     if pick:
-        tr = ~val
-        G = Xc[tr].T @ Xc[tr]
-        XtY = Xc[tr].T @ Yc[tr]
-        scale = np.trace(G) / d
-        errs = []
-        for f in factors:
-            W = _solve(G, XtY, f * scale)
-            errs.append(_val_error(Xc[val] @ W - Yc[val]))
+        G, XtY, errs = _validated_gram(Xc, Yc, val, factors, [slice(None)])
+        errs = [e[0] for e in errs]
         best = factors[int(np.argmin(errs))]
         log.info("ridge factors %s: validation error %s -> %.3g", factors,
                  [round(e, 4) for e in errs], best)
-        G += Xc[val].T @ Xc[val]
-        XtY += Xc[val].T @ Yc[val]
     else:
         best = factors[0]
         G = Xc.T @ Xc
@@ -222,8 +214,14 @@ def _pick_per_group(factors, errs, groups):
     return best
 
 
-def _ridge_groups(Xc, Yc, mu, b, factors, rank, val, groups):
-    """Primal :func:`ridge` with the factor picked per output group (see ``groups`` there)."""
+def _validated_gram(Xc, Yc, val, factors, groups):
+    """Validation errors of every candidate factor, and the Gram system of all rows.
+
+    Xc : (N, D), Yc : (N, K) centred; val : (N,) bool validation rows; groups : list of column
+    selections of Yc. Each factor is fitted on the other rows; ``errs[f][g]`` is the error of
+    group ``g``'s columns on the validation rows. Returns (G (D, D), XtY (D, K), errs) with G
+    and XtY over all rows, ready for the refit.
+    """
     d = Xc.shape[1]
     tr = ~val
     G = Xc[tr].T @ Xc[tr]
@@ -233,9 +231,16 @@ def _ridge_groups(Xc, Yc, mu, b, factors, rank, val, groups):
     for f in factors:
         r = Xc[val] @ _solve(G, XtY, f * scale) - Yc[val]
         errs.append([_val_error(r[:, cols]) for cols in groups])
-    best = _pick_per_group(factors, errs, groups)
     G += Xc[val].T @ Xc[val]
     XtY += Xc[val].T @ Yc[val]
+    return G, XtY, errs
+
+
+def _ridge_groups(Xc, Yc, mu, b, factors, rank, val, groups):
+    """Primal :func:`ridge` with the factor picked per output group (see ``groups`` there)."""
+    d = Xc.shape[1]
+    G, XtY, errs = _validated_gram(Xc, Yc, val, factors, groups)
+    best = _pick_per_group(factors, errs, groups)
     scale = np.trace(G) / d
     W = np.empty((d, Yc.shape[1]), np.float32)
     for f in sorted(set(best)):

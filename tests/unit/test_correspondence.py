@@ -12,7 +12,7 @@ from facedt_usd.correspondence import (
 )
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.mesh import FaceMesh, triangle_normals
-from tests.conftest import grid_triangles
+from tests.conftest import grid_triangles, subdivided_sphere
 
 
 def height_grid(n, m=None, name="grid", scale=(1.0, 1.0, 1.0)):
@@ -33,23 +33,8 @@ def icosphere(level, name="sphere"):
                   [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2],
                   [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
                   [8, 6, 7], [9, 8, 1]])
-    v = list(v / np.linalg.norm(v, axis=1, keepdims=True))
-    for _ in range(level):
-        cache, nf = {}, []
-
-        def mid(a, b):
-            key = (min(a, b), max(a, b))
-            if key not in cache:
-                p = v[a] + v[b]
-                v.append(p / np.linalg.norm(p))
-                cache[key] = len(v) - 1
-            return cache[key]
-
-        for a, b, c in f:
-            ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
-            nf += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
-        f = np.array(nf)
-    return FaceMesh.from_triangles(np.array(v), f, name=name)
+    v, f = subdivided_sphere(v, f, level)
+    return FaceMesh.from_triangles(v, f, name=name)
 
 
 def uv_sphere(n_lat, n_lon, name="uvsphere"):

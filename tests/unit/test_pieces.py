@@ -7,6 +7,7 @@ from facedt_usd.config import CorrespondenceConfig
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.mesh import FaceMesh
 from facedt_usd.pieces import kabsch, split_pieces, transfer_shapes
+from tests.conftest import subdivided_sphere
 
 
 def grid(n, m=None, scale=(1.0, 1.0, 1.0)):
@@ -24,25 +25,9 @@ def grid(n, m=None, scale=(1.0, 1.0, 1.0)):
 
 def octa_sphere(level):
     """Unit sphere from a subdivided octahedron: (points, triangles)."""
-    v = [np.array(x, float) for x in
-         [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]]
+    v = [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]
     f = [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]
-    for _ in range(level):
-        cache, nf = {}, []
-
-        def mid(a, b):
-            k = (min(a, b), max(a, b))
-            if k not in cache:
-                q = v[a] + v[b]
-                v.append(q / np.linalg.norm(q))
-                cache[k] = len(v) - 1
-            return cache[k]
-
-        for a, b, c in f:
-            ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
-            nf += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
-        f = nf
-    return np.array(v), np.array(f)
+    return subdivided_sphere(v, f, level)
 
 
 def assemble(parts, name):
