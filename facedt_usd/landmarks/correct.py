@@ -94,6 +94,10 @@ REGIONS = {
 _MIN_RATIO, _MAX_RATIO = 0.5, 2.0
 _MAX_CENTRE = 0.5  # loop centroid within this fraction of the landmark width
 _MAX_TILT_DEG = 30.0  # width axis within this angle of canonical X
+_FIT_WEIGHT = 2.0  # weight of the loop's misfit to the detected contour in the loop score
+#: detected points round each region, in order (the closed contour a loop must follow)
+_CONTOURS = {"eye_right": tuple(range(36, 42)), "eye_left": tuple(range(42, 48)),
+             "mouth": tuple(range(60, 68))}
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,8 +169,34 @@ def _loop_candidates(mesh, points, visible):
     return cands
 
 
-def _choose(region, name, ids, mesh, points, cands):
-    """Best plausible loop for a region, or (None, reason)."""
+def _contour_fit(loop_img: np.ndarray, contour: np.ndarray) -> float:
+    """Symmetric mean distance between a projected loop and the detected contour, / its width.
+
+    loop_img : (m, 2) image positions of the loop's vertices (closed polyline); contour : (k, 2)
+    the detector's points of the feature in order round it (closed polygon).
+    """
+    def to_polyline(pts, poly):
+        a = poly
+        b = np.roll(poly, -1, axis=0)
+        ab = b - a
+        t = np.einsum("pkd,kd->pk", pts[:, None, :] - a[None], ab)
+        t = np.clip(t / np.maximum((ab * ab).sum(axis=1), 1e-12), 0.0, 1.0)
+        near = a[None] + t[..., None] * ab[None]
+        return np.linalg.norm(pts[:, None, :] - near, axis=2).min(axis=1).mean()
+
+    width = float(np.ptp(contour[:, 0]))
+    if not width > 0:
+        return 0.0
+    return float(to_polyline(contour, loop_img) + to_polyline(loop_img, contour)) / width
+
+
+def _choose(region, name, ids, mesh, points, cands, contour=None, to_image=None):
+    """Best plausible loop for a region, or (None, reason).
+
+    Without the detected ``contour`` ((k, 2) image points round the feature) the loop must lie
+    on the piece holding most of the region's points; with it (and ``to_image``), any piece
+    holding one of them is a candidate and the loop's fit to the contour joins the score.
+    """
     mem = np.array(region.centre_from)
     vid = ids[mem]
     vid = vid[vid >= 0]
@@ -174,7 +204,14 @@ def _choose(region, name, ids, mesh, points, cands):
         return None, f"left alone: only {len(vid)} of its points are on the mesh"
     comps = mesh.components[vid]
     vals, counts = np.unique(comps, return_counts=True)
-    comp = int(vals[np.argmax(counts)])
+    fit = None
+    if contour is not None and to_image is not None and np.isfinite(contour).all():
+        comp = {int(v) for v in vals}
+
+        def fit(loop):
+            return _contour_fit(np.asarray(to_image(points[loop]), dtype=np.float64), contour)
+    else:
+        comp = {int(vals[np.argmax(counts)])}
     centre = points[vid].mean(axis=0)
     a, b = ids[list(region.width_pair)]
     if a >= 0 and b >= 0 and a != b:
@@ -184,19 +221,22 @@ def _choose(region, name, ids, mesh, points, cands):
         width = float(np.max(np.linalg.norm(q[:, None] - q[None], axis=2)))
     if not width > 0:
         return None, "left alone: its points collapse onto one vertex"
-    best, why = _best_loop(cands, mesh, points, comp, centre, width)
+    best, why = _best_loop(cands, mesh, points, comp, centre, width, fit)
     if best is not None:
         return best, None
     return None, "left alone: " + (why or "no boundary loop on its surface (closed lids "
                                    "or a sealed mouth?)")
 
 
-def _best_loop(cands, mesh, points, comp, centre, width):
-    """((loop, source) or None, why) on piece ``comp``, nearest the landmarks' centre and width."""
+def _best_loop(cands, mesh, points, comp, centre, width, fit=None):
+    """((loop, source) or None, why) on a piece of ``comp`` (set of piece ids), nearest the
+    landmarks' centre and width; ``fit(loop) -> float`` (contour misfit / width), if given, is
+    added to the score with weight :data:`_FIT_WEIGHT`."""
     best, best_score, why = None, np.inf, None
     cos_tilt = np.cos(np.radians(_MAX_TILT_DEG))
     for loop, source in cands:
-        if len(loop) < 6 or not (mesh.components[loop] == comp).all():
+        pieces = mesh.components[loop]
+        if len(loop) < 6 or int(pieces[0]) not in comp or not (pieces == pieces[0]).all():
             continue
         q = points[loop]
         mu, e1, h = loop_axes(q)
@@ -218,6 +258,8 @@ def _best_loop(cands, mesh, points, comp, centre, width):
             why = "loop is taller than wide"
             continue
         score = dist / width + abs(np.log(ratio))
+        if fit is not None:
+            score += _FIT_WEIGHT * fit(loop)
         if score < best_score - 1e-12:
             best, best_score = (loop, source), score
     return best, why
@@ -321,7 +363,10 @@ def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
     cands = _loop_candidates(mesh, p, visible)
     for name in regions:
         region = REGIONS[name]
-        best, why = _choose(region, name, ids, mesh, p, cands)
+        contour = None
+        if detected is not None and to_image is not None:
+            contour = np.asarray(detected, dtype=np.float64)[list(_CONTOURS[name])]
+        best, why = _choose(region, name, ids, mesh, p, cands, contour, to_image)
         if best is None:
             reasons[name] = why
             log.info("%s: %s %s", mesh.name, name, why)

@@ -11,8 +11,8 @@ Inference on ``(image, valid)``:
 3. **Fine stages**: the image is warped into a ``model.frame`` px frame (160 for new models) by
    the similarity that maps the current shape onto the mean shape; SIFT-like 4x4x8 histograms at
    the 68 points (integral images) drive ridge-regressed shape updates, patch sizes shrinking
-   per stage (40 -> 16 px). Warps that shrink the image area-average it first (:func:`_warp`), so
-   a 512 px render gives the descriptors of the ~288 px training renders.
+   per stage (40 -> 16 px). Warps that shrink the image can area-average it first (:func:`_warp`,
+   :data:`PREFILTER`, off as trained).
    A model may carry **pose-selected late stages** (``model.side``): after the first
    ``model.split`` fine stages a linear regressor estimates the yaw from the similarity-normalised
    shape; within +/-``model.pose_bin`` degrees the remaining stages are ``model.fine[split:]``
@@ -24,6 +24,9 @@ Inference on ``(image, valid)``:
    returned are the mean of the direct result (averaged with the perturbed re-runs) and the
    un-mirrored result. ``confidence = sigmoid(classifier) * exp(-(spread/s0)^2) *
    exp(-(mirror/m0)^2)`` with spread and mirror distances as fractions of the outer-eye distance.
+5. **Region stages** (``model.regions``, :mod:`regions`): the eyes and the mouth of that result
+   are refined by small local cascades that read the image at 2.5x the fine frame's resolution
+   (models without regions skip this). The confidence is the cascade's.
 """
 
 from __future__ import annotations
@@ -34,12 +37,16 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from facedt_usd.errors import LandmarkError, UsageError
 from facedt_usd.landmarks.detector import Detection, mirror_points
 from facedt_usd.landmarks.features import grid_descriptor, local_descriptors, orientation_integrals
+from facedt_usd.landmarks.regions import Region, refine_regions
+from facedt_usd.landmarks.warp import apply_affine as _apply
+from facedt_usd.landmarks.warp import extent as _extent
+from facedt_usd.landmarks.warp import invert_affine as _invert
+from facedt_usd.landmarks.warp import similarity, warp_image
 
 __all__ = ["SDMModel", "SDMDetector", "DEFAULT_MODEL", "FORMAT_VERSION", "similarity",
            "fine_features", "coarse_features", "nme"]
@@ -62,50 +69,9 @@ def nme(pred: np.ndarray, truth: np.ndarray) -> float:
     return float(np.linalg.norm(pred - truth, axis=1).mean() / max(d, 1e-9))
 
 
-def similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Least-squares similarity (2, 3) mapping src (k, 2) onto dst (k, 2) (Umeyama, no flip)."""
-    ms, md = src.mean(axis=0), dst.mean(axis=0)
-    a, b = src - ms, dst - md
-    var = (a * a).sum()
-    sxx = (a * b).sum()
-    cross = (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum()
-    ang = np.arctan2(cross, sxx)
-    s = np.hypot(sxx, cross) / max(var, 1e-12)
-    r = s * np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
-    return np.hstack([r, (md - r @ ms)[:, None]])
-
-
-def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    return pts @ m[:, :2].T + m[:, 2]
-
-
-def _invert(m: np.ndarray) -> np.ndarray:
-    return cv2.invertAffineTransform(m)
-
-
-def _extent(shape: np.ndarray) -> float:
-    return float(max(np.ptp(shape, axis=0)))
-
-
 def _warp(image: np.ndarray, m: np.ndarray, size: int) -> np.ndarray:
-    """``image`` (H, W) uint8 warped by ``m`` (2, 3) into a (size, size) image.
-
-    A warp that shrinks by more than 1/0.8 first area-averages the image down to about the
-    target scale (warpAffine itself only interpolates, which aliases), so a large render yields
-    the same descriptors as the training renders near scale 1.
-    """
-    s = float(np.sqrt(abs(np.linalg.det(m[:, :2]))))
-    if s < 0.8 and PREFILTER:
-        h, w = image.shape
-        nw, nh = max(int(round(w * s)), 1), max(int(round(h * s)), 1)
-        small = cv2.resize(image, (nw, nh), interpolation=cv2.INTER_AREA)
-        # small pixel x' = (x + 0.5) * nw / w - 0.5  ->  x = (x' + 0.5) * w / nw - 0.5
-        fx, fy = w / nw, h / nh
-        up = np.array([[fx, 0.0, 0.5 * fx - 0.5], [0.0, fy, 0.5 * fy - 0.5], [0.0, 0.0, 1.0]])
-        m = m @ up
-        image = small
-    return cv2.warpAffine(image, m, (size, size), flags=cv2.INTER_LINEAR,
-                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    """:func:`warp.warp_image` with the cascade's :data:`PREFILTER` setting."""
+    return warp_image(image, m, size, PREFILTER)
 
 
 def _crop_transform(shape: np.ndarray) -> np.ndarray:
@@ -183,6 +149,7 @@ class SDMModel:
     side: list = field(default_factory=list)  # LinearStage: late stages for |yaw| > pose_bin
     pose: LinearStage | None = None   # pose_features (136,) -> yaw (1,) degrees
     pose_bin: float = 10.0            # |yaw| above which the side stages run
+    regions: list = field(default_factory=list)  # regions.Region, run after the cascade
 
     @property
     def split(self) -> int:
@@ -206,6 +173,13 @@ class SDMModel:
         groups = [("coarse", self.coarse), ("fine", self.fine), ("cls", [self.classifier])]
         if self.side:
             groups += [("side", self.side), ("pose", [self.pose])]
+        for r in self.regions:
+            arrays[f"reg_{r.name}_meta"] = np.array(
+                [float(r.scale), float(r.size), float(r.paired)] + [float(p) for p in r.patches])
+            arrays[f"reg_{r.name}_idx"] = np.asarray(r.idx, np.int64)
+            groups.append((f"reg_{r.name}_", r.stages))
+        if self.regions:
+            arrays["region_names"] = np.array(json.dumps([r.name for r in self.regions]))
         for name, stages in groups:
             arrays[f"{name}_n"] = np.array(len(stages))
             for i, st in enumerate(stages):
@@ -236,6 +210,13 @@ class SDMModel:
                         for i in range(int(z[f"{name}_n"]))]
 
             meta = json.loads(str(z["config"]))
+            regions = []
+            for name in json.loads(str(z["region_names"])) if "region_names" in z else []:
+                mt = z[f"reg_{name}_meta"]
+                regions.append(Region(name=name, idx=z[f"reg_{name}_idx"], scale=float(mt[0]),
+                                      size=int(mt[1]), paired=bool(mt[2]),
+                                      patches=[float(p) for p in mt[3:]],
+                                      stages=stages(f"reg_{name}_")))
             return cls(mean_shape=z["mean_shape"].astype(np.float64), coarse=stages("coarse"),
                        fine=stages("fine"), patches=[float(p) for p in z["patches"]],
                        classifier=stages("cls")[0], hypotheses=z["hypotheses"],
@@ -243,7 +224,8 @@ class SDMModel:
                        frame=int(z["frame"]) if "frame" in z else LEGACY_FRAME,
                        side=stages("side") if "side_n" in z else [],
                        pose=stages("pose")[0] if "pose_n" in z else None,
-                       pose_bin=float(z["pose_bin"]) if "pose_bin" in z else 10.0)
+                       pose_bin=float(z["pose_bin"]) if "pose_bin" in z else 10.0,
+                       regions=regions)
 
     # ------------------------------------------------------------------ cascade
     def start_shapes(self, valid: np.ndarray) -> list:
@@ -316,6 +298,8 @@ class SDMDetector:
     spread_from = 1
     #: average the perturbed re-runs into the direct result (test-time augmentation)
     average_spread = True
+    #: run the model's region stages (if it has any) on the final points
+    use_regions = True
 
     def __init__(self, model: SDMModel):
         self.model = model
@@ -374,6 +358,9 @@ class SDMDetector:
         mirror = float(np.linalg.norm(back - shape, axis=1).mean() / eye)
         direct = np.mean([shape] + runs, axis=0) if self.average_spread else shape
         points = 0.5 * (direct + back)
+        regions = [r.name for r in m.regions] if self.use_regions else []
+        if regions:
+            points = refine_regions(m.regions, image, points, m.mean_shape, flipped=fimg)
         s_cls = 0.5 * (sc + fsc)
         z = (s_cls - cal.get("cls_mid", 0.0)) / cal.get("cls_width", 0.15)
         p_cls = 1.0 / (1.0 + np.exp(-z))
@@ -385,7 +372,7 @@ class SDMDetector:
                    "spread": round(spread, 5),
                    "mirror": round(mirror, 5), "p_classifier": round(float(p_cls), 4),
                    "p_spread": round(p_spread, 4), "p_mirror": round(p_mirror, 4),
-                   "ms": round(ms, 2), "model_version": FORMAT_VERSION}
+                   "ms": round(ms, 2), "model_version": FORMAT_VERSION, "regions": regions}
         log.debug("sdm detection: %s", details)
         return Detection(points=points, confidence=conf, details=details)
 

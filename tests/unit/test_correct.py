@@ -241,3 +241,58 @@ def test_blend_out_of_range_is_an_error():
     mesh = face_mesh()
     with pytest.raises(MeshError):
         correct_eyes_mouth(mesh, mesh.points, truth_ids(mesh), blend=1.5)
+
+
+def _with_lash_strip(face):
+    """The synthetic face plus a separate strip just in front of the right eye (like a shell
+    of eyelashes): its rim is a rectangle as wide as the eye, centred on it, but taller."""
+    cx, cy, rx, ry = HOLES["eye_right"]
+    xs = np.linspace(cx - rx, cx + rx, 17)
+    ys = np.array([cy - 0.075, cy + 0.075])
+    x, y = np.meshgrid(xs, ys)
+    z = 0.3 * (1 - 0.5 * x**2 - 0.5 * y**2) + 0.01
+    strip = np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
+    n = len(xs)
+    a = np.arange(n - 1)
+    tris = np.concatenate([np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)])
+    pts = np.concatenate([face.points, strip])
+    all_tris = np.concatenate([face.triangles, tris + len(face.points)])
+    return FaceMesh.from_triangles(pts, all_tris, name=face.name), len(face.points)
+
+
+@pytest.mark.parametrize("fit_weight", [None, 0.0])
+def test_detected_contour_picks_the_loop_that_follows_it(fit_weight, monkeypatch):
+    import facedt_usd.landmarks.correct as correct
+
+    if fit_weight is not None:  # without the fit term the strip's rim would win
+        monkeypatch.setattr(correct, "_FIT_WEIGHT", fit_weight)
+    face = face_mesh()
+    truth = truth_ids(face)
+    mesh, first_strip = _with_lash_strip(face)
+    p = mesh.points
+    ids = truth.copy()
+    strip_ids = np.arange(first_strip, mesh.n_points)
+    for lm in (36, 37, 38, 39):  # most of the eye's points lifted onto the strip
+        ids[lm] = strip_ids[np.argmin(np.linalg.norm(p[strip_ids, :2] - p[truth[lm], :2], axis=1))]
+
+    def to_image(q):
+        return np.asarray(q)[:, :2] * [100.0, -100.0] + 200.0
+
+    detected = np.full((68, 2), np.nan)
+    detected[36:48] = to_image(p[truth[36:48]])
+    detected[48:68] = to_image(p[truth[48:68]])
+    comp = mesh.components
+    strip_piece = comp[first_strip]
+    # without the contour the loop is taken on the piece holding most points: the strip's rim
+    blind = correct_eyes_mouth(mesh, p, ids, regions=("eye_right",))
+    assert (comp[blind.loops["eye_right"]] == strip_piece).all()
+    # with it, the hole whose rim follows the detected eye wins
+    seen = correct_eyes_mouth(mesh, p, ids, regions=("eye_right",), detected=detected,
+                              to_image=to_image, blend=0.7)
+    loop = seen.loops["eye_right"]
+    if fit_weight is not None:
+        assert (comp[loop] == strip_piece).all()
+        return
+    assert (comp[loop] != strip_piece).all()
+    err = np.linalg.norm(p[seen.vertex_ids[36:42]] - p[truth[36:42]], axis=1)
+    assert err.max() < 0.03, err

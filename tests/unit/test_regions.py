@@ -1,0 +1,113 @@
+"""Region stages after the SDM cascade (landmarks.regions, train_regions helpers)."""
+
+import numpy as np
+import pytest
+
+from facedt_usd.landmarks import mirror_points
+from facedt_usd.landmarks.detector import MIRROR_68
+from facedt_usd.landmarks.regions import REGION_DEFS, Region, refine_regions, region_frame
+from facedt_usd.landmarks.sdm import LinearStage, SDMModel
+from facedt_usd.landmarks.train_regions import _frame_size, _jitter
+from facedt_usd.landmarks.warp import apply_affine
+
+
+@pytest.fixture(scope="module")
+def face():
+    """An upright 68-point shape: (mean shape in a 160 frame, the same face in a 400 px image)."""
+    rng = np.random.default_rng(3)
+    mean = np.stack([np.linspace(30, 130, 68), 80 + 30 * np.sin(np.linspace(0, 6, 68))], 1)
+    mean = mean + rng.normal(0, 3, mean.shape)
+    # make the shape left/right consistent with the iBUG permutation (x mirrored about 80)
+    mirrored = mean.copy()
+    mirrored[:, 0] = 159 - mirrored[:, 0]
+    mean = 0.5 * (mean + mirrored[MIRROR_68])
+    shape = mean * 1.7 + [40.0, 25.0]  # image = 1.7 x frame, no rotation
+    return mean, shape
+
+
+def _const_region(name, offset, size=96):
+    idx, paired, scale = REGION_DEFS[name]
+    k = len(idx)
+    d = k * 128
+    st = LinearStage(np.zeros(d, np.float32), np.zeros((d, 1), np.float32),
+                     np.zeros((1, 2 * k), np.float32), np.tile(np.float32(offset), k))
+    return Region(name=name, idx=np.asarray(idx), scale=scale, size=size, paired=paired,
+                  patches=[12.0], stages=[st])
+
+
+def test_frame_centres_the_region_at_its_scale(face):
+    mean, shape = face
+    idx, _, scale = REGION_DEFS["eye"]
+    m = region_frame(shape, mean, idx, scale, 96)
+    local = apply_affine(m, shape[list(idx)])
+    np.testing.assert_allclose(local.mean(axis=0), [47.5, 47.5], atol=1e-9)
+    # image -> frame scale: (1 / 1.7) face similarity x region magnification
+    np.testing.assert_allclose(np.sqrt(abs(np.linalg.det(m[:, :2]))), scale / 1.7, rtol=1e-9)
+
+
+def test_paired_region_moves_the_left_side_through_the_mirror(face):
+    mean, shape = face
+    img = np.zeros((400, 400), np.uint8)
+    eye = _const_region("eye", [1.0, 0.5])
+    out = refine_regions([eye], img, shape, mean)
+    k = 1.7 / eye.scale  # frame px -> image px
+    right, left = list(range(36, 42)), list(range(42, 48))
+    np.testing.assert_allclose(out[right] - shape[right], [[k, 0.5 * k]] * 6, atol=1e-6)
+    # the left eye was refined on the mirrored image: its x move is mirrored back
+    np.testing.assert_allclose(out[left] - shape[left], [[-k, 0.5 * k]] * 6, atol=1e-6)
+    others = [i for i in range(68) if i not in right + left]
+    np.testing.assert_array_equal(out[others], shape[others])
+
+
+def test_self_symmetric_region_averages_the_mirror_pass(face):
+    mean, shape = face
+    img = np.zeros((400, 400), np.uint8)
+    mouth = _const_region("mouth", [2.0, 1.0], size=128)
+    out = refine_regions([mouth], img, shape, mean)
+    k = 1.7 / mouth.scale
+    idx = list(range(48, 68))
+    # x moves cancel (image and mirror disagree), y moves agree
+    np.testing.assert_allclose(out[idx] - shape[idx], [[0.0, k]] * 20, atol=1e-6)
+
+
+def test_regions_round_trip_through_the_model_file(face, tmp_path):
+    mean, _ = face
+    zero = LinearStage(np.zeros(8, np.float32), np.zeros((8, 1), np.float32),
+                       np.zeros((1, 136), np.float32), np.zeros(136, np.float32))
+    regions = [_const_region("eye", [1.0, 0.0]), _const_region("nose", [0.0, 2.0], size=80)]
+    model = SDMModel(mean_shape=mean, coarse=[], fine=[zero], patches=[16.0], classifier=zero,
+                     hypotheses=np.zeros((1, 3)), regions=regions)
+    model.save(tmp_path / "m.npz")
+    back = SDMModel.load(tmp_path / "m.npz")
+    assert [r.name for r in back.regions] == ["eye", "nose"]
+    for a, b in zip(regions, back.regions):
+        assert (a.scale, a.size, a.paired, a.patches) == (b.scale, b.size, b.paired, b.patches)
+        np.testing.assert_array_equal(a.idx, b.idx)
+        np.testing.assert_array_equal(a.stages[0].b, b.stages[0].b)
+    assert SDMModel.load(tmp_path / "m.npz").regions[1].paired is False
+
+
+def test_model_without_regions_saves_none(face, tmp_path):
+    mean, _ = face
+    zero = LinearStage(np.zeros(8, np.float32), np.zeros((8, 1), np.float32),
+                       np.zeros((1, 136), np.float32), np.zeros(136, np.float32))
+    SDMModel(mean_shape=mean, coarse=[], fine=[zero], patches=[16.0], classifier=zero,
+             hypotheses=np.zeros((1, 3))).save(tmp_path / "plain.npz")
+    with np.load(tmp_path / "plain.npz") as z:
+        assert not any(k.startswith("reg") for k in z.files)
+    assert SDMModel.load(tmp_path / "plain.npz").regions == []
+
+
+def test_training_helpers(face):
+    mean, shape = face
+    idx = np.asarray(REGION_DEFS["eye"][0])
+    size = _frame_size(mean, idx, 2.0, 24.0)
+    assert size % 2 == 0 and size >= 2 * 24 + np.ptp(mean[idx, 0]) * 2
+    cfg = {"scale_sd": 0.04, "rot_sd": 3.0, "shift": 0.02, "point_sd": 0.01}
+    a = _jitter(shape[idx], 100.0, np.random.default_rng([1, 2]), cfg)
+    b = _jitter(shape[idx], 100.0, np.random.default_rng([1, 2]), cfg)
+    np.testing.assert_array_equal(a, b)  # seeded
+    assert 0 < np.abs(a - shape[idx]).max() < 20
+    # mirrored truth of a mirrored image is the same face
+    w = 400
+    np.testing.assert_allclose(mirror_points(mirror_points(shape, w), w), shape)
