@@ -35,11 +35,12 @@ Loops come from :attr:`FaceMesh.boundary_loops` (true holes). Many production he
 there: the eye sockets and mouth bag are sewn onto the lid and lip lines (ICT-FaceKit does this).
 When ``visible`` vertex flags are given, the boundary loops of the front-visible part of the
 surface are candidates too: the lid margin and the lip line are where the visible skin ends.
-Loops are matched on the connected piece holding most of the group's points. Where the points
-were lifted onto a shell in front of the eye (ICT's tear film and occlusion meshes), that is the
-shell's own lid-shaped hole: trying the skin's visible rim first was measured and is worse (the
-shell's hole follows the lid margin more closely than the rim of the visible skin does; see
-docs/landmarks-accuracy.md). A region is left alone,
+Without the detector's points, loops are matched on the connected piece holding most of the
+group's points (the paper's rule). With them, any piece holding one of the points offers its
+loops, and each loop's misfit to the closed polygon of the detected points (in the image) joins
+its score: on a head whose lid points lift onto shells in front of the eye, the eyelash strip's
+rim is as wide as the eye and centred on it but does not follow the lid line, while the
+occlusion shell's lid-shaped hole and the skin's rim do (docs/landmarks.md). A region is left alone,
 with a reason, when it has fewer than 3 points, no candidate loop, or only implausible ones
 (width ratio to the landmarks outside [0.5, 2], centre too far, not horizontal).
 """
@@ -93,7 +94,7 @@ REGIONS = {
 
 _MIN_RATIO, _MAX_RATIO = 0.5, 2.0
 _MAX_CENTRE = 0.5  # loop centroid within this fraction of the landmark width
-_MAX_TILT_DEG = 30.0  # width axis within this angle of canonical X
+_MAX_TILT_DEG = 30.0  # width axis, seen in the front view, within this angle of X
 _FIT_WEIGHT = 2.0  # weight of the loop's misfit to the detected contour in the loop score
 #: detected points round each region, in order (the closed contour a loop must follow)
 _CONTOURS = {"eye_right": tuple(range(36, 42)), "eye_left": tuple(range(42, 48)),
@@ -233,7 +234,7 @@ def _best_loop(cands, mesh, points, comp, centre, width, fit=None):
     landmarks' centre and width; ``fit(loop) -> float`` (contour misfit / width), if given, is
     added to the score with weight :data:`_FIT_WEIGHT`."""
     best, best_score, why = None, np.inf, None
-    cos_tilt = np.cos(np.radians(_MAX_TILT_DEG))
+    tan_tilt = np.tan(np.radians(_MAX_TILT_DEG))
     for loop, source in cands:
         pieces = mesh.components[loop]
         if len(loop) < 6 or int(pieces[0]) not in comp or not (pieces == pieces[0]).all():
@@ -250,7 +251,7 @@ def _best_loop(cands, mesh, points, comp, centre, width, fit=None):
         if not _MIN_RATIO <= ratio <= _MAX_RATIO:
             why = f"loop width is {ratio:.2f} x the landmarks' width"
             continue
-        if abs(e1[0]) < cos_tilt:
+        if abs(e1[1]) > tan_tilt * abs(e1[0]):  # tilt in the front view (yaw is allowed)
             why = "loop is not horizontal in the front view"
             continue
         hh = (q - mu) @ h

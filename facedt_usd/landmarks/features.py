@@ -30,14 +30,23 @@ def orientation_integrals(image: np.ndarray, bins: int = 8, sigma: float = 1.0) 
     gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3)
     mag, ang = cv2.cartToPolar(gx, gy)  # ang in [0, 2π)
     pos = ang * (bins / (2.0 * np.pi))
-    lo = np.floor(pos).astype(np.int32) % bins
-    hi = (lo + 1) % bins
-    w_hi = (pos - np.floor(pos)).astype(np.float32)
+    fl = np.floor(pos)
+    lo = fl.astype(np.int32)
+    lo[lo >= bins] -= bins  # ang may round up to 2 pi
+    hi = lo + 1
+    hi[hi == bins] = 0
+    w_hi = (pos - fl).astype(np.float32)
     h, w = img.shape
+    n = h * w
+    # each pixel's magnitude split between its two neighbouring bins (lo != hi for bins >= 2)
+    chans = np.zeros(bins * n, np.float32)
+    pix = np.arange(n, dtype=np.int64)
+    chans[lo.ravel() * n + pix] = (mag * (1.0 - w_hi)).ravel()
+    chans[hi.ravel() * n + pix] = (mag * w_hi).ravel()
+    chans = chans.reshape(bins, h, w)
     out = np.empty((bins, h + 1, w + 1), np.float64)
     for b in range(bins):
-        chan = np.where(lo == b, mag * (1.0 - w_hi), 0.0) + np.where(hi == b, mag * w_hi, 0.0)
-        out[b] = cv2.integral(chan.astype(np.float32), sdepth=cv2.CV_64F)
+        out[b] = cv2.integral(chans[b], sdepth=cv2.CV_64F)
     return out
 
 

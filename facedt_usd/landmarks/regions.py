@@ -6,8 +6,8 @@ largest ridge factor offered). A *region* refines one group of points on its own
 
 * the image is warped into a small square frame by the face similarity of the current shape
   (current 68 points -> the model's mean shape in the fine frame), magnified by the region's
-  ``scale`` (2 for an eye: the eye is read at twice the fine frame's resolution, about the
-  native resolution of a 512 px render) and centred on the region's points;
+  ``scale`` (4 for an eye: the eye is read at four times the fine frame's resolution, about
+  twice the native resolution of a 512 px render) and centred on the region's points;
 * the frame is fixed for the region (computed once from the shape entering it); each of its
   linear stages reads SIFT-like descriptors at the region's points only (``patches`` shrink
   stage to stage) and updates those points (ridge regression, few hundred to few thousand
@@ -36,11 +36,11 @@ __all__ = ["Region", "REGION_DEFS", "region_frame", "region_integrals", "region_
 
 #: name -> (iBUG indices on the subject's right / self-symmetric, mirrored pair, default scale)
 REGION_DEFS = {
-    "eye": (tuple(range(36, 42)), True, 2.0),
-    "brow": (tuple(range(17, 22)), True, 1.5),
-    "nose": (tuple(range(27, 36)), False, 1.5),
-    "mouth": (tuple(range(48, 68)), False, 1.5),
-    "jaw": (tuple(range(0, 17)), False, 1.0),
+    "eye": (tuple(range(36, 42)), True, 4.0),
+    "brow": (tuple(range(17, 22)), True, 3.0),
+    "nose": (tuple(range(27, 36)), False, 2.5),
+    "mouth": (tuple(range(48, 68)), False, 4.0),
+    "jaw": (tuple(range(0, 17)), False, 2.0),
 }
 
 

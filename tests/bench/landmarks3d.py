@@ -401,7 +401,7 @@ def print_targets(results, good_min, bad_max):
     for k in ("frontal", "yaw ±10°", "yaw ±20°"):
         s = summ[f"ICT held-out, {k}"]
         rows.append((f"ICT held-out {k}: NME ≤ 1.0 %, no failure",
-                     f"{fmt(s['nme_mean'], pct=True)}, {s['fail']} fail",
+                     f"{fmt(s['nme_mean'], 3, pct=True)}, {s['fail']} fail",
                      s["nme_mean"] <= 0.01 and s["fail"] == 0))
     s = summ["MediaPipe canonical, frontal"]
     rows.append(("canonical face (MediaPipe, frontal): NME ≤ 5 %, no failure",
