@@ -111,3 +111,37 @@ def test_training_helpers(face):
     # mirrored truth of a mirrored image is the same face
     w = 400
     np.testing.assert_allclose(mirror_points(mirror_points(shape, w), w), shape)
+
+
+def test_shipped_regions_sharpen_the_eyes_and_mouth_on_heldout_renders():
+    """The shipped model's region stages must move eye and mouth points towards the truth."""
+    import os
+    from pathlib import Path
+
+    from facedt_usd.landmarks.sdm import SDMDetector
+
+    root = Path(__file__).resolve().parents[2]
+    ict = Path(os.environ.get("FACEDT_SHARED_DATA", root / ".." / "shared" / "data")) / \
+        "ict-facekit" / "ict_facekit.npz"
+    if not ict.is_file():
+        pytest.skip("shared ICT data absent")
+    from facedt_usd.landmarks.synth import HELDOUT_STREAM, ICTModel, make_scene
+
+    det = SDMDetector.load()
+    assert [r.name for r in det.model.regions] == ["eye", "mouth", "brow"]
+    model = ICTModel(ict)
+    before, after = [], []
+    for i, yaw in enumerate((0.0, -12.0, 15.0)):
+        s = make_scene(model, HELDOUT_STREAM, 60 + i, resolution=512, kind="default", yaw=yaw)
+        det.use_regions = False
+        plain = det.detect(s.image, s.valid)
+        det.use_regions = True
+        refined = det.detect(s.image, s.valid)
+        assert refined.details["regions"] == ["eye", "mouth", "brow"]
+        assert refined.confidence == plain.confidence
+        pts = list(range(36, 68))
+        before.append(np.linalg.norm(plain.points[pts] - s.truth[pts], axis=1).mean())
+        after.append(np.linalg.norm(refined.points[pts] - s.truth[pts], axis=1).mean())
+        # the jaw and nose are not touched
+        np.testing.assert_array_equal(refined.points[:17], plain.points[:17])
+    assert np.mean(after) < 0.85 * np.mean(before), (before, after)
