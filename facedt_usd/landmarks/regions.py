@@ -96,12 +96,21 @@ def _refine_one(region: Region, image: np.ndarray, shape: np.ndarray,
     return apply_affine(invert_affine(m), local)
 
 
+#: a region whose points move by more than this fraction of the outer-eye distance (mean) is
+#: left as the cascade had it: on the held-out ICT renders of every kind the mean move is 1.3-2.8 %
+#: and the largest 5.4 %; a move far beyond what training showed means the input is not what the
+#: region learned (docs/landmarks-detector.md)
+MAX_MOVE = 0.12
+
+
 def refine_regions(regions: list, image: np.ndarray, shape: np.ndarray, mean_shape: np.ndarray,
-                   flipped: np.ndarray | None = None) -> np.ndarray:
+                   flipped: np.ndarray | None = None, skipped: list | None = None) -> np.ndarray:
     """Apply every region to ``shape`` (68, 2) on ``image`` (H, W) uint8 -> (68, 2).
 
     ``flipped`` is ``image[:, ::-1]`` if already made (the left side of paired regions and the
-    mirror pass of the others run on it).
+    mirror pass of the others run on it). A region (or one side of a paired one) that would move
+    its points by more than :data:`MAX_MOVE` keeps them; its name (``"eye"``, ``"eye (left)"``)
+    is appended to ``skipped`` if given.
     """
     out = np.array(shape, dtype=np.float64)
     if not regions:
@@ -110,15 +119,23 @@ def refine_regions(regions: list, image: np.ndarray, shape: np.ndarray, mean_sha
     if flipped is None:
         flipped = np.ascontiguousarray(image[:, ::-1])
     mshape = mirror_points(shape, w)
+    limit = MAX_MOVE * float(np.linalg.norm(out[36] - out[45]))
+
+    def accept(idx, new, name):
+        if np.linalg.norm(new - out[idx], axis=1).mean() <= limit:
+            out[idx] = new
+        elif skipped is not None:
+            skipped.append(name)
+
     for r in regions:
         direct = _refine_one(r, image, shape, mean_shape)
         mirrored = np.array(mshape)
         mirrored[r.idx] = _refine_one(r, flipped, mshape, mean_shape)
         back = mirror_points(mirrored, w)
         if r.paired:  # right side from the image, left side from the mirror
-            out[r.idx] = direct
             left = np.asarray(MIRROR_68)[r.idx]
-            out[left] = back[left]
+            accept(r.idx, direct, r.name)
+            accept(left, back[left], f"{r.name} (left)")
         else:
-            out[r.idx] = 0.5 * (direct + back[r.idx])
+            accept(r.idx, 0.5 * (direct + back[r.idx]), r.name)
     return out

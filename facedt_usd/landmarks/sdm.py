@@ -359,8 +359,10 @@ class SDMDetector:
         direct = np.mean([shape] + runs, axis=0) if self.average_spread else shape
         points = 0.5 * (direct + back)
         regions = [r.name for r in m.regions] if self.use_regions else []
+        skipped = []
         if regions:
-            points = refine_regions(m.regions, image, points, m.mean_shape, flipped=fimg)
+            points = refine_regions(m.regions, image, points, m.mean_shape, flipped=fimg,
+                                    skipped=skipped)
         s_cls = 0.5 * (sc + fsc)
         z = (s_cls - cal.get("cls_mid", 0.0)) / cal.get("cls_width", 0.15)
         p_cls = 1.0 / (1.0 + np.exp(-z))
@@ -372,7 +374,8 @@ class SDMDetector:
                    "spread": round(spread, 5),
                    "mirror": round(mirror, 5), "p_classifier": round(float(p_cls), 4),
                    "p_spread": round(p_spread, 4), "p_mirror": round(p_mirror, 4),
-                   "ms": round(ms, 2), "model_version": FORMAT_VERSION, "regions": regions}
+                   "ms": round(ms, 2), "model_version": FORMAT_VERSION, "regions": regions,
+                   "regions_skipped": skipped}
         log.debug("sdm detection: %s", details)
         return Detection(points=points, confidence=conf, details=details)
 

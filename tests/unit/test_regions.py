@@ -145,3 +145,21 @@ def test_shipped_regions_sharpen_the_eyes_and_mouth_on_heldout_renders():
         # the jaw and nose are not touched
         np.testing.assert_array_equal(refined.points[:17], plain.points[:17])
     assert np.mean(after) < 0.85 * np.mean(before), (before, after)
+
+
+def test_a_region_moving_far_beyond_training_keeps_the_cascade_points(face):
+    from facedt_usd.landmarks.regions import MAX_MOVE
+
+    mean, shape = face
+    img = np.zeros((400, 400), np.uint8)
+    eye_dist = np.linalg.norm(shape[36] - shape[45])
+    scale = REGION_DEFS["eye"][2]
+    frame_px = scale / 1.7  # frame px per image px
+    small = _const_region("eye", [0.5 * MAX_MOVE * eye_dist * frame_px, 0.0])
+    large = _const_region("eye", [2.0 * MAX_MOVE * eye_dist * frame_px, 0.0])
+    skipped = []
+    out = refine_regions([small], img, shape, mean, skipped=skipped)
+    assert skipped == [] and not np.allclose(out[36:48], shape[36:48])
+    out = refine_regions([large], img, shape, mean, skipped=skipped)
+    assert skipped == ["eye", "eye (left)"]
+    np.testing.assert_array_equal(out, shape)
