@@ -125,6 +125,11 @@ def prepare_faces(job: Job, cfg: Config, overrides: dict, front, report: Report,
             "override": override is not None,
             "correction": lm.details.get("correction", {}),
             "views_tried": lm.details.get("views_tried", []),
+            "moved_onto_skin": lm.details.get("moved_onto_skin", []),
+            # the detector's own figures (timings stay in "timings")
+            "detector": ({"name": getattr(detector, "name", type(detector).__name__),
+                          **{k: v for k, v in lm.details.get("detector", {}).items()
+                             if k != "ms"}} if override is None else None),
         }
         out.append(PreparedFace(face, mesh, frame, lm, rname))
     progress("landmarks", len(faces), len(faces), "")

@@ -34,6 +34,10 @@ def test_demo_runs_with_detected_landmarks(demo):
         assert face["confidence"] > 0.5, prim
         assert face["view"] == "+Z"
         assert len(face["used"]) >= 40
+        det = face["detector"]  # provenance of the detected landmarks
+        assert det["name"] == "sdm" and len(det["model_sha256"]) == 12
+        assert det["regions"] == ["eye", "mouth", "brow"] and det["regions_skipped"] == []
+        assert "ms" not in det
     assert report.outputs["validation_errors"] == {"wrapper": 0, "delta": 0}
     assert report.outputs["verify"]["/Shot/Target/Head"]["shapes_checked"] == 26
     for name in ("Face", "Head"):

@@ -137,6 +137,8 @@ def test_process_authors_every_shape_and_leaves_input_untouched(tmp_path):
     data = json.loads((out / "report.json").read_text())
     assert data["exit_code"] == 0
     assert set(data["targets"]["/World/Tgt/Face"]["shapes"]) == set(SHAPES)
+    # authored landmark ids: no detector ran for either face
+    assert all(f["override"] and f["detector"] is None for f in data["faces"].values())
 
 
 def test_face_onto_itself_returns_its_own_shapes(tmp_path):

@@ -31,6 +31,7 @@ Inference on ``(image, valid)``:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import time
@@ -150,6 +151,7 @@ class SDMModel:
     pose: LinearStage | None = None   # pose_features (136,) -> yaw (1,) degrees
     pose_bin: float = 10.0            # |yaw| above which the side stages run
     regions: list = field(default_factory=list)  # regions.Region, run after the cascade
+    sha256: str = ""                  # of the file it was loaded from ("" if built in memory)
 
     @property
     def split(self) -> int:
@@ -197,6 +199,7 @@ class SDMModel:
         if not path.is_file():
             raise UsageError(f"SDM model file {str(path)!r} does not exist; retrain with "
                              "`python -m facedt_usd.landmarks.train`", prim=str(path))
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
         with np.load(path, allow_pickle=False) as z:
             ver = int(z["format_version"]) if "format_version" in z else -1
             if ver != FORMAT_VERSION:
@@ -225,7 +228,7 @@ class SDMModel:
                        side=stages("side") if "side_n" in z else [],
                        pose=stages("pose")[0] if "pose_n" in z else None,
                        pose_bin=float(z["pose_bin"]) if "pose_bin" in z else 10.0,
-                       regions=regions)
+                       regions=regions, sha256=digest)
 
     # ------------------------------------------------------------------ cascade
     def start_shapes(self, valid: np.ndarray) -> list:
@@ -374,7 +377,8 @@ class SDMDetector:
                    "spread": round(spread, 5),
                    "mirror": round(mirror, 5), "p_classifier": round(float(p_cls), 4),
                    "p_spread": round(p_spread, 4), "p_mirror": round(p_mirror, 4),
-                   "ms": round(ms, 2), "model_version": FORMAT_VERSION, "regions": regions,
+                   "ms": round(ms, 2), "model_version": FORMAT_VERSION,
+                   "model_sha256": m.sha256[:12], "regions": regions,
                    "regions_skipped": skipped}
         log.debug("sdm detection: %s", details)
         return Detection(points=points, confidence=conf, details=details)
