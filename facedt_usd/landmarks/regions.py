@@ -37,7 +37,7 @@ __all__ = ["Region", "REGION_DEFS", "region_frame", "region_integrals", "region_
 #: name -> (iBUG indices on the subject's right / self-symmetric, mirrored pair, default scale)
 REGION_DEFS = {
     "eye": (tuple(range(36, 42)), True, 4.0),
-    "brow": (tuple(range(17, 22)), True, 3.0),
+    "brow": (tuple(range(17, 22)), True, 4.0),
     "nose": (tuple(range(27, 36)), False, 2.5),
     "mouth": (tuple(range(48, 68)), False, 4.0),
     "jaw": (tuple(range(0, 17)), False, 2.0),

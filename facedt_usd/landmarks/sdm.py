@@ -24,9 +24,9 @@ Inference on ``(image, valid)``:
    returned are the mean of the direct result (averaged with the perturbed re-runs) and the
    un-mirrored result. ``confidence = sigmoid(classifier) * exp(-(spread/s0)^2) *
    exp(-(mirror/m0)^2)`` with spread and mirror distances as fractions of the outer-eye distance.
-5. **Region stages** (``model.regions``, :mod:`regions`): the eyes and the mouth of that result
-   are refined by small local cascades that read the image at 2.5x the fine frame's resolution
-   (models without regions skip this). The confidence is the cascade's.
+5. **Region stages** (``model.regions``, :mod:`regions`): the eyes, the mouth and the brows of
+   that result are refined by small local cascades that read the image at 4x the fine frame's
+   resolution (models without regions skip this). The confidence is the cascade's.
 """
 
 from __future__ import annotations

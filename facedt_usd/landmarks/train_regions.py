@@ -41,7 +41,7 @@ from facedt_usd.landmarks.warp import apply_affine
 
 log = logging.getLogger(__name__)
 
-DEFAULTS = {"scenes": 2800, "first_index": 100_000, "res_min": 384, "res_max": 640, "seed": 11,
+DEFAULTS = {"scenes": 4000, "first_index": 100_000, "res_min": 384, "res_max": 640, "seed": 11,
             "regions": ["eye", "mouth", "brow"], "stages": 4, "scales": {},
             "patches_fine": [16.0, 12.0, 9.0, 7.0], "ridge": [0.1, 0.3, 1.0, 3.0, 10.0],
             "shift": 0.02, "scale_sd": 0.04, "rot_sd": 3.0, "point_sd": 0.01}
