@@ -31,7 +31,7 @@ from facedt_usd.landmarks.detector import MIRROR_68, mirror_points
 from facedt_usd.landmarks.features import local_descriptors, orientation_integrals
 from facedt_usd.landmarks.warp import apply_affine, invert_affine, similarity, warp_image
 
-__all__ = ["Region", "REGION_DEFS", "region_frame", "region_integrals", "region_features",
+__all__ = ["Region", "REGION_DEFS", "MAX_MOVE", "region_frame", "region_integrals",
            "refine_regions"]
 
 #: name -> (iBUG indices on the subject's right / self-symmetric, mirrored pair, default scale)
@@ -80,11 +80,6 @@ def region_integrals(image: np.ndarray, m: np.ndarray, size: int) -> np.ndarray:
     return orientation_integrals(warp_image(image, m, size, prefilter=True))
 
 
-def region_features(integrals: np.ndarray, local: np.ndarray, patch: float) -> np.ndarray:
-    """(k*128,) float32 descriptors of the region's points ``local`` (k, 2) in its frame."""
-    return local_descriptors(integrals, local, patch)
-
-
 def _refine_one(region: Region, image: np.ndarray, shape: np.ndarray,
                 mean_shape: np.ndarray) -> np.ndarray:
     """Region points refined on ``image``: returns (k, 2) image coordinates."""
@@ -92,7 +87,7 @@ def _refine_one(region: Region, image: np.ndarray, shape: np.ndarray,
     integ = region_integrals(image, m, region.size)
     local = apply_affine(m, shape[region.idx])
     for st, patch in zip(region.stages, region.patches):
-        local = local + st(region_features(integ, local, patch)).reshape(-1, 2)
+        local = local + st(local_descriptors(integ, local, patch)).reshape(-1, 2)
     return apply_affine(invert_affine(m), local)
 
 

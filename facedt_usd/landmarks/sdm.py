@@ -32,6 +32,7 @@ Inference on ``(image, valid)``:
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import logging
 import time
@@ -199,8 +200,9 @@ class SDMModel:
         if not path.is_file():
             raise UsageError(f"SDM model file {str(path)!r} does not exist; retrain with "
                              "`python -m facedt_usd.landmarks.train`", prim=str(path))
-        digest = hashlib.sha256(path.read_bytes()).hexdigest()
-        with np.load(path, allow_pickle=False) as z:
+        data = path.read_bytes()  # read once: hashed and parsed from memory
+        digest = hashlib.sha256(data).hexdigest()
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
             ver = int(z["format_version"]) if "format_version" in z else -1
             if ver != FORMAT_VERSION:
                 raise UsageError(f"SDM model format {ver} is not the supported {FORMAT_VERSION}; "

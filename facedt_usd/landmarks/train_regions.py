@@ -29,15 +29,10 @@ import time
 import numpy as np
 
 from facedt_usd.landmarks.detector import mirror_points
-from facedt_usd.landmarks.regions import (
-    REGION_DEFS,
-    Region,
-    region_features,
-    region_frame,
-    region_integrals,
-)
+from facedt_usd.landmarks.features import local_descriptors
+from facedt_usd.landmarks.regions import REGION_DEFS, Region, region_frame, region_integrals
 from facedt_usd.landmarks.train import _SHARED, _chunks, _pmap, ridge
-from facedt_usd.landmarks.warp import apply_affine
+from facedt_usd.landmarks.warp import apply_affine, extent
 
 log = logging.getLogger(__name__)
 
@@ -60,8 +55,7 @@ def _render_detect(i):
 
 
 def _frame_size(mean_shape, idx, scale, patch_max) -> int:
-    pts = mean_shape[np.asarray(idx)] * scale
-    side = float(max(np.ptp(pts, axis=0))) + 2.0 * patch_max + 8.0
+    side = scale * extent(mean_shape[np.asarray(idx)]) + 2.0 * patch_max + 8.0
     return int(2 * np.ceil(side / 2.0))
 
 
@@ -93,7 +87,7 @@ def _region_chunk(ab):
         if j != last:
             img, last = _image(j), j
         integ = region_integrals(img, d["frames"][q], d["size"])
-        X[q - a] = region_features(integ, d["cur"][q], d["patch"])
+        X[q - a] = local_descriptors(integ, d["cur"][q], d["patch"])
         Y[q - a] = (d["goal"][q] - d["cur"][q]).ravel()
     return X, Y
 
