@@ -15,6 +15,7 @@ code  class                       meaning
 2     UsageError                  bad command line or options
 3     InputError                  the input file cannot be opened or is not a USD stage
 4     JobError                    the job is ambiguous or names prims that do not exist
+4     LandmarkIdsError            given landmark ids are malformed (primvar, JSON, overrides)
 5     MeshError                   a mesh has no usable geometry (no triangles, bad indices...)
 6     LandmarkError               no face found, or landmarks below the confidence threshold
 7     CorrespondenceError         the correspondence phase failed (too few markers, no overlap)
@@ -82,6 +83,13 @@ class JobError(FaceDTError):
     stage_name = "job"
 
 
+class LandmarkIdsError(JobError):
+    """Landmark vertex ids given to the tool (the ``primvars:facedt:landmarks`` primvar, a
+    landmarks JSON, API overrides) are malformed: wrong count or type, fractional, out of range."""
+
+    stage_name = "landmarks"
+
+
 class MeshError(FaceDTError):
     """A mesh has no usable geometry (no triangles, indices out of range, non-finite points)."""
 
@@ -130,6 +138,7 @@ EXIT_CODES = {
         UsageError,
         InputError,
         JobError,
+        LandmarkIdsError,
         MeshError,
         LandmarkError,
         CorrespondenceError,
