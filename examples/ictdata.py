@@ -187,8 +187,7 @@ def closest_on_surface(points: np.ndarray, triangles: np.ndarray, query: np.ndar
 
 def _closest_bary(p, a, b, c):
     """Barycentrics (m, 3) of the closest point of triangles (a, b, c) to p, and distance."""
-    from facedt_usd.correspondence import closest_on_triangles
-    from facedt_usd.deform import barycentric
+    from facedt_usd.geometry import barycentric, closest_on_triangles
 
     cp = closest_on_triangles(p, a, b, c)
     return barycentric(cp, a, b, c), np.linalg.norm(p - cp, axis=1)

@@ -88,6 +88,24 @@ class CorrespondenceConfig:
         a landmarks JSON; detected pairs are released after the first fit, pulled towards
         where it put them, so the detector's millimetre of noise does not stay baked into the
         fit), ``"all"`` (the paper: every pair held), ``"none"``.
+    min_markers : int
+        Fewest usable marker pairs the fit accepts (4).
+    marker_softness : float
+        Weight of the soft markers in the first (``w_C = 0``) solve, relative to each marker's
+        own Schur stiffness (0.4; measured in docs/transfer.md); ``<= 0``: hard markers from
+        the start, as in the paper.
+    symmetric_weight : float
+        Weight of the target -> source closest-point rows (relative to ``w_C``, per target
+        vertex scaled by ``ns / nt``) in the closest-point steps with ``w_C >=
+        symmetric_from``; 0: source -> target only, as in the paper (10.0 and 500.0).
+    symmetric_from : float
+    marker_release : float
+        Markers not held (see ``hold_markers``) are unknowns again in the closest-point steps,
+        pulled towards where the first fit put them with ``marker_release · w_C`` (1.0).
+    factor_reuse_ratio : float
+        A closest-point step whose ``w_C`` is at most this many times the last factored one is
+        solved by conjugate gradients preconditioned with that factor instead of a new
+        factorization (10.0; the results agree to round-off); 0: factor every step.
     """
 
     smoothness_weight: float = 1.0
@@ -96,6 +114,20 @@ class CorrespondenceConfig:
     normal_angle_deg: float = 90.0
     max_distance: float = 0.1
     hold_markers: str = "authored"
+    min_markers: int = 4
+    marker_softness: float = 0.4
+    symmetric_weight: float = 10.0
+    symmetric_from: float = 500.0
+    marker_release: float = 1.0
+    factor_reuse_ratio: float = 10.0
+
+    def __post_init__(self):
+        if self.min_markers < 3:
+            raise UsageError(f"correspondence.min_markers must be at least 3, got "
+                             f"{self.min_markers}")
+        for k in ("symmetric_weight", "marker_release", "factor_reuse_ratio"):
+            if getattr(self, k) < 0:
+                raise UsageError(f"correspondence.{k} must be >= 0, got {getattr(self, k)}")
 
 
 @dataclass(frozen=True)
@@ -103,13 +135,52 @@ class TransferConfig:
     """Deformation-gradient transfer.
 
     sparse_tolerance : float
-        Offsets shorter than this fraction of the face size are dropped from sparse shapes.
+        Offsets shorter than this fraction of the face size are dropped from sparse shapes; a
+        target skin vertex whose source moves less than this (× source face size) in every
+        shape is anchored at rest.
     solver : str
         ``"auto"`` (the fastest available factorization), ``"cholmod"``, ``"superlu"``.
+    regularization : float
+        Pull to rest of the vertices of components without any anchor, relative to the mean
+        diagonal of the normal matrix (1e-10: keeps the matrix definite, removes their free
+        translation).
+    on_vertex : float
+        A target vertex within this many local source edges of a source vertex sits on it and
+        is static when that vertex is (0.25).
+    static_snap : float
+        A target vertex between source vertices is static when a static source vertex is within
+        this many local edges (the larger of the two meshes', 0.5).
+    guide_limit : float
+        Unanchored target vertices whose interpolated source peak motion is below this
+        (× source face size) get soft guides towards the source motion under them (2e-3).
+    guide_weight : float
+        Weight of those guides at zero motion, relative to the mean diagonal (1.0); it falls
+        as ``(1 - motion / limit)²``.
+    rigid_tolerance : float
+        A matched rigid piece whose source piece's best-fit residual exceeds this fraction of
+        its size in some shape also gets that non-rigid residual (0.02).
+    weld_tolerance : float
+        Skin vertices closer than this (× face size) are welded into one unknown (1e-6).
     """
 
     sparse_tolerance: float = 1e-5
     solver: str = "auto"
+    regularization: float = 1e-10
+    on_vertex: float = 0.25
+    static_snap: float = 0.5
+    guide_limit: float = 2e-3
+    guide_weight: float = 1.0
+    rigid_tolerance: float = 0.02
+    weld_tolerance: float = 1e-6
+
+    def __post_init__(self):
+        for k in ("regularization", "on_vertex", "static_snap", "guide_limit", "guide_weight",
+                  "rigid_tolerance", "weld_tolerance", "sparse_tolerance"):
+            if getattr(self, k) < 0:
+                raise UsageError(f"transfer.{k} must be >= 0, got {getattr(self, k)}")
+        if self.regularization <= 0:
+            raise UsageError("transfer.regularization must be > 0 (it keeps pieces without "
+                             f"anchors determined), got {self.regularization}")
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,10 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from facedt_usd.errors import MeshError
+from facedt_usd.geometry import triangle_normals, vertex_normals
 
+# triangle_normals and vertex_normals live in facedt_usd.geometry (re-exported here for the
+# callers that build meshes)
 __all__ = ["FaceMesh", "triangulate", "triangle_normals", "vertex_normals"]
 
 
@@ -71,32 +74,6 @@ def triangulate(counts: np.ndarray, indices: np.ndarray, n_points: int, name: st
     s = starts[face_of_tri]
     tris = np.stack([indices[s], indices[s + k + 1], indices[s + k + 2]], axis=1)
     return tris.astype(np.int64), face_of_tri.astype(np.int64)
-
-
-def triangle_normals(points: np.ndarray, triangles: np.ndarray, normalize: bool = True):
-    """Triangle normals.
-
-    points : (n, 3) float, triangles : (t, 3) int -> (t, 3) float64 (unit unless
-    ``normalize=False``, then length = 2 × area).
-    """
-    p = np.asarray(points, dtype=np.float64)
-    e1 = p[triangles[:, 1]] - p[triangles[:, 0]]
-    e2 = p[triangles[:, 2]] - p[triangles[:, 0]]
-    n = np.cross(e1, e2)
-    if normalize:
-        ln = np.linalg.norm(n, axis=1, keepdims=True)
-        n = n / np.where(ln > 0, ln, 1.0)
-    return n
-
-
-def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals, (n, 3) float64 unit (zero for isolated points)."""
-    fn = triangle_normals(points, triangles, normalize=False)
-    vn = np.zeros((len(points), 3))
-    for c in range(3):
-        np.add.at(vn, triangles[:, c], fn)
-    ln = np.linalg.norm(vn, axis=1, keepdims=True)
-    return vn / np.where(ln > 0, ln, 1.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -252,7 +229,3 @@ class FaceMesh:
     def vertex_normals(self, points: np.ndarray | None = None) -> np.ndarray:
         """(n, 3) float64 area-weighted unit vertex normals of ``points`` (default: own)."""
         return vertex_normals(self.points if points is None else points, self.triangles)
-
-    def submesh_triangles(self, tri_mask: np.ndarray) -> np.ndarray:
-        """(k, 3) triangles selected by a (t,) bool mask (vertex ids unchanged)."""
-        return self.triangles[np.asarray(tri_mask, dtype=bool)]

@@ -16,15 +16,15 @@ from typing import Callable
 import numpy as np
 
 from facedt_usd.config import Config
-from facedt_usd.correspondence import align_similarity
 from facedt_usd.errors import CorrespondenceError, JobError, UsageError
 from facedt_usd.frame import CanonicalFrame, canonical_frame
+from facedt_usd.geometry import first_unique_pairs, vertex_normals
 from facedt_usd.job import FaceInput, Inbetween, Job, ShapeResult, TargetResult
 from facedt_usd.landmarks.detector import get_detector
 from facedt_usd.landmarks.locate import locate_landmarks
-from facedt_usd.mesh import FaceMesh, vertex_normals
-from facedt_usd.pieces import transfer_shapes
+from facedt_usd.mesh import FaceMesh
 from facedt_usd.report import Report
+from facedt_usd.transfer import align_similarity, transfer_shapes
 
 log = logging.getLogger(__name__)
 
@@ -163,14 +163,9 @@ def _drop_duplicate_pairs(use: np.ndarray, s_ids: np.ndarray, t_ids: np.ndarray,
                           report: Report) -> np.ndarray:
     """(68,) bool: ``use`` without landmarks whose source or target vertex an earlier landmark
     already took (a coarse mesh can put two landmarks on one vertex)."""
-    use = use.copy()
-    seen_s, seen_t, dropped = set(), set(), []
-    for k in np.flatnonzero(use):
-        if int(s_ids[k]) in seen_s or int(t_ids[k]) in seen_t:
-            use[k] = False
-            dropped.append(int(k))
-        seen_s.add(int(s_ids[k]))
-        seen_t.add(int(t_ids[k]))
+    keep = first_unique_pairs(s_ids, t_ids, use)
+    dropped = np.flatnonzero(use & ~keep).tolist()
+    use = keep
     if dropped:
         report.add("info", prim, f"landmarks {dropped} share a vertex with another landmark on "
                    "the source or the target and are not used as markers", "correspondence")
@@ -253,8 +248,7 @@ def transfer_target(job: Job, cfg: Config, src: PreparedFace, tgt: PreparedFace,
     with report.timed("transfer"):
         out = transfer_shapes(
             src_mesh, tgt.mesh, s_ids[use], t_ids[use], batch @ lin,
-            cfg.correspondence, solver=cfg.transfer.solver,
-            sparse_tolerance=cfg.transfer.sparse_tolerance, progress=relay, hold_markers=hold,
+            cfg.correspondence, cfg.transfer, progress=relay, hold_markers=hold,
             source_labels=_part_labels(job.source), target_labels=_part_labels(tgt.input))
     inv = np.linalg.inv(tgt.frame.matrix[:3, :3])
     local_off = out.target_offsets @ inv  # (s, nt, 3) target local offsets

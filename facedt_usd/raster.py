@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from facedt_usd.errors import MeshError
+from facedt_usd.geometry import vertex_normals
 
 __all__ = ["Raster", "render", "DEFAULT_LIGHT"]
 
@@ -142,18 +143,6 @@ def _edge_coefficients(p2):
     return coef, area
 
 
-def _vertex_normals(points, triangles):
-    fn = np.cross(points[triangles[:, 1]] - points[triangles[:, 0]],
-                  points[triangles[:, 2]] - points[triangles[:, 0]])
-    vn = np.zeros((len(points), 3))
-    for c in range(3):
-        vn[:, 0] += np.bincount(triangles[:, c], fn[:, 0], minlength=len(points))
-        vn[:, 1] += np.bincount(triangles[:, c], fn[:, 1], minlength=len(points))
-        vn[:, 2] += np.bincount(triangles[:, c], fn[:, 2], minlength=len(points))
-    ln = np.linalg.norm(vn, axis=1, keepdims=True)
-    return vn / np.where(ln > 0, ln, 1.0)
-
-
 def render(
     points,
     triangles,
@@ -246,7 +235,7 @@ def render(
         b /= np.maximum(b.sum(axis=1, keepdims=True), 1e-12)
         bary[rows, cols] = b
         normal[rows, cols] = tri_normal[fid]
-        vn = _vertex_normals(pts, tris)
+        vn = vertex_normals(pts, tris)
         sn = np.einsum("mk,mkd->md", b, vn[tris[fid]])
         sn /= np.maximum(np.linalg.norm(sn, axis=1, keepdims=True), 1e-12)
         # two-sided shading: orient the shading normal towards the camera

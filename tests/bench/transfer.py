@@ -27,13 +27,17 @@ from scipy.spatial import cKDTree
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from facedt_usd.config import CorrespondenceConfig  # noqa: E402
-from facedt_usd.correspondence import align_similarity  # noqa: E402
-from facedt_usd.deform import available_solvers  # noqa: E402
+from facedt_usd.config import CorrespondenceConfig, TransferConfig  # noqa: E402
 from facedt_usd.frame import canonical_frame  # noqa: E402
 from facedt_usd.mesh import FaceMesh  # noqa: E402
-from facedt_usd.pieces import kabsch, split_pieces, transfer_shapes  # noqa: E402
-from facedt_usd.transfer import TransferSolver  # noqa: E402
+from facedt_usd.transfer import (  # noqa: E402
+    TransferSolver,
+    align_similarity,
+    kabsch,
+    split_pieces,
+    transfer_shapes,
+)
+from facedt_usd.transfer.sparse import available_solvers  # noqa: E402
 
 SHARED = Path(os.environ.get("FACEDT_SHARED_DATA", ROOT / ".." / "shared" / "data"))
 SKIN_END = 11248  # Face + HeadAndNeck vertices of ICT: the skin the errors are measured on
@@ -109,7 +113,7 @@ def remesh(points, triangles, comp0_vertices, mode):
         cand_new = mapping[t0.ravel()]
         key = np.unique(np.c_[cand_new, cand_v], axis=0)
         key = key[(key[:, 0] >= 0) & (key[:, 0] < len(p0))]
-        from facedt_usd.correspondence import closest_on_triangles
+        from facedt_usd.geometry import closest_on_triangles
 
         tt_all = t0[key[:, 1]]
         q = p0[key[:, 0]]
@@ -260,7 +264,7 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
     # as the pipeline does (correspondence.hold_markers = "authored"): ground-truth ids are held
     # through the fit, detected ones released after the first fit
     out = transfer_shapes(src, tgt, np.where(use, s_lm, -1), np.where(use, t_lm, -1), offs,
-                          CorrespondenceConfig(), solver=solver,
+                          CorrespondenceConfig(), TransferConfig(solver=solver),
                           hold_markers=np.full(len(use), not detected))
     wall = time.perf_counter() - t0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -294,8 +298,8 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
         nonlocal inc
         import scipy.sparse as sps
 
-        from facedt_usd.correspondence import closest_on_triangles
-        from facedt_usd.deform import barycentric as _bary
+        from facedt_usd.geometry import barycentric as _bary
+        from facedt_usd.geometry import closest_on_triangles
         if inc is None:
             inc = sps.csr_matrix((np.ones(tri_all.size), (tri_all.ravel(), np.repeat(
                 np.arange(len(tri_all)), 3))), shape=(len(pos), len(tri_all)))

@@ -1,17 +1,15 @@
 """Correspondence phase: similarity alignment, fit, triangle map, closest points, bad markers."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from facedt_usd.config import CorrespondenceConfig
-from facedt_usd.correspondence import (
-    align_similarity,
-    build_correspondence,
-    closest_on_triangles,
-    closest_points_on_mesh,
-)
 from facedt_usd.errors import CorrespondenceError
-from facedt_usd.mesh import FaceMesh, triangle_normals
+from facedt_usd.geometry import closest_on_triangles, closest_points_on_mesh, triangle_normals
+from facedt_usd.mesh import FaceMesh
+from facedt_usd.transfer import align_similarity, build_correspondence
 from tests.conftest import grid_triangles, subdivided_sphere
 
 
@@ -187,9 +185,7 @@ def test_bad_markers_raise():
     assert c.stats["markers"] == 4
 
 
-def test_factor_reuse_matches_refactoring_every_step(monkeypatch):
-    import facedt_usd.correspondence as corr
-
+def test_factor_reuse_matches_refactoring_every_step():
     src = icosphere(2, name="ico")
     tgt0 = uv_sphere(12, 20)
     tgt = FaceMesh.from_triangles(tgt0.points * [1.2, 1.0, 0.9], tgt0.triangles, name="ell")
@@ -198,9 +194,7 @@ def test_factor_reuse_matches_refactoring_every_step(monkeypatch):
     cfg = CorrespondenceConfig(max_distance=0.3)
     reused = build_correspondence(src, tgt, sm, tm, cfg)
     assert any(s["solve"].startswith("pcg") for s in reused.stats["steps"])
-    monkeypatch.setattr(corr, "_PCG_MAX_RATIO", 0.0)
-    monkeypatch.setattr(corr, "_PCG_TOL", -1.0)  # never converges: always refactor
-    fresh = build_correspondence(src, tgt, sm, tm, cfg)
+    fresh = build_correspondence(src, tgt, sm, tm, replace(cfg, factor_reuse_ratio=0.0))
     assert all(s["solve"] == "factor" for s in fresh.stats["steps"])
     # both paths solve every step to round-off ...
     for st in reused.stats["steps"] + fresh.stats["steps"]:
@@ -213,11 +207,9 @@ def test_factor_reuse_matches_refactoring_every_step(monkeypatch):
     assert len(a & b) >= 0.98 * max(len(a), len(b))
 
 
-def test_soft_markers_resist_one_edge_of_marker_noise(monkeypatch):
+def test_soft_markers_resist_one_edge_of_marker_noise():
     """Markers moved one edge on a re-tessellated copy: the soft-marker fit stays closer to the
     unperturbed correspondence than the paper's hard markers do."""
-    import facedt_usd.correspondence as corr
-
     src = height_grid(17, name="src")
     tgt = height_grid(25, 21, name="tgt")  # the same surface, another tessellation
     g = np.array([-0.75, -0.25, 0.25, 0.75])
@@ -229,8 +221,7 @@ def test_soft_markers_resist_one_edge_of_marker_noise(monkeypatch):
     cfg = CorrespondenceConfig()
     clean = build_correspondence(src, tgt, sm, tm, cfg).deformed_source
     soft = build_correspondence(src, tgt, sm, noisy, cfg)
-    monkeypatch.setattr(corr, "MARKER_SOFTNESS", None)
-    hard = build_correspondence(src, tgt, sm, noisy, cfg)
+    hard = build_correspondence(src, tgt, sm, noisy, replace(cfg, marker_softness=0.0))
     assert hard.stats["marker_residual"] == 0 and hard.stats["marker_moved_max"] == 0
     assert soft.stats["marker_moved_max"] > 0
     e_soft = np.linalg.norm(soft.deformed_source - clean, axis=1)
@@ -241,12 +232,10 @@ def test_soft_markers_resist_one_edge_of_marker_noise(monkeypatch):
         hard.deformed_source - src.points, axis=1).mean()
 
 
-def test_symmetric_closest_points_cover_a_narrow_target_ridge(monkeypatch):
+def test_symmetric_closest_points_cover_a_narrow_target_ridge():
     """A narrow ridge on the target that no source vertex projects onto (a coarse source on a
     fine target): source -> target closest points leave the fitted surface below the ridge;
     the target -> source rows pull the source surface up onto it."""
-    import facedt_usd.correspondence as corr
-
     src = height_grid(11, name="src")
     tgt = height_grid(41, name="tgt")
     tp = tgt.points.copy()
@@ -266,8 +255,7 @@ def test_symmetric_closest_points_cover_a_narrow_target_ridge(monkeypatch):
 
     sym = build_correspondence(src, tgt, sm, tm, cfg)
     assert all(s["reverse_matched"] > 0 for s in sym.stats["steps"] if s["w_c"] >= 500)
-    monkeypatch.setattr(corr, "SYMMETRIC_WEIGHT", 0.0)
-    one = build_correspondence(src, tgt, sm, tm, cfg)
+    one = build_correspondence(src, tgt, sm, tm, replace(cfg, symmetric_weight=0.0))
     assert all(s["reverse_matched"] == 0 for s in one.stats["steps"])
     d_sym, d_one = gap_to_fit(sym), gap_to_fit(one)
     # (0.079 vs 0.121 max, 0.076 vs 0.114 mean: the 11×11 source cannot follow it fully)

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from facedt_usd.config import CorrespondenceConfig
+from facedt_usd.config import CorrespondenceConfig, TransferConfig
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.mesh import FaceMesh
-from facedt_usd.pieces import kabsch, split_pieces, transfer_shapes
+from facedt_usd.transfer import kabsch, split_pieces, transfer_shapes
 from tests.conftest import subdivided_sphere
 
 
@@ -133,7 +133,7 @@ def test_rigid_pieces_follow_source_rotation_on_other_topology():
     tgt, ts = face((17, 15), 1, scale=scale, extra=True, name="tgt")
     offs = source_shapes(src, ss)
     out = transfer_shapes(src, tgt, markers(src, ss[1]), markers(tgt, ts[1], scale), offs,
-                          CorrespondenceConfig(), sparse_tolerance=1e-7)
+                          CorrespondenceConfig(), TransferConfig(sparse_tolerance=1e-7))
     rules = {p["piece"]: p for p in out.pieces}
     eye = rules[f"component@{ts[1]}"]
     assert eye["rule"] == "rigid" and eye["source_piece"] == f"component@{ss[1]}"
@@ -174,7 +174,8 @@ def test_pieces_named_alike_are_matched_by_name():
     t_lab = np.full(tgt.n_points, None, dtype=object)
     t_lab[ts[1]:ts[2]], t_lab[ts[2]:ts[3]], t_lab[ts[3]:] = "eye", "Tongue", "Tooth"
     sm, tm = markers(src, ss[1]), markers(tgt, ts[1])
-    out = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(), sparse_tolerance=1e-7,
+    tcfg = TransferConfig(sparse_tolerance=1e-7)
+    out = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(), tcfg,
                           source_labels=s_lab, target_labels=t_lab)
     rules = {p["piece"]: p for p in out.pieces}
     eye, real_tooth, named_tooth = (rules[f"component@{ts[k]}"] for k in (1, 2, 3))
@@ -188,7 +189,7 @@ def test_pieces_named_alike_are_matched_by_name():
     # ... and "Tongue", whose name the source lacks, finds no unnamed source piece left
     assert real_tooth["source_piece"] is None and real_tooth["rule"] == "follow_skin"
     # without names the position rule pairs the real tooth with the source tooth
-    plain = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(), sparse_tolerance=1e-7)
+    plain = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(), tcfg)
     rules = {p["piece"]: p for p in plain.pieces}
     assert rules[f"component@{ts[2]}"]["source_piece"] == f"component@{ss[2]}"
     assert rules[f"component@{ts[2]}"]["matched_by"] == "position"

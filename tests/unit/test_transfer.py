@@ -3,16 +3,12 @@
 import numpy as np
 import pytest
 
-from facedt_usd.deform import (
-    available_solvers,
-    deformation_gradients,
-    fourth_vertices,
-    gradient_operator,
-)
 from facedt_usd.errors import TransferError
+from facedt_usd.geometry import deformation_gradients, fourth_vertices
 from facedt_usd.mesh import FaceMesh
-from facedt_usd.pieces import static_anchors
 from facedt_usd.transfer import TransferSolver
+from facedt_usd.transfer.pieces import static_anchors
+from facedt_usd.transfer.sparse import available_solvers, gradient_operator
 from tests.conftest import grid_triangles
 
 
@@ -201,90 +197,6 @@ def test_guides_pull_vertices_to_their_source_motion():
     assert strong.stats["guided"] == tgt.n_points
 
 
-# ---------------------------------------------------------------------------- contacts
-
-
-def _eye_mesh(n, seed, name):
-    """A bumpy square with an elliptic opening (an eye) whose rim lies on the ellipse.
-
-    Returns the mesh and its rim vertex ids; different ``n``/``seed`` give a different
-    tessellation of the same surface.
-    """
-    rng = np.random.default_rng(seed)
-    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
-    p = np.c_[x.ravel(), y.ravel(), np.zeros(n * n)]
-    h = 2.0 / (n - 1)
-    inner = (np.abs(p[:, 0]) < 1 - 1e-9) & (np.abs(p[:, 1]) < 1 - 1e-9)
-    p[inner, :2] += rng.uniform(-0.2, 0.2, (inner.sum(), 2)) * h
-    tris = []
-    for i in range(n - 1):
-        for j in range(n - 1):
-            a = i * n + j
-            tris += [[a, a + 1, a + n + 1], [a, a + n + 1, a + n]]
-    tris = np.array(tris)
-    c = p[tris].mean(1)
-    tris = tris[(c[:, 0] / 0.7) ** 2 + (c[:, 1] / 0.2) ** 2 >= 1]
-    be = np.unique(FaceMesh.from_triangles(p.copy(), tris).boundary_edges)
-    rim = be[(np.abs(p[be, 0]) < 0.95) & (np.abs(p[be, 1]) < 0.95)]
-    p[rim, 1] = np.sign(p[rim, 1]) * 0.2 * np.sqrt(np.clip(1 - (p[rim, 0] / 0.7) ** 2, 0, None))
-    p[:, 2] = 0.3 * np.cos(1.2 * p[:, 0]) * np.cos(1.2 * p[:, 1])
-    return FaceMesh.from_triangles(p, tris, name=name), rim
-
-
-def _blink(mesh):
-    """(n, 3) offsets closing the opening: the lids meet on y = 0, on the surface."""
-    p = mesh.points
-    ye = 0.2 * np.sqrt(np.clip(1 - (p[:, 0] / 0.7) ** 2, 0, None))
-    fall = np.clip(1 - (np.abs(p[:, 1]) - ye) / 0.5, 0, 1) ** 2
-    off = np.zeros_like(p)
-    off[:, 1] = -np.sign(p[:, 1]) * ye * fall
-    z = 0.3 * np.cos(1.2 * p[:, 0]) * np.cos(1.2 * (p[:, 1] + off[:, 1]))
-    off[:, 2] = np.where(fall > 0, z - p[:, 2], 0.0)
-    return off
-
-
-def _lid_gap(mesh, rim, u):
-    """Largest |gap| between lower and upper rim (lower lid vertices, |x| < 0.55) and the
-    largest crossing (lower lid above the upper one; <= 0 means none)."""
-    q = mesh.points + u
-    up = rim[mesh.points[rim, 1] > 0]
-    lo = rim[(mesh.points[rim, 1] < 0) & (np.abs(mesh.points[rim, 0]) < 0.55)]
-    o = np.argsort(q[up, 0])
-    uy = np.interp(q[lo, 0], q[up, 0][o], q[up, 1][o])
-    return float(np.abs(uy - q[lo, 1]).max()), float((q[lo, 1] - uy).max())
-
-
-def test_contact_closes_slit_on_other_tessellation():
-    from facedt_usd.correspondence import triangle_map
-    from facedt_usd.pieces import source_under
-    from facedt_usd.transfer import contact_pairs
-
-    src, srim = _eye_mesh(25, 1, "src")
-    tgt, trim = _eye_mesh(18, 2, "tgt")
-    offs = _blink(src)[None]
-    assert _lid_gap(src, srim, offs[0])[0] < 1e-9  # the source closes exactly
-    pairs = triangle_map(src.points, src.triangles, tgt.points, tgt.triangles, 0.02)
-    under = source_under(src, tgt, src.points)
-    anchors = static_anchors(src, tgt, pairs, offs, 1e-6, src.points, under)
-    contacts = contact_pairs(src, tgt, offs, under, 1e-3 * src.face_size)
-    lids = set(trim.tolist())
-    assert len(contacts) >= 10 and set(contacts.vertex.tolist()) <= lids
-    plain = TransferSolver(src, tgt, pairs, anchors).solve_offsets(offs)[0]
-    ts = TransferSolver(src, tgt, pairs, anchors, contacts=contacts)
-    held = ts.solve_offsets(offs)[0]
-    g0, _ = _lid_gap(tgt, trim, plain)
-    g1, cross = _lid_gap(tgt, trim, held)
-    assert g1 < 0.5 * g0  # the contact rows close at least half the plain transfer's gap
-    assert g1 < 5e-3 * tgt.face_size
-    assert cross < 1e-3 * tgt.face_size  # the lids do not cross
-    assert ts.stats["contacts"] == len(contacts)
-    # a shape without contact (the lids opening wider) is not disturbed by the rows
-    wide = -0.3 * offs
-    d = ts.solve_offsets(wide)[0] - TransferSolver(src, tgt, pairs, anchors).solve_offsets(
-        wide)[0]
-    assert np.abs(d).max() < 0.1 * np.abs(wide).max()
-
-
 def test_still_border_of_a_coarser_target_is_anchored():
     # the source moves only left of x = -0.13 (smoothly, exactly zero beyond); its vertices sit
     # every 1/12, so the target vertex at x = -0.125 (still in truth) lies on a source triangle
@@ -298,28 +210,3 @@ def test_still_border_of_a_coarser_target_is_anchored():
     x = tgt.points[:, 0]
     assert set(np.flatnonzero(x > -0.13).tolist()) <= anchors
     assert not set(np.flatnonzero(x < -0.2).tolist()) & anchors  # what moves is never held
-
-
-def test_contacts_whose_source_motion_disagrees_with_the_target_are_dropped():
-    from facedt_usd.correspondence import triangle_map
-    from facedt_usd.pieces import source_under
-    from facedt_usd.transfer import consistent_contacts, contact_pairs
-
-    src, _ = _eye_mesh(25, 1, "src")
-    tgt, _ = _eye_mesh(18, 2, "tgt")
-    offs = _blink(src)[None]
-    pairs = triangle_map(src.points, src.triangles, tgt.points, tgt.triangles, 0.02)
-    under = source_under(src, tgt, src.points)
-    anchors = static_anchors(src, tgt, pairs, offs, 1e-6, src.points, under)
-    contacts = contact_pairs(src, tgt, offs, under, 1e-3 * src.face_size)
-    plain = TransferSolver(src, tgt, pairs, anchors).solve_offsets(offs)
-    kept = consistent_contacts(contacts, plain, offs, 0.5)
-    assert len(kept) >= 0.9 * len(contacts)  # a clean blink: the pairs agree with the skin
-    # the target's lower lid carried the other way (what a folded map would give): its pairs go
-    bad = plain.copy()
-    v = np.unique(contacts.vertex)
-    bad[0, v] = -plain[0, v]
-    gone = consistent_contacts(contacts, bad, offs, 0.5)
-    moving = np.linalg.norm(plain[0, contacts.vertex], axis=1) > 1e-3 * tgt.face_size
-    assert len(gone) <= len(contacts) - int(moving.sum())
-    assert set(gone.vertex.tolist()) <= set(kept.vertex.tolist())

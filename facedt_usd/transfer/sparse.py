@@ -1,11 +1,10 @@
-"""Shared sparse operators of the deformation-gradient formulation (Sumner & Popović 2004).
+"""Sparse operators of the deformation-gradient formulation (Sumner & Popović 2004).
 
-Every triangle ``(v1, v2, v3)`` gets a fourth vertex ``v4 = v1 + n / sqrt(|n|)`` (``n`` the
-unnormalized normal), so that its frame ``V = [v2 - v1, v3 - v1, v4 - v1]`` is invertible and
-the affine map of a deformed triangle is ``T = Ṽ V⁻¹``. With the deformed vertices (and fourth
-vertices) as unknowns ``x`` (``n`` vertices then ``t`` fourth vertices), ``T`` is linear in
-``x`` and, coordinate by coordinate, ``T[d, k] = (A x[:, d])[3 j + k]``: one sparse matrix ``A``
-serves the three coordinates, so one factorization serves three right-hand sides per shape.
+The fourth-vertex frames themselves are in :mod:`facedt_usd.geometry`. With the deformed
+vertices (and fourth vertices) as unknowns ``x`` (``n`` vertices then ``t`` fourth vertices),
+``T`` is linear in ``x`` and, coordinate by coordinate, ``T[d, k] = (A x[:, d])[3 j + k]``:
+one sparse matrix ``A`` serves the three coordinates, so one factorization serves three
+right-hand sides per shape.
 
 Also here: the sparse symmetric positive-definite factorization used by the correspondence and
 the transfer (CHOLMOD through the optional ``cholespy`` package, SciPy's SuperLU otherwise).
@@ -20,63 +19,11 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-__all__ = [
-    "triangle_frames", "inverse_frames", "fourth_vertices", "gradient_operator",
-    "deformation_gradients",
-    "triangle_adjacency", "available_solvers", "factorize", "Factor",
-]
+from facedt_usd.geometry import triangle_frames
+
+__all__ = ["gradient_operator", "triangle_adjacency", "available_solvers", "factorize", "Factor"]
 
 log = logging.getLogger(__name__)
-
-_DEGENERATE = 1e-14
-
-
-def triangle_frames(points: np.ndarray, triangles: np.ndarray):
-    """Fourth-vertex frames.
-
-    points : (..., n, 3) float, triangles : (t, 3) int
-
-    Returns
-    -------
-    frames : (..., t, 3, 3) float64
-        Columns ``v2 - v1``, ``v3 - v1``, ``v4 - v1``.
-    valid : (t,) bool or (..., t) bool
-        Triangle has non-negligible area (its frame is invertible).
-    """
-    p = np.asarray(points, dtype=np.float64)
-    a = p[..., triangles[:, 0], :]
-    e1 = p[..., triangles[:, 1], :] - a
-    e2 = p[..., triangles[:, 2], :] - a
-    n = _cross(e1, e2)
-    ln = np.linalg.norm(n, axis=-1, keepdims=True)
-    scale = np.maximum(np.linalg.norm(e1, axis=-1), np.linalg.norm(e2, axis=-1))[..., None]
-    valid = (ln > _DEGENERATE * np.maximum(scale, 1e-300) ** 2)[..., 0]
-    e4 = n / np.sqrt(np.where(ln > 0, ln, 1.0))
-    return np.stack([e1, e2, e4], axis=-1), valid
-
-
-def _cross(a, b):
-    """np.cross for (..., 3) arrays, without its axis juggling (3x faster on big arrays)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
-
-
-def inverse_frames(points: np.ndarray, triangles: np.ndarray):
-    """(t, 3, 3) inverse fourth-vertex frames (zero for degenerate triangles), (t,) valid."""
-    frames, valid = triangle_frames(points, triangles)
-    winv = np.zeros_like(frames)
-    if valid.any():
-        winv[valid] = np.linalg.inv(frames[valid])
-    return winv, valid
-
-
-def fourth_vertices(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """(t, 3) float64 fourth vertex of every triangle (``v1 + n / sqrt(|n|)``)."""
-    frames, _ = triangle_frames(points, triangles)
-    return np.asarray(points, dtype=np.float64)[triangles[:, 0]] + frames[:, :, 2]
 
 
 def gradient_operator(points: np.ndarray, triangles: np.ndarray):
@@ -114,22 +61,6 @@ def gradient_operator(points: np.ndarray, triangles: np.ndarray):
     a = sp.csr_matrix((v, (r, c)), shape=(3 * t, n + t))
     a.sum_duplicates()
     return a, valid
-
-
-def deformation_gradients(rest: np.ndarray, deformed: np.ndarray, triangles: np.ndarray,
-                          rest_inverse=None):
-    """Affine maps of every triangle from ``rest`` to each of ``deformed``.
-
-    rest : (n, 3), deformed : (s, n, 3) or (n, 3), triangles : (t, 3)
-    rest_inverse : optional ``inverse_frames(rest, triangles)`` computed once by the caller.
-
-    Returns (s, t, 3, 3) or (t, 3, 3) float64 ``S = Ṽ V⁻¹`` (identity for degenerate triangles).
-    """
-    winv, valid = rest_inverse if rest_inverse is not None else inverse_frames(rest, triangles)
-    dframes, _ = triangle_frames(deformed, triangles)
-    s = dframes @ winv
-    s[..., ~valid, :, :] = np.eye(3)
-    return s
 
 
 def triangle_adjacency(triangles: np.ndarray) -> np.ndarray:
@@ -214,18 +145,3 @@ class Factor:
 def factorize(matrix: sp.spmatrix, solver: str = "auto") -> Factor:
     """Factor an SPD sparse matrix with ``solver`` (``auto``, ``cholmod``, ``superlu``)."""
     return Factor(matrix, solver)
-
-
-def barycentric(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """(k, 3) barycentric weights of points p (k, 3) in triangles (a, b, c), each (k, 3),
-    clipped to [0, 1] and renormalized (a point off the triangle gets its nearest-corner-ish
-    weights; degenerate triangles do not divide by zero)."""
-    v0, v1, v2 = b - a, c - a, p - a
-    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
-    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
-    den = d00 * d11 - d01 * d01
-    den = np.where(np.abs(den) > 1e-300, den, 1.0)
-    v = (d11 * d20 - d01 * d21) / den
-    w = (d00 * d21 - d01 * d20) / den
-    out = np.clip(np.c_[1 - v - w, v, w], 0, 1)
-    return out / np.maximum(out.sum(1, keepdims=True), 1e-300)

@@ -1,0 +1,270 @@
+"""Shared geometry kernels: normals, edge lengths, deformation-gradient frames, closest points.
+
+Pure numpy/scipy, arrays in and out, one version of each kernel for the whole package (the mesh,
+the rasterizer, the correspondence, the transfer and the contact rules use these). Row vectors
+throughout: points are ``(n, 3)``, triangles ``(t, 3)`` int vertex ids.
+
+Fourth-vertex frames (Sumner & Popović 2004): every triangle ``(v1, v2, v3)`` gets a fourth
+vertex ``v4 = v1 + n / sqrt(|n|)`` (``n`` the unnormalized normal), so that its frame
+``V = [v2 - v1, v3 - v1, v4 - v1]`` is invertible and the affine map of a deformed triangle is
+``T = Ṽ V⁻¹``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = [
+    "triangle_normals", "vertex_normals", "edge_lengths", "local_edge", "min_altitude",
+    "triangle_frames", "inverse_frames", "fourth_vertices", "deformation_gradients",
+    "barycentric", "closest_on_triangles", "closest_points_on_mesh", "first_unique_pairs",
+]
+
+_DEGENERATE = 1e-14  # frame area below this × (longest edge)² = degenerate triangle
+_CANDIDATES = 12  # nearest triangle centroids examined per closest-point query
+
+
+# --------------------------------------------------------------------------- normals, edges
+
+
+def triangle_normals(points: np.ndarray, triangles: np.ndarray, normalize: bool = True):
+    """Triangle normals.
+
+    points : (n, 3) float, triangles : (t, 3) int -> (t, 3) float64 (unit unless
+    ``normalize=False``, then length = 2 × area).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    e1 = p[triangles[:, 1]] - p[triangles[:, 0]]
+    e2 = p[triangles[:, 2]] - p[triangles[:, 0]]
+    n = np.cross(e1, e2)
+    if normalize:
+        ln = np.linalg.norm(n, axis=1, keepdims=True)
+        n = n / np.where(ln > 0, ln, 1.0)
+    return n
+
+
+def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals, (n, 3) float64 unit (zero for isolated points).
+
+    points : (n, 3) float, triangles : (t, 3) int.
+    """
+    fn = triangle_normals(points, triangles, normalize=False)
+    vn = np.zeros((len(points), 3))
+    for c in range(3):
+        np.add.at(vn, triangles[:, c], fn)
+    ln = np.linalg.norm(vn, axis=1, keepdims=True)
+    return vn / np.where(ln > 0, ln, 1.0)
+
+
+def edge_lengths(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(3 t,) length of every triangle edge: edges (0, 1) of all triangles, then (1, 2), (2, 0).
+
+    Shared edges appear once per triangle using them.
+    """
+    return np.concatenate([
+        np.linalg.norm(points[triangles[:, i]] - points[triangles[:, (i + 1) % 3]], axis=1)
+        for i in range(3)])
+
+
+def local_edge(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(n,) mean length of the edges around every vertex (0 for unused ones).
+
+    points : (n, 3) float, triangles : (t, 3) int.
+    """
+    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    el = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
+    cnt = np.bincount(e.ravel(), minlength=len(points))
+    return np.bincount(e.ravel(), np.repeat(el, 2), minlength=len(points)) / np.maximum(cnt, 1)
+
+
+def min_altitude(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(t,) smallest altitude of every triangle: 2 × area / longest edge."""
+    p = points[triangles]
+    edges = np.linalg.norm(p[:, [1, 2, 0]] - p, axis=2)
+    area2 = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    return area2 / np.maximum(edges.max(axis=1), 1e-300)
+
+
+# --------------------------------------------------------------------------- frames
+
+
+def _cross(a, b):
+    """np.cross for (..., 3) arrays, without its axis juggling (3x faster on big arrays)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+def triangle_frames(points: np.ndarray, triangles: np.ndarray):
+    """Fourth-vertex frames.
+
+    points : (..., n, 3) float, triangles : (t, 3) int
+
+    Returns
+    -------
+    frames : (..., t, 3, 3) float64
+        Columns ``v2 - v1``, ``v3 - v1``, ``v4 - v1``.
+    valid : (t,) bool or (..., t) bool
+        Triangle has non-negligible area (its frame is invertible).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    a = p[..., triangles[:, 0], :]
+    e1 = p[..., triangles[:, 1], :] - a
+    e2 = p[..., triangles[:, 2], :] - a
+    n = _cross(e1, e2)
+    ln = np.linalg.norm(n, axis=-1, keepdims=True)
+    scale = np.maximum(np.linalg.norm(e1, axis=-1), np.linalg.norm(e2, axis=-1))[..., None]
+    valid = (ln > _DEGENERATE * np.maximum(scale, 1e-300) ** 2)[..., 0]
+    e4 = n / np.sqrt(np.where(ln > 0, ln, 1.0))
+    return np.stack([e1, e2, e4], axis=-1), valid
+
+
+def inverse_frames(points: np.ndarray, triangles: np.ndarray):
+    """(t, 3, 3) inverse fourth-vertex frames (zero for degenerate triangles), (t,) valid."""
+    frames, valid = triangle_frames(points, triangles)
+    winv = np.zeros_like(frames)
+    if valid.any():
+        winv[valid] = np.linalg.inv(frames[valid])
+    return winv, valid
+
+
+def fourth_vertices(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(t, 3) float64 fourth vertex of every triangle (``v1 + n / sqrt(|n|)``)."""
+    frames, _ = triangle_frames(points, triangles)
+    return np.asarray(points, dtype=np.float64)[triangles[:, 0]] + frames[:, :, 2]
+
+
+def deformation_gradients(rest: np.ndarray, deformed: np.ndarray, triangles: np.ndarray,
+                          rest_inverse=None):
+    """Affine maps of every triangle from ``rest`` to each of ``deformed``.
+
+    rest : (n, 3), deformed : (s, n, 3) or (n, 3), triangles : (t, 3)
+    rest_inverse : optional ``inverse_frames(rest, triangles)`` computed once by the caller.
+
+    Returns (s, t, 3, 3) or (t, 3, 3) float64 ``S = Ṽ V⁻¹`` (identity for degenerate triangles).
+    """
+    winv, valid = rest_inverse if rest_inverse is not None else inverse_frames(rest, triangles)
+    dframes, _ = triangle_frames(deformed, triangles)
+    s = dframes @ winv
+    s[..., ~valid, :, :] = np.eye(3)
+    return s
+
+
+# --------------------------------------------------------------------------- closest points
+
+
+def barycentric(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """(k, 3) barycentric weights of points p (k, 3) in triangles (a, b, c), each (k, 3),
+    clipped to [0, 1] and renormalized (a point off the triangle gets its nearest-corner-ish
+    weights; degenerate triangles do not divide by zero)."""
+    v0, v1, v2 = b - a, c - a, p - a
+    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
+    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    den = np.where(np.abs(den) > 1e-300, den, 1.0)
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    out = np.clip(np.c_[1 - v - w, v, w], 0, 1)
+    return out / np.maximum(out.sum(1, keepdims=True), 1e-300)
+
+
+def closest_on_triangles(p, a, b, c):
+    """Closest points on triangles (a, b, c) to p, all (k, 3) (Ericson, Real-Time Coll. Det.)."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = (ab * ap).sum(1), (ac * ap).sum(1)
+    bp = p - b
+    d3, d4 = (ab * bp).sum(1), (ac * bp).sum(1)
+    cp = p - c
+    d5, d6 = (ab * cp).sum(1), (ac * cp).sum(1)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    denom = va + vb + vc
+    denom = np.where(np.abs(denom) > 1e-300, denom, 1e-300)
+    v = vb / denom
+    w = vc / denom
+    out = a + ab * v[:, None] + ac * w[:, None]  # interior
+
+    def put(mask, val):
+        out[mask] = val[mask]
+
+    # edges (checked before vertices so vertex regions win)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+        put(m_ab, a + ab * np.nan_to_num(d1 / (d1 - d3))[:, None])
+        m_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+        put(m_ac, a + ac * np.nan_to_num(d2 / (d2 - d6))[:, None])
+        m_bc = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
+        t_bc = np.nan_to_num((d4 - d3) / ((d4 - d3) + (d5 - d6)))
+        put(m_bc, b + (c - b) * t_bc[:, None])
+    put((d1 <= 0) & (d2 <= 0), a)
+    put((d3 >= 0) & (d4 <= d3), b)
+    put((d6 >= 0) & (d5 <= d6), c)
+    return out
+
+
+def closest_points_on_mesh(
+    query: np.ndarray, query_normals: np.ndarray | None, points: np.ndarray,
+    triangles: np.ndarray, tri_normals: np.ndarray, max_distance: float,
+    min_cos: float = 0.0, tree: cKDTree | None = None,
+):
+    """Closest compatible surface point of every query point.
+
+    query : (q, 3), query_normals : (q, 3) unit or None (no normal test), points : (n, 3),
+    triangles : (t, 3), tri_normals : (t, 3) unit, tree : cKDTree of the triangle centroids.
+
+    Returns
+    -------
+    closest : (q, 3) float64, triangle : (q,) int64 (-1 when none), distance : (q,) float64
+    (inf when none). A candidate (one of the 12 triangles with the nearest centroids) is
+    compatible when its normal makes an angle below ``arccos(min_cos)`` with the query normal
+    and it lies within ``max_distance``.
+    """
+    q = np.asarray(query, dtype=np.float64)
+    if tree is None:
+        tree = cKDTree(points[triangles].mean(axis=1))
+    k = min(_CANDIDATES, len(triangles))
+    _, cand = tree.query(q, k=k)
+    cand = cand.reshape(len(q), k)
+    qq = np.repeat(q, k, axis=0)
+    cf = cand.ravel()
+    tri = triangles[cf]
+    cp = closest_on_triangles(qq, points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]])
+    dist = np.linalg.norm(cp - qq, axis=1).reshape(len(q), k)
+    ok = dist <= max_distance
+    if query_normals is not None:
+        cos = (np.repeat(query_normals, k, axis=0) * tri_normals[cf]).sum(1).reshape(len(q), k)
+        ok &= cos > min_cos
+    dist_ok = np.where(ok, dist, np.inf)
+    best = np.argmin(dist_ok, axis=1)
+    rows = np.arange(len(q))
+    distance = dist_ok[rows, best]
+    found = np.isfinite(distance)
+    closest = cp.reshape(len(q), k, 3)[rows, best]
+    triangle = np.where(found, cand[rows, best], -1).astype(np.int64)
+    return closest, triangle, distance
+
+
+# --------------------------------------------------------------------------- marker pairs
+
+
+def first_unique_pairs(a_ids: np.ndarray, b_ids: np.ndarray, use: np.ndarray | None = None):
+    """(k,) bool: ``use`` without the pairs whose ``a`` or ``b`` id an earlier used pair took.
+
+    a_ids, b_ids : (k,) int vertex ids of k marker pairs (two landmarks on one vertex: a coarse
+    mesh, lips that touch); use : (k,) bool pairs taken into account (default all). The first
+    pair of each id is kept; a later pair sharing either id is dropped.
+    """
+    a = np.asarray(a_ids, dtype=np.int64).ravel()
+    b = np.asarray(b_ids, dtype=np.int64).ravel()
+    keep = np.ones(len(a), dtype=bool) if use is None else np.asarray(use, dtype=bool).copy()
+    idx = np.flatnonzero(keep)
+    first_a = np.unique(a[idx], return_index=True)[1]
+    first_b = np.unique(b[idx], return_index=True)[1]
+    ok = np.zeros(len(idx), dtype=bool)
+    ok[np.intersect1d(first_a, first_b)] = True
+    keep[idx[~ok]] = False
+    return keep

@@ -1,0 +1,210 @@
+"""The whole transfer of a shape set onto one target face: the entry the pipeline calls.
+
+Steps of :func:`transfer_shapes` (each a function below):
+
+1. **skin markers** — split both faces into skin and other pieces
+   (:func:`~facedt_usd.transfer.pieces.split_pieces`), carry the landmark pairs onto the skins,
+   drop pairs off the skin or sharing a vertex with an earlier pair;
+2. **correspondence** of the skins
+   (:func:`~facedt_usd.transfer.correspondence.build_correspondence`);
+3. **skin transfer** — static anchors, low-motion guides, one factorization
+   (:class:`~facedt_usd.transfer.solver.TransferSolver`), every shape solved;
+4. **pieces** — every other target piece matched to a source piece moves rigidly
+   (:func:`~facedt_usd.transfer.pieces.move_piece`), the unmatched ones follow the skin.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from facedt_usd.config import CorrespondenceConfig, TransferConfig
+from facedt_usd.errors import CorrespondenceError
+from facedt_usd.geometry import first_unique_pairs
+from facedt_usd.mesh import FaceMesh
+from facedt_usd.transfer.correspondence import Correspondence, build_correspondence
+from facedt_usd.transfer.pieces import (
+    Pieces,
+    follow_skin,
+    low_motion_guides,
+    match_pieces,
+    move_piece,
+    source_under,
+    split_pieces,
+    static_anchors,
+)
+from facedt_usd.transfer.solver import TransferSolver
+
+__all__ = ["TransferOutput", "transfer_shapes"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, eq=False)
+class TransferOutput:
+    """Result of :func:`transfer_shapes`.
+
+    target_offsets : (s, nt, 3) float64 (exact zeros below the sparse tolerance)
+    correspondence : Correspondence of the skins (skin vertex / triangle numbering)
+    pieces : list of dict, one per target piece (skin first)
+    timings : dict (correspondence_s, factorize_s, solve_s, solve_s_per_shape list, pieces_s)
+    stats : dict
+    """
+
+    target_offsets: np.ndarray
+    correspondence: Correspondence
+    pieces: list
+    timings: dict
+    stats: dict
+
+
+@dataclass(frozen=True, eq=False)
+class _SkinMarkers:
+    """Landmark pairs carried onto the skins: ``source`` / ``target`` (k,) skin vertex ids of
+    the pairs kept, ``hold`` (k,) bool, ``dropped`` the number of duplicate pairs dropped."""
+
+    source: np.ndarray
+    target: np.ndarray
+    hold: np.ndarray
+    dropped: int
+
+
+def _skin_markers(source, target, sm, tm, sp_: Pieces, tp_: Pieces, hold_markers):
+    """Step 1: the marker pairs on the skins (pairs off the skin or duplicated dropped)."""
+    names = f"{source.name} -> {target.name}"
+    if (sm >= source.n_points).any() or (tm >= target.n_points).any():
+        raise CorrespondenceError("marker ids out of range", prim=names)
+    ok = (sm >= 0) & (tm >= 0)
+    ssk = np.where(ok, sp_.skin_index[np.where(ok, sm, 0)], -1)
+    tsk = np.where(ok, tp_.skin_index[np.where(ok, tm, 0)], -1)
+    keep = (ssk >= 0) & (tsk >= 0)
+    if (~keep & ok).any():
+        log.warning("%d landmark pairs off the skin were ignored", int((~keep & ok).sum()))
+    # two landmarks on one vertex (a coarse mesh, lips that touch): keep the first pair
+    unique = first_unique_pairs(ssk, tsk, keep)
+    dup = keep & ~unique
+    if dup.any():
+        log.warning("%s: %d landmark pairs share a vertex with an earlier pair; dropped",
+                    names, int(dup.sum()))
+    keep = unique
+    hm = np.ones(len(sm), dtype=bool) if hold_markers is None else np.asarray(
+        hold_markers, dtype=bool).ravel()
+    if hm.shape != sm.shape:
+        raise CorrespondenceError(f"hold_markers must be one flag per marker ({sm.size}), got "
+                                  f"{hm.size}", prim=names)
+    return _SkinMarkers(ssk[keep], tsk[keep], hm[keep], int(dup.sum()))
+
+
+def _transfer_skin(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_offs,
+                   tcfg: TransferConfig, progress, timings):
+    """Step 3: anchors, guides, one factorization, every shape. Returns (skin offsets
+    (s, nt_skin, 3), solver, anchors, guides)."""
+    static_tol = tcfg.sparse_tolerance * source.face_size
+    under = source_under(sp_.skin, tp_.skin, corr.deformed_source)
+    anchors = static_anchors(sp_.skin, tp_.skin, corr.triangle_pairs, skin_offs, static_tol,
+                             corr.deformed_source, under, tcfg)
+    guides = low_motion_guides(sp_.skin, skin_offs, under, anchors,
+                               tcfg.guide_limit * source.face_size, tcfg.guide_weight)
+    t1 = time.perf_counter()
+    ts = TransferSolver(sp_.skin, tp_.skin, corr.triangle_pairs, anchors, tcfg.solver, guides,
+                        tcfg.regularization)
+    timings["factorize_s"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    skin_t = ts.solve_offsets(skin_offs, progress)
+    timings["solve_s"] = time.perf_counter() - t2
+    timings["solve_s_per_shape"] = list(ts.timings.get("solve_s_per_shape", []))
+    return skin_t, ts, anchors, guides
+
+
+def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_t, out,
+                     tcfg: TransferConfig, source_labels, target_labels):
+    """Step 4: every other target piece, rigidly with its matched source piece or following
+    the skin; fills ``out`` (s, nt, 3) and returns the piece reports and the matches."""
+    report = []
+    match, how = match_pieces(source, sp_, target, tp_, corr, source_labels, target_labels)
+    for i, ids in enumerate(tp_.others):
+        j = match[i]
+        entry = {"piece": f"component@{int(ids[0])}", "target_vertices": int(len(ids)),
+                 "source_piece": None if j < 0 else f"component@{int(sp_.others[j][0])}",
+                 "matched_by": how[i] or None}
+        if j >= 0:
+            sids = sp_.others[j]
+            moved, rule, rel = move_piece(source.points[sids], offs[:, sids],
+                                          target.points[ids], tcfg.rigid_tolerance)
+            entry["rigid_residual"] = rel
+            out[:, ids] = moved
+        else:
+            rule = "follow_skin"
+            out[:, ids] = follow_skin(target.points, tp_.skin.points, skin_t, ids)
+        entry["rule"] = rule
+        report.append(entry)
+    return report, match
+
+
+def transfer_shapes(
+    source: FaceMesh, target: FaceMesh, source_markers: np.ndarray, target_markers: np.ndarray,
+    source_offsets: np.ndarray, config: CorrespondenceConfig | None = None,
+    transfer_config: TransferConfig | None = None, progress=None,
+    hold_markers: np.ndarray | None = None, source_labels=None, target_labels=None,
+) -> TransferOutput:
+    """The whole transfer of a shape set onto one target face.
+
+    source, target : FaceMesh in one canonical space (source aligned onto the target).
+    source_markers, target_markers : (k,) int landmark vertex ids (-1 = unused).
+    source_offsets : (s, ns, 3) float canonical-space deltas of the source shapes.
+    config : CorrespondenceConfig; transfer_config : TransferConfig (solver, sparse tolerance:
+        offsets shorter than it × target.face_size become exact zeros, anchors, guides, rigid
+        pieces).
+    progress : callable(stage, done, total), optional.
+    hold_markers : (k,) bool, optional
+        Per marker: held to the end of the correspondence fit (default all) or released in
+        its last steps (see ``CorrespondenceConfig.marker_release``).
+    source_labels, target_labels : (n,) per-vertex part names, optional
+        Pieces named alike on both faces are matched by name (:func:`match_pieces`).
+    """
+    cfg = config or CorrespondenceConfig()
+    tcfg = transfer_config or TransferConfig()
+    offs = np.asarray(source_offsets, dtype=np.float64)
+    if offs.ndim != 3 or offs.shape[1:] != (source.n_points, 3):
+        raise CorrespondenceError(
+            f"source offsets must be (s, {source.n_points}, 3), got {offs.shape}",
+            prim=source.name)
+    sm = np.asarray(source_markers, dtype=np.int64).ravel()
+    tm = np.asarray(target_markers, dtype=np.int64).ravel()
+    if sm.shape != tm.shape:
+        raise CorrespondenceError(f"{sm.size} source markers but {tm.size} target markers",
+                                  prim=f"{source.name} -> {target.name}")
+    timings: dict = {}
+    t0 = time.perf_counter()
+    sp_ = split_pieces(source, sm, tcfg.weld_tolerance)
+    tp_ = split_pieces(target, tm, tcfg.weld_tolerance)
+    mk = _skin_markers(source, target, sm, tm, sp_, tp_, hold_markers)
+    corr = build_correspondence(sp_.skin, tp_.skin, mk.source, mk.target, cfg, progress,
+                                solver=tcfg.solver, hold=mk.hold)
+    timings["correspondence_s"] = time.perf_counter() - t0
+
+    skin_offs = offs[:, sp_.skin_vertices]
+    skin_t, ts, anchors, guides = _transfer_skin(source, sp_, tp_, corr, skin_offs, tcfg,
+                                                 progress, timings)
+    t3 = time.perf_counter()
+    out = np.zeros((len(offs), target.n_points, 3))
+    sv = tp_.skin_index >= 0
+    out[:, sv] = skin_t[:, tp_.skin_index[sv]]
+    report = [{"piece": "skin", "target_vertices": int(sv.sum()), "rule": "transfer",
+               "source_vertices": int((sp_.skin_index >= 0).sum()),
+               "anchors": int(len(anchors)), "guided": int(len(guides[0]))}]
+    pieces, match = _transfer_pieces(source, target, sp_, tp_, corr, offs, skin_t, out, tcfg,
+                                     source_labels, target_labels)
+    report += pieces
+    timings["pieces_s"] = time.perf_counter() - t3
+    small = np.linalg.norm(out, axis=-1) < tcfg.sparse_tolerance * target.face_size
+    out[small] = 0.0
+    stats = {"correspondence": corr.stats, "transfer": ts.stats,
+             "dropped_duplicate_markers": mk.dropped,
+             "matched_pieces": int(sum(m >= 0 for m in match)),
+             "target_pieces": len(tp_.others), "source_pieces": len(sp_.others)}
+    timings["total_s"] = time.perf_counter() - t0
+    return TransferOutput(out, corr, report, timings, stats)

@@ -1,0 +1,372 @@
+"""Faces made of several pieces: skin by deformation transfer, rigid pieces by rigid motion.
+
+A face is one mesh whose connected components are its pieces (skin, eyeballs, teeth, tongue,
+lashes...; several prims are concatenated into one :class:`FaceMesh` by the caller).
+
+Rules
+-----
+* **Skin** = every connected component holding at least 10 % of the landmarks (at least one),
+  plus components welded to it (vertices coinciding with skin vertices within 1e-6 of the face
+  size: split seams). Coincident vertices are merged into one unknown. The skin gets the
+  correspondence and the deformation-gradient transfer.
+* **Matching**: every other source piece's centroid is carried into the target by the
+  correspondence's skin displacement field (inverse-distance weights over the 8 nearest source
+  skin vertices); target and source pieces are then paired by a one-to-one assignment
+  (Hungarian) on ``distance / target face size + 0.25 |log(size ratio)|``, accepted when the
+  distance is below half the larger piece size (plus 1 % of the face size) and the sizes are
+  within a factor of 2.
+  **By name first**: when the caller gives per-vertex part names (a face made of several prims:
+  the pipeline passes each prim's leaf name), a piece whose name (case-insensitive) exists on
+  both sides is paired only with its namesakes, whatever the distance and size; the position
+  rule still decides among several pieces of one name (a Teeth prim holding both jaws). The
+  report says ``matched_by: name | position`` per piece.
+* **rigid**: a matched piece moves, in each shape, by the source piece's best-fit rotation
+  (Kabsch), applied about the target piece's own centre, plus the translation of the source
+  piece's centre.
+* **rigid+residual**: when the source piece also deforms (Kabsch residual above 2 % of its
+  size in some shape: a pupil dilating, a tongue), its non-rigid residual is added, copied from
+  the nearest source piece vertex in the piece's own frame (centres matched, sizes normalized).
+* **follow_skin**: every unmatched piece takes the transferred displacement of the target skin,
+  interpolated from its 4 nearest skin vertices (inverse-distance weights).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+
+from facedt_usd.config import TransferConfig
+from facedt_usd.errors import CorrespondenceError
+from facedt_usd.geometry import barycentric, closest_points_on_mesh, local_edge, triangle_normals
+from facedt_usd.mesh import FaceMesh
+from facedt_usd.transfer.correspondence import Correspondence
+
+__all__ = [
+    "Pieces", "split_pieces", "match_pieces", "kabsch", "move_piece", "follow_skin",
+    "static_anchors", "source_under", "low_motion_guides",
+]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, eq=False)
+class Pieces:
+    """A mesh split into skin and other pieces.
+
+    Attributes
+    ----------
+    skin : FaceMesh
+        Welded skin submesh (its own vertex numbering).
+    skin_vertices : (k,) int64
+        Original vertex of every skin vertex.
+    skin_index : (n,) int64
+        Skin vertex of every original vertex (-1 when not skin; welded duplicates share one).
+    others : list of (p_i,) int64
+        Original vertex ids of every other piece (one connected component each), ordered by
+        their first vertex.
+    """
+
+    skin: FaceMesh
+    skin_vertices: np.ndarray
+    skin_index: np.ndarray
+    others: list = field(default_factory=list)
+
+
+def split_pieces(mesh: FaceMesh, markers: np.ndarray, weld: float = 1e-6) -> Pieces:
+    """Split ``mesh`` into its skin (the components carrying the markers) and other pieces.
+
+    mesh : FaceMesh, markers : (k,) int landmark vertex ids (-1 entries ignored), weld :
+    vertices closer than this × face size are one (``TransferConfig.weld_tolerance``).
+    """
+    markers = np.asarray(markers, dtype=np.int64).ravel()
+    markers = markers[(markers >= 0) & (markers < mesh.n_points)]
+    if len(markers) == 0:
+        raise CorrespondenceError("no landmark lies on the mesh; cannot tell its skin",
+                                  prim=mesh.name)
+    comp = mesh.components
+    used = mesh.used_vertices
+    ncomp = int(comp.max()) + 1
+    counts = np.bincount(comp[markers], minlength=ncomp)
+    skin_c = counts >= max(1, int(np.ceil(0.1 * len(markers))))
+    if not skin_c.any():
+        skin_c[np.argmax(counts)] = True
+    # weld duplicates: each used vertex -> lowest-id vertex at the same position
+    tol = weld * mesh.face_size
+    rep = np.arange(mesh.n_points)
+    pairs = cKDTree(mesh.points).query_pairs(tol, output_type="ndarray")
+    if len(pairs):
+        import scipy.sparse as sp
+        from scipy.sparse.csgraph import connected_components
+
+        g = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
+                          shape=(mesh.n_points,) * 2)
+        _, lab = connected_components(g, directed=False)
+        first = np.full(lab.max() + 1, mesh.n_points)
+        np.minimum.at(first, lab, np.arange(mesh.n_points))
+        rep = first[lab]
+        # components welded to the skin join it
+        changed = True
+        while changed:
+            skin_v = skin_c[comp]
+            rep_skin = np.zeros(mesh.n_points, dtype=bool)
+            rep_skin[rep[skin_v]] = True
+            touch = np.unique(comp[rep_skin[rep] & ~skin_v])
+            changed = len(touch) > 0
+            skin_c[touch] = True
+    skin_v = skin_c[comp] & used
+    reps = np.unique(rep[skin_v])
+    skin_index = np.full(mesh.n_points, -1, dtype=np.int64)
+    local = np.full(mesh.n_points, -1, dtype=np.int64)
+    local[reps] = np.arange(len(reps))
+    skin_index[skin_v] = local[rep[skin_v]]
+    tri = mesh.triangles
+    tmask = skin_c[comp[tri[:, 0]]]
+    stri = skin_index[tri[tmask]]
+    skin = FaceMesh.from_triangles(mesh.points[reps], stri, name=f"{mesh.name}:skin")
+    others = [np.flatnonzero((comp == c) & used) for c in range(ncomp) if not skin_c[c]]
+    others = [o for o in others if len(o)]
+    others.sort(key=lambda o: int(o[0]))
+    return Pieces(skin, reps.astype(np.int64), skin_index, others)
+
+
+def kabsch(rest: np.ndarray, moved: np.ndarray):
+    """Best-fit rigid motion ``moved ≈ (rest - c) @ R + c + t`` (row vectors).
+
+    rest : (p, 3), moved : (s, p, 3) or (p, 3)
+
+    Returns R (s, 3, 3), t (s, 3) translation of the centre c = rest.mean(0), residual (s,)
+    RMS distance after the fit.
+    """
+    rest = np.asarray(rest, dtype=np.float64)
+    mv = np.asarray(moved, dtype=np.float64)
+    single = mv.ndim == 2
+    if single:
+        mv = mv[None]
+    c = rest.mean(0)
+    a = rest - c
+    cm = mv.mean(1)
+    b = mv - cm[:, None]
+    h = np.einsum("pi,spj->sij", a, b)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(u @ vt))
+    u[:, :, 2] *= d[:, None]
+    r = u @ vt
+    res = np.sqrt((((a @ r) - b) ** 2).sum(-1).mean(-1))
+    t = cm - c
+    if single:
+        return r[0], t[0], res[0]
+    return r, t, res
+
+
+def _size(p):
+    return float(np.linalg.norm(p.max(0) - p.min(0))) if len(p) else 0.0
+
+
+def _piece_names(pieces: Pieces, labels):
+    """(p,) normalized name of every other piece (its first vertex's label), None = unnamed."""
+    if labels is None:
+        return [None] * len(pieces.others)
+    out = []
+    for o in pieces.others:
+        lab = labels[int(o[0])]
+        out.append(None if lab is None or str(lab) == "" else str(lab).strip().lower())
+    return out
+
+
+def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
+                 target_pieces: Pieces, corr: Correspondence, source_labels=None,
+                 target_labels=None) -> tuple[list[int], list[str]]:
+    """Source piece matched to every target piece (index into ``source_pieces.others``, -1).
+
+    source_labels, target_labels : optional (n,) per-vertex names (the prim a vertex came from
+    in a face made of several prims). A piece named on both sides ("LeftEye" and "lefteye")
+    is matched only among the other side's pieces of that name; pieces whose name has no
+    namesake (or no name) are matched among the rest by position. Returns (matches, how) with
+    ``how[i]`` ``"name"``, ``"position"`` or ``""`` (unmatched).
+    """
+    so, to = source_pieces.others, target_pieces.others
+    sn, tn = _piece_names(source_pieces, source_labels), _piece_names(target_pieces,
+                                                                      target_labels)
+    if not so or not to:
+        return [-1] * len(to), [""] * len(to)
+    skin_rest = source_pieces.skin.points
+    disp = corr.deformed_source - skin_rest
+    k = min(8, len(skin_rest))
+    tree = cKDTree(skin_rest)
+    sc = np.array([source.points[o].mean(0) for o in so])
+    dd, ii = tree.query(sc, k=k)
+    w = 1.0 / np.maximum(dd.reshape(len(sc), k), 1e-12)
+    sc = sc + (disp[ii.reshape(len(sc), k)] * w[:, :, None]).sum(1) / w.sum(1, keepdims=True)
+    ss = np.array([_size(source.points[o]) for o in so])
+    tc = np.array([target.points[o].mean(0) for o in to])
+    tsz = np.array([_size(target.points[o]) for o in to])
+    fs = target.face_size
+    dist = np.linalg.norm(tc[:, None] - sc[None], axis=2)
+    ratio = np.log(np.maximum(tsz[:, None], 1e-12) / np.maximum(ss[None], 1e-12))
+    cost = dist / fs + 0.25 * np.abs(ratio)
+    near = dist <= 0.5 * np.maximum(tsz[:, None], ss[None]) + 0.01 * fs
+    ok = near & (np.abs(ratio) < np.log(2))
+    # names shared by both sides: such pieces pair only with their namesakes (position and size
+    # still decide among several pieces of one name, e.g. a Teeth prim with two jaws), and a
+    # named pair may be farther apart than the position rule allows
+    shared = {n for n in sn if n is not None} & {n for n in tn if n is not None}
+    by_name = np.zeros_like(ok)
+    for i, a in enumerate(tn):
+        for j, b in enumerate(sn):
+            if a in shared or b in shared:
+                same = a == b
+                by_name[i, j] = same
+                ok[i, j] = same
+    cost = np.where(ok, cost, 1e6)
+    r, c = linear_sum_assignment(cost)
+    out, how = [-1] * len(to), [""] * len(to)
+    for i, j in zip(r, c):
+        if ok[i, j]:
+            out[i] = int(j)
+            how[i] = "name" if by_name[i, j] else "position"
+    return out, how
+
+
+def source_under(source_skin: FaceMesh, target_skin: FaceMesh, fitted_source: np.ndarray):
+    """Source surface point under every target skin vertex.
+
+    Returns source vertex ids (nt, 3) int64 and barycentric weights (nt, 3) of the closest
+    point of each target vertex on the fitted source skin (fitted_source : (ns, 3)) among the
+    triangles facing the same way (normals less than 90° apart: at a lip or lid slit, a vertex
+    of one lip never lands on the other lip); vertices with no such triangle take the plain
+    closest point.
+    """
+    st = source_skin.triangles
+    tn = triangle_normals(fitted_source, st)
+    cp, under, _ = closest_points_on_mesh(
+        target_skin.points, target_skin.vertex_normals(), fitted_source, st, tn, np.inf, 0.0)
+    miss = under < 0
+    if miss.any():
+        cp2, under2, _ = closest_points_on_mesh(
+            target_skin.points[miss], None, fitted_source, st, tn, np.inf)
+        cp[miss], under[miss] = cp2, under2
+    a, b, c = (fitted_source[st[under, k]] for k in range(3))
+    return st[under], barycentric(cp, a, b, c)
+
+
+def static_anchors(source_skin: FaceMesh, target_skin: FaceMesh, pairs: np.ndarray,
+                   source_offsets: np.ndarray, tolerance: float,
+                   fitted_source: np.ndarray | None = None, under=None,
+                   config: TransferConfig | None = None) -> np.ndarray:
+    """Target skin vertices the source does not move in any shape.
+
+    source_offsets : (s, ns, 3) skin offsets; tolerance : length below which a vertex is static;
+    fitted_source : (ns, 3) source skin fitted onto the target (default: its rest points);
+    pairs : (m, 2) triangle map (target triangles without a partner never anchor);
+    under : optional :func:`source_under` result.
+    A target vertex qualifies when the source motion interpolated at its closest point on the
+    fitted source (barycentric weights of the per-vertex peak offsets) is below the tolerance,
+    or, sitting on a source vertex (within ``config.on_vertex`` of its local edge), when that
+    vertex is static, or, sitting between source vertices, when a static one is within
+    ``config.static_snap`` edges (the larger of the two meshes' local mean edge lengths).
+    Returns (a,) int64 target skin vertex ids.
+    """
+    cfg = config or TransferConfig()
+    covered = np.zeros(len(target_skin.triangles), dtype=bool)
+    covered[pairs[:, 1]] = True
+    bad_v = np.ones(target_skin.n_points, dtype=bool)
+    bad_v[target_skin.triangles[covered].ravel()] = False
+    fs = source_skin.points if fitted_source is None else fitted_source
+    st = source_skin.triangles
+    sv, w = under if under is not None else source_under(source_skin, target_skin, fs)
+    peak = _peak(source_offsets, source_skin.n_points)
+    moving = (w * peak[sv]).sum(1) > tolerance
+    # the fit lands vertices a fraction of an edge off, and a still vertex at the border of the
+    # moving region would take the motion of the moving source triangle it lands on. So a target
+    # vertex sitting on a source vertex (within on_vertex of its edge) is static when that vertex
+    # is; one between source vertices (a re-meshed target) is static when a static source vertex
+    # is within static_snap edges, an edge being the larger of the two meshes' local edges: a
+    # coarser target cannot place the border of the moving region more finely than its own
+    # edges (docs/transfer.md has the measurements)
+    local = local_edge(fs, st)
+    dn, vn = cKDTree(fs).query(target_skin.points)
+    on_vertex = dn < cfg.on_vertex * local[vn]
+    moving &= ~(on_vertex & (peak[vn] <= tolerance))
+    still = np.flatnonzero(peak <= tolerance)
+    if len(still):
+        ds, vs = cKDTree(fs[still]).query(target_skin.points)
+        reach = np.maximum(local[still[vs]], local_edge(target_skin.points, target_skin.triangles))
+        moving &= ~(~on_vertex & (ds < cfg.static_snap * reach))
+    bad_v |= moving
+    return np.flatnonzero(~bad_v & target_skin.used_vertices).astype(np.int64)
+
+
+def _peak(offsets, n):
+    """(n,) largest offset length of every vertex over the shapes."""
+    if len(offsets) == 0:
+        return np.zeros(n)
+    return np.linalg.norm(offsets, axis=-1).max(axis=0)
+
+
+def low_motion_guides(source_skin: FaceMesh, source_offsets: np.ndarray, under, anchors,
+                      limit: float, weight: float = 1.0):
+    """Soft guides for target vertices the source barely moves (see TransferSolver ``guides``).
+
+    Every unanchored target vertex whose interpolated source peak motion ``m`` is below
+    ``limit`` is pulled towards the source motion under it with weight
+    ``weight * (1 - m / limit)²`` (``TransferConfig.guide_limit`` × face size and
+    ``guide_weight`` in the pipeline): regions the source hardly moves cannot drift more than the
+    source moves them. Returns (ids, source_vertices (h, 3), bary (h, 3), weights (h,)).
+    """
+    sv, w = under
+    m = (w * _peak(source_offsets, source_skin.n_points)[sv]).sum(1)
+    sel = m < limit
+    sel[np.asarray(anchors, dtype=np.int64)] = False
+    ids = np.flatnonzero(sel)
+    return ids, sv[ids], w[ids], weight * (1.0 - m[ids] / limit) ** 2
+
+
+def follow_skin(points_t, skin_t_points, skin_offsets, ids, k=4):
+    """(s, len(ids), 3) displacement interpolated from the k nearest target skin vertices.
+
+    points_t : (n, 3) target points, skin_t_points : (k_s, 3) target skin, skin_offsets :
+    (s, k_s, 3) transferred skin offsets, ids : (p,) target vertices of the piece.
+    """
+    k = min(k, len(skin_t_points))
+    d, i = cKDTree(skin_t_points).query(points_t[ids], k=k)
+    d, i = d.reshape(len(ids), k), i.reshape(len(ids), k)
+    w = 1.0 / np.maximum(d, 1e-12)
+    w /= w.sum(1, keepdims=True)
+    return (skin_offsets[:, i] * w[None, :, :, None]).sum(2)
+
+
+def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest: np.ndarray,
+               rigid_tolerance: float):
+    """Offsets of a target piece matched to a source piece: the rigid rules.
+
+    source_rest : (q, 3) the source piece, source_offsets : (s, q, 3) its offsets in the
+    shapes, target_rest : (p, 3) the target piece; rigid_tolerance : Kabsch residual (relative
+    to the piece size) above which the non-rigid residual is added.
+
+    Returns (offsets (s, p, 3), rule ``"rigid"`` or ``"rigid+residual"``, relative residual).
+    **rigid**: per shape the source piece's best-fit rotation (Kabsch) about the target piece's
+    own centre plus the translation of the source centre. **rigid+residual**: plus the source
+    piece's non-rigid residual, copied from the nearest source-piece vertex in the piece's own
+    frame (centres matched, sizes normalized).
+    """
+    rest = source_rest
+    r, t, res = kabsch(rest, rest + source_offsets)
+    rel = float(res.max()) / max(_size(rest), 1e-12) if len(source_offsets) else 0.0
+    pt = target_rest
+    ct, cs = pt.mean(0), rest.mean(0)
+    moved = np.einsum("pi,sij->spj", pt - ct, r) + ct + t[:, None]
+    rule = "rigid"
+    if rel > rigid_tolerance:
+        # the source piece also deforms (a pupil dilating, a tongue): add its non-rigid
+        # residual, copied from the nearest source piece vertex in the piece's own frame
+        rule = "rigid+residual"
+        ratio = _size(pt) / max(_size(rest), 1e-12)
+        fit = np.einsum("pi,sij->spj", rest - cs, r) + cs + t[:, None]
+        resid = rest + source_offsets - fit  # (s, p, 3)
+        near = cKDTree(rest - cs).query((pt - ct) / ratio)[1]
+        moved = moved + ratio * resid[:, near]
+    return moved - pt, rule, rel

@@ -1,0 +1,221 @@
+"""Deformation transfer (Sumner & Popović 2004, §3-4), fourth-vertex formulation.
+
+Each target triangle paired with source triangles should deform like them: with ``A`` the
+target's gradient operator (:func:`facedt_usd.transfer.sparse.gradient_operator`), the target
+displacements ``u`` (vertices and fourth vertices) minimize
+
+    Σ_(s, t) in pairs w_t ‖ A_t u_d - (S_s - I)[d, :] ‖²      (d = x, y, z)
+
+plus, for target triangles no pair covers, ‖A_t u_d‖² (they stay undeformed). The normal matrix
+``AᵀA`` depends only on the target and the map: :class:`TransferSolver` builds and factors it
+once and then solves any number of shapes, batched (3 right-hand sides per shape).
+
+Translation: hard anchors (target vertices held at rest, eliminated from the system) fix it;
+components without an anchor get a vanishing pull towards the rest shape (1e-10 of the mean
+diagonal), so the system stays positive definite and their free translation is the one of least
+mean displacement instead of an arbitrary pin.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import scipy.sparse as sp
+
+from facedt_usd.errors import TransferError
+from facedt_usd.geometry import deformation_gradients, inverse_frames
+from facedt_usd.mesh import FaceMesh
+from facedt_usd.transfer.sparse import factorize, gradient_operator
+
+__all__ = ["TransferSolver"]
+
+log = logging.getLogger(__name__)
+
+_CHUNK = 8  # shapes per batched solve (bounds memory: 3 * 8 right-hand sides)
+_THREADS = max(1, min(2, os.cpu_count() or 1))  # right-hand-side builders
+
+
+class TransferSolver:
+    """Factor once per target, solve every shape.
+
+    Parameters
+    ----------
+    source, target : FaceMesh
+        Rest meshes (any common space; only the source's affine maps are used).
+    triangle_pairs : (m, 2) int
+        ``[source_tri, target_tri]`` from the correspondence.
+    anchors : (a,) int, optional
+        Target vertices held exactly at rest in every shape.
+    solver : str
+        ``auto`` (CHOLMOD through cholespy when installed, else SuperLU), ``cholmod``,
+        ``superlu``.
+    guides : tuple, optional
+        Soft positional guides ``(ids (h,), source_vertices (h, 3), bary (h, 3), weights (h,))``:
+        target vertex ``ids[i]`` is pulled towards the source offset interpolated with ``bary``
+        over ``source_vertices``, with ``weights`` relative to the mean diagonal (see
+        :func:`facedt_usd.transfer.pieces.low_motion_guides`). Changes the matrix only on the
+        diagonal.
+    regularization : float
+        Pull to rest of unanchored components, relative to the mean diagonal
+        (``TransferConfig.regularization``).
+
+    Attributes
+    ----------
+    timings : dict
+        ``build_s``, ``factorize_s``; after a solve ``solve_s_per_shape`` (list: each batch's
+        time divided among its shapes).
+    stats : dict
+        unknowns, pairs, anchors, unanchored_components, solver.
+    """
+
+    def __init__(self, source: FaceMesh, target: FaceMesh, triangle_pairs: np.ndarray,
+                 anchors: np.ndarray | None = None, solver: str = "auto", guides=None,
+                 regularization: float = 1e-10):
+        t0 = time.perf_counter()
+        self.source, self.target = source, target
+        names = f"{source.name} -> {target.name}"
+        pairs = np.asarray(triangle_pairs)
+        if pairs.ndim != 2 or pairs.shape[1] != 2 or not np.issubdtype(pairs.dtype, np.integer):
+            raise TransferError(f"triangle_pairs must be (m, 2) int, got {pairs.shape} "
+                                f"{pairs.dtype}", prim=names)
+        pairs = pairs.astype(np.int64)
+        ts, tt = len(source.triangles), len(target.triangles)
+        if len(pairs) == 0 or pairs.min() < 0 or pairs[:, 0].max() >= ts or \
+                pairs[:, 1].max() >= tt:
+            raise TransferError(
+                f"triangle_pairs is empty or refers to triangles outside the meshes ({ts} "
+                f"source, {tt} target triangles); rebuild the correspondence", prim=names)
+        nt = target.n_points
+        anchors = np.unique(np.asarray([] if anchors is None else anchors, dtype=np.int64))
+        if len(anchors) and (anchors.min() < 0 or anchors.max() >= nt):
+            raise TransferError(f"anchor ids outside [0, {nt})", prim=names)
+        a, valid = gradient_operator(target.points, target.triangles)
+        # every target triangle's goal is the mean affine map of its source partners; target
+        # triangles without a partner keep their shape (goal = identity)
+        cnt = np.bincount(pairs[:, 1], minlength=tt).astype(np.float64)
+        self._avg = sp.csr_matrix((1.0 / cnt[pairs[:, 1]], (pairs[:, 1], pairs[:, 0])),
+                                  shape=(tt, ts))
+        covered = cnt > 0
+        rest_tris = np.flatnonzero(~covered & valid)
+        nvar = a.shape[1]
+        m = (a.T @ a).tocsr()
+        # regularize vertex unknowns of components without any anchor, and unused points
+        comp = target.components
+        anchored_comp = np.zeros(comp.max() + 1, dtype=bool)
+        anchored_comp[comp[anchors]] = True
+        weak = ~anchored_comp[comp] | ~target.used_vertices
+        diag_scale = float(np.abs(m.diagonal()).mean()) or 1.0
+        reg = np.zeros(nvar)
+        reg[:nt][weak] = regularization * diag_scale
+        self._guides = None
+        if guides is not None and len(guides[0]):
+            gid, gsv, gbw, gw = (np.asarray(x) for x in guides)
+            gw = np.asarray(gw, dtype=np.float64) * diag_scale
+            np.add.at(reg, gid.astype(np.int64), gw)
+            self._guides = (gid.astype(np.int64), gsv.astype(np.int64),
+                            gbw.astype(np.float64) * gw[:, None])
+        m = (m + sp.diags(reg)).tocsr()
+        free = np.ones(nvar, dtype=bool)
+        free[anchors] = False
+        self._free = np.flatnonzero(free)
+        self._a_t = a.T.tocsr()
+        self._src_inv = inverse_frames(source.points, source.triangles)
+        t1 = time.perf_counter()
+        mff = m[self._free][:, self._free]
+        try:
+            self._factor = factorize(mff, solver)
+        except Exception as exc:  # CHOLMOD refuses a non-PD matrix with a RuntimeError
+            raise TransferError(
+                f"the transfer normal matrix could not be factored ({exc}); a piece of the "
+                "target may have no anchor and no regularization", prim=names) from exc
+        t2 = time.perf_counter()
+        self.timings = {"build_s": t1 - t0, "factorize_s": t2 - t1}
+        self.stats = {
+            "unknowns": int(len(self._free)), "pairs": int(len(pairs)),
+            "anchors": int(len(anchors)), "uncovered_target_triangles": int(len(rest_tris)),
+            "guided": 0 if self._guides is None else int(len(self._guides[0])),
+            "unanchored_components": int((~anchored_comp[np.unique(comp[target.used_vertices])]
+                                          ).sum()),
+            "solver": self._factor.solver,
+        }
+        self._nvar = nvar
+        log.debug("transfer %s: %s", names, self.stats)
+
+    def _rhs(self, deformed: np.ndarray) -> np.ndarray:
+        """(c, ns, 3) deformed source points -> (nvar, 3 c) right-hand sides."""
+        s = deformation_gradients(self.source.points, deformed, self.source.triangles,
+                                  self._src_inv)
+        s -= np.eye(3)
+        nc, ts = s.shape[:2]
+        # (ts, 3 k, c, 3 d) -> mean over partners -> rows 3 t + k, columns (c, d)
+        g = self._avg @ s.transpose(1, 3, 0, 2).reshape(ts, -1)
+        b = self._a_t @ g.reshape(-1, nc * 3)
+        if self._guides is not None:
+            gid, gsv, gbw = self._guides
+            off = deformed[:, gsv] - self.source.points[gsv]  # (c, h, 3, 3)
+            want = (gbw[None, :, :, None] * off).sum(2)  # (c, h, 3) weighted targets
+            np.add.at(b, gid, want.transpose(1, 0, 2).reshape(len(gid), nc * 3))
+        return b
+
+    def solve(self, source_deformed_points: np.ndarray, progress=None) -> np.ndarray:
+        """Transfer shapes given as points.
+
+        source_deformed_points : (s, ns, 3) or (ns, 3) float
+            Deformed source points (rest + offsets) in the space of ``source``.
+        progress : callable(stage, done, total), optional
+
+        Returns (s, nt, 3) or (nt, 3) float64 target deformed points.
+        """
+        d = np.asarray(source_deformed_points, dtype=np.float64)
+        return self.solve_offsets(d - self.source.points, progress) + self.target.points
+
+    def solve_offsets(self, source_offsets: np.ndarray, progress=None) -> np.ndarray:
+        """Transfer shapes given as offsets: (s, ns, 3) or (ns, 3) -> (s, nt, 3) or (nt, 3).
+
+        Anchored target vertices get exact zeros.
+        """
+        d = np.asarray(source_offsets, dtype=np.float64)
+        single = d.ndim == 2
+        if single:
+            d = d[None]
+        ns, nt = self.source.n_points, self.target.n_points
+        if d.ndim != 3 or d.shape[1:] != (ns, 3):
+            raise TransferError(f"expected source shapes of shape (s, {ns}, 3), got {d.shape}",
+                                prim=self.source.name)
+        if not np.isfinite(d).all():
+            raise TransferError("source shapes hold NaN or infinite values",
+                                prim=self.source.name)
+        out = np.empty((len(d), nt, 3))
+        per_shape = []
+        starts = list(range(0, len(d), _CHUNK))
+
+        def rhs(lo):
+            return self._rhs(d[lo:lo + _CHUNK] + self.source.points)[self._free]
+
+        # the right-hand sides (deformation gradients of every source triangle) cost ~8x the
+        # solve with the factor: build them on a second thread while the solves run here
+        with ThreadPoolExecutor(max_workers=_THREADS) as pool:
+            window = 2 * _THREADS  # chunks in flight: bounds memory for long point caches
+            pending = {lo: pool.submit(rhs, lo) for lo in starts[:window]}
+            for i, lo in enumerate(starts):
+                tc = time.perf_counter()
+                b = pending.pop(lo).result()
+                if i + window < len(starts):
+                    nxt = starts[i + window]
+                    pending[nxt] = pool.submit(rhs, nxt)
+                u = np.zeros((self._nvar, b.shape[1]))
+                u[self._free] = self._factor.solve(b)
+                if not np.isfinite(u).all():
+                    raise TransferError("the transfer solve gave non-finite points",
+                                        prim=self.target.name)
+                k = min(_CHUNK, len(d) - lo)
+                out[lo:lo + k] = u[:nt].reshape(nt, k, 3).transpose(1, 0, 2)
+                per_shape += [(time.perf_counter() - tc) / k] * k
+                if progress:
+                    progress("transfer", lo + k, len(d))
+        self.timings["solve_s_per_shape"] = per_shape  # batched: the batch time / its size
+        return out[0] if single else out
