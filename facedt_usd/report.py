@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-__all__ = ["Finding", "Report", "write_json_atomic"]
+__all__ = ["SECTIONS", "Finding", "Report", "write_json_atomic"]
 
 SEVERITIES = ("info", "warning", "error")
 
@@ -38,9 +38,27 @@ class Finding:
         return f"[{self.severity}] {self.prim}: {self.message}"
 
 
+SECTIONS: tuple[tuple[str, str], ...] = (
+    ("tool", "always \"facedt-usd\""),
+    ("command", "process, landmarks or validate"),
+    ("exit_code", "the process exit code of the run (0 on success)"),
+    ("error", "null, or the error that stopped the run: error, exit_code, stage, prim, message"),
+    ("inputs", "stage, source, targets, up_axis, meters_per_unit, job_prim, source_shapes"),
+    ("outputs", "wrapper, delta, contact_sheet, verify, validation_errors"),
+    ("config", "the resolved config (every stage's options)"),
+    ("faces", "per face prim: landmarks, view, confidence, review images"),
+    ("targets", "per target prim: correspondence, pieces, shapes"),
+    ("findings", "problems that did not stop the run: severity, prim, message, stage"),
+    ("timings", "wall time per pipeline stage, seconds"),
+)
+"""The report's top-level sections, in order, each with what it holds: the one declaration of the
+document's layout (:meth:`Report.to_dict` writes exactly these keys)."""
+
+
+
 @dataclass
 class Report:
-    """Mutable run report; :meth:`to_dict` is JSON-ready."""
+    """Mutable run report; :meth:`to_dict` is JSON-ready (the sections of :data:`SECTIONS`)."""
 
     command: str = "process"
     inputs: dict = field(default_factory=dict)
@@ -70,20 +88,17 @@ class Report:
     def warnings(self) -> list:
         return [f for f in self.findings if f.severity in ("warning", "error")]
 
+    def _section(self, name: str):
+        if name == "tool":
+            return "facedt-usd"
+        if name == "findings":
+            return [asdict(f) for f in self.findings]
+        if name == "timings":
+            return {k: round(v, 4) for k, v in self.timings.items()}
+        return getattr(self, name)
+
     def to_dict(self) -> dict:
-        return _jsonable({
-            "tool": "facedt-usd",
-            "command": self.command,
-            "exit_code": self.exit_code,
-            "error": self.error,
-            "inputs": self.inputs,
-            "outputs": self.outputs,
-            "config": self.config,
-            "faces": self.faces,
-            "targets": self.targets,
-            "findings": [asdict(f) for f in self.findings],
-            "timings": {k: round(v, 4) for k, v in self.timings.items()},
-        })
+        return _jsonable({name: self._section(name) for name, _ in SECTIONS})
 
     def write(self, path: str) -> str:
         write_json_atomic(path, self.to_dict())

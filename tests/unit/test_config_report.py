@@ -64,3 +64,15 @@ def test_report_json_round_trip(tmp_path):
     assert len(r.warnings()) == 1
     with pytest.raises(ValueError):
         r.add("fatal", "/A", "x")
+
+
+def test_report_sections_declared_once():
+    """to_dict writes exactly the sections declared in report.SECTIONS, in that order, and each
+    field of Report is one of them."""
+    import dataclasses
+
+    from facedt_usd.report import SECTIONS
+    names = [n for n, _ in SECTIONS]
+    assert list(Report().to_dict()) == names
+    fields = {f.name for f in dataclasses.fields(Report)}
+    assert fields <= set(names), fields - set(names)
