@@ -132,13 +132,13 @@ class StrictError(FaceDTError):
     stage_name = "report"
 
 
+#: one code per class; subclasses (LandmarkIdsError) share their parent's code
 EXIT_CODES = {
     cls.__name__: cls.exit_code
     for cls in (
         UsageError,
         InputError,
         JobError,
-        LandmarkIdsError,
         MeshError,
         LandmarkError,
         CorrespondenceError,
