@@ -120,6 +120,7 @@ class CorrespondenceConfig:
     symmetric_from: float = 500.0
     marker_release: float = 1.0
     factor_reuse_ratio: float = 10.0
+    fourth_vertex_from: float = 5000.0
 
     def __post_init__(self):
         if self.min_markers < 3:

@@ -61,7 +61,12 @@ from facedt_usd.geometry import (
     triangle_normals,
 )
 from facedt_usd.mesh import FaceMesh
-from facedt_usd.transfer.sparse import factorize, gradient_operator, triangle_adjacency
+from facedt_usd.transfer.sparse import (
+    factorize,
+    gradient_operator,
+    surface_gradient_operator,
+    triangle_adjacency,
+)
 
 __all__ = ["Correspondence", "align_similarity", "build_correspondence", "triangle_map"]
 
@@ -323,15 +328,17 @@ class _System:
     diag_scale: float
     ns: int
     nvar: int
+    fourth: bool = True
 
 
-def _build_system(source: FaceMesh, cfg: CorrespondenceConfig) -> _System:
+def _build_system(source: FaceMesh, cfg: CorrespondenceConfig, fourth: bool = True) -> _System:
     """Smoothness and identity blocks of the energy over the source's vertices + fourth
-    vertices (Sumner & Popović §5)."""
+    vertices (Sumner & Popović §5), or over the vertices alone with the in-plane maps of
+    :func:`~facedt_usd.transfer.sparse.surface_gradient_operator` (``fourth=False``)."""
     ps, ts = source.points, source.triangles
     ns, nts = len(ps), len(ts)
-    nvar = ns + nts
-    a, valid = gradient_operator(ps, ts)
+    nvar = ns + nts if fourth else ns
+    a, valid = (gradient_operator if fourth else surface_gradient_operator)(ps, ts)
     adj = triangle_adjacency(ts)
     adj = adj[valid[adj[:, 0]] & valid[adj[:, 1]]]
     na = len(adj)
@@ -348,12 +355,18 @@ def _build_system(source: FaceMesh, cfg: CorrespondenceConfig) -> _System:
     diag_scale = float(np.abs(base.diagonal()).mean()) or 1.0
     # tiny pull to the rest shape: keeps marker-less components and unused points determined
     eps = 1e-9 * diag_scale
-    x0 = np.concatenate([ps, fourth_vertices(ps, ts)])
+    x0 = np.concatenate([ps, fourth_vertices(ps, ts)]) if fourth else ps.astype(np.float64)
     vmask = np.zeros(nvar)
     vmask[:ns] = 1.0
     base = (base + sp.diags(eps * vmask)).tocsr()
-    b_base = cfg.identity_weight * b_i + eps * vmask[:, None] * x0
-    return _System(base, b_base, x0, valid, diag_scale, ns, nvar)
+    if fourth:
+        b_base = cfg.identity_weight * b_i + eps * vmask[:, None] * x0
+    else:
+        # in-plane maps of a curved surface differ from triangle to triangle at rest: measure
+        # both terms on the displacement's gradient instead (T_j - T_j(rest)), so the rest
+        # shape stays the exact minimum
+        b_base = base @ x0
+    return _System(base, b_base, x0, valid, diag_scale, ns, nvar, fourth)
 
 
 @dataclass
@@ -412,6 +425,17 @@ class _Fit:
         self.free = np.flatnonzero(~fixed)
         self.base_ff = base[self.free][:, self.free].tocsc()
         self.coupling = base[self.free][:, ids] @ pos  # (nfree, 3)
+
+    def switch(self, system: _System, triangles):
+        """Carry the fit over to ``system`` (the same vertices, fourth vertices added from
+        the current surface or dropped); the held markers stay eliminated."""
+        ns = system.ns
+        xv = self.x[:ns]
+        self.system = system
+        self.x = np.concatenate([xv, fourth_vertices(xv, triangles)]) if system.fourth \
+            else xv.copy()
+        self._eliminate(self.fixed_ids, self.fixed_x)
+        self.fac, self.prev_w = None, 0.0
 
     def release(self):
         """The markers not held become unknowns from the first closest-point step on."""
@@ -577,17 +601,24 @@ def build_correspondence(
                                   cfg.min_markers)
     timings: dict = {}
     t0 = time.perf_counter()
-    system = _build_system(source, cfg)
+    schedule = (0.0,) + tuple(float(w) for w in cfg.closest_weights)
+    # the steps before fourth_vertex_from on the vertex-only system, the rest on the paper's
+    fourth = [w >= cfg.fourth_vertex_from for w in schedule]
+    system = _build_system(source, cfg, fourth[0])
     fit = _Fit(system, sm, target.points[tm], hold)
     timings["build_s"] = time.perf_counter() - t0
 
     surf = _target_surface(target)
     min_cos = float(np.cos(np.deg2rad(cfg.normal_angle_deg)))
-    schedule = (0.0,) + tuple(float(w) for w in cfg.closest_weights)
     for it, w_c in enumerate(schedule):
         if progress:
             progress("correspondence", it, len(schedule))
+        if fourth[it] != fit.system.fourth:
+            tb = time.perf_counter()
+            fit.switch(_build_system(source, cfg, fourth[it]), source.triangles)
+            timings["build_s"] += time.perf_counter() - tb
         _run_step(fit, source, surf, cfg, w_c, it == 0, min_cos, solver, names)
+    system = fit.system
     deformed = fit.x[:system.ns].copy()
     if progress:
         progress("correspondence", len(schedule), len(schedule))

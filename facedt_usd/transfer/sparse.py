@@ -21,7 +21,7 @@ import scipy.sparse.linalg as spla
 
 from facedt_usd.geometry import triangle_frames
 
-__all__ = ["gradient_operator", "triangle_adjacency", "available_solvers", "factorize", "Factor"]
+__all__ = ["gradient_operator", "surface_gradient_operator", "triangle_adjacency", "available_solvers", "factorize", "Factor"]
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +59,49 @@ def gradient_operator(points: np.ndarray, triangles: np.ndarray):
     c = np.concatenate([x.ravel() for x in c_list])
     v = np.concatenate([x.ravel() for x in v_list])
     a = sp.csr_matrix((v, (r, c)), shape=(3 * t, n + t))
+    a.sum_duplicates()
+    return a, valid
+
+
+def surface_gradient_operator(points: np.ndarray, triangles: np.ndarray):
+    """Linear map from vertex positions alone to per-triangle in-plane affine maps.
+
+    The vertex-only counterpart of :func:`gradient_operator` (no fourth vertices): triangle
+    ``j`` with rest edges ``E = [v2 - v1, v3 - v1]`` (3, 2) gets ``T_j = Ẽ E⁺`` with
+    ``E⁺ = (EᵀE)⁻¹Eᵀ`` (2, 3), the map of its own tangent plane (``T_j n = 0``), so that
+    ``|T_j - I|²`` and ``|T_i - T_j|²`` measure the same in-plane stretch and the rotation
+    of the in-plane edges as the fourth-vertex maps do, with a third of the unknowns.
+
+    points : (n, 3) float rest positions, triangles : (t, 3) int
+
+    Returns
+    -------
+    A : (3 t, n) csr_matrix
+        ``(A @ x)[3 j + k] = T_j[d, k]`` for ``x = deformed[:, d]``. Rows of degenerate
+        triangles are zero.
+    valid : (t,) bool
+        Triangles with a non-degenerate frame.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    n, t = len(pts), len(tri)
+    _, valid = triangle_frames(pts, tri)
+    e = np.stack([pts[tri[:, 1]] - pts[tri[:, 0]], pts[tri[:, 2]] - pts[tri[:, 0]]],
+                 axis=2)  # (t, 3, 2)
+    g = np.einsum("tdm,tdk->tmk", e, e)  # (t, 2, 2) EᵀE
+    det = g[:, 0, 0] * g[:, 1, 1] - g[:, 0, 1] * g[:, 1, 0]
+    det = np.where(valid, det, 1.0)
+    ginv = np.stack([np.stack([g[:, 1, 1], -g[:, 0, 1]], 1),
+                     np.stack([-g[:, 1, 0], g[:, 0, 0]], 1)], 1) / det[:, None, None]
+    pinv = np.einsum("tmq,tdq->tmd", ginv, e)  # (t, 2, 3) E⁺
+    pinv[~valid] = 0.0
+    # T[d, k] = sum_m E⁺[m, k] (x_{m+1} - x_1)[d], m over (v2, v3)
+    rows = 3 * np.arange(t)[:, None] + np.arange(3)[None, :]  # (t, 3) row of (j, k)
+    r = np.concatenate([np.repeat(rows[:, None, :], 2, axis=1).ravel(), rows.ravel()])
+    c = np.concatenate([np.repeat(tri[:, 1:, None], 3, axis=2).ravel(),
+                        np.repeat(tri[:, :1], 3, axis=1).ravel()])
+    v = np.concatenate([pinv.ravel(), -pinv.sum(axis=1).ravel()])
+    a = sp.csr_matrix((v, (r, c)), shape=(3 * t, n))
     a.sum_duplicates()
     return a, valid
 
