@@ -119,8 +119,8 @@ class CorrespondenceConfig:
     symmetric_weight: float = 10.0
     symmetric_from: float = 500.0
     marker_release: float = 1.0
-    factor_reuse_ratio: float = 10.0
-    fourth_vertex_from: float = 5000.0
+    factor_reuse_ratio: float = 1.5
+    fourth_vertex_from: float = float("inf")
 
     def __post_init__(self):
         if self.min_markers < 3:

@@ -261,12 +261,12 @@ def _soft_markers(fac, base, free, sm, b_base, x_fixed, tpts, ttri, tnormals, tt
     closest point of the soft solution), the free unknowns (nf, 3) held by them, and the
     displacement of every marker (k,).
     """
-    m_fm = base[free][:, sm].toarray()  # (nf, k)
-    g = fac.solve(m_fm)
-    s_mat = base[sm][:, sm].toarray() - m_fm.T @ g
+    m_mf = base[sm][:, free]  # (k, nf) sparse: its products stay sparse x dense
+    g = fac.solve(m_mf.T.toarray())  # (nf, k)
+    s_mat = base[sm][:, sm].toarray() - m_mf @ g
     s_mat = 0.5 * (s_mat + s_mat.T)
     y_f = fac.solve(np.ascontiguousarray(b_base[free]))
-    r = b_base[sm] - m_fm.T @ y_f
+    r = b_base[sm] - m_mf @ y_f
     w = softness * np.diag(s_mat)
     x_m = np.linalg.solve(s_mat + np.diag(w), r + w[:, None] * x_fixed)
     cp, ctri, _ = closest_points_on_mesh(x_m, None, tpts, ttri, tnormals, np.inf, min_cos, ttree)
