@@ -23,6 +23,7 @@ __all__ = [
 
 _DEGENERATE = 1e-14  # frame area below this × (longest edge)² = degenerate triangle
 _CANDIDATES = 12  # nearest triangle centroids examined per closest-point query
+_BLOCK = 32768  # queries per block of the closest-point search (bounds its temporaries)
 
 
 # --------------------------------------------------------------------------- normals, edges
@@ -227,6 +228,22 @@ def closest_points_on_mesh(
     if tree is None:
         tree = cKDTree(points[triangles].mean(axis=1))
     k = min(_CANDIDATES, len(triangles))
+    closest = np.empty((len(q), 3))
+    triangle = np.empty(len(q), dtype=np.int64)
+    distance = np.empty(len(q))
+    # in blocks of queries: the (block · k, 3) temporaries stay a few tens of MB however
+    # many points are queried (a million-vertex target), same results
+    for lo in range(0, len(q), _BLOCK):
+        hi = min(lo + _BLOCK, len(q))
+        qn = None if query_normals is None else query_normals[lo:hi]
+        closest[lo:hi], triangle[lo:hi], distance[lo:hi] = _closest_block(
+            q[lo:hi], qn, points, triangles, tri_normals, max_distance, min_cos, tree, k)
+    return closest, triangle, distance
+
+
+def _closest_block(q, query_normals, points, triangles, tri_normals, max_distance, min_cos,
+                   tree, k):
+    """:func:`closest_points_on_mesh` for one block of queries."""
     _, cand = tree.query(q, k=k)
     cand = cand.reshape(len(q), k)
     qq = np.repeat(q, k, axis=0)

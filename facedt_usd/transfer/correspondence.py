@@ -166,17 +166,30 @@ def align_similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- triangle map
 
 
+_BLOCK = 32768  # centroids per block of the nearest-compatible search (bounds temporaries)
+
+
 def _nearest_compatible(from_c, from_n, to_tree, to_n, min_cos, k):
-    """For each ``from`` centroid, the nearest ``to`` centroid with a compatible normal (-1)."""
+    """For each ``from`` centroid, the nearest ``to`` centroid with a compatible normal (-1).
+
+    from_c, from_n : (m, 3); to_n : (t, 3). Returns (m,) int64 index and (m,) distance,
+    searched in blocks of centroids so the (block, k, 3) temporaries stay small.
+    """
     k = min(k, to_tree.n)
-    d, idx = to_tree.query(from_c, k=k)
-    d, idx = d.reshape(len(from_c), k), idx.reshape(len(from_c), k)
-    cos = np.einsum("ij,ikj->ik", from_n, to_n[idx])
-    d = np.where(cos > min_cos, d, np.inf)
-    best = np.argmin(d, axis=1)
-    rows = np.arange(len(from_c))
-    ok = np.isfinite(d[rows, best])
-    return np.where(ok, idx[rows, best], -1), d[rows, best]
+    out_i = np.empty(len(from_c), dtype=np.int64)
+    out_d = np.empty(len(from_c))
+    for lo in range(0, len(from_c), _BLOCK):
+        hi = min(lo + _BLOCK, len(from_c))
+        d, idx = to_tree.query(from_c[lo:hi], k=k)
+        d, idx = d.reshape(hi - lo, k), idx.reshape(hi - lo, k)
+        cos = np.einsum("ij,ikj->ik", from_n[lo:hi], to_n[idx])
+        d = np.where(cos > min_cos, d, np.inf)
+        best = np.argmin(d, axis=1)
+        rows = np.arange(hi - lo)
+        ok = np.isfinite(d[rows, best])
+        out_i[lo:hi] = np.where(ok, idx[rows, best], -1)
+        out_d[lo:hi] = d[rows, best]
+    return out_i, out_d
 
 
 def triangle_map(
