@@ -105,7 +105,24 @@ class CorrespondenceConfig:
     factor_reuse_ratio : float
         A closest-point step whose ``w_C`` is at most this many times the last factored one is
         solved by conjugate gradients preconditioned with that factor instead of a new
-        factorization (10.0; the results agree to round-off); 0: factor every step.
+        factorization (the results agree to round-off); 0: factor every step. 1.5: with the
+        symmetric rows the closest-point terms change from step to step and CG needed 40 to
+        140 iterations from the last factor, more than refactoring the vertex-only system
+        costs; only the first closest-point step (``w_C`` below 1 % of the mean diagonal)
+        reuses the ``w_C = 0`` factor.
+    fourth_vertex_steps : int
+        How many of the schedule's last steps are solved over the vertices and the
+        triangles' fourth vertices (the paper's unknowns, three times as many); the steps
+        before are solved over the vertices alone, with each triangle's in-plane affine map
+        (smoothness and identity measured on the displacement's gradient). 0 (default): every
+        step vertex-only, 3-4x less time with the benchmarks' skin errors unchanged within
+        2 % (docs/transfer.md); ``len(closest_weights) + 1``: every step as in the paper.
+    symmetric_cell : float
+        The target vertices whose symmetric (target -> source) rows pull: one per cubic cell
+        of this many median source edges (0.5; the lowest-numbered vertex of the cell), so a
+        target much finer than the source (a million vertices) pulls at the source's own
+        resolution in time and memory that do not grow with it; a target no finer than that
+        keeps all its vertices. 0: every target vertex.
     """
 
     smoothness_weight: float = 1.0
@@ -120,13 +137,15 @@ class CorrespondenceConfig:
     symmetric_from: float = 500.0
     marker_release: float = 1.0
     factor_reuse_ratio: float = 1.5
-    fourth_vertex_from: float = float("inf")
+    fourth_vertex_steps: int = 0
+    symmetric_cell: float = 0.5
 
     def __post_init__(self):
         if self.min_markers < 3:
             raise UsageError(f"correspondence.min_markers must be at least 3, got "
                              f"{self.min_markers}")
-        for k in ("symmetric_weight", "marker_release", "factor_reuse_ratio"):
+        for k in ("symmetric_weight", "marker_release", "factor_reuse_ratio",
+                  "symmetric_cell", "fourth_vertex_steps"):
             if getattr(self, k) < 0:
                 raise UsageError(f"correspondence.{k} must be >= 0, got {getattr(self, k)}")
 

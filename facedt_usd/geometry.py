@@ -19,6 +19,7 @@ __all__ = [
     "triangle_normals", "vertex_normals", "edge_lengths", "local_edge", "min_altitude",
     "triangle_frames", "inverse_frames", "fourth_vertices", "deformation_gradients",
     "barycentric", "closest_on_triangles", "closest_points_on_mesh", "first_unique_pairs",
+    "spread_subset",
 ]
 
 _DEGENERATE = 1e-14  # frame area below this × (longest edge)² = degenerate triangle
@@ -263,6 +264,20 @@ def _closest_block(q, query_normals, points, triangles, tri_normals, max_distanc
     closest = cp.reshape(len(q), k, 3)[rows, best]
     triangle = np.where(found, cand[rows, best], -1).astype(np.int64)
     return closest, triangle, distance
+
+
+def spread_subset(points: np.ndarray, cell: float) -> np.ndarray:
+    """(r,) int64 sorted ids of an evenly spread subset of ``points`` (n, 3): the
+    lowest-numbered point of every occupied cubic cell of side ``cell`` (all points when
+    ``cell <= 0`` or no two share a cell). Deterministic; the points' order decides only
+    which point of a cell is kept.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if cell <= 0 or len(p) == 0:
+        return np.arange(len(p), dtype=np.int64)
+    key = np.floor((p - p.min(axis=0)) / cell).astype(np.int64)
+    _, first = np.unique(key, axis=0, return_index=True)
+    return np.sort(first).astype(np.int64)
 
 
 # --------------------------------------------------------------------------- marker pairs

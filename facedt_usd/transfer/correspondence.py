@@ -54,6 +54,7 @@ from facedt_usd.config import CorrespondenceConfig
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.geometry import (
     barycentric,
+    spread_subset,
     closest_points_on_mesh,
     edge_lengths,
     fourth_vertices,
@@ -387,7 +388,8 @@ class _Surface:
     """The target as the closest-point steps see it (valid triangles only).
 
     points : (nt, 3); tvalid : (tt,) triangles with a non-zero area; tri : (tv, 3) those;
-    normals : (tv, 3) unit; tree : cKDTree of their centroids; vertex_normals : (nt, 3).
+    normals : (tv, 3) unit; tree : cKDTree of their centroids; vertex_normals : (nt, 3);
+    spread : (r,) int64 the target vertices whose symmetric rows pull (``symmetric_cell``).
     """
 
     points: np.ndarray
@@ -396,6 +398,7 @@ class _Surface:
     normals: np.ndarray
     tree: cKDTree
     vertex_normals: np.ndarray
+    spread: np.ndarray | None = None  # target vertices of the symmetric rows (chosen once)
 
 
 def _target_surface(target: FaceMesh) -> _Surface:
@@ -487,10 +490,16 @@ def _symmetric_terms(fit: _Fit, source: FaceMesh, surf: _Surface, cfg, w_c, min_
     """Add the target -> source closest-point rows to ``mat`` and ``rhs`` (their count)."""
     tc = time.perf_counter()
     ns = fit.system.ns
-    pmat, goal = _reverse_rows(fit.x[:ns], source.triangles[fit.system.valid], surf.points,
-                               surf.vertex_normals, cfg.max_distance, min_cos, fit.system.nvar)
+    if surf.spread is None:  # the target vertices that pull: evenly spread, chosen once
+        cell = cfg.symmetric_cell * float(np.median(edge_lengths(source.points,
+                                                                 source.triangles)))
+        surf.spread = spread_subset(surf.points, cell)
+    ids = surf.spread
+    pmat, goal = _reverse_rows(fit.x[:ns], source.triangles[fit.system.valid], surf.points[ids],
+                               surf.vertex_normals[ids], cfg.max_distance, min_cos,
+                               fit.system.nvar)
     # per target vertex, so the two directions weigh alike whatever the resolution ratio
-    wr = w_c * (cfg.symmetric_weight * ns / max(len(surf.points), 1))
+    wr = w_c * (cfg.symmetric_weight * ns / max(len(ids), 1))
     p_f = pmat[:, fit.free]
     mat = (mat + wr * (p_f.T @ p_f)).tocsr()
     rhs = rhs + wr * (p_f.T @ (goal - pmat[:, fit.fixed_ids] @ fit.fixed_x))
@@ -615,8 +624,8 @@ def build_correspondence(
     timings: dict = {}
     t0 = time.perf_counter()
     schedule = (0.0,) + tuple(float(w) for w in cfg.closest_weights)
-    # the steps before fourth_vertex_from on the vertex-only system, the rest on the paper's
-    fourth = [w >= cfg.fourth_vertex_from for w in schedule]
+    # the last fourth_vertex_steps steps on the paper's system, the steps before vertex-only
+    fourth = [it >= len(schedule) - cfg.fourth_vertex_steps for it in range(len(schedule))]
     system = _build_system(source, cfg, fourth[0])
     fit = _Fit(system, sm, target.points[tm], hold)
     timings["build_s"] = time.perf_counter() - t0

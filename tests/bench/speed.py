@@ -4,8 +4,8 @@ Run:  python tests/bench/speed.py [--before PATH] [--repeat 3] [--cases 8.7k] [-
 
 Source: ICT identity A, the full 26,719-vertex head (17 pieces, 57 shapes). Targets: identity B,
 the whole head re-meshed by quadric decimation (``8.7k``: about 8,700 vertices, the case of
-issue 15), and large targets (``137k``, ``548k``, ``1M``: B decimated to 1/16 of that and
-midpoint-subdivided twice, so every vertex lies on B's surface). Markers: ICT's 68 landmark ids
+issue 15), and large targets (``137k``, ``548k``, ``1M``: B decimated to 1/16 or 1/64 of that and
+midpoint-subdivided two or three times, so every vertex lies on B's decimated surface). Markers: ICT's 68 landmark ids
 on A and the nearest skin vertex of B's landmark positions on the target, held through the fit
 ("held", as authored ids are) or released after the first fit ("released", as detected
 landmarks are).
@@ -76,12 +76,12 @@ def build_case(name: str, folder: Path) -> Path:
     names = [str(x) for x in ict["component_names"]]
     skin_label = [names.index(s) for s in SKIN_NAMES]
     n_target = {"8.7k": 8700, "137k": 137_000, "548k": 548_000, "1M": 1_000_000}[name]
-    if n_target < 20_000:
-        tp, tt = ictdata.decimate(head_b, tris, n_target)
-    else:
-        tp, tt = ictdata.decimate(head_b, tris, n_target // 16)
-        for _ in range(2):
-            tp, tt = _subdivide(tp, tt)
+    levels = 0  # midpoint subdivisions after the decimation (each about x4 the vertices)
+    while n_target / 4 ** levels > 0.8 * len(head_b):
+        levels += 1
+    tp, tt = ictdata.decimate(head_b, tris, n_target // 4 ** levels)
+    for _ in range(levels):
+        tp, tt = _subdivide(tp, tt)
     # target skin = vertices whose nearest B vertex is skin; landmarks: nearest skin vertex
     near = cKDTree(head_b).query(tp)[1]
     skin = np.flatnonzero(np.isin(labels[near], skin_label))
