@@ -289,3 +289,105 @@ def test_released_markers_give_way_to_the_surface():
     assert np.abs(same.deformed_source - src.points).max() < 1e-6
     with pytest.raises(CorrespondenceError):
         build_correspondence(src, tgt, sm, noisy, cfg, hold=np.zeros(3, bool))
+
+
+def test_surface_gradient_operator_gives_in_plane_maps():
+    from facedt_usd.transfer.sparse import surface_gradient_operator
+
+    m = height_grid(6)
+    rng = np.random.default_rng(3)
+    lin = rng.normal(size=(3, 3))
+    moved = m.points @ lin.T + [0.3, -0.2, 0.1]
+    a, valid = surface_gradient_operator(m.points, m.triangles)
+    assert a.shape == (3 * len(m.triangles), m.n_points) and valid.all()
+    t = np.stack([a @ moved[:, d] for d in range(3)])  # (3 d, 3 t)
+    t = t.reshape(3, -1, 3).transpose(1, 0, 2)  # (t, 3, 3): T_j[d, k]
+    p = m.points[m.triangles]
+    edges = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]], axis=2)  # (t, 3, 2)
+    # the in-plane edges map as the linear map does; the normal maps to zero
+    np.testing.assert_allclose(t @ edges, lin @ edges, atol=1e-9)
+    n = triangle_normals(m.points, m.triangles)
+    np.testing.assert_allclose(np.einsum("tdk,tk->td", t, n), 0.0, atol=1e-9)
+
+
+def test_vertex_only_and_fourth_vertex_fits_agree():
+    """The default vertex-only fit and the paper's fourth-vertex fit land on the same surface
+    at nearly the same places (sphere onto an ellipsoid of another topology)."""
+    src = icosphere(3, name="ico")
+    scale = np.array([1.3, 1.0, 0.85])
+    tgt0 = uv_sphere(20, 36)
+    tgt = FaceMesh.from_triangles(tgt0.points * scale, tgt0.triangles, name="ellipsoid")
+    dirs = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1],
+                     [1, 1, 1], [-1, 1, -1], [1, -1, -1], [-1, -1, 1]], dtype=float)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    sm, tm = _marker_pairs(src.points, tgt0.points, dirs, dirs)
+    cfg = CorrespondenceConfig(max_distance=0.3)
+    fast = build_correspondence(src, tgt, sm, tm, cfg)
+    paper = build_correspondence(src, tgt, sm, tm, replace(cfg, fourth_vertex_steps=5))
+    mixed = build_correspondence(src, tgt, sm, tm, replace(cfg, fourth_vertex_steps=1))
+    assert fast.stats["unknowns"] == src.n_points - len(sm)
+    assert paper.stats["unknowns"] == src.n_points + len(src.triangles) - len(sm)
+    for c in (fast, paper, mixed):
+        r = np.linalg.norm(c.deformed_source / scale, axis=1)
+        assert np.abs(r - 1).max() < 0.03
+    # the same placement within a fifth of an edge (median; 0.14 here) and half an edge (worst)
+    edge = float(np.median(np.linalg.norm(src.points[src.triangles[:, 0]]
+                                          - src.points[src.triangles[:, 1]], axis=1)))
+    diff = np.linalg.norm(fast.deformed_source - paper.deformed_source, axis=1)
+    assert np.median(diff) < 0.2 * edge and diff.max() < 0.5 * edge
+    diff = np.linalg.norm(mixed.deformed_source - paper.deformed_source, axis=1)
+    assert np.median(diff) < 0.2 * edge
+
+
+def test_spread_subset_is_even_and_deterministic():
+    from facedt_usd.geometry import spread_subset
+
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0, 1, size=(20000, 3)) * [1, 1, 0.01]
+    ids = spread_subset(p, 0.05)
+    assert np.array_equal(ids, spread_subset(p, 0.05)) and np.all(np.diff(ids) > 0)
+    # one point per occupied cell: 20 x 20 cells in the slab
+    assert len(ids) == 400
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(p[ids]).query(p)
+    assert d.max() < 0.05 * np.sqrt(3)  # every point has a kept one in reach
+    assert np.array_equal(spread_subset(p[:50], 1e-6), np.arange(50))
+    assert np.array_equal(spread_subset(p[:50], 0.0), np.arange(50))
+
+
+def test_dense_target_pulls_through_a_spread_subset():
+    """A target four times finer than the source: the symmetric rows use about one target
+    vertex per half source edge and the fit matches the one with every target vertex."""
+    src = height_grid(15, name="src")
+    tgt = height_grid(57, name="tgt")
+    corners = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1], [0, 0], [0, 1], [1, 0], [-1, 0]])
+    sm, tm = _marker_pairs(src.points[:, :2], tgt.points[:, :2], corners, corners)
+    cfg = CorrespondenceConfig()
+    sub = build_correspondence(src, tgt, sm, tm, cfg)
+    full = build_correspondence(src, tgt, sm, tm, replace(cfg, symmetric_cell=0.0))
+    n_sub = sub.stats["steps"][-1]["reverse_matched"]
+    n_full = full.stats["steps"][-1]["reverse_matched"]
+    assert n_full == tgt.n_points and n_sub < 0.3 * n_full
+    edge = 2.0 / 14
+    assert np.abs(sub.deformed_source - full.deformed_source).max() < 0.05 * edge
+    assert np.abs(sub.deformed_source - src.points).max() < 0.05 * edge
+
+
+def test_closest_points_in_blocks_match_brute_force():
+    from facedt_usd import geometry
+
+    m = height_grid(30)
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-1, 1, size=(geometry._BLOCK + 1000, 3)) * [1, 1, 0.3]
+    cp, tri, dist = closest_points_on_mesh(q, None, m.points, m.triangles,
+                                           triangle_normals(m.points, m.triangles), np.inf)
+    pick = np.r_[0, geometry._BLOCK - 1, geometry._BLOCK, len(q) - 1, rng.integers(0, len(q), 30)]
+    p = m.points
+    for i in pick:
+        all_cp = closest_on_triangles(np.repeat(q[i:i + 1], len(m.triangles), 0),
+                                      p[m.triangles[:, 0]], p[m.triangles[:, 1]],
+                                      p[m.triangles[:, 2]])
+        best = np.linalg.norm(all_cp - q[i], axis=1).min()
+        assert dist[i] == pytest.approx(best, abs=1e-9)
+        assert np.linalg.norm(cp[i] - q[i]) == pytest.approx(dist[i])
