@@ -6,7 +6,12 @@
     facedt-usd detectors
 
 Exit codes are those of :mod:`facedt_usd.errors` (0 success, 2 usage, 3 input, 4 job, 5 mesh,
-6 landmarks, 7 correspondence, 8 transfer, 9 authoring, 10 strict, 1 a bug).
+6 landmarks, 7 correspondence, 8 transfer, 9 authoring, 10 strict, 1 a bug, 130 SIGINT,
+143 SIGTERM).
+
+``--json`` prints the report document (the one written to ``report.json``, see
+:mod:`facedt_usd.report`) on stdout, on success and on failure alike; an error found before the
+run starts (a bad flag) gives the same document with ``status: "failed"`` and empty sections.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
 import time
 from pathlib import Path
@@ -111,9 +117,44 @@ def _setup_logging(verbose: int, quiet: bool) -> None:
     root.propagate = False
 
 
+def _print_json(report) -> None:
+    print(json.dumps(report.to_dict(), indent=2, sort_keys=True))
+
+
+def _failure_report(exc, args, argv):
+    """The report of a run that failed: the one the API wrote, or (an error before the run) a
+    report of the same shape."""
+    report = getattr(exc, "report", None)
+    if report is None:
+        from facedt_usd.report import Report
+
+        command = getattr(args, "command", None) or next(
+            (a for a in (argv or sys.argv[1:]) if a in ("process", "landmarks", "validate")),
+            "process")
+        report = Report(command=command, status="failed", exit_code=exc.exit_code,
+                        error=exc.to_dict())
+    return report
+
+
+def _wants_json(args, argv) -> bool:
+    if args is not None:
+        return bool(getattr(args, "json", False))
+    return "--json" in (argv if argv is not None else sys.argv[1:])
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM (a farm killing the job): handled like SIGINT, exit code 143."""
+
+    exit_code = 143
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
 def _summary(report, args) -> None:
     if args.json:
-        print(json.dumps(report.to_dict(), indent=2, sort_keys=True))
+        _print_json(report)
         return
     if args.quiet:
         return
@@ -121,7 +162,7 @@ def _summary(report, args) -> None:
         print(str(f))
     out = report.outputs
     if "wrapper" in out:
-        print(f"wrote {out['wrapper']}")
+        print(f"wrote {Path(args.outdir) / out['wrapper']}")
     if report.command != "validate":
         print(f"review images in {Path(args.outdir) / 'review'}; report in "
               f"{Path(args.outdir) / 'report.json'}")
@@ -136,6 +177,11 @@ def main(argv: list[str] | None = None) -> int:
     from facedt_usd import api
 
     args = None
+    previous = None
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread (main() called from a thread)
+        pass
     try:
         args = _parser().parse_args(argv)
         if not args.command:
@@ -163,9 +209,17 @@ def main(argv: list[str] | None = None) -> int:
         return report.exit_code
     except FaceDTError as exc:
         sys.stderr.write(f"facedt-usd: error: {exc}\n")
-        if args is not None and getattr(args, "json", False):
-            print(json.dumps(exc.to_dict(), indent=2, sort_keys=True))
+        if _wants_json(args, argv):
+            _print_json(_failure_report(exc, args, argv))
         return exc.exit_code
-    except KeyboardInterrupt:
-        sys.stderr.write("facedt-usd: interrupted\n")
-        return 130
+    except KeyboardInterrupt as exc:
+        code = 143 if isinstance(exc, _Terminated) else 130
+        sys.stderr.write(f"facedt-usd: {'terminated' if code == 143 else 'interrupted'}\n")
+        report = getattr(exc, "report", None)
+        if report is not None and _wants_json(args, argv):
+            _print_json(report)
+        return code
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+

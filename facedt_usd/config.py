@@ -122,11 +122,18 @@ class OutputConfig:
         Bake the authored shapes in a session layer and compare with the solved points.
     verify_tolerance : float
         Largest allowed difference, as a fraction of the face size.
+    input_path : str
+        How the wrapper refers to the input layer: ``"relative"`` (default: a path relative to
+        the output folder; move the output and the input together), ``"absolute"`` (the input's
+        absolute path: a publish may move the output folder alone), ``"identifier"`` (the input
+        as given, e.g. an asset-resolver identifier; it must resolve from the output folder).
+        See docs/publish.md.
     """
 
     review: bool = True
     verify: bool = True
     verify_tolerance: float = 1e-5
+    input_path: str = "relative"
 
 
 @dataclass(frozen=True)
@@ -199,6 +206,9 @@ class Config:
         if self.correspondence.hold_markers not in ("authored", "all", "none"):
             raise UsageError("correspondence.hold_markers must be authored, all or none, got "
                              f"{self.correspondence.hold_markers!r}")
+        if self.output.input_path not in ("relative", "absolute", "identifier"):
+            raise UsageError("output.input_path must be relative, absolute or identifier, got "
+                             f"{self.output.input_path!r}")
         if self.transfer.solver not in ("auto", "cholmod", "superlu"):
             raise UsageError("transfer.solver must be auto, cholmod or superlu")
 

@@ -22,6 +22,8 @@ code  class                       meaning
 8     TransferError               the transfer solve failed (singular system, non-finite result)
 9     AuthoringError              output could not be written or failed its evaluation check
 10    StrictError                 ``--strict``: a non-fatal finding was promoted to an error
+11    CancelledError              the API caller's ``cancel`` was set (never from the CLI)
+130   (interrupted)               SIGINT / KeyboardInterrupt (143: SIGTERM, from the CLI)
 ====  ==========================  ==========================================================
 """
 
@@ -132,6 +134,15 @@ class StrictError(FaceDTError):
     stage_name = "report"
 
 
+class CancelledError(FaceDTError):
+    """The caller of :func:`facedt_usd.api.process` (or ``landmarks``) set its ``cancel``; the
+    run stopped between two stages, wrote nothing at the final names and a report with
+    ``status: "cancelled"``."""
+
+    exit_code = 11
+    stage_name = "cancel"
+
+
 EXIT_CODES = {
     cls.__name__: cls.exit_code
     for cls in (
@@ -145,5 +156,6 @@ EXIT_CODES = {
         TransferError,
         AuthoringError,
         StrictError,
+        CancelledError,
     )
 }

@@ -49,8 +49,8 @@ def test_demo_runs_with_detected_landmarks(demo):
 
 def test_demo_shapes_move_the_right_regions(demo):
     report, _ = demo
-    shapes = read_offsets(report.outputs["wrapper"], "/Shot/Target/Head")
-    stage = Usd.Stage.Open(report.outputs["wrapper"])
+    shapes = read_offsets(report.path("wrapper"), "/Shot/Target/Head")
+    stage = Usd.Stage.Open(report.path("wrapper"))
     pts = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath("/Shot/Target/Head")).GetPointsAttr()
                      .Get(), dtype=np.float64)
     # target is Z-up, metres, looking along -Y: +X is the character's left, +Z up

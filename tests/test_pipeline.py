@@ -117,7 +117,7 @@ def test_process_authors_every_shape_and_leaves_input_untouched(tmp_path):
     report = api.process(str(shot), str(out), options={"output.review": False})
     assert _digest(tmp_path) == before
     assert report.exit_code == 0
-    wrapper = report.outputs["wrapper"]
+    wrapper = report.path("wrapper")
     shapes = read_offsets(wrapper, "/World/Tgt/Face")
     assert sorted(shapes) == sorted(SHAPES)
     # a bump on the source's left side shows up on the target's left side
@@ -145,7 +145,7 @@ def test_face_onto_itself_returns_its_own_shapes(tmp_path):
     shot = make_shot(tmp_path, target_same_as_source=True)
     report = api.process(str(shot), str(tmp_path / "out"), source="/World/Src/Face",
                          targets=["/World/Tgt/Face"], options={"output.review": False})
-    got = read_offsets(report.outputs["wrapper"], "/World/Tgt/Face")
+    got = read_offsets(report.path("wrapper"), "/World/Tgt/Face")
     src_pts, _, _ = ellipsoid(28, 20)
     size = np.linalg.norm(src_pts.max(0) - src_pts.min(0))
     for name, c in SHAPES.items():
@@ -159,7 +159,7 @@ def test_outputs_are_byte_identical_on_rerun(tmp_path):
     a = api.process(str(shot), str(tmp_path / "a"), options={"output.review": False})
     b = api.process(str(shot), str(tmp_path / "b"), options={"output.review": False})
     for key in ("wrapper", "delta"):
-        assert Path(a.outputs[key]).read_bytes() == Path(b.outputs[key]).read_bytes()
+        assert Path(a.path(key)).read_bytes() == Path(b.path(key)).read_bytes()
 
 
 def test_cli_exit_codes(tmp_path, capsys):
@@ -211,7 +211,8 @@ def test_no_face_found_is_a_landmark_error(tmp_path):
     with pytest.raises(AuthoringError, match="not under a SkelRoot") as e:
         api.process(str(tmp_path / "blob.usda"), str(tmp_path / "o2"), targets=["/Loose"])
     report = json.loads((tmp_path / "o2" / "report.json").read_text())
-    assert report["exit_code"] == 9 and "landmarks" not in report["timings"]
+    assert report["exit_code"] == 9 and report["status"] == "failed" and report["faces"] == {}
+    assert "landmarks" not in e.value.report.timings and not (tmp_path / "o2" / "timings.json").exists()
 
 
 def test_console_script_runs_as_a_subprocess(tmp_path):

@@ -46,7 +46,7 @@ def test_expression_mesh_set(tmp_path):
     stage.GetRootLayer().Save()
     report = api.process(str(tmp_path / "expr.usda"), str(tmp_path / "out"),
                          options={"output.review": False})
-    shapes = read_offsets(report.outputs["wrapper"], "/World/Tgt/Face")
+    shapes = read_offsets(report.path("wrapper"), "/World/Tgt/Face")
     assert sorted(shapes) == sorted(SHAPES)
     for name in SHAPES:
         assert np.linalg.norm(shapes[name][0], axis=1).max() > 0.02
@@ -72,7 +72,7 @@ def test_point_cache_becomes_time_sampled_points(tmp_path):
     report = api.process(str(tmp_path / "cache.usda"), str(tmp_path / "out"),
                          source="/World/Src/Face", targets=["/World/Tgt/Face"],
                          options={"output.review": False})
-    out = Usd.Stage.Open(report.outputs["wrapper"])
+    out = Usd.Stage.Open(report.path("wrapper"))
     tattr = UsdGeom.Mesh(out.GetPrimAtPath("/World/Tgt/Face")).GetPointsAttr()
     assert list(tattr.GetTimeSamples()) == [1.0, 2.0, 3.0, 4.0, 5.0]
     rest = np.asarray(tattr.Get(Usd.TimeCode.Default()))

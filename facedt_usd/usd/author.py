@@ -2,8 +2,11 @@
 
 ``OUTDIR/<stem>.facedt.usdc`` (delta) holds ``over``s on the input's prims and ``def``s only
 for the prims it adds (BlendShapes, a joint-less Skeleton and its SkelAnimation).
-``OUTDIR/<stem>.facedt.usda`` (wrapper) sublayers the delta over the input (relative paths) and
-copies the input's stage metadata. See docs/usd.md for the SkelRoot rule.
+``OUTDIR/<stem>.facedt.usda`` (wrapper) sublayers the delta over the input (by a path relative to
+the output, an absolute path or the identifier as given: ``output.input_path``) and copies the
+input's stage metadata. See docs/usd.md for the SkelRoot rule. The API writes both into a
+staging folder, checks them there as they will resolve from their final place
+(:func:`verification_layer`) and renames them into place (:mod:`facedt_usd.outputs`).
 """
 
 from __future__ import annotations
@@ -15,15 +18,18 @@ import os
 import tempfile
 
 import numpy as np
-from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Ar, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
 from facedt_usd.errors import AuthoringError
 from facedt_usd.job import Job, TargetResult
+from facedt_usd.outputs import umask
 from facedt_usd.parts import split_ids
 from facedt_usd.usd.schema import CORRESPONDENCE_API, SCHEMA_VERSION, register
 
 __all__ = ["write_outputs", "write_landmarks_only", "output_paths", "file_sha256",
-           "skel_root_problem"]
+           "skel_root_problem", "input_asset_path", "verification_layer", "INPUT_PATH_MODES"]
+
+INPUT_PATH_MODES = ("relative", "absolute", "identifier")
 
 log = logging.getLogger(__name__)
 
@@ -43,9 +49,10 @@ def file_sha256(path) -> str:
     return h.hexdigest()
 
 
-def output_paths(stage_path: str, outdir: str) -> dict:
-    """``dict(wrapper=OUTDIR/<stem>.facedt.usda, delta=OUTDIR/<stem>.facedt.usdc)``."""
-    stem = os.path.splitext(os.path.basename(stage_path))[0]
+def output_paths(stage_path: str, outdir: str, stem: str | None = None) -> dict:
+    """``dict(wrapper=OUTDIR/<stem>.facedt.usda, delta=OUTDIR/<stem>.facedt.usdc)``; the stem
+    is the input file's unless given."""
+    stem = stem or os.path.splitext(os.path.basename(stage_path))[0]
     return {"wrapper": os.path.join(outdir, f"{stem}.facedt.usda"),
             "delta": os.path.join(outdir, f"{stem}.facedt.usdc")}
 
@@ -372,6 +379,7 @@ def _save_layer(layer, path: str) -> None:
     try:
         if not layer.Export(tmp):
             raise AuthoringError("USD could not write the layer", prim=path)
+        os.chmod(tmp, 0o666 & ~umask())  # mkstemp made it 0600: give it the umask's mode
         os.replace(tmp, path)
     except (OSError, Tf.ErrorException) as exc:
         raise AuthoringError(f"cannot write the output ({exc}); check the folder", prim=path)
@@ -393,14 +401,33 @@ def _stage_info(src_root, key: str):
     return None
 
 
-def _finish(sess: _Session, job: Job, outdir: str, provenance: dict) -> dict:
+def input_asset_path(mode: str, identifier: str, real_path: str, outdir: str) -> str:
+    """The asset path by which the wrapper in ``outdir`` refers to the input.
+
+    mode : ``"relative"`` (a path relative to the output folder, ``./`` or ``../`` first: the
+        output folder and the input move together), ``"absolute"`` (the input's absolute path:
+        the output folder may move alone), ``"identifier"`` (the input's identifier as given,
+        e.g. an asset-resolver URI; a relative one is anchored at the wrapper, like any USD
+        asset path).
+    identifier : the input as the caller named it; real_path : the file that was read.
+    """
+    if mode == "absolute":
+        return os.path.abspath(real_path)
+    if mode == "identifier":
+        return identifier
+    rel = os.path.relpath(os.path.abspath(real_path), os.path.abspath(outdir))
+    return rel if rel.startswith(".") else "./" + rel
+
+
+def _finish(sess: _Session, job: Job, outdir: str, provenance: dict, input_path: str | None,
+            stem: str | None) -> dict:
     try:
         os.makedirs(outdir, exist_ok=True)
     except OSError as exc:
         raise AuthoringError(f"cannot create the output folder ({exc})", prim=outdir)
     if not os.access(outdir, os.W_OK):
         raise AuthoringError("output folder is not writable", prim=outdir)
-    out = output_paths(job.stage_path, outdir)
+    out = output_paths(job.stage_path, outdir, stem)
     prov = dict(provenance)
     prov.setdefault("schemaVersion", SCHEMA_VERSION)
     sess.delta.customLayerData = {"facedt": _plain(prov)}
@@ -412,9 +439,9 @@ def _finish(sess: _Session, job: Job, outdir: str, provenance: dict) -> dict:
     _save_layer(sess.delta, out["delta"])
 
     wrapper = Sdf.Layer.CreateAnonymous("facedt_wrapper.usda")
-    rel_in = os.path.relpath(os.path.abspath(job.stage_path), os.path.abspath(outdir))
-    wrapper.subLayerPaths = ["./" + os.path.basename(out["delta"]),
-                             rel_in if rel_in.startswith(".") else "./" + rel_in]
+    if input_path is None:
+        input_path = input_asset_path("relative", job.stage_path, job.stage_path, outdir)
+    wrapper.subLayerPaths = ["./" + os.path.basename(out["delta"]), input_path]
     for key in _STAGE_KEYS:
         value = _stage_info(src_root, key)
         if value is not None:
@@ -425,7 +452,41 @@ def _finish(sess: _Session, job: Job, outdir: str, provenance: dict) -> dict:
     return out
 
 
-def write_outputs(job: Job, results: list[TargetResult], outdir: str, provenance: dict) -> dict:
+def verification_layer(staged_wrapper: str, final_wrapper: str, staged: dict):
+    """An in-memory copy of the staged wrapper whose sublayers point where they will resolve
+    once it sits at ``final_wrapper``, with the run's own files (``staged``: {final path:
+    staged path}) taken from the staging folder. Open it (its ``identifier``) to check the
+    outputs before they are renamed into place; keep the returned layer alive meanwhile.
+
+    Raises AuthoringError naming a sublayer that would not resolve from the output folder.
+    """
+    layer = Sdf.Layer.FindOrOpen(staged_wrapper)
+    if layer is None:
+        raise AuthoringError("the written wrapper does not open", prim=final_wrapper)
+    resolver = Ar.GetResolver()
+    anchor = Ar.ResolvedPath(os.path.abspath(final_wrapper))
+    own = {os.path.abspath(k): v for k, v in staged.items()}
+    subs = []
+    for asset in layer.subLayerPaths:
+        ident = resolver.CreateIdentifier(asset, anchor)
+        if os.path.abspath(ident) in own:
+            subs.append(own[os.path.abspath(ident)])
+            continue
+        resolved = str(resolver.Resolve(ident))
+        if not resolved:
+            raise AuthoringError(
+                f"its sublayer @{asset}@ would not resolve from {os.path.dirname(anchor)}; "
+                "use output.input_path = relative or absolute, or pass the input by an "
+                "identifier the asset resolver finds", prim=final_wrapper)
+        subs.append(resolved)
+    copy = Sdf.Layer.CreateAnonymous(os.path.basename(final_wrapper))
+    copy.TransferContent(layer)
+    copy.subLayerPaths = subs
+    return copy
+
+
+def write_outputs(job: Job, results: list[TargetResult], outdir: str, provenance: dict, *,
+                  input_path: str | None = None, stem: str | None = None) -> dict:
     """Author every TargetResult into a delta layer and write the wrapper.
 
     Parameters
@@ -434,6 +495,9 @@ def write_outputs(job: Job, results: list[TargetResult], outdir: str, provenance
     results : list of TargetResult (offsets in each target's local space)
     outdir : str
     provenance : dict (tool version, input hash, resolved config...) -> customLayerData
+    input_path : the asset path the wrapper sublayers the input by (:func:`input_asset_path`;
+        default: relative to ``outdir``)
+    stem : output file stem (default: the input file's)
 
     Returns
     -------
@@ -456,11 +520,12 @@ def write_outputs(job: Job, results: list[TargetResult], outdir: str, provenance
     face_root = {p[0]: t.prim_path for t in job.targets for p in t.parts}
     for res in sorted(results, key=lambda r: r.prim_path):
         _author_target(sess, job, res, src_anim, face_root.get(res.prim_path))
-    return _finish(sess, job, outdir, provenance)
+    return _finish(sess, job, outdir, provenance, input_path, stem)
 
 
 def write_landmarks_only(job: Job, per_face_landmarks: dict, outdir: str,
-                         provenance: dict) -> dict:
+                         provenance: dict, *, input_path: str | None = None,
+                         stem: str | None = None) -> dict:
     """Author ``primvars:facedt:landmarks`` (68 ids, -1 unused) on each named mesh.
 
     per_face_landmarks : {prim_path: (68,) int}
@@ -468,4 +533,4 @@ def write_landmarks_only(job: Job, per_face_landmarks: dict, outdir: str,
     sess = _Session(job)
     for path in sorted(per_face_landmarks):
         _apply_correspondence(sess.prim(path), per_face_landmarks[path])
-    return _finish(sess, job, outdir, provenance)
+    return _finish(sess, job, outdir, provenance, input_path, stem)

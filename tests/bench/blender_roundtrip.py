@@ -113,7 +113,7 @@ def main():
         script = tmp / "blender_side.py"
         script.write_text(BLENDER_SIDE)
         result = tmp / "blender.json"
-        r = subprocess.run([args.blender_python, str(script), report.outputs["wrapper"],
+        r = subprocess.run([args.blender_python, str(script), report.path("wrapper"),
                             "/Shot/Target/Head", str(result)], capture_output=True, text=True)
         if r.returncode != 0:
             print(r.stdout[-2000:], r.stderr[-4000:])

@@ -144,7 +144,7 @@ def run(setup: dict, outdir: Path, use_gt: bool, resolution: int):
                          options={"render.resolution": resolution, "output.review": not use_gt},
                          landmarks_json=str(lj) if lj else None)
     wall = time.perf_counter() - t0
-    shapes = read_shapes(report.outputs["wrapper"], "/World/Target/Head", setup["n_target"])
+    shapes = read_shapes(report.path("wrapper"), "/World/Target/Head", setup["n_target"])
     return report, wall, shapes
 
 

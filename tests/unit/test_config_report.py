@@ -60,7 +60,8 @@ def test_report_json_round_trip(tmp_path):
     assert data["faces"]["/A"]["ids"] == [0, 1, 2]
     assert data["faces"]["/A"]["nan"] is None
     assert data["findings"][0]["severity"] == "warning"
-    assert "read" in data["timings"]
+    assert "timings" not in data and data["status"] == "ok" and data["schema_version"] == 1
+    assert "read" in r.timings_dict()["stages"]
     assert len(r.warnings()) == 1
     with pytest.raises(ValueError):
         r.add("fatal", "/A", "x")
@@ -74,5 +75,22 @@ def test_report_sections_declared_once():
     from facedt_usd.report import SECTIONS
     names = [n for n, _ in SECTIONS]
     assert list(Report().to_dict()) == names
-    fields = {f.name for f in dataclasses.fields(Report)}
+    fields = {f.name for f in dataclasses.fields(Report)} - {"timings"}  # -> timings.json
     assert fields <= set(names), fields - set(names)
+
+
+def test_timings_leave_the_report_for_timings_json():
+    """Every *_s figure and every timings block of the targets section moves to timings.json at
+    the same path; nothing else does."""
+    r = Report()
+    r.targets["/T"] = {"landmark_pairs": 40, "timings": {"total_s": 1.5},
+                       "correspondence": {"markers": 46, "solve_s": 0.2},
+                       "shapes": {"smile": {"moving_points": 9, "solve_s": 0.01}}}
+    r.timings["read"] = 0.123456
+    doc, times = r.to_dict(), r.timings_dict()
+    assert doc["targets"]["/T"] == {"landmark_pairs": 40, "correspondence": {"markers": 46},
+                                    "shapes": {"smile": {"moving_points": 9}}}
+    assert times["targets"]["/T"] == {"timings": {"total_s": 1.5},
+                                      "correspondence": {"solve_s": 0.2},
+                                      "shapes": {"smile": {"solve_s": 0.01}}}
+    assert times["stages"] == {"read": 0.1235}

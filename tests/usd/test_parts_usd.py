@@ -97,7 +97,7 @@ def test_process_face_of_several_prims(fixtures, tmp_path):
     assert sorted(verify) == TGT_PARTS
     for path in TGT_PARTS:
         assert verify[path]["max_error"] < 1e-5 and verify[path]["frames_checked"] == 3
-    stage = Usd.Stage.Open(report.outputs["wrapper"])
+    stage = Usd.Stage.Open(report.path("wrapper"))
     shapes = {p: _dense(stage, p) for p in TGT_PARTS}
     # eyes: only the eye shapes, each a rotation about the eye's own centre
     for eye in TGT_PARTS[:2]:
@@ -148,14 +148,14 @@ def test_process_face_of_several_prims(fixtures, tmp_path):
     again = api.process(str(fixtures / "multipart.usda"), str(tmp_path / "again"),
                         options={"output.review": False})
     for key in ("wrapper", "delta"):
-        with open(report.outputs[key], "rb") as a, open(again.outputs[key], "rb") as b:
+        with open(report.path(key), "rb") as a, open(again.path(key), "rb") as b:
             assert a.read() == b.read(), key
 
 
 def test_landmarks_command_writes_ids_per_part(fixtures, tmp_path):
     pytest.importorskip("OpenImageIO")
     report = api.landmarks(str(fixtures / "multipart.usda"), str(tmp_path / "lm"))
-    stage = Usd.Stage.Open(report.outputs["wrapper"])
+    stage = Usd.Stage.Open(report.path("wrapper"))
     job = read_job(fixtures / "multipart.usda")
     skin = stage.GetPrimAtPath("/World/Tgt/Head/Skin")
     got = np.asarray(UsdGeom.PrimvarsAPI(skin).GetPrimvar("facedt:landmarks").Get())

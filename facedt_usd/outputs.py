@@ -1,0 +1,238 @@
+"""The output folder of one run: checked before any work, filled through a staging folder and
+committed by renames as the very last step.
+
+A complete run leaves in ``OUTDIR``::
+
+    <stem>.facedt.usda        the wrapper (open this one)
+    <stem>.facedt.usdc        the delta layer
+    <stem>.facedt.input.usdc  only for an in-memory input stage: the flattened input
+    review/                   review images (when ``output.review``)
+    timings.json              wall times of the run (the one output that is not deterministic)
+    report.json               how the run ended; always written, last
+
+Every file is first written under its final name inside ``OUTDIR/.facedt-staging-<random>/``
+(same file system, so a rename is atomic), checked, and only then renamed into place, with SIGINT
+held back during the renames. A run that stops for any reason (an error, a cancel, SIGINT, an
+exception from a callback) removes its staging folder and the layers an earlier run left at the
+final names, so ``OUTDIR`` never pairs layers with a report that did not produce them; it then
+writes ``report.json`` with the run's ``status``. Files are created with the process umask
+(``0644`` under umask 022).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import signal
+import tempfile
+import threading
+from contextlib import contextmanager
+
+from facedt_usd.errors import AuthoringError
+
+__all__ = ["OutputFolder", "REPORT", "TIMINGS", "REVIEW", "STAGING_PREFIX", "umask",
+           "write_json"]
+
+log = logging.getLogger(__name__)
+
+REPORT = "report.json"
+TIMINGS = "timings.json"
+REVIEW = "review"
+STAGING_PREFIX = ".facedt-staging-"
+_REVIEW_SUFFIXES = (".exr", ".png")
+
+
+def umask() -> int:
+    """The process umask, read without changing it where the OS allows (Linux)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    old = os.umask(0o022)  # elsewhere: the classic set-and-restore
+    os.umask(old)
+    return old
+
+
+def write_json(path: str, data: dict) -> None:
+    """Write ``data`` as indented, key-sorted JSON through a temporary file in the same folder and
+    rename it into place; the file gets the umask's permissions (not mkstemp's 0600)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(data, fh, indent=2, sort_keys=True, allow_nan=False)
+            fh.write("\n")
+        os.chmod(tmp, 0o666 & ~umask())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+@contextmanager
+def _sigint_held():
+    """Hold SIGINT back for the duration of the block (main thread only) and deliver it after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got = []
+    previous = signal.signal(signal.SIGINT, lambda *a: got.append(a))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if got and callable(previous):
+            previous(*got[0])
+        elif got and previous == signal.SIG_DFL:
+            raise KeyboardInterrupt
+
+
+class OutputFolder:
+    """``OUTDIR`` of one run.
+
+    Parameters
+    ----------
+    outdir : str
+        The output folder (created when missing).
+    names : sequence of str
+        The file names the run writes besides ``review/``, ``timings.json`` and ``report.json``
+        (the wrapper, the delta, a flattened input).
+    """
+
+    def __init__(self, outdir: str, names=()):
+        self.root = os.path.abspath(os.fspath(outdir))
+        self.names = tuple(names)
+        self.staging: str | None = None
+        self.committed = False  # set once every output is in place
+        self.input = None  # the run's facedt_usd.usd.inputs.InputRef
+
+    # -- before any work -------------------------------------------------------------------
+    def check(self) -> None:
+        """Refuse an unusable output folder before any work (AuthoringError, exit 9): OUTDIR is
+        a file or cannot be created or written; ``review`` is a file; ``report.json`` or one of
+        the layer names is a folder."""
+        root = self.root
+        if os.path.lexists(root) and not os.path.isdir(root):
+            raise AuthoringError("is a file, not a folder; choose another -o OUTDIR", prim=root)
+        try:
+            os.makedirs(root, exist_ok=True)
+        except OSError as exc:
+            raise AuthoringError(f"cannot create the output folder ({exc.strerror}); choose "
+                                 "another -o OUTDIR", prim=root) from None
+        review = os.path.join(root, REVIEW)
+        if os.path.lexists(review) and not os.path.isdir(review):
+            raise AuthoringError("is a file where the review images folder goes; move or delete "
+                                 "it, or choose another -o OUTDIR", prim=review)
+        for name in (REPORT, TIMINGS, *self.names):
+            path = os.path.join(root, name)
+            if os.path.isdir(path):
+                raise AuthoringError("is a folder where an output file goes; move or delete it, "
+                                     "or choose another -o OUTDIR", prim=path)
+        if not os.access(root, os.W_OK | os.X_OK):
+            raise AuthoringError("the output folder is not writable; fix its permissions or "
+                                 "choose another -o OUTDIR", prim=root)
+
+    def open(self) -> str:
+        """Create the staging folder; returns its path."""
+        if self.staging is None:
+            try:
+                self.staging = tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=self.root)
+            except OSError as exc:
+                raise AuthoringError(f"cannot write in the output folder ({exc.strerror}); "
+                                     "choose another -o OUTDIR", prim=self.root) from None
+        return self.staging
+
+    # -- paths -----------------------------------------------------------------------------
+    def staged(self, name: str) -> str:
+        """Path of ``name`` (relative to OUTDIR) inside the staging folder."""
+        return os.path.join(self.open(), name)
+
+    def final(self, name: str) -> str:
+        return os.path.join(self.root, name)
+
+    def relative(self, path: str) -> str:
+        """``path`` (staged or final) relative to OUTDIR, with ``/`` separators: the form every
+        path in report.json takes."""
+        path = os.path.abspath(os.fspath(path))
+        base = self.staging if self.staging and _inside(path, self.staging) else self.root
+        return os.path.relpath(path, base).replace(os.sep, "/")
+
+    # -- the end of a run ------------------------------------------------------------------
+    def commit(self, report_data: dict, timings: dict | None = None) -> None:
+        """Rename every staged output into place, then write ``report.json`` (SIGINT held
+        back meanwhile). A staged ``review/`` replaces the whole earlier folder."""
+        staging = self.open()
+        with _sigint_held():
+            if timings is not None:
+                write_json(os.path.join(staging, TIMINGS), timings)
+            moved = []
+            try:
+                for name in (*self.names, REVIEW, TIMINGS):
+                    src = os.path.join(staging, name)
+                    if not os.path.lexists(src):
+                        continue
+                    dst = self.final(name)
+                    if os.path.isdir(src):
+                        if os.path.isdir(dst):
+                            os.rename(dst, os.path.join(staging, name + ".previous"))
+                        os.rename(src, dst)
+                    else:
+                        os.replace(src, dst)
+                    moved.append(dst)
+                write_json(self.final(REPORT), report_data)
+                self.committed = True
+            except OSError as exc:
+                for dst in moved:
+                    _remove(dst)
+                raise AuthoringError(f"cannot move the outputs into place ({exc}); check the "
+                                     "folder", prim=self.root) from None
+            finally:
+                self.discard()
+
+    def abandon(self, report_data: dict) -> bool:
+        """End a run that did not complete: drop the staging folder and every output an earlier
+        run left at the final names (the layers, timings.json, and review/ when it holds only
+        review images), then write ``report.json``. Returns False when the report could not be
+        written (the folder itself is unusable)."""
+        self.discard()
+        for name in (*self.names, TIMINGS):
+            path = self.final(name)
+            if os.path.isfile(path) or os.path.islink(path):
+                _remove(path)
+        review = self.final(REVIEW)
+        if os.path.isdir(review) and all(n.endswith(_REVIEW_SUFFIXES)
+                                         for n in os.listdir(review)):
+            shutil.rmtree(review, ignore_errors=True)
+        try:
+            if os.path.isdir(self.root) and not os.path.isdir(self.final(REPORT)):
+                write_json(self.final(REPORT), report_data)
+                return True
+        except OSError as exc:
+            log.warning("could not write %s (%s)", self.final(REPORT), exc)
+        return False
+
+    def discard(self) -> None:
+        if self.staging is not None:
+            shutil.rmtree(self.staging, ignore_errors=True)
+            self.staging = None
+
+
+def _inside(path: str, folder: str) -> bool:
+    return os.path.commonpath([path, os.path.abspath(folder)]) == os.path.abspath(folder)
+
+
+def _remove(path: str) -> None:
+    try:
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path)
+        else:
+            os.unlink(path)
+    except OSError as exc:
+        log.warning("could not remove %s (%s)", path, exc)
