@@ -212,11 +212,23 @@ def _check_override_prims(overrides: dict, job: Job) -> None:
                          f"of this job ({', '.join(faces)}); fix the prim path", prim=unknown[0])
 
 
-def _read(ref, out: OutputFolder | None, names: list[str], scratch: list, source, targets,
-          command: str) -> Job:
-    """Read the job from a path, or from the flattened stage; refuse an input that composes a
-    file this run would replace."""
-    from facedt_usd.usd.inputs import flatten_input, used_layer_files
+def _check_outputs(out: OutputFolder, ref) -> None:
+    """Before any work: the output folder is usable and the input composes no file this run
+    would replace (a shot in OUTDIR that sublayers an earlier delta there)."""
+    from facedt_usd.usd.inputs import used_layer_files
+
+    out.check()
+    if not ref.flatten and os.path.isfile(ref.path):
+        clash = sorted(used_layer_files(ref.path) & {out.final(n) for n in out.names})
+        if clash:
+            raise AuthoringError(f"the input composes {clash[0]}, which this run would "
+                                 "replace; choose another -o OUTDIR", prim=out.root)
+    out.ready = True
+
+
+def _read(ref, out: OutputFolder | None, scratch: list, source, targets, command: str) -> Job:
+    """Read the job from the input path, or from the flattened stage."""
+    from facedt_usd.usd.inputs import flatten_input
     from facedt_usd.usd.read import read_job
 
     path = ref.path
@@ -227,14 +239,8 @@ def _read(ref, out: OutputFolder | None, names: list[str], scratch: list, source
             scratch.append(tempfile.TemporaryDirectory(prefix="facedt-validate-"))
             path = os.path.join(scratch[-1].name, ref.flattened_name)
         flatten_input(ref, path)
-    job = read_job(path, source=source, targets=list(targets) if targets else None,
-                   authoring=command == "process")
-    if out is not None and not ref.flatten:
-        clash = sorted(used_layer_files(path) & {out.final(n) for n in names})
-        if clash:
-            raise AuthoringError(f"the input composes {clash[0]}, which this run would "
-                                 "replace; choose another -o OUTDIR", prim=out.root)
-    return job
+    return read_job(path, source=source, targets=list(targets) if targets else None,
+                    authoring=command == "process")
 
 
 def _run(command: str, stage, outdir: str, body, *, source=None, targets=None,
@@ -259,10 +265,10 @@ def _run(command: str, stage, outdir: str, body, *, source=None, targets=None,
             ref.flattened_name if ref.flatten else out.relative(ref.path))
         report.inputs = {"stage": given, "source": source, "targets": list(targets or [])}
         if out is not None:
-            out.check()
+            _check_outputs(out, ref)
         track("read", 0, 1, ref.identifier)
         with report.timed("read"):
-            job = _read(ref, out, names, scratch, source, targets, command)
+            job = _read(ref, out, scratch, source, targets, command)
         _check_override_prims(overrides or {}, job)
         cfg = _config(job, options, strict)
         report.config = cfg.to_dict()

@@ -111,6 +111,7 @@ class OutputFolder:
         self.names = tuple(names)
         self.staging: str | None = None
         self.committed = False  # set once every output is in place
+        self.ready = False  # set by the caller once the folder and the input passed the checks
         self.input = None  # the run's facedt_usd.usd.inputs.InputRef
 
     # -- before any work -------------------------------------------------------------------
@@ -199,15 +200,16 @@ class OutputFolder:
     def abandon(self, report_data: dict) -> bool:
         """End a run that did not complete: drop the staging folder and every output an earlier
         run left at the final names (the layers, timings.json, and review/ when it holds only
-        review images), then write ``report.json``. Returns False when the report could not be
-        written (the folder itself is unusable)."""
+        review images), then write ``report.json``. Nothing but the report is touched when the
+        run was refused before it started (:attr:`ready` unset: an earlier layer may be what the
+        input composes). Returns False when the report could not be written."""
         self.discard()
-        for name in (*self.names, TIMINGS):
+        for name in (*self.names, TIMINGS) if self.ready else ():
             path = self.final(name)
             if os.path.isfile(path) or os.path.islink(path):
                 _remove(path)
         review = self.final(REVIEW)
-        if os.path.isdir(review) and all(n.endswith(_REVIEW_SUFFIXES)
+        if self.ready and os.path.isdir(review) and all(n.endswith(_REVIEW_SUFFIXES)
                                          for n in os.listdir(review)):
             shutil.rmtree(review, ignore_errors=True)
         try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -66,3 +67,28 @@ def subdivided_sphere(points, triangles, level: int):
             nf += [(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)]
         f = nf
     return np.array(v), np.array(f)
+
+
+def validate_report(doc: dict) -> None:
+    """Fail unless ``doc`` (a report.json document) validates against the shipped schema."""
+    import jsonschema
+
+    from facedt_usd.report import schema
+
+    validator = jsonschema.Draft202012Validator(schema())
+    errors = sorted(validator.iter_errors(doc), key=lambda e: list(e.path))
+    if errors:
+        pytest.fail("report does not match report.schema.json:\n" + "\n".join(
+            f"  {e.json_path}: {e.message[:300]}" for e in errors[:10]))
+
+
+@pytest.fixture(autouse=True)
+def _reports_match_the_schema(request):
+    """Every report.json a test leaves under its tmp_path validates against the schema."""
+    yield
+    tmp = request.node.funcargs.get("tmp_path") if hasattr(request.node, "funcargs") else None
+    if tmp is None:
+        return
+    for path in Path(tmp).rglob("report.json"):
+        if path.is_file():
+            validate_report(json.loads(path.read_text(encoding="utf-8")))

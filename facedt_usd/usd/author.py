@@ -475,7 +475,7 @@ def verification_layer(staged_wrapper: str, final_wrapper: str, staged: dict):
         resolved = str(resolver.Resolve(ident))
         if not resolved:
             raise AuthoringError(
-                f"its sublayer @{asset}@ would not resolve from {os.path.dirname(anchor)}; "
+                f"its sublayer @{asset}@ would not resolve from {os.path.dirname(str(anchor))}; "
                 "use output.input_path = relative or absolute, or pass the input by an "
                 "identifier the asset resolver finds", prim=final_wrapper)
         subs.append(resolved)

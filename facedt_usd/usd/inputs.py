@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-from pxr import Usd
+from pxr import Tf, Usd
 
 from facedt_usd.errors import InputError
 
@@ -88,7 +88,10 @@ def flatten_input(ref: InputRef, path: str) -> str:
 
 def used_layer_files(path: str) -> set[str]:
     """Absolute real paths of every layer file the stage at ``path`` composes."""
-    stage = Usd.Stage.Open(path, Usd.Stage.LoadNone)
+    try:
+        stage = Usd.Stage.Open(path, Usd.Stage.LoadNone)
+    except Tf.ErrorException:
+        return set()  # reading the job reports what is wrong with the file
     if stage is None:
         return set()
     return {os.path.abspath(layer.realPath) for layer in stage.GetUsedLayers()
