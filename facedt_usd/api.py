@@ -48,8 +48,7 @@ import numpy as np
 import facedt_usd.usd  # noqa: F401  (registers the USD schema before any stage is opened)
 from facedt_usd import __version__
 from facedt_usd.config import Config
-from facedt_usd.errors import (AuthoringError, CancelledError, FaceDTError, StrictError,
-                               UsageError)
+from facedt_usd.errors import AuthoringError, CancelledError, FaceDTError, StrictError, UsageError
 from facedt_usd.job import Job
 from facedt_usd.mesh import FaceMesh
 from facedt_usd.outputs import REVIEW, TIMINGS, OutputFolder

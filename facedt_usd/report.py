@@ -24,13 +24,13 @@ message. ``--strict`` turns warnings into a :class:`~facedt_usd.errors.StrictErr
 from __future__ import annotations
 
 import json
+import os
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
-import os
-from typing import ClassVar
 from importlib import resources
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 

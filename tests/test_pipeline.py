@@ -212,7 +212,8 @@ def test_no_face_found_is_a_landmark_error(tmp_path):
         api.process(str(tmp_path / "blob.usda"), str(tmp_path / "o2"), targets=["/Loose"])
     report = json.loads((tmp_path / "o2" / "report.json").read_text())
     assert report["exit_code"] == 9 and report["status"] == "failed" and report["faces"] == {}
-    assert "landmarks" not in e.value.report.timings and not (tmp_path / "o2" / "timings.json").exists()
+    assert "landmarks" not in e.value.report.timings
+    assert not (tmp_path / "o2" / "timings.json").exists()
 
 
 def test_console_script_runs_as_a_subprocess(tmp_path):

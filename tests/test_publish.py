@@ -1,0 +1,66 @@
+"""The pyblish plugin pair, run by pyblish's own runner (skipped without pyblish-base; CI
+installs the ``[pyblish]`` extra)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("pyblish")
+import pyblish.api  # noqa: E402
+import pyblish.util  # noqa: E402
+
+from facedt_usd.publish.pyblish_plugins import (  # noqa: E402
+    ExtractFaceDTTransfer,
+    ValidateFaceDTShot,
+)
+from tests.conftest import validate_report  # noqa: E402
+from tests.test_pipeline import make_shot  # noqa: E402
+
+
+def _collector(stage, outdir, **extra):
+    class CollectShot(pyblish.api.ContextPlugin):
+        order = pyblish.api.CollectorOrder
+
+        def process(self, context):
+            inst = context.create_instance("hero_face", family="facedt")
+            inst.data.update(facedtStage=str(stage), facedtOutdir=str(outdir),
+                             facedtOptions={"output.review": False}, **extra)
+
+    return CollectShot
+
+
+def _errors(context):
+    return [(r["plugin"].__name__, str(r["error"])) for r in context.data["results"]
+            if r["error"]]
+
+
+def test_publish_validates_then_extracts(tmp_path):
+    shot = make_shot(tmp_path)
+    out = tmp_path / "publish" / "hero_face"
+    plugins = [_collector(shot, out), ValidateFaceDTShot, ExtractFaceDTTransfer]
+    context = pyblish.util.publish(plugins=plugins)
+    assert _errors(context) == []
+    inst = context[0]
+    ran = [r["plugin"].__name__ for r in context.data["results"] if r["instance"] is inst]
+    assert ran == ["ValidateFaceDTShot", "ExtractFaceDTTransfer"]
+    report = inst.data["facedtReport"]
+    validate_report(report)
+    assert report["status"] == "ok"
+    assert report == json.loads((out / "report.json").read_text())
+    assert inst.data["files"] == [str(out / "shot.facedt.usda"), str(out / "shot.facedt.usdc")]
+    assert all(Path(f).is_file() for f in inst.data["files"])
+
+
+def test_a_failing_validation_stops_the_publish_before_extraction(tmp_path):
+    shot = make_shot(tmp_path)
+    out = tmp_path / "publish" / "hero_face"
+    plugins = [_collector(shot, out, facedtSource="/World/Nope"), ValidateFaceDTShot,
+               ExtractFaceDTTransfer]
+    context = pyblish.util.publish(plugins=plugins)
+    errors = _errors(context)
+    assert [name for name, _ in errors] == ["ValidateFaceDTShot"]
+    assert "/World/Nope" in errors[0][1]
+    assert not out.exists()  # the extractor never ran
