@@ -343,3 +343,30 @@ def test_input_path_identifier_is_written_as_given_and_checked(shot, tmp_path, m
     assert _left(bad) == [] and _report(bad)["status"] == "failed"
     with pytest.raises(UsageError, match="output.input_path"):
         api.process(str(shot), str(tmp_path / "x"), options={"output.input_path": "nearby"})
+
+
+# -- signals from outside (a farm killing the job, Ctrl-C) ---------------------------------
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_mid_run_leaves_only_an_interrupted_report(tmp_path, sig, code):
+    """The console script on the shipped example, signalled once the transfer has started."""
+    import subprocess
+    import sys
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "demo" / "shot.usda"
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "facedt_usd", "process", str(example), "-o",
+                             str(out)], stderr=subprocess.PIPE, text=True)
+    try:
+        for line in proc.stderr:
+            if line.split()[:1] == ["transfer"]:
+                proc.send_signal(sig)
+                break
+        rest = proc.stderr.read()
+        assert proc.wait(timeout=120) == code, rest
+    finally:
+        proc.kill()
+    assert "Traceback" not in rest
+    doc = _report(out)
+    assert doc["status"] == "interrupted" and doc["exit_code"] == code
+    assert _left(out) == []

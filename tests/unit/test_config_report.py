@@ -52,13 +52,14 @@ def test_report_json_round_trip(tmp_path):
     import numpy as np
     r = Report()
     r.add("warning", "/A", "left uncorrected")
-    r.faces["/A"] = {"ids": np.arange(3), "c": np.float32(0.5), "nan": float("nan")}
+    r.faces["/A"] = {"vertex_ids": np.arange(3), "points": np.int64(3),
+                     "confidence": float("nan")}
     with r.timed("read"):
         pass
     path = r.write(str(tmp_path / "r" / "report.json"))
     data = json.loads(open(path).read())
-    assert data["faces"]["/A"]["ids"] == [0, 1, 2]
-    assert data["faces"]["/A"]["nan"] is None
+    assert data["faces"]["/A"]["vertex_ids"] == [0, 1, 2] and data["faces"]["/A"]["points"] == 3
+    assert data["faces"]["/A"]["confidence"] is None
     assert data["findings"][0]["severity"] == "warning"
     assert "timings" not in data and data["status"] == "ok" and data["schema_version"] == 1
     assert "read" in r.timings_dict()["stages"]

@@ -1,5 +1,6 @@
 """The layering of DESIGN.md: pxr only in facedt_usd/usd/, OpenImageIO only in
-facedt_usd/review/, the core (everything else) on numpy/scipy/OpenCV and the standard library."""
+facedt_usd/review/, pyblish (an optional extra) only in facedt_usd/publish/, the core (everything
+else) on numpy/scipy/OpenCV and the standard library."""
 
 import ast
 from pathlib import Path
@@ -32,6 +33,8 @@ def test_third_party_imports_respect_the_layers():
             if mod == "pxr" and layer == "usd":
                 continue
             if mod == "OpenImageIO" and layer == "review":
+                continue
+            if mod == "pyblish" and layer == "publish":
                 continue
             if mod in CORE_ALLOWED:
                 continue
