@@ -58,6 +58,21 @@ class LandmarkConfig:
     try_orientations : bool
         Always search the candidate view directions (not only when the score is low); use it
         when the stage's front direction is unknown.
+    correction_fit_weight : float
+        Weight of a boundary loop's misfit to the detected eye/mouth contour when the correction
+        picks the loop (default 2.0; 0 = the loop nearest the points' centre and width, which
+        picks an eyelash strip's rim over the lid on heads with lashes).
+    min_found_fraction : float
+        In (0, 1]: fewer of the subset's landmarks on the mesh than this fraction is a
+        LandmarkError (default 0.5).
+    skin_snap : float
+        Landmarks lifted onto another piece than the skin (tear line, occlusion shell,
+        eyelashes, eyeball) move to the nearest skin vertex when it is within this fraction
+        of the face size (default 0.01; 0 = never).
+    region_max_move : float
+        ``sdm`` detector: a region stage (eye, brow, mouth) whose points would move by more than
+        this fraction of the outer-eye distance (mean) keeps the cascade's points (default
+        0.12; on held-out ICT renders the mean move is 1.3-2.8 %, the largest 5.4 %).
     """
 
     detector: str = "sdm"
@@ -68,6 +83,10 @@ class LandmarkConfig:
     correction_blend: float = 0.7
     subset: str = "inner"
     try_orientations: bool = False
+    correction_fit_weight: float = 2.0
+    min_found_fraction: float = 0.5
+    skin_snap: float = 0.01
+    region_max_move: float = 0.12
 
 
 @dataclass(frozen=True)
@@ -196,6 +215,13 @@ class Config:
                              f"{self.landmarks.correction_blend}")
         if self.landmarks.max_ring < 1:
             raise UsageError("landmarks.max_ring must be at least 1")
+        lm = self.landmarks
+        if not 0.0 < lm.min_found_fraction <= 1.0:
+            raise UsageError("landmarks.min_found_fraction must be within (0, 1], got "
+                             f"{lm.min_found_fraction}")
+        for key in ("correction_fit_weight", "skin_snap", "region_max_move"):
+            if not getattr(lm, key) >= 0.0:
+                raise UsageError(f"landmarks.{key} must be >= 0, got {getattr(lm, key)}")
         if self.correspondence.hold_markers not in ("authored", "all", "none"):
             raise UsageError("correspondence.hold_markers must be authored, all or none, got "
                              f"{self.correspondence.hold_markers!r}")

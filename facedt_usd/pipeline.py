@@ -88,13 +88,13 @@ def prepare_faces(job: Job, cfg: Config, overrides: dict, front, report: Report,
                     f"landmark override must be 68 vertex ids in [-1, {mesh.n_points - 1}]",
                     prim=face.prim_path)
         elif detector is None:
-            detector = get_detector(cfg.landmarks.detector, cfg.landmarks.model)
+            detector = get_detector(cfg.landmarks.detector, cfg.landmarks.model, cfg.landmarks)
         with report.timed("landmarks"):
             lm = locate_landmarks(mesh, mesh.points, detector, cfg.landmarks, cfg.render,
                                   override_ids=override,
                                   try_orientations=bool(cfg.landmarks.try_orientations))
-        rot = lm.details.get("view_rotation")
-        if rot is not None and not np.allclose(rot, np.eye(3)):
+        rot = lm.view_rotation
+        if not np.allclose(rot, np.eye(3)):
             # the face was found in another view: make that view the canonical front
             r = np.asarray(rot, dtype=np.float64)
             m = frame.matrix.copy()
@@ -105,7 +105,7 @@ def prepare_faces(job: Job, cfg: Config, overrides: dict, front, report: Report,
             report.add("info", face.prim_path,
                        f"face found in view {lm.view}; that view is used as the front",
                        "landmarks")
-        for region, reason in lm.details.get("correction", {}).items():
+        for region, reason in lm.correction.items():
             if not str(reason).startswith("corrected"):
                 report.add("warning", face.prim_path, f"{region} landmarks {reason}",
                            "landmarks")
@@ -123,12 +123,12 @@ def prepare_faces(job: Job, cfg: Config, overrides: dict, front, report: Report,
             "used": np.flatnonzero(lm.used),
             "vertex_ids": lm.vertex_ids,
             "override": override is not None,
-            "correction": lm.details.get("correction", {}),
-            "views_tried": lm.details.get("views_tried", []),
-            "moved_onto_skin": lm.details.get("moved_onto_skin", []),
+            "correction": lm.correction,
+            "views_tried": lm.views_tried,
+            "moved_onto_skin": lm.moved_onto_skin,
             # the detector's own figures (timings stay in "timings")
             "detector": ({"name": getattr(detector, "name", type(detector).__name__),
-                          **{k: v for k, v in lm.details.get("detector", {}).items()
+                          **{k: v for k, v in lm.detector_figures.items()
                              if k != "ms"}} if override is None else None),
         }
         out.append(PreparedFace(face, mesh, frame, lm, rname))

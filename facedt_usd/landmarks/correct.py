@@ -53,6 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from facedt_usd.errors import MeshError
+from facedt_usd.landmarks.ids import LandmarkIds
 
 __all__ = ["Region", "REGIONS", "Correction", "correct_eyes_mouth", "vertex_visibility",
            "loop_axes"]
@@ -95,7 +96,6 @@ REGIONS = {
 _MIN_RATIO, _MAX_RATIO = 0.5, 2.0
 _MAX_CENTRE = 0.5  # loop centroid within this fraction of the landmark width
 _MAX_TILT_DEG = 30.0  # width axis, seen in the front view, within this angle of X
-_FIT_WEIGHT = 2.0  # weight of the loop's misfit to the detected contour in the loop score
 #: detected points round each region, in order (the closed contour a loop must follow)
 _CONTOURS = {"eye_right": tuple(range(36, 42)), "eye_left": tuple(range(42, 48)),
              "mouth": tuple(range(60, 68))}
@@ -191,7 +191,8 @@ def _contour_fit(loop_img: np.ndarray, contour: np.ndarray) -> float:
     return float(to_polyline(contour, loop_img) + to_polyline(loop_img, contour)) / width
 
 
-def _choose(region, name, ids, mesh, points, cands, contour=None, to_image=None):
+def _choose(region, name, ids, mesh, points, cands, contour=None, to_image=None,
+            fit_weight: float = 2.0):
     """Best plausible loop for a region, or (None, reason).
 
     Without the detected ``contour`` ((k, 2) image points round the feature) the loop must lie
@@ -222,17 +223,17 @@ def _choose(region, name, ids, mesh, points, cands, contour=None, to_image=None)
         width = float(np.max(np.linalg.norm(q[:, None] - q[None], axis=2)))
     if not width > 0:
         return None, "left alone: its points collapse onto one vertex"
-    best, why = _best_loop(cands, mesh, points, comp, centre, width, fit)
+    best, why = _best_loop(cands, mesh, points, comp, centre, width, fit, fit_weight)
     if best is not None:
         return best, None
     return None, "left alone: " + (why or "no boundary loop on its surface (closed lids "
                                    "or a sealed mouth?)")
 
 
-def _best_loop(cands, mesh, points, comp, centre, width, fit=None):
+def _best_loop(cands, mesh, points, comp, centre, width, fit=None, fit_weight: float = 2.0):
     """((loop, source) or None, why) on a piece of ``comp`` (set of piece ids), nearest the
     landmarks' centre and width; ``fit(loop) -> float`` (contour misfit / width), if given, is
-    added to the score with weight :data:`_FIT_WEIGHT`."""
+    added to the score with weight ``fit_weight``."""
     best, best_score, why = None, np.inf, None
     tan_tilt = np.tan(np.radians(_MAX_TILT_DEG))
     for loop, source in cands:
@@ -260,7 +261,7 @@ def _best_loop(cands, mesh, points, comp, centre, width, fit=None):
             continue
         score = dist / width + abs(np.log(ratio))
         if fit is not None:
-            score += _FIT_WEIGHT * fit(loop)
+            score += fit_weight * fit(loop)
         if score < best_score - 1e-12:
             best, best_score = (loop, source), score
     return best, why
@@ -324,7 +325,7 @@ def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
                        visible: np.ndarray | None = None, regions=("eye_right", "eye_left",
                                                                    "mouth"),
                        detected: np.ndarray | None = None, to_image=None,
-                       blend: float = 0.0) -> Correction:
+                       blend: float = 0.0, fit_weight: float = 2.0) -> Correction:
     """Correct eye and inner-lip vertex ids onto their loops.
 
     Parameters
@@ -332,8 +333,8 @@ def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
     mesh : FaceMesh
     points : (n, 3) float
         Canonical points of the mesh (the view the landmarks were found in: +Z to the camera).
-    vertex_ids : (68,) int
-        Ids after the inverse Z-buffer, -1 = none.
+    vertex_ids : LandmarkIds or (68,) int
+        Ids after the inverse Z-buffer, -1 = none (checked by :meth:`LandmarkIds.parse`).
     visible : (n,) bool, optional
         Front-visible vertices (:func:`vertex_visibility`), enabling loops of the visible surface
         on meshes whose eyes and mouth have no hole.
@@ -345,6 +346,11 @@ def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
         ``(k, 3) points -> (k, 2)`` image positions, in the image ``detected`` lives on.
     blend : float
         Weight of the detected point, in [0, 1] (0 = the paper's PCA placement).
+    fit_weight : float
+        Weight of a loop's misfit to the detected contour in its score
+        (``LandmarkConfig.correction_fit_weight``; used when ``detected`` is given).
+
+    Raises MeshError (bad arrays), LandmarkIdsError (malformed ``vertex_ids``).
     """
     if not 0.0 <= float(blend) <= 1.0:
         raise MeshError(f"blend must be in [0, 1], got {blend}", prim=mesh.name)
@@ -354,11 +360,13 @@ def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
     p = np.asarray(points, dtype=np.float64)
     if p.shape != (mesh.n_points, 3):
         raise MeshError(f"points must be ({mesh.n_points}, 3), got {p.shape}", prim=mesh.name)
-    ids = np.asarray(vertex_ids, dtype=np.int64).copy()
-    if ids.shape != (68,):
-        raise MeshError(f"vertex_ids must be (68,), got {ids.shape}", prim=mesh.name)
-    if ((ids < -1) | (ids >= mesh.n_points)).any():
-        raise MeshError("vertex_ids hold ids outside the mesh", prim=mesh.name)
+    if isinstance(vertex_ids, LandmarkIds):
+        ids = np.array(vertex_ids.ids, dtype=np.int64)
+    elif np.shape(vertex_ids) == (68,) and (np.asarray(vertex_ids) == -1).all():
+        ids = np.full(68, -1, dtype=np.int64)  # nothing on the mesh: every region left alone
+    else:
+        ids = np.array(LandmarkIds.parse(vertex_ids, mesh.n_points, mesh.name,
+                                         "vertex ids to correct").ids)
     out = ids.copy()
     reasons, loops = {}, {}
     cands = _loop_candidates(mesh, p, visible)
@@ -367,7 +375,8 @@ def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
         contour = None
         if detected is not None and to_image is not None:
             contour = np.asarray(detected, dtype=np.float64)[list(_CONTOURS[name])]
-        best, why = _choose(region, name, ids, mesh, p, cands, contour, to_image)
+        best, why = _choose(region, name, ids, mesh, p, cands, contour, to_image,
+                            float(fit_weight))
         if best is None:
             reasons[name] = why
             log.info("%s: %s %s", mesh.name, name, why)

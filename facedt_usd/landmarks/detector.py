@@ -10,14 +10,14 @@ user-supplied model file). Third-party detectors register through the entry-poin
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import Callable, Protocol, runtime_checkable
+from typing import Callable
 
 import numpy as np
 
 from facedt_usd.errors import LandmarkError, UsageError
+from facedt_usd.landmarks.detection import Detection, Detector
 
 __all__ = [
     "Detection",
@@ -25,8 +25,6 @@ __all__ = [
     "register_detector",
     "get_detector",
     "available_detectors",
-    "MIRROR_68",
-    "mirror_points",
     "ENTRY_POINT_GROUP",
 ]
 
@@ -34,72 +32,27 @@ log = logging.getLogger(__name__)
 
 ENTRY_POINT_GROUP = "facedt_usd.detectors"
 
-#: iBUG 68 left/right permutation: point i of a mirrored face is point MIRROR_68[i] of the original
-MIRROR_68 = np.array(
-    list(range(16, -1, -1))  # jaw 0..16
-    + list(range(26, 16, -1))  # brows 17..26
-    + [27, 28, 29, 30]  # nose bridge
-    + [35, 34, 33, 32, 31]  # nostrils
-    + [45, 44, 43, 42, 47, 46]  # right eye <- left eye
-    + [39, 38, 37, 36, 41, 40]  # left eye <- right eye
-    + [54, 53, 52, 51, 50, 49, 48]  # outer lip top
-    + [59, 58, 57, 56, 55]  # outer lip bottom
-    + [64, 63, 62, 61, 60]  # inner lip top
-    + [67, 66, 65],  # inner lip bottom
-    dtype=np.int64,
-)
-
-
-def mirror_points(points: np.ndarray, width: int) -> np.ndarray:
-    """Mirror 68 points found on a horizontally flipped image back onto the original.
-
-    points : (68, 2) or (k, 68, 2) float, x = col on the flipped image -> same shape, x on the
-    original image, iBUG order restored.
-    """
-    p = np.array(points, dtype=np.float64)
-    p[..., 0] = (width - 1) - p[..., 0]
-    return p[..., MIRROR_68, :]
-
-
-@dataclass(frozen=True, eq=False)
-class Detection:
-    """68 landmarks found on one image.
-
-    points : (68, 2) float64
-        x = column, y = row, iBUG 68 order.
-    confidence : float
-        In [0, 1]; higher = more trustworthy.
-    details : dict
-        JSON-able extras (per-start spread, mirror agreement, residual...).
-    """
-
-    points: np.ndarray
-    confidence: float
-    details: dict = field(default_factory=dict)
-
-
-@runtime_checkable
-class Detector(Protocol):
-    """What the pipeline needs from a landmark detector."""
-
-    name: str
-
-    def detect(self, image: np.ndarray, valid: np.ndarray) -> Detection:
-        """image : (H, W) uint8, valid : (H, W) bool -> Detection."""
-        ...
-
-
-_FACTORIES: dict[str, Callable[[str], Detector]] = {}
+_FACTORIES: dict[str, Callable[..., Detector]] = {}
+_TAKES_CONFIG: set[str] = set()  # factories called as factory(model_path, LandmarkConfig)
 _ENTRY_POINTS_LOADED = False
 
 
-def register_detector(name: str, factory: Callable[[str], Detector]) -> None:
-    """Register ``factory(model_path) -> Detector`` under ``name`` (replaces an existing one)."""
+def register_detector(name: str, factory: Callable[..., Detector],
+                      takes_config: bool = False) -> None:
+    """Register ``factory(model_path) -> Detector`` under ``name`` (replaces an existing one).
+
+    ``takes_config``: the factory is called as ``factory(model_path, config)`` with the run's
+    :class:`~facedt_usd.config.LandmarkConfig` (or None), for detectors with config keys.
+    """
     if not name or not isinstance(name, str):
         raise UsageError(f"detector name must be a non-empty string, got {name!r}")
     if not callable(factory):
         raise UsageError(f"detector factory for {name!r} is not callable")
     _FACTORIES[name] = factory
+    if takes_config:
+        _TAKES_CONFIG.add(name)
+    else:
+        _TAKES_CONFIG.discard(name)
 
 
 def _load_entry_points() -> None:
@@ -127,8 +80,11 @@ def available_detectors() -> list[str]:
     return sorted(_FACTORIES)
 
 
-def get_detector(name: str = "sdm", model: str = "") -> Detector:
+def get_detector(name: str = "sdm", model: str = "", config=None) -> Detector:
     """Instantiate the detector ``name`` with ``model`` (a path; "" = the detector's default).
+
+    ``config`` (a :class:`~facedt_usd.config.LandmarkConfig`, None = defaults) reaches the
+    detectors registered with ``takes_config`` (the built-in ``sdm``).
 
     Raises
     ------
@@ -140,16 +96,18 @@ def get_detector(name: str = "sdm", model: str = "") -> Detector:
         raise UsageError(
             f"unknown landmark detector {name!r}; available: {', '.join(available_detectors())}"
         )
+    if name in _TAKES_CONFIG:
+        return _FACTORIES[name](model, config)
     return _FACTORIES[name](model)
 
 
 # ----------------------------------------------------------------------------- built-ins
 
 
-def _sdm_factory(model: str = "") -> Detector:
+def _sdm_factory(model: str = "", config=None) -> Detector:
     from facedt_usd.landmarks.sdm import SDMDetector
 
-    return SDMDetector.load(model or None)
+    return SDMDetector.load(model or None, config)
 
 
 class LBFDetector:
@@ -193,7 +151,7 @@ class LBFDetector:
         return Detection(points=pts, confidence=0.5, details={"box": box[0].tolist()})
 
 
-register_detector("sdm", _sdm_factory)
+register_detector("sdm", _sdm_factory, takes_config=True)
 try:  # pragma: no cover - depends on the OpenCV build
     import cv2 as _cv2
 

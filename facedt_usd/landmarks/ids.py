@@ -14,10 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from facedt_usd.errors import LandmarkIdsError
+from facedt_usd.landmarks.ibug import N_LANDMARKS
 
 __all__ = ["N_LANDMARKS", "LandmarkIds"]
-
-N_LANDMARKS = 68
 
 _REMEDY = ("give 68 integer vertex ids of this mesh in iBUG order, -1 for a landmark that is not "
            "used")

@@ -4,22 +4,22 @@ The face is rendered from +Z of the canonical frame. When the detector's confide
 ``LandmarkConfig.min_confidence`` (or ``try_orientations`` is set), other views are tried: the
 canonical points rotated so each axis direction faces the camera (a wrong front or up axis in the
 scene), then small yaw and pitch steps around the best of those. The best-scoring view is kept;
-its rotation is returned in ``details["view_rotation"]`` (row-vector convention,
+its rotation is :attr:`LandmarkResult.view_rotation` (row-vector convention,
 ``view_points = canonical_points @ R``) so the caller can re-orient its canonical frame. Vertex
 ids always refer to the mesh, whatever the view.
 
 Points that end on another piece than the skin (the largest-area connected piece, or the
-``visibility_mask`` triangles) but within ``SKIN_SNAP`` of the face size of a skin vertex move to
-that skin vertex: a thin shell lying on the lid margin (tear line, occlusion mesh, eyelashes) or
-an eyeball seen through the lids catches the lift of most eye points, and the correspondence
-needs markers on the skin, which it deforms (a marker on a shell would make the shell a piece of
-the skin of its own). Points farther from the skin stay where they are.
+``visibility_mask`` triangles) but within ``LandmarkConfig.skin_snap`` of the face size of a skin
+vertex move to that skin vertex: a thin shell lying on the lid margin (tear line, occlusion mesh,
+eyelashes) or an eyeball seen through the lids catches the lift of most eye points, and the
+correspondence needs markers on the skin, which it deforms (a marker on a shell would make the
+shell a piece of the skin of its own). Points farther from the skin stay where they are.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -27,21 +27,16 @@ from scipy.spatial import cKDTree
 from facedt_usd.errors import LandmarkError, MeshError
 from facedt_usd.frame import rotation_to_canonical
 from facedt_usd.landmarks.correct import correct_eyes_mouth, vertex_visibility
+from facedt_usd.landmarks.ibug import N_LANDMARKS
+from facedt_usd.landmarks.ibug import mask as subset_mask
+from facedt_usd.landmarks.ids import LandmarkIds
 from facedt_usd.landmarks.refine import lift_to_vertices, ring_search
-from facedt_usd.landmarks.subset import N_LANDMARKS
-from facedt_usd.landmarks.subset import mask as subset_mask
 from facedt_usd.mesh import triangle_normals
 from facedt_usd.raster import Raster, render
 
-__all__ = ["LandmarkResult", "locate_landmarks", "candidate_views", "MIN_FOUND_FRACTION",
-           "SKIN_SNAP"]
+__all__ = ["LandmarkResult", "locate_landmarks", "candidate_views"]
 
 log = logging.getLogger(__name__)
-
-#: fewer of the subset's landmarks on the mesh than this fraction is a LandmarkError
-MIN_FOUND_FRACTION = 0.5
-#: off-skin points within this fraction of the face size of a skin vertex move onto it
-SKIN_SNAP = 0.01
 
 # (name, front direction in the canonical frame, up direction): the axis views
 _AXIS_VIEWS = (
@@ -62,17 +57,43 @@ _STEPS = (("yaw", 10.0), ("yaw", -10.0), ("yaw", 20.0), ("yaw", -20.0),
 class LandmarkResult:
     """Landmarks of one face.
 
-    detected : (68, 2) float64 detector pixels (x = col, y = row); NaN for unused overrides
-    refined : (68, 2) int64 pixels after the ring search; -1 where unused
-    moved : (68,) bool the ring search moved the point
-    vertex_ids : (68,) int64 mesh vertex ids after lift and correction; -1 = none
-    corrected : (68,) bool changed by the eye/mouth correction
-    used : (68,) bool feeds the correspondence (subset and on the mesh)
-    confidence : float detector confidence of the view kept (1 for overrides)
-    view : str view used ("+Z", "+Z yaw+10", "override", ...)
-    raster : Raster the render the pixels live on
-    details : dict JSON-able extras: view_rotation (3x3 list), vertex_pixels ((68, 2) list: where
-        each final vertex projects, NaN = none), views_tried, correction reasons, not_found...
+    detected : (68, 2) float64
+        Detector pixels (x = col, y = row); for authored ids, where the vertices project (NaN =
+        unused).
+    refined : (68, 2) int64
+        Pixels after the ring search; -1 where unused.
+    moved : (68,) bool
+        The ring search moved the point.
+    vertex_ids : (68,) int64
+        Mesh vertex ids after lift and correction; -1 = none.
+    corrected : (68,) bool
+        Changed by the eye/mouth correction.
+    used : (68,) bool
+        Feeds the correspondence (subset and on the mesh).
+    confidence : float
+        Detector confidence of the view kept (1 for authored ids).
+    view : str
+        View used (``"+Z"``, ``"+Z yaw+10"``, ``"override"``, ...).
+    raster : Raster
+        The render the pixels live on.
+    source : str
+        ``"detector"`` or ``"override"`` (authored ids).
+    view_rotation : (3, 3) float64
+        Row-vector rotation of the view: ``view_points = canonical_points @ view_rotation``.
+    vertex_pixels : (68, 2) float64
+        Where each final vertex projects in ``raster`` (NaN = none).
+    views_tried : list of {"view": str, "confidence": float}
+        Every view rendered, in order.
+    correction : dict
+        Region (``"eye_right"``, ``"eye_left"``, ``"mouth"``) -> ``"corrected ..."`` or why it was
+        left alone.
+    moved_onto_skin : (k,) int64
+        Landmarks moved from a shell onto the nearest skin vertex.
+    not_found : (k,) int64
+        Landmarks whose ring search found no covered pixel.
+    detector_figures : dict
+        The detector's own JSON-able figures (:attr:`Detection.details`), e.g. the SDM's
+        classifier score, spread and mirror agreement; empty for authored ids.
     """
 
     detected: np.ndarray
@@ -84,7 +105,14 @@ class LandmarkResult:
     confidence: float
     view: str
     raster: Raster
-    details: dict
+    source: str
+    view_rotation: np.ndarray
+    vertex_pixels: np.ndarray
+    views_tried: list = field(default_factory=list)
+    correction: dict = field(default_factory=dict)
+    moved_onto_skin: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    not_found: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    detector_figures: dict = field(default_factory=dict)
 
 
 def _small_rotation(kind: str, degrees: float) -> np.ndarray:
@@ -102,22 +130,6 @@ def candidate_views():
     """The axis views tried after +Z: list of (name, (3, 3) row-vector rotation)."""
     return [(name, rotation_to_canonical(np.array(up, float), np.array(front, float)))
             for name, front, up in _AXIS_VIEWS]
-
-
-def _check_override(ids, n, name):
-    ov = np.asarray(ids)
-    if ov.shape != (N_LANDMARKS,) or not np.issubdtype(ov.dtype, np.integer):
-        raise LandmarkError(
-            f"landmark override must be {N_LANDMARKS} integer vertex ids (-1 = unused), got "
-            f"shape {ov.shape} dtype {ov.dtype}; fix primvars:facedt:landmarks or the JSON",
-            prim=name)
-    ov = ov.astype(np.int64)
-    bad = (ov < -1) | (ov >= n)
-    if bad.any():
-        raise LandmarkError(
-            f"landmark override {int(np.flatnonzero(bad)[0])} is vertex {int(ov[bad][0])} but "
-            f"the mesh has {n} points; fix primvars:facedt:landmarks or the JSON", prim=name)
-    return ov
 
 
 def _skin_triangles(mesh) -> np.ndarray:
@@ -154,69 +166,12 @@ def _raster_bounds(raster):
     return (tuple(corners[0]), tuple(corners[1]))
 
 
-def locate_landmarks(mesh, canonical_points, detector, config, render_config,
-                     override_ids=None, try_orientations: bool = False,
-                     triangle_mask=None, visibility_mask=None) -> LandmarkResult:
-    """Landmarks of one face.
+def _view_search(draw, detector, config, try_orientations: bool, name: str):
+    """Render and detect in +Z, then (if needed) in every candidate view.
 
-    Parameters
-    ----------
-    mesh : FaceMesh
-    canonical_points : (n, 3) float
-        The mesh's points in the canonical frame.
-    detector : Detector
-        ``detect(image (H, W) uint8, valid (H, W) bool) -> Detection``.
-    config : LandmarkConfig
-    render_config : RenderConfig
-    override_ids : (68,) int, optional
-        Authored vertex ids (-1 = unused): detection and correction are skipped.
-    try_orientations : bool
-        Try every candidate view even if the +Z view scores well enough.
-    triangle_mask : (t,) bool, optional
-        Triangles of ``mesh.triangles`` to draw (default all): leave out transparent shells.
-    visibility_mask : (t,) bool, optional
-        Triangles that decide which vertices are visible for the eye/mouth correction (default:
-        the largest-area connected piece, i.e. the skin, so eyelashes, tear and occlusion
-        shells in front of the eyes never hide the lid margin).
-
-    Raises
-    ------
-    LandmarkError
-        Best view below ``config.min_confidence``, too few landmarks on the mesh, bad override.
+    draw : rotation (3, 3) -> Raster. Returns (best (conf, view, rot, raster, Detection or None),
+    tried: list of {"view", "confidence"}).
     """
-    name = mesh.name
-    pts = np.asarray(canonical_points, dtype=np.float64)
-    if pts.shape != (mesh.n_points, 3) or not np.isfinite(pts).all():
-        raise MeshError(f"canonical points must be finite ({mesh.n_points}, 3), got "
-                        f"{pts.shape}", prim=name)
-    tri_index = np.arange(len(mesh.triangles))
-    if triangle_mask is not None:
-        tm = np.asarray(triangle_mask, dtype=bool)
-        if tm.shape != (len(mesh.triangles),):
-            raise MeshError(f"triangle_mask must be ({len(mesh.triangles)},) bool", prim=name)
-        tri_index = np.flatnonzero(tm)
-    tris = mesh.triangles[tri_index]
-
-    def draw(rot):
-        return render(pts @ rot, tris, resolution=render_config.resolution,
-                      margin=render_config.margin)
-
-    used_subset = subset_mask(config.subset)
-    if override_ids is not None:
-        ids = _check_override(override_ids, mesh.n_points, name)
-        raster = draw(np.eye(3))
-        ok = ids >= 0
-        detected = np.full((N_LANDMARKS, 2), np.nan)
-        detected[ok] = raster.project(pts[ids[ok]])
-        refined = np.full((N_LANDMARKS, 2), -1, dtype=np.int64)
-        refined[ok] = np.rint(detected[ok]).astype(np.int64)
-        return LandmarkResult(
-            detected=detected, refined=refined, moved=np.zeros(N_LANDMARKS, bool),
-            vertex_ids=ids, corrected=np.zeros(N_LANDMARKS, bool), used=used_subset & ok,
-            confidence=1.0, view="override", raster=raster,
-            details={"view_rotation": np.eye(3).tolist(), "source": "override",
-                     "vertex_pixels": detected.tolist()})
-
     tried = []
 
     def attempt(view, rot):
@@ -243,6 +198,116 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
             cand = attempt(f"{base_view} {kind}{deg:+.0f}", base_rot @ _small_rotation(kind, deg))
             if cand[0] > best[0]:
                 best = cand
+    return best, tried
+
+
+def _authored(mesh, pts, override_ids, draw, used_subset) -> LandmarkResult:
+    """The result for authored vertex ids: no detection, no correction."""
+    if isinstance(override_ids, LandmarkIds):
+        ids = np.array(override_ids.ids, dtype=np.int64)
+    else:
+        ids = np.array(LandmarkIds.parse(override_ids, mesh.n_points, mesh.name,
+                                         "overrides").ids)
+    raster = draw(np.eye(3))
+    ok = ids >= 0
+    detected = np.full((N_LANDMARKS, 2), np.nan)
+    detected[ok] = raster.project(pts[ids[ok]])
+    refined = np.full((N_LANDMARKS, 2), -1, dtype=np.int64)
+    refined[ok] = np.rint(detected[ok]).astype(np.int64)
+    return LandmarkResult(
+        detected=detected, refined=refined, moved=np.zeros(N_LANDMARKS, bool),
+        vertex_ids=ids, corrected=np.zeros(N_LANDMARKS, bool), used=used_subset & ok,
+        confidence=1.0, view="override", raster=raster, source="override",
+        view_rotation=np.eye(3), vertex_pixels=detected.copy())
+
+
+def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask):
+    """Detected pixels -> vertex ids: ring search, lift, eye/mouth correction, onto the skin.
+
+    view_pts : (n, 3) points in the view; raster : its render of ``tris`` (t, 3); detected
+    (68, 2); vmask : (T,) bool skin triangles of ``mesh.triangles``. Returns a dict of the
+    :class:`LandmarkResult` fields it decides (refined, moved, vertex_ids, corrected,
+    correction, moved_onto_skin, not_found).
+    """
+    refined, moved, found = ring_search(raster.face_id, detected, config.max_ring)
+    local = lift_to_vertices(raster, tris, refined)
+    reasons = {}
+    corrected = np.zeros(N_LANDMARKS, bool)
+    ids = local
+    if config.correct_eyes_mouth:
+        vis_raster = render(view_pts, mesh.triangles[vmask],
+                            resolution=render_config.resolution, margin=render_config.margin,
+                            bounds=_raster_bounds(raster))
+        vis = vertex_visibility(vis_raster, view_pts)
+        corr = correct_eyes_mouth(mesh, view_pts, local, visible=vis, detected=detected,
+                                  to_image=raster.project, blend=config.correction_blend,
+                                  fit_weight=config.correction_fit_weight)
+        ids, corrected, reasons = corr.vertex_ids, corr.corrected, corr.reasons
+    skin_v = np.zeros(mesh.n_points, dtype=bool)
+    skin_v[mesh.triangles[vmask].ravel()] = True
+    used_pts = view_pts[mesh.used_vertices]
+    size = float(np.linalg.norm(used_pts.max(0) - used_pts.min(0)))  # face size, view units
+    ids, to_skin = _onto_skin(ids, view_pts, skin_v, config.skin_snap * size)
+    return dict(refined=refined, moved=moved, vertex_ids=ids, corrected=corrected,
+                correction=reasons, moved_onto_skin=np.flatnonzero(to_skin),
+                not_found=np.flatnonzero(~found))
+
+
+def locate_landmarks(mesh, canonical_points, detector, config, render_config,
+                     override_ids=None, try_orientations: bool = False,
+                     triangle_mask=None, visibility_mask=None) -> LandmarkResult:
+    """Landmarks of one face.
+
+    Parameters
+    ----------
+    mesh : FaceMesh
+    canonical_points : (n, 3) float
+        The mesh's points in the canonical frame.
+    detector : Detector
+        ``detect(image (H, W) uint8, valid (H, W) bool) -> Detection``.
+    config : LandmarkConfig
+    render_config : RenderConfig
+    override_ids : LandmarkIds or (68,) int, optional
+        Authored vertex ids (-1 = unused): detection and correction are skipped.
+    try_orientations : bool
+        Try every candidate view even if the +Z view scores well enough.
+    triangle_mask : (t,) bool, optional
+        Triangles of ``mesh.triangles`` to draw (default all): leave out transparent shells.
+    visibility_mask : (t,) bool, optional
+        Triangles that decide which vertices are visible for the eye/mouth correction (default:
+        the largest-area connected piece, i.e. the skin, so eyelashes, tear and occlusion
+        shells in front of the eyes never hide the lid margin).
+
+    Raises
+    ------
+    LandmarkError
+        Best view below ``config.min_confidence``, fewer than ``config.min_found_fraction`` of
+        the subset's landmarks on the mesh.
+    LandmarkIdsError
+        Malformed ``override_ids`` (:meth:`LandmarkIds.parse`).
+    """
+    name = mesh.name
+    pts = np.asarray(canonical_points, dtype=np.float64)
+    if pts.shape != (mesh.n_points, 3) or not np.isfinite(pts).all():
+        raise MeshError(f"canonical points must be finite ({mesh.n_points}, 3), got "
+                        f"{pts.shape}", prim=name)
+    tri_index = np.arange(len(mesh.triangles))
+    if triangle_mask is not None:
+        tm = np.asarray(triangle_mask, dtype=bool)
+        if tm.shape != (len(mesh.triangles),):
+            raise MeshError(f"triangle_mask must be ({len(mesh.triangles)},) bool", prim=name)
+        tri_index = np.flatnonzero(tm)
+    tris = mesh.triangles[tri_index]
+
+    def draw(rot):
+        return render(pts @ rot, tris, resolution=render_config.resolution,
+                      margin=render_config.margin)
+
+    used_subset = subset_mask(config.subset)
+    if override_ids is not None:
+        return _authored(mesh, pts, override_ids, draw, used_subset)
+
+    best, tried = _view_search(draw, detector, config, try_orientations, name)
     conf, view, rot, raster, det = best
     if det is None or conf < config.min_confidence:
         raise LandmarkError(
@@ -253,31 +318,15 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     log.info("%s: landmarks from view %s, confidence %.3f", name, view, conf)
 
     detected = np.asarray(det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
-    refined, moved, found = ring_search(raster.face_id, detected, config.max_ring)
-    local = lift_to_vertices(raster, tris, refined)
     view_pts = pts @ rot
-    reasons = {}
-    corrected = np.zeros(N_LANDMARKS, bool)
-    ids = local
     vmask = (_skin_triangles(mesh) if visibility_mask is None
              else np.asarray(visibility_mask, dtype=bool))
-    if config.correct_eyes_mouth:
-        vis_raster = render(view_pts, mesh.triangles[vmask],
-                            resolution=render_config.resolution, margin=render_config.margin,
-                            bounds=_raster_bounds(raster))
-        vis = vertex_visibility(vis_raster, view_pts)
-        corr = correct_eyes_mouth(mesh, view_pts, local, visible=vis, detected=detected,
-                                  to_image=raster.project, blend=config.correction_blend)
-        ids, corrected, reasons = corr.vertex_ids, corr.corrected, corr.reasons
-    skin_v = np.zeros(mesh.n_points, dtype=bool)
-    skin_v[mesh.triangles[vmask].ravel()] = True
-    used_pts = view_pts[mesh.used_vertices]
-    size = float(np.linalg.norm(used_pts.max(0) - used_pts.min(0)))  # face size, view units
-    ids, to_skin = _onto_skin(ids, view_pts, skin_v, SKIN_SNAP * size)
+    lifted = _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask)
+    ids = lifted["vertex_ids"]
     on_mesh = ids >= 0
     used = used_subset & on_mesh
     n_sub = int(used_subset.sum())
-    if used.sum() < MIN_FOUND_FRACTION * n_sub:
+    if used.sum() < config.min_found_fraction * n_sub:
         raise LandmarkError(
             f"only {int(used.sum())} of the {n_sub} landmarks used landed on the mesh in view "
             f"{view}; look at the review image, then author primvars:facedt:landmarks or pass a "
@@ -287,16 +336,7 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
                     name, np.flatnonzero(used_subset & ~on_mesh).tolist(), config.max_ring)
     vpix = np.full((N_LANDMARKS, 2), np.nan)
     vpix[on_mesh] = raster.project(view_pts[ids[on_mesh]])
-    details = {
-        "view_rotation": rot.tolist(),
-        "vertex_pixels": vpix.tolist(),
-        "views_tried": tried,
-        "correction": reasons,
-        "moved_onto_skin": np.flatnonzero(to_skin).tolist(),
-        "not_found": np.flatnonzero(~found).tolist(),
-        "detector": dict(det.details),
-        "source": "detector",
-    }
     return LandmarkResult(
-        detected=detected, refined=refined, moved=moved, vertex_ids=ids, corrected=corrected,
-        used=used, confidence=conf, view=view, raster=raster, details=details)
+        detected=detected, used=used, confidence=conf, view=view, raster=raster,
+        source="detector", view_rotation=np.asarray(rot, dtype=np.float64), vertex_pixels=vpix,
+        views_tried=tried, detector_figures=dict(det.details), **lifted)

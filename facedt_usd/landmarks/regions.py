@@ -14,8 +14,8 @@ largest ridge factor offered). A *region* refines one group of points on its own
   dimensions instead of 8704: far less variance per output);
 * left/right regions (an eye, a brow) are one model trained on the subject's right side: the
   left side is refined on the mirrored image with the mirrored shape (iBUG permutation), so both
-  sides share the data. Self-symmetric regions (nose, mouth) run on the image and on its mirror
-  and average the two (test-time augmentation).
+  sides share the data. A self-symmetric region (the mouth) runs on the image and on its mirror
+  and averages the two (test-time augmentation).
 
 Warps that shrink by more than 1/0.8 area-average the image first, in training and at
 inference, so renders of any resolution give descriptors at the trained scale.
@@ -27,22 +27,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from facedt_usd.landmarks.detector import MIRROR_68, mirror_points
 from facedt_usd.landmarks.features import local_descriptors, orientation_integrals
+from facedt_usd.landmarks.ibug import MIRROR, mirror_points
 from facedt_usd.landmarks.warp import apply_affine, invert_affine, similarity, warp_image
 
-__all__ = ["Region", "REGION_DEFS", "MAX_MOVE", "region_frame", "region_integrals",
+__all__ = ["Region", "region_frame", "region_integrals", "refine_one",
            "refine_regions"]
-
-#: name -> (iBUG indices on the subject's right / self-symmetric, mirrored pair, default scale)
-REGION_DEFS = {
-    "eye": (tuple(range(36, 42)), True, 4.0),
-    "brow": (tuple(range(17, 22)), True, 4.0),
-    "nose": (tuple(range(27, 36)), False, 2.5),
-    "mouth": (tuple(range(48, 68)), False, 4.0),
-    "jaw": (tuple(range(0, 17)), False, 2.0),
-}
-
 
 @dataclass
 class Region:
@@ -80,7 +70,7 @@ def region_integrals(image: np.ndarray, m: np.ndarray, size: int) -> np.ndarray:
     return orientation_integrals(warp_image(image, m, size, prefilter=True))
 
 
-def _refine_one(region: Region, image: np.ndarray, shape: np.ndarray,
+def refine_one(region: Region, image: np.ndarray, shape: np.ndarray,
                 mean_shape: np.ndarray) -> np.ndarray:
     """Region points refined on ``image``: returns (k, 2) image coordinates."""
     m = region_frame(shape, mean_shape, region.idx, region.scale, region.size)
@@ -91,21 +81,16 @@ def _refine_one(region: Region, image: np.ndarray, shape: np.ndarray,
     return apply_affine(invert_affine(m), local)
 
 
-#: a region whose points move by more than this fraction of the outer-eye distance (mean) is
-#: left as the cascade had it: on the held-out ICT renders of every kind the mean move is 1.3-2.8 %
-#: and the largest 5.4 %; a move far beyond what training showed means the input is not what the
-#: region learned (docs/landmarks-detector.md)
-MAX_MOVE = 0.12
-
-
 def refine_regions(regions: list, image: np.ndarray, shape: np.ndarray, mean_shape: np.ndarray,
-                   flipped: np.ndarray | None = None, skipped: list | None = None) -> np.ndarray:
+                   flipped: np.ndarray | None = None, skipped: list | None = None,
+                   max_move: float = 0.12) -> np.ndarray:
     """Apply every region to ``shape`` (68, 2) on ``image`` (H, W) uint8 -> (68, 2).
 
     ``flipped`` is ``image[:, ::-1]`` if already made (the left side of paired regions and the
     mirror pass of the others run on it). A region (or one side of a paired one) that would move
-    its points by more than :data:`MAX_MOVE` keeps them; its name (``"eye"``, ``"eye (left)"``)
-    is appended to ``skipped`` if given.
+    its points by more than ``max_move`` x the outer-eye distance (mean over its points;
+    ``LandmarkConfig.region_max_move``) keeps them; its name (``"eye"``, ``"eye (left)"``) is
+    appended to ``skipped`` if given.
     """
     out = np.array(shape, dtype=np.float64)
     if not regions:
@@ -114,7 +99,7 @@ def refine_regions(regions: list, image: np.ndarray, shape: np.ndarray, mean_sha
     if flipped is None:
         flipped = np.ascontiguousarray(image[:, ::-1])
     mshape = mirror_points(shape, w)
-    limit = MAX_MOVE * float(np.linalg.norm(out[36] - out[45]))
+    limit = float(max_move) * float(np.linalg.norm(out[36] - out[45]))
 
     def accept(idx, new, name):
         if np.linalg.norm(new - out[idx], axis=1).mean() <= limit:
@@ -123,12 +108,12 @@ def refine_regions(regions: list, image: np.ndarray, shape: np.ndarray, mean_sha
             skipped.append(name)
 
     for r in regions:
-        direct = _refine_one(r, image, shape, mean_shape)
+        direct = refine_one(r, image, shape, mean_shape)
         mirrored = np.array(mshape)
-        mirrored[r.idx] = _refine_one(r, flipped, mshape, mean_shape)
+        mirrored[r.idx] = refine_one(r, flipped, mshape, mean_shape)
         back = mirror_points(mirrored, w)
         if r.paired:  # right side from the image, left side from the mirror
-            left = np.asarray(MIRROR_68)[r.idx]
+            left = MIRROR[r.idx]
             accept(r.idx, direct, r.name)
             accept(left, back[left], f"{r.name} (left)")
         else:

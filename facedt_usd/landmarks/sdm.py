@@ -8,16 +8,11 @@ Inference on ``(image, valid)``:
 2. **Coarse stages**: a crop of twice the current face extent around the current shape is resized
    to 64 px; a global descriptor (orientation-histogram grid + thumbnail) drives linear stages
    trained on large offsets (face size x0.55..1.8, shifts of +/-30 %).
-3. **Fine stages**: the image is warped into a ``model.frame`` px frame (160 for new models) by
-   the similarity that maps the current shape onto the mean shape; SIFT-like 4x4x8 histograms at
-   the 68 points (integral images) drive ridge-regressed shape updates, patch sizes shrinking
-   per stage (40 -> 16 px). Warps that shrink the image can area-average it first (:func:`_warp`,
-   :data:`PREFILTER`, off as trained).
-   A model may carry **pose-selected late stages** (``model.side``): after the first
-   ``model.split`` fine stages a linear regressor estimates the yaw from the similarity-normalised
-   shape; within +/-``model.pose_bin`` degrees the remaining stages are ``model.fine[split:]``
-   (trained on near-frontal samples), beyond it ``model.side`` (trained on samples turned to the
-   viewer's right; a face turned left is mirrored, run through them and mirrored back).
+3. **Fine stages**: the image is warped into a ``model.frame`` px frame (160 for the shipped
+   model) by the similarity that maps the current shape onto the mean shape; SIFT-like 4x4x8
+   histograms at the 68 points (integral images) drive ridge-regressed shape updates, patch
+   sizes shrinking per stage (40 -> 16 px). The warps only interpolate (no area-averaging), as
+   in training.
 4. **Choice and confidence**: each hypothesis is scored by a linear face/non-face classifier on
    the descriptors after ``select_after`` fine stages; the best one finishes. It is re-run from
    two perturbed starts (spread) and on the mirrored image (mirror agreement). The points
@@ -27,6 +22,10 @@ Inference on ``(image, valid)``:
 5. **Region stages** (``model.regions``, :mod:`regions`): the eyes, the mouth and the brows of
    that result are refined by small local cascades that read the image at 4x the fine frame's
    resolution (models without regions skip this). The confidence is the cascade's.
+
+The detector's runtime settings are :class:`~facedt_usd.config.LandmarkConfig` keys
+(``region_max_move``); what the model was trained with (frame, mean shape, patch sizes, crop)
+is stored in the model file or fixed by its format version.
 """
 
 from __future__ import annotations
@@ -42,27 +41,23 @@ from pathlib import Path
 import numpy as np
 
 from facedt_usd.errors import LandmarkError, UsageError
-from facedt_usd.landmarks.detector import Detection, mirror_points
+from facedt_usd.landmarks.detection import Detection
 from facedt_usd.landmarks.features import grid_descriptor, local_descriptors, orientation_integrals
+from facedt_usd.landmarks.ibug import mirror_points
 from facedt_usd.landmarks.regions import Region, refine_regions
-from facedt_usd.landmarks.warp import apply_affine as _apply
-from facedt_usd.landmarks.warp import extent as _extent
-from facedt_usd.landmarks.warp import invert_affine as _invert
-from facedt_usd.landmarks.warp import similarity, warp_image
+from facedt_usd.landmarks.warp import apply_affine, extent, invert_affine, similarity, warp_image
 
-__all__ = ["SDMModel", "SDMDetector", "DEFAULT_MODEL", "FORMAT_VERSION", "similarity",
-           "fine_features", "coarse_features", "nme"]
+__all__ = ["SDMModel", "SDMDetector", "LinearStage", "DEFAULT_MODEL", "FORMAT_VERSION", "CROP",
+           "similarity", "fine_features", "coarse_features", "crop_transform", "nme"]
 
 log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "sdm68.npz"
-FRAME = 160          # fine-stage frame side (px) of newly trained models (a model stores its own)
-CROP = 64            # coarse-stage crop side (px)
-CONTEXT = 2.0        # coarse crop side / face extent
-MEAN_EXTENT = 105.0  # mean shape extent in the fine frame (px), = FRAME * 0.656
-PREFILTER = False    # area-average before strongly shrinking warps (see _warp); off: as trained
-LEGACY_FRAME = 128   # frame of models saved before the frame size was stored
+#: coarse-stage crop side (px) and crop side / face extent: fixed by format version 1 (the coarse
+#: stages of every model of this format were trained on this crop; the file does not store it)
+CROP = 64
+CONTEXT = 2.0
 
 
 def nme(pred: np.ndarray, truth: np.ndarray) -> float:
@@ -71,15 +66,10 @@ def nme(pred: np.ndarray, truth: np.ndarray) -> float:
     return float(np.linalg.norm(pred - truth, axis=1).mean() / max(d, 1e-9))
 
 
-def _warp(image: np.ndarray, m: np.ndarray, size: int) -> np.ndarray:
-    """:func:`warp.warp_image` with the cascade's :data:`PREFILTER` setting."""
-    return warp_image(image, m, size, PREFILTER)
-
-
-def _crop_transform(shape: np.ndarray) -> np.ndarray:
-    """(2, 3) axis-aligned map image -> coarse crop for the current shape."""
+def crop_transform(shape: np.ndarray) -> np.ndarray:
+    """(2, 3) axis-aligned map image -> coarse crop (CROP px) for the current shape (68, 2)."""
     c = 0.5 * (shape.min(axis=0) + shape.max(axis=0))
-    side = CONTEXT * max(_extent(shape), 4.0)
+    side = CONTEXT * max(extent(shape), 4.0)
     s = CROP / side
     return np.array([[s, 0, CROP / 2 - 0.5 - s * c[0]], [0, s, CROP / 2 - 0.5 - s * c[1]]])
 
@@ -89,27 +79,21 @@ def coarse_features(image: np.ndarray, shape: np.ndarray):
 
     Returns (features (D,) float32, transform (2, 3) image -> crop).
     """
-    m = _crop_transform(shape)
-    crop = _warp(image, m, CROP)
+    m = crop_transform(shape)
+    crop = warp_image(image, m, CROP, prefilter=False)
     return grid_descriptor(crop), m
 
 
-def pose_features(shape: np.ndarray, mean_shape: np.ndarray) -> np.ndarray:
-    """(136,) float64: ``shape`` (68, 2) mapped onto ``mean_shape`` by similarity, minus it."""
-    m = similarity(shape, mean_shape)
-    return (_apply(m, shape) - mean_shape).ravel()
-
-
 def fine_features(image: np.ndarray, shape: np.ndarray, mean_shape: np.ndarray, patch: float,
-                  frame_size: int = FRAME):
+                  frame_size: int):
     """Local descriptors of ``shape`` (68, 2) in the similarity-normalised frame.
 
     ``frame_size`` is the side (px) of the square frame the mean shape lives in.
     Returns (features (68*128,) float32, transform (2, 3) image -> frame, shape in the frame).
     """
     m = similarity(shape, mean_shape)
-    frame = _warp(image, m, frame_size)
-    local = _apply(m, shape)
+    frame = warp_image(image, m, frame_size, prefilter=False)
+    local = apply_affine(m, shape)
     integ = orientation_integrals(frame)
     return local_descriptors(integ, local, patch), m, local
 
@@ -146,36 +130,28 @@ class SDMModel:
     classifier: LinearStage           # output (1,): ~+1 face, ~-1 not a face
     hypotheses: np.ndarray            # (h, 3): face extent / box width, centre y offset / width
     calibration: dict = field(default_factory=dict)
-    config: dict = field(default_factory=dict)
-    frame: int = FRAME                # fine frame side (px)
-    side: list = field(default_factory=list)  # LinearStage: late stages for |yaw| > pose_bin
-    pose: LinearStage | None = None   # pose_features (136,) -> yaw (1,) degrees
-    pose_bin: float = 10.0            # |yaw| above which the side stages run
+    config: dict = field(default_factory=dict)   # how it was trained (JSON-able)
+    frame: int = 160                  # fine frame side (px)
     regions: list = field(default_factory=list)  # regions.Region, run after the cascade
     sha256: str = ""                  # of the file it was loaded from ("" if built in memory)
 
-    @property
-    def split(self) -> int:
-        """Index of the first pose-selected fine stage (= len(fine) without side stages)."""
-        return len(self.fine) - len(self.side)
-
-    def yaw(self, shape: np.ndarray) -> float:
-        """Estimated yaw (degrees, > 0 turned to the image's right) of ``shape`` (68, 2)."""
-        return float(self.pose(pose_features(shape, self.mean_shape))[0])
-
     # ------------------------------------------------------------------ io
     def save(self, path) -> None:
+        """Write the model (.npz). Same model, same bytes.
+
+        ``pose_bin`` is a format-1 field of the pose-selected late stages, which were removed
+        (docs/landmarks-detector.md): it is still written, with its old default, so the training
+        command reproduces the shipped file byte for byte, and ignored on load.
+        """
         arrays = {"format_version": np.array(FORMAT_VERSION), "mean_shape": self.mean_shape,
                   "patches": np.asarray(self.patches, np.float64),
                   "hypotheses": np.asarray(self.hypotheses, np.float64),
                   "frame": np.array(int(self.frame)),
-                  "pose_bin": np.array(float(self.pose_bin)),
+                  "pose_bin": np.array(10.0),
                   "config": np.array(json.dumps({"config": self.config,
                                                  "calibration": self.calibration},
                                                 sort_keys=True))}
         groups = [("coarse", self.coarse), ("fine", self.fine), ("cls", [self.classifier])]
-        if self.side:
-            groups += [("side", self.side), ("pose", [self.pose])]
         for r in self.regions:
             arrays[f"reg_{r.name}_meta"] = np.array(
                 [float(r.scale), float(r.size), float(r.paired)] + [float(p) for p in r.patches])
@@ -187,7 +163,7 @@ class SDMModel:
             arrays[f"{name}_n"] = np.array(len(stages))
             for i, st in enumerate(stages):
                 arrays[f"{name}{i}_mu"] = st.mu.astype(np.float32)
-                arrays[f"{name}{i}_C"] = st.C.astype(np.float16 if name in ("fine", "side")
+                arrays[f"{name}{i}_C"] = st.C.astype(np.float16 if name == "fine"
                                                  else np.float32)
                 arrays[f"{name}{i}_B"] = st.B.astype(np.float32)
                 arrays[f"{name}{i}_b"] = st.b.astype(np.float32)
@@ -196,18 +172,23 @@ class SDMModel:
 
     @classmethod
     def load(cls, path) -> "SDMModel":
+        """Read a model file; UsageError if it is missing or of another format."""
         path = Path(path)
         if not path.is_file():
-            raise UsageError(f"SDM model file {str(path)!r} does not exist; retrain with "
-                             "`python -m facedt_usd.landmarks.train`", prim=str(path))
+            raise UsageError(f"SDM model file {str(path)!r} does not exist; pass an existing "
+                             "file or retrain with `python -m facedt_train.train` from a "
+                             "source checkout", prim=str(path))
         data = path.read_bytes()  # read once: hashed and parsed from memory
         digest = hashlib.sha256(data).hexdigest()
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
             ver = int(z["format_version"]) if "format_version" in z else -1
-            if ver != FORMAT_VERSION:
-                raise UsageError(f"SDM model format {ver} is not the supported {FORMAT_VERSION}; "
-                                 "retrain with `python -m facedt_usd.landmarks.train`",
-                                 prim=str(path))
+            if ver != FORMAT_VERSION or "frame" not in z or "side_n" in z:
+                why = (f"format {ver} is not the supported {FORMAT_VERSION}"
+                       if ver != FORMAT_VERSION else
+                       "it predates the stored frame size" if "frame" not in z else
+                       "it has pose-selected late stages, which this version does not run")
+                raise UsageError(f"SDM model {str(path)!r} cannot be used: {why}; retrain "
+                                 "with `python -m facedt_train.train`", prim=str(path))
 
             def stages(name):
                 return [LinearStage(z[f"{name}{i}_mu"], z[f"{name}{i}_C"].astype(np.float32),
@@ -226,11 +207,7 @@ class SDMModel:
                        fine=stages("fine"), patches=[float(p) for p in z["patches"]],
                        classifier=stages("cls")[0], hypotheses=z["hypotheses"],
                        calibration=meta["calibration"], config=meta["config"],
-                       frame=int(z["frame"]) if "frame" in z else LEGACY_FRAME,
-                       side=stages("side") if "side_n" in z else [],
-                       pose=stages("pose")[0] if "pose_n" in z else None,
-                       pose_bin=float(z["pose_bin"]) if "pose_bin" in z else 10.0,
-                       regions=regions, sha256=digest)
+                       frame=int(z["frame"]), regions=regions, sha256=digest)
 
     # ------------------------------------------------------------------ cascade
     def start_shapes(self, valid: np.ndarray) -> list:
@@ -239,7 +216,7 @@ class SDMModel:
         x0, x1, y0 = cols.min(), cols.max(), rows.min()
         w = max(float(x1 - x0 + 1), 4.0)
         unit = self.mean_shape - 0.5 * (self.mean_shape.min(0) + self.mean_shape.max(0))
-        unit = unit / _extent(self.mean_shape)
+        unit = unit / extent(self.mean_shape)
         out = []
         for ext, cy, cx in self.hypotheses:
             c = np.array([0.5 * (x0 + x1) + cx * w, y0 + cy * w])
@@ -247,80 +224,63 @@ class SDMModel:
         return out
 
     def run_coarse(self, image, shape):
+        """The coarse stages from ``shape`` (68, 2) on ``image`` (H, W) uint8 -> (68, 2)."""
         for st in self.coarse:
             f, m = coarse_features(image, shape)
-            local = _apply(m, shape) + st(f).reshape(68, 2) * CROP
-            shape = _apply(_invert(m), local)
+            local = apply_affine(m, shape) + st(f).reshape(68, 2) * CROP
+            shape = apply_affine(invert_affine(m), local)
         return shape
 
     def fine_step(self, stage: LinearStage, k: int, image, shape):
         """One fine stage (patch ``patches[k]``) on ``shape`` (68, 2) -> (68, 2)."""
         f, m, local = fine_features(image, shape, self.mean_shape, self.patches[k], self.frame)
-        return _apply(_invert(m), local + stage(f).reshape(68, 2))
-
-    def pose_branch(self, shape) -> tuple:
-        """(use the side stages, mirror first) for the late stages of ``shape`` (68, 2)."""
-        y = self.yaw(shape)
-        side = abs(y) > self.pose_bin
-        return side, bool(side and y < 0)
+        return apply_affine(invert_affine(m), local + stage(f).reshape(68, 2))
 
     def run_fine(self, image, shape, start: int = 0, stop: int | None = None):
-        """Fine stages ``start..stop-1`` from ``shape`` (68, 2) -> (68, 2).
-
-        The pose branch of the late stages is chosen once, on the shape entering the first
-        late stage run (see the module docstring).
-        """
+        """Fine stages ``start..stop-1`` from ``shape`` (68, 2) -> (68, 2)."""
         stop = len(self.fine) if stop is None else stop
-        split = self.split
-        k = start
-        while k < min(stop, split):
+        for k in range(start, stop):
             shape = self.fine_step(self.fine[k], k, image, shape)
-            k += 1
-        if k >= stop:
-            return shape
-        side, flip = self.pose_branch(shape) if self.side else (False, False)
-        w = image.shape[1]
-        if flip:
-            image = np.ascontiguousarray(image[:, ::-1])
-            shape = mirror_points(shape, w)
-        for k in range(k, stop):
-            st = self.side[k - split] if side else self.fine[k]
-            shape = self.fine_step(st, k, image, shape)
-        return mirror_points(shape, w) if flip else shape
+        return shape
 
     def score(self, image, shape) -> float:
+        """Face/non-face classifier on the last stage's descriptors of ``shape`` (68, 2)."""
         f, _, _ = fine_features(image, shape, self.mean_shape, self.patches[-1], self.frame)
         return float(self.classifier(f)[0])
 
 
 class SDMDetector:
-    """The built-in ``sdm`` detector (see the module docstring)."""
+    """The built-in ``sdm`` detector (see the module docstring).
+
+    model : SDMModel
+    config : LandmarkConfig or None (defaults); reads ``region_max_move``.
+    use_regions : run the model's region stages (if it has any) on the final points; the
+        region training turns them off to get the cascade's own result.
+    """
 
     name = "sdm"
-    #: fine stages every start hypothesis runs before the classifier picks one
-    select_after = 1
-    #: first fine stage re-run from the perturbed starts that measure the spread
-    spread_from = 1
-    #: average the perturbed re-runs into the direct result (test-time augmentation)
-    average_spread = True
-    #: run the model's region stages (if it has any) on the final points
-    use_regions = True
 
-    def __init__(self, model: SDMModel):
+    def __init__(self, model: SDMModel, config=None, use_regions: bool = True):
+        from facedt_usd.config import LandmarkConfig
+
         self.model = model
+        self.config = config if config is not None else LandmarkConfig()
+        self.use_regions = bool(use_regions)
 
     @classmethod
-    def load(cls, path=None) -> "SDMDetector":
-        return cls(SDMModel.load(DEFAULT_MODEL if path is None else path))
+    def load(cls, path=None, config=None) -> "SDMDetector":
+        """The detector of the model file ``path`` (None = the shipped model)."""
+        return cls(SDMModel.load(DEFAULT_MODEL if path is None else path), config)
 
     def _best(self, image, valid, only: int | None = None):
         """Run every start hypothesis (or only hypothesis ``only``) through the cascade.
 
-        Hypotheses are compared by the classifier after two fine stages; the best one finishes.
+        Hypotheses are compared by the classifier after the first fine stage; the best one
+        finishes.
         Returns (shape (68, 2), classifier score, hypothesis index).
         """
         m = self.model
-        early = min(self.select_after, len(m.fine))
+        early = min(1, len(m.fine))
         best = None
         for h, start in enumerate(m.start_shapes(valid)):
             if only is not None and h != only:
@@ -347,11 +307,11 @@ class SDMDetector:
         shape, sc, hyp = self._best(image, valid)
         # spread: re-run the later fine stages from perturbed starts
         c = shape.mean(axis=0)
-        ext = _extent(shape)
+        ext = extent(shape)
         runs = []
         for f, dx, dy in ((1.06, 0.03, -0.02), (0.94, -0.025, 0.03)):
             runs.append(m.run_fine(image, (shape - c) * f + c + np.array([dx, dy]) * ext,
-                                   self.spread_from))
+                                   1))
         eye = max(np.linalg.norm(shape[36] - shape[45]), 1e-6)
         spread = float(np.mean([np.linalg.norm(r - shape, axis=1).mean() for r in runs]) / eye)
         # mirror agreement
@@ -361,13 +321,13 @@ class SDMDetector:
         fshape, fsc, _ = self._best(fimg, fval, only=hyp)
         back = mirror_points(fshape, w)
         mirror = float(np.linalg.norm(back - shape, axis=1).mean() / eye)
-        direct = np.mean([shape] + runs, axis=0) if self.average_spread else shape
+        direct = np.mean([shape] + runs, axis=0)
         points = 0.5 * (direct + back)
         regions = [r.name for r in m.regions] if self.use_regions else []
         skipped = []
         if regions:
             points = refine_regions(m.regions, image, points, m.mean_shape, flipped=fimg,
-                                    skipped=skipped)
+                                    skipped=skipped, max_move=self.config.region_max_move)
         s_cls = 0.5 * (sc + fsc)
         z = (s_cls - cal.get("cls_mid", 0.0)) / cal.get("cls_width", 0.15)
         p_cls = 1.0 / (1.0 + np.exp(-z))

@@ -48,7 +48,7 @@ def _positions(result) -> np.ndarray:
     """(68, 2) float pixel where each point is drawn (final vertex when known)."""
     pos = np.asarray(result.refined, dtype=np.float64).copy()
     pos[(result.refined < 0).any(axis=1)] = np.nan
-    vp = result.details.get("vertex_pixels") if isinstance(result.details, dict) else None
+    vp = getattr(result, "vertex_pixels", None)
     if vp is not None:
         vp = np.asarray(vp, dtype=np.float64)
         take = np.asarray(result.corrected, bool) & np.isfinite(vp).all(axis=1)

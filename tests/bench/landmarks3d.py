@@ -58,7 +58,7 @@ from facedt_usd.errors import LandmarkError  # noqa: E402
 from facedt_usd.frame import canonical_frame  # noqa: E402
 from facedt_usd.landmarks.detector import Detection, get_detector  # noqa: E402
 from facedt_usd.landmarks.locate import locate_landmarks  # noqa: E402
-from facedt_usd.landmarks.subset import (  # noqa: E402
+from facedt_usd.landmarks.ibug import (  # noqa: E402
     BROWS,
     EYE_LEFT,
     EYE_RIGHT,
@@ -68,7 +68,7 @@ from facedt_usd.landmarks.subset import (  # noqa: E402
     NOSE,
     select,
 )
-from facedt_usd.landmarks.synth import HELDOUT_STREAM  # noqa: E402
+from facedt_train.synth import HELDOUT_STREAM  # noqa: E402
 from facedt_usd.mesh import FaceMesh  # noqa: E402
 
 GROUPS = {
@@ -216,7 +216,7 @@ def measure(mesh_local, canon, gt_ids, detector, lcfg, rcfg, oracle=False, trian
                 "off_piece": np.zeros(68, bool),
                 "view": "refused"}
     ms = (time.perf_counter() - t) * 1e3
-    rot = np.asarray(lm.details["view_rotation"], dtype=np.float64)
+    rot = np.asarray(lm.view_rotation, dtype=np.float64)
     truth2d = lm.raster.project((canon @ rot)[gt_ids])
     ids = lm.vertex_ids
     err = np.full(68, np.nan)

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from facedt_usd.errors import MeshError
+from facedt_usd.errors import LandmarkIdsError, MeshError
 from facedt_usd.landmarks.correct import (
     REGIONS,
     correct_eyes_mouth,
@@ -142,9 +142,9 @@ def test_too_few_points_and_bad_input():
     mesh = face_mesh()
     res = correct_eyes_mouth(mesh, mesh.points, np.full(68, -1, np.int64))
     assert "only 0" in res.reasons["mouth"]
-    with pytest.raises(MeshError):
+    with pytest.raises(LandmarkIdsError):
         correct_eyes_mouth(mesh, mesh.points, np.full(67, -1))
-    with pytest.raises(MeshError):
+    with pytest.raises(LandmarkIdsError):
         correct_eyes_mouth(mesh, mesh.points, np.full(68, mesh.n_points))
     with pytest.raises(MeshError):
         correct_eyes_mouth(mesh, mesh.points[:-1], np.full(68, -1))
@@ -261,11 +261,10 @@ def _with_lash_strip(face):
 
 
 @pytest.mark.parametrize("fit_weight", [None, 0.0])
-def test_detected_contour_picks_the_loop_that_follows_it(fit_weight, monkeypatch):
-    import facedt_usd.landmarks.correct as correct
-
-    if fit_weight is not None:  # without the fit term the strip's rim would win
-        monkeypatch.setattr(correct, "_FIT_WEIGHT", fit_weight)
+def test_detected_contour_picks_the_loop_that_follows_it(fit_weight):
+    # None: the default weight (LandmarkConfig.correction_fit_weight); 0: without the fit term
+    # the strip's rim would win
+    kw = {} if fit_weight is None else {"fit_weight": fit_weight}
     face = face_mesh()
     truth = truth_ids(face)
     mesh, first_strip = _with_lash_strip(face)
@@ -288,7 +287,7 @@ def test_detected_contour_picks_the_loop_that_follows_it(fit_weight, monkeypatch
     assert (comp[blind.loops["eye_right"]] == strip_piece).all()
     # with it, the hole whose rim follows the detected eye wins
     seen = correct_eyes_mouth(mesh, p, ids, regions=("eye_right",), detected=detected,
-                              to_image=to_image, blend=0.7)
+                              to_image=to_image, blend=0.7, **kw)
     loop = seen.loops["eye_right"]
     if fit_weight is not None:
         assert (comp[loop] == strip_piece).all()

@@ -8,17 +8,12 @@ import numpy as np
 import pytest
 
 from facedt_usd.errors import LandmarkError, UsageError
-from facedt_usd.landmarks import (
-    MIRROR_68,
-    Detection,
-    available_detectors,
-    get_detector,
-    mirror_points,
-    register_detector,
-)
+from facedt_train.ridge import ridge
+from facedt_train.train import fit_fine_stages
+from facedt_usd.landmarks import Detection, available_detectors, get_detector, register_detector
 from facedt_usd.landmarks.features import grid_descriptor, local_descriptors, orientation_integrals
+from facedt_usd.landmarks.ibug import MIRROR, mirror_points
 from facedt_usd.landmarks.sdm import DEFAULT_MODEL, SDMModel, nme, similarity
-from facedt_usd.landmarks.train import fit_fine_stages, ridge
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = Path(os.environ.get("FACEDT_SHARED_DATA", ROOT / ".." / "shared" / "data"))
@@ -26,9 +21,10 @@ ICT = DATA / "ict-facekit" / "ict_facekit.npz"
 
 
 def test_mirror_permutation_is_an_involution():
-    assert sorted(MIRROR_68) == list(range(68))
-    np.testing.assert_array_equal(MIRROR_68[MIRROR_68], np.arange(68))
-    assert MIRROR_68[36] == 45 and MIRROR_68[48] == 54 and MIRROR_68[30] == 30
+    assert sorted(MIRROR) == list(range(68))
+    np.testing.assert_array_equal(MIRROR[MIRROR], np.arange(68))
+    assert MIRROR[36] == 45 and MIRROR[48] == 54 and MIRROR[30] == 30
+    assert not MIRROR.flags.writeable
     p = np.random.default_rng(1).random((68, 2)) * 100
     np.testing.assert_allclose(mirror_points(mirror_points(p, 120), 120), p)
 
@@ -87,6 +83,19 @@ def test_ridge_picks_the_factor_by_validation():
     noise = rng.normal(size=(300, 2)) * 50.0  # pure noise: the large factor must win
     st = ridge(X, noise, [1e-6, 100.0], val=val)
     assert np.abs(st(X) - noise.mean(0)).max() < 0.5 * np.abs(noise - noise.mean(0)).max()
+    assert np.linalg.norm(st.C @ st.B) < 0.1 * np.linalg.norm(ridge(X, noise, 1e-6).C)
+
+
+def test_dual_ridge_picks_the_factor_by_validation():
+    rng = np.random.default_rng(8)
+    X = rng.normal(size=(60, 200)).astype(np.float32)  # N < D: the kernel (dual) system
+    val = np.arange(60) % 4 == 0
+    W = rng.normal(size=(200, 2))
+    clean = X @ W
+    st = ridge(X, clean, [100.0, 1e-6], val=val)  # noiseless: the tiny factor must win
+    assert np.abs(st(X) - clean).max() < 1e-2 * np.abs(clean).max()
+    noise = rng.normal(size=(60, 2)) * 50.0  # pure noise: the large factor must win
+    st = ridge(X, noise, [1e-6, 100.0], val=val)
     assert np.linalg.norm(st.C @ st.B) < 0.1 * np.linalg.norm(ridge(X, noise, 1e-6).C)
 
 
@@ -170,7 +179,7 @@ def test_registry_errors_and_custom_detector():
 
 @pytest.fixture(scope="module")
 def sdm():
-    assert DEFAULT_MODEL.is_file(), "the shipped model is missing: run facedt_usd.landmarks.train"
+    assert DEFAULT_MODEL.is_file(), "the shipped model is missing: run facedt_train.train"
     return get_detector("sdm")
 
 
@@ -190,6 +199,20 @@ def test_model_save_load_roundtrip(sdm, tmp_path):
     # the mean shape fits inside the stored frame
     assert 0 < back.mean_shape.min() and back.mean_shape.max() < back.frame
     np.testing.assert_array_equal(back.fine[-1].C, sdm.model.fine[-1].C)
+    # loading and saving the shipped model gives its bytes back (nothing is lost or added)
+    assert path.read_bytes() == DEFAULT_MODEL.read_bytes()
+
+
+def test_models_of_removed_layouts_are_refused_with_a_retrain_hint(sdm, tmp_path):
+    with np.load(DEFAULT_MODEL) as z:
+        arrays = {k: z[k] for k in z.files}
+    for name, edit in (("noframe", lambda a: a.pop("frame")),
+                       ("side", lambda a: a.update(side_n=np.array(0)))):
+        a = dict(arrays)
+        edit(a)
+        np.savez(tmp_path / f"{name}.npz", **a)
+        with pytest.raises(UsageError, match="retrain with `python -m facedt_train.train`"):
+            SDMModel.load(tmp_path / f"{name}.npz")
 
 
 def test_detector_rejects_empty_and_mismatched_input(sdm):
@@ -203,7 +226,7 @@ def test_detector_rejects_empty_and_mismatched_input(sdm):
 def test_shipped_model_on_heldout_ict_render(sdm):
     if not ICT.is_file():
         pytest.skip("shared ICT data absent")
-    from facedt_usd.landmarks.synth import HELDOUT_STREAM, ICTModel, make_scene
+    from facedt_train.synth import HELDOUT_STREAM, ICTModel, make_scene
     from facedt_usd.raster import render
 
     ict = ICTModel(ICT)

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from facedt_usd.config import LandmarkConfig, RenderConfig
-from facedt_usd.errors import LandmarkError
+from facedt_usd.errors import LandmarkError, LandmarkIdsError
 from facedt_usd.landmarks.detector import Detection
+from facedt_usd.landmarks.ibug import mask
 from facedt_usd.landmarks.locate import locate_landmarks
-from facedt_usd.landmarks.subset import mask
 from tests.unit.test_correct import HOLES, face_mesh
 
 EYES = (HOLES["eye_right"][:2], HOLES["eye_left"][:2])
@@ -87,7 +87,7 @@ def test_front_view_pipeline():
     mesh = face_mesh()
     res = locate_landmarks(mesh, mesh.points, BoxDetector(), LandmarkConfig(), RC)
     assert res.view == "+Z" and res.confidence > 0.9
-    assert np.allclose(res.details["view_rotation"], np.eye(3))
+    assert np.allclose(res.view_rotation, np.eye(3))
     assert res.moved[[37, 38, 40, 41, 61, 62, 63]].all()  # detected inside the holes
     assert not res.moved[27:36].any()
     assert (res.vertex_ids >= 0).all()
@@ -98,8 +98,11 @@ def test_front_view_pipeline():
         assert p[res.vertex_ids[base + 1], 1] > cy and p[res.vertex_ids[base + 4], 1] < cy
     assert res.corrected.any() and not res.corrected[:36].any()
     assert (res.used == mask("inner")).all() and res.used.sum() == 46
-    assert res.details["correction"]["mouth"].startswith("corrected")
+    assert res.correction["mouth"].startswith("corrected")
     assert res.refined.dtype == np.int64 and res.detected.shape == (68, 2)
+    assert res.source == "detector" and res.detector_figures == {"coverage": pytest.approx(
+        float(res.raster.valid.mean()))}
+    assert [v["view"] for v in res.views_tried] == ["+Z"] and len(res.not_found) == 0
 
 
 def test_no_correction_option():
@@ -121,11 +124,12 @@ def test_override_skips_detection():
     assert det.calls == 0 and res.view == "override" and res.confidence == 1.0
     assert (res.vertex_ids == ids).all() and (res.used == (ids >= 0)).all()
     assert np.isnan(res.detected[0]).all() and np.isfinite(res.detected[20]).all()
-    with pytest.raises(LandmarkError, match="/Synth/Face"):
+    assert res.source == "override" and np.allclose(res.view_rotation, np.eye(3))
+    with pytest.raises(LandmarkIdsError, match="/Synth/Face"):
         locate_landmarks(
             mesh, mesh.points, det, LandmarkConfig(), RC, override_ids=np.full(68, mesh.n_points)
         )
-    with pytest.raises(LandmarkError):
+    with pytest.raises(LandmarkIdsError):
         locate_landmarks(
             mesh, mesh.points, det, LandmarkConfig(), RC, override_ids=np.zeros(5, int)
         )
@@ -147,8 +151,8 @@ def test_wrong_front_finds_the_face():
     rot = np.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]])
     pts = mesh.points @ rot
     res = locate_landmarks(mesh, pts, BoxDetector(), LandmarkConfig(), RC)
-    assert res.view == "+X", res.details["views_tried"]
-    r = np.asarray(res.details["view_rotation"])
+    assert res.view == "+X", res.views_tried
+    r = np.asarray(res.view_rotation)
     assert np.allclose(pts @ r, mesh.points, atol=1e-9)
     p = mesh.points  # ids refer to the mesh whatever the view
     assert abs(p[res.vertex_ids[36], 0] - (EYES[0][0] - RX)) < 0.04
@@ -159,7 +163,7 @@ def test_try_orientations_keeps_best():
     det = BoxDetector()
     res = locate_landmarks(mesh, mesh.points, det, LandmarkConfig(), RC, try_orientations=True)
     assert det.calls == 14 and res.view == "+Z"
-    assert len(res.details["views_tried"]) == 14
+    assert len(res.views_tried) == 14
 
 
 def _with_shell(mesh, lift):
@@ -183,8 +187,8 @@ def test_points_lifted_onto_a_thin_shell_move_onto_the_skin():
     thin = _with_shell(base, 0.004)
     res = locate_landmarks(thin, thin.points, BoxDetector(), LandmarkConfig(), RC)
     nose = np.arange(27, 36)
-    assert res.details["moved_onto_skin"], "the shell caught no landmark"
-    assert set(res.details["moved_onto_skin"]) <= set(range(68))
+    assert len(res.moved_onto_skin), "the shell caught no landmark"
+    assert set(res.moved_onto_skin.tolist()) <= set(range(68))
     assert (res.vertex_ids[nose] < base.n_points).all()  # every nose point back on the skin
     plain = locate_landmarks(base, base.points, BoxDetector(), LandmarkConfig(), RC)
     d = np.linalg.norm(base.points[res.vertex_ids[nose]] - base.points[plain.vertex_ids[nose]],
@@ -193,4 +197,32 @@ def test_points_lifted_onto_a_thin_shell_move_onto_the_skin():
     # a piece well in front of the skin (a mask, a prop) is not the skin's: points stay on it
     far = _with_shell(base, 0.2)
     res = locate_landmarks(far, far.points, BoxDetector(), LandmarkConfig(), RC)
-    assert (res.vertex_ids[nose] >= base.n_points).any() and not res.details["moved_onto_skin"]
+    assert (res.vertex_ids[nose] >= base.n_points).any() and not len(res.moved_onto_skin)
+    # skin_snap is the config key: snapping off, the thin shell keeps its points too
+    off = locate_landmarks(thin, thin.points, BoxDetector(), LandmarkConfig(skin_snap=0.0), RC)
+    assert not len(off.moved_onto_skin) and (off.vertex_ids[nose] >= base.n_points).any()
+
+
+def test_too_few_landmarks_on_the_mesh_follows_min_found_fraction():
+    mesh = face_mesh()
+    res = locate_landmarks(mesh, mesh.points, BoxDetector(), LandmarkConfig(), RC)
+    assert res.used.sum() == 46  # every inner landmark on the mesh: any fraction <= 1 passes
+    locate_landmarks(mesh, mesh.points, BoxDetector(), LandmarkConfig(min_found_fraction=1.0),
+                     RC)
+
+    class Outside(BoxDetector):
+        """Half of the points far outside the image: the ring search finds no pixel for them."""
+
+        def detect(self, image, valid):
+            d = super().detect(image, valid)
+            pts = d.points.copy()
+            pts[::2] = -500.0
+            return Detection(points=pts, confidence=d.confidence)
+
+    plain = dict(correct_eyes_mouth=False)  # the correction would put eye/mouth points back
+    with pytest.raises(LandmarkError, match="landed on the mesh"):
+        locate_landmarks(mesh, mesh.points, Outside(),
+                         LandmarkConfig(min_found_fraction=0.6, **plain), RC)
+    res = locate_landmarks(mesh, mesh.points, Outside(),
+                           LandmarkConfig(min_found_fraction=0.3, **plain), RC)
+    assert 0.3 * 46 <= res.used.sum() < 0.6 * 46 and len(res.not_found) == 34

@@ -1,13 +1,13 @@
-"""Region stages after the SDM cascade (landmarks.regions, train_regions helpers)."""
+"""Region stages after the SDM cascade (landmarks.regions, facedt_train.train_regions helpers)."""
 
 import numpy as np
 import pytest
 
-from facedt_usd.landmarks import mirror_points
-from facedt_usd.landmarks.detector import MIRROR_68
-from facedt_usd.landmarks.regions import REGION_DEFS, Region, refine_regions, region_frame
+from facedt_train.train_regions import REGION_DEFS, frame_size, jitter
+from facedt_usd.config import LandmarkConfig
+from facedt_usd.landmarks.ibug import MIRROR, mirror_points
+from facedt_usd.landmarks.regions import Region, refine_regions, region_frame
 from facedt_usd.landmarks.sdm import LinearStage, SDMModel
-from facedt_usd.landmarks.train_regions import _frame_size, _jitter
 from facedt_usd.landmarks.warp import apply_affine
 
 
@@ -20,13 +20,13 @@ def face():
     # make the shape left/right consistent with the iBUG permutation (x mirrored about 80)
     mirrored = mean.copy()
     mirrored[:, 0] = 159 - mirrored[:, 0]
-    mean = 0.5 * (mean + mirrored[MIRROR_68])
+    mean = 0.5 * (mean + mirrored[MIRROR])
     shape = mean * 1.7 + [40.0, 25.0]  # image = 1.7 x frame, no rotation
     return mean, shape
 
 
 def _const_region(name, offset, size=96):
-    idx, paired, scale = REGION_DEFS[name]
+    idx, paired, scale, _ = REGION_DEFS[name]
     k = len(idx)
     d = k * 128
     st = LinearStage(np.zeros(d, np.float32), np.zeros((d, 1), np.float32),
@@ -37,7 +37,7 @@ def _const_region(name, offset, size=96):
 
 def test_frame_centres_the_region_at_its_scale(face):
     mean, shape = face
-    idx, _, scale = REGION_DEFS["eye"]
+    idx, _, scale, _ = REGION_DEFS["eye"]
     m = region_frame(shape, mean, idx, scale, 96)
     local = apply_affine(m, shape[list(idx)])
     np.testing.assert_allclose(local.mean(axis=0), [47.5, 47.5], atol=1e-9)
@@ -74,12 +74,12 @@ def test_regions_round_trip_through_the_model_file(face, tmp_path):
     mean, _ = face
     zero = LinearStage(np.zeros(8, np.float32), np.zeros((8, 1), np.float32),
                        np.zeros((1, 136), np.float32), np.zeros(136, np.float32))
-    regions = [_const_region("eye", [1.0, 0.0]), _const_region("nose", [0.0, 2.0], size=80)]
+    regions = [_const_region("eye", [1.0, 0.0]), _const_region("mouth", [0.0, 2.0], size=80)]
     model = SDMModel(mean_shape=mean, coarse=[], fine=[zero], patches=[16.0], classifier=zero,
                      hypotheses=np.zeros((1, 3)), regions=regions)
     model.save(tmp_path / "m.npz")
     back = SDMModel.load(tmp_path / "m.npz")
-    assert [r.name for r in back.regions] == ["eye", "nose"]
+    assert [r.name for r in back.regions] == ["eye", "mouth"]
     for a, b in zip(regions, back.regions):
         assert (a.scale, a.size, a.paired, a.patches) == (b.scale, b.size, b.paired, b.patches)
         np.testing.assert_array_equal(a.idx, b.idx)
@@ -101,11 +101,11 @@ def test_model_without_regions_saves_none(face, tmp_path):
 def test_training_helpers(face):
     mean, shape = face
     idx = np.asarray(REGION_DEFS["eye"][0])
-    size = _frame_size(mean, idx, 2.0, 24.0)
+    size = frame_size(mean, idx, 2.0, 24.0)
     assert size % 2 == 0 and size >= 2 * 24 + np.ptp(mean[idx, 0]) * 2
     cfg = {"scale_sd": 0.04, "rot_sd": 3.0, "shift": 0.02, "point_sd": 0.01}
-    a = _jitter(shape[idx], 100.0, np.random.default_rng([1, 2]), cfg)
-    b = _jitter(shape[idx], 100.0, np.random.default_rng([1, 2]), cfg)
+    a = jitter(shape[idx], 100.0, np.random.default_rng([1, 2]), cfg)
+    b = jitter(shape[idx], 100.0, np.random.default_rng([1, 2]), cfg)
     np.testing.assert_array_equal(a, b)  # seeded
     assert 0 < np.abs(a - shape[idx]).max() < 20
     # mirrored truth of a mirrored image is the same face
@@ -125,17 +125,16 @@ def test_shipped_regions_sharpen_the_eyes_and_mouth_on_heldout_renders():
         "ict-facekit" / "ict_facekit.npz"
     if not ict.is_file():
         pytest.skip("shared ICT data absent")
-    from facedt_usd.landmarks.synth import HELDOUT_STREAM, ICTModel, make_scene
+    from facedt_train.synth import HELDOUT_STREAM, ICTModel, make_scene
 
     det = SDMDetector.load()
+    plain_det = SDMDetector(det.model, use_regions=False)
     assert [r.name for r in det.model.regions] == ["eye", "mouth", "brow"]
     model = ICTModel(ict)
     before, after = [], []
     for i, yaw in enumerate((0.0, -12.0, 15.0)):
         s = make_scene(model, HELDOUT_STREAM, 60 + i, resolution=512, kind="default", yaw=yaw)
-        det.use_regions = False
-        plain = det.detect(s.image, s.valid)
-        det.use_regions = True
+        plain = plain_det.detect(s.image, s.valid)
         refined = det.detect(s.image, s.valid)
         assert refined.details["regions"] == ["eye", "mouth", "brow"]
         assert refined.confidence == plain.confidence
@@ -148,18 +147,21 @@ def test_shipped_regions_sharpen_the_eyes_and_mouth_on_heldout_renders():
 
 
 def test_a_region_moving_far_beyond_training_keeps_the_cascade_points(face):
-    from facedt_usd.landmarks.regions import MAX_MOVE
-
+    max_move = LandmarkConfig().region_max_move
     mean, shape = face
     img = np.zeros((400, 400), np.uint8)
     eye_dist = np.linalg.norm(shape[36] - shape[45])
     scale = REGION_DEFS["eye"][2]
     frame_px = scale / 1.7  # frame px per image px
-    small = _const_region("eye", [0.5 * MAX_MOVE * eye_dist * frame_px, 0.0])
-    large = _const_region("eye", [2.0 * MAX_MOVE * eye_dist * frame_px, 0.0])
+    small = _const_region("eye", [0.5 * max_move * eye_dist * frame_px, 0.0])
+    large = _const_region("eye", [2.0 * max_move * eye_dist * frame_px, 0.0])
     skipped = []
-    out = refine_regions([small], img, shape, mean, skipped=skipped)
+    out = refine_regions([small], img, shape, mean, skipped=skipped, max_move=max_move)
     assert skipped == [] and not np.allclose(out[36:48], shape[36:48])
-    out = refine_regions([large], img, shape, mean, skipped=skipped)
+    out = refine_regions([large], img, shape, mean, skipped=skipped, max_move=max_move)
     assert skipped == ["eye", "eye (left)"]
     np.testing.assert_array_equal(out, shape)
+    # the limit is the config key: raised above the move, the large one is accepted
+    skipped = []
+    out = refine_regions([large], img, shape, mean, skipped=skipped, max_move=3 * max_move)
+    assert skipped == [] and not np.allclose(out[36:48], shape[36:48])

@@ -1,6 +1,7 @@
-"""iBUG-68 landmark groups and the subset that feeds the correspondence.
+"""The iBUG-68 tables: point groups, the left/right mirror permutation, the named subsets.
 
-Indices follow the standard iBUG / Multi-PIE 68-point order. "Right" and "left" are the
+The one home of these tables (the detector, its region stages, the correction, the training and
+the benchmarks all read them here). Indices follow the standard iBUG / Multi-PIE 68-point order. "Right" and "left" are the
 subject's: the right eye (36-41) is on the image's left, at canonical -X.
 
 The ``"inner"`` subset (46 points, the count the paper uses) drops the points whose definition
@@ -26,11 +27,10 @@ from __future__ import annotations
 import numpy as np
 
 from facedt_usd.errors import UsageError
-from facedt_usd.landmarks.detector import MIRROR_68
 
 __all__ = [
     "N_LANDMARKS", "JAW", "BROWS", "NOSE", "EYE_RIGHT", "EYE_LEFT", "MOUTH_OUTER", "MOUTH_INNER",
-    "MIRROR", "INNER", "SUBSETS", "select", "mask",
+    "MIRROR", "mirror_points", "INNER", "SUBSETS", "select", "mask",
 ]
 
 N_LANDMARKS = 68
@@ -42,9 +42,33 @@ EYE_LEFT = np.arange(42, 48, dtype=np.int64)
 MOUTH_OUTER = np.arange(48, 60, dtype=np.int64)
 MOUTH_INNER = np.arange(60, 68, dtype=np.int64)
 
-#: left/right permutation: point i of the mirrored face is point MIRROR[i] of the original
-MIRROR = MIRROR_68.copy()
+#: left/right permutation: point i of a mirrored face is point MIRROR[i] of the original
+MIRROR = np.array(
+    list(range(16, -1, -1))  # jaw 0..16
+    + list(range(26, 16, -1))  # brows 17..26
+    + [27, 28, 29, 30]  # nose bridge
+    + [35, 34, 33, 32, 31]  # nostrils
+    + [45, 44, 43, 42, 47, 46]  # right eye <- left eye
+    + [39, 38, 37, 36, 41, 40]  # left eye <- right eye
+    + [54, 53, 52, 51, 50, 49, 48]  # outer lip top
+    + [59, 58, 57, 56, 55]  # outer lip bottom
+    + [64, 63, 62, 61, 60]  # inner lip top
+    + [67, 66, 65],  # inner lip bottom
+    dtype=np.int64,
+)
 MIRROR.setflags(write=False)
+
+
+def mirror_points(points: np.ndarray, width: int) -> np.ndarray:
+    """Mirror 68 points found on a horizontally flipped image back onto the original.
+
+    points : (68, 2) or (k, 68, 2) float, x = col on the flipped image; width : image width
+    (px), a scalar or broadcastable to ``points[..., 0]`` -> same shape, x on the original
+    image, iBUG order restored.
+    """
+    p = np.array(points, dtype=np.float64)
+    p[..., 0] = (width - 1) - p[..., 0]
+    return p[..., MIRROR, :]
 
 _DROPPED_INNER = np.concatenate([JAW, [17, 26], [48, 54], [29]]).astype(np.int64)
 #: the 46 landmarks used by default (sorted)

@@ -103,11 +103,10 @@ def _decimate(points, tris, cell):
 def make_scene(model: ICTModel, stream: int, index: int, resolution: int = 288,
                kind: str | None = None, yaw: float | None = None,
                identity_sigma: float | None = None,
-               expressions: bool | None = None, yaw_range: float = 32.0) -> Scene:
+               expressions: bool | None = None) -> Scene:
     """Render scene ``index`` of RNG stream ``stream`` (optionally forcing some factors).
 
-    Without ``yaw`` the yaw is drawn uniformly in +/-``yaw_range`` degrees (the same draw, so a
-    narrower range keeps every other factor of the scene).
+    Without ``yaw`` the yaw is drawn uniformly in +/-32 degrees.
     """
     rng = np.random.default_rng([stream, index])
     if kind is None:
@@ -125,7 +124,7 @@ def make_scene(model: ICTModel, stream: int, index: int, resolution: int = 288,
         if rng.random() < 0.3:
             e[model.expression_names.index("jawOpen")] = rng.uniform(0.5, 1.0)
         pts = pts + np.tensordot(e, model.expression_modes, axes=1)
-    yw = rng.uniform(-yaw_range, yaw_range) if yaw is None else yaw
+    yw = rng.uniform(-32.0, 32.0) if yaw is None else yaw
     pitch, roll = rng.uniform(-20, 20), rng.uniform(-10, 10)
     if yaw is not None:
         pitch, roll = pitch * 0.25, roll * 0.25

@@ -1,12 +1,13 @@
-"""Train the region stages (:mod:`regions`) of an SDM model on native-resolution renders.
+"""Train the region stages (:mod:`facedt_usd.landmarks.regions`) of an SDM model.
 
-    python -m facedt_usd.landmarks.train_regions \\
+    python -m facedt_train.train_regions \\
         --data ../shared/data/ict-facekit/ict_facekit.npz \\
         --base facedt_usd/landmarks/models/sdm68.npz --out facedt_usd/landmarks/models/sdm68.npz \\
         [--workers 2] [-v]
 
 The base model's cascade is kept as it is (its arrays are copied); only the region stages are
-(re)trained and stored beside it. Seeded and deterministic, like :mod:`train`:
+(re)trained and stored beside it, on native-resolution renders. Seeded and deterministic, like
+:mod:`facedt_train.train`:
 
 * scenes ``first_index..first_index+scenes-1`` of ``synth.TRAIN_STREAM`` (never used by the base
   training, which draws indices below 10 000), each at a resolution drawn in
@@ -28,13 +29,27 @@ import time
 
 import numpy as np
 
-from facedt_usd.landmarks.detector import mirror_points
+from facedt_train.parallel import SHARED, chunks, pmap, shared
+from facedt_train.ridge import ridge
 from facedt_usd.landmarks.features import local_descriptors
-from facedt_usd.landmarks.regions import REGION_DEFS, Region, region_frame, region_integrals
-from facedt_usd.landmarks.train import _SHARED, _chunks, _pmap, ridge
+from facedt_usd.landmarks.ibug import mirror_points
+from facedt_usd.landmarks.regions import Region, region_frame, region_integrals
 from facedt_usd.landmarks.warp import apply_affine, extent
 
+__all__ = ["DEFAULTS", "REGION_DEFS", "frame_size", "jitter", "fit_region", "render_detect",
+           "fit_regions", "train_regions", "main"]
+
 log = logging.getLogger(__name__)
+
+#: name -> (iBUG indices on the subject's right / self-symmetric, mirrored pair, default scale,
+#: RNG stream of its jitter). The stream numbers are fixed (they were the region's position in a
+#: longer list that also held nose and jaw regions, measured and dropped:
+#: docs/landmarks-detector.md), so the shipped model's regions reproduce.
+REGION_DEFS = {
+    "eye": (tuple(range(36, 42)), True, 4.0, 1),
+    "brow": (tuple(range(17, 22)), True, 4.0, 2),
+    "mouth": (tuple(range(48, 68)), False, 4.0, 4),
+}
 
 DEFAULTS = {"scenes": 4000, "first_index": 100_000, "res_min": 384, "res_max": 640, "seed": 11,
             "regions": ["eye", "mouth", "brow"], "stages": 4, "scales": {},
@@ -44,9 +59,9 @@ DEFAULTS = {"scenes": 4000, "first_index": 100_000, "res_min": 384, "res_max": 6
 
 def _render_detect(i):
     """Scene ``first_index + i``: (image, truth (68, 2), base detection (68, 2))."""
-    from facedt_usd.landmarks.synth import TRAIN_STREAM, make_scene
+    from facedt_train.synth import TRAIN_STREAM, make_scene
 
-    d = _SHARED
+    d = SHARED
     rng = np.random.default_rng([d["seed"], 0, i])
     res = int(rng.integers(d["res_min"], d["res_max"] + 1))
     s = make_scene(d["ict"], TRAIN_STREAM, d["first_index"] + i, resolution=res)
@@ -54,13 +69,19 @@ def _render_detect(i):
     return s.image, s.truth, det.points
 
 
-def _frame_size(mean_shape, idx, scale, patch_max) -> int:
+def frame_size(mean_shape, idx, scale: float, patch_max: float) -> int:
+    """Side (px, even) of a region's frame: the region's points of ``mean_shape`` (68, 2) at
+    ``scale`` plus the largest patch on each side and a small border."""
     side = scale * extent(mean_shape[np.asarray(idx)]) + 2.0 * patch_max + 8.0
     return int(2 * np.ceil(side / 2.0))
 
 
-def _jitter(points, eye, rng, cfg):
-    """``points`` (k, 2) moved by a random similarity about their centroid plus noise."""
+def jitter(points, eye: float, rng, cfg: dict) -> np.ndarray:
+    """``points`` (k, 2) moved by a random similarity about their centroid plus noise.
+
+    eye : outer-eye distance (px), the unit of ``cfg["shift"]`` and ``cfg["point_sd"]``;
+    ``cfg["scale_sd"]``, ``cfg["rot_sd"]`` (degrees) draw the similarity.
+    """
     c = points.mean(axis=0)
     s = 1.0 + rng.normal(0.0, cfg["scale_sd"])
     a = np.radians(rng.normal(0.0, cfg["rot_sd"]))
@@ -70,14 +91,14 @@ def _jitter(points, eye, rng, cfg):
 
 
 def _image(j):
-    img = _SHARED["images"][j // 2]
+    img = SHARED["images"][j // 2]
     return np.ascontiguousarray(img[:, ::-1]) if j % 2 else img
 
 
 def _region_chunk(ab):
     """Descriptors and targets of samples a..b-1 (shared: owners, frames, cur, goal, size...)."""
     a, b = ab
-    d = _SHARED
+    d = SHARED
     k = len(d["idx"])
     X = np.empty((b - a, k * 128), np.float32)
     Y = np.empty((b - a, 2 * k), np.float32)
@@ -98,20 +119,20 @@ def fit_region(name, images, truths, dets, mean_shape, cfg, workers, val_scene):
     truths, dets : (2 S, 68, 2) ground truth and base detections per image; ``val_scene``
     (S,) bool: scenes held out for the ridge choice.
     """
-    idx, paired, scale = REGION_DEFS[name]
+    idx, paired, scale, stream = REGION_DEFS[name]
     scale = float(cfg["scales"].get(name, scale))
     idx = np.asarray(idx)
     patches = [float(p) * scale for p in cfg["patches_fine"]]
-    size = _frame_size(mean_shape, idx, scale, max(patches))
+    size = frame_size(mean_shape, idx, scale, max(patches))
     owners, frames, cur, goal = [], [], [], []
     for j in range(len(truths)):
         truth, det = truths[j], dets[j]
         eye = float(np.linalg.norm(truth[36] - truth[45]))
-        rng = np.random.default_rng([cfg["seed"], 1 + list(REGION_DEFS).index(name), j])
+        rng = np.random.default_rng([cfg["seed"], stream, j])
         for base, jit in ((det, False), (det, True), (truth, True)):
             start = np.array(base)
             if jit:
-                start[idx] = _jitter(start[idx], eye, rng, cfg)
+                start[idx] = jitter(start[idx], eye, rng, cfg)
             m = region_frame(start, mean_shape, idx, scale, size)
             owners.append(j)
             frames.append(m)
@@ -122,11 +143,11 @@ def fit_region(name, images, truths, dets, mean_shape, cfg, workers, val_scene):
     goal = np.asarray(goal)
     val = val_scene[owners // 2]
     region = Region(name=name, idx=idx, scale=scale, size=size, paired=paired)
-    _SHARED.update(images=images, owners=owners, frames=frames, goal=goal, idx=idx, size=size)
-    try:
+    with shared(images=images, owners=owners, frames=frames, goal=goal, idx=idx, size=size,
+                cur=cur, patch=patches[0]):
         for k, patch in enumerate(patches):
-            _SHARED.update(cur=cur, patch=patch)
-            parts = _pmap(_region_chunk, _chunks(len(owners)), workers)
+            SHARED.update(cur=cur, patch=patch)
+            parts = pmap(_region_chunk, chunks(len(owners)), workers)
             X = np.concatenate([p[0] for p in parts])
             Y = np.concatenate([p[1] for p in parts])
             before = np.linalg.norm(Y[val].reshape(-1, len(idx), 2), axis=2).mean()
@@ -138,28 +159,20 @@ def fit_region(name, images, truths, dets, mean_shape, cfg, workers, val_scene):
                      patch, size, len(X), X.shape[1], before, after)
             region.patches.append(patch)
             region.stages.append(st)
-    finally:
-        for key in ("images", "owners", "frames", "goal", "idx", "size", "cur", "patch"):
-            _SHARED.pop(key, None)
     return region
 
 
 def render_detect(data: str, model, cfg: dict, workers: int = 2):
     """The training renders and the base detections: list of (image, truth, detection)."""
+    from facedt_train.synth import ICTModel
     from facedt_usd.landmarks.sdm import SDMDetector
-    from facedt_usd.landmarks.synth import ICTModel
 
-    detector = SDMDetector(model)
-    detector.use_regions = False
+    detector = SDMDetector(model, use_regions=False)
     t0 = time.perf_counter()
-    _SHARED.update(ict=ICTModel(data), detector=detector, seed=cfg["seed"],
-                   res_min=cfg["res_min"], res_max=cfg["res_max"],
-                   first_index=cfg["first_index"])
-    try:
-        scenes = _pmap(_render_detect, range(cfg["scenes"]), workers)
-    finally:
-        for key in ("ict", "detector", "seed", "res_min", "res_max", "first_index"):
-            _SHARED.pop(key, None)
+    with shared(ict=ICTModel(data), detector=detector, seed=cfg["seed"],
+                res_min=cfg["res_min"], res_max=cfg["res_max"],
+                first_index=cfg["first_index"]):
+        scenes = pmap(_render_detect, range(cfg["scenes"]), workers)
     log.info("%d scenes rendered and detected in %.0f s", len(scenes), time.perf_counter() - t0)
     return scenes
 
@@ -195,7 +208,7 @@ def train_regions(data: str, base: str, cfg: dict, workers: int = 2):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m facedt_usd.landmarks.train_regions",
+    ap = argparse.ArgumentParser(prog="python -m facedt_train.train_regions",
                                  description=__doc__.split("\n")[0])
     ap.add_argument("--data", required=True, help="ict_facekit.npz")
     ap.add_argument("--base", required=True, help="SDM model whose cascade is kept")
