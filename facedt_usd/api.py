@@ -22,16 +22,17 @@ import os
 import time
 from pathlib import Path
 
-import numpy as np
-
 import facedt_usd.usd  # noqa: F401  (registers the USD schema before any stage is opened)
 from facedt_usd import __version__
 from facedt_usd.config import Config
+from facedt_usd.checks import raise_for
+from facedt_usd.checks.job import JOB_RULES, RunInputs
 from facedt_usd.errors import AuthoringError, FaceDTError, StrictError, UsageError
 from facedt_usd.job import Job
 from facedt_usd.mesh import FaceMesh
 from facedt_usd.parts import split_ids, split_result
-from facedt_usd.pipeline import PreparedFace, Progress, prepare_faces, transfer_target
+from facedt_usd.pipeline import (PreparedFace, Progress, RunContext, prepare_faces,
+                                 transfer_target)
 from facedt_usd.report import Report
 from facedt_usd.usd.author import file_sha256
 
@@ -53,35 +54,33 @@ def _config(job: Job, options: dict | None, strict: bool | None) -> Config:
 
 
 def _read_landmarks_json(path: str | None) -> dict:
-    """{prim path: (68,) int64} from a JSON file ``{"/Prim/Path": [68 ids, -1 unused]}``."""
+    """{prim path: raw values} from a JSON file ``{"/Prim/Path": [68 ids, -1 unused]}``; the
+    values are judged by the ``landmark-overrides`` rule (LandmarkIds.parse)."""
     if not path:
         return {}
     try:
         with open(path, encoding="utf-8") as fh:
             data = json.load(fh)
-    except (OSError, ValueError) as exc:
-        raise UsageError(f"cannot read landmarks JSON: {exc}", prim=str(path)) from None
+    except OSError as exc:
+        raise UsageError(f"cannot read the landmarks JSON ({exc.strerror}): check the path "
+                         "given to --landmarks-json", prim=str(path)) from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise UsageError(f"the landmarks JSON cannot be decoded ({exc}): write it as UTF-8 JSON "
+                         '{"/prim/path": [68 vertex ids, -1 unused]}', prim=str(path)) from None
     if not isinstance(data, dict):
-        raise UsageError("landmarks JSON must map prim paths to lists of 68 vertex ids",
-                         prim=str(path))
-    out = {}
-    for prim, ids in data.items():
-        arr = np.asarray(ids)
-        if arr.shape != (68,) or not np.issubdtype(arr.dtype, np.integer):
-            raise UsageError(f"entry {prim!r} must be a list of 68 integers (-1 for unused)",
-                             prim=str(path))
-        out[str(prim)] = arr.astype(np.int64)
-    return out
+        raise UsageError("the landmarks JSON must map prim paths to lists of 68 vertex ids "
+                         '({"/prim/path": [68 ids, -1 unused]})', prim=str(path))
+    return {str(k): v for k, v in data.items()}
 
 
-def _write_reviews(faces: list[PreparedFace], outdir: Path, report: Report,
-                   progress: Progress = _noop) -> None:
+def _write_reviews(faces: list[PreparedFace], ctx: RunContext) -> None:
     from facedt_usd.review import write_contact_sheet, write_face_review
 
-    folder = outdir / "review"
+    report = ctx.report
+    folder = ctx.outdir / "review"
     folder.mkdir(parents=True, exist_ok=True)
     for i, f in enumerate(faces):
-        progress("review", i, len(faces), f.input.prim_path)
+        ctx.step("review", i, len(faces), f.input.prim_path)
         exr = folder / f"{f.review_name}.exr"
         png = folder / f"{f.review_name}.png"
         write_face_review(str(exr), str(png), f.landmarks, title=f.input.prim_path,
@@ -93,7 +92,7 @@ def _write_reviews(faces: list[PreparedFace], outdir: Path, report: Report,
     write_contact_sheet(str(sheet), [(f.input.prim_path, str(folder / f"{f.review_name}.png"))
                                      for f in faces])
     report.outputs["contact_sheet"] = str(sheet)
-    progress("review", len(faces), len(faces), "")
+    ctx.step("review", len(faces), len(faces), "")
 
 
 def _provenance(path: str, cfg: Config, job: Job) -> dict:
@@ -108,35 +107,66 @@ def _provenance(path: str, cfg: Config, job: Job) -> dict:
     }
 
 
-def _finish(report: Report, cfg: Config | None, outdir: Path) -> Report:
-    if cfg is not None and cfg.strict:
+def _output_names(command: str, stage_path: str, outdir: Path) -> dict:
+    """{role: (path, "file"/"folder")} the command writes in ``outdir`` (for the output rule)."""
+    if command == "validate":
+        return {}
+    stem = Path(stage_path).stem
+    return {"wrapper": (str(outdir / f"{stem}.facedt.usda"), "file"),
+            "delta": (str(outdir / f"{stem}.facedt.usdc"), "file"),
+            "report": (str(outdir / "report.json"), "file"),
+            "review": (str(outdir / "review"), "folder")}
+
+
+def _checked_job(command: str, path: str, outdir: Path | None, report: Report, *, source,
+                 targets, overrides: dict, origin: str) -> Job:
+    """Read the job and run every input rule (stage, mesh, job, output folder) before any
+    work; every problem goes into the report; the first error is raised."""
+    from facedt_usd.usd.read import inspect_job
+
+    with report.timed("read"):
+        job, problems = inspect_job(str(path), source=source,
+                                    targets=list(targets) if targets else None,
+                                    authoring=command in ("process", "validate"))
+        if job is not None:
+            problems += JOB_RULES.run(RunInputs(
+                job, overrides, origin, None if outdir is None else str(outdir),
+                _output_names(command, job.stage_path, outdir) if outdir else {}))
+    for p in problems:
+        report.add(p.severity, p.prim, p.message, p.rule)
+    raise_for(problems)
+    return job
+
+
+def _finish(report: Report, ctx: RunContext) -> Report:
+    cfg = ctx.config
+    if cfg.strict:
         warn = report.warnings()
         if warn:
             raise StrictError(f"{len(warn)} finding(s) under --strict; first: {warn[0]}")
-    report.write(str(outdir / "report.json"))
+    if ctx.outdir is not None:
+        report.write(str(ctx.outdir / "report.json"))
     return report
 
 
-def _run(command: str, path: str, outdir: str, body, *, source=None, targets=None,
-         options=None, strict=None, progress=None, read_only=False) -> Report:
-    from facedt_usd.usd.read import read_job
+def _strict_inputs(report: Report, cfg: Config) -> None:
+    """Under --strict a warning of the input rules stops the run before any work."""
+    warn = report.warnings()
+    if cfg.strict and warn:
+        raise StrictError(f"{len(warn)} finding(s) of the input checks under --strict; first: "
+                          f"{warn[0]}")
 
-    progress = progress or _noop
-    out = Path(outdir)
+
+def _run(command: str, path: str, outdir: str | None, stages, *, source=None, targets=None,
+         options=None, strict=None, progress=None, front=None, overrides=None,
+         origin="overrides") -> Report:
+    out = Path(outdir) if outdir is not None else None
     report = Report(command=command)
     report.inputs = {"stage": str(path), "source": source, "targets": list(targets or [])}
-    cfg = None
     t0 = time.perf_counter()
     try:
-        if not read_only:
-            try:
-                out.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise AuthoringError(f"cannot create the output folder ({exc.strerror}); choose "
-                                     "another -o OUTDIR", prim=str(out)) from None
-        with report.timed("read"):
-            job = read_job(str(path), source=source, targets=list(targets) if targets else None,
-                           authoring=command == "process")
+        job = _checked_job(command, path, out, report, source=source, targets=targets,
+                           overrides=overrides or {}, origin=origin)
         cfg = _config(job, options, strict)
         report.config = cfg.to_dict()
         report.inputs.update({
@@ -146,23 +176,115 @@ def _run(command: str, path: str, outdir: str, body, *, source=None, targets=Non
             "job_prim": job.job_prim,
             "source_shapes": [b.name for b in job.source.blend_shapes],
         })
-        body(job, cfg, report, out, progress)
+        _strict_inputs(report, cfg)
+        ctx = RunContext(cfg, report, progress or _noop, out, front=front,
+                         overrides=dict(overrides or {}))
+        if out is not None:
+            try:
+                out.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise AuthoringError(f"cannot create the output folder ({exc.strerror}); "
+                                     "choose another -o OUTDIR", prim=str(out)) from None
+        stages(job, ctx)
         report.timings["total"] = time.perf_counter() - t0
-        if read_only:
-            if cfg.strict and report.warnings():
-                raise StrictError(f"{len(report.warnings())} finding(s) under --strict")
-            return report
-        return _finish(report, cfg, out)
+        return _finish(report, ctx)
     except FaceDTError as exc:
         report.error = exc.to_dict()
         report.exit_code = exc.exit_code
         report.timings["total"] = time.perf_counter() - t0
-        if not read_only:
-            try:
-                report.write(str(out / "report.json"))
-            except OSError:
-                log.warning("could not write %s", out / "report.json")
+        exc.report = report
+        if out is not None:
+            _write_failure_report(report, out)
         raise
+
+
+def _write_failure_report(report: Report, out: Path) -> None:
+    """Best effort: a refused run still leaves report.json where it can."""
+    try:
+        if not out.is_dir():
+            out.mkdir(parents=True, exist_ok=True)
+        report.write(str(out / "report.json"))
+    except OSError:
+        log.warning("could not write %s", out / "report.json")
+
+
+def _process_stages(job: Job, ctx: RunContext) -> None:
+    """landmarks -> transfer per target -> author -> verify -> validate -> review."""
+    from facedt_usd.usd.author import write_outputs
+    from facedt_usd.usd.check import OUTPUT_RULES, verify_outputs
+
+    cfg, report, out = ctx.config, ctx.report, ctx.outdir
+    faces = prepare_faces(job, ctx)
+    results = []
+    for i, tgt in enumerate(faces[1:]):
+        ctx.step("transfer", i, len(faces) - 1, tgt.input.prim_path)
+        results.append(transfer_target(job, ctx, faces[0], tgt))
+    ctx.step("transfer", len(faces) - 1, len(faces) - 1, "")
+    # faces made of several prims: one result per part mesh, in its own local space
+    results = [r for res, tgt in zip(results, job.targets)
+               for r in (split_result(res, tgt) if tgt.parts else [res])]
+    ctx.step("author", 0, 1, "")
+    with report.timed("author"):
+        paths = write_outputs(job, results, str(out), _provenance(job.stage_path, cfg, job))
+    report.outputs.update({k: str(v) for k, v in paths.items()})
+    ctx.step("author", 1, 1, str(paths["wrapper"]))
+    if cfg.output.verify:
+        with report.timed("verify"):
+            # tolerance relative to the smallest target (local units)
+            tol = min(cfg.output.verify_tolerance * f.mesh.face_size / f.frame.scale
+                      for f in faces[1:])
+            report.outputs["verify"] = verify_outputs(paths["wrapper"], results, tol)
+    with report.timed("validate"):
+        counts = {}
+        for key in ("wrapper", "delta"):
+            problems = OUTPUT_RULES.run(str(paths[key]))
+            counts[key] = len(problems)
+            for p in problems:
+                report.add(p.severity, p.prim, p.message, "validate")
+        report.outputs["validation_errors"] = counts
+    if cfg.output.review:
+        with report.timed("review"):
+            _write_reviews(faces, ctx)
+
+
+def _landmarks_stages(job: Job, ctx: RunContext) -> None:
+    """landmarks -> landmark primvars -> review."""
+    from facedt_usd.usd.author import write_landmarks_only
+
+    report = ctx.report
+    faces = prepare_faces(job, ctx)
+    ids = {}
+    for f in faces:
+        v = f.landmarks.vertex_ids.copy()
+        v[~f.landmarks.used] = -1
+        if f.input.parts:  # a face made of several prims: ids per part mesh
+            ids.update(split_ids(v, f.input))
+        else:
+            ids[f.input.prim_path] = v
+    with report.timed("author"):
+        paths = write_landmarks_only(job, ids, str(ctx.outdir),
+                                     _provenance(job.stage_path, ctx.config, job))
+    report.outputs.update({k: str(v) for k, v in paths.items()})
+    with report.timed("review"):
+        _write_reviews(faces, ctx)
+
+
+def _validate_stages(job: Job, ctx: RunContext) -> None:
+    """Per-face figures of a job the input rules accepted (nothing is written)."""
+    for face in (job.source, *job.targets):
+        m = FaceMesh(face.points, face.face_vertex_counts, face.face_vertex_indices,
+                     name=face.prim_path)
+        ctx.report.faces[face.prim_path] = {
+            "points": m.n_points, "triangles": int(len(m.triangles)),
+            "components": int(m.components.max() + 1),
+            "boundary_loops": len(m.boundary_loops),
+            "blend_shapes": [b.name for b in face.blend_shapes],
+            "landmark_override": face.landmarks is not None,
+        }
+
+
+def _overrides(landmarks_json: str | None) -> tuple[dict, str]:
+    return _read_landmarks_json(landmarks_json), f"landmarks JSON {landmarks_json}"
 
 
 def process(path: str, outdir: str, *, source: str | None = None,
@@ -184,48 +306,14 @@ def process(path: str, outdir: str, *, source: str | None = None,
     landmarks_json : file ``{"/prim/path": [68 vertex ids]}`` used instead of detection.
     strict : promote warnings to a StrictError.
     progress : callback ``progress(stage, done, total, message)``.
+
+    Every input rule (:mod:`facedt_usd.checks`) runs first; the first error is raised, with
+    every finding in the report.
     """
-    overrides = _read_landmarks_json(landmarks_json)
-
-    def body(job, cfg, report, out, progress):
-        from facedt_usd.usd.author import write_outputs
-        from facedt_usd.usd.check import validate as validate_layer
-        from facedt_usd.usd.check import verify_outputs
-
-        faces = prepare_faces(job, cfg, overrides, front, report, progress)
-        results = []
-        for i, tgt in enumerate(faces[1:]):
-            progress("transfer", i, len(faces) - 1, tgt.input.prim_path)
-            results.append(transfer_target(job, cfg, faces[0], tgt, report, progress))
-        progress("transfer", len(faces) - 1, len(faces) - 1, "")
-        # faces made of several prims: one result per part mesh, in its own local space
-        results = [r for res, tgt in zip(results, job.targets)
-                   for r in (split_result(res, tgt) if tgt.parts else [res])]
-        progress("author", 0, 1, "")
-        with report.timed("author"):
-            paths = write_outputs(job, results, str(out), _provenance(job.stage_path, cfg, job))
-        report.outputs.update({k: str(v) for k, v in paths.items()})
-        progress("author", 1, 1, str(paths["wrapper"]))
-        if cfg.output.verify:
-            with report.timed("verify"):
-                # tolerance relative to the smallest target (local units)
-                tol = min(cfg.output.verify_tolerance * f.mesh.face_size / f.frame.scale
-                          for f in faces[1:])
-                report.outputs["verify"] = verify_outputs(paths["wrapper"], results, tol)
-        with report.timed("validate"):
-            counts = {}
-            for key in ("wrapper", "delta"):
-                errors = validate_layer(str(paths[key]))
-                counts[key] = len(errors)
-                for e in errors:
-                    report.add("warning", str(paths[key]), f"UsdValidation: {e}", "validate")
-            report.outputs["validation_errors"] = counts
-        if cfg.output.review:
-            with report.timed("review"):
-                _write_reviews(faces, out, report, progress)
-
-    return _run("process", path, outdir, body, source=source, targets=targets,
-                options=options, strict=strict, progress=progress)
+    overrides, origin = _overrides(landmarks_json)
+    return _run("process", path, outdir, _process_stages, source=source, targets=targets,
+                options=options, strict=strict, progress=progress, front=front,
+                overrides=overrides, origin=origin)
 
 
 def landmarks(path: str, outdir: str, *, source: str | None = None,
@@ -233,48 +321,18 @@ def landmarks(path: str, outdir: str, *, source: str | None = None,
               landmarks_json: str | None = None, strict: bool | None = None,
               progress: Progress | None = None) -> Report:
     """Detect landmarks on every face; write review images and the landmark primvars only."""
-    overrides = _read_landmarks_json(landmarks_json)
-
-    def body(job, cfg, report, out, progress):
-        from facedt_usd.usd.author import write_landmarks_only
-
-        faces = prepare_faces(job, cfg, overrides, front, report, progress)
-        ids = {}
-        for f in faces:
-            v = f.landmarks.vertex_ids.copy()
-            v[~f.landmarks.used] = -1
-            if f.input.parts:  # a face made of several prims: ids per part mesh
-                ids.update(split_ids(v, f.input))
-            else:
-                ids[f.input.prim_path] = v
-        with report.timed("author"):
-            paths = write_landmarks_only(job, ids, str(out),
-                                         _provenance(job.stage_path, cfg, job))
-        report.outputs.update({k: str(v) for k, v in paths.items()})
-        with report.timed("review"):
-            _write_reviews(faces, out, report, progress)
-
-    return _run("landmarks", path, outdir, body, source=source, targets=targets,
-                options=options, strict=strict, progress=progress)
+    overrides, origin = _overrides(landmarks_json)
+    return _run("landmarks", path, outdir, _landmarks_stages, source=source, targets=targets,
+                options=options, strict=strict, progress=progress, front=front,
+                overrides=overrides, origin=origin)
 
 
 def validate(path: str, *, source: str | None = None, targets: list[str] | None = None,
              options: dict | None = None, strict: bool | None = None) -> Report:
-    """Read the job and check every face's mesh; nothing is written."""
+    """Run every input rule ``process`` runs before its solve (the SkelRoot check of the
+    targets included) and report every finding at once; nothing is written.
 
-    def body(job, cfg, report, out, progress):
-        for face in (job.source, *job.targets):
-            m = FaceMesh(face.points, face.face_vertex_counts, face.face_vertex_indices,
-                         name=face.prim_path)
-            report.faces[face.prim_path] = {
-                "points": m.n_points, "triangles": int(len(m.triangles)),
-                "components": int(m.components.max() + 1),
-                "boundary_loops": len(m.boundary_loops),
-                "blend_shapes": [b.name for b in face.blend_shapes],
-                "landmark_override": face.landmarks is not None,
-            }
-            if not face.blend_shapes and face is job.source and face.time_samples is None:
-                report.add("error", face.prim_path, "the source has no blend shapes", "job")
-
-    return _run("validate", path, "", body, source=source, targets=targets, options=options,
-                strict=strict, read_only=True)
+    Raises the first error's FaceDTError (exit code) with the full report as ``exc.report``.
+    """
+    return _run("validate", path, None, _validate_stages, source=source, targets=targets,
+                options=options, strict=strict)

@@ -59,8 +59,11 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--front", help="world direction the faces look towards (+Z, -Y, ...)")
         sp.add_argument("--landmarks-json", metavar="FILE",
                         help='{"/prim/path": [68 vertex ids]} used instead of detection')
-    sp = sub.add_parser("validate", help="read the job and check the meshes; writes nothing")
+    sp = sub.add_parser("validate", help="run every input check process runs before its solve "
+                        "and list every problem at once; writes nothing")
     common(sp, outdir=False)
+    sp.add_argument("--list-rules", action="store_true",
+                    help="print the checks (name and one-line description) in run order")
     sub.add_parser("detectors", help="list the available landmark detectors")
     return p
 
@@ -131,6 +134,28 @@ def _summary(report, args) -> None:
                   f"{len(info['blend_shapes'])} blend shapes")
 
 
+def _list_rules() -> None:
+    from facedt_usd.checks.job import JOB_RULES
+    from facedt_usd.checks.mesh import MESH_RULES
+    from facedt_usd.usd.rules import STAGE_RULES
+
+    for kind, rules in (("stage", STAGE_RULES), ("mesh", MESH_RULES), ("job", JOB_RULES)):
+        for name, text in rules.describe():
+            print(f"{kind:<6} {name:<26} {text}")
+
+
+def _validate_failed(exc: FaceDTError, args) -> None:
+    """validate: every finding of a refused shot (stdout), the report document with --json."""
+    report = getattr(exc, "report", None)
+    if report is None:
+        return
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2, sort_keys=True))
+    elif not args.quiet:
+        for f in report.findings:
+            print(str(f))
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the console script; returns the exit code."""
     from facedt_usd import api
@@ -148,6 +173,9 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         _setup_logging(args.verbose, args.quiet)
         options = _options(args.options)
+        if args.command == "validate" and args.list_rules:
+            _list_rules()
+            return 0
         if args.command == "validate":
             report = api.validate(args.stage, source=args.source, targets=args.targets,
                                   options=options, strict=args.strict)
@@ -163,7 +191,9 @@ def main(argv: list[str] | None = None) -> int:
         return report.exit_code
     except FaceDTError as exc:
         sys.stderr.write(f"facedt-usd: error: {exc}\n")
-        if args is not None and getattr(args, "json", False):
+        if args is not None and getattr(args, "command", None) == "validate":
+            _validate_failed(exc, args)
+        elif args is not None and getattr(args, "json", False):
             print(json.dumps(exc.to_dict(), indent=2, sort_keys=True))
         return exc.exit_code
     except KeyboardInterrupt:

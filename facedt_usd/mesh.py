@@ -252,7 +252,3 @@ class FaceMesh:
     def vertex_normals(self, points: np.ndarray | None = None) -> np.ndarray:
         """(n, 3) float64 area-weighted unit vertex normals of ``points`` (default: own)."""
         return vertex_normals(self.points if points is None else points, self.triangles)
-
-    def submesh_triangles(self, tri_mask: np.ndarray) -> np.ndarray:
-        """(k, 3) triangles selected by a (t,) bool mask (vertex ids unchanged)."""
-        return self.triangles[np.asarray(tri_mask, dtype=bool)]

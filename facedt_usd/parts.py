@@ -41,7 +41,7 @@ from facedt_usd.errors import JobError
 from facedt_usd.job import BlendShapeData, FaceInput, Inbetween, ShapeResult, TargetResult
 from facedt_usd.mesh import triangulate, vertex_normals
 
-__all__ = ["merge_parts", "split_result", "split_ids", "part_of", "transform_points"]
+__all__ = ["merge_parts", "split_result", "split_ids", "transform_points"]
 
 log = logging.getLogger(__name__)
 
@@ -96,8 +96,7 @@ def merge_parts(parts: list[FaceInput], root_path: str, root_to_world: np.ndarra
         raise JobError("holds no Mesh to read as a face", prim=root_path)
     r2w = np.asarray(root_to_world, dtype=np.float64).reshape(4, 4)
     w2r = np.linalg.inv(r2w)
-    n_total = sum(len(p.points) for p in parts)
-    points, counts, indices, records, mats = [], [], [], [], []
+    points, counts, indices, records = [], [], [], []
     start = 0
     for p in parts:
         m = np.asarray(p.local_to_world, dtype=np.float64) @ w2r
@@ -106,64 +105,85 @@ def merge_parts(parts: list[FaceInput], root_path: str, root_to_world: np.ndarra
         counts.append(np.asarray(p.face_vertex_counts, dtype=np.int64))
         indices.append(np.asarray(p.face_vertex_indices, dtype=np.int64) + start)
         records.append((p.prim_path, start, n, m))
-        mats.append(m)
         start += n
+    shapes = _merge_shapes(parts, records, start)
+    landmarks = _merge_landmarks(parts, records, root_path)
+    time_samples = _merge_caches(parts, records, root_path)
+    log.debug("merged %d parts under %s: %d points, %d shapes", len(parts), root_path,
+              start, len(shapes))
+    return FaceInput(prim_path=root_path, points=np.concatenate(points),
+                     face_vertex_counts=np.concatenate(counts),
+                     face_vertex_indices=np.concatenate(indices), local_to_world=r2w,
+                     blend_shapes=shapes, landmarks=landmarks,
+                     time_samples=time_samples, parts=tuple(records))
 
-    # blend shapes by name
+
+class _PartNormals:
+    """Normal offsets of part ``i`` mapped into the root space (rest normals cached)."""
+
+    def __init__(self, parts: list[FaceInput], records: list):
+        self.parts, self.records, self.rest = parts, records, {}
+
+    def __call__(self, i: int, dn) -> np.ndarray:
+        if i not in self.rest:
+            self.rest[i] = vertex_normals(self.parts[i].points, _tris(self.parts[i]))
+        lin = np.asarray(self.records[i][3], np.float64)[:3, :3]
+        return _normal_map(self.rest[i], np.asarray(dn, np.float64), lin)
+
+
+def _merge_shapes(parts: list[FaceInput], records: list, n_total: int) -> tuple:
+    """Blend shapes of every part merged by name over the ``n_total`` root points."""
     names: list[str] = []
     for p in parts:
         for bs in p.blend_shapes:
             if bs.name not in names:
                 names.append(bs.name)
-    rest_normals = {}
+    normals = _PartNormals(parts, records)
+    return tuple(_merge_shape(name, parts, records, n_total, normals) for name in names)
 
-    def normals_of(i):
-        if i not in rest_normals:
-            rest_normals[i] = vertex_normals(parts[i].points, _tris(parts[i]))
-        return rest_normals[i]
 
-    def mapped_normals(i, dn):
-        return _normal_map(normals_of(i), np.asarray(dn, np.float64), mats[i][:3, :3])
+def _merge_shape(name: str, parts: list[FaceInput], records: list, n_total: int,
+                 normals: _PartNormals) -> BlendShapeData:
+    """One blend shape ``name`` over all parts (zero on the parts that lack it)."""
+    offs = np.zeros((n_total, 3))
+    nrm = None
+    sparse_idx: list | None = []
+    ib_keys: list = []
+    ib_offs: dict = {}
+    ib_nrm: dict = {}
+    prim_paths = []
+    for i, (p, (_, s0, n, m)) in enumerate(zip(parts, records)):
+        bs = next((b for b in p.blend_shapes if b.name == name), None)
+        if bs is None:
+            continue
+        prim_paths.append(bs.prim_path)
+        offs[s0:s0 + n] = np.asarray(bs.offsets, np.float64) @ m[:3, :3]
+        if bs.point_indices is None:
+            sparse_idx = None
+        elif sparse_idx is not None:
+            sparse_idx.append(np.asarray(bs.point_indices, np.int64) + s0)
+        if bs.normal_offsets is not None:
+            nrm = np.zeros((n_total, 3)) if nrm is None else nrm
+            nrm[s0:s0 + n] = normals(i, bs.normal_offsets)
+        for ib in bs.inbetweens:
+            key = (ib.name, float(ib.weight))
+            if key not in ib_offs:
+                ib_keys.append(key)
+                ib_offs[key] = np.zeros((n_total, 3))
+            ib_offs[key][s0:s0 + n] = np.asarray(ib.offsets, np.float64) @ m[:3, :3]
+            if ib.normal_offsets is not None:
+                ib_nrm.setdefault(key, np.zeros((n_total, 3)))
+                ib_nrm[key][s0:s0 + n] = normals(i, ib.normal_offsets)
+    idx = None
+    if sparse_idx is not None:
+        idx = np.unique(np.concatenate(sparse_idx)) if sparse_idx else np.zeros(0, np.int64)
+    inbs = tuple(Inbetween(k[0], k[1], ib_offs[k], ib_nrm.get(k)) for k in ib_keys)
+    return BlendShapeData(name=name, prim_path=prim_paths[0], offsets=offs,
+                          point_indices=idx, normal_offsets=nrm, inbetweens=inbs)
 
-    shapes = []
-    for name in names:
-        offs = np.zeros((n_total, 3))
-        nrm = None
-        sparse_idx: list | None = []
-        ib_keys: list = []
-        ib_offs: dict = {}
-        ib_nrm: dict = {}
-        prim_paths = []
-        for i, (p, (_, s0, n, m)) in enumerate(zip(parts, records)):
-            bs = next((b for b in p.blend_shapes if b.name == name), None)
-            if bs is None:
-                continue
-            prim_paths.append(bs.prim_path)
-            offs[s0:s0 + n] = np.asarray(bs.offsets, np.float64) @ m[:3, :3]
-            if bs.point_indices is None:
-                sparse_idx = None
-            elif sparse_idx is not None:
-                sparse_idx.append(np.asarray(bs.point_indices, np.int64) + s0)
-            if bs.normal_offsets is not None:
-                nrm = np.zeros((n_total, 3)) if nrm is None else nrm
-                nrm[s0:s0 + n] = mapped_normals(i, bs.normal_offsets)
-            for ib in bs.inbetweens:
-                key = (ib.name, float(ib.weight))
-                if key not in ib_offs:
-                    ib_keys.append(key)
-                    ib_offs[key] = np.zeros((n_total, 3))
-                ib_offs[key][s0:s0 + n] = np.asarray(ib.offsets, np.float64) @ m[:3, :3]
-                if ib.normal_offsets is not None:
-                    ib_nrm.setdefault(key, np.zeros((n_total, 3)))
-                    ib_nrm[key][s0:s0 + n] = mapped_normals(i, ib.normal_offsets)
-        idx = None
-        if sparse_idx is not None:
-            idx = np.unique(np.concatenate(sparse_idx)) if sparse_idx else np.zeros(0, np.int64)
-        inbs = tuple(Inbetween(k[0], k[1], ib_offs[k], ib_nrm.get(k)) for k in ib_keys)
-        shapes.append(BlendShapeData(name=name, prim_path=prim_paths[0], offsets=offs,
-                                     point_indices=idx, normal_offsets=nrm, inbetweens=inbs))
 
-    # landmarks
+def _merge_landmarks(parts: list[FaceInput], records: list, root_path: str):
+    """(68,) int64 landmark ids in root vertex numbering, or None when no part has any."""
     landmarks = None
     owner: dict = {}
     for p, (path, s0, n, _) in zip(parts, records):
@@ -179,43 +199,28 @@ def merge_parts(parts: list[FaceInput], root_path: str, root_to_world: np.ndarra
                                "the other's entry to -1", prim=root_path)
             landmarks[k] = lm[k] + s0
             owner[k] = path
+    return landmarks
 
-    # point caches
-    time_samples = None
+
+def _merge_caches(parts: list[FaceInput], records: list, root_path: str):
+    """(times (k,), points (k, n_total, 3)) of the parts' point caches in root space, parts
+    without one held at rest; None when no part is animated."""
     animated = [p for p in parts if p.time_samples is not None]
-    if animated:
-        times = np.asarray(animated[0].time_samples[0], dtype=np.float64)
-        for p in animated[1:]:
-            t = np.asarray(p.time_samples[0], dtype=np.float64)
-            if t.shape != times.shape or not np.array_equal(t, times):
-                raise JobError(f"the point caches of {animated[0].prim_path} and {p.prim_path} "
-                               "have different time samples: bake every part of the face at "
-                               "the same frames", prim=root_path)
-        frames = []
-        for p, (_, _, n, m) in zip(parts, records):
-            pts = (np.asarray(p.time_samples[1], np.float64) if p.time_samples is not None
-                   else np.broadcast_to(np.asarray(p.points, np.float64), (len(times), n, 3)))
-            frames.append(transform_points(pts, m))
-        time_samples = (times, np.concatenate(frames, axis=1))
-
-    log.debug("merged %d parts under %s: %d points, %d shapes", len(parts), root_path,
-              n_total, len(shapes))
-    return FaceInput(prim_path=root_path, points=np.concatenate(points),
-                     face_vertex_counts=np.concatenate(counts),
-                     face_vertex_indices=np.concatenate(indices), local_to_world=r2w,
-                     blend_shapes=tuple(shapes), landmarks=landmarks,
-                     time_samples=time_samples, parts=tuple(records))
-
-
-def part_of(merged: FaceInput, vertex_ids: np.ndarray) -> np.ndarray:
-    """Index of the part holding each merged vertex id (-1 for ids < 0).
-
-    vertex_ids : (k,) int -> (k,) int64
-    """
-    ids = np.asarray(vertex_ids, dtype=np.int64)
-    starts = np.array([r[1] for r in merged.parts], dtype=np.int64)
-    out = np.searchsorted(starts, ids, side="right") - 1
-    return np.where(ids >= 0, out, -1)
+    if not animated:
+        return None
+    times = np.asarray(animated[0].time_samples[0], dtype=np.float64)
+    for p in animated[1:]:
+        t = np.asarray(p.time_samples[0], dtype=np.float64)
+        if t.shape != times.shape or not np.array_equal(t, times):
+            raise JobError(f"the point caches of {animated[0].prim_path} and {p.prim_path} "
+                           "have different time samples: bake every part of the face at "
+                           "the same frames", prim=root_path)
+    frames = []
+    for p, (_, _, n, m) in zip(parts, records):
+        pts = (np.asarray(p.time_samples[1], np.float64) if p.time_samples is not None
+               else np.broadcast_to(np.asarray(p.points, np.float64), (len(times), n, 3)))
+        frames.append(transform_points(pts, m))
+    return times, np.concatenate(frames, axis=1)
 
 
 def split_ids(ids: np.ndarray, merged: FaceInput) -> dict:

@@ -3,24 +3,27 @@
 :func:`prepare_faces` puts every face in its canonical frame and lands its landmarks;
 :func:`transfer_target` aligns the source onto one target, runs the correspondence and the
 transfer of every shape, inbetween and point-cache frame, and returns the
-:class:`~facedt_usd.job.TargetResult` the USD layer authors. Both fill the run's
-:class:`~facedt_usd.report.Report` and call ``progress(stage, done, total, message)``.
+:class:`~facedt_usd.job.TargetResult` the USD layer authors. Both take the run's
+:class:`RunContext` (config, report, progress, cancel, output folder, landmark overrides): they
+fill its report and call :meth:`RunContext.step` as they advance.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from facedt_usd.config import Config
 from facedt_usd.correspondence import align_similarity
-from facedt_usd.errors import CorrespondenceError, JobError, UsageError
+from facedt_usd.errors import CorrespondenceError, JobError
 from facedt_usd.frame import CanonicalFrame, canonical_frame
 from facedt_usd.job import FaceInput, Inbetween, Job, ShapeResult, TargetResult
 from facedt_usd.landmarks.detector import get_detector
+from facedt_usd.landmarks.ids import LandmarkIds
 from facedt_usd.landmarks.locate import locate_landmarks
 from facedt_usd.mesh import FaceMesh, vertex_normals
 from facedt_usd.pieces import transfer_shapes
@@ -28,10 +31,44 @@ from facedt_usd.report import Report
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PreparedFace", "prepare_faces", "transfer_target", "review_names", "Progress"]
+__all__ = ["RunContext", "PreparedFace", "prepare_faces", "transfer_target", "review_names",
+           "Progress"]
 
 Progress = Callable[[str, int, int, str], None]
 """progress(stage, done, total, message): called as long stages advance."""
+
+
+def _no_progress(stage: str, done: int, total: int, message: str = "") -> None:
+    pass
+
+
+@dataclass
+class RunContext:
+    """One run's state, passed through every stage.
+
+    config : the resolved Config
+    report : the run's Report (findings, per-face and per-target figures, timings)
+    progress : ``progress(stage, done, total, message)``
+    outdir : the output folder (None for ``validate``)
+    cancel : called at every step; raises to stop the run (None: never)
+    front : world direction the faces look towards, or None for the job's / stage's default
+    overrides : {prim path: 68 landmark ids} used instead of detection (checked by the
+        ``landmark-overrides`` rule)
+    """
+
+    config: Config
+    report: Report
+    progress: Progress = _no_progress
+    outdir: Path | None = None
+    cancel: Callable[[], None] | None = None
+    front: object = None
+    overrides: dict = field(default_factory=dict)
+
+    def step(self, stage: str, done: int, total: int, message: str = "") -> None:
+        """Report progress, then give ``cancel`` its chance to stop the run."""
+        self.progress(stage, done, total, message)
+        if self.cancel is not None:
+            self.cancel()
 
 
 @dataclass
@@ -55,23 +92,40 @@ def review_names(faces: list[FaceInput]) -> list[str]:
     return out
 
 
-def prepare_faces(job: Job, cfg: Config, overrides: dict, front, report: Report,
-                  progress: Progress) -> list[PreparedFace]:
+def _override_ids(ctx: RunContext, face: FaceInput) -> np.ndarray | None:
+    """(68,) int64 landmark ids given for ``face`` (the run's overrides, else the mesh's own
+    ``primvars:facedt:landmarks``), or None to detect them."""
+    if face.prim_path in ctx.overrides:
+        return LandmarkIds.parse(ctx.overrides[face.prim_path], len(face.points),
+                                 face.prim_path, "landmark overrides").ids
+    return None if face.landmarks is None else np.asarray(face.landmarks, dtype=np.int64)
+
+
+def _landmark_extras(lm) -> dict:
+    """The landmark result's extras the pipeline reads (its one reader of ``details``)."""
+    d = lm.details
+    return {"view_rotation": d.get("view_rotation"), "correction": d.get("correction", {}),
+            "views_tried": d.get("views_tried", []),
+            "moved_onto_skin": d.get("moved_onto_skin", []), "detector": d.get("detector", {})}
+
+
+def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
     """Source first, then every target: mesh, canonical frame, landmarks.
 
-    overrides : {prim path: (68,) int64} landmark ids used instead of detection (the mesh's own
-        ``primvars:facedt:landmarks`` are used when it has no entry here).
-    front : world direction the faces look towards, or None for the job's / stage's default.
+    Landmarks come from ``ctx.overrides``, else the mesh's own ``primvars:facedt:landmarks``,
+    else the detector.
 
-    Raises MeshError, UsageError (bad override), LandmarkError (no face found).
+    Raises MeshError, LandmarkIdsError (bad override), LandmarkError (no face found).
     """
 
+    cfg, report = ctx.config, ctx.report
+    front = ctx.front
     detector = None
     faces = [job.source, *job.targets]
     names = review_names(faces)
     out = []
     for i, (face, rname) in enumerate(zip(faces, names)):
-        progress("landmarks", i, len(faces), face.prim_path)
+        ctx.step("landmarks", i, len(faces), face.prim_path)
         with report.timed("mesh"):
             local = FaceMesh(face.points, face.face_vertex_counts, face.face_vertex_indices,
                              name=face.prim_path)
@@ -79,21 +133,15 @@ def prepare_faces(job: Job, cfg: Config, overrides: dict, front, report: Report,
                                     front if front is not None else job.front,
                                     mask=local.used_vertices, name=face.prim_path)
             mesh = local.with_points(frame.to_canonical(face.points))
-        override = overrides.get(face.prim_path, face.landmarks)
-        if override is not None:
-            override = np.asarray(override, dtype=np.int64)
-            bad = (override >= mesh.n_points) | (override < -1)
-            if override.shape != (68,) or bad.any():
-                raise UsageError(
-                    f"landmark override must be 68 vertex ids in [-1, {mesh.n_points - 1}]",
-                    prim=face.prim_path)
-        elif detector is None:
+        override = _override_ids(ctx, face)
+        if override is None and detector is None:
             detector = get_detector(cfg.landmarks.detector, cfg.landmarks.model)
         with report.timed("landmarks"):
             lm = locate_landmarks(mesh, mesh.points, detector, cfg.landmarks, cfg.render,
                                   override_ids=override,
                                   try_orientations=bool(cfg.landmarks.try_orientations))
-        rot = lm.details.get("view_rotation")
+        extras = _landmark_extras(lm)
+        rot = extras["view_rotation"]
         if rot is not None and not np.allclose(rot, np.eye(3)):
             # the face was found in another view: make that view the canonical front
             r = np.asarray(rot, dtype=np.float64)
@@ -105,7 +153,7 @@ def prepare_faces(job: Job, cfg: Config, overrides: dict, front, report: Report,
             report.add("info", face.prim_path,
                        f"face found in view {lm.view}; that view is used as the front",
                        "landmarks")
-        for region, reason in lm.details.get("correction", {}).items():
+        for region, reason in extras["correction"].items():
             if not str(reason).startswith("corrected"):
                 report.add("warning", face.prim_path, f"{region} landmarks {reason}",
                            "landmarks")
@@ -123,16 +171,16 @@ def prepare_faces(job: Job, cfg: Config, overrides: dict, front, report: Report,
             "used": np.flatnonzero(lm.used),
             "vertex_ids": lm.vertex_ids,
             "override": override is not None,
-            "correction": lm.details.get("correction", {}),
-            "views_tried": lm.details.get("views_tried", []),
-            "moved_onto_skin": lm.details.get("moved_onto_skin", []),
+            "correction": extras["correction"],
+            "views_tried": extras["views_tried"],
+            "moved_onto_skin": extras["moved_onto_skin"],
             # the detector's own figures (timings stay in "timings")
             "detector": ({"name": getattr(detector, "name", type(detector).__name__),
-                          **{k: v for k, v in lm.details.get("detector", {}).items()
+                          **{k: v for k, v in extras["detector"].items()
                              if k != "ms"}} if override is None else None),
         }
         out.append(PreparedFace(face, mesh, frame, lm, rname))
-    progress("landmarks", len(faces), len(faces), "")
+    ctx.step("landmarks", len(faces), len(faces), "")
     return out
 
 
@@ -209,14 +257,16 @@ def _part_labels(face: FaceInput):
     return lab
 
 
-def transfer_target(job: Job, cfg: Config, src: PreparedFace, tgt: PreparedFace, report: Report,
-                     progress: Progress) -> TargetResult:
+def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
+                    tgt: PreparedFace) -> TargetResult:
     """Align the source onto one target, build the correspondence, transfer every shape,
     inbetween and point-cache frame, and return the target-local result to author.
 
     Raises CorrespondenceError (too few landmark pairs), JobError (nothing to transfer),
     TransferError.
     """
+
+    cfg, report = ctx.config, ctx.report
 
     s_ids, t_ids = src.landmarks.vertex_ids, tgt.landmarks.vertex_ids
     use = src.landmarks.used & tgt.landmarks.used & (s_ids >= 0) & (t_ids >= 0)
@@ -245,7 +295,7 @@ def transfer_target(job: Job, cfg: Config, src: PreparedFace, tgt: PreparedFace,
                        prim=job.source.prim_path)
 
     def relay(stage, done, total, message=""):
-        progress(stage, done, total, message or tgt.input.prim_path)
+        ctx.step(stage, done, total, message or tgt.input.prim_path)
 
     mode = cfg.correspondence.hold_markers
     authored = src.landmarks.view == "override" and tgt.landmarks.view == "override"

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from facedt_usd import api, cli
-from facedt_usd.errors import AuthoringError, InputError, JobError, LandmarkError, UsageError
+from facedt_usd.errors import (AuthoringError, InputError, JobError, LandmarkError,
+                               LandmarkIdsError, UsageError)
 from tests.fixtures.make_fixtures import ellipsoid as _ellipsoid
 from tests.fixtures.make_fixtures import sparse_blend_shape, template_landmarks
 
@@ -175,16 +176,16 @@ def test_cli_exit_codes(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     assert cli.main(["process", str(shot), "-o", str(blocker / "out")]) == 9
-    assert "cannot create the output folder" in capsys.readouterr().err
+    assert "output folder" in capsys.readouterr().err
     assert cli.main(["validate", str(shot)]) == 0
     assert json.loads((tmp_path / "o" / "report.json").read_text())["exit_code"] == 2
 
 
-def test_bad_landmark_override_is_a_usage_error(tmp_path):
+def test_bad_landmark_override_is_a_landmark_ids_error(tmp_path):
     shot = make_shot(tmp_path)
     bad = tmp_path / "lm.json"
     bad.write_text(json.dumps({"/World/Tgt/Face": [1, 2, 3]}))
-    with pytest.raises(UsageError, match="68 integers"):
+    with pytest.raises(LandmarkIdsError, match="/World/Tgt/Face: landmarks JSON .*68 ids"):
         api.process(str(shot), str(tmp_path / "o"), landmarks_json=str(bad))
 
 
@@ -223,18 +224,27 @@ def test_console_script_runs_as_a_subprocess(tmp_path):
     assert (tmp_path / "o" / "shot.facedt.usda").exists()
 
 
-def test_strict_turns_a_warning_into_exit_code_10(tmp_path, monkeypatch, capsys):
-    """A validation finding is a warning; --strict makes it fatal (exit 10) and the report says
-    so. The finding is injected: real outputs validate clean (asserted above)."""
-    import facedt_usd.usd.check as check
-
+def test_strict_turns_a_warning_into_exit_code_10(tmp_path, capsys):
+    """A zero-area triangle is a warning of the input rules (the run goes on); --strict makes
+    it fatal (exit 10) before any landmark or solve work, and the report says so."""
     shot = make_shot(tmp_path)
-    monkeypatch.setattr(check, "validate", lambda path: ["SomeValidator: injected"])
-    report = api.process(str(shot), str(tmp_path / "lenient"), options={"output.review": False})
-    assert report.exit_code == 0 and report.warnings()
+    stage = Usd.Stage.Open(str(shot))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Tgt/Face"))
+    counts = list(mesh.GetFaceVertexCountsAttr().Get()) + [3]
+    idx = list(mesh.GetFaceVertexIndicesAttr().Get()) + [0, 0, 1]
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray(idx))
+    stage.GetRootLayer().Save()
+    report = api.validate(str(shot))
+    assert report.exit_code == 0
+    [warn] = report.warnings()
+    assert warn.stage == "mesh-degenerate-triangles" and warn.prim == "/World/Tgt/Face"
+    assert f"polygon(s) {len(counts) - 1} " in warn.message
     code = cli.main(["process", str(shot), "-o", str(tmp_path / "strict"), "--strict",
                      "--set", "output.review=false", "--json"])
     assert code == 10
     data = json.loads((tmp_path / "strict" / "report.json").read_text())
     assert data["error"]["error"] == "StrictError" and data["exit_code"] == 10
+    assert "landmarks" not in data["timings"]  # stopped before any work
+    assert not (tmp_path / "strict" / "shot.facedt.usda").exists()
     assert '"exit_code": 10' in capsys.readouterr().out

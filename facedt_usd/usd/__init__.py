@@ -9,10 +9,11 @@ from facedt_usd.usd.schema import register as _register_schema
 _register_schema()
 
 from facedt_usd.usd.author import write_landmarks_only, write_outputs  # noqa: E402
-from facedt_usd.usd.check import validate, verify_outputs  # noqa: E402
-from facedt_usd.usd.read import open_stage, read_job  # noqa: E402
+from facedt_usd.usd.check import OUTPUT_RULES, verify_outputs  # noqa: E402
+from facedt_usd.usd.read import inspect_job, open_stage, read_job  # noqa: E402
+from facedt_usd.usd.rules import STAGE_RULES  # noqa: E402
 
 __all__ = [
-    "open_stage", "read_job", "write_outputs", "write_landmarks_only", "verify_outputs",
-    "validate",
+    "open_stage", "read_job", "inspect_job", "write_outputs", "write_landmarks_only",
+    "verify_outputs", "OUTPUT_RULES", "STAGE_RULES",
 ]

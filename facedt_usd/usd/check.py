@@ -16,12 +16,13 @@ import logging
 import numpy as np
 from pxr import Gf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt
 
+from facedt_usd.checks import Rule, RuleSet
 from facedt_usd.errors import AuthoringError
 from facedt_usd.job import BlendShapeData, TargetResult
 from facedt_usd.usd.evaluate import evaluate_points
 from facedt_usd.usd.schema import register
 
-__all__ = ["verify_outputs", "validate"]
+__all__ = ["verify_outputs", "OUTPUT_RULES", "UsdValidationRule"]
 
 log = logging.getLogger(__name__)
 
@@ -190,28 +191,33 @@ def verify_outputs(wrapper_path: str, results: list[TargetResult], tolerance_abs
     return report
 
 
-def validate(path: str) -> list[str]:
-    """Run every registered pxr.UsdValidation validator on the stage at ``path``.
+class UsdValidationRule(Rule):
+    """pxr.UsdValidation on a written layer: its Error findings become warnings of the run
+    (``--strict`` makes them fatal); its own warnings are logged."""
 
-    Returns
-    -------
-    list of "ErrorType: message (sites)" strings for findings of type Error (warnings logged).
-    """
-    register()
-    stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
-    if stage is None:
-        return [f"{path}: does not open"]
-    registry = UsdValidation.ValidationRegistry()
-    ctx = UsdValidation.ValidationContext(registry.GetOrLoadAllValidators())
-    errors = []
-    for err in ctx.Validate(stage):
-        if err.HasNoError():
-            continue
-        sites = ", ".join(str(s.GetPrim().GetPath()) if s.IsPrim() else str(s.GetLayer())
-                          for s in err.GetSites()) if hasattr(err, "GetSites") else ""
-        text = f"{err.GetName()}: {err.GetMessage()}" + (f" ({sites})" if sites else "")
-        if err.GetType() == UsdValidation.ValidationErrorType.Error:
-            errors.append(text)
-        else:
-            log.warning("validation %s", text)
-    return errors
+    name = "usd-validation"
+    description = "every registered pxr.UsdValidation validator passes on the written layer"
+    error = AuthoringError
+
+    def check(self, path: str):
+        register()
+        stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
+        if stage is None:
+            yield self.fail(path, "the written layer does not open")
+            return
+        registry = UsdValidation.ValidationRegistry()
+        ctx = UsdValidation.ValidationContext(registry.GetOrLoadAllValidators())
+        for err in ctx.Validate(stage):
+            if err.HasNoError():
+                continue
+            sites = ", ".join(str(s.GetPrim().GetPath()) if s.IsPrim() else str(s.GetLayer())
+                              for s in err.GetSites()) if hasattr(err, "GetSites") else ""
+            text = f"{err.GetName()}: {err.GetMessage()}" + (f" ({sites})" if sites else "")
+            if err.GetType() == UsdValidation.ValidationErrorType.Error:
+                yield self.warn(path, f"UsdValidation: {text}")
+            else:
+                log.warning("validation %s", text)
+
+
+OUTPUT_RULES = RuleSet([UsdValidationRule()])
+"""Rules run on each written layer (its path), in order."""

@@ -31,17 +31,22 @@ from __future__ import annotations
 import json
 import logging
 import os
+from dataclasses import replace
 
 import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel
 
-from facedt_usd.errors import AuthoringError, InputError, JobError
+from facedt_usd.checks import Problem, errors_of, raise_for
+from facedt_usd.checks.mesh import MESH_RULES
+from facedt_usd.errors import FaceDTError, InputError, JobError
 from facedt_usd.job import BlendShapeData, FaceInput, Inbetween, Job
-from facedt_usd.mesh import triangulate
+from facedt_usd.landmarks.ids import LandmarkIds
 from facedt_usd.parts import merge_parts
-from facedt_usd.usd.schema import FRONT_TOKENS, JOB_TYPE, check_schema_version, register
+from facedt_usd.usd.rules import STAGE_RULES, JobPlan, StageSubject, face_meshes
+from facedt_usd.usd.schema import FRONT_TOKENS, JOB_TYPE, register
 
-__all__ = ["open_stage", "read_job", "read_face", "mesh_prims", "find_jobs", "part_meshes"]
+__all__ = ["open_stage", "read_job", "inspect_job", "plan_job", "read_face", "mesh_prims",
+           "find_jobs", "part_meshes"]
 
 log = logging.getLogger(__name__)
 
@@ -118,43 +123,25 @@ def _topology(prim) -> tuple:
 
 
 def _skel_shapes(prim, n: int) -> tuple:
-    """UsdSkel blend shapes bound to ``prim`` as dense BlendShapeData, in binding order."""
+    """UsdSkel blend shapes bound to ``prim`` as dense BlendShapeData, in binding order.
+
+    The binding was checked by the ``blend-shapes`` rule (:mod:`facedt_usd.usd.rules`)."""
     binding = UsdSkel.BindingAPI(prim)
     names = list(binding.GetBlendShapesAttr().Get() or [])
     targets = binding.GetBlendShapeTargetsRel().GetForwardedTargets()
-    if len(targets) != len(names):
-        raise JobError(
-            f"skel:blendShapes has {len(names)} names but skel:blendShapeTargets "
-            f"{len(targets)} targets; fix the binding", prim=str(prim.GetPath()))
     stage = prim.GetStage()
     out = []
     for name, path in zip(names, targets):
         bs = UsdSkel.BlendShape(stage.GetPrimAtPath(path))
-        if not bs:
-            raise JobError(f"blend shape target {path} ({name}) is not a BlendShape prim",
-                           prim=str(prim.GetPath()))
         idx_attr = bs.GetPointIndicesAttr()
         idx = _np(idx_attr.Get(), np.int64) if idx_attr.HasAuthoredValue() else None
 
-        def dense(value, what):
+        def dense(value):
             if value is None:  # e.g. a shape with only normalOffsets (Pixar's twirl_a)
                 return np.zeros((n, 3))
             arr = _np(value, np.float64, (-1, 3))
-            if not np.isfinite(arr).all():
-                raise JobError(f"{what} of {name} hold NaN or infinite values; fix the shape "
-                               "or remove it from skel:blendShapes", prim=str(path))
             if idx is None:
-                if arr.shape[0] != n:
-                    raise JobError(f"{what} of {name} has {arr.shape[0]} entries for {n} points",
-                                   prim=str(path))
                 return arr
-            if arr.shape[0] != idx.size:
-                raise JobError(f"{what} of {name} has {arr.shape[0]} entries but pointIndices "
-                               f"{idx.size}", prim=str(path))
-            if idx.size and (idx.min() < 0 or idx.max() >= n):
-                bad = int(idx[(idx < 0) | (idx >= n)][0])
-                raise JobError(f"pointIndices of {name} refer to point {bad} but the mesh has "
-                               f"{n} points", prim=str(path))
             full = np.zeros((n, 3))
             np.add.at(full, idx, arr)
             return full
@@ -165,13 +152,11 @@ def _skel_shapes(prim, n: int) -> tuple:
             ib_n = ib.GetNormalOffsets()
             inbetweens.append(Inbetween(
                 name=ib.GetAttr().GetBaseName(), weight=float(ib.GetWeight()),
-                offsets=dense(ib.GetOffsets(), "inbetween offsets"),
-                normal_offsets=dense(ib_n, "inbetween normalOffsets") if ib_n else None))
+                offsets=dense(ib.GetOffsets()),
+                normal_offsets=dense(ib_n) if ib_n else None))
         out.append(BlendShapeData(
-            name=str(name), prim_path=str(path),
-            offsets=dense(bs.GetOffsetsAttr().Get(), "offsets"),
-            point_indices=idx,
-            normal_offsets=dense(normals, "normalOffsets") if normals else None,
+            name=str(name), prim_path=str(path), offsets=dense(bs.GetOffsetsAttr().Get()),
+            point_indices=idx, normal_offsets=dense(normals) if normals else None,
             inbetweens=tuple(inbetweens)))
     return tuple(out)
 
@@ -211,27 +196,49 @@ def _find_expression_group(neutral_prim):
     return found[0] if found else None
 
 
-def _schema_attr(prim) -> None:
-    attr = prim.GetAttribute("facedt:schemaVersion")
-    if attr and attr.HasAuthoredValue():
-        check_schema_version(attr.Get(), str(prim.GetPath()))
-
-
 def part_meshes(root, exclude: tuple = ()) -> list:
     """Every Mesh under ``root`` (not root itself), instance proxies included, guides and the
     subtrees at the ``exclude`` paths left out, sorted by path."""
-    out = []
-    it = iter(Usd.PrimRange(root, _PRED))
-    for p in it:
-        if p == root:
-            continue
-        if any(p.GetPath().HasPrefix(e) for e in exclude):
-            it.PruneChildren()
-            continue
-        if p.IsA(UsdGeom.Mesh) and \
-                UsdGeom.Imageable(p).ComputePurpose() != UsdGeom.Tokens.guide:
-            out.append(p)
-    return sorted(out, key=lambda p: p.GetPath())
+    return [m for m in face_meshes(root.GetStage(), str(root.GetPath()),
+                                   tuple(str(e) for e in exclude)) if m != root]
+
+
+def _read_parts(stage, path: str, with_shapes: bool, expressions: str | None,
+                cache) -> list[FaceInput]:
+    """The Mesh prims of one face read as FaceInputs (one for a Mesh prim), unchecked."""
+    prim = stage.GetPrimAtPath(path)
+    if prim.IsA(UsdGeom.Mesh):
+        return [_read_mesh(stage, prim, path, with_shapes, expressions, cache, True)]
+    kids = part_meshes(prim, (Sdf.Path(expressions),) if expressions else ())
+    return [_read_mesh(stage, k, str(k.GetPath()), with_shapes, expressions, cache, False)
+            for k in kids]
+
+
+def _checked(parts: list[FaceInput]) -> tuple[list[FaceInput], list[Problem]]:
+    """Run the mesh rules on every part; landmark primvars of clean parts become int64 ids."""
+    problems = [p for part in parts for p in MESH_RULES.run(part)]
+    if errors_of(problems):
+        return parts, problems
+    out = [part if part.landmarks is None else replace(part, landmarks=LandmarkIds.parse(
+        part.landmarks, len(part.points), part.prim_path, "primvars:facedt:landmarks").ids)
+        for part in parts]
+    return out, problems
+
+
+def _merged(stage, path: str, parts: list[FaceInput], cache, with_shapes: bool) -> FaceInput:
+    """One FaceInput from the checked parts of a face (the part itself for a Mesh prim)."""
+    prim = stage.GetPrimAtPath(path)
+    if prim.IsA(UsdGeom.Mesh):
+        return parts[0]
+    r2w = np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4)
+    face = merge_parts(parts, path, r2w)
+    if with_shapes and not face.blend_shapes and face.time_samples is None:
+        raise JobError("no mesh under this prim has blend shapes or a point cache: nothing to "
+                       "transfer (meshes: " + ", ".join(p.prim_path for p in parts) + ")",
+                       prim=path)
+    log.info("%s: face of %d meshes (%s), %d points", path, len(parts),
+             ", ".join(p.name for p in parts), len(face.points))
+    return face
 
 
 def read_face(stage: Usd.Stage, path: str, with_shapes: bool = False,
@@ -245,82 +252,71 @@ def read_face(stage: Usd.Stage, path: str, with_shapes: bool = False,
         The prim is missing, or neither a Mesh nor a prim holding meshes; a source without
         any shape.
     MeshError
-        Bad topology (no triangle, index out of range).
+        Bad topology (no triangle, index out of range), non-finite points...
+        (the first error of the mesh rules).
     """
     prim = stage.GetPrimAtPath(path) if Sdf.Path.IsValidPathString(path) else None
     if not prim:
         raise JobError("no such prim on the stage: check the path (e.g. with usdview)", prim=path)
-    cache = xform_cache or UsdGeom.XformCache(Usd.TimeCode.Default())
-    if prim.IsA(UsdGeom.Mesh):
-        return _read_mesh(stage, prim, path, with_shapes, expressions, cache, True)
-    exclude = (Sdf.Path(expressions),) if expressions else ()
-    kids = part_meshes(prim, exclude)
-    if not kids:
+    if not face_meshes(stage, path, (expressions,) if expressions else ()):
         raise JobError(f"is a {prim.GetTypeName() or 'typeless prim'}, not a Mesh, and holds "
                        "no Mesh: name the face mesh itself or the prim that holds its meshes",
                        prim=path)
-    parts = [_read_mesh(stage, k, str(k.GetPath()), with_shapes, expressions, cache, False)
-             for k in kids]
-    r2w = np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4)
-    face = merge_parts(parts, path, r2w)
-    if with_shapes and not face.blend_shapes and face.time_samples is None:
-        raise JobError("no mesh under this prim has blend shapes or a point cache: nothing to "
-                       "transfer (meshes: " + ", ".join(p.prim_path for p in parts) + ")",
-                       prim=path)
-    log.info("%s: face of %d meshes (%s), %d points", path, len(parts),
-             ", ".join(p.name for p in parts), len(face.points))
-    return face
+    cache = xform_cache or UsdGeom.XformCache(Usd.TimeCode.Default())
+    parts, problems = _checked(_read_parts(stage, path, with_shapes, expressions, cache))
+    raise_for(problems)
+    return _merged(stage, path, parts, cache, with_shapes)
 
 
 def _read_mesh(stage, prim, path, with_shapes, expressions, cache, require_shapes) -> FaceInput:
-    """One Mesh prim as a FaceInput (``require_shapes``: a lone source must bring shapes)."""
-    _schema_attr(prim)
+    """One Mesh prim as a FaceInput, unchecked (the mesh rules judge its arrays;
+    ``require_shapes``: a lone source must bring shapes)."""
     mesh = UsdGeom.Mesh(prim)
     pattr = mesh.GetPointsAttr()
     points = _points_at_default(pattr)
-    if points is None or points.shape[0] == 0:
-        raise JobError("mesh has no points", prim=path)
+    points = np.zeros((0, 3)) if points is None else points
     counts = _np(mesh.GetFaceVertexCountsAttr().Get(), np.int64)
     indices = _np(mesh.GetFaceVertexIndicesAttr().Get(), np.int64)
-    triangulate(counts, indices, points.shape[0], name=path)  # raises MeshError
     l2w = np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4)
 
     time_samples = None
     times = pattr.GetTimeSamples()
     if len(times) > 1:
         pts = np.stack([_np(pattr.Get(t), np.float64, (-1, 3)) for t in times])
-        if pts.shape[1] != points.shape[0]:
-            raise JobError("time-sampled points change their count over time: a point cache "
-                           "must keep its topology", prim=path)
         time_samples = (np.asarray(times, dtype=np.float64), pts)
 
     landmarks = None
     lm = UsdGeom.PrimvarsAPI(prim).GetPrimvar("facedt:landmarks")
     if lm and lm.HasAuthoredValue():
-        landmarks = _np(lm.Get(), np.int64)
-        if landmarks.shape != (68,) or landmarks.max() >= points.shape[0] or landmarks.min() < -1:
-            raise JobError("primvars:facedt:landmarks must hold 68 vertex ids (-1 unused) of "
-                           "this mesh; fix or remove it", prim=path)
+        value = lm.Get()
+        landmarks = np.asarray(list(value) if value is not None else [])  # LandmarkIds checks
 
     shapes = ()
     if with_shapes:
-        group = stage.GetPrimAtPath(expressions) if expressions else None
-        if expressions and not group:
-            raise JobError("expression set prim not found", prim=expressions)
-        if group is not None and (require_shapes or _matches_group(group, prim)):
-            shapes = _expression_shapes(group, prim, points)
-        elif _has_skel_shapes(prim):
-            shapes = _skel_shapes(prim, points.shape[0])
-        elif time_samples is None and require_shapes:
-            group = _find_expression_group(prim)
-            if group is not None:
-                shapes = _expression_shapes(group, prim, points)
-        if not shapes and time_samples is None and require_shapes:
-            raise JobError("the source has no blend shapes, no expression meshes and no "
-                           "point cache: nothing to transfer", prim=path)
+        shapes = _source_shapes(stage, prim, path, points, expressions, time_samples,
+                                require_shapes)
     return FaceInput(prim_path=path, points=points, face_vertex_counts=counts,
                      face_vertex_indices=indices, local_to_world=l2w, blend_shapes=shapes,
                      landmarks=landmarks, time_samples=time_samples)
+
+
+def _source_shapes(stage, prim, path, points, expressions, time_samples, require_shapes):
+    group = stage.GetPrimAtPath(expressions) if expressions else None
+    if expressions and not group:
+        raise JobError("expression set prim not found", prim=expressions)
+    shapes = ()
+    if group is not None and (require_shapes or _matches_group(group, prim)):
+        shapes = _expression_shapes(group, prim, points)
+    elif _has_skel_shapes(prim):
+        shapes = _skel_shapes(prim, points.shape[0])
+    elif time_samples is None and require_shapes:
+        group = _find_expression_group(prim)
+        if group is not None:
+            shapes = _expression_shapes(group, prim, points)
+    if not shapes and time_samples is None and require_shapes:
+        raise JobError("the source has no blend shapes, no expression meshes and no "
+                       "point cache: nothing to transfer", prim=path)
+    return shapes
 
 
 def _matches_group(group, prim) -> bool:
@@ -370,25 +366,98 @@ def _rel_targets(prim, name) -> list[str]:
     return [str(p) for p in rel.GetForwardedTargets()] if rel else []
 
 
-def _check_authorable(stage, targets) -> None:
-    """Refuse, before any work, a target whose blend shapes could not evaluate once authored."""
-    from facedt_usd.usd.author import skel_root_problem
+def plan_job(stage, path, source: str | None = None,
+             targets: list[str] | None = None) -> JobPlan:
+    """Who is the source and who are the targets (flags, else the FaceDTJob prim, else the
+    stage's only candidates). The job prim's attributes are judged by the ``job-prim`` rule;
+    a job prim that names no source or targets gives an empty entry (the ``face-prims`` rule
+    says so).
 
-    for t in targets:
-        if t.parts:
-            root = stage.GetPrimAtPath(t.prim_path)
-            meshes = [stage.GetPrimAtPath(p[0]) for p in t.parts]
-        else:
-            root, meshes = None, [stage.GetPrimAtPath(t.prim_path)]
-        for m in meshes:
-            problem = skel_root_problem(m, root)
-            if problem:
-                raise AuthoringError(problem, prim=str(m.GetPath()))
+    Raises JobError when the stage leaves the roles ambiguous.
+    """
+    jobs = find_jobs(stage)
+    plan = JobPlan(source="", targets=[])
+    if len(jobs) > 1 and not (source and targets):
+        raise JobError("several FaceDTJob prims: " + ", ".join(str(j.GetPath()) for j in jobs)
+                       + "; pass --source and --target, or keep one job per shot",
+                       prim=os.fspath(path))
+    if jobs:
+        job_prim = jobs[0]
+        js = _rel_targets(job_prim, "facedt:source")
+        je = _rel_targets(job_prim, "facedt:expressions")
+        plan.job_prim = str(job_prim.GetPath())
+        plan.source = source or (js[0] if js else "")
+        plan.targets = list(targets or _rel_targets(job_prim, "facedt:targets"))
+        plan.expressions = je[0] if je else None
+        text = job_prim.GetAttribute("facedt:options").Get()
+        try:
+            options = json.loads(text) if isinstance(text, str) and text else {}
+        except json.JSONDecodeError:
+            options = {}
+        plan.options = options if isinstance(options, dict) else {}
+        tok = job_prim.GetAttribute("facedt:front").Get()
+        plan.front = tok if isinstance(tok, str) and tok in FRONT_TOKENS and tok else None
+        return plan
+    if not source or not targets:
+        auto_src, auto_tgt = _auto_job(stage) if not source else (source, None)
+        source = source or auto_src
+        if not targets:
+            targets = auto_tgt or _auto_targets_for(stage, source)
+    plan.source, plan.targets = source, list(dict.fromkeys(targets))
+    return plan
+
+
+def inspect_job(path, source: str | None = None, targets: list[str] | None = None,
+                authoring: bool = False) -> tuple[Job | None, list[Problem]]:
+    """Open the shot, run every input rule (stage, then mesh rules) and read the job.
+
+    Returns
+    -------
+    (job, problems): ``job`` is None when a problem of severity ``error`` was found (the
+    rules after a failed set are not run: the arrays they judge cannot be read).
+
+    Raises
+    ------
+    InputError
+        The file cannot be opened; JobError: the roles cannot be told.
+    """
+    stage = open_stage(path)
+    plan = plan_job(stage, path, source, targets)
+    problems = STAGE_RULES.run(StageSubject(stage, os.fspath(path), plan, authoring))
+    if errors_of(problems):
+        return None, problems
+    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    faces = []
+    for i, face_path in enumerate([plan.source, *plan.targets]):
+        try:
+            parts, found = _checked(_read_parts(stage, face_path, i == 0, plan.expressions,
+                                                cache))
+            problems += found
+            if not errors_of(found):
+                faces.append(_merged(stage, face_path, parts, cache, i == 0))
+        except FaceDTError as exc:
+            problems.append(Problem("read", "error", exc.prim or face_path, exc.detail,
+                                    type(exc)))
+    if errors_of(problems):
+        return None, problems
+    time_codes = None
+    if stage.HasAuthoredTimeCodeRange():
+        time_codes = (float(stage.GetStartTimeCode()), float(stage.GetEndTimeCode()),
+                      float(stage.GetTimeCodesPerSecond()))
+    log.info("job: source %s (%d shapes), targets %s", plan.source,
+             len(faces[0].blend_shapes), plan.targets)
+    job = Job(stage_path=os.path.abspath(os.fspath(path)), source=faces[0],
+              targets=tuple(faces[1:]), up_axis=str(UsdGeom.GetStageUpAxis(stage)),
+              meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
+              front=plan.front, options=plan.options, job_prim=plan.job_prim,
+              time_codes=time_codes)
+    return job, problems
 
 
 def read_job(path, source: str | None = None, targets: list[str] | None = None,
              authoring: bool = False) -> Job:
-    """Read the shot at ``path`` into a Job.
+    """Read the shot at ``path`` into a Job, refusing it on the first error of the input rules
+    (:func:`inspect_job` returns them all).
 
     Parameters
     ----------
@@ -400,85 +469,11 @@ def read_job(path, source: str | None = None, targets: list[str] | None = None,
 
     Raises
     ------
-    InputError, JobError, MeshError
+    InputError, JobError, MeshError, LandmarkIdsError, AuthoringError
     """
-    stage = open_stage(path)
-    for layer in stage.GetUsedLayers():
-        data = layer.customLayerData.get("facedt")
-        if isinstance(data, dict) and "schemaVersion" in data:
-            check_schema_version(data["schemaVersion"], layer.identifier)
-    jobs = find_jobs(stage)
-    job_prim = None
-    options: dict = {}
-    front = None
-    expressions = None
-    if len(jobs) > 1 and not (source and targets):
-        raise JobError("several FaceDTJob prims: " + ", ".join(str(j.GetPath()) for j in jobs)
-                       + "; pass --source and --target, or keep one job per shot",
-                       prim=os.fspath(path))
-    if jobs:
-        job_prim = jobs[0]
-        js = _rel_targets(job_prim, "facedt:source")
-        jt = _rel_targets(job_prim, "facedt:targets")
-        je = _rel_targets(job_prim, "facedt:expressions")
-        jp = str(job_prim.GetPath())
-        _schema_attr(job_prim)
-        if len(js) > 1:
-            raise JobError(f"facedt:source has {len(js)} targets; name exactly one", prim=jp)
-        source = source or (js[0] if js else None)
-        targets = targets or jt
-        expressions = je[0] if je else None
-        text = job_prim.GetAttribute("facedt:options").Get() or "{}"
-        try:
-            options = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise JobError(f"facedt:options is not valid JSON ({exc}); fix it", prim=jp)
-        if not isinstance(options, dict):
-            raise JobError("facedt:options must be a JSON object", prim=jp)
-        tok = job_prim.GetAttribute("facedt:front").Get() or ""
-        if tok not in FRONT_TOKENS:
-            raise JobError(f"facedt:front {tok!r} is not one of {FRONT_TOKENS}", prim=jp)
-        front = tok or None
-        if not source or not targets:
-            raise JobError("the job names no " + ("source" if not source else "targets")
-                           + ": author facedt:source / facedt:targets or pass the flags",
-                           prim=jp)
-    if not source or not targets:
-        auto_src, auto_tgt = _auto_job(stage) if not source else (source, None)
-        source = source or auto_src
-        if not targets:
-            targets = auto_tgt or _auto_targets_for(stage, source)
-    targets = list(dict.fromkeys(targets))
-    if source in targets:
-        raise JobError("the source is also listed as a target", prim=source)
-
-    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
-    src = read_face(stage, source, with_shapes=True, expressions=expressions, xform_cache=cache)
-    tgts = tuple(read_face(stage, t, xform_cache=cache) for t in targets)
-    _check_disjoint(src, tgts)
-    if authoring:
-        _check_authorable(stage, tgts)
-    time_codes = None
-    if stage.HasAuthoredTimeCodeRange():
-        time_codes = (float(stage.GetStartTimeCode()), float(stage.GetEndTimeCode()),
-                      float(stage.GetTimeCodesPerSecond()))
-    log.info("job: source %s (%d shapes), targets %s", source, len(src.blend_shapes), targets)
-    return Job(stage_path=os.path.abspath(os.fspath(path)), source=src, targets=tgts,
-               up_axis=str(UsdGeom.GetStageUpAxis(stage)),
-               meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
-               front=front, options=options,
-               job_prim=str(job_prim.GetPath()) if job_prim else None, time_codes=time_codes)
-
-
-def _check_disjoint(src: FaceInput, tgts: tuple) -> None:
-    """No mesh may belong to two faces (a target inside the source's root, nested roots)."""
-    owner: dict = {}
-    for face in (src, *tgts):
-        for mesh in ([p[0] for p in face.parts] or [face.prim_path]):
-            if mesh in owner:
-                raise JobError(f"is part of both {owner[mesh]} and {face.prim_path}: name "
-                               "faces whose meshes do not overlap", prim=mesh)
-            owner[mesh] = face.prim_path
+    job, problems = inspect_job(path, source, targets, authoring)
+    raise_for(problems)
+    return job
 
 
 def _auto_targets_for(stage, source: str) -> list[str]:

@@ -7,7 +7,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel
 from facedt_usd.errors import AuthoringError
 from facedt_usd.job import ShapeResult, TargetResult
 from facedt_usd.usd.author import write_landmarks_only, write_outputs
-from facedt_usd.usd.check import validate, verify_outputs
+from facedt_usd.usd.check import OUTPUT_RULES, verify_outputs
 from facedt_usd.usd.read import read_job
 
 from .conftest import fake_results
@@ -32,7 +32,7 @@ def run(fixtures, name, tmp_path, **kw):
 
 def check_valid(out):
     for key in ("wrapper", "delta"):
-        errs = validate(out[key])
+        errs = OUTPUT_RULES.run(out[key])
         VALIDATION_COUNTS[out[key]] = len(errs)
         assert errs == [], errs
 

@@ -11,7 +11,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel
 from facedt_usd import api
 from facedt_usd.errors import JobError
 from facedt_usd.usd.author import write_outputs
-from facedt_usd.usd.check import validate, verify_outputs
+from facedt_usd.usd.check import OUTPUT_RULES, verify_outputs
 from facedt_usd.usd.read import read_job
 
 from .conftest import fake_results
@@ -185,7 +185,7 @@ def test_two_targets_under_one_parent_share_one_animation(fixtures, tmp_path):
     report = verify_outputs(out["wrapper"], res, 1e-5)
     assert report["/World/Tgts/A"]["frames_checked"] == 4
     assert report["/World/Tgts/B"]["frames_checked"] == 4
-    assert validate(out["wrapper"]) == [] and validate(out["delta"]) == []
+    assert OUTPUT_RULES.run(out["wrapper"]) == [] and OUTPUT_RULES.run(out["delta"]) == []
 
 
 def _copy(fixtures, tmp_path, name="skel_job.usda"):

@@ -1,0 +1,94 @@
+"""Rules on the job as a whole and on where it will be written (pure Python/numpy).
+
+They run after the stage and mesh rules, on a :class:`RunInputs`: the job read from the stage,
+the landmark ids given from outside (``--landmarks-json``, API overrides) and the output files
+the command will write.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+from facedt_usd.checks import Rule, RuleSet
+from facedt_usd.errors import AuthoringError, JobError
+from facedt_usd.job import Job
+from facedt_usd.landmarks.ids import LandmarkIds
+
+__all__ = ["RunInputs", "JOB_RULES", "LandmarkOverridesRule", "OutputFolderRule"]
+
+
+@dataclass
+class RunInputs:
+    """What the job rules look at.
+
+    job : the Job read from the stage
+    overrides : {prim path: 68 raw values} landmark ids given instead of detection
+    overrides_origin : where they came from (``landmarks JSON <file>``, ``overrides``)
+    outdir : the output folder, or None (``validate``: nothing is written)
+    outputs : {role: (path, "file" or "folder")} the names the command will write in outdir
+    """
+
+    job: Job
+    overrides: dict = field(default_factory=dict)
+    overrides_origin: str = "overrides"
+    outdir: str | None = None
+    outputs: dict = field(default_factory=dict)
+
+
+class LandmarkOverridesRule(Rule):
+    name = "landmark-overrides"
+    description = "landmark ids given from outside name a face of the job and fit its mesh"
+    error = JobError
+
+    def check(self, r: RunInputs):
+        faces = {f.prim_path: f for f in (r.job.source, *r.job.targets)}
+        for prim, values in r.overrides.items():
+            face = faces.get(prim)
+            if face is None:
+                yield self.fail(prim, f"{r.overrides_origin} names a prim that is not a face of "
+                                "this job; valid prims: " + ", ".join(faces)
+                                + " (fix the key, or add the prim with --target)")
+                continue
+            try:
+                LandmarkIds.parse(values, len(face.points), prim, r.overrides_origin)
+            except JobError as exc:  # LandmarkIdsError
+                yield self.fail(prim, exc.detail, type(exc))
+
+
+class OutputFolderRule(Rule):
+    name = "output-folder"
+    description = ("the output folder can be created and written, and no output name is taken "
+                   "by something of the wrong kind (a file where a folder goes, or the reverse)")
+    error = AuthoringError
+
+    def check(self, r: RunInputs):
+        if r.outdir is None:
+            return
+        out = os.path.abspath(r.outdir)
+        existing = out
+        while not os.path.exists(existing):
+            parent = os.path.dirname(existing)
+            if parent == existing:
+                break
+            existing = parent
+        if not os.path.isdir(existing):
+            yield self.fail(existing, f"is a file, so the output folder {out} cannot be created "
+                            "there: choose another -o OUTDIR")
+            return
+        if not os.access(existing, os.W_OK | os.X_OK):
+            what = "output folder" if existing == out else f"folder that would hold {out}"
+            yield self.fail(existing, f"the {what} is not writable by this user: fix its "
+                            "permissions or choose another -o OUTDIR")
+            return
+        for role, (path, kind) in r.outputs.items():
+            if kind == "folder" and os.path.exists(path) and not os.path.isdir(path):
+                yield self.fail(path, f"the {role} folder's name is taken by a file: remove or "
+                                "rename it, or choose another -o OUTDIR")
+            elif kind == "file" and os.path.isdir(path):
+                yield self.fail(path, f"the {role} file's name is taken by a folder: remove or "
+                                "rename it, or choose another -o OUTDIR")
+
+
+JOB_RULES = RuleSet([LandmarkOverridesRule(), OutputFolderRule()])
+"""The job rules in run order."""
