@@ -24,15 +24,14 @@ from pathlib import Path
 
 import facedt_usd.usd  # noqa: F401  (registers the USD schema before any stage is opened)
 from facedt_usd import __version__
-from facedt_usd.config import Config
 from facedt_usd.checks import raise_for
 from facedt_usd.checks.job import JOB_RULES, RunInputs
+from facedt_usd.config import Config
 from facedt_usd.errors import AuthoringError, FaceDTError, StrictError, UsageError
 from facedt_usd.job import Job
 from facedt_usd.mesh import FaceMesh
 from facedt_usd.parts import split_ids, split_result
-from facedt_usd.pipeline import (PreparedFace, Progress, RunContext, prepare_faces,
-                                 transfer_target)
+from facedt_usd.pipeline import PreparedFace, Progress, RunContext, prepare_faces, transfer_target
 from facedt_usd.report import Report
 from facedt_usd.usd.author import file_sha256
 

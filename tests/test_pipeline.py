@@ -16,8 +16,14 @@ import numpy as np
 import pytest
 
 from facedt_usd import api, cli
-from facedt_usd.errors import (AuthoringError, InputError, JobError, LandmarkError,
-                               LandmarkIdsError, UsageError)
+from facedt_usd.errors import (
+    AuthoringError,
+    InputError,
+    JobError,
+    LandmarkError,
+    LandmarkIdsError,
+    UsageError,
+)
 from tests.fixtures.make_fixtures import ellipsoid as _ellipsoid
 from tests.fixtures.make_fixtures import sparse_blend_shape, template_landmarks
 

@@ -337,7 +337,8 @@ class OwnOutputRule(Rule):
 
 class TargetSkelRootRule(Rule):
     name = "target-skel-root"
-    description = "blend shapes authored on each target can evaluate (a SkelRoot or a parent to retype)"
+    description = ("blend shapes authored on each target can evaluate (a SkelRoot above it or a "
+                   "parent to retype)")
     error = AuthoringError
 
     def check(self, s: StageSubject):
