@@ -43,17 +43,17 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 import facedt_usd.usd  # noqa: F401  (registers the USD schema before any stage is opened)
 from facedt_usd import __version__
+from facedt_usd.checks import raise_for
+from facedt_usd.checks.job import JOB_RULES, RunInputs
 from facedt_usd.config import Config
 from facedt_usd.errors import AuthoringError, CancelledError, FaceDTError, StrictError, UsageError
 from facedt_usd.job import Job
 from facedt_usd.mesh import FaceMesh
-from facedt_usd.outputs import REVIEW, TIMINGS, OutputFolder
+from facedt_usd.outputs import REPORT, REVIEW, TIMINGS, OutputFolder
 from facedt_usd.parts import split_ids, split_result
-from facedt_usd.pipeline import PreparedFace, Progress, prepare_faces, transfer_target
+from facedt_usd.pipeline import PreparedFace, Progress, RunContext, prepare_faces, transfer_target
 from facedt_usd.report import Report
 from facedt_usd.usd.author import file_sha256
 
@@ -74,41 +74,34 @@ def _config(job: Job, options: dict | None, strict: bool | None) -> Config:
     return cfg
 
 
-def _parse_overrides(data: dict, where: str) -> dict:
-    """{prim path: (68,) int64} from ``{"/Prim/Path": [68 ids, -1 unused]}``."""
-    out = {}
-    for prim, ids in data.items():
-        arr = np.asarray(ids)
-        if arr.shape != (68,) or not np.issubdtype(arr.dtype, np.integer):
-            raise UsageError(f"entry {prim!r} must be a list of 68 integers (-1 for unused)",
-                             prim=where)
-        out[str(prim)] = arr.astype(np.int64)
-    return out
-
-
 def _read_landmarks_json(path: str | None) -> dict:
-    """{prim path: (68,) int64} from a JSON file ``{"/Prim/Path": [68 ids, -1 unused]}``."""
+    """{prim path: raw values} from a JSON file ``{"/Prim/Path": [68 ids, -1 unused]}``; the
+    values are judged by the ``landmark-overrides`` rule (LandmarkIds.parse)."""
     if not path:
         return {}
     try:
         with open(path, encoding="utf-8") as fh:
             data = json.load(fh)
-    except (OSError, ValueError) as exc:
-        raise UsageError(f"cannot read landmarks JSON: {exc}", prim=str(path)) from None
+    except OSError as exc:
+        raise UsageError(f"cannot read the landmarks JSON ({exc.strerror}): check the path "
+                         "given to --landmarks-json", prim=str(path)) from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise UsageError(f"the landmarks JSON cannot be decoded ({exc}): write it as UTF-8 JSON "
+                         '{"/prim/path": [68 vertex ids, -1 unused]}', prim=str(path)) from None
     if not isinstance(data, dict):
-        raise UsageError("landmarks JSON must map prim paths to lists of 68 vertex ids",
-                         prim=str(path))
-    return _parse_overrides(data, str(path))
+        raise UsageError("the landmarks JSON must map prim paths to lists of 68 vertex ids "
+                         '({"/prim/path": [68 ids, -1 unused]})', prim=str(path))
+    return {str(k): v for k, v in data.items()}
 
 
-def _write_reviews(faces: list[PreparedFace], out: OutputFolder, report: Report,
-                   progress: Progress = _noop) -> None:
+def _write_reviews(faces: list[PreparedFace], ctx: RunContext, out: OutputFolder) -> None:
     from facedt_usd.review import write_contact_sheet, write_face_review
 
+    report = ctx.report
     folder = Path(out.staged(REVIEW))
     folder.mkdir(parents=True, exist_ok=True)
     for i, f in enumerate(faces):
-        progress("review", i, len(faces), f.input.prim_path)
+        ctx.step("review", i, len(faces), f.input.prim_path)
         exr = folder / f"{f.review_name}.exr"
         png = folder / f"{f.review_name}.png"
         write_face_review(str(exr), str(png), f.landmarks, title=f.input.prim_path,
@@ -120,7 +113,7 @@ def _write_reviews(faces: list[PreparedFace], out: OutputFolder, report: Report,
     write_contact_sheet(str(sheet), [(f.input.prim_path, str(folder / f"{f.review_name}.png"))
                                      for f in faces])
     report.outputs["contact_sheet"] = out.relative(sheet)
-    progress("review", len(faces), len(faces), "")
+    ctx.step("review", len(faces), len(faces), "")
 
 
 def _provenance(path: str, cfg: Config, job: Job) -> dict:
@@ -136,8 +129,9 @@ def _provenance(path: str, cfg: Config, job: Job) -> dict:
 
 
 class _Tracker:
-    """The run's progress relay: remembers the current stage, checks ``cancel`` at every call
-    and marks an exception raised by the caller's callbacks, so the report can say so."""
+    """The run's progress relay (``RunContext.progress``) and cancel check
+    (``RunContext.cancel``): remembers the current stage and marks an exception raised by the
+    caller's callbacks, so the report can say so."""
 
     def __init__(self, callback: Progress | None, cancel):
         self.callback = callback or _noop
@@ -160,12 +154,16 @@ class _Tracker:
 
     def __call__(self, stage: str, done: int, total: int, message: str = "") -> None:
         self.stage = stage
-        self.check()
         try:
             self.callback(stage, done, total, message)
         except BaseException as exc:
             self.callback_error = exc
             raise
+
+    def step(self, stage: str, done: int, total: int, message: str = "") -> None:
+        """What RunContext.step does: progress, then the cancel check."""
+        self(stage, done, total, message)
+        self.check()
 
 
 def _ended(report: Report, exc: BaseException, track: _Tracker) -> None:
@@ -192,31 +190,55 @@ def _ended(report: Report, exc: BaseException, track: _Tracker) -> None:
                                "final names"}
 
 
-def _overrides(landmarks_json: str | None, landmarks: dict | None) -> dict:
-    """Landmark overrides from the JSON file and the plain data (the data wins per prim)."""
-    out = _read_landmarks_json(landmarks_json)
-    if landmarks is not None:
-        if not isinstance(landmarks, dict):
-            raise UsageError("landmarks must map prim paths to lists of 68 vertex ids",
-                             prim="landmarks")
-        out.update(_parse_overrides(landmarks, "landmarks"))
-    return out
+def _output_names(out: OutputFolder) -> dict:
+    """{role: (path, "file"/"folder")} the run writes in the output folder (output rule)."""
+    roles = dict(zip(("wrapper", "delta", "input"), out.names))
+    names = {role: (out.final(n), "file") for role, n in roles.items()}
+    names.update(report=(out.final(REPORT), "file"), timings=(out.final(TIMINGS), "file"),
+                 review=(out.final(REVIEW), "folder"))
+    return names
 
 
-def _check_override_prims(overrides: dict, job: Job) -> None:
-    faces = [job.source.prim_path, *(t.prim_path for t in job.targets)]
-    unknown = sorted(set(overrides) - set(faces))
-    if unknown:
-        raise UsageError(f"landmark ids are given for {', '.join(unknown)}, which is not a face "
-                         f"of this job ({', '.join(faces)}); fix the prim path", prim=unknown[0])
+def _input_file(ref, out: OutputFolder | None, scratch: list) -> str:
+    """The file to read: the input path, or the stage flattened (into the staging folder; for
+    ``validate`` into a scratch folder that is removed)."""
+    from facedt_usd.usd.inputs import flatten_input
+
+    if not ref.flatten:
+        return ref.path
+    if out is not None:
+        _make_folder(out)
+        return flatten_input(ref, out.staged(ref.flattened_name))
+    scratch.append(tempfile.TemporaryDirectory(prefix="facedt-validate-"))
+    return flatten_input(ref, os.path.join(scratch[-1].name, ref.flattened_name))
 
 
-def _check_outputs(out: OutputFolder, ref) -> None:
-    """Before any work: the output folder is usable and the input composes no file this run
-    would replace (a shot in OUTDIR that sublayers an earlier delta there)."""
+def _checked_job(command: str, path: str, out: OutputFolder | None, report: Report, *, source,
+                 targets, overrides: dict, origin: str) -> Job:
+    """Read the job and run every input rule (stage, mesh, job, output folder) before any
+    work; every problem goes into the report; the first error is raised."""
+    from facedt_usd.usd.read import inspect_job
+
+    with report.timed("read"):
+        job, problems = inspect_job(str(path), source=source,
+                                    targets=list(targets) if targets else None,
+                                    authoring=command in ("process", "validate"))
+        if job is not None:
+            problems += JOB_RULES.run(RunInputs(
+                job, overrides, origin, None if out is None else out.root,
+                _output_names(out) if out is not None else {}))
+    for p in problems:
+        report.add(p.severity, p.prim, p.message, p.rule)
+    raise_for(problems)
+    return job
+
+
+def _claim_outputs(out: OutputFolder, ref) -> None:
+    """Before any work: refuse an input that composes a file this run would replace (a shot in
+    OUTDIR sublayering an earlier delta there). From then on a stopped run clears what an
+    earlier run left at the final names."""
     from facedt_usd.usd.inputs import used_layer_files
 
-    out.check()
     if not ref.flatten and os.path.isfile(ref.path):
         clash = sorted(used_layer_files(ref.path) & {out.final(n) for n in out.names})
         if clash:
@@ -225,26 +247,25 @@ def _check_outputs(out: OutputFolder, ref) -> None:
     out.ready = True
 
 
-def _read(ref, out: OutputFolder | None, scratch: list, source, targets, command: str) -> Job:
-    """Read the job from the input path, or from the flattened stage."""
-    from facedt_usd.usd.inputs import flatten_input
-    from facedt_usd.usd.read import read_job
-
-    path = ref.path
-    if ref.flatten:
-        if out is not None:
-            path = out.staged(ref.flattened_name)
-        else:  # validate: nothing is kept
-            scratch.append(tempfile.TemporaryDirectory(prefix="facedt-validate-"))
-            path = os.path.join(scratch[-1].name, ref.flattened_name)
-        flatten_input(ref, path)
-    return read_job(path, source=source, targets=list(targets) if targets else None,
-                    authoring=command == "process")
+def _make_folder(out: OutputFolder) -> None:
+    try:
+        os.makedirs(out.root, exist_ok=True)
+    except OSError as exc:
+        raise AuthoringError(f"cannot create the output folder ({exc.strerror}); choose "
+                             "another -o OUTDIR", prim=out.root) from None
 
 
-def _run(command: str, stage, outdir: str, body, *, source=None, targets=None,
-         options=None, strict=None, progress=None, cancel=None, read_only=False,
-         overrides=None) -> Report:
+def _strict_inputs(report: Report, cfg: Config) -> None:
+    """Under --strict a warning of the input rules stops the run before any work."""
+    warn = report.warnings()
+    if cfg.strict and warn:
+        raise StrictError(f"{len(warn)} finding(s) of the input checks under --strict; first: "
+                          f"{warn[0]}")
+
+
+def _run(command: str, stage, outdir: str | None, stages, *, source=None, targets=None,
+         options=None, strict=None, progress=None, cancel=None, front=None, overrides=None,
+         origin="overrides") -> Report:
     from facedt_usd.usd.inputs import describe_input
 
     track = _Tracker(progress, cancel)
@@ -253,22 +274,19 @@ def _run(command: str, stage, outdir: str, body, *, source=None, targets=None,
     t0 = time.perf_counter()
     try:
         ref = describe_input(stage)
-        names = [f"{ref.stem}.facedt.usda", f"{ref.stem}.facedt.usdc"]
-        if ref.flatten:
-            names.append(ref.flattened_name)
-        if not read_only:
-            out = OutputFolder(outdir, names)
+        if outdir is not None:
+            names = [f"{ref.stem}.facedt.usda", f"{ref.stem}.facedt.usdc"]
+            out = OutputFolder(outdir, names + ([ref.flattened_name] if ref.flatten else []))
             out.input = ref
             report.output_dir = out.root
-        given = ref.identifier if out is None else (
-            ref.flattened_name if ref.flatten else out.relative(ref.path))
-        report.inputs = {"stage": given, "source": source, "targets": list(targets or [])}
+        report.inputs = {"stage": ref.identifier if out is None else (
+            ref.flattened_name if ref.flatten else out.relative(ref.path)),
+            "source": source, "targets": list(targets or [])}
         if out is not None:
-            _check_outputs(out, ref)
-        track("read", 0, 1, ref.identifier)
-        with report.timed("read"):
-            job = _read(ref, out, scratch, source, targets, command)
-        _check_override_prims(overrides or {}, job)
+            _claim_outputs(out, ref)
+        track.step("read", 0, 1, ref.identifier)
+        job = _checked_job(command, _input_file(ref, out, scratch), out, report, source=source,
+                           targets=targets, overrides=overrides or {}, origin=origin)
         cfg = _config(job, options, strict)
         report.config = cfg.to_dict()
         report.inputs.update({
@@ -278,13 +296,18 @@ def _run(command: str, stage, outdir: str, body, *, source=None, targets=None,
             "job_prim": job.job_prim,
             "source_shapes": [b.name for b in job.source.blend_shapes],
         })
-        track("read", 1, 1, ref.identifier)
-        body(job, cfg, report, out, track)
+        _strict_inputs(report, cfg)
+        if out is not None:
+            _make_folder(out)
+        track.step("read", 1, 1, ref.identifier)
+        ctx = RunContext(cfg, report, track, None if out is None else Path(out.root),
+                         cancel=track.check, front=front, overrides=dict(overrides or {}))
+        stages(job, ctx, out)
         if cfg.strict and report.warnings():
             warn = report.warnings()
             raise StrictError(f"{len(warn)} finding(s) under --strict; first: {warn[0]}")
         if out is not None:
-            track("commit", 0, 1, out.root)
+            track.step("commit", 0, 1, out.root)
             report.outputs["timings"] = TIMINGS
         report.timings["total"] = time.perf_counter() - t0
         report.status = "ok"
@@ -330,37 +353,110 @@ def _staged_layers(write, job: Job, cfg: Config, out: OutputFolder, report: Repo
     return paths
 
 
-def _check_layers(paths: dict, results, faces, cfg: Config, out: OutputFolder,
-                  report: Report, progress: Progress) -> None:
+def _check_layers(paths: dict, results, faces, ctx: RunContext, out: OutputFolder) -> None:
     """Check the staged layers as they will resolve from the output folder: UsdSkel
-    evaluation of every shape (``output.verify``; not for ``landmarks``) and UsdValidation."""
+    evaluation of every shape (``output.verify``; not for ``landmarks``) and the output rules
+    (UsdValidation)."""
     from facedt_usd.usd.author import verification_layer
-    from facedt_usd.usd.check import validate as validate_layer
-    from facedt_usd.usd.check import verify_outputs
+    from facedt_usd.usd.check import OUTPUT_RULES, verify_outputs
 
-    progress("verify", 0, 1, report.outputs["wrapper"])
+    cfg, report = ctx.config, ctx.report
+    ctx.step("verify", 0, 1, report.outputs["wrapper"])
     staged = {out.final(out.relative(p)): p for p in paths.values()}
     if out.input.flatten:
         staged[out.final(out.input.flattened_name)] = out.staged(out.input.flattened_name)
     layer = verification_layer(paths["wrapper"], out.final(report.outputs["wrapper"]), staged)
-    if results is None:
-        progress("verify", 1, 1, "")
-        return
-    if cfg.output.verify:
-        with report.timed("verify"):
-            # tolerance relative to the smallest target (local units)
-            tol = min(cfg.output.verify_tolerance * f.mesh.face_size / f.frame.scale
-                      for f in faces[1:])
-            report.outputs["verify"] = verify_outputs(layer.identifier, results, tol)
-    with report.timed("validate"):
-        counts = {}
-        for key, target in (("wrapper", layer.identifier), ("delta", paths["delta"])):
-            errors = validate_layer(target)
-            counts[key] = len(errors)
-            for e in errors:
-                report.add("warning", report.outputs[key], f"UsdValidation: {e}", "validate")
-        report.outputs["validation_errors"] = counts
-    progress("verify", 1, 1, "")
+    if results is not None:
+        if cfg.output.verify:
+            with report.timed("verify"):
+                # tolerance relative to the smallest target (local units)
+                tol = min(cfg.output.verify_tolerance * f.mesh.face_size / f.frame.scale
+                          for f in faces[1:])
+                report.outputs["verify"] = verify_outputs(layer.identifier, results, tol)
+        with report.timed("validate"):
+            counts = {}
+            for key, target in (("wrapper", layer.identifier), ("delta", paths["delta"])):
+                problems = OUTPUT_RULES.run(target)
+                counts[key] = len(problems)
+                for p in problems:
+                    report.add(p.severity, report.outputs[key], p.message, "validate")
+            report.outputs["validation_errors"] = counts
+    ctx.step("verify", 1, 1, "")
+
+
+def _process_stages(job: Job, ctx: RunContext, out: OutputFolder) -> None:
+    """landmarks -> transfer per target -> author -> verify -> validate -> review."""
+    from facedt_usd.usd.author import write_outputs
+
+    cfg, report = ctx.config, ctx.report
+    faces = prepare_faces(job, ctx)
+    results = []
+    for i, tgt in enumerate(faces[1:]):
+        ctx.step("transfer", i, len(faces) - 1, tgt.input.prim_path)
+        results.append(transfer_target(job, ctx, faces[0], tgt))
+    ctx.step("transfer", len(faces) - 1, len(faces) - 1, "")
+    # faces made of several prims: one result per part mesh, in its own local space
+    results = [r for res, tgt in zip(results, job.targets)
+               for r in (split_result(res, tgt) if tgt.parts else [res])]
+    ctx.step("author", 0, 1, "")
+    with report.timed("author"):
+        paths = _staged_layers(write_outputs, job, cfg, out, report, results)
+    ctx.step("author", 1, 1, report.outputs["wrapper"])
+    _check_layers(paths, results, faces, ctx, out)
+    if cfg.output.review:
+        with report.timed("review"):
+            _write_reviews(faces, ctx, out)
+
+
+def _landmarks_stages(job: Job, ctx: RunContext, out: OutputFolder) -> None:
+    """landmarks -> landmark primvars -> review."""
+    from facedt_usd.usd.author import write_landmarks_only
+
+    report = ctx.report
+    faces = prepare_faces(job, ctx)
+    ids = {}
+    for f in faces:
+        v = f.landmarks.vertex_ids.copy()
+        v[~f.landmarks.used] = -1
+        if f.input.parts:  # a face made of several prims: ids per part mesh
+            ids.update(split_ids(v, f.input))
+        else:
+            ids[f.input.prim_path] = v
+    ctx.step("author", 0, 1, "")
+    with report.timed("author"):
+        paths = _staged_layers(write_landmarks_only, job, ctx.config, out, report, ids)
+    ctx.step("author", 1, 1, report.outputs["wrapper"])
+    _check_layers(paths, None, faces, ctx, out)
+    with report.timed("review"):
+        _write_reviews(faces, ctx, out)
+
+
+def _validate_stages(job: Job, ctx: RunContext, out=None) -> None:
+    """Per-face figures of a job the input rules accepted (nothing is written)."""
+    for face in (job.source, *job.targets):
+        m = FaceMesh(face.points, face.face_vertex_counts, face.face_vertex_indices,
+                     name=face.prim_path)
+        ctx.report.faces[face.prim_path] = {
+            "points": m.n_points, "triangles": int(len(m.triangles)),
+            "components": int(m.components.max() + 1),
+            "boundary_loops": len(m.boundary_loops),
+            "blend_shapes": [b.name for b in face.blend_shapes],
+            "landmark_override": face.landmarks is not None,
+        }
+
+
+def _overrides(landmarks_json: str | None, landmarks: dict | None) -> tuple[dict, str]:
+    """Landmark overrides (raw values, judged by the ``landmark-overrides`` rule) from the JSON
+    file and the plain data (the data wins for a prim named in both), and their origin."""
+    out = _read_landmarks_json(landmarks_json)
+    origins = [f"landmarks JSON {landmarks_json}"] if landmarks_json else []
+    if landmarks is not None:
+        if not isinstance(landmarks, dict):
+            raise UsageError("landmarks= must map prim paths to lists of 68 vertex ids "
+                             '({"/prim/path": [68 ids, -1 unused]})', prim="landmarks")
+        out.update({str(k): v for k, v in landmarks.items()})
+        origins.append("landmarks given to the API")
+    return out, " and ".join(origins) or "overrides"
 
 
 def process(stage, outdir: str, *, source: str | None = None,
@@ -387,35 +483,15 @@ def process(stage, outdir: str, *, source: str | None = None,
     progress : callback ``progress(stage, done, total, message)`` (see the module docstring).
     cancel : ``threading.Event`` or callable; once set the run stops (CancelledError).
 
-    Returns the Report (``status == "ok"``). Raises FaceDTError (``exc.report`` is the report
-    written), or re-raises KeyboardInterrupt / a callback's exception after writing the report.
+    Every input rule (:mod:`facedt_usd.checks`) runs first; the first error is raised, with
+    every finding in the report. Returns the Report (``status == "ok"``). Raises FaceDTError
+    (``exc.report`` is the report written), or re-raises KeyboardInterrupt / a callback's
+    exception after writing the report.
     """
-    overrides = _overrides(landmarks_json, landmarks)
-
-    def body(job, cfg, report, out, progress):
-        from facedt_usd.usd.author import write_outputs
-
-        faces = prepare_faces(job, cfg, overrides, front, report, progress)
-        results = []
-        for i, tgt in enumerate(faces[1:]):
-            progress("transfer", i, len(faces) - 1, tgt.input.prim_path)
-            results.append(transfer_target(job, cfg, faces[0], tgt, report, progress))
-        progress("transfer", len(faces) - 1, len(faces) - 1, "")
-        # faces made of several prims: one result per part mesh, in its own local space
-        results = [r for res, tgt in zip(results, job.targets)
-                   for r in (split_result(res, tgt) if tgt.parts else [res])]
-        progress("author", 0, 1, "")
-        with report.timed("author"):
-            paths = _staged_layers(write_outputs, job, cfg, out, report, results)
-        progress("author", 1, 1, report.outputs["wrapper"])
-        _check_layers(paths, results, faces, cfg, out, report, progress)
-        if cfg.output.review:
-            with report.timed("review"):
-                _write_reviews(faces, out, report, progress)
-
-    return _run("process", stage, outdir, body, source=source, targets=targets,
-                options=options, strict=strict, progress=progress, cancel=cancel,
-                overrides=overrides)
+    overrides, origin = _overrides(landmarks_json, landmarks)
+    return _run("process", stage, outdir, _process_stages, source=source, targets=targets,
+                options=options, strict=strict, progress=progress, cancel=cancel, front=front,
+                overrides=overrides, origin=origin)
 
 
 def landmarks(stage, outdir: str, *, source: str | None = None,
@@ -425,50 +501,19 @@ def landmarks(stage, outdir: str, *, source: str | None = None,
               cancel=None) -> Report:
     """Detect landmarks on every face; write review images and the landmark primvars only.
     Parameters as for :func:`process`."""
-    overrides = _overrides(landmarks_json, landmarks)
-
-    def body(job, cfg, report, out, progress):
-        from facedt_usd.usd.author import write_landmarks_only
-
-        faces = prepare_faces(job, cfg, overrides, front, report, progress)
-        ids = {}
-        for f in faces:
-            v = f.landmarks.vertex_ids.copy()
-            v[~f.landmarks.used] = -1
-            if f.input.parts:  # a face made of several prims: ids per part mesh
-                ids.update(split_ids(v, f.input))
-            else:
-                ids[f.input.prim_path] = v
-        progress("author", 0, 1, "")
-        with report.timed("author"):
-            paths = _staged_layers(write_landmarks_only, job, cfg, out, report, ids)
-        progress("author", 1, 1, report.outputs["wrapper"])
-        _check_layers(paths, None, faces, cfg, out, report, progress)
-        with report.timed("review"):
-            _write_reviews(faces, out, report, progress)
-
-    return _run("landmarks", stage, outdir, body, source=source, targets=targets,
-                options=options, strict=strict, progress=progress, cancel=cancel,
-                overrides=overrides)
+    overrides, origin = _overrides(landmarks_json, landmarks)
+    return _run("landmarks", stage, outdir, _landmarks_stages, source=source, targets=targets,
+                options=options, strict=strict, progress=progress, cancel=cancel, front=front,
+                overrides=overrides, origin=origin)
 
 
 def validate(stage, *, source: str | None = None, targets: list[str] | None = None,
              options: dict | None = None, strict: bool | None = None) -> Report:
-    """Read the job and check every face's mesh; nothing is written."""
+    """Run every input rule ``process`` runs before its solve (the SkelRoot check of the
+    targets included) and report every finding at once; nothing is written. ``stage`` is a
+    path or a Usd.Stage, as for :func:`process`.
 
-    def body(job, cfg, report, out, progress):
-        for face in (job.source, *job.targets):
-            m = FaceMesh(face.points, face.face_vertex_counts, face.face_vertex_indices,
-                         name=face.prim_path)
-            report.faces[face.prim_path] = {
-                "points": m.n_points, "triangles": int(len(m.triangles)),
-                "components": int(m.components.max() + 1),
-                "boundary_loops": len(m.boundary_loops),
-                "blend_shapes": [b.name for b in face.blend_shapes],
-                "landmark_override": face.landmarks is not None,
-            }
-            if not face.blend_shapes and face is job.source and face.time_samples is None:
-                report.add("error", face.prim_path, "the source has no blend shapes", "job")
-
-    return _run("validate", stage, "", body, source=source, targets=targets, options=options,
-                strict=strict, read_only=True)
+    Raises the first error's FaceDTError (exit code) with the full report as ``exc.report``.
+    """
+    return _run("validate", stage, None, _validate_stages, source=source, targets=targets,
+                options=options, strict=strict)

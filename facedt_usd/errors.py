@@ -143,13 +143,13 @@ class CancelledError(FaceDTError):
     stage_name = "cancel"
 
 
+#: one code per class; subclasses (LandmarkIdsError) share their parent's code
 EXIT_CODES = {
     cls.__name__: cls.exit_code
     for cls in (
         UsageError,
         InputError,
         JobError,
-        LandmarkIdsError,
         MeshError,
         LandmarkError,
         CorrespondenceError,

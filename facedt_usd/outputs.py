@@ -213,7 +213,8 @@ class OutputFolder:
                                          for n in os.listdir(review)):
             shutil.rmtree(review, ignore_errors=True)
         try:
-            if os.path.isdir(self.root) and not os.path.isdir(self.final(REPORT)):
+            os.makedirs(self.root, exist_ok=True)
+            if not os.path.isdir(self.final(REPORT)):
                 write_json(self.final(REPORT), report_data)
                 return True
         except OSError as exc:

@@ -17,7 +17,13 @@ import numpy as np
 import pytest
 
 from facedt_usd import api, cli
-from facedt_usd.errors import AuthoringError, CancelledError, UsageError
+from facedt_usd.errors import (
+    AuthoringError,
+    CancelledError,
+    JobError,
+    LandmarkIdsError,
+    UsageError,
+)
 from facedt_usd.outputs import STAGING_PREFIX, _sigint_held
 from facedt_usd.report import Report
 from tests.conftest import validate_report
@@ -231,7 +237,7 @@ def test_unusable_output_folder_is_refused_before_any_work(shot, tmp_path, capsy
     stages = []
     with pytest.raises(AuthoringError) as exc:
         api.process(str(shot), str(out), progress=lambda s, *a: stages.append(s))
-    assert stages == [] and exc.value.exit_code == 9
+    assert set(stages) <= {"read"} and exc.value.exit_code == 9  # no landmark or solve work
     assert str(out) in str(exc.value) and "choose another -o OUTDIR" in str(exc.value)
     code = cli.main(["process", str(shot), "-o", str(out)])
     err = capsys.readouterr().err
@@ -302,10 +308,10 @@ def test_landmark_ids_as_plain_data(shot, reference, tmp_path):
     got, want = read_offsets(report.path("wrapper"), "/World/Tgt/Face"), _expected(reference)
     for name in want:
         np.testing.assert_allclose(got[name][0], want[name][0], atol=1e-6)
-    with pytest.raises(UsageError, match="not a face of this job"):
+    with pytest.raises(JobError, match="not a face of this job"):
         api.process(str(shot), str(tmp_path / "b"), options=FAST,
                     landmarks={"/World/Tgt/Fcae": ids})
-    with pytest.raises(UsageError, match="68 integers"):
+    with pytest.raises(LandmarkIdsError, match="landmarks given to the API: expected 68 ids"):
         api.process(str(shot), str(tmp_path / "c"), landmarks={"/World/Tgt/Face": ids[:5]})
 
 
