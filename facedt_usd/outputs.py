@@ -1,5 +1,6 @@
-"""The output folder of one run: checked before any work, filled through a staging folder and
-committed by renames as the very last step.
+"""The output folder of one run: filled through a staging folder and committed by renames as the
+very last step. (Whether the folder is usable is the ``output-folder`` input rule's job,
+:mod:`facedt_usd.checks.job`, run before any work.)
 
 A complete run leaves in ``OUTDIR``::
 
@@ -113,32 +114,6 @@ class OutputFolder:
         self.committed = False  # set once every output is in place
         self.ready = False  # set by the caller once the folder and the input passed the checks
         self.input = None  # the run's facedt_usd.usd.inputs.InputRef
-
-    # -- before any work -------------------------------------------------------------------
-    def check(self) -> None:
-        """Refuse an unusable output folder before any work (AuthoringError, exit 9): OUTDIR is
-        a file or cannot be created or written; ``review`` is a file; ``report.json`` or one of
-        the layer names is a folder."""
-        root = self.root
-        if os.path.lexists(root) and not os.path.isdir(root):
-            raise AuthoringError("is a file, not a folder; choose another -o OUTDIR", prim=root)
-        try:
-            os.makedirs(root, exist_ok=True)
-        except OSError as exc:
-            raise AuthoringError(f"cannot create the output folder ({exc.strerror}); choose "
-                                 "another -o OUTDIR", prim=root) from None
-        review = os.path.join(root, REVIEW)
-        if os.path.lexists(review) and not os.path.isdir(review):
-            raise AuthoringError("is a file where the review images folder goes; move or delete "
-                                 "it, or choose another -o OUTDIR", prim=review)
-        for name in (REPORT, TIMINGS, *self.names):
-            path = os.path.join(root, name)
-            if os.path.isdir(path):
-                raise AuthoringError("is a folder where an output file goes; move or delete it, "
-                                     "or choose another -o OUTDIR", prim=path)
-        if not os.access(root, os.W_OK | os.X_OK):
-            raise AuthoringError("the output folder is not writable; fix its permissions or "
-                                 "choose another -o OUTDIR", prim=root)
 
     def open(self) -> str:
         """Create the staging folder; returns its path."""
