@@ -4,6 +4,8 @@
     facedt-usd landmarks shot.usda [-o OUTDIR] ...
     facedt-usd validate shot.usda
     facedt-usd detectors
+    facedt-usd batch MANIFEST -o OUTROOT [--jobs N]      (facedt_usd.batch)
+    facedt-usd farm MANIFEST -o OUTROOT --engine opencue (facedt_usd.farm)
 
 Exit codes are those of :mod:`facedt_usd.errors` (0 success, 2 usage, 3 input, 4 job, 5 mesh,
 6 landmarks, 7 correspondence, 8 transfer, 9 authoring, 10 strict, 1 a bug).
@@ -62,6 +64,10 @@ def _parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("validate", help="read the job and check the meshes; writes nothing")
     common(sp, outdir=False)
     sub.add_parser("detectors", help="list the available landmark detectors")
+    # delegated to their own console tools (facedt_usd.batch / facedt_usd.farm main())
+    sub.add_parser("batch", help="run a JSON manifest of shots on a local process pool",
+                   add_help=False)
+    sub.add_parser("farm", help="write (or submit) a manifest as a render-farm job", add_help=False)
     return p
 
 
@@ -136,6 +142,11 @@ def main(argv: list[str] | None = None) -> int:
     from facedt_usd import api
 
     args = None
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in ("batch", "farm"):  # own console tools with their own options
+        import importlib
+        return importlib.import_module(f"facedt_usd.{argv[0]}").main(
+            argv[1:], prog=f"facedt-usd {argv[0]}")
     try:
         args = _parser().parse_args(argv)
         if not args.command:
