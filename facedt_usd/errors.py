@@ -22,6 +22,8 @@ code  class                       meaning
 8     TransferError               the transfer solve failed (singular system, non-finite result)
 9     AuthoringError              output could not be written or failed its evaluation check
 10    StrictError                 ``--strict``: a non-fatal finding was promoted to an error
+11    (batch)                     ``batch``: at least one shot failed (see batch_summary.json)
+12    SubmitError                 ``farm --submit``: the farm scheduler did not take the job
 ====  ==========================  ==========================================================
 """
 
@@ -132,6 +134,13 @@ class StrictError(FaceDTError):
     stage_name = "report"
 
 
+class SubmitError(FaceDTError):
+    """``farm --submit``: no farm scheduler answered, or it refused the job spec."""
+
+    exit_code = 12
+    stage_name = "submit"
+
+
 EXIT_CODES = {
     cls.__name__: cls.exit_code
     for cls in (
@@ -145,5 +154,6 @@ EXIT_CODES = {
         TransferError,
         AuthoringError,
         StrictError,
+        SubmitError,
     )
 }
