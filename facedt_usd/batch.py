@@ -125,7 +125,7 @@ class Shot:
         for key, value in self.options:
             cmd += ["--set", f"{key}={_option_text(value)}"]
         if self.front:
-            cmd += ["--front", self.front]
+            cmd.append(f"--front={self.front}")  # "-Y" would read as an option
         if self.landmarks_json:
             cmd += ["--landmarks-json", self.landmarks_json]
         if self.strict:
@@ -465,7 +465,7 @@ class _Display:
             self.done += 1
             self.failed += row["status"] == "failed"
             text = (f"[{self.done:>{len(str(self.total))}}/{self.total}] {name} {row['status']}"
-                    f" ({row.get('seconds', 0):.1f} s)")
+                    f" ({row.get('seconds') or 0:.1f} s)")
             if row["status"] == "failed":
                 text += f" exit {row['exit_code']}: {row['message'].splitlines()[0][:200]}"
             self._write(text, keep=True)
@@ -500,9 +500,26 @@ def _write_summary(summary: dict, outroot: Path) -> Path:
     return path
 
 
+_PRELOAD = ["facedt_usd.api", "facedt_usd.pipeline", "facedt_usd.usd.author",
+            "facedt_usd.usd.check", "facedt_usd.review"]
+
+
+def _context():
+    """``forkserver`` (a server process that imports the pipeline once and forks a fresh
+    single-threaded worker per shot) where the platform has it, else ``spawn``. Never plain
+    ``fork``: the parent may hold threads and locks."""
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(_PRELOAD)
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
 def _pool(jobs: int, queue, level: int) -> ProcessPoolExecutor:
+    # one shot per worker process: a crash, leak or cache of one shot never reaches the next,
+    # and the worker's peak RSS is the shot's own
     kw = {"max_tasks_per_child": 1} if sys.version_info >= (3, 11) else {}
-    return ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=_context(),
                                initializer=_init_worker, initargs=(queue, level), **kw)
 
 
@@ -528,7 +545,7 @@ def run_batch(shots: list[Shot], outroot, *, jobs: int = 1, force: bool = False,
                 log.info("%s: rerun (%s)", s.label, why)
             todo.append(s)
     _write_summary(_summary(shots, rows, outroot, manifest, "batch", jobs), outroot)
-    queue = multiprocessing.get_context("spawn").Queue()
+    queue = _context().Queue()
     reader = threading.Thread(target=_forward, args=(queue, display), daemon=True)
     reader.start()
     interrupted = False
