@@ -141,13 +141,13 @@ class SubmitError(FaceDTError):
     stage_name = "submit"
 
 
+#: one code per class; subclasses (LandmarkIdsError) share their parent's code
 EXIT_CODES = {
     cls.__name__: cls.exit_code
     for cls in (
         UsageError,
         InputError,
         JobError,
-        LandmarkIdsError,
         MeshError,
         LandmarkError,
         CorrespondenceError,
