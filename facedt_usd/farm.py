@@ -67,7 +67,8 @@ def build_outline(shots: list[Shot], manifest, outroot, *, name: str, show: str 
                   memory: str | None = None, service: str = "shell"):
     """The PyOutline ``Outline``: one ShellCommand layer per shot, a summary layer after them."""
     outline, ShellCommand = _outline()
-    ol = outline.Outline(name, frame_range="1", show=show or outline.config.get("outline", "default_show"),
+    ol = outline.Outline(name, frame_range="1",
+                         show=show or outline.config.get("outline", "default_show"),
                          shot=shot or outline.config.get("outline", "default_shot"),
                          user=user or getpass.getuser())
     args = {"service": service, "range": "1", "chunk": 1}
