@@ -6,7 +6,8 @@ from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[2] / "facedt_usd"
 CORE_ALLOWED = {"numpy", "scipy", "cv2", "facedt_usd", "cholespy"}
-UPPER = {"api.py", "cli.py", "__main__.py"}  # may import every layer
+UPPER = {"api.py", "cli.py", "__main__.py", "batch.py", "farm.py"}  # may import every layer
+FARM = {"outline", "opencue"}  # OpenCue's libraries (the [farm] extra): only in farm.py
 
 
 def _imports(path: Path):
@@ -32,6 +33,8 @@ def test_third_party_imports_respect_the_layers():
             if mod == "pxr" and layer == "usd":
                 continue
             if mod == "OpenImageIO" and layer == "review":
+                continue
+            if mod in FARM and str(rel) == "farm.py":
                 continue
             if mod in CORE_ALLOWED:
                 continue
