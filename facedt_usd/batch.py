@@ -643,9 +643,9 @@ def collect_summary(shots: list[Shot], outroot, manifest=None) -> dict:
 
 
 def _parser(prog: str) -> argparse.ArgumentParser:
-    from facedt_usd.cli import _ArgumentParser
+    from facedt_usd.cli import ArgumentParser
 
-    p = _ArgumentParser(prog=prog, description=(
+    p = ArgumentParser(prog=prog, description=(
         "Run every shot of a JSON manifest through facedt-usd process on a local process pool; "
         "resumable; writes OUTROOT/batch_summary.json."))
     p.add_argument("manifest", help='JSON file {"shots": [{"name": ..., "shot": ...}, ...]}')
@@ -679,12 +679,12 @@ def _print_table(summary: dict) -> None:
 
 def main(argv: list[str] | None = None, prog: str = "facedt-usd batch") -> int:
     """Run the console tool; returns the exit code."""
-    from facedt_usd.cli import _setup_logging
+    from facedt_usd.cli import setup_logging
 
     args = None
     try:
         args = _parser(prog).parse_args(argv)
-        _setup_logging(args.verbose, args.quiet)
+        setup_logging(args.verbose, args.quiet)
         if args.jobs < 1:
             raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
         manifest = Path(args.manifest).absolute()

@@ -26,18 +26,20 @@ from facedt_usd.errors import FaceDTError, UsageError
 log = logging.getLogger("facedt_usd.cli")
 
 
-class _ArgumentParser(argparse.ArgumentParser):
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse that raises UsageError (exit 2, one line) instead of exiting; shared by every console tool."""
+
     def error(self, message):  # exit code 2 like UsageError, one line, no traceback
         self.print_usage(sys.stderr)
         raise UsageError(message)
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _ArgumentParser(prog="facedt-usd", description=(
+    p = ArgumentParser(prog="facedt-usd", description=(
         "Transfer facial blend shapes from a source character to target faces of any topology, "
         "fully automatically."))
     p.add_argument("--version", action="version", version=f"facedt-usd {__version__}")
-    sub = p.add_subparsers(dest="command", parser_class=_ArgumentParser)
+    sub = p.add_subparsers(dest="command", parser_class=ArgumentParser)
 
     def common(sp, outdir=True):
         sp.add_argument("stage", help="input stage (.usda, .usdc, .usdz); never modified")
@@ -108,7 +110,7 @@ class _ProgressPrinter:
         sys.stderr.flush()
 
 
-def _setup_logging(verbose: int, quiet: bool) -> None:
+def setup_logging(verbose: int, quiet: bool) -> None:
     level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO
                                            if verbose else logging.WARNING)
     root = logging.getLogger("facedt_usd")
@@ -182,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
             for name in available_detectors():
                 print(name)
             return 0
-        _setup_logging(args.verbose, args.quiet)
+        setup_logging(args.verbose, args.quiet)
         options = _options(args.options)
         if args.command == "validate" and args.list_rules:
             _list_rules()

@@ -147,9 +147,9 @@ def _job_name(manifest: Path) -> str:
 
 
 def _parser(prog: str) -> argparse.ArgumentParser:
-    from facedt_usd.cli import _ArgumentParser
+    from facedt_usd.cli import ArgumentParser
 
-    p = _ArgumentParser(prog=prog, description=(
+    p = ArgumentParser(prog=prog, description=(
         "Build a render-farm job from a batch manifest: one layer per shot running "
         "facedt-usd process, then a summary layer."))
     p.add_argument("manifest", help="the batch manifest (see facedt-usd batch --help)")
