@@ -1,9 +1,12 @@
 """Write the per-shape review PNGs of a run (OpenImageIO), one per target and shape.
 
 Layout of one image (``review/shapes/<target>/<NNN>_<shape>.png``): a title row, then one row
-per view (front, three-quarter) of four tiles: source neutral, source shape, target neutral,
-target shape; a colour bar in mm on the right, common to the four tiles (scale = the larger of
-the two faces' largest displacement, rounded up to 1, 2, 2.5 or 5 x 10^k mm).
+per view (front, three-quarter) of four tiles: source neutral, source shape, colour bar, target
+neutral, target shape, colour bar (mm). The two bars share one scale (the larger of the two
+faces' largest displacement, rounded up by :func:`~facedt_usd.review.shapes.nice_scale`) when
+the faces have about the same size in mm (outer eye corners 36-45 within ``SAME_SIZE`` of each
+other); otherwise (a character built in other units than the stage says, a stylized head) each
+face gets its own scale and the title says so.
 """
 
 from __future__ import annotations
@@ -22,6 +25,9 @@ __all__ = ["shape_face", "write_shape_images", "safe_name"]
 
 log = logging.getLogger(__name__)
 
+#: eye-corner distances within this ratio of each other: one colour scale for both faces
+SAME_SIZE = 1.5
+
 
 def safe_name(name: str) -> str:
     """File-system-safe stem: letters, digits, ``-``, ``_``, ``.``; others become ``_``."""
@@ -29,8 +35,9 @@ def safe_name(name: str) -> str:
     return s or "face"
 
 
-def shape_face(prepared, local_offsets, mm_per_unit: float) -> ShapeFace:
-    """ShapeFace of a PreparedFace with ``local_offsets`` (s, n, 3) in its local point space.
+def shape_face(prepared, local_offsets, mm_per_unit: float):
+    """(eye-corner distance in mm or None, ShapeFace) of a PreparedFace with ``local_offsets``
+    (s, n, 3) in its local point space.
 
     mm_per_unit : millimetres per world unit (1000 * metersPerUnit).
     """
@@ -41,56 +48,67 @@ def shape_face(prepared, local_offsets, mm_per_unit: float) -> ShapeFace:
     lm = prepared.landmarks
     ids = np.asarray(lm.vertex_ids)
     ok = np.asarray(lm.used, bool) & (ids >= 0)
-    return ShapeFace(
+    eyes = np.asarray([36, 45])
+    size = None
+    if ok[eyes].all():
+        pe = prepared.input.points[ids[eyes]] @ to_world
+        size = float(np.linalg.norm(pe[0] - pe[1]) * float(mm_per_unit))
+    return size, ShapeFace(
         name=prepared.input.prim_path, points=prepared.mesh.points,
         triangles=prepared.mesh.triangles, components=prepared.mesh.components,
         offsets=off @ lin, magnitude_mm=mag, landmark_points=prepared.mesh.points[ids[ok]])
 
 
 def write_shape_images(folder, source, targets, mm_per_unit: float, resolution: int = 160,
-                       cell_px: float = 1.0) -> dict:
+                       cell_px: float = 2.0) -> dict:
     """Write every shape image of a run.
 
     folder : Path  the review folder (images go to ``folder/shapes/<target>/``)
     source : PreparedFace  the source, whose ``input.blend_shapes`` are the shapes
     targets : list of (PreparedFace, TargetResult)
-    Returns {target prim: {shape name: {"image": path relative to folder, "scale_mm": float,
-    "source_max_mm": float, "target_max_mm": float}}}.
+    Returns {target prim: {shape name: {"image": path relative to folder, "scale_mm": [source,
+    target], "source_max_mm": float, "target_max_mm": float}}}.
     """
     folder = Path(folder)
     shapes = list(source.input.blend_shapes)
     if not shapes or not targets:
         return {}
     src_off = np.stack([bs.offsets for bs in shapes])
-    src = shape_face(source, src_off, mm_per_unit)
+    s_size, src = shape_face(source, src_off, mm_per_unit)
     src_views = prepare_views(src, resolution, cell_px)
     src_cache: dict = {}
     out = {}
     view_names = [v for v, _ in VIEWS]
     for prepared, result in targets:
         names = [s.name for s in result.shapes]
-        tgt = shape_face(prepared, np.stack([s.offsets for s in result.shapes]), mm_per_unit)
+        t_size, tgt = shape_face(prepared, np.stack([s.offsets for s in result.shapes]),
+                                 mm_per_unit)
+        shared = (s_size is not None and t_size is not None and t_size > 0
+                  and 1 / SAME_SIZE <= s_size / t_size <= SAME_SIZE)
         tgt_views = prepare_views(tgt, resolution, cell_px)
         sub = folder / "shapes" / safe_name(prepared.review_name)
         entries = {}
         for k, name in enumerate(names):
             s_max = float(src.magnitude_mm[k].max()) if src.magnitude_mm[k].size else 0.0
             t_max = float(tgt.magnitude_mm[k].max()) if tgt.magnitude_mm[k].size else 0.0
-            scale = nice_scale(max(s_max, t_max))
-            key = (k, scale)
+            s_scale = t_scale = nice_scale(max(s_max, t_max))
+            if not shared:
+                s_scale, t_scale = nice_scale(s_max), nice_scale(t_max)
+            key = (k, s_scale)
             if key not in src_cache:
-                src_cache[key] = shape_tiles(src, src_views, k, scale)
-            t_tiles = shape_tiles(tgt, tgt_views, k, scale)
+                src_cache[key] = shape_tiles(src, src_views, k, s_scale)
+            t_tiles = shape_tiles(tgt, tgt_views, k, t_scale)
             rows = [(view_names[v], [src_views.neutral[v], src_cache[key][v],
                                      tgt_views.neutral[v], t_tiles[v]])
                     for v in range(len(VIEWS))]
+            note = "" if shared else "   (own scale per face: sizes differ)"
             img = compose_shape_image(
-                f"{name}   source {s_max:.2f} mm   target {t_max:.2f} mm",
+                f"{name}   source {s_max:.2f} mm   target {t_max:.2f} mm{note}",
                 ["source neutral", "source shape", "target neutral", "target shape"], rows,
-                scale)
+                [s_scale, t_scale])
             rel = Path("shapes") / sub.name / f"{k:03d}_{safe_name(name)}.png"
             write_png(folder / rel, img)
-            entries[name] = {"image": rel.as_posix(), "scale_mm": scale,
+            entries[name] = {"image": rel.as_posix(), "scale_mm": [s_scale, t_scale],
                              "source_max_mm": s_max, "target_max_mm": t_max}
         out[prepared.input.prim_path] = entries
     return out

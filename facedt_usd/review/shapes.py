@@ -5,9 +5,9 @@ small size. Speed comes from three things, none of which changes what a supervis
 
 - **one proxy mesh per face and view**: the triangles that can show in the view window (a
   vertex inside it, or close enough to move into it, and not facing away from the camera by
-  more than ``BACK_LIMIT``) are collapsed by vertex clustering on a grid of about one pixel
-  (``cell_px``), cluster by cluster within each connected piece, so an eyelid never merges
-  with the eyeball behind it and the lids' rest gap (several pixels) is kept. A 48k-triangle
+  more than ``BACK_LIMIT``) are collapsed by vertex clustering on a grid of a couple of pixels
+  (``cell_px``, 2 by default), cluster by cluster within each connected piece, so an eyelid
+  never merges with the eyeball behind it and the lids' rest gap (several pixels) is kept. A 48k-triangle
   head becomes a few thousand triangles that cover the same pixels; a shape moves the
   cluster centres through one sparse averaging matrix (``(c, n) @ (n, 3)``).
 - **the neutral rendered once per face and view**, reused for every shape;
@@ -45,8 +45,8 @@ BACKGROUND = 40
 _HEADER = 24
 _PASTE = 3   # pixels around the moving triangles that are re-rendered and pasted
 _GUARD = 4   # extra rendered border (complete smooth normals at the pasted edge)
-_STILL_PX = 0.25  # a cluster moving less than this (pixels) and not coloured is not redrawn
-_ALPHA_FROM, _ALPHA_FULL = 0.02, 0.08  # heat colour from 2 % of the scale, opaque from 8 %
+_STILL_PX = 0.5  # a cluster moving less than this (pixels) and not coloured is not redrawn
+_ALPHA_FROM, _ALPHA_FULL = 0.04, 0.12  # heat colour from 4 % of the scale, opaque from 12 %
 _BAR_W = 78
 
 
@@ -158,7 +158,7 @@ def _proxy(face: ShapeFace, rot: np.ndarray, bounds, cell: float, reach: np.ndar
     return average, ct
 
 
-def prepare_views(face: ShapeFace, resolution: int = 160, cell_px: float = 1.0) -> FaceViews:
+def prepare_views(face: ShapeFace, resolution: int = 160, cell_px: float = 2.0) -> FaceViews:
     """Windows, proxies and neutral tiles of a face for every view of :data:`VIEWS`."""
     reach_v = np.linalg.norm(face.offsets, axis=2).max(axis=0) if len(face.offsets) else None
     reach = float(reach_v.max()) if reach_v is not None and reach_v.size else 0.0
@@ -208,7 +208,7 @@ def _shade(r, magnitude_c, ctris, scale_mm):
 
 
 def _alpha(v):
-    """Opacity of the heat colour at value v in [0, 1]: 0 below 2 %, 1 above 8 % of the scale."""
+    """Opacity of the heat colour at value v in [0, 1]: 0 below 4 %, 1 above 12 % of the scale."""
     return np.clip((v - _ALPHA_FROM) / (_ALPHA_FULL - _ALPHA_FROM), 0.0, 1.0)
 
 
@@ -231,19 +231,19 @@ def _update_tile(neutral_tile, neutral_c, shape_c, magnitude_c, ctris, bounds, r
 
     A cluster moves when it travels more than ``_STILL_PX`` pixels or takes a heat colour.
     Pixels farther than ``_PASTE`` pixels from every moving triangle are those of the neutral
-    tile (nothing visible there changed); the window, widened by ``_GUARD`` pixels so the smooth normals
-    near its edge are complete, is rendered on the same pixel grid with every proxy triangle
+    tile (nothing visible there changed); the window, widened by ``_GUARD`` pixels so the
+    smooth normals near its edge are complete, is rendered on the same pixel grid with every proxy triangle
     that overlaps it and pasted back. ``box`` is the neutral pixel box of every proxy triangle,
     ((tc, 2) min, (tc, 2) max).
     """
     px_n = _pixels(neutral_c, bounds, res)
     px_s = _pixels(shape_c, bounds, res)
-    moving = ((np.abs(px_s - px_n).max(axis=1) > _STILL_PX)
-              | (magnitude_c > _ALPHA_FROM * scale_mm))
+    d = np.abs(px_s - px_n)  # (size-3 axis reductions are slow in numpy: spelled out)
+    moving = (d[:, 0] > _STILL_PX) | (d[:, 1] > _STILL_PX) | (magnitude_c > _ALPHA_FROM * scale_mm)
     tile = neutral_tile.copy()
     if not moving.any():
         return tile
-    tri_hot = np.flatnonzero(moving[ctris].any(axis=1))  # triangles touching what moves
+    tri_hot = np.flatnonzero(moving[ctris[:, 0]] | moving[ctris[:, 1]] | moving[ctris[:, 2]])
     p_n, p_s = px_n[ctris[tri_hot]], px_s[ctris[tri_hot]]
     lo = np.floor(np.minimum(p_n.min(axis=(0, 1)), p_s.min(axis=(0, 1)))).astype(int)
     hi = np.ceil(np.maximum(p_n.max(axis=(0, 1)), p_s.max(axis=(0, 1)))).astype(int)
@@ -255,9 +255,11 @@ def _update_tile(neutral_tile, neutral_c, shape_c, magnitude_c, ctris, bounds, r
     # triangles whose pixel box (the neutral one, the shape's for those that move; half a
     # pixel of slack for what moves less than _STILL_PX) meets the rendered square
     tmin, tmax = box[0].copy(), box[1].copy()
-    tmin[tri_hot] = p_s.min(axis=1)
-    tmax[tri_hot] = p_s.max(axis=1)
-    sel = (tmax >= g0 - 1.0).all(axis=1) & (tmin <= g0 + side).all(axis=1)
+    tmin[tri_hot] = np.minimum(np.minimum(p_s[:, 0], p_s[:, 1]), p_s[:, 2])
+    tmax[tri_hot] = np.maximum(np.maximum(p_s[:, 0], p_s[:, 1]), p_s[:, 2])
+    lo_ok = tmax >= g0 - 1.0
+    hi_ok = tmin <= g0 + side
+    sel = lo_ok[:, 0] & lo_ok[:, 1] & hi_ok[:, 0] & hi_ok[:, 1]
     tris = ctris[sel]
     verts, inv = np.unique(tris, return_inverse=True)
     sub_tris = inv.reshape(-1, 3)
@@ -317,28 +319,31 @@ def _colour_bar(height: int, scale_mm: float) -> np.ndarray:
     return bar
 
 
-def compose_shape_image(title: str, columns: list, rows: list, scale_mm: float) -> np.ndarray:
-    """Grid of tiles with column titles, row (view) titles and a colour bar.
+def compose_shape_image(title: str, columns: list, rows: list, scales_mm: list) -> np.ndarray:
+    """Grid of tiles with column titles, row (view) titles and colour bars.
 
     columns : list of column titles; rows : list of (view name, [tile per column]).
+    scales_mm : one scale per pair of columns (a colour bar is drawn after each pair).
     Returns (H, W, 3) uint8 RGB.
     """
     res = rows[0][1][0].shape[0]
     n_col = len(columns)
     h = _HEADER * 2 + res * len(rows)
-    img = np.full((h, n_col * res + _BAR_W, 3), BACKGROUND, np.uint8)
-    _text(img, title[:70], (6, 17), 0.5)
+    pairs = [(2 * i, 2 * i + 1) for i in range(n_col // 2)]
+    x_of = [c * res + (c // 2) * _BAR_W for c in range(n_col)]
+    img = np.full((h, n_col * res + len(pairs) * _BAR_W, 3), BACKGROUND, np.uint8)
+    _text(img, title[:90], (6, 17), 0.5)
     for c, name in enumerate(columns):
-        _text(img, name, (c * res + 6, _HEADER + 17), 0.42, (200, 200, 200))
+        _text(img, name, (x_of[c] + 6, _HEADER + 17), 0.42, (200, 200, 200))
     for r, (view, tiles) in enumerate(rows):
         y0 = 2 * _HEADER + r * res
         for c, t in enumerate(tiles):
-            img[y0:y0 + res, c * res:(c + 1) * res] = t
+            img[y0:y0 + res, x_of[c]:x_of[c] + res] = t
         cv2.rectangle(img, (0, y0 + res - 18), (8 + 8 * len(view), y0 + res - 1),
                       (BACKGROUND,) * 3, -1)
         _text(img, view, (4, y0 + res - 6), 0.38, (190, 190, 190))
-    img[:, n_col * res:] = _colour_bar(h, scale_mm)
-    # thin separators between the source and target halves
-    for c in range(1, n_col):
-        img[2 * _HEADER:, c * res] = BACKGROUND + (30 if c % 2 == 0 else 0)
+    for (c0, c1), scale in zip(pairs, scales_mm):
+        x = x_of[c1] + res
+        img[_HEADER:, x:x + _BAR_W] = _colour_bar(h, scale)[_HEADER:]
+        img[2 * _HEADER:, x_of[c1]] = BACKGROUND + 30  # neutral | shape separator
     return img
