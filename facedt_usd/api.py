@@ -74,26 +74,26 @@ def _read_landmarks_json(path: str | None) -> dict:
     return out
 
 
-def _write_reviews(faces: list[PreparedFace], outdir: Path, report: Report,
-                   progress: Progress = _noop) -> None:
-    from facedt_usd.review import write_contact_sheet, write_face_review
+def _write_reviews(faces: list[PreparedFace], outdir: Path, report: Report, cfg: Config,
+                   meters_per_unit: float, results=(), progress: Progress = _noop) -> None:
+    from facedt_usd.review import write_run_review
 
-    folder = outdir / "review"
-    folder.mkdir(parents=True, exist_ok=True)
-    for i, f in enumerate(faces):
-        progress("review", i, len(faces), f.input.prim_path)
-        exr = folder / f"{f.review_name}.exr"
-        png = folder / f"{f.review_name}.png"
-        write_face_review(str(exr), str(png), f.landmarks, title=f.input.prim_path,
-                          metadata={"facedt:prim": f.input.prim_path,
-                                    "facedt:version": __version__})
-        report.faces[f.input.prim_path]["review_exr"] = str(exr)
-        report.faces[f.input.prim_path]["review_png"] = str(png)
-    sheet = folder / "contact_sheet.png"
-    write_contact_sheet(str(sheet), [(f.input.prim_path, str(folder / f"{f.review_name}.png"))
-                                     for f in faces])
-    report.outputs["contact_sheet"] = str(sheet)
-    progress("review", len(faces), len(faces), "")
+    write_run_review(outdir / "review", faces, list(results), report, cfg,
+                     1000.0 * meters_per_unit, metadata={"facedt:version": __version__},
+                     progress=progress)
+
+
+def _write_failure_review(out: Path, exc: FaceDTError, report: Report, cfg) -> None:
+    """The refused face's image and page (a LandmarkError that carries its best view)."""
+    if getattr(exc, "review", None) is None:
+        return
+    from facedt_usd.review import write_failure_review
+
+    try:
+        write_failure_review(out / "review", exc, report,
+                             cfg.landmarks.min_confidence if cfg is not None else None)
+    except (OSError, FaceDTError) as err:
+        log.warning("could not write the failure review: %s", err)
 
 
 def _provenance(path: str, cfg: Config, job: Job) -> dict:
@@ -157,6 +157,8 @@ def _run(command: str, path: str, outdir: str, body, *, source=None, targets=Non
         report.error = exc.to_dict()
         report.exit_code = exc.exit_code
         report.timings["total"] = time.perf_counter() - t0
+        if not read_only and (cfg is None or cfg.output.review):
+            _write_failure_review(out, exc, report, cfg)
         if not read_only:
             try:
                 report.write(str(out / "report.json"))
@@ -199,6 +201,7 @@ def process(path: str, outdir: str, *, source: str | None = None,
             results.append(transfer_target(job, cfg, faces[0], tgt, report, progress))
         progress("transfer", len(faces) - 1, len(faces) - 1, "")
         # faces made of several prims: one result per part mesh, in its own local space
+        whole = results
         results = [r for res, tgt in zip(results, job.targets)
                    for r in (split_result(res, tgt) if tgt.parts else [res])]
         progress("author", 0, 1, "")
@@ -222,7 +225,7 @@ def process(path: str, outdir: str, *, source: str | None = None,
             report.outputs["validation_errors"] = counts
         if cfg.output.review:
             with report.timed("review"):
-                _write_reviews(faces, out, report, progress)
+                _write_reviews(faces, out, report, cfg, job.meters_per_unit, whole, progress)
 
     return _run("process", path, outdir, body, source=source, targets=targets,
                 options=options, strict=strict, progress=progress)
@@ -252,7 +255,7 @@ def landmarks(path: str, outdir: str, *, source: str | None = None,
                                          _provenance(job.stage_path, cfg, job))
         report.outputs.update({k: str(v) for k, v in paths.items()})
         with report.timed("review"):
-            _write_reviews(faces, out, report, progress)
+            _write_reviews(faces, out, report, cfg, job.meters_per_unit, (), progress)
 
     return _run("landmarks", path, outdir, body, source=source, targets=targets,
                 options=options, strict=strict, progress=progress)

@@ -117,7 +117,14 @@ class OutputConfig:
     """What is written.
 
     review : bool
-        Write review EXRs and PNG thumbnails.
+        Write the review (``review/``: EXRs, PNGs, the page ``index.html``).
+    review_shapes : bool
+        Also draw every transferred shape (source and target, front and three-quarter).
+    review_tile : int
+        Side in pixels of one view in the shape images (64..512), default 160.
+    review_disagree : float
+        Authored landmarks farther than this fraction of the eye-corner distance from where
+        the detector puts them on the same render are marked and reported (0 = no check).
     verify : bool
         Bake the authored shapes in a session layer and compare with the solved points.
     verify_tolerance : float
@@ -125,6 +132,9 @@ class OutputConfig:
     """
 
     review: bool = True
+    review_shapes: bool = True
+    review_tile: int = 160
+    review_disagree: float = 0.1
     verify: bool = True
     verify_tolerance: float = 1e-5
 
@@ -199,6 +209,11 @@ class Config:
         if self.correspondence.hold_markers not in ("authored", "all", "none"):
             raise UsageError("correspondence.hold_markers must be authored, all or none, got "
                              f"{self.correspondence.hold_markers!r}")
+        if not 64 <= self.output.review_tile <= 512:
+            raise UsageError(f"output.review_tile must be within 64..512, got "
+                             f"{self.output.review_tile}")
+        if self.output.review_disagree < 0:
+            raise UsageError("output.review_disagree must be >= 0")
         if self.transfer.solver not in ("auto", "cholmod", "superlu"):
             raise UsageError("transfer.solver must be auto, cholmod or superlu")
 

@@ -245,11 +245,15 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
                 best = cand
     conf, view, rot, raster, det = best
     if det is None or conf < config.min_confidence:
-        raise LandmarkError(
+        err = LandmarkError(
             f"landmark confidence {conf:.2f} is below landmarks.min_confidence "
             f"{config.min_confidence:.2f} (best of {len(tried)} view(s), {view}); look at the "
             "review image, then author primvars:facedt:landmarks (68 vertex ids, -1 = unused) "
             "on the mesh or pass a landmarks JSON", prim=name)
+        # the best view for the failure image (facedt_usd.review.write_failure_review)
+        err.review = {"raster": raster, "confidence": conf, "view": view, "views_tried": tried,
+                      "points": None if det is None else np.asarray(det.points, float)}
+        raise err
     log.info("%s: landmarks from view %s, confidence %.3f", name, view, conf)
 
     detected = np.asarray(det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)

@@ -6,8 +6,13 @@ Parts, in order (see docs/review.md):
 ``landmarks``  R, G, B, A half: the render with the colour-coded landmarks (paper Figure 2)
 ``ids``        faceId uint32: triangle index per pixel (into the rendered triangles), empty =
                0xFFFFFFFF, written from uint32 data so no value is normalized
-``aovs``       bary.R, bary.G, bary.B, Z, N.X, N.Y, N.Z float: barycentrics, canonical depth,
-               canonical normal
+``aovs``       bary.R, bary.G, bary.B, Z, N.X, N.Y, N.Z float: barycentrics, depth, canonical
+               normal. Z follows the compositing convention (OpenEXR's "distance from the
+               viewer", as deep images define it): the distance from the orthographic camera's
+               image plane along the view axis, positive, larger = farther, in canonical units
+               (the face is 2 wide); the camera plane sits at canonical Z =
+               ``facedt:cameraZ`` (one unit in front of the nearest covered pixel, rounded up to
+               a whole unit); empty pixels are +inf, so a depth-merge keeps anything in front.
 
 faceId has a part of its own: OpenImageIO's Python ``write_image`` takes one buffer type and
 converts it to each channel's format, so a uint32 channel beside float channels would be
@@ -17,7 +22,8 @@ The ``beauty`` part carries the typed attributes: ``facedt:detected`` and ``face
 (``float[136]``, x0 y0 x1 y1 ... in pixels, NaN = none), ``facedt:vertexIds``,
 ``facedt:used`` / ``facedt:corrected`` / ``facedt:moved`` (strings: comma-separated ids, and 68
 characters of 0/1; EXR has no int-array attribute), ``facedt:confidence`` (float),
-``facedt:view``, ``facedt:title`` and ``facedt:meta:<key>`` (strings). Every part is
+``facedt:view``, ``facedt:title`` and ``facedt:meta:<key>`` (strings), ``facedt:cameraZ``
+(float). Every part is
 declared when the file is opened, then each is written after ``AppendSubimage``. OpenImageIO's
 ``DateTime`` is blanked so the bytes depend on the content only. The file is written under a
 temporary name in the same folder and renamed into place.
@@ -34,13 +40,17 @@ import numpy as np
 import OpenImageIO as oiio
 
 from facedt_usd.errors import AuthoringError
-from facedt_usd.review.thumbnail import default_mode, draw_landmarks, write_thumbnail
+from facedt_usd.review.png import default_mode
+from facedt_usd.review.thumbnail import draw_landmarks, write_thumbnail
 
-__all__ = ["write_face_review", "read_face_review", "PARTS", "EMPTY_ID"]
+__all__ = ["write_face_review", "read_face_review", "camera_depth", "PARTS", "EMPTY_ID",
+           "EMPTY_Z"]
 
 log = logging.getLogger(__name__)
 
 EMPTY_ID = 0xFFFFFFFF
+#: Z of an empty pixel (nothing hit: infinitely far)
+EMPTY_Z = np.inf
 PARTS = {
     "beauty": ("R", "G", "B", "A"),
     "landmarks": ("R", "G", "B", "A"),
@@ -65,7 +75,17 @@ def _flat(points) -> tuple:
     return tuple(float(v) for v in a)
 
 
-def _attributes(spec, result, title, metadata):
+def camera_depth(raster) -> tuple[np.ndarray, float]:
+    """(H, W) float32 distance from the camera plane (+inf where empty) and the plane's
+    canonical Z. The raster's depth is canonical Z (larger = nearer, camera at +Z)."""
+    valid = raster.valid
+    z = np.asarray(raster.depth, dtype=np.float64)
+    cam = float(np.floor(z[valid].max()) + 2.0) if valid.any() else 1.0
+    out = np.where(valid, cam - z, EMPTY_Z).astype(np.float32)
+    return out, cam
+
+
+def _attributes(spec, result, title, metadata, camera_z=0.0):
     spec.attribute("facedt:detected", oiio.TypeDesc("float[136]"), _flat(result.detected))
     ref = np.asarray(result.refined, dtype=np.float64).copy()
     ref[(np.asarray(result.refined) < 0).any(axis=1)] = np.nan
@@ -80,6 +100,7 @@ def _attributes(spec, result, title, metadata):
     spec.attribute("facedt:confidence", float(result.confidence))
     spec.attribute("facedt:view", str(result.view))
     spec.attribute("facedt:title", str(title))
+    spec.attribute("facedt:cameraZ", float(camera_z))
     for key in sorted(metadata or {}):
         spec.attribute(f"facedt:meta:{key}", str(metadata[key]))
 
@@ -90,15 +111,21 @@ def _rgba(rgb01, alpha):
     return np.concatenate([rgb01 * a, a], axis=2).astype(np.float16)
 
 
-def write_face_review(exr_path, png_path, result, title: str, metadata: dict) -> None:
-    """Write the review EXR (four parts) and the PNG thumbnail of one face.
+def write_face_review(exr_path, png_path, result, title: str, metadata: dict,
+                      points_png=None, disagree=None, detections=None) -> None:
+    """Write the review EXR (four parts) and the PNG thumbnails of one face.
 
     Parameters
     ----------
-    exr_path, png_path : str or Path (png_path may be None to skip the thumbnail)
+    exr_path, png_path : str or Path (png_path may be None to skip the thumbnail: the overlay
+        at twice the render's size, index labels, title bar, legend)
     result : LandmarkResult
     title : str  shown on the thumbnail, stored as ``facedt:title``
     metadata : dict  str -> any, stored as ``facedt:meta:<key>`` strings
+    points_png : str or Path, optional  the same overlay without labels, title or legend (the
+        HTML page's "labels off" image and the contact sheet's tile)
+    disagree, detections : (68,) bool and (68, 2) pixels, optional: authored points the
+        detector places elsewhere, and where (marked on every overlay)
 
     Raises
     ------
@@ -111,10 +138,12 @@ def write_face_review(exr_path, png_path, result, title: str, metadata: dict) ->
     cov = r.valid
     grey = r.image.astype(np.float32) / 255.0
     beauty = _rgba(np.repeat(grey[:, :, None], 3, axis=2), cov)
-    overlay = draw_landmarks(r.image, result).astype(np.float32) / 255.0
+    overlay = draw_landmarks(r.image, result, disagree=disagree,
+                             detections=detections).astype(np.float32) / 255.0
     lmk = _rgba(overlay, np.ones_like(cov))  # points may sit off the surface: opaque part
     ids = np.where(r.face_id >= 0, r.face_id.astype(np.int64), EMPTY_ID).astype(np.uint32)
-    aovs = np.concatenate([r.bary.astype(np.float32), r.depth.astype(np.float32)[:, :, None],
+    zdist, camera_z = camera_depth(r)
+    aovs = np.concatenate([r.bary.astype(np.float32), zdist[:, :, None],
                            r.normal.astype(np.float32)], axis=2)
     specs = [
         _spec("beauty", w, h, PARTS["beauty"], oiio.HALF, alpha=3),
@@ -122,7 +151,7 @@ def write_face_review(exr_path, png_path, result, title: str, metadata: dict) ->
         _spec("ids", w, h, PARTS["ids"], oiio.UINT32),
         _spec("aovs", w, h, PARTS["aovs"], oiio.FLOAT, z=3),
     ]
-    _attributes(specs[0], result, title, metadata)
+    _attributes(specs[0], result, title, metadata, camera_z)
     data = [beauty, lmk, ids[:, :, None], aovs]
 
     exr_path.parent.mkdir(parents=True, exist_ok=True)
@@ -150,7 +179,10 @@ def write_face_review(exr_path, png_path, result, title: str, metadata: dict) ->
             os.unlink(tmp)
     log.debug("wrote %s", exr_path)
     if png_path is not None:
-        write_thumbnail(png_path, result, title)
+        write_thumbnail(png_path, result, title, disagree=disagree, detections=detections)
+    if points_png is not None:
+        write_thumbnail(points_png, result, "", labels=False, legend=False, disagree=disagree,
+                        detections=detections)
 
 
 def read_face_review(exr_path) -> dict:

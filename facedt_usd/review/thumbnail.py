@@ -1,53 +1,107 @@
-"""Landmark overlay (paper Figure 2 colour code) and PNG thumbnails, drawn with OpenCV.
+"""Landmark overlays, PNG thumbnails, the contact sheet and the failure image (OpenCV drawing,
+OpenImageIO writing).
 
-Colours: a detection on a covered pixel green, a point the ring search moved blue (with a thin
-line from where it was detected), a point the eye/mouth correction changed red, a point not used
-by the correspondence grey.
+Classes and colours (:data:`COLOURS`, legend on every image; none of them red except the one
+that asks for action):
+
+``detected``   green        a detection on a covered pixel, used as is
+``moved``      blue         the ring search moved it onto the mesh (thin line from the detection)
+``corrected``  cyan         the eye/mouth correction placed it on the lid/lip loop (a normal step)
+``seeded``     magenta      a point the TD gave as a seed (``details["seeded"]``)
+``authored``   white        a hand-authored id (primvar or landmarks JSON)
+``disagrees``  red ring     an authored point far from where the detector puts it (line to the
+                            detection): check that vertex
+``unused``     grey ring    not used by the correspondence (jaw line, brow tips, off the mesh)
+
+Overlays are drawn at ``scale`` times the render (2 by default: a 512 render gives a 1024 image)
+so the index labels (one per point, beside it, away from the face's centre) stay readable.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from facedt_usd.errors import AuthoringError
+from facedt_usd.review.png import default_mode, write_png
 
-__all__ = ["COLOURS", "landmark_classes", "draw_landmarks", "write_thumbnail",
-           "write_contact_sheet", "write_png_atomic"]
+__all__ = ["COLOURS", "LEGEND", "landmark_classes", "draw_landmarks", "write_thumbnail",
+           "write_contact_sheet", "write_png_atomic", "write_failure_image", "default_mode"]
 
 #: RGB uint8 per class
 COLOURS = {
-    "valid": (40, 220, 40),
-    "moved": (40, 110, 255),
-    "corrected": (235, 40, 40),
+    "detected": (60, 200, 80),
+    "moved": (80, 130, 255),
+    "corrected": (0, 205, 225),
+    "seeded": (225, 80, 235),
+    "authored": (245, 245, 245),
+    "disagrees": (240, 40, 40),
     "unused": (150, 150, 150),
 }
+#: (class, legend text) in the order drawn in the legend
+LEGEND = (
+    ("detected", "detected"),
+    ("moved", "moved onto mesh"),
+    ("corrected", "corrected (loop)"),
+    ("seeded", "seeded"),
+    ("authored", "authored"),
+    ("disagrees", "authored, detector disagrees"),
+    ("unused", "unused"),
+)
+_DRAW_ORDER = ("unused", "detected", "moved", "corrected", "seeded", "authored", "disagrees")
+_LEGEND_H = 26
 
 
-def landmark_classes(result) -> list:
-    """(68,) list of class names (keys of :data:`COLOURS`) for a LandmarkResult."""
+def _flags(result, key) -> np.ndarray:
+    """(68,) bool from ``details[key]`` (list of indices or (68,) bools); all False if absent."""
+    n = len(result.vertex_ids)
+    v = result.details.get(key) if isinstance(result.details, dict) else None
+    out = np.zeros(n, bool)
+    if v is None:
+        return out
+    a = np.asarray(v)
+    if a.dtype == bool and a.shape == (n,):
+        return a.copy()
+    a = a.astype(np.int64).reshape(-1)
+    out[a[(a >= 0) & (a < n)]] = True
+    return out
+
+
+def landmark_classes(result, disagree=None) -> list:
+    """(68,) list of class names (keys of :data:`COLOURS`) for a LandmarkResult.
+
+    disagree : (68,) bool, optional  authored points the detector places elsewhere.
+    """
+    authored = result.view == "override" or (
+        isinstance(result.details, dict) and result.details.get("source") == "override")
+    seeded = _flags(result, "seeded")
+    dis = np.zeros(len(result.vertex_ids), bool) if disagree is None else np.asarray(disagree)
     out = []
     for i in range(len(result.vertex_ids)):
         if not result.used[i]:
             out.append("unused")
+        elif authored and dis[i]:
+            out.append("disagrees")
+        elif authored:
+            out.append("authored")
+        elif seeded[i]:
+            out.append("seeded")
         elif result.corrected[i]:
             out.append("corrected")
         elif result.moved[i]:
             out.append("moved")
         else:
-            out.append("valid")
+            out.append("detected")
     return out
 
 
 def _positions(result) -> np.ndarray:
     """(68, 2) float pixel where each point is drawn (final vertex when known)."""
     pos = np.asarray(result.refined, dtype=np.float64).copy()
-    pos[(result.refined < 0).any(axis=1)] = np.nan
+    pos[(np.asarray(result.refined) < 0).any(axis=1)] = np.nan
     vp = result.details.get("vertex_pixels") if isinstance(result.details, dict) else None
     if vp is not None:
         vp = np.asarray(vp, dtype=np.float64)
@@ -56,90 +110,151 @@ def _positions(result) -> np.ndarray:
     return pos
 
 
-def draw_landmarks(grey: np.ndarray, result, scale: int = 1) -> np.ndarray:
-    """Colour-coded overlay.
-
-    grey : (H, W) uint8 render -> (H*scale, W*scale, 3) uint8 RGB.
-    """
+def _grey_rgb(grey, scale):
     img = np.repeat(np.asarray(grey, dtype=np.uint8)[:, :, None], 3, axis=2)
     if scale != 1:
-        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
-    img = np.ascontiguousarray(img)
+        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
+    return np.ascontiguousarray(img)
+
+
+def _pt(p, scale):
+    return (int(round((p[0] + 0.5) * scale - 0.5)), int(round((p[1] + 0.5) * scale - 0.5)))
+
+
+def draw_points(img, pos, classes, scale, labels=True, lines=None):
+    """Draw classified points on an RGB image in place.
+
+    pos : (68, 2) render pixels (NaN = none); classes : (68,) class names; lines : optional
+    (68, 2) render pixels each point is joined to by a thin line of its class colour.
+    """
     h = img.shape[0]
-    radius = max(2, int(round(h / 256)))
-    classes = landmark_classes(result)
-    pos = _positions(result)
-    det = np.asarray(result.detected, dtype=np.float64)
-
-    def pt(p):
-        return (int(round((p[0] + 0.5) * scale - 0.5)), int(round((p[1] + 0.5) * scale - 0.5)))
-
-    order = ("unused", "valid", "moved", "corrected")  # later classes drawn on top
-    for cls in order:
+    radius = max(2, int(round(h / 300)))
+    finite = np.isfinite(pos).all(axis=1)
+    centre = np.nanmean(pos[finite], axis=0) if finite.any() else np.zeros(2)
+    for cls in _DRAW_ORDER:
+        col = COLOURS[cls]
         for i, c in enumerate(classes):
-            if c != cls or not np.isfinite(pos[i]).all():
+            if c != cls or not finite[i]:
                 continue
-            if cls == "moved" and np.isfinite(det[i]).all():
-                cv2.line(img, pt(det[i]), pt(pos[i]), COLOURS["moved"], 1, cv2.LINE_AA)
-            cv2.circle(img, pt(pos[i]), radius, COLOURS[cls], -1, cv2.LINE_AA)
+            p = _pt(pos[i], scale)
+            if lines is not None and np.isfinite(lines[i]).all():
+                cv2.line(img, _pt(lines[i], scale), p, col, 1, cv2.LINE_AA)
+            if cls in ("unused",):
+                cv2.circle(img, p, radius, col, 1, cv2.LINE_AA)
+            elif cls == "disagrees":
+                cv2.circle(img, p, radius, COLOURS["authored"], -1, cv2.LINE_AA)
+                cv2.circle(img, p, radius * 2 + 1, col, 2, cv2.LINE_AA)
+            else:
+                cv2.circle(img, p, radius + 1, (20, 20, 20), -1, cv2.LINE_AA)
+                cv2.circle(img, p, radius, col, -1, cv2.LINE_AA)
+    if labels:
+        fs = 0.32 if h <= 1200 else 0.45
+        for i in range(len(classes)):
+            if not finite[i]:
+                continue
+            d = pos[i] - centre
+            n = float(np.hypot(*d)) or 1.0
+            q = pos[i] + d / n * (4.0 / scale + 2.0)
+            x, y = _pt(q, scale)
+            txt = str(i)
+            (tw, th), _ = cv2.getTextSize(txt, cv2.FONT_HERSHEY_SIMPLEX, fs, 1)
+            x = x if d[0] >= 0 else x - tw
+            y = y + th if d[1] >= 0 else y
+            cv2.putText(img, txt, (x, y), cv2.FONT_HERSHEY_SIMPLEX, fs, (0, 0, 0), 2,
+                        cv2.LINE_AA)
+            cv2.putText(img, txt, (x, y), cv2.FONT_HERSHEY_SIMPLEX, fs,
+                        (255, 255, 160), 1, cv2.LINE_AA)
     return img
 
 
-def default_mode(path) -> None:
-    """Give a mkstemp file (0600) the permissions a plain ``open`` would (0666 & ~umask)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(path, 0o666 & ~mask)
+def draw_landmarks(grey: np.ndarray, result, scale: int = 1, labels: bool = False,
+                   disagree=None, detections=None) -> np.ndarray:
+    """Colour-coded overlay.
+
+    grey : (H, W) uint8 render -> (H*scale, W*scale, 3) uint8 RGB.
+    disagree : (68,) bool authored points the detector places elsewhere; detections : (68, 2)
+    where it places them (a red line joins each disagreeing point to its detection).
+    """
+    img = _grey_rgb(grey, scale)
+    classes = landmark_classes(result, disagree)
+    pos = _positions(result)
+    lines = np.full_like(pos, np.nan)
+    det = np.asarray(result.detected, dtype=np.float64)
+    mv = np.array([c == "moved" for c in classes])
+    lines[mv] = det[mv]
+    if disagree is not None and detections is not None:
+        dis = np.asarray(disagree, bool)
+        lines[dis] = np.asarray(detections, dtype=np.float64)[dis]
+    return draw_points(img, pos, classes, scale, labels=labels, lines=lines)
+
+
+def legend_strip(width: int, classes=None) -> np.ndarray:
+    """(26, width, 3) uint8 legend of the classes (all of :data:`LEGEND` by default)."""
+    strip = np.full((_LEGEND_H, width, 3), 28, np.uint8)
+    x = 8
+    for cls, text in LEGEND:
+        if classes is not None and cls not in classes:
+            continue
+        col = COLOURS[cls]
+        if cls in ("unused",):
+            cv2.circle(strip, (x + 5, 13), 5, col, 1, cv2.LINE_AA)
+        elif cls == "disagrees":
+            cv2.circle(strip, (x + 5, 13), 3, COLOURS["authored"], -1, cv2.LINE_AA)
+            cv2.circle(strip, (x + 5, 13), 7, col, 2, cv2.LINE_AA)
+        else:
+            cv2.circle(strip, (x + 5, 13), 5, col, -1, cv2.LINE_AA)
+        cv2.putText(strip, text, (x + 15, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (230, 230, 230),
+                    1, cv2.LINE_AA)
+        (tw, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.42, 1)
+        x += tw + 32
+        if x > width - 60:
+            break
+    return strip
 
 
 def write_png_atomic(path, rgb: np.ndarray) -> None:
-    """Write (H, W, 3) uint8 RGB as PNG: temp file in the same folder, then os.replace."""
-    path = Path(path)
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]))
-    if not ok:
-        raise AuthoringError("OpenCV could not encode the PNG", prim=str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(buf.tobytes())
-        default_mode(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write (H, W, 3) uint8 RGB as PNG (OpenImageIO; temp file, then os.replace)."""
+    write_png(path, rgb)
 
 
 def _title(img, text):
     if text:
-        cv2.putText(img, str(text)[:60], (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+        cv2.rectangle(img, (0, 0), (img.shape[1], 26), (28, 28, 28), -1)
+        cv2.putText(img, str(text)[:110], (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
                     (255, 255, 255), 1, cv2.LINE_AA)
 
 
-def write_thumbnail(png_path, result, title: str = "") -> np.ndarray:
-    """PNG thumbnail of a LandmarkResult (the overlay plus a title); returns the RGB image."""
-    img = draw_landmarks(result.raster.image, result)
+def write_thumbnail(png_path, result, title: str = "", scale: int = 2, labels: bool = True,
+                    disagree=None, detections=None, legend: bool = True) -> np.ndarray:
+    """PNG of a LandmarkResult: the overlay (``scale`` x the render), optionally index labels,
+    a title bar and the legend below; returns the RGB image."""
+    img = draw_landmarks(result.raster.image, result, scale=scale, labels=labels,
+                         disagree=disagree, detections=detections)
     _title(img, title)
-    write_png_atomic(png_path, img)
+    if legend:
+        img = np.concatenate([img, legend_strip(img.shape[1])], axis=0)
+    write_png(png_path, img)
     return img
 
 
-def write_contact_sheet(png_path, thumbnails, columns: int = 0, cell: int = 256) -> None:
-    """Tile PNG thumbnails into one sheet.
+def write_contact_sheet(png_path, thumbnails, columns: int = 0, cell: int = 512) -> None:
+    """Tile PNG thumbnails into one sheet: each title printed once above its tile, one legend
+    at the bottom.
 
-    thumbnails : list of (title, png_path); a missing file becomes a grey cell saying so.
-    columns : 0 = about square. cell : side of each tile in pixels.
+    thumbnails : list of (title, png_path) (the images without a title bar of their own);
+    a missing file becomes a grey cell saying so.
+    columns : 0 = at most 3 per row. cell : side of each tile in pixels.
     """
     items = list(thumbnails)
     if not items:
         raise AuthoringError("contact sheet needs at least one thumbnail", prim=str(png_path))
-    cols = columns or int(math.ceil(math.sqrt(len(items))))
+    cols = columns or min(3, len(items))
     rows = int(math.ceil(len(items) / cols))
-    sheet = np.zeros((rows * (cell + 20), cols * cell, 3), dtype=np.uint8)
+    bar = 24
+    sheet = np.full((rows * (cell + bar), cols * cell, 3), 28, np.uint8)
     for k, (title, p) in enumerate(items):
         r, c = divmod(k, cols)
-        y0, x0 = r * (cell + 20), c * cell
+        y0, x0 = r * (cell + bar), c * cell
         bgr = cv2.imread(str(p), cv2.IMREAD_COLOR)
         if bgr is None:
             tile = np.full((cell, cell, 3), 60, np.uint8)
@@ -147,7 +262,51 @@ def write_contact_sheet(png_path, thumbnails, columns: int = 0, cell: int = 256)
                         (255, 255, 255), 1, cv2.LINE_AA)
         else:
             tile = cv2.resize(bgr[:, :, ::-1], (cell, cell), interpolation=cv2.INTER_AREA)
-        sheet[y0 + 20:y0 + 20 + cell, x0:x0 + cell] = tile
-        cv2.putText(sheet, str(title)[:36], (x0 + 4, y0 + 15), cv2.FONT_HERSHEY_SIMPLEX, 0.42,
-                    (255, 255, 255), 1, cv2.LINE_AA)
-    write_png_atomic(png_path, sheet)
+        sheet[y0 + bar:y0 + bar + cell, x0:x0 + cell] = tile
+        cv2.putText(sheet, str(title)[:int(cell / 8)], (x0 + 6, y0 + 17),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    sheet = np.concatenate([sheet, legend_strip(sheet.shape[1])], axis=0)
+    write_png(png_path, sheet)
+
+
+def write_failure_image(png_path, raster, points=None, confidence: float = 0.0, view: str = "",
+                        views_tried=(), min_confidence: float | None = None,
+                        title: str = "", scale: int = 2) -> np.ndarray:
+    """Review image of a face whose landmarks were refused: the best view tried, its candidate
+    points (orange rings, indexed), its score against the threshold, every view's score.
+
+    raster : Raster of the best view; points : (68, 2) render pixels or None.
+    Returns the RGB image written to ``png_path``.
+    """
+    img = _grey_rgb(raster.image, scale)
+    h, w = img.shape[:2]
+    if points is not None:
+        pos = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        orange = (255, 160, 40)
+        radius = max(3, int(round(h / 300)))
+        for i, p in enumerate(pos):
+            if np.isfinite(p).all():
+                q = _pt(p, scale)
+                cv2.circle(img, q, radius, orange, 1, cv2.LINE_AA)
+                cv2.putText(img, str(i), (q[0] + radius + 1, q[1] - radius),
+                            cv2.FONT_HERSHEY_SIMPLEX, 0.3, orange, 1, cv2.LINE_AA)
+    thr = "" if min_confidence is None else f" < landmarks.min_confidence {min_confidence:.2f}"
+    _title(img, f"{title}  NO FACE ACCEPTED: best view {view or '?'}, score "
+                f"{float(confidence):.2f}{thr}")
+    lines = [f"{v.get('view', '?')}: {float(v.get('confidence', 0.0)):.2f}"
+             for v in list(views_tried)[:16]]
+    y = 46
+    for line in lines:
+        cv2.putText(img, line, (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 3,
+                    cv2.LINE_AA)
+        cv2.putText(img, line, (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 220, 120), 1,
+                    cv2.LINE_AA)
+        y += 18
+    foot = np.full((_LEGEND_H, w, 3), 28, np.uint8)
+    cv2.circle(foot, (13, 13), 5, (255, 160, 40), 1, cv2.LINE_AA)
+    cv2.putText(foot, "the detector's best candidate points (refused); author "
+                "primvars:facedt:landmarks or pass a landmarks JSON", (26, 18),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.42, (230, 230, 230), 1, cv2.LINE_AA)
+    img = np.concatenate([img, foot], axis=0)
+    write_png(png_path, img)
+    return img
