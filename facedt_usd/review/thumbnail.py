@@ -53,6 +53,10 @@ LEGEND = (
 )
 _DRAW_ORDER = ("unused", "detected", "moved", "corrected", "seeded", "authored", "disagrees")
 _LEGEND_H = 26
+#: the feature each point's label is pushed away from (eyes, outer and inner lip)
+_GROUP_OF = {i: np.arange(36, 42) for i in range(36, 42)}
+_GROUP_OF.update({i: np.arange(42, 48) for i in range(42, 48)})
+_GROUP_OF.update({i: np.arange(48, 68) for i in range(48, 68)})
 
 
 def _flags(result, key) -> np.ndarray:
@@ -148,22 +152,29 @@ def draw_points(img, pos, classes, scale, labels=True, lines=None):
                 cv2.circle(img, p, radius + 1, (20, 20, 20), -1, cv2.LINE_AA)
                 cv2.circle(img, p, radius, col, -1, cv2.LINE_AA)
     if labels:
-        fs = 0.32 if h <= 1200 else 0.45
+        fs = 0.36 if h <= 1200 else 0.5
         for i in range(len(classes)):
             if not finite[i]:
                 continue
-            d = pos[i] - centre
+            # away from the centre of the point's own feature (eye, mouth) or of the face
+            grp = _GROUP_OF.get(i)
+            gc = centre
+            if grp is not None and finite[grp].any():
+                gc = pos[grp][finite[grp]].mean(axis=0)
+            d = pos[i] - gc
+            if 60 <= i < 68:  # inner lip: labels inside the mouth, clear of the outer lip's
+                d = -d * np.array([0.3, 1.0])
             n = float(np.hypot(*d)) or 1.0
-            q = pos[i] + d / n * (4.0 / scale + 2.0)
+            q = pos[i] + d / n * (3.0 + 6.0 / scale)
             x, y = _pt(q, scale)
             txt = str(i)
             (tw, th), _ = cv2.getTextSize(txt, cv2.FONT_HERSHEY_SIMPLEX, fs, 1)
             x = x if d[0] >= 0 else x - tw
             y = y + th if d[1] >= 0 else y
-            cv2.putText(img, txt, (x, y), cv2.FONT_HERSHEY_SIMPLEX, fs, (0, 0, 0), 2,
+            cv2.putText(img, txt, (x, y), cv2.FONT_HERSHEY_SIMPLEX, fs, (255, 255, 255), 3,
                         cv2.LINE_AA)
-            cv2.putText(img, txt, (x, y), cv2.FONT_HERSHEY_SIMPLEX, fs,
-                        (255, 255, 160), 1, cv2.LINE_AA)
+            cv2.putText(img, txt, (x, y), cv2.FONT_HERSHEY_SIMPLEX, fs, (10, 20, 90), 1,
+                        cv2.LINE_AA)
     return img
 
 

@@ -45,7 +45,15 @@ def test_exr_parts_channels_attributes(tmp_path, result):
     assert fid.dtype == np.uint32
     expect = np.where(r.face_id >= 0, r.face_id, 0xFFFFFFFF).astype(np.uint32)
     assert (fid == expect).all() and (fid == 0xFFFFFFFF).any()
-    assert np.array_equal(parts["aovs"]["Z"], r.depth)
+    # Z: distance from the camera plane at facedt:cameraZ, positive, +inf where empty
+    z = parts["aovs"]["Z"]
+    cam = attrs["facedt:cameraZ"]
+    assert np.isinf(z[~r.valid]).all() and (z[~r.valid] > 0).all()
+    assert (z[r.valid] > 0).all() and cam > r.depth[r.valid].max()
+    np.testing.assert_allclose(z[r.valid], cam - r.depth[r.valid], rtol=1e-6)
+    # nearer surface = smaller distance (the canonical depth grows towards the camera)
+    near = np.unravel_index(np.argmax(np.where(r.valid, r.depth, -np.inf)), z.shape)
+    assert z[near] == z[r.valid].min()
     assert np.array_equal(parts["aovs"]["bary.G"], r.bary[:, :, 1])
     assert np.array_equal(parts["aovs"]["N.Z"], r.normal[:, :, 2])
     # premultiplied: colour is zero where alpha is
@@ -68,6 +76,15 @@ def test_exr_parts_channels_attributes(tmp_path, result):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["face.exr", "face.png"]
 
 
+def test_camera_depth_of_an_empty_raster():
+    from facedt_usd.raster import render
+    from facedt_usd.review.exr import camera_depth
+
+    r = render(np.zeros((3, 3)), np.zeros((0, 3), int), resolution=8)
+    z, cam = camera_depth(r)
+    assert np.isinf(z).all() and cam == 1.0
+
+
 def test_deterministic_bytes(tmp_path, result):
     a, b = tmp_path / "a.exr", tmp_path / "b.exr"
     write_face_review(a, tmp_path / "a.png", result, "T", {"k": "v"})
@@ -83,7 +100,7 @@ def test_thumbnail_and_contact_sheet(tmp_path, result):
 
     write_face_review(tmp_path / "f.exr", tmp_path / "f.png", result, "Face", {})
     img = cv2.imread(str(tmp_path / "f.png"))
-    assert img.shape == (128, 128, 3)
+    assert img.shape == (2 * 128 + 26, 2 * 128, 3)  # twice the render, plus the legend
     # thumbnail carries the colour code (BGR on disk)
     blue = np.array(COLOURS["moved"][::-1])
     red = np.array(COLOURS["corrected"][::-1])
@@ -93,4 +110,78 @@ def test_thumbnail_and_contact_sheet(tmp_path, result):
     write_contact_sheet(tmp_path / "sheet.png", [("a", tmp_path / "f.png"),
                                                  ("missing", tmp_path / "nope.png")], cell=64)
     sheet = cv2.imread(str(tmp_path / "sheet.png"))
-    assert sheet.shape == (84, 128, 3)
+    assert sheet.shape == (64 + 24 + 26, 128, 3)  # one title bar, the tiles, one legend
+
+
+def test_classes_and_legend(result):
+    from facedt_usd.review import LEGEND, landmark_classes
+    from facedt_usd.review.thumbnail import legend_strip
+
+    cls = landmark_classes(result)
+    assert set(cls) <= set(COLOURS) and {c for c, _ in LEGEND} == set(COLOURS)
+    assert cls.count("unused") == int((~result.used).sum())
+    assert cls.count("corrected") == int((result.corrected & result.used).sum())
+    # corrected does not read as an alarm: it is not the red of "disagrees"
+    assert COLOURS["corrected"] != COLOURS["disagrees"]
+    assert max(COLOURS["corrected"][1:]) > COLOURS["corrected"][0]
+    strip = legend_strip(900)
+    for c in ("detected", "corrected", "authored", "unused"):
+        assert (np.abs(strip.astype(int) - COLOURS[c]).max(axis=2) < 3).any(), c
+
+
+def test_labels_change_the_image_and_authored_disagreement_is_marked(result):
+    import dataclasses
+
+    from facedt_usd.review.thumbnail import draw_landmarks
+
+    plain = draw_landmarks(result.raster.image, result, scale=2)
+    lab = draw_landmarks(result.raster.image, result, scale=2, labels=True)
+    assert plain.shape == lab.shape and (plain != lab).any()
+    authored = dataclasses.replace(result, view="override",
+                                   details={**result.details, "source": "override"})
+    from facedt_usd.review import landmark_classes
+
+    assert set(landmark_classes(authored)) <= {"authored", "unused"}
+    dis = np.zeros(68, bool)
+    k = int(np.flatnonzero(result.used)[0])
+    dis[k] = True
+    marked = draw_landmarks(result.raster.image, authored, scale=2, disagree=dis,
+                            detections=result.detected + 5)
+    red = np.asarray(COLOURS["disagrees"])
+    assert (np.abs(marked.astype(int) - red).max(axis=2) < 3).any()
+    assert landmark_classes(authored, dis)[k] == "disagrees"
+
+
+def test_authored_disagreement_against_the_detector(result):
+    import dataclasses
+
+    from facedt_usd.review import authored_disagreement
+
+    from .test_locate import BoxDetector
+
+    vp = np.asarray(result.details["vertex_pixels"], float).copy()
+    k = 30  # nose tip, used: put the "authored" point far from the detection
+    vp[k] += 25
+    authored = dataclasses.replace(result, view="override",
+                                   details={**result.details, "vertex_pixels": vp.tolist()})
+    det = BoxDetector()
+    found = authored_disagreement(authored, det, 0.5, 0.1)
+    assert found is not None
+    dis, pts, conf = found
+    assert dis[k] and conf > 0.5 and pts.shape == (68, 2)
+    # a detector that trusts nothing on this render: no verdict
+    assert authored_disagreement(authored, BoxDetector(scale=0.1), 0.5, 0.1) is None
+
+
+def test_failure_image(tmp_path, result):
+    import cv2
+
+    from facedt_usd.review import write_failure_image
+
+    img = write_failure_image(tmp_path / "f_failed.png", result.raster, result.detected, 0.31,
+                              "+Z yaw+10", [{"view": "+Z", "confidence": 0.2},
+                                            {"view": "+Z yaw+10", "confidence": 0.31}],
+                              0.5, title="/Face")
+    back = cv2.imread(str(tmp_path / "f_failed.png"))[:, :, ::-1]
+    assert np.array_equal(back, img) and img.shape[0] == 2 * 128 + 26
+    assert (np.abs(img.astype(int) - (255, 160, 40)).max(axis=2) < 3).any()  # candidates
