@@ -123,3 +123,27 @@ def test_page_runs_in_headless_chromium(run, tmp_path):
     img = cv2.imread(str(shot))
     assert img is not None and img.shape[:2] == (1600, 1280)
     assert np.ptp(img.reshape(-1, 3), axis=0).max() > 100  # not a blank page
+
+
+def test_refused_face_gets_an_image_and_a_page(tmp_path):
+    from pxr import Usd
+
+    from facedt_usd.errors import LandmarkError
+
+    shot = make_shot(tmp_path)
+    stage = Usd.Stage.Open(str(shot))
+    stage.GetPrimAtPath("/World/Tgt/Face").RemoveProperty("primvars:facedt:landmarks")
+    stage.GetRootLayer().Save()
+    out = tmp_path / "out"
+    with pytest.raises(LandmarkError) as err:
+        api.process(str(shot), str(out))
+    assert err.value.exit_code == 6
+    failed = out / "review" / "Face_failed.png"
+    import cv2
+
+    img = cv2.imread(str(failed))
+    assert img is not None and img.shape[0] > 256
+    data = json.loads((out / "report.json").read_text())
+    assert data["outputs"]["review_failed_png"] == str(failed)
+    html = (out / "review" / "index.html").read_text(encoding="utf-8")
+    assert "LandmarkError" in html and "Face_failed.png" in html

@@ -80,8 +80,11 @@ def _face_entry(prim: str, info: dict, image: str | None, plain: str | None) -> 
             "facts": facts}
 
 
-def page_data(report: dict, shape_images: dict, failed: dict | None = None) -> dict:
-    """The page's data (see :func:`facedt_usd.review.page.render_page`) from a report dict."""
+def page_data(report: dict, shape_images: dict, failed: dict | None = None,
+              folder=None) -> dict:
+    """The page's data (see :func:`facedt_usd.review.page.render_page`) from a report dict;
+    with ``folder``, landmark images that are not there (a run stopped before the review) are
+    left out."""
     inputs = report.get("inputs", {})
     timings = report.get("timings", {})
     run = [("command", report.get("command")), ("stage", inputs.get("stage")),
@@ -95,13 +98,15 @@ def page_data(report: dict, shape_images: dict, failed: dict | None = None) -> d
     err = report.get("error")
     err_text = None
     if err:
-        err_text = f"{err.get('type', 'error')} (exit {err.get('exit_code')}): " \
+        err_text = f"{err.get('error', 'error')} (exit {err.get('exit_code')}): " \
                    f"{err.get('message')}" + (f" [{err['prim']}]" if err.get("prim") else "")
     faces = []
     for prim, info in report.get("faces", {}).items():
         name = info.get("review")
         img = f"{name}.png" if name else None
         plain = f"{name}_points.png" if name else None
+        if folder is not None and img and not (Path(folder) / img).exists():
+            img = plain = None
         faces.append(_face_entry(prim, info, img, plain))
     if failed:
         faces.append({"prim": failed["prim"], "role": "refused", "image": failed["image"],
@@ -212,7 +217,7 @@ def write_failure_review(folder, error, report, min_confidence: float | None = N
     page = folder / "index.html"
     data = page_data(report.to_dict(), {}, failed={
         "prim": str(prim), "image": name, "view": info.get("view"),
-        "confidence": float(info.get("confidence") or 0.0)})
+        "confidence": float(info.get("confidence") or 0.0)}, folder=folder)
     write_page(page, data)
     report.outputs["review_page"] = str(page)
     return True
