@@ -17,6 +17,8 @@ from facedt_usd.errors import AuthoringError
 
 __all__ = ["write_png", "default_mode"]
 
+_PNG_FILTER_SUB = 0x10  # libpng's PNG_FILTER_SUB flag
+
 
 def default_mode(path) -> None:
     """Give a mkstemp file (0600) the permissions a plain ``open`` would (0666 & ~umask)."""
@@ -38,6 +40,9 @@ def write_png(path, rgb: np.ndarray, compression: int = 3) -> None:
     spec = oiio.ImageSpec(w, h, c, oiio.UINT8)
     spec.attribute("DateTime", "")
     spec.attribute("png:compressionLevel", int(compression))
+    # one fixed row filter (SUB) instead of libpng's per-row choice: twice as fast to write,
+    # about 10 % larger (measured on the shape images)
+    spec.attribute("png:filter", _PNG_FILTER_SUB)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
     os.close(fd)
