@@ -10,7 +10,8 @@ with no server and no network as long as the ``review`` folder is kept together.
 The page shows: the run (command, input, exit code, error), the faces (role, view used,
 confidence, landmark image with index labels that a switch hides), the findings, and per target
 a grid of every shape that sorts (source order, name, max displacement, moving points, status,
-lid closure, lip seal, crossing depth) and filters (status, name). The per-shape self-checks
+lid closure, lip seal, crossing depth) and filters (status, name); the address may carry the
+view (``index.html#sort=maxdisp&show=warning&name=blink&labels=0``). The per-shape self-checks
 are read from ``report["targets"][t]["shapes"][s]["checks"]`` when a run has them
 (``eye_left`` / ``eye_right`` / ``lips``: ``closure``, ``source_closure``, ``crossing_mm``;
 ``status``; ``warnings``); any of them may be absent or null, the page then shows "-".
@@ -113,6 +114,9 @@ function card(t, s){
   }
   return c;
 }
+// the view can be given in the address: index.html#sort=maxdisp&show=warning&name=blink&labels=0
+const H = new URLSearchParams(location.hash.slice(1));
+if (H.get('labels') === '0') { sw.checked = false; setLabels(); }
 D.targets.forEach((t, ti) => {
   const root = document.getElementById('target-' + ti);
   const grid = root.querySelector('.grid'), sortSel = root.querySelector('.sort'),
@@ -125,6 +129,9 @@ D.targets.forEach((t, ti) => {
     grid.replaceChildren(...rows.map(s => card(t, s)));
     count.textContent = rows.length + ' of ' + t.shapes.length + ' shapes';
   }
+  if (H.has('sort') && KEYS[H.get('sort')]) sortSel.value = H.get('sort');
+  if (H.has('show')) filt.value = H.get('show');
+  if (H.has('name')) text.value = H.get('name');
   [sortSel, filt].forEach(e => e.addEventListener('change', draw));
   text.addEventListener('input', draw);
   draw();
