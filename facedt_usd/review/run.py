@@ -56,7 +56,7 @@ def authored_disagreement(result, detector, min_confidence: float, tolerance: fl
     pts = np.asarray(det.points, dtype=np.float64).reshape(-1, 2)
     if conf < min_confidence or pts.shape != (68, 2) or not np.isfinite(pts).all():
         return None
-    vp = result.details.get("vertex_pixels") if isinstance(result.details, dict) else None
+    vp = getattr(result, "vertex_pixels", None)
     auth = np.asarray(vp if vp is not None else result.detected, dtype=np.float64)
     eye = float(np.linalg.norm(pts[36] - pts[45]))
     dist = np.linalg.norm(auth - pts, axis=1)

@@ -7,7 +7,8 @@ that asks for action):
 ``detected``   green        a detection on a covered pixel, used as is
 ``moved``      blue         the ring search moved it onto the mesh (thin line from the detection)
 ``corrected``  cyan         the eye/mouth correction placed it on the lid/lip loop (a normal step)
-``seeded``     magenta      a point the TD gave as a seed (``details["seeded"]``)
+``seeded``     magenta      a point the TD gave as a seed (``result.seeded``, when the result
+                            has that field: (68,) bool or a list of indices)
 ``authored``   white        a hand-authored id (primvar or landmarks JSON)
 ``disagrees``  red ring     an authored point far from where the detector puts it (line to the
                             detection): check that vertex
@@ -60,9 +61,10 @@ _GROUP_OF.update({i: np.arange(48, 68) for i in range(48, 68)})
 
 
 def _flags(result, key) -> np.ndarray:
-    """(68,) bool from ``details[key]`` (list of indices or (68,) bools); all False if absent."""
+    """(68,) bool from the field ``key`` (list of indices or (68,) bools); all False if the
+    result has no such field or it is None."""
     n = len(result.vertex_ids)
-    v = result.details.get(key) if isinstance(result.details, dict) else None
+    v = getattr(result, key, None)
     out = np.zeros(n, bool)
     if v is None:
         return out
@@ -79,8 +81,7 @@ def landmark_classes(result, disagree=None) -> list:
 
     disagree : (68,) bool, optional  authored points the detector places elsewhere.
     """
-    authored = result.view == "override" or (
-        isinstance(result.details, dict) and result.details.get("source") == "override")
+    authored = result.view == "override" or getattr(result, "source", "") == "override"
     seeded = _flags(result, "seeded")
     dis = np.zeros(len(result.vertex_ids), bool) if disagree is None else np.asarray(disagree)
     out = []
@@ -106,7 +107,7 @@ def _positions(result) -> np.ndarray:
     """(68, 2) float pixel where each point is drawn (final vertex when known)."""
     pos = np.asarray(result.refined, dtype=np.float64).copy()
     pos[(np.asarray(result.refined) < 0).any(axis=1)] = np.nan
-    vp = result.details.get("vertex_pixels") if isinstance(result.details, dict) else None
+    vp = getattr(result, "vertex_pixels", None)
     if vp is not None:
         vp = np.asarray(vp, dtype=np.float64)
         take = np.asarray(result.corrected, bool) & np.isfinite(vp).all(axis=1)

@@ -137,8 +137,7 @@ def test_labels_change_the_image_and_authored_disagreement_is_marked(result):
     plain = draw_landmarks(result.raster.image, result, scale=2)
     lab = draw_landmarks(result.raster.image, result, scale=2, labels=True)
     assert plain.shape == lab.shape and (plain != lab).any()
-    authored = dataclasses.replace(result, view="override",
-                                   details={**result.details, "source": "override"})
+    authored = dataclasses.replace(result, view="override", source="override")
     from facedt_usd.review import landmark_classes
 
     assert set(landmark_classes(authored)) <= {"authored", "unused"}
@@ -159,11 +158,11 @@ def test_authored_disagreement_against_the_detector(result):
 
     from .test_locate import BoxDetector
 
-    vp = np.asarray(result.details["vertex_pixels"], float).copy()
+    vp = np.asarray(result.vertex_pixels, float).copy()
     k = 30  # nose tip, used: put the "authored" point far from the detection
     vp[k] += 25
-    authored = dataclasses.replace(result, view="override",
-                                   details={**result.details, "vertex_pixels": vp.tolist()})
+    authored = dataclasses.replace(result, view="override", source="override",
+                                   vertex_pixels=vp)
     det = BoxDetector()
     found = authored_disagreement(authored, det, 0.5, 0.1)
     assert found is not None
