@@ -27,7 +27,7 @@ propagates unchanged.
 Cancel: ``cancel`` is a ``threading.Event`` or any callable returning true to stop; it is
 checked at every progress call (between stages, faces, targets and shape batches), so also just
 before the commit. A cancelled run raises :class:`~facedt_usd.errors.CancelledError` (exit code
-11) after writing a report with ``status: "cancelled"`` and no outputs.
+13) after writing a report with ``status: "cancelled"`` and no outputs.
 
 Every deliberate failure is a :class:`~facedt_usd.errors.FaceDTError` with an exit code; the report
 is written (with the error) before it propagates, so a hook always finds ``report.json``; the
@@ -39,6 +39,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -94,26 +95,54 @@ def _read_landmarks_json(path: str | None) -> dict:
     return {str(k): v for k, v in data.items()}
 
 
-def _write_reviews(faces: list[PreparedFace], ctx: RunContext, out: OutputFolder) -> None:
-    from facedt_usd.review import write_contact_sheet, write_face_review
+def _write_reviews(faces: list[PreparedFace], ctx: RunContext, out: OutputFolder,
+                   results=()) -> None:
+    from facedt_usd.review import write_run_review
 
-    report = ctx.report
+    mm = 1000.0 * float(ctx.report.inputs.get("meters_per_unit") or 1.0)
+    write_run_review(Path(out.staged(REVIEW)), faces, list(results), ctx.report, ctx.config, mm,
+                     metadata={"facedt:version": __version__}, progress=ctx.step)
+    _relative_paths(ctx.report, out)
+
+
+def _write_failure_review(exc: BaseException, report: Report, out: OutputFolder) -> bool:
+    """The refused face's image and page (a LandmarkError that carries its best view), staged
+    in a fresh ``review/``; True when written (the only review a stopped run keeps)."""
+    if getattr(exc, "review", None) is None or not report.config.get("output", {}).get(
+            "review", True):
+        return False
+    from facedt_usd.review import write_failure_review
+
     folder = Path(out.staged(REVIEW))
-    folder.mkdir(parents=True, exist_ok=True)
-    for i, f in enumerate(faces):
-        ctx.step("review", i, len(faces), f.input.prim_path)
-        exr = folder / f"{f.review_name}.exr"
-        png = folder / f"{f.review_name}.png"
-        write_face_review(str(exr), str(png), f.landmarks, title=f.input.prim_path,
-                          metadata={"facedt:prim": f.input.prim_path,
-                                    "facedt:version": __version__})
-        report.faces[f.input.prim_path]["review_exr"] = out.relative(exr)
-        report.faces[f.input.prim_path]["review_png"] = out.relative(png)
-    sheet = folder / "contact_sheet.png"
-    write_contact_sheet(str(sheet), [(f.input.prim_path, str(folder / f"{f.review_name}.png"))
-                                     for f in faces])
-    report.outputs["contact_sheet"] = out.relative(sheet)
-    ctx.step("review", len(faces), len(faces), "")
+    shutil.rmtree(folder, ignore_errors=True)  # nothing of a review stage cut short
+    try:
+        written = write_failure_review(folder, exc, report,
+                                       report.config.get("landmarks", {}).get("min_confidence"))
+    except (OSError, FaceDTError) as err:
+        log.warning("could not write the failure review: %s", err)
+        return False
+    _relative_paths(report, out)
+    return bool(written)
+
+
+def _relative_paths(report: Report, out: OutputFolder) -> None:
+    """Every absolute path under the output (or staging) folder in the report's outputs, faces
+    and targets sections, made relative to the output folder."""
+    roots = [r for r in (out.staging, out.root) if r]
+
+    def fix(value):
+        if isinstance(value, dict):
+            return {k: fix(v) for k, v in value.items()}
+        if isinstance(value, list):
+            return [fix(v) for v in value]
+        if isinstance(value, str) and os.path.isabs(value) and any(
+                value == r or value.startswith(r + os.sep) for r in roots):
+            return out.relative(value)
+        return value
+
+    report.outputs = fix(report.outputs)
+    report.faces = fix(report.faces)
+    report.targets = fix(report.targets)
 
 
 def _provenance(path: str, cfg: Config, job: Job) -> dict:
@@ -320,7 +349,8 @@ def _run(command: str, stage, outdir: str | None, stages, *, source=None, target
         _ended(report, exc, track)
         report.timings["total"] = time.perf_counter() - t0
         if out is not None:
-            out.abandon(report.to_dict())
+            keep = out.ready and _write_failure_review(exc, report, out)
+            out.abandon(report.to_dict(), keep_review=keep)
         try:
             exc.report = report
         except AttributeError:
@@ -396,6 +426,7 @@ def _process_stages(job: Job, ctx: RunContext, out: OutputFolder) -> None:
         results.append(transfer_target(job, ctx, faces[0], tgt))
     ctx.step("transfer", len(faces) - 1, len(faces) - 1, "")
     # faces made of several prims: one result per part mesh, in its own local space
+    whole = results
     results = [r for res, tgt in zip(results, job.targets)
                for r in (split_result(res, tgt) if tgt.parts else [res])]
     ctx.step("author", 0, 1, "")
@@ -405,7 +436,7 @@ def _process_stages(job: Job, ctx: RunContext, out: OutputFolder) -> None:
     _check_layers(paths, results, faces, ctx, out)
     if cfg.output.review:
         with report.timed("review"):
-            _write_reviews(faces, ctx, out)
+            _write_reviews(faces, ctx, out, whole)
 
 
 def _landmarks_stages(job: Job, ctx: RunContext, out: OutputFolder) -> None:

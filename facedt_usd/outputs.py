@@ -172,21 +172,31 @@ class OutputFolder:
             finally:
                 self.discard()
 
-    def abandon(self, report_data: dict) -> bool:
+    def abandon(self, report_data: dict, keep_review: bool = False) -> bool:
         """End a run that did not complete: drop the staging folder and every output an earlier
         run left at the final names (the layers, timings.json, and review/ when it holds only
-        review images), then write ``report.json``. Nothing but the report is touched when the
-        run was refused before it started (:attr:`ready` unset: an earlier layer may be what the
-        input composes). Returns False when the report could not be written."""
+        review images), then write ``report.json``. ``keep_review``: the staged ``review/``
+        holds the review of a refused face (written after the run stopped) and replaces the
+        earlier one. Nothing but the report is touched when the run was refused before it
+        started (:attr:`ready` unset: an earlier layer may be what the input composes).
+        Returns False when the report could not be written."""
+        staged_review = os.path.join(self.staging, REVIEW) if self.staging else None
+        if self.ready:
+            for name in (*self.names, TIMINGS):
+                path = self.final(name)
+                if os.path.isfile(path) or os.path.islink(path):
+                    _remove(path)
+            review = self.final(REVIEW)
+            if os.path.isdir(review) and all(n.endswith(_REVIEW_SUFFIXES + (".html",))
+                                             for n in os.listdir(review)):
+                shutil.rmtree(review, ignore_errors=True)
+            if keep_review and staged_review and os.path.isdir(staged_review) \
+                    and not os.path.lexists(review):
+                try:
+                    os.rename(staged_review, review)
+                except OSError as exc:
+                    log.warning("could not keep the review of the refused face (%s)", exc)
         self.discard()
-        for name in (*self.names, TIMINGS) if self.ready else ():
-            path = self.final(name)
-            if os.path.isfile(path) or os.path.islink(path):
-                _remove(path)
-        review = self.final(REVIEW)
-        if self.ready and os.path.isdir(review) and all(n.endswith(_REVIEW_SUFFIXES)
-                                         for n in os.listdir(review)):
-            shutil.rmtree(review, ignore_errors=True)
         try:
             os.makedirs(self.root, exist_ok=True)
             if not os.path.isdir(self.final(REPORT)):

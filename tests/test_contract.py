@@ -125,7 +125,7 @@ def test_cancel_leaves_a_cancelled_report_and_no_outputs(shot, tmp_path, kind):
     out = tmp_path / "out"
     with pytest.raises(CancelledError) as exc:
         api.process(str(shot), str(out), options=FAST, progress=progress, cancel=cancel)
-    assert exc.value.exit_code == 11
+    assert exc.value.exit_code == 13
     doc = _report(out)
     assert doc["status"] == "cancelled" and doc["error"]["error"] == "CancelledError"
     assert doc["error"]["stage"] == stop_at
