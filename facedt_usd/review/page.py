@@ -11,7 +11,8 @@ The page shows: the run (command, input, exit code, error), the faces (role, vie
 confidence, landmark image with index labels that a switch hides), the findings, and per target
 a grid of every shape that sorts (source order, name, max displacement, moving points, status,
 lid closure, lip seal, crossing depth) and filters (status, name); the address may carry the
-view (``index.html#sort=maxdisp&show=warning&name=blink&labels=0``). The per-shape self-checks
+view (``index.html#sort=maxdisp&show=warning&name=blink&labels=0``; ``open=<shape>`` opens that
+shape's image enlarged). The per-shape self-checks
 are read from ``report["targets"][t]["shapes"][s]["checks"]`` when a run has them
 (``eye_left`` / ``eye_right`` / ``lips``: ``closure``, ``source_closure``, ``crossing_mm``;
 ``status``; ``warnings``); any of them may be absent or null, the page then shows "-".
@@ -51,7 +52,7 @@ margin-left:6px}.badge.ok{background:#2e5e31}.badge.warning{background:#7a5a10}.
 background:#444}.checks{font-size:12px;color:#bbc;margin-top:3px}.checks b{color:#e6e6e6}
 .warn{color:#ffc45e;font-size:12px}#lightbox{position:fixed;inset:0;background:rgba(0,0,0,.88);
 display:none;align-items:center;justify-content:center;z-index:9;cursor:zoom-out}#lightbox img{
-max-width:96vw;max-height:92vh;image-rendering:auto}#lightbox .cap{position:absolute;bottom:8px;
+width:min(96vw,1800px);height:auto;max-height:92vh;object-fit:contain}#lightbox .cap{position:absolute;bottom:8px;
 left:0;right:0;text-align:center;color:#ccc}.count{color:#aab}
 """
 
@@ -135,6 +136,8 @@ D.targets.forEach((t, ti) => {
   [sortSel, filt].forEach(e => e.addEventListener('change', draw));
   text.addEventListener('input', draw);
   draw();
+  const o = H.get('open'), hit = o && t.shapes.find(s => s.name === o && s.image);
+  if (hit) enlarge(hit.image, t.prim + ' ' + hit.name);
 });
 document.body.dataset.ready = '1';
 })();

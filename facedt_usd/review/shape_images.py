@@ -56,7 +56,8 @@ def shape_face(prepared, local_offsets, mm_per_unit: float):
     return size, ShapeFace(
         name=prepared.input.prim_path, points=prepared.mesh.points,
         triangles=prepared.mesh.triangles, components=prepared.mesh.components,
-        offsets=off @ lin, magnitude_mm=mag, landmark_points=prepared.mesh.points[ids[ok]])
+        offsets=off @ lin, magnitude_mm=mag, landmark_points=prepared.mesh.points[ids[ok]],
+        landmark_offsets=off[:, ids[ok]] @ lin)
 
 
 def write_shape_images(folder, source, targets, mm_per_unit: float, resolution: int = 160,

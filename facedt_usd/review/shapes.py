@@ -61,6 +61,8 @@ class ShapeFace:
     offsets : (s, n, 3) float64 canonical offsets of every shape
     magnitude_mm : (s, n) float64 displacement magnitude of every vertex in mm (world units)
     landmark_points : (k, 3) float64 canonical points of the used landmarks (framing), k may be 0
+    landmark_offsets : (s, k, 3) float64 their offsets in every shape (the framing holds them
+        all: an open jaw stays in the picture), or None
     """
 
     name: str
@@ -70,6 +72,7 @@ class ShapeFace:
     offsets: np.ndarray
     magnitude_mm: np.ndarray
     landmark_points: np.ndarray
+    landmark_offsets: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,7 +111,11 @@ def _window(face: ShapeFace, rot: np.ndarray, reach: np.ndarray):
         q = face.landmark_points @ rot
         lo, hi = q[:, :2].min(0), q[:, :2].max(0)
         w, h = hi - lo
-        lo = lo - np.array([0.22 * w, 0.30 * h])  # sides, below the chin
+        if face.landmark_offsets is not None and len(face.landmark_offsets):
+            qs = (face.landmark_points[None] + face.landmark_offsets) @ rot
+            lo = np.minimum(lo, qs[:, :, :2].min(axis=(0, 1)))
+            hi = np.maximum(hi, qs[:, :, :2].max(axis=(0, 1)))
+        lo = lo - np.array([0.22 * w, 0.25 * h])  # sides, below the chin
         hi = hi + np.array([0.22 * w, 0.55 * h])  # sides, the forehead
     else:
         q = face.points[np.unique(face.triangles)] @ rot if len(face.triangles) else face.points
