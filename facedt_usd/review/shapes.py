@@ -85,6 +85,7 @@ class FaceViews:
     triangles : list of (tc, 3) int64 proxy triangles (cluster indices)
     neutral : list of (res, res, 3) uint8 RGB neutral tiles
     centres : list of (c, 3) float64 neutral cluster centres in view coordinates
+    pixels : list of (c, 2) float64 their pixels
     boxes : list of ((tc, 2), (tc, 2)) neutral pixel boxes (min, max) of the proxy triangles
     resolution : int
     """
@@ -95,6 +96,7 @@ class FaceViews:
     triangles: list
     neutral: list
     centres: list
+    pixels: list
     boxes: list
     resolution: int
 
@@ -169,7 +171,7 @@ def prepare_views(face: ShapeFace, resolution: int = 160, cell_px: float = 2.0) 
     """Windows, proxies and neutral tiles of a face for every view of :data:`VIEWS`."""
     reach_v = np.linalg.norm(face.offsets, axis=2).max(axis=0) if len(face.offsets) else None
     reach = float(reach_v.max()) if reach_v is not None and reach_v.size else 0.0
-    rots, bounds, avgs, tris, neutral, centres, extent = [], [], [], [], [], [], []
+    rots, bounds, avgs, tris, neutral, centres, extent, pixels = [], [], [], [], [], [], [], []
     for _, yaw in VIEWS:
         rot = _yaw(yaw)
         win, side = _window(face, rot, reach)
@@ -181,9 +183,12 @@ def prepare_views(face: ShapeFace, resolution: int = 160, cell_px: float = 2.0) 
         neutral.append(_tile(face.points @ rot, None, avg, ct, win, resolution, 1.0))
         c = (avg @ face.points) @ rot
         centres.append(c)
-        tp = _pixels(c, win, resolution)[ct]
+        px = _pixels(c, win, resolution)
+        pixels.append(px)
+        tp = px[ct]
         extent.append((tp.min(axis=1), tp.max(axis=1)))
-    return FaceViews(rots, bounds, avgs, tris, neutral, centres, extent, int(resolution))
+    return FaceViews(rots, bounds, avgs, tris, neutral, centres, pixels, extent,
+                     int(resolution))
 
 
 def _viridis(v: np.ndarray) -> np.ndarray:
@@ -236,6 +241,9 @@ def _update_tile(neutral_tile, neutral_c, shape_c, magnitude_c, ctris, bounds, r
                  box):
     """Shape tile drawn by re-rendering only the window around what moves.
 
+    neutral_c : (c, 2) neutral cluster pixels; shape_c : (c, 3) the shape's cluster centres in
+    view coordinates.
+
     A cluster moves when it travels more than ``_STILL_PX`` pixels or takes a heat colour.
     Pixels farther than ``_PASTE`` pixels from every moving triangle are those of the neutral
     tile (nothing visible there changed); the window, widened by ``_GUARD`` pixels so the
@@ -243,7 +251,7 @@ def _update_tile(neutral_tile, neutral_c, shape_c, magnitude_c, ctris, bounds, r
     that overlaps it and pasted back. ``box`` is the neutral pixel box of every proxy triangle,
     ((tc, 2) min, (tc, 2) max).
     """
-    px_n = _pixels(neutral_c, bounds, res)
+    px_n = neutral_c  # neutral pixels, precomputed per view
     px_s = _pixels(shape_c, bounds, res)
     d = np.abs(px_s - px_n)  # (size-3 axis reductions are slow in numpy: spelled out)
     moving = (d[:, 0] > _STILL_PX) | (d[:, 1] > _STILL_PX) | (magnitude_c > _ALPHA_FROM * scale_mm)
@@ -268,8 +276,10 @@ def _update_tile(neutral_tile, neutral_c, shape_c, magnitude_c, ctris, bounds, r
     hi_ok = tmin <= g0 + side
     sel = lo_ok[:, 0] & lo_ok[:, 1] & hi_ok[:, 0] & hi_ok[:, 1]
     tris = ctris[sel]
-    verts, inv = np.unique(tris, return_inverse=True)
-    sub_tris = inv.reshape(-1, 3)
+    used = np.zeros(len(shape_c), bool)  # compact the vertices (a look-up, not a sort)
+    used[tris.reshape(-1)] = True
+    verts = np.flatnonzero(used)
+    sub_tris = (np.cumsum(used) - 1)[tris]
     (x0, _), (x1, y1) = bounds
     pix = (x1 - x0) / res
     bx0 = x0 + (g0[0]) * pix
@@ -289,7 +299,7 @@ def shape_tiles(face: ShapeFace, views: FaceViews, k: int, scale_mm: float) -> l
     pts = face.points + face.offsets[k]
     for v, (rot, win, avg, ct) in enumerate(zip(views.rotations, views.bounds, views.average,
                                                 views.triangles)):
-        out.append(_update_tile(views.neutral[v], views.centres[v], (avg @ pts) @ rot,
+        out.append(_update_tile(views.neutral[v], views.pixels[v], (avg @ pts) @ rot,
                                 avg @ face.magnitude_mm[k], ct, win, views.resolution,
                                 scale_mm, views.boxes[v]))
     return out

@@ -100,6 +100,7 @@ def test_nice_scale_and_composition(face, views):
 
 def test_update_tile_without_motion_returns_a_copy(views, face):
     c = views.centres[0]
-    t = _update_tile(views.neutral[0], c, c.copy(), np.zeros(len(c)), views.triangles[0],
+    t = _update_tile(views.neutral[0], views.pixels[0], c.copy(), np.zeros(len(c)),
+                     views.triangles[0],
                      views.bounds[0], 96, 1.0, views.boxes[0])
     assert np.array_equal(t, views.neutral[0]) and t is not views.neutral[0]
