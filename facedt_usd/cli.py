@@ -4,6 +4,8 @@
     facedt-usd landmarks shot.usda [-o OUTDIR] ...
     facedt-usd validate shot.usda
     facedt-usd detectors
+    facedt-usd batch MANIFEST -o OUTROOT [--jobs N]      (facedt_usd.batch)
+    facedt-usd farm MANIFEST -o OUTROOT --engine opencue (facedt_usd.farm)
 
 Exit codes are those of :mod:`facedt_usd.errors` (0 success, 2 usage, 3 input, 4 job, 5 mesh,
 6 landmarks, 7 correspondence, 8 transfer, 9 authoring, 10 strict, 1 a bug).
@@ -24,18 +26,20 @@ from facedt_usd.errors import FaceDTError, UsageError
 log = logging.getLogger("facedt_usd.cli")
 
 
-class _ArgumentParser(argparse.ArgumentParser):
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse that raises UsageError (exit 2, one line) instead of exiting; shared by every console tool."""
+
     def error(self, message):  # exit code 2 like UsageError, one line, no traceback
         self.print_usage(sys.stderr)
         raise UsageError(message)
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _ArgumentParser(prog="facedt-usd", description=(
+    p = ArgumentParser(prog="facedt-usd", description=(
         "Transfer facial blend shapes from a source character to target faces of any topology, "
         "fully automatically."))
     p.add_argument("--version", action="version", version=f"facedt-usd {__version__}")
-    sub = p.add_subparsers(dest="command", parser_class=_ArgumentParser)
+    sub = p.add_subparsers(dest="command", parser_class=ArgumentParser)
 
     def common(sp, outdir=True):
         sp.add_argument("stage", help="input stage (.usda, .usdc, .usdz); never modified")
@@ -65,6 +69,10 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--list-rules", action="store_true",
                     help="print the checks (name and one-line description) in run order")
     sub.add_parser("detectors", help="list the available landmark detectors")
+    # delegated to their own console tools (facedt_usd.batch / facedt_usd.farm main())
+    sub.add_parser("batch", help="run a JSON manifest of shots on a local process pool",
+                   add_help=False)
+    sub.add_parser("farm", help="write (or submit) a manifest as a render-farm job", add_help=False)
     return p
 
 
@@ -102,7 +110,7 @@ class _ProgressPrinter:
         sys.stderr.flush()
 
 
-def _setup_logging(verbose: int, quiet: bool) -> None:
+def setup_logging(verbose: int, quiet: bool) -> None:
     level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO
                                            if verbose else logging.WARNING)
     root = logging.getLogger("facedt_usd")
@@ -161,6 +169,11 @@ def main(argv: list[str] | None = None) -> int:
     from facedt_usd import api
 
     args = None
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in ("batch", "farm"):  # own console tools with their own options
+        import importlib
+        return importlib.import_module(f"facedt_usd.{argv[0]}").main(
+            argv[1:], prog=f"facedt-usd {argv[0]}")
     try:
         args = _parser().parse_args(argv)
         if not args.command:
@@ -171,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
             for name in available_detectors():
                 print(name)
             return 0
-        _setup_logging(args.verbose, args.quiet)
+        setup_logging(args.verbose, args.quiet)
         options = _options(args.options)
         if args.command == "validate" and args.list_rules:
             _list_rules()
