@@ -69,7 +69,8 @@ def test_same_run_same_review_bytes(run, tmp_path):
     shot = next(p for p in out.parent.iterdir() if p.suffix == ".usda")
     again = tmp_path / "again"
     api.process(str(shot), str(again))
-    for p in sorted((out / "review").rglob("*.png")):
+    files = sorted((out / "review").rglob("*.png")) + [out / "review" / "index.html"]
+    for p in files:
         q = again / "review" / p.relative_to(out / "review")
         assert p.read_bytes() == q.read_bytes(), p.name
 

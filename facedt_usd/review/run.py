@@ -86,15 +86,12 @@ def page_data(report: dict, shape_images: dict, failed: dict | None = None,
     with ``folder``, landmark images that are not there (a run stopped before the review) are
     left out."""
     inputs = report.get("inputs", {})
-    timings = report.get("timings", {})
     run = [("command", report.get("command")), ("stage", inputs.get("stage")),
            ("source", inputs.get("source")),
            ("targets", ", ".join(inputs.get("targets") or [])),
            ("exit code", report.get("exit_code")),
            ("units", f"metersPerUnit {inputs.get('meters_per_unit')}, up "
                      f"{inputs.get('up_axis')}")]
-    if "total" in timings:
-        run.append(("time so far", f"{timings['total']:.1f} s"))
     err = report.get("error")
     err_text = None
     if err:
