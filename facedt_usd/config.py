@@ -161,6 +161,32 @@ class TransferConfig:
         its size in some shape also gets that non-rigid residual (0.02).
     weld_tolerance : float
         Skin vertices closer than this (× face size) are welded into one unknown (1e-6).
+    contact_weight : float
+        Weight of the lid and lip contact rows, relative to the mean diagonal (see
+        facedt_usd/transfer/contacts.py: the relative motion of matched upper/lower margin
+        points follows the source's, a source closure closing the same fraction of the
+        target's own rest gap); 0: no rows (the self-checks still run).
+    contact_pairs : int
+        Margin point pairs per eye and for the lips (16).
+    contact_band, contact_band_weight : float
+        The lids (lips) beyond each margin, up to ``contact_band`` × the region's width, follow
+        the source's lid at the same place (width fraction, height beyond the margin / width),
+        mapped as the pairs are, with ``contact_band_weight`` × ``contact_weight`` fading to 0
+        at the band's edge (0.5 and 1.0; 0: margins only).
+    contact_regions : str
+        Comma-separated regions that get rows: ``eye_left``, ``eye_right``, ``lips`` (default
+        the eyes: on the lips ICT's jawOpen + mouthClose presses the inner lip line 3-8 mm past
+        itself, which the rows carry over as a crossing; docs/transfer.md). Every region is
+        self-checked either way.
+    contact_gap_floor_eyes, contact_gap_floor_lips : float
+        ``δ / region width``: rest gaps small against ``δ`` scale with the region's width
+        instead of the gap ratio (lids: 0.02; lips, which may touch at rest: 0.2).
+    check_tolerance : float
+        Self-check: a shape warns when the source closes a region by more than half its gap
+        and the target's closure differs from the source's by more than this (0.15).
+    check_max_crossing_mm : float
+        Self-check: a shape warns when the upper margin ends below the lower one by more than
+        this many millimetres (and deeper than the source's own crossing, scaled) (0.3).
     """
 
     sparse_tolerance: float = 1e-5
@@ -172,12 +198,31 @@ class TransferConfig:
     guide_weight: float = 1.0
     rigid_tolerance: float = 0.02
     weld_tolerance: float = 1e-6
+    contact_weight: float = 10.0
+    contact_pairs: int = 16
+    contact_band: float = 0.5
+    contact_band_weight: float = 1.0
+    contact_regions: str = "eye_left,eye_right"
+    contact_gap_floor_eyes: float = 0.02
+    contact_gap_floor_lips: float = 0.2
+    check_tolerance: float = 0.15
+    check_max_crossing_mm: float = 0.3
 
     def __post_init__(self):
         for k in ("regularization", "on_vertex", "static_snap", "guide_limit", "guide_weight",
-                  "rigid_tolerance", "weld_tolerance", "sparse_tolerance"):
+                  "rigid_tolerance", "weld_tolerance", "sparse_tolerance", "contact_weight",
+                  "contact_band", "contact_band_weight",
+                  "contact_gap_floor_eyes", "contact_gap_floor_lips", "check_tolerance",
+                  "check_max_crossing_mm"):
             if getattr(self, k) < 0:
                 raise UsageError(f"transfer.{k} must be >= 0, got {getattr(self, k)}")
+        bad = set(self.contact_regions.replace(" ", "").split(",")) - {
+            "eye_left", "eye_right", "lips", ""}
+        if bad:
+            raise UsageError(f"transfer.contact_regions: unknown region(s) {sorted(bad)}; use "
+                             "eye_left, eye_right, lips")
+        if self.contact_pairs < 1:
+            raise UsageError(f"transfer.contact_pairs must be >= 1, got {self.contact_pairs}")
         if self.regularization <= 0:
             raise UsageError("transfer.regularization must be > 0 (it keeps pieces without "
                              f"anchors determined), got {self.regularization}")

@@ -245,11 +245,15 @@ def transfer_target(job: Job, cfg: Config, src: PreparedFace, tgt: PreparedFace,
     mode = cfg.correspondence.hold_markers
     authored = src.landmarks.view == "override" and tgt.landmarks.view == "override"
     hold = np.full(int(use.sum()), mode == "all" or (mode == "authored" and authored))
+    to_world = tgt.input.local_to_world[:3, :3]
+    mm = 1000.0 * job.meters_per_unit
+    mm_canonical = mm * float(np.cbrt(abs(np.linalg.det(to_world)))) / tgt.frame.scale
     with report.timed("transfer"):
         out = transfer_shapes(
             src_mesh, tgt.mesh, s_ids[use], t_ids[use], batch @ lin,
             cfg.correspondence, cfg.transfer, progress=relay, hold_markers=hold,
-            source_labels=_part_labels(job.source), target_labels=_part_labels(tgt.input))
+            source_labels=_part_labels(job.source), target_labels=_part_labels(tgt.input),
+            landmarks=(s_ids, t_ids), mm_per_unit=mm_canonical)
     inv = np.linalg.inv(tgt.frame.matrix[:3, :3])
     local_off = out.target_offsets @ inv  # (s, nt, 3) target local offsets
     # the same relative tolerance the transfer applied in canonical space, in local units
@@ -257,8 +261,6 @@ def transfer_target(job: Job, cfg: Config, src: PreparedFace, tgt: PreparedFace,
     local_off[np.linalg.norm(local_off, axis=2) <= tol] = 0.0
 
     tgt_local = tgt.mesh.with_points(tgt.input.points)
-    to_world = tgt.input.local_to_world[:3, :3]
-    mm = 1000.0 * job.meters_per_unit
     solve_times = list(out.timings.get("solve_s_per_shape", []))
     shapes, per_shape = [], {}
     for entry in layout:
@@ -280,6 +282,11 @@ def transfer_target(job: Job, cfg: Config, src: PreparedFace, tgt: PreparedFace,
             "solve_s": (float(solve_times[entry["row"]])
                         if entry["row"] < len(solve_times) else None),
         }
+        if out.checks is not None:
+            check = out.checks[entry["row"]]
+            per_shape[bs.name]["checks"] = check
+            for w in check["warnings"]:
+                report.add("warning", tgt.input.prim_path, f"shape {bs.name}: {w}", "transfer")
     time_samples = None
     if frames is not None:
         times = np.asarray(cache[0], dtype=np.float64)

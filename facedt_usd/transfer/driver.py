@@ -11,6 +11,10 @@ Steps of :func:`transfer_shapes` (each a function below):
    (:class:`~facedt_usd.transfer.solver.TransferSolver`), every shape solved;
 4. **pieces** — every other target piece matched to a source piece moves rigidly
    (:func:`~facedt_usd.transfer.pieces.move_piece`), the unmatched ones follow the skin.
+
+With the faces' 68 landmarks, the lid and lip margins of both skins are found before step 3
+(:mod:`~facedt_usd.transfer.contacts`): their contact rows join the skin's system and every
+shape gets a self-check (closure of each eye and of the lips against the source's, crossing).
 """
 
 from __future__ import annotations
@@ -25,6 +29,12 @@ from facedt_usd.config import CorrespondenceConfig, TransferConfig
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.geometry import first_unique_pairs
 from facedt_usd.mesh import FaceMesh
+from facedt_usd.transfer.contacts import (
+    closure_checks,
+    contact_rows,
+    find_margins,
+    skin_visibility,
+)
 from facedt_usd.transfer.correspondence import Correspondence, build_correspondence
 from facedt_usd.transfer.pieces import (
     Pieces,
@@ -52,6 +62,8 @@ class TransferOutput:
     pieces : list of dict, one per target piece (skin first)
     timings : dict (correspondence_s, factorize_s, solve_s, solve_s_per_shape list, pieces_s)
     stats : dict
+    checks : list, one self-check dict per shape (see
+        :func:`facedt_usd.transfer.contacts.closure_checks`), or None without landmarks
     """
 
     target_offsets: np.ndarray
@@ -59,6 +71,7 @@ class TransferOutput:
     pieces: list
     timings: dict
     stats: dict
+    checks: list | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,8 +111,30 @@ def _skin_markers(source, target, sm, tm, sp_: Pieces, tp_: Pieces, hold_markers
     return _SkinMarkers(ssk[keep], tsk[keep], hm[keep], int(dup.sum()))
 
 
+def _skin_margins(mesh: FaceMesh, pieces: Pieces, landmarks, tcfg: TransferConfig):
+    """Margins of a skin from the face's (68,) landmark ids (face numbering), or {}."""
+    if landmarks is None:
+        return {}
+    ids = np.asarray(landmarks, dtype=np.int64).ravel()
+    if ids.shape != (68,):
+        return {}
+    ok = (ids >= 0) & (ids < len(pieces.skin_index))
+    skin_ids = np.where(ok, pieces.skin_index[np.where(ok, ids, 0)], -1)
+    draw = np.ones(len(mesh.triangles), dtype=bool)
+    comp = mesh.triangle_components
+    closed = np.ones(int(mesh.components.max()) + 1, dtype=bool)
+    closed[mesh.components[mesh.boundary_edges.ravel()]] = False
+    for other in pieces.others:
+        c = mesh.components[other[0]]
+        if not closed[c]:
+            draw[comp == c] = False
+    vis = skin_visibility(mesh, pieces.skin_vertices, draw)
+    return find_margins(pieces.skin, skin_ids, tcfg.contact_pairs, visible=vis,
+                        band=tcfg.contact_band)
+
+
 def _transfer_skin(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_offs,
-                   tcfg: TransferConfig, progress, timings):
+                   tcfg: TransferConfig, progress, timings, rows=None):
     """Step 3: anchors, guides, one factorization, every shape. Returns (skin offsets
     (s, nt_skin, 3), solver, anchors, guides)."""
     static_tol = tcfg.sparse_tolerance * source.face_size
@@ -110,7 +145,7 @@ def _transfer_skin(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_
                                tcfg.guide_limit * source.face_size, tcfg.guide_weight)
     t1 = time.perf_counter()
     ts = TransferSolver(sp_.skin, tp_.skin, corr.triangle_pairs, anchors, tcfg.solver, guides,
-                        tcfg.regularization)
+                        tcfg.regularization, rows, tcfg.contact_weight)
     timings["factorize_s"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     skin_t = ts.solve_offsets(skin_offs, progress)
@@ -149,6 +184,7 @@ def transfer_shapes(
     source_offsets: np.ndarray, config: CorrespondenceConfig | None = None,
     transfer_config: TransferConfig | None = None, progress=None,
     hold_markers: np.ndarray | None = None, source_labels=None, target_labels=None,
+    landmarks=None, mm_per_unit: float = 1.0,
 ) -> TransferOutput:
     """The whole transfer of a shape set onto one target face.
 
@@ -164,6 +200,11 @@ def transfer_shapes(
         its last steps (see ``CorrespondenceConfig.marker_release``).
     source_labels, target_labels : (n,) per-vertex part names, optional
         Pieces named alike on both faces are matched by name (:func:`match_pieces`).
+    landmarks : ((68,) int, (68,) int), optional
+        The source's and the target's landmark vertex ids (-1 = none): their eye and inner-lip
+        points find the margins for the contact rows and the self-checks.
+    mm_per_unit : float
+        Millimetres per canonical unit of the target (the self-checks' crossing depth).
     """
     cfg = config or CorrespondenceConfig()
     tcfg = transfer_config or TransferConfig()
@@ -187,15 +228,30 @@ def transfer_shapes(
     timings["correspondence_s"] = time.perf_counter() - t0
 
     skin_offs = offs[:, sp_.skin_vertices]
+    t1 = time.perf_counter()
+    s_lm, t_lm = landmarks if landmarks is not None else (None, None)
+    s_mg = _skin_margins(source, sp_, s_lm, tcfg)
+    t_mg = _skin_margins(target, tp_, t_lm, tcfg) if s_mg else {}
+    floors = (tcfg.contact_gap_floor_eyes, tcfg.contact_gap_floor_lips)
+    rows = contact_rows(s_mg, t_mg, sp_.skin.n_points, tp_.skin.n_points, floors,
+                        tcfg.contact_band_weight,
+                        tuple(r.strip() for r in tcfg.contact_regions.split(",")))
+    timings["contacts_s"] = time.perf_counter() - t1
     skin_t, ts, anchors, guides = _transfer_skin(source, sp_, tp_, corr, skin_offs, tcfg,
-                                                 progress, timings)
+                                                 progress, timings, rows)
+    checks = None
+    if landmarks is not None:
+        checks = closure_checks(s_mg, t_mg, skin_offs, skin_t, mm_per_unit, floors,
+                                tcfg.check_tolerance, tcfg.check_max_crossing_mm)
     t3 = time.perf_counter()
     out = np.zeros((len(offs), target.n_points, 3))
     sv = tp_.skin_index >= 0
     out[:, sv] = skin_t[:, tp_.skin_index[sv]]
     report = [{"piece": "skin", "target_vertices": int(sv.sum()), "rule": "transfer",
                "source_vertices": int((sp_.skin_index >= 0).sum()),
-               "anchors": int(len(anchors)), "guided": int(len(guides[0]))}]
+               "anchors": int(len(anchors)), "guided": int(len(guides[0])),
+               "contacts": int(ts.stats["contacts"]),
+               "contact_regions": sorted(rows.regions) if rows is not None else []}]
     pieces, match = _transfer_pieces(source, target, sp_, tp_, corr, offs, skin_t, out, tcfg,
                                      source_labels, target_labels)
     report += pieces
@@ -207,4 +263,4 @@ def transfer_shapes(
              "matched_pieces": int(sum(m >= 0 for m in match)),
              "target_pieces": len(tp_.others), "source_pieces": len(sp_.others)}
     timings["total_s"] = time.perf_counter() - t0
-    return TransferOutput(out, corr, report, timings, stats)
+    return TransferOutput(out, corr, report, timings, stats, checks)

@@ -62,6 +62,11 @@ class TransferSolver:
     regularization : float
         Pull to rest of unanchored components, relative to the mean diagonal
         (``TransferConfig.regularization``).
+    contacts : ContactRows, optional
+        Lid and lip rows (:func:`facedt_usd.transfer.contacts.contact_rows`): the relative
+        motion of each target margin pair follows the source pair's, mapped through the pair's
+        proportions, weight ``contact_weight`` relative to the mean diagonal. The rows are the
+        same for every shape (one factorization); only the right-hand side changes.
 
     Attributes
     ----------
@@ -74,7 +79,7 @@ class TransferSolver:
 
     def __init__(self, source: FaceMesh, target: FaceMesh, triangle_pairs: np.ndarray,
                  anchors: np.ndarray | None = None, solver: str = "auto", guides=None,
-                 regularization: float = 1e-10):
+                 regularization: float = 1e-10, contacts=None, contact_weight: float = 0.0):
         t0 = time.perf_counter()
         self.source, self.target = source, target
         names = f"{source.name} -> {target.name}"
@@ -118,6 +123,12 @@ class TransferSolver:
             np.add.at(reg, gid.astype(np.int64), gw)
             self._guides = (gid.astype(np.int64), gsv.astype(np.int64),
                             gbw.astype(np.float64) * gw[:, None])
+        self._contacts = None
+        if contacts is not None and len(contacts) and contact_weight > 0:
+            cw = contact_weight * diag_scale
+            ct = sp.hstack([contacts.target, sp.csr_matrix((len(contacts), nvar - nt))]).tocsr()
+            m = m + cw * (ct.T @ ct)
+            self._contacts = (contacts, cw * ct.T.tocsr())
         m = (m + sp.diags(reg)).tocsr()
         free = np.ones(nvar, dtype=bool)
         free[anchors] = False
@@ -138,6 +149,7 @@ class TransferSolver:
             "unknowns": int(len(self._free)), "pairs": int(len(pairs)),
             "anchors": int(len(anchors)), "uncovered_target_triangles": int(len(rest_tris)),
             "guided": 0 if self._guides is None else int(len(self._guides[0])),
+            "contacts": 0 if self._contacts is None else int(len(contacts)),
             "unanchored_components": int((~anchored_comp[np.unique(comp[target.used_vertices])]
                                           ).sum()),
             "solver": self._factor.solver,
@@ -159,6 +171,10 @@ class TransferSolver:
             off = deformed[:, gsv] - self.source.points[gsv]  # (c, h, 3, 3)
             want = (gbw[None, :, :, None] * off).sum(2)  # (c, h, 3) weighted targets
             np.add.at(b, gid, want.transpose(1, 0, 2).reshape(len(gid), nc * 3))
+        if self._contacts is not None:
+            rows, ct_t = self._contacts
+            want = rows.want(deformed - self.source.points)  # (c, r, 3)
+            b += ct_t @ want.transpose(1, 0, 2).reshape(len(rows), nc * 3)
         return b
 
     def solve(self, source_deformed_points: np.ndarray, progress=None) -> np.ndarray:

@@ -1,0 +1,399 @@
+"""Lid and lip contacts that hold whatever the proportions (rows of the transfer, self-checks).
+
+Deformation gradients carry the source's local rotation and stretch, but how far a lid must
+travel to meet the other lid depends on the *target's* own opening: a source blink closes the
+target's eye only as far as the source's opening. This module adds what the gradients cannot
+know.
+
+**Margins.** On each face the eye and inner-lip loops are the boundary loops the landmark
+stage's correction uses (:func:`facedt_usd.landmarks.correct.correct_eyes_mouth`: true holes
+first, else the rim of the front-visible skin), chosen with the face's own eye (36-41, 42-47)
+and inner-lip (60-67) landmarks. A loop is split at its corners (extremes along its width axis)
+into an upper and a lower margin.
+
+**Pairs.** ``n`` points at even fractions ``τ`` of the width (away from the corners) are taken
+on both margins of the target and, at the same ``τ``, of the source: a pair is an upper point
+``U`` and a lower point ``L`` (each on a margin segment, two vertices with weights). ``g`` is the
+pair's rest gap along the region's height axis ``h`` (upper minus lower).
+
+**Rows.** For every pair, in every shape, the target's relative motion follows the source's
+mapped through the pair's proportions (linear, so sums of shapes are right):
+
+    u(U_t) - u(L_t) = M (d(U_s) - d(L_s)),
+    M = α h_t h_sᵀ + σ (w_t w_sᵀ + n_t n_sᵀ),   α = (g_t + δ_t) / (g_s + δ_s)
+
+with ``w``, ``h``, ``n`` the region's width, height and depth axes on each face, ``σ`` the ratio
+of the region widths and ``δ = gap_floor × width`` (``TransferConfig.contact_gap_floor_eyes`` /
+``_lips``): along the height a source shape that closes a fraction ``f`` of the source's rest gap
+closes the same fraction of the target's (the margins meet when the source's meet, whatever the
+target's opening); gaps small against ``δ`` (lips that touch at rest) scale with the width
+instead. The rows are soft (weight ``TransferConfig.contact_weight`` × the mean diagonal), the
+same for every shape: one factorization per target, per-shape right-hand sides.
+
+**Checks.** :func:`closure_checks` measures, per shape, each region's closure (fraction of the
+rest gap closed along the height, mean over the pairs; 1 = margins meet), the source's, and the
+deepest crossing (upper margin below the lower) on both the target result and the source.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from facedt_usd.mesh import FaceMesh
+
+__all__ = ["REGIONS", "Margins", "ContactRows", "find_margins", "skin_visibility", "contact_rows",
+           "closure_checks", "region_closure"]
+
+log = logging.getLogger(__name__)
+
+#: report name -> (landmark-correction region, its landmarks)
+REGIONS = {"eye_right": ("eye_right", tuple(range(36, 42))),
+           "eye_left": ("eye_left", tuple(range(42, 48))),
+           "lips": ("mouth", tuple(range(60, 68)))}
+
+
+@dataclass(frozen=True, eq=False)
+class Margins:
+    """Upper/lower margin points of one region of one face (skin numbering).
+
+    upper, lower : (k, 2) int64 vertex ids of the segment each point lies on, with weights
+    upper_w, lower_w : (k, 2) float64; tau : (k,) fractions of the width; rest_gap : (k,) rest
+    gap along ``height``; width, height, depth : (3,) unit axes; size : width of the region
+    (corner to corner along ``width``); loop : (m,) the loop; centre : (3,) its centroid;
+    upper_arc, lower_arc : (a,) loop vertices of each margin from the low corner to the high
+    one; band : {"upper" | "lower": (ids (b,), tau (b,), eta (b,))} skin vertices of the lids
+    (lips) beyond each margin with their width fraction and height beyond the margin / size.
+    """
+
+    upper: np.ndarray
+    upper_w: np.ndarray
+    lower: np.ndarray
+    lower_w: np.ndarray
+    tau: np.ndarray
+    rest_gap: np.ndarray
+    width: np.ndarray
+    height: np.ndarray
+    depth: np.ndarray
+    size: float
+    loop: np.ndarray
+    centre: np.ndarray = None
+    upper_arc: np.ndarray = None
+    lower_arc: np.ndarray = None
+    band: dict = None
+
+    def relative(self, offsets: np.ndarray) -> np.ndarray:
+        """(..., k, 3) motion of the upper points minus the lower ones for offsets (..., n, 3)."""
+        o = np.asarray(offsets, dtype=np.float64)
+        up = (o[..., self.upper, :] * self.upper_w[..., None]).sum(-2)
+        lo = (o[..., self.lower, :] * self.lower_w[..., None]).sum(-2)
+        return up - lo
+
+    def operator(self, n: int) -> sp.csr_matrix:
+        """(k, n) sparse: ``(op @ x)[i]`` = upper point i minus lower point i of x (n, ...)."""
+        k = len(self.tau)
+        rows = np.repeat(np.arange(k), 4)
+        cols = np.c_[self.upper, self.lower].ravel()
+        vals = np.c_[self.upper_w, -self.lower_w].ravel()
+        return sp.csr_matrix((vals, (rows, cols)), shape=(k, n))
+
+
+def _loops(skin: FaceMesh, ids68: np.ndarray, visible) -> dict:
+    """Region name -> loop (m,) int64 found with the face's landmarks (correction's rules)."""
+    from facedt_usd.landmarks.correct import correct_eyes_mouth
+
+    names = tuple(r for r, _ in REGIONS.values())
+    return correct_eyes_mouth(skin, skin.points, ids68, visible=visible, regions=names).loops
+
+
+def skin_visibility(mesh: FaceMesh, skin_vertices: np.ndarray, occluders: np.ndarray):
+    """(k,) bool: skin vertex seen from the front (+Z) with the closed pieces in place.
+
+    mesh : the whole face (canonical); skin_vertices : (k,) its skin's vertex ids;
+    occluders : (t,) bool triangles drawn (the skin and the pieces that close on themselves:
+    eyeballs and teeth hide the socket and the mouth bag behind the lid and lip lines, open
+    shells such as eyelashes or tear films are left out so they do not hide the margins).
+    """
+    from facedt_usd.landmarks.correct import vertex_visibility
+    from facedt_usd.raster import render
+
+    raster = render(mesh.points, mesh.triangles[occluders])
+    return vertex_visibility(raster, mesh.points)[skin_vertices]
+
+
+def _axes(q: np.ndarray):
+    """Centre (3,), width axis (+X), height axis (+Y), depth axis of a closed loop (m, 3).
+
+    Principal axes of the loop as a curve (its edges weighted by their length, so an unevenly
+    tessellated loop does not tilt them); the height is the minor axis at the smaller angle to
+    the image plane (the front view's XY plane), as the landmark correction picks it.
+    """
+    a, b = q, np.roll(q, -1, axis=0)
+    mid = 0.5 * (a + b)
+    ln = np.linalg.norm(b - a, axis=1)
+    wts = ln / max(ln.sum(), 1e-300)
+    mu = (mid * wts[:, None]).sum(0)
+    e = b - a
+    cov = ((mid - mu).T * wts) @ (mid - mu) + (e.T * wts) @ e / 12.0
+    _, vec = np.linalg.eigh(cov)
+    w = vec[:, 2] * (1.0 if vec[0, 2] >= 0 else -1.0)
+    e2, e3 = vec[:, 1], vec[:, 0]
+    h = e2 if abs(e2[2]) <= abs(e3[2]) else e3
+    h = h - (h @ w) * w
+    h = h / max(np.linalg.norm(h), 1e-300)
+    h = h * (1.0 if h[1] >= 0 else -1.0)
+    return mu, w, h, np.cross(w, h)
+
+
+def _arc_points(q, s_norm, path, taus):
+    """Points of the polyline ``path`` (loop positions, low corner to high corner) at width
+    fractions ``taus``: (k, 2) loop positions and (k, 2) weights (first crossing segment)."""
+    t = s_norm[path]
+    pos = np.zeros((len(taus), 2), dtype=np.int64)
+    wts = np.zeros((len(taus), 2))
+    for i, tau in enumerate(taus):
+        seg = np.flatnonzero((np.minimum(t[:-1], t[1:]) <= tau) & (np.maximum(t[:-1], t[1:])
+                                                                      >= tau))
+        if len(seg) == 0:
+            j = int(np.argmin(np.abs(t - tau)))
+            pos[i], wts[i] = [path[j], path[j]], [1.0, 0.0]
+            continue
+        j = int(seg[0])
+        dt = t[j + 1] - t[j]
+        a = 0.0 if abs(dt) < 1e-12 else (tau - t[j]) / dt
+        pos[i], wts[i] = [path[j], path[j + 1]], [1.0 - a, a]
+    return pos, wts
+
+
+def _margins(points: np.ndarray, loop: np.ndarray, n_pairs: int, inset: float):
+    """Margins of one loop, or None when it does not split into two arcs."""
+    q = points[loop]
+    mu, w, h, d = _axes(q)
+    s = (q - mu) @ w
+    lo, hi = int(np.argmin(s)), int(np.argmax(s))
+    size = float(s[hi] - s[lo])
+    m = len(loop)
+    arc1 = [(lo + k) % m for k in range(0, (hi - lo) % m + 1)]
+    arc2 = [(hi + k) % m for k in range(0, (lo - hi) % m + 1)]
+    if len(arc1) < 3 or len(arc2) < 3 or not size > 0:
+        return None
+    hh = (q - mu) @ h
+    arc2 = arc2[::-1]  # both from the low corner to the high corner
+    upper, lower = (arc1, arc2) if hh[arc1].mean() >= hh[arc2].mean() else (arc2, arc1)
+    s_norm = (s - s[lo]) / size
+    taus = np.linspace(inset, 1.0 - inset, n_pairs)
+    up, uw = _arc_points(q, s_norm, np.asarray(upper), taus)
+    dn, dw = _arc_points(q, s_norm, np.asarray(lower), taus)
+    pu = (q[up] * uw[..., None]).sum(1)
+    pl = (q[dn] * dw[..., None]).sum(1)
+    gap = (pu - pl) @ h
+    return Margins(loop[up], uw, loop[dn], dw, taus, gap, w, h, d, size, loop, mu,
+                   loop[np.asarray(upper)], loop[np.asarray(lower)])
+
+
+def _with_band(points: np.ndarray, mg: Margins, visible, extent: float) -> Margins:
+    """The margins with the lid (lip) band: visible vertices within ``extent`` × width beyond
+    each margin (along the height) and between the corners."""
+    q = points - mg.centre
+    # width fractions relative to the corners, as the pairs use them
+    lo_s = float(((points[mg.upper_arc[0]] - mg.centre) @ mg.width))
+    t = (q @ mg.width - lo_s) / mg.size
+    hgt = q @ mg.height
+    dep = q @ mg.depth
+    inside = (t > 0.02) & (t < 0.98) & (np.abs(dep) < extent * mg.size)
+    if visible is not None:
+        inside &= np.asarray(visible, dtype=bool)
+    band = {}
+    for side, arc, sign in (("upper", mg.upper_arc, 1.0), ("lower", mg.lower_arc, -1.0)):
+        qa = points[arc] - mg.centre
+        ta = (qa @ mg.width - lo_s) / mg.size
+        o = np.argsort(ta, kind="stable")
+        edge = np.interp(t, ta[o], (qa @ mg.height)[o])
+        eta = sign * (hgt - edge) / mg.size
+        sel = np.flatnonzero(inside & (eta > 0) & (eta <= extent))
+        band[side] = (sel.astype(np.int64), t[sel], eta[sel])
+    return Margins(mg.upper, mg.upper_w, mg.lower, mg.lower_w, mg.tau, mg.rest_gap, mg.width,
+                   mg.height, mg.depth, mg.size, mg.loop, mg.centre, mg.upper_arc,
+                   mg.lower_arc, band)
+
+
+def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
+                 inset: float = 0.1, visible: np.ndarray | None = None,
+                 band: float = 0.3) -> dict:
+    """Region name (``eye_left``, ``eye_right``, ``lips``) -> :class:`Margins`, for the regions
+    whose loop the face's landmarks find.
+
+    skin : the face's skin in the canonical frame (front = +Z, up = +Y); landmarks : (68,) int
+    skin vertex ids (-1 = none); n_pairs pairs at width fractions ``inset .. 1 - inset``;
+    visible : (n,) bool front-visible skin vertices (:func:`skin_visibility`), whose rims are
+    candidate loops besides the true holes; band : extent of the lid bands beyond each
+    margin (× the region's width).
+    """
+    ids = np.asarray(landmarks, dtype=np.int64)
+    if ids.shape != (68,):
+        return {}
+    loops = _loops(skin, ids, visible)
+    out = {}
+    for name, (region, _) in REGIONS.items():
+        loop = loops.get(region)
+        if loop is None:
+            continue
+        mg = _margins(skin.points, np.asarray(loop, dtype=np.int64), n_pairs, inset)
+        if mg is not None:
+            out[name] = _with_band(skin.points, mg, visible, band)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class ContactRows:
+    """The fixed contact rows of one target (see the module docstring).
+
+    target : (r, nt) csr target operator (upper minus lower point); source : (r, ns) csr source
+    operator; maps : (r, 3, 3) ``M`` of every row; regions : {name: slice of the rows}.
+    """
+
+    target: sp.csr_matrix
+    source: sp.csr_matrix
+    maps: np.ndarray
+    regions: dict
+
+    def __len__(self):
+        return self.target.shape[0]
+
+    def want(self, source_offsets: np.ndarray) -> np.ndarray:
+        """(c, r, 3) wanted target relative motions for source offsets (c, ns, 3)."""
+        d = np.asarray(source_offsets, dtype=np.float64)
+        c, ns = d.shape[:2]
+        rel = (self.source @ d.transpose(1, 0, 2).reshape(ns, c * 3)).reshape(-1, c, 3)
+        return np.einsum("rij,rcj->cri", self.maps, rel)
+
+
+def _floor(name: str, floors) -> float:
+    return floors[1] if name == "lips" else floors[0]
+
+
+def _band_rows(s: Margins, t: Margins, alpha, m_w, ns, nt, weight, k=4):
+    """Rows holding every target band vertex at the mapped motion of the source's band at the
+    same (width fraction, height beyond the margin / width): (target op, source op, maps)."""
+    from scipy.spatial import cKDTree
+
+    tops, sops, maps = [], [], []
+    for side in ("upper", "lower"):
+        tid, tt, te = t.band[side]
+        sid, st, se = s.band[side]
+        if len(tid) == 0 or len(sid) < k:
+            continue
+        d, j = cKDTree(np.c_[st, se]).query(np.c_[tt, te], k=k)
+        wj = 1.0 / np.maximum(d, 1e-9)
+        wj /= wj.sum(1, keepdims=True)
+        extent = max(float(te.max()), 1e-12)
+        root = np.sqrt(weight * np.clip(1.0 - te / (extent * 1.0001), 0.0, 1.0))
+        r = len(tid)
+        tops.append(sp.csr_matrix((root, (np.arange(r), tid)), shape=(r, nt)))
+        sops.append(sp.csr_matrix(((wj * root[:, None]).ravel(), (np.repeat(np.arange(r), k),
+                                   sid[j].ravel())), shape=(r, ns)))
+        a = np.interp(tt, t.tau, alpha)
+        maps.append(a[:, None, None] * np.outer(t.height, s.height)[None] + m_w[None])
+    return tops, sops, maps
+
+
+def contact_rows(source: dict, target: dict, ns: int, nt: int, floors=(0.02, 0.2),
+                 band_weight: float = 0.0, regions_on=("eye_left", "eye_right", "lips")):
+    """Rows for the regions found on both faces (``find_margins`` of each), or None.
+
+    floors : (eyes, lips) gap floors ``δ / width``; band_weight : weight of the band rows
+    relative to the pair rows (0: pairs only); regions_on : regions that get rows.
+    """
+    tops, sops, maps, regions = [], [], [], {}
+    start = 0
+    for name in REGIONS:
+        if name not in source or name not in target or name not in regions_on:
+            continue
+        s, t = source[name], target[name]
+        sigma = t.size / s.size
+        fl = _floor(name, floors)
+        alpha = (np.maximum(t.rest_gap, 0) + fl * t.size) / (
+            np.maximum(s.rest_gap, 0) + fl * s.size)
+        m_w = sigma * (np.outer(t.width, s.width) + np.outer(t.depth, s.depth))
+        m = alpha[:, None, None] * np.outer(t.height, s.height)[None] + m_w[None]
+        tops.append(t.operator(nt))
+        sops.append(s.operator(ns))
+        maps.append(m)
+        n_rows = len(t.tau)
+        if band_weight > 0 and s.band and t.band:
+            bt, bs, bm = _band_rows(s, t, alpha, m_w, ns, nt, band_weight)
+            tops += bt
+            sops += bs
+            maps += bm
+            n_rows += sum(x.shape[0] for x in bt)
+        regions[name] = slice(start, start + n_rows)
+        start += n_rows
+    if not tops:
+        return None
+    return ContactRows(sp.vstack(tops).tocsr(), sp.vstack(sops).tocsr(),
+                       np.concatenate(maps), regions)
+
+
+def region_closure(margins: Margins, offsets: np.ndarray, floor: float):
+    """Closure and crossing of one region for offsets (c, n, 3).
+
+    Returns closure (c,) (mean over the pairs whose rest gap exceeds ``floor`` × width of the
+    fraction of the rest gap closed along the height; NaN when there is none) and crossing
+    (c,) (deepest upper-below-lower, >= 0, same units as the points).
+    """
+    rel = margins.relative(offsets) @ margins.height  # (c, k) change of the gap
+    g = margins.rest_gap
+    ok = g > floor * margins.size
+    now = g[None] + rel
+    cross = np.maximum(-now, 0.0).max(axis=1)
+    if ok.any():
+        closure = (-rel[:, ok] / g[ok][None]).mean(axis=1)
+    else:
+        closure = np.full(len(rel), np.nan)
+    return closure, cross
+
+
+def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
+                   target_offsets: np.ndarray, to_mm: float, floors=(0.02, 0.2),
+                   tolerance: float = 0.15, max_crossing_mm: float = 0.3) -> list:
+    """Per shape, the self-check of every region (None where a region does not apply).
+
+    source_offsets : (c, ns, 3), target_offsets : (c, nt, 3) skin offsets (canonical);
+    to_mm : millimetres per canonical unit of the target. A region warns when the source
+    closes it by more than half its gap and the target's closure differs from the source's by
+    more than ``tolerance``, or when the target crosses deeper than ``max_crossing_mm`` (and
+    deeper than the source itself, scaled).
+
+    Returns a list (one per shape) of ``{"eye_left": {...} | None, "eye_right": ..., "lips":
+    ..., "status": "ok" | "warning", "warnings": [str]}`` with ``{"closure", "source_closure",
+    "crossing_mm"}`` per region.
+    """
+    c = len(target_offsets)
+    per = [{"eye_left": None, "eye_right": None, "lips": None, "status": "ok", "warnings": []}
+           for _ in range(c)]
+    for name in REGIONS:
+        if name not in source or name not in target:
+            continue
+        fl = _floor(name, floors)
+        s, t = source[name], target[name]
+        fs, xs = region_closure(s, source_offsets, fl)
+        ft, xt = region_closure(t, target_offsets, fl)
+        src_to_tgt = t.size / s.size
+        for i in range(c):
+            cl = None if np.isnan(ft[i]) else round(float(ft[i]), 4)
+            sc = None if np.isnan(fs[i]) else round(float(fs[i]), 4)
+            cross = float(xt[i] * to_mm)
+            per[i][name] = {"closure": cl, "source_closure": sc, "crossing_mm": round(cross, 4)}
+            label = "lids" if name.startswith("eye") else "lips"
+            if sc is not None and cl is not None and sc > 0.5 and abs(cl - sc) > tolerance:
+                per[i]["warnings"].append(
+                    f"{name}: the {label} close {cl:.2f} of their gap, the source's {sc:.2f}")
+            if cross > max_crossing_mm and cross > xs[i] * src_to_tgt * to_mm + 1e-9:
+                per[i]["warnings"].append(
+                    f"{name}: the {label} cross by {cross:.2f} mm")
+    for p in per:
+        p["status"] = "warning" if p["warnings"] else "ok"
+    return per

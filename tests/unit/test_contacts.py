@@ -1,0 +1,157 @@
+"""Lid contacts: margins found on the loops, rows that close a target eye of other proportions,
+self-checks."""
+
+import numpy as np
+import pytest
+
+from facedt_usd.config import TransferConfig
+from facedt_usd.errors import UsageError
+from facedt_usd.mesh import FaceMesh
+from facedt_usd.transfer import TransferSolver, triangle_map
+from facedt_usd.transfer.contacts import (
+    closure_checks,
+    contact_rows,
+    find_margins,
+    region_closure,
+)
+from facedt_usd.transfer.pieces import static_anchors
+
+
+def eye_mesh(n, seed, half_height, name):
+    """A bumpy square facing +Z with an elliptic opening (semi-axes 0.7 × ``half_height``), its
+    rim on the ellipse; different ``n``/``seed`` give another tessellation of the surface."""
+    rng = np.random.default_rng(seed)
+    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
+    p = np.c_[x.ravel(), y.ravel(), np.zeros(n * n)]
+    h = 2.0 / (n - 1)
+    inner = (np.abs(p[:, 0]) < 1 - 1e-9) & (np.abs(p[:, 1]) < 1 - 1e-9)
+    p[inner, :2] += rng.uniform(-0.2, 0.2, (inner.sum(), 2)) * h
+    tris = []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            a = i * n + j
+            tris += [[a, a + 1, a + n + 1], [a, a + n + 1, a + n]]
+    tris = np.array(tris)
+    c = p[tris].mean(1)
+    tris = tris[(c[:, 0] / 0.7) ** 2 + (c[:, 1] / half_height) ** 2 >= 1]
+    be = np.unique(FaceMesh.from_triangles(p.copy(), tris).boundary_edges)
+    rim = be[(np.abs(p[be, 0]) < 0.95) & (np.abs(p[be, 1]) < 0.95)]
+    p[rim, 1] = np.sign(p[rim, 1]) * half_height * np.sqrt(
+        np.clip(1 - (p[rim, 0] / 0.7) ** 2, 0, None))
+    p[:, 2] = 0.3 * np.cos(1.2 * p[:, 0]) * np.cos(1.2 * p[:, 1])
+    return FaceMesh.from_triangles(p, tris, name=name), rim
+
+
+def blink(mesh, half_height, fraction=1.0):
+    """(n, 3) offsets closing ``fraction`` of the opening: the lids meet on y = 0."""
+    p = mesh.points
+    ye = half_height * np.sqrt(np.clip(1 - (p[:, 0] / 0.7) ** 2, 0, None))
+    fall = np.clip(1 - (np.abs(p[:, 1]) - ye) / 0.5, 0, 1) ** 2
+    off = np.zeros_like(p)
+    off[:, 1] = -np.sign(p[:, 1]) * ye * fall * fraction
+    z = 0.3 * np.cos(1.2 * p[:, 0]) * np.cos(1.2 * (p[:, 1] + off[:, 1]))
+    off[:, 2] = np.where(fall > 0, z - p[:, 2], 0.0)
+    return off
+
+
+def eye_landmarks(mesh, rim):
+    """(68,) ids with the right-eye points (36-41) on the rim, -1 elsewhere."""
+    p = mesh.points
+    ids = np.full(68, -1)
+    ids[36], ids[39] = rim[np.argmin(p[rim, 0])], rim[np.argmax(p[rim, 0])]
+    up, lo = rim[p[rim, 1] > 0], rim[p[rim, 1] < 0]
+    for k, (arc, x) in enumerate(((up, -0.23), (up, 0.23), (lo, 0.23), (lo, -0.23))):
+        ids[37 + k] = arc[np.argmin(np.abs(p[arc, 0] - x))]
+    return ids
+
+
+@pytest.fixture(scope="module")
+def eyes():
+    src, srim = eye_mesh(25, 1, 0.2, "src")
+    tgt, trim = eye_mesh(18, 2, 0.4, "tgt")  # the target's eye opens twice as wide
+    s_mg = find_margins(src, eye_landmarks(src, srim))
+    t_mg = find_margins(tgt, eye_landmarks(tgt, trim))
+    pairs = triangle_map(src.points, src.triangles, tgt.points, tgt.triangles, 0.02)
+    return src, tgt, s_mg, t_mg, pairs
+
+
+def test_margins_follow_the_eye_loop(eyes):
+    src, tgt, s_mg, t_mg, _ = eyes
+    assert set(s_mg) == {"eye_right"} and set(t_mg) == {"eye_right"}
+    m = t_mg["eye_right"]
+    np.testing.assert_allclose(m.height, [0, 1, 0], atol=0.05)
+    # rest gap of the pairs = the ellipse's height at their width fraction
+    mid = (m.tau > 0.2) & (m.tau < 0.8)  # the corners of a coarse loop sit off the ellipse
+    x = -0.7 + m.tau[mid] * 1.4
+    want = 2 * 0.4 * np.sqrt(1 - (x / 0.7) ** 2)
+    assert np.abs(m.rest_gap[mid] - want).max() < 0.05
+    assert m.band["upper"][0].size > 10 and m.band["lower"][0].size > 10
+
+
+def _solve(eyes, offs, weight, band=1.0):
+    src, tgt, s_mg, t_mg, pairs = eyes
+    anchors = static_anchors(src, tgt, pairs, offs, 1e-6)
+    rows = contact_rows(s_mg, t_mg, src.n_points, tgt.n_points, band_weight=band)
+    ts = TransferSolver(src, tgt, pairs, anchors, contacts=rows, contact_weight=weight)
+    return ts.solve_offsets(offs), ts
+
+
+def test_a_source_blink_closes_a_target_eye_twice_as_open(eyes):
+    src, tgt, s_mg, t_mg, _ = eyes
+    offs = blink(src, 0.2)[None]
+    s_close, _ = region_closure(s_mg["eye_right"], offs, 0.02)
+    assert s_close[0] > 0.97  # the source's lids meet
+    plain, _ = _solve(eyes, offs, 0.0)
+    held, ts = _solve(eyes, offs, 10.0)
+    assert ts.stats["contacts"] > len(t_mg["eye_right"].tau)
+    c0, _ = region_closure(t_mg["eye_right"], plain, 0.02)
+    c1, cross = region_closure(t_mg["eye_right"], held, 0.02)
+    assert c0[0] < 0.7  # deformation gradients alone close the source's opening, not the target's
+    assert c1[0] > 0.9, c1
+    assert cross[0] < 0.01 * tgt.face_size  # and the lids do not cross
+    # the whole lid travels, not just its rim: lid vertices 0.1 above the margin follow
+    p = tgt.points
+    ye = 0.4 * np.sqrt(np.clip(1 - (p[:, 0] / 0.7) ** 2, 0, None))
+    lid = (np.abs(p[:, 0]) < 0.3) & (p[:, 1] > ye + 0.05) & (p[:, 1] < ye + 0.15)
+    assert (-held[0, lid, 1]).mean() > 1.3 * (-plain[0, lid, 1]).mean()
+
+
+def test_rows_hold_for_sums_of_shapes(eyes):
+    """Two half blinks summed at run time close the target's eye as one full blink does (the
+    rows are linear in the shape; the gradient part nearly so)."""
+    src, _, _, t_mg, _ = eyes
+    half = blink(src, 0.2, 0.5)
+    both, _ = _solve(eyes, np.stack([half, 2 * half]), 10.0)
+    c, cross = region_closure(t_mg["eye_right"], np.stack([2 * both[0], both[1]]), 0.02)
+    assert c.min() > 0.9 and abs(c[0] - c[1]) < 0.03, c
+
+
+def test_a_shape_that_opens_the_eye_opens_the_target_in_proportion(eyes):
+    src, _, s_mg, t_mg, _ = eyes
+    wide = -0.3 * blink(src, 0.2)[None]
+    held, _ = _solve(eyes, wide, 10.0)
+    cs, _ = region_closure(s_mg["eye_right"], wide, 0.02)
+    ct, _ = region_closure(t_mg["eye_right"], held, 0.02)
+    assert cs[0] < -0.2 and abs(ct[0] - cs[0]) < 0.1
+
+
+def test_self_check_reports_closure_and_warns_on_a_slit(eyes):
+    src, tgt, s_mg, t_mg, _ = eyes
+    offs = blink(src, 0.2)[None]
+    plain, _ = _solve(eyes, offs, 0.0)
+    held, _ = _solve(eyes, offs, 10.0)
+    bad = closure_checks(s_mg, t_mg, offs, plain, to_mm=10.0)[0]
+    good = closure_checks(s_mg, t_mg, offs, held, to_mm=10.0)[0]
+    assert set(good) == {"eye_left", "eye_right", "lips", "status", "warnings"}
+    assert good["eye_left"] is None and good["lips"] is None
+    assert set(good["eye_right"]) == {"closure", "source_closure", "crossing_mm"}
+    assert good["status"] == "ok" and not good["warnings"]
+    assert bad["status"] == "warning" and "eye_right" in bad["warnings"][0]
+    assert bad["eye_right"]["closure"] < 0.7 < good["eye_right"]["closure"]
+
+
+def test_contact_options_are_checked():
+    with pytest.raises(UsageError):
+        TransferConfig(contact_regions="eyes")
+    with pytest.raises(UsageError):
+        TransferConfig(contact_weight=-1)
