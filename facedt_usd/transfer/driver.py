@@ -38,6 +38,7 @@ from facedt_usd.transfer.contacts import (
 from facedt_usd.transfer.correspondence import Correspondence, build_correspondence
 from facedt_usd.transfer.pieces import (
     Pieces,
+    carry,
     follow_skin,
     low_motion_guides,
     match_pieces,
@@ -160,6 +161,10 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
     the skin; fills ``out`` (s, nt, 3) and returns the piece reports and the matches."""
     report = []
     match, how = match_pieces(source, sp_, target, tp_, corr, source_labels, target_labels)
+
+    def to_target(p):
+        return carry(p, sp_.skin.points, corr.deformed_source)
+
     for i, ids in enumerate(tp_.others):
         j = match[i]
         entry = {"piece": f"component@{int(ids[0])}", "target_vertices": int(len(ids)),
@@ -168,7 +173,7 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
         if j >= 0:
             sids = sp_.others[j]
             moved, rule, rel = move_piece(source.points[sids], offs[:, sids],
-                                          target.points[ids], tcfg.rigid_tolerance)
+                                          target.points[ids], tcfg.rigid_tolerance, to_target)
             entry["rigid_residual"] = rel
             out[:, ids] = moved
         else:

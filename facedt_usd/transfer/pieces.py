@@ -47,7 +47,7 @@ from facedt_usd.transfer.correspondence import Correspondence
 
 __all__ = [
     "Pieces", "split_pieces", "match_pieces", "kabsch", "move_piece", "follow_skin",
-    "static_anchors", "source_under", "low_motion_guides",
+    "static_anchors", "source_under", "low_motion_guides", "carry", "pivots",
 ]
 
 log = logging.getLogger(__name__)
@@ -193,14 +193,8 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
                                                                       target_labels)
     if not so or not to:
         return [-1] * len(to), [""] * len(to)
-    skin_rest = source_pieces.skin.points
-    disp = corr.deformed_source - skin_rest
-    k = min(8, len(skin_rest))
-    tree = cKDTree(skin_rest)
-    sc = np.array([source.points[o].mean(0) for o in so])
-    dd, ii = tree.query(sc, k=k)
-    w = 1.0 / np.maximum(dd.reshape(len(sc), k), 1e-12)
-    sc = sc + (disp[ii.reshape(len(sc), k)] * w[:, :, None]).sum(1) / w.sum(1, keepdims=True)
+    sc = carry(np.array([source.points[o].mean(0) for o in so]), source_pieces.skin.points,
+               corr.deformed_source)
     ss = np.array([_size(source.points[o]) for o in so])
     tc = np.array([target.points[o].mean(0) for o in to])
     tsz = np.array([_size(target.points[o]) for o in to])
@@ -229,6 +223,18 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
             out[i] = int(j)
             how[i] = "name" if by_name[i, j] else "position"
     return out, how
+
+
+def carry(points: np.ndarray, skin_rest: np.ndarray, fitted: np.ndarray, k: int = 8):
+    """(p, 3) source positions carried into the target by the correspondence: each moves by
+    the fitted source skin's displacement (fitted (ns, 3) - skin_rest (ns, 3)) at its k nearest
+    source skin vertices (inverse-distance weights)."""
+    k = min(k, len(skin_rest))
+    dd, ii = cKDTree(skin_rest).query(points, k=k)
+    w = 1.0 / np.maximum(dd.reshape(len(points), k), 1e-12)
+    disp = fitted - skin_rest
+    return points + (disp[ii.reshape(len(points), k)] * w[:, :, None]).sum(1) / w.sum(
+        1, keepdims=True)
 
 
 def source_under(source_skin: FaceMesh, target_skin: FaceMesh, fitted_source: np.ndarray):
@@ -339,17 +345,46 @@ def follow_skin(points_t, skin_t_points, skin_offsets, ids, k=4):
     return (skin_offsets[:, i] * w[None, :, :, None]).sum(2)
 
 
+def pivots(rest: np.ndarray, r: np.ndarray, t: np.ndarray, min_angle: float = 1e-3):
+    """(s, 3) pivot of a piece's rigid motion per shape, (s,) bool turned.
+
+    rest : (p, 3), r : (s, 3, 3), t : (s, 3) from :func:`kabsch`. The pivot is the point of the
+    rotation axis nearest the piece's centre (where ``(x - c) @ R + c + t`` moves least); a shape
+    turning by less than ``min_angle`` radians has its centre as pivot (turned False).
+    """
+    c = rest.mean(0)
+    out = np.tile(c, (len(r), 1))
+    turned = np.zeros(len(r), dtype=bool)
+    for i in range(len(r)):
+        cos = np.clip((np.trace(r[i]) - 1.0) / 2.0, -1.0, 1.0)
+        if np.arccos(cos) < min_angle:
+            continue
+        a = r[i] - np.eye(3)
+        # q @ a = -t, least squares, minimum norm (the axis direction is free)
+        q = np.linalg.lstsq(a.T, -t[i], rcond=1e-6)[0]
+        out[i] = c + q
+        turned[i] = True
+    return out, turned
+
+
 def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest: np.ndarray,
-               rigid_tolerance: float):
+               rigid_tolerance: float, carry_to_target=None):
     """Offsets of a target piece matched to a source piece: the rigid rules.
 
     source_rest : (q, 3) the source piece, source_offsets : (s, q, 3) its offsets in the
     shapes, target_rest : (p, 3) the target piece; rigid_tolerance : Kabsch residual (relative
     to the piece size) above which the non-rigid residual is added.
 
+    carry_to_target : callable (k, 3) source positions -> (k, 3) target positions (the
+    correspondence, :func:`carry`), optional.
+
     Returns (offsets (s, p, 3), rule ``"rigid"`` or ``"rigid+residual"``, relative residual).
-    **rigid**: per shape the source piece's best-fit rotation (Kabsch) about the target piece's
-    own centre plus the translation of the source centre. **rigid+residual**: plus the source
+    **rigid**: per shape the source piece's best-fit rotation (Kabsch) about its pivot carried
+    to the target, plus the pivot's own motion. The pivot (:func:`pivots`) is the point of the
+    rotation axis nearest the source piece's centre: inside the piece (an eye turning about its
+    centre) it is placed at the same spot of the target piece (centres matched, sizes
+    normalized); outside (a jaw turning about its hinge) it is carried by the correspondence.
+    A shape that does not turn moves the target piece's centre as the source centre moves. **rigid+residual**: plus the source
     piece's non-rigid residual, copied from the nearest source-piece vertex in the piece's own
     frame (centres matched, sizes normalized).
     """
@@ -358,13 +393,20 @@ def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest:
     rel = float(res.max()) / max(_size(rest), 1e-12) if len(source_offsets) else 0.0
     pt = target_rest
     ct, cs = pt.mean(0), rest.mean(0)
-    moved = np.einsum("pi,sij->spj", pt - ct, r) + ct + t[:, None]
+    ratio = _size(pt) / max(_size(rest), 1e-12)
+    piv_s, turned = pivots(rest, r, t)
+    # the pivot's own motion in each shape (a hinge: ~0; a pure translation: the centre's)
+    tau = np.einsum("si,sij->sj", piv_s - cs, r) + cs + t - piv_s
+    piv_t = ct + (piv_s - cs) * ratio
+    far = turned & (np.linalg.norm(piv_s - cs, axis=1) > 0.5 * _size(rest))
+    if far.any() and carry_to_target is not None:
+        piv_t[far] = carry_to_target(piv_s[far])
+    moved = np.einsum("spi,sij->spj", pt[None] - piv_t[:, None], r) + (piv_t + tau)[:, None]
     rule = "rigid"
     if rel > rigid_tolerance:
         # the source piece also deforms (a pupil dilating, a tongue): add its non-rigid
         # residual, copied from the nearest source piece vertex in the piece's own frame
         rule = "rigid+residual"
-        ratio = _size(pt) / max(_size(rest), 1e-12)
         fit = np.einsum("pi,sij->spj", rest - cs, r) + cs + t[:, None]
         resid = rest + source_offsets - fit  # (s, p, 3)
         near = cKDTree(rest - cs).query((pt - ct) / ratio)[1]

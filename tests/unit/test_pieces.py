@@ -194,3 +194,32 @@ def test_pieces_named_alike_are_matched_by_name():
     assert rules[f"component@{ts[2]}"]["source_piece"] == f"component@{ss[2]}"
     assert rules[f"component@{ts[2]}"]["matched_by"] == "position"
     assert rules[f"component@{ts[3]}"]["source_piece"] is None
+
+
+def test_rigid_piece_turns_about_the_source_pivot_not_its_own_centre():
+    """A jaw piece hinged far behind it: the target piece (another sampling of it, so its
+    centroid differs) turns about the hinge carried over, not about its own centre; an eye
+    turning about its own centre keeps turning about the target eye's centre."""
+    from scipy.spatial.transform import Rotation
+
+    from facedt_usd.transfer.pieces import move_piece
+
+    rng = np.random.default_rng(4)
+    jaw = rng.normal(size=(400, 3)) * [0.6, 0.1, 0.3] + [0.0, -1.0, 0.5]
+    hinge = np.array([0.0, -0.6, -2.0])
+    rot = Rotation.from_euler("x", [[12.0], [25.0]], degrees=True).as_matrix()  # (2, 3, 3)
+    moved = np.einsum("pi,sji->spj", jaw - hinge, rot) + hinge  # column rotation about hinge
+    offs = moved - jaw
+    tgt = jaw[jaw[:, 0] > -0.2]  # the target's jaw: a part of it, centroid elsewhere
+    want = np.einsum("pi,sji->spj", tgt - hinge, rot) + hinge - tgt
+    got, rule, _ = move_piece(jaw, offs, tgt, 0.02, lambda p: p)
+    assert rule == "rigid"
+    assert np.abs(got - want).max() < 1e-9
+    # an eye: the pivot is its centre; a target eye elsewhere and larger turns about its own
+    eye = rng.normal(size=(300, 3)) * 0.1
+    eye -= eye.mean(0)
+    turn = np.einsum("pi,ji->pj", eye, rot[0])[None] - eye
+    teye = 1.5 * eye[:200] + [3.0, 0.0, 0.0]
+    got, _, _ = move_piece(eye, turn, teye, 0.02, lambda p: p + 100.0)
+    c = teye.mean(0)
+    np.testing.assert_allclose(got[0], (teye - c) @ rot[0].T + c - teye, atol=1e-9)

@@ -1,0 +1,365 @@
+"""Expressions on characters from outside ICT: lids, lips, likeness, per character and variant.
+
+The shipped ICT head (57 shapes) is the source; each target is a character with its own rig:
+
+* ``makehuman``: ../shared/data/makehuman-faceunits (its own 52-shape ARKit rig and lid/lip
+  contact pairs);
+* stylized variants of MakeHuman and of the ICT head made here by smooth warps of the neutral
+  *and of every rig shape* (``W(P + O) - W(P)``), so the truth is known: the warped rig's blink
+  still closes, its jawOpen + mouthClose still seals: ``eyes1.5`` / ``eyes2`` (the eye regions
+  scaled about the eye centres), ``mouth1.3`` / ``mouth0.75`` (the mouth widened / narrowed),
+  ``long`` / ``short`` (the face below the eyes stretched ×1.25 / ×0.8 in height).
+
+Every case is scored by ``/work/shared/tools/char_case.py`` (blink closure at the rig's lid pairs,
+1 = as closed as the rig's own blink; lid gap excess over the rig's closed gap; lip gap after
+jawOpen + mouthClose over the rig's; median cosine of the displacement fields against the rig's
+shapes) plus, from the same output, the deepest crossing (upper margin below the lower one along
+the rest direction of the rig's pairs) in eyeBlink and in jawOpen + mouthClose, and the worst
+self-check of the report. The ICT head's contact pairs are found from its own rig (vertices its
+blink / jawOpen + mouthClose bring within 1 mm of a vertex that was > 3 mm away).
+
+usage: python tests/bench/characters.py [--cases makehuman,mh-eyes1.5,...] [--out DIR]
+       [--options key=value ...] [--timing]
+``--timing`` runs the MakeHuman case twice in-process (``transfer.contact_weight`` 0 and the
+default) and prints the transfer stage's cost with and without the contact rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[2]
+DATA = (REPO.parent / "shared" / "data").resolve()
+TOOL = (REPO.parent / "shared" / "tools" / "char_case.py").resolve()
+FACEDT = str(Path(sys.executable).with_name("facedt-usd"))
+MH = DATA / "makehuman-faceunits"
+ICT = DATA / "blender-export" / "ict_head_57_shapekeys.usdc"
+
+WARPS = {"eyes1.5": ("eyes", 1.5), "eyes2": ("eyes", 2.0), "mouth1.3": ("mouth", 1.3),
+         "mouth0.75": ("mouth", 0.75), "long": ("face", 1.25), "short": ("face", 0.8)}
+
+
+# --------------------------------------------------------------------------- characters
+
+
+def load_mh():
+    """MakeHuman as (neutral stage path, names, rest (n, 3), offsets (s, n, 3) over all the
+    face's points, skin mask, metres per unit, contacts)."""
+    z = np.load(MH / "shapes.npz", allow_pickle=True)
+    con = json.load(open(MH / "contacts.json"))
+    return dict(stage=str(MH / "neutral.usda"), names=[str(n) for n in z["names"]],
+                points=z["points"].astype(np.float64), offsets=z["offsets"].astype(np.float64),
+                skin_mask=z["skin_mask"], mpu=float(z["meters_per_unit"]), contacts=con)
+
+
+def _pairs(rest, closed, moving, far, near, upper_axis=1):
+    """Vertex pairs (upper, lower): ``i`` moving, its nearest vertex in ``closed`` within
+    ``near`` and more than ``far`` away at rest; the upper one is the higher at rest."""
+    from scipy.spatial import cKDTree
+
+    ids = np.flatnonzero(moving)
+    d, j = cKDTree(closed).query(closed[ids], k=8)
+    out = set()
+    for i, dd, jj in zip(ids, d, j):
+        for a, b in zip(dd, jj):
+            if b != i and a < near and np.linalg.norm(rest[b] - rest[i]) > far:
+                u, lo = (i, b) if rest[i, upper_axis] > rest[b, upper_axis] else (b, i)
+                out.add((int(u), int(lo)))
+                break
+    return sorted(out)
+
+
+def load_ict():
+    """The ICT head (one mesh, all pieces) in centimetres, Y up, with its own rig and pairs."""
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    st = Usd.Stage.Open(str(ICT))
+    mesh = next(p for p in st.Traverse() if p.IsA(UsdGeom.Mesh))
+    m = UsdGeom.Mesh(mesh)
+    pts = np.array(m.GetPointsAttr().Get(), np.float64)
+    to = lambda p: np.c_[p[..., 0], p[..., 2], -p[..., 1]] * 100.0  # noqa: E731 Z-up m -> Y-up cm
+    names, offs = [], []
+    for p in st.Traverse():
+        if p.IsA(UsdSkel.BlendShape):
+            bs = UsdSkel.BlendShape(p)
+            o = np.array(bs.GetOffsetsAttr().Get(), np.float64)
+            idx = bs.GetPointIndicesAttr().Get()
+            full = np.zeros_like(pts)
+            if idx is not None and len(idx):
+                full[np.array(idx)] = o
+            else:
+                full[:] = o
+            names.append(p.GetName())
+            offs.append(full)
+    rest = to(pts)
+    offs = np.array([to(o) for o in offs])
+    idx = {n: i for i, n in enumerate(names)}
+    con = {}
+    for eye, shape in (("eye_left", "eyeBlink_L"), ("eye_right", "eyeBlink_R")):
+        o = offs[idx[shape]]
+        pr = _pairs(rest, rest + o, np.linalg.norm(o, axis=1) > 0.2, 0.3, 0.1)
+        con[eye] = {"pairs_upper_lower": pr, "closing_shape": shape}
+    o = offs[idx["jawOpen"]] + offs[idx["mouthClose"]]
+    open_ = rest + offs[idx["jawOpen"]]
+    moving = np.linalg.norm(offs[idx["jawOpen"]], axis=1) > 0.3
+    cand = _pairs(rest, rest + o, moving, -1.0, 0.1)
+    con["lips"] = {"pairs_upper_lower": [
+        (u, lo) for u, lo in cand if np.linalg.norm(open_[u] - open_[lo]) > 1.0]}
+    counts = np.array(m.GetFaceVertexCountsAttr().Get())
+    indices = np.array(m.GetFaceVertexIndicesAttr().Get())
+    return dict(stage=None, names=names, points=rest, offsets=offs,
+                skin_mask=np.ones(len(rest), bool), mpu=0.01, contacts=con,
+                topology=(counts, indices))
+
+
+# --------------------------------------------------------------------------- warps
+
+
+def _centres(ch):
+    p, con = ch["points"][ch["skin_mask"]], ch["contacts"]
+    eyes = [p[np.array(con[e]["pairs_upper_lower"]).ravel()].mean(0)
+            for e in ("eye_left", "eye_right")]
+    lips = p[np.array(con["lips"]["pairs_upper_lower"]).ravel()]
+    return eyes, lips.mean(0), float(np.ptp(lips[:, 0]))
+
+
+def warp_fn(ch, kind, k):
+    """Smooth injective warp (n, 3) -> (n, 3) in the character's local frame (X across, Y up)."""
+    eyes, mouth, mw = _centres(ch)
+    iod = float(np.linalg.norm(eyes[0] - eyes[1]))
+    if kind == "eyes":
+        r = 0.35 * iod
+
+        def w(p):
+            out = p.copy()
+            for c in eyes:
+                d = p - c
+                out += (k - 1.0) * d * np.exp(-(d * d).sum(-1, keepdims=True) / r ** 2)
+            return out
+    elif kind == "mouth":
+        r = 0.6 * mw
+
+        def w(p):
+            d = p - mouth
+            out = p.copy()
+            out[..., 0] += (k - 1.0) * d[..., 0] * np.exp(-(d * d).sum(-1) / r ** 2)
+            return out
+    else:
+        y0, s = float(np.mean([e[1] for e in eyes])), 0.15 * iod
+
+        def w(p):
+            t = p[..., 1] - y0
+            out = p.copy()
+            out[..., 1] += (k - 1.0) * (-s * np.logaddexp(0.0, -t / s))
+            return out
+    return w
+
+
+def variant(ch, kind, k, folder):
+    """Write the warped character as a char_case folder (neutral.usda, shapes.npz,
+    contacts.json)."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+    w = warp_fn(ch, kind, k)
+    rest = ch["points"]
+    new = w(rest)
+    offs = np.array([w(rest + o) - new for o in ch["offsets"]])
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, "neutral.usda")
+    if ch["stage"] is not None:  # MakeHuman: same prims, warped points (in order of the npz)
+        st = Usd.Stage.Open(ch["stage"]).Flatten()
+        stage = Usd.Stage.Open(st)
+        start = 0
+        for prim in stage.Traverse():
+            if prim.IsA(UsdGeom.Mesh):
+                attr = UsdGeom.Mesh(prim).GetPointsAttr()
+                n = len(attr.Get())
+                attr.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, q)) for q in new[start:start + n]]))
+                start += n
+        assert start == len(new), (start, len(new))
+        stage.GetRootLayer().Export(path)
+    else:
+        layer = Sdf.Layer.CreateNew(path)
+        stage = Usd.Stage.Open(layer)
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+        UsdGeom.SetStageMetersPerUnit(stage, ch["mpu"])
+        face = UsdGeom.Xform.Define(stage, "/Face")
+        stage.SetDefaultPrim(face.GetPrim())
+        m = UsdGeom.Mesh.Define(stage, "/Face/Skin")
+        m.GetPointsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, q)) for q in new]))
+        m.GetFaceVertexCountsAttr().Set(Vt.IntArray([int(x) for x in ch["topology"][0]]))
+        m.GetFaceVertexIndicesAttr().Set(Vt.IntArray([int(x) for x in ch["topology"][1]]))
+        stage.GetRootLayer().Save()
+    np.savez(os.path.join(folder, "shapes.npz"), names=np.array(ch["names"]), offsets=offs,
+             points=new, skin_mask=ch["skin_mask"], meters_per_unit=ch["mpu"])
+    json.dump(_contacts(ch, new, offs), open(os.path.join(folder, "contacts.json"), "w"))
+    return folder
+
+
+def _contacts(ch, rest, offs):
+    """contacts.json of a character: its pairs with their rest and closed gaps (mm)."""
+    sm = ch["skin_mask"]
+    p, o = rest[sm], offs[:, sm]
+    idx = {n.lower(): i for i, n in enumerate(ch["names"])}
+    mm = ch["mpu"] * 1000.0
+    out = {}
+    for name, cfg in ch["contacts"].items():
+        if not isinstance(cfg, dict) or "pairs_upper_lower" not in cfg:
+            continue
+        pr = np.array(cfg["pairs_upper_lower"])
+        if name == "lips":
+            closed = p + o[idx["jawopen"]] + o[idx["mouthclose"]]
+        else:
+            side = "left" if name == "eye_left" else "right"
+            shape = next(i for n, i in idx.items() if n.startswith("eyeblink") and (
+                n.endswith(side) or n.endswith("_" + side[0])))
+            closed = p + o[shape]
+        gap = lambda q: float(np.linalg.norm(q[pr[:, 0]] - q[pr[:, 1]], axis=1).mean() * mm)  # noqa: E731
+        out[name] = {"pairs_upper_lower": pr.tolist(), "gap_rest_mm_mean": gap(p),
+                     "gap_closed_mm_mean": gap(closed)}
+    return out
+
+
+# --------------------------------------------------------------------------- scoring
+
+
+def crossings(folder, run):
+    """Deepest crossing (mm) at the rig's pairs in eyeBlink_L/_R and jawOpen + mouthClose, and
+    the worst self-check of the report."""
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    z = np.load(os.path.join(folder, "shapes.npz"), allow_pickle=True)
+    con = json.load(open(os.path.join(folder, "contacts.json")))
+    mm = float(z["meters_per_unit"]) * 1000.0
+    st = Usd.Stage.Open(sorted(glob.glob(os.path.join(run, "*.facedt.usda")))[0])
+    skin = st.GetPrimAtPath("/Shot/Target/Skin")
+    p = np.array(UsdGeom.Mesh(skin).GetPointsAttr().Get(), np.float64)
+    ours = {}
+    for c in skin.GetChildren():
+        if c.IsA(UsdSkel.BlendShape):
+            bs = UsdSkel.BlendShape(c)
+            full = np.zeros_like(p)
+            idx = bs.GetPointIndicesAttr().Get()
+            o = np.array(bs.GetOffsetsAttr().Get(), np.float64)
+            if idx is not None and len(idx):
+                full[np.array(idx)] = o
+            else:
+                full[:] = o
+            ours[c.GetName()] = full
+
+    def depth(off, pairs):
+        pr = np.array(pairs)
+        r = p[pr[:, 0]] - p[pr[:, 1]]
+        now = (p + off)[pr[:, 0]] - (p + off)[pr[:, 1]]
+        rn = r / np.maximum(np.linalg.norm(r, axis=1, keepdims=True), 1e-12)
+        return float(np.maximum(-(now * rn).sum(1), 0.0).max() * mm)
+
+    eyes = max(depth(ours[n], con[e]["pairs_upper_lower"]) for e in ("eye_left", "eye_right")
+               for n in ("eyeBlink_L", "eyeBlink_R") if n in ours)
+    lips = depth(ours["jawOpen"] + ours["mouthClose"], con["lips"]["pairs_upper_lower"])
+    rep = json.load(open(os.path.join(run, "report.json")))
+    tgt = next(iter(rep["targets"].values()))
+    warn = sum(1 for s in tgt["shapes"].values() if (s.get("checks") or {}).get("status")
+               == "warning")
+    t = tgt.get("timings", {})
+    return {"cross_blink_mm": round(eyes, 2), "cross_lips_mm": round(lips, 2),
+            "warned_shapes": warn, "contacts_s": round(t.get("contacts_s", 0.0), 2),
+            "transfer_s": round(t.get("total_s", 0.0), 1)}
+
+
+def score(folder, out):
+    r = subprocess.run([sys.executable, str(TOOL), FACEDT, folder, out], capture_output=True,
+                       text=True)
+    last = (r.stdout.strip().splitlines() or [""])[-1]
+    figs = dict(kv.split("=", 1) for kv in last.split(": ", 1)[-1].split() if "=" in kv)
+    if r.returncode != 0 and not figs:
+        return {"error": (r.stderr or r.stdout).strip()[-200:]}
+    figs.update(crossings(folder, os.path.join(out, "run")))
+    return figs
+
+
+COLUMNS = [("eye_left_closure", "blink L"), ("eye_right_closure", "blink R"),
+           ("lid_gap_excess_mm", "lid excess mm"), ("lips_excess_mm", "lips excess mm"),
+           ("cosine_median", "cos med"), ("cross_blink_mm", "cross blink"),
+           ("cross_lips_mm", "cross jO+mC"), ("warned_shapes", "warned"),
+           ("contacts_s", "contacts s"), ("transfer_s", "transfer s")]
+
+
+def table(rows):
+    print("| case | " + " | ".join(c[1] for c in COLUMNS) + " |")
+    print("|---" * (len(COLUMNS) + 1) + "|")
+    for name, r in rows:
+        if "error" in r:
+            print(f"| {name} | error: {r['error']} |")
+            continue
+        print(f"| {name} | " + " | ".join(str(r.get(k, "")) for k, _ in COLUMNS) + " |")
+
+
+def timing():
+    """Transfer stage seconds on MakeHuman without and with the contact rows (in-process)."""
+    from facedt_usd import api
+
+    tmp = tempfile.mkdtemp()
+    shot = os.path.join(tmp, "shot.usda")
+    r = subprocess.run([sys.executable, str(TOOL), FACEDT, str(MH), tmp], capture_output=True,
+                       text=True)
+    if not os.path.exists(shot):
+        print("timing: could not make the shot", r.stderr[-200:])
+        return
+    src = "/Shot/Source/ICTHead/ICTHead"
+    print("| contact rows | transfer stage s | contacts s | factorize s | solve s |")
+    print("|---|---|---|---|---|")
+    for rep in range(2):
+        for w in (0.0, None):
+            opts = {} if w is None else {"transfer.contact_weight": w}
+            out = tempfile.mkdtemp()
+            t0 = time.perf_counter()
+            report = api.process(shot, out, source=src, targets=["/Shot/Target"], options=opts)
+            del t0
+            t = next(iter(report.targets.values()))["timings"]
+            print(f"| {'off' if w == 0 else 'on'} | {report.timings['transfer']:.2f} | "
+                  f"{t.get('contacts_s', 0):.2f} | {t['factorize_s']:.2f} | {t['solve_s']:.2f} |")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    cases = ["makehuman"] + [f"mh-{k}" for k in WARPS] + [f"ict-{k}" for k in WARPS]
+    ap.add_argument("--cases", default=",".join(cases))
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--timing", action="store_true")
+    a = ap.parse_args()
+    if a.timing:
+        timing()
+        return 0
+    out = a.out or tempfile.mkdtemp(prefix="facedt-chars-")
+    rows = []
+    chars = {}
+    for case in a.cases.split(","):
+        base, _, warp = case.partition("-")
+        t0 = time.perf_counter()
+        if base == "makehuman" and not warp:
+            folder = str(MH)
+        else:
+            if base not in chars:
+                chars[base] = load_mh() if base == "mh" else load_ict()
+            kind, k = WARPS[warp]
+            folder = variant(chars[base], kind, k, os.path.join(out, case, "char"))
+        r = score(folder, os.path.join(out, case, "out"))
+        rows.append((case, r))
+        print(f"{case}: {r} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+    table(rows)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
