@@ -21,8 +21,9 @@ Rules
   rule still decides among several pieces of one name (a Teeth prim holding both jaws). The
   report says ``matched_by: name | position`` per piece.
 * **rigid**: a matched piece moves, in each shape, by the source piece's best-fit rotation
-  (Kabsch), applied about the target piece's own centre, plus the translation of the source
-  piece's centre.
+  (Kabsch) about the source's pivot carried to the target (the point of the rotation axis
+  nearest the source piece's centre: an eye's centre, placed at the same spot of the target
+  eye; a jaw's hinge, carried by the correspondence), plus the pivot's own motion.
 * **rigid+residual**: when the source piece also deforms (Kabsch residual above 2 % of its
   size in some shape: a pupil dilating, a tongue), its non-rigid residual is added, copied from
   the nearest source piece vertex in the piece's own frame (centres matched, sizes normalized).
@@ -384,9 +385,9 @@ def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest:
     rotation axis nearest the source piece's centre: inside the piece (an eye turning about its
     centre) it is placed at the same spot of the target piece (centres matched, sizes
     normalized); outside (a jaw turning about its hinge) it is carried by the correspondence.
-    A shape that does not turn moves the target piece's centre as the source centre moves. **rigid+residual**: plus the source
-    piece's non-rigid residual, copied from the nearest source-piece vertex in the piece's own
-    frame (centres matched, sizes normalized).
+    A shape that does not turn moves the target piece's centre as the source centre moves.
+    **rigid+residual**: plus the source piece's non-rigid residual, copied from the nearest
+    source-piece vertex in the piece's own frame (centres matched, sizes normalized).
     """
     rest = source_rest
     r, t, res = kabsch(rest, rest + source_offsets)
