@@ -39,8 +39,8 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[2]
-DATA = (REPO.parent / "shared" / "data").resolve()
-TOOL = (REPO.parent / "shared" / "tools" / "char_case.py").resolve()
+DATA = Path(os.environ.get("FACEDT_SHARED_DATA", REPO.parent / "shared" / "data")).resolve()
+TOOL = (DATA.parent / "tools" / "char_case.py").resolve()
 FACEDT = str(Path(sys.executable).with_name("facedt-usd"))
 MH = DATA / "makehuman-faceunits"
 ICT = DATA / "blender-export" / "ict_head_57_shapekeys.usdc"
