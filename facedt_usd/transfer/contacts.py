@@ -20,14 +20,19 @@ pair's rest gap along the region's height axis ``h`` (upper minus lower).
 mapped through the pair's proportions (linear, so sums of shapes are right):
 
     u(U_t) - u(L_t) = M (d(U_s) - d(L_s)),
-    M = α h_t h_sᵀ + σ (w_t w_sᵀ + n_t n_sᵀ),   α = (g_t + δ_t) / (g_s + δ_s)
+    M = α h_t h_sᵀ + σ (w_t w_sᵀ + n_t n_sᵀ),   α = (g_t + δ_t) / (g_s + o_s + δ_s)
 
 with ``w``, ``h``, ``n`` the region's width, height and depth axes on each face, ``σ`` the ratio
 of the region widths and ``δ = gap_floor × width`` (``TransferConfig.contact_gap_floor_eyes`` /
 ``_lips``): along the height a source shape that closes a fraction ``f`` of the source's rest gap
 closes the same fraction of the target's (the margins meet when the source's meet, whatever the
 target's opening); gaps small against ``δ`` (lips that touch at rest) scale with the width
-instead. The rows are soft (weight ``TransferConfig.contact_weight`` × the mean diagonal), the
+instead. ``o_s`` is how far the source's tightest shape pushes the pair past its rest gap (ICT's
+blink: the upper margin ends 16 % of the gap below the lower one, passing in front of it): the
+source's full closure maps onto the target's margins meeting, not overlapping. The lids beyond
+each margin (a band up to ``contact_band`` × the width) follow the source's lid at the same
+place (width fraction, height beyond the margin / width) through the same map, so the whole lid
+travels, not only its rim. The rows are soft (weight ``TransferConfig.contact_weight`` × the mean diagonal), the
 same for every shape: one factorization per target, per-shape right-hand sides.
 
 **Checks.** :func:`closure_checks` measures, per shape, each region's closure (fraction of the
@@ -206,13 +211,15 @@ def _with_band(points: np.ndarray, mg: Margins, visible, extent: float) -> Margi
     inside = (t > 0.02) & (t < 0.98) & (np.abs(dep) < extent * mg.size)
     if visible is not None:
         inside &= np.asarray(visible, dtype=bool)
-    band = {}
-    for side, arc, sign in (("upper", mg.upper_arc, 1.0), ("lower", mg.lower_arc, -1.0)):
+    edges = {}
+    for side, arc in (("upper", mg.upper_arc), ("lower", mg.lower_arc)):
         qa = points[arc] - mg.centre
         ta = (qa @ mg.width - lo_s) / mg.size
         o = np.argsort(ta, kind="stable")
-        edge = np.interp(t, ta[o], (qa @ mg.height)[o])
-        eta = sign * (hgt - edge) / mg.size
+        edges[side] = np.interp(t, ta[o], (qa @ mg.height)[o])
+    band = {}
+    for side, sign in (("upper", 1.0), ("lower", -1.0)):
+        eta = sign * (hgt - edges[side]) / mg.size
         sel = np.flatnonzero(inside & (eta > 0) & (eta <= extent))
         band[side] = (sel.astype(np.int64), t[sel], eta[sel])
     return Margins(mg.upper, mg.upper_w, mg.lower, mg.lower_w, mg.tau, mg.rest_gap, mg.width,
@@ -300,12 +307,27 @@ def _band_rows(s: Margins, t: Margins, alpha, m_w, ns, nt, weight, k=4):
     return tops, sops, maps
 
 
+def overshoot(margins: Margins, source_offsets: np.ndarray) -> np.ndarray:
+    """(k,) how far the source's tightest shape pushes each pair past its rest gap (>= 0,
+    at most the rest gap): ICT's blink brings the upper margin 16 % of the gap below the lower
+    one along the height (the upper lid passes in front)."""
+    if source_offsets is None or len(source_offsets) == 0:
+        return np.zeros(len(margins.tau))
+    close = -(margins.relative(source_offsets) @ margins.height)  # (c, k)
+    g = np.maximum(margins.rest_gap, 0.0)
+    return np.clip(close.max(axis=0) - g, 0.0, g)
+
+
 def contact_rows(source: dict, target: dict, ns: int, nt: int, floors=(0.02, 0.2),
-                 band_weight: float = 0.0, regions_on=("eye_left", "eye_right", "lips")):
+                 band_weight: float = 0.0, regions_on=("eye_left", "eye_right", "lips"),
+                 source_offsets: np.ndarray | None = None):
     """Rows for the regions found on both faces (``find_margins`` of each), or None.
 
     floors : (eyes, lips) gap floors ``δ / width``; band_weight : weight of the band rows
-    relative to the pair rows (0: pairs only); regions_on : regions that get rows.
+    relative to the pair rows (0: pairs only); regions_on : regions that get rows;
+    source_offsets : (c, ns, 3) the source's shapes: a pair the source pushes past its rest
+    gap (:func:`overshoot`) has its full closure (rest gap + overshoot) mapped onto the
+    target's rest gap, so the source's tightest closure is the target's margins meeting.
     """
     tops, sops, maps, regions = [], [], [], {}
     start = 0
@@ -316,7 +338,7 @@ def contact_rows(source: dict, target: dict, ns: int, nt: int, floors=(0.02, 0.2
         sigma = t.size / s.size
         fl = _floor(name, floors)
         alpha = (np.maximum(t.rest_gap, 0) + fl * t.size) / (
-            np.maximum(s.rest_gap, 0) + fl * s.size)
+            np.maximum(s.rest_gap, 0) + overshoot(s, source_offsets) + fl * s.size)
         m_w = sigma * (np.outer(t.width, s.width) + np.outer(t.depth, s.depth))
         m = alpha[:, None, None] * np.outer(t.height, s.height)[None] + m_w[None]
         tops.append(t.operator(nt))

@@ -240,7 +240,7 @@ def transfer_shapes(
     floors = (tcfg.contact_gap_floor_eyes, tcfg.contact_gap_floor_lips)
     rows = contact_rows(s_mg, t_mg, sp_.skin.n_points, tp_.skin.n_points, floors,
                         tcfg.contact_band_weight,
-                        tuple(r.strip() for r in tcfg.contact_regions.split(",")))
+                        tuple(r.strip() for r in tcfg.contact_regions.split(",")), skin_offs)
     timings["contacts_s"] = time.perf_counter() - t1
     skin_t, ts, anchors, guides = _transfer_skin(source, sp_, tp_, corr, skin_offs, tcfg,
                                                  progress, timings, rows)
