@@ -58,6 +58,21 @@ class LandmarkConfig:
     try_orientations : bool
         Always search the candidate view directions (not only when the score is low); use it
         when the stage's front direction is unknown.
+    correction_fit_weight : float
+        Weight of a boundary loop's misfit to the detected eye/mouth contour when the correction
+        picks the loop (default 2.0; 0 = the loop nearest the points' centre and width, which
+        picks an eyelash strip's rim over the lid on heads with lashes).
+    min_found_fraction : float
+        In (0, 1]: fewer of the subset's landmarks on the mesh than this fraction is a
+        LandmarkError (default 0.5).
+    skin_snap : float
+        Landmarks lifted onto another piece than the skin (tear line, occlusion shell,
+        eyelashes, eyeball) move to the nearest skin vertex when it is within this fraction
+        of the face size (default 0.01; 0 = never).
+    region_max_move : float
+        ``sdm`` detector: a region stage (eye, brow, mouth) whose points would move by more than
+        this fraction of the outer-eye distance (mean) keeps the cascade's points (default
+        0.12; on held-out ICT renders the mean move is 1.3-2.8 %, the largest 5.4 %).
     """
 
     detector: str = "sdm"
@@ -68,6 +83,10 @@ class LandmarkConfig:
     correction_blend: float = 0.7
     subset: str = "inner"
     try_orientations: bool = False
+    correction_fit_weight: float = 2.0
+    min_found_fraction: float = 0.5
+    skin_snap: float = 0.01
+    region_max_move: float = 0.12
 
 
 @dataclass(frozen=True)
@@ -181,6 +200,32 @@ class TransferConfig:
         its size in some shape also gets that non-rigid residual (0.02).
     weld_tolerance : float
         Skin vertices closer than this (× face size) are welded into one unknown (1e-6).
+    contact_weight : float
+        Weight of the lid and lip contact rows, relative to the mean diagonal (see
+        facedt_usd/transfer/contacts.py: the relative motion of matched upper/lower margin
+        points follows the source's, a source closure closing the same fraction of the
+        target's own rest gap); 0: no rows (the self-checks still run).
+    contact_pairs : int
+        Margin point pairs per eye and for the lips (16).
+    contact_band, contact_band_weight : float
+        The lids (lips) beyond each margin, up to ``contact_band`` × the region's width, follow
+        the source's lid at the same place (width fraction, height beyond the margin / width),
+        mapped as the pairs are, with ``contact_band_weight`` × ``contact_weight`` fading to 0
+        at the band's edge (0.5 and 1.0; 0: margins only).
+    contact_regions : str
+        Comma-separated regions that get rows: ``eye_left``, ``eye_right``, ``lips`` (default
+        the eyes: on the lips ICT's jawOpen + mouthClose presses the inner lip line 3-8 mm past
+        itself, which the rows carry over as a crossing; docs/transfer.md). Every region is
+        self-checked either way.
+    contact_gap_floor_eyes, contact_gap_floor_lips : float
+        ``δ / region width``: rest gaps small against ``δ`` scale with the region's width
+        instead of the gap ratio (lids: 0.02; lips, which may touch at rest: 0.2).
+    check_tolerance : float
+        Self-check: a shape warns when the source closes a region by more than half its gap
+        and the target's closure differs from the source's by more than this (0.15).
+    check_max_crossing_mm : float
+        Self-check: a shape warns when the upper margin ends below the lower one by more than
+        this many millimetres (and deeper than the source's own crossing, scaled) (0.3).
     """
 
     sparse_tolerance: float = 1e-5
@@ -192,12 +237,31 @@ class TransferConfig:
     guide_weight: float = 1.0
     rigid_tolerance: float = 0.02
     weld_tolerance: float = 1e-6
+    contact_weight: float = 10.0
+    contact_pairs: int = 16
+    contact_band: float = 0.5
+    contact_band_weight: float = 1.0
+    contact_regions: str = "eye_left,eye_right"
+    contact_gap_floor_eyes: float = 0.02
+    contact_gap_floor_lips: float = 0.2
+    check_tolerance: float = 0.15
+    check_max_crossing_mm: float = 0.3
 
     def __post_init__(self):
         for k in ("regularization", "on_vertex", "static_snap", "guide_limit", "guide_weight",
-                  "rigid_tolerance", "weld_tolerance", "sparse_tolerance"):
+                  "rigid_tolerance", "weld_tolerance", "sparse_tolerance", "contact_weight",
+                  "contact_band", "contact_band_weight",
+                  "contact_gap_floor_eyes", "contact_gap_floor_lips", "check_tolerance",
+                  "check_max_crossing_mm"):
             if getattr(self, k) < 0:
                 raise UsageError(f"transfer.{k} must be >= 0, got {getattr(self, k)}")
+        bad = set(self.contact_regions.replace(" ", "").split(",")) - {
+            "eye_left", "eye_right", "lips", ""}
+        if bad:
+            raise UsageError(f"transfer.contact_regions: unknown region(s) {sorted(bad)}; use "
+                             "eye_left, eye_right, lips")
+        if self.contact_pairs < 1:
+            raise UsageError(f"transfer.contact_pairs must be >= 1, got {self.contact_pairs}")
         if self.regularization <= 0:
             raise UsageError("transfer.regularization must be > 0 (it keeps pieces without "
                              f"anchors determined), got {self.regularization}")
@@ -208,16 +272,33 @@ class OutputConfig:
     """What is written.
 
     review : bool
-        Write review EXRs and PNG thumbnails.
+        Write the review (``review/``: EXRs, PNGs, the page ``index.html``).
+    review_shapes : bool
+        Also draw every transferred shape (source and target, front and three-quarter).
+    review_tile : int
+        Side in pixels of one view in the shape images (64..512), default 160.
+    review_disagree : float
+        Authored landmarks farther than this fraction of the eye-corner distance from where
+        the detector puts them on the same render are marked and reported (0 = no check).
     verify : bool
         Bake the authored shapes in a session layer and compare with the solved points.
     verify_tolerance : float
         Largest allowed difference, as a fraction of the face size.
+    input_path : str
+        How the wrapper refers to the input layer: ``"relative"`` (default: a path relative to
+        the output folder; move the output and the input together), ``"absolute"`` (the input's
+        absolute path: a publish may move the output folder alone), ``"identifier"`` (the input
+        as given, e.g. an asset-resolver identifier; it must resolve from the output folder).
+        See docs/publish.md.
     """
 
     review: bool = True
+    review_shapes: bool = True
+    review_tile: int = 160
+    review_disagree: float = 0.1
     verify: bool = True
     verify_tolerance: float = 1e-5
+    input_path: str = "relative"
 
 
 @dataclass(frozen=True)
@@ -287,9 +368,24 @@ class Config:
                              f"{self.landmarks.correction_blend}")
         if self.landmarks.max_ring < 1:
             raise UsageError("landmarks.max_ring must be at least 1")
+        lm = self.landmarks
+        if not 0.0 < lm.min_found_fraction <= 1.0:
+            raise UsageError("landmarks.min_found_fraction must be within (0, 1], got "
+                             f"{lm.min_found_fraction}")
+        for key in ("correction_fit_weight", "skin_snap", "region_max_move"):
+            if not getattr(lm, key) >= 0.0:
+                raise UsageError(f"landmarks.{key} must be >= 0, got {getattr(lm, key)}")
         if self.correspondence.hold_markers not in ("authored", "all", "none"):
             raise UsageError("correspondence.hold_markers must be authored, all or none, got "
                              f"{self.correspondence.hold_markers!r}")
+        if self.output.input_path not in ("relative", "absolute", "identifier"):
+            raise UsageError("output.input_path must be relative, absolute or identifier, got "
+                             f"{self.output.input_path!r}")
+        if not 64 <= self.output.review_tile <= 512:
+            raise UsageError(f"output.review_tile must be within 64..512, got "
+                             f"{self.output.review_tile}")
+        if self.output.review_disagree < 0:
+            raise UsageError("output.review_disagree must be >= 0")
         if self.transfer.solver not in ("auto", "cholmod", "superlu"):
             raise UsageError("transfer.solver must be auto, cholmod or superlu")
 
