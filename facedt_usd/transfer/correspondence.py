@@ -1,20 +1,24 @@
 """Correspondence phase of Sumner & Popović 2004 (§5): fit the source neutral onto the target.
 
 Both meshes are in one canonical space (the source already aligned onto the target, e.g. with
-:func:`align_similarity` on the landmark pairs). The unknowns are the source vertices and the
-fourth vertices of its triangles; source marker vertex ``k`` is held on (near) target marker
-vertex ``k`` (eliminated from the system; see "Marker noise" below). The energy
+:func:`align_similarity` on the landmark pairs). The unknowns are the source vertices (and,
+for the last ``fourth_vertex_steps`` steps of the schedule, the paper's fourth vertices of its
+triangles too); source marker vertex ``k`` is held on (near) target marker vertex ``k``
+(eliminated from the system; see "Marker noise" below). The energy
 
     w_S · E_smooth (adjacent triangles deform alike) + w_I · E_identity (affine maps near I)
     + w_C · E_closest (each source vertex to its closest compatible target surface point)
 
 is minimized first with ``w_C = 0`` and then once per entry of the ``w_C`` schedule, with the
-closest points recomputed each time. ``w_C`` only adds to the diagonal of the vertex block, so the
-normal matrix's structure and its smoothness/identity part are built once; each step only adds a
-diagonal. A step whose ``w_C`` is at most ``factor_reuse_ratio`` (10) × the last factored one
-(or below 1 % of the mean diagonal after the ``w_C = 0`` factor) is solved by block CG
-preconditioned with that factor (condition number <= the ratio: a few tens of solves instead of
-a factorization); other steps refactor.
+closest points recomputed each time. Vertex-only steps (the default for every step) take each
+triangle's in-plane affine map (:func:`~facedt_usd.transfer.sparse.surface_gradient_operator`)
+and measure both terms on the displacement's gradient, so the rest shape is the exact minimum:
+a third of the unknowns and a sparser matrix, about 5x cheaper to factor, with the benchmarks'
+skin errors unchanged (docs/transfer.md). ``w_C`` only adds to the diagonal of the vertex block,
+so the normal matrix's structure and its smoothness/identity part are built once; each step
+only adds a diagonal. A step whose ``w_C`` is at most ``factor_reuse_ratio`` × the last factored
+one (or below 1 % of the mean diagonal after the ``w_C = 0`` factor) is solved by block CG
+preconditioned with that factor; other steps refactor.
 
 Marker noise: landmarks detected on a render sit about one edge (a few mm) off their true
 vertices, and a hard marker bakes that error into the fitted source. So the first solve
@@ -30,10 +34,12 @@ are released after that first solve: unknowns again, pulled towards their re-sna
 with ``marker_release · w_C`` alongside the closest-point term, so the detector's error does not
 stay baked into the fit (the system changes once: one more factorization).
 
-Symmetric closest points: in the steps with ``w_C >= symmetric_from`` every target vertex also
-pulls its closest compatible point on the current fitted source surface (a barycentric row over
-one source triangle, weight ``symmetric_weight · w_C · ns / nt``), so the fit follows target
-features no source vertex projects onto; same sparsity pattern, face onto itself still exact.
+Symmetric closest points: in the steps with ``w_C >= symmetric_from`` every target vertex (of
+an evenly spread subset, one per ``symmetric_cell`` source edges: all of them unless the target
+is much finer than the source) also pulls its closest compatible point on the current fitted
+source surface (a barycentric row over one source triangle, weight
+``symmetric_weight · w_C · ns / n_pulling``), so the fit follows target features no source
+vertex projects onto; same sparsity pattern, face onto itself still exact.
 The triangle map then pairs source and target triangles whose centroids are close
 with normals less than 90° apart, in both directions.
 
