@@ -519,7 +519,10 @@ def _solve_step(fit: _Fit, mat, rhs, w_c, cfg, solver, names):
     tf = time.perf_counter()
     xf, how = None, "factor"
     ratio = cfg.factor_reuse_ratio
-    small = fit.prev_w == 0 and w_c <= 0.01 * fit.system.diag_scale and ratio > 0
+    # a small diagonal added to the w_C = 0 factor's matrix (not yet the symmetric rows, which
+    # are not a diagonal: from the w_C = 0 factor CG took 80+ iterations on them)
+    small = (fit.prev_w == 0 and w_c <= 0.01 * fit.system.diag_scale and ratio > 0
+             and not (cfg.symmetric_weight and w_c >= cfg.symmetric_from))
     if fit.fac is not None and w_c > 0 and (small or (
             fit.prev_w > 0 and w_c / fit.prev_w <= ratio)):
         # M(w2) <= (w2/w1) M(w1): the previous factor preconditions CG with a condition
