@@ -60,11 +60,11 @@ from facedt_usd.config import CorrespondenceConfig
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.geometry import (
     barycentric,
-    spread_subset,
     closest_points_on_mesh,
     edge_lengths,
     fourth_vertices,
     min_altitude,
+    spread_subset,
     triangle_normals,
 )
 from facedt_usd.mesh import FaceMesh

@@ -21,7 +21,8 @@ import scipy.sparse.linalg as spla
 
 from facedt_usd.geometry import triangle_frames
 
-__all__ = ["gradient_operator", "surface_gradient_operator", "triangle_adjacency", "available_solvers", "factorize", "Factor"]
+__all__ = ["gradient_operator", "surface_gradient_operator", "triangle_adjacency",
+           "available_solvers", "factorize", "Factor"]
 
 log = logging.getLogger(__name__)
 

@@ -4,9 +4,9 @@ Run:  python tests/bench/speed.py [--before PATH] [--repeat 3] [--cases 8.7k] [-
 
 Source: ICT identity A, the full 26,719-vertex head (17 pieces, 57 shapes). Targets: identity B,
 the whole head re-meshed by quadric decimation (``8.7k``: about 8,700 vertices, the case of
-issue 15), and large targets (``137k``, ``548k``, ``1M``: B decimated to 1/16 or 1/64 of that and
-midpoint-subdivided two or three times, so every vertex lies on B's decimated surface). Markers: ICT's 68 landmark ids
-on A and the nearest skin vertex of B's landmark positions on the target, held through the fit
+issue 15), and large targets (``137k``, ``548k``, ``1M``: B decimated to 1/16 or 1/64 of that
+and midpoint-subdivided two or three times, so every vertex lies on B's decimated surface).
+Markers: ICT's 68 landmark ids on A and the nearest skin vertex of B's landmark positions on the target, held through the fit
 ("held", as authored ids are) or released after the first fit ("released", as detected
 landmarks are).
 
