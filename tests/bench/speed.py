@@ -6,9 +6,9 @@ Source: ICT identity A, the full 26,719-vertex head (17 pieces, 57 shapes). Targ
 the whole head re-meshed by quadric decimation (``8.7k``: about 8,700 vertices, the case of
 issue 15), and large targets (``137k``, ``548k``, ``1M``: B decimated to 1/16 or 1/64 of that
 and midpoint-subdivided two or three times, so every vertex lies on B's decimated surface).
-Markers: ICT's 68 landmark ids on A and the nearest skin vertex of B's landmark positions on the target, held through the fit
-("held", as authored ids are) or released after the first fit ("released", as detected
-landmarks are).
+Markers: ICT's 68 landmark ids on A and the nearest skin vertex of B's landmark positions on
+the target, held through the fit ("held", as authored ids are) or released after the first fit
+("released", as detected landmarks are).
 
 Every measurement runs in its own process (``--worker``), once per code tree: this checkout
 ("after") and, with ``--before PATH``, another checkout of the product (e.g. a ``git worktree``
