@@ -20,6 +20,7 @@ import json
 import logging
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import facedt_usd.usd  # noqa: F401  (registers the USD schema before any stage is opened)
@@ -27,12 +28,14 @@ from facedt_usd import __version__
 from facedt_usd.checks import raise_for
 from facedt_usd.checks.job import JOB_RULES, RunInputs
 from facedt_usd.config import Config
+from facedt_usd.frame import parse_direction
 from facedt_usd.errors import AuthoringError, FaceDTError, StrictError, UsageError
 from facedt_usd.job import Job
 from facedt_usd.mesh import FaceMesh
 from facedt_usd.parts import split_ids, split_result
 from facedt_usd.pipeline import PreparedFace, Progress, RunContext, prepare_faces, transfer_target
 from facedt_usd.report import Report
+from facedt_usd.weld import unweld_ids, unweld_result, weld_face
 from facedt_usd.usd.author import file_sha256
 
 log = logging.getLogger(__name__)
@@ -45,7 +48,11 @@ def _noop(stage: str, done: int, total: int, message: str = "") -> None:
 
 
 def _config(job: Job, options: dict | None, strict: bool | None) -> Config:
-    cfg = Config.from_dict(job.options)
+    try:
+        cfg = Config.from_dict(job.options)
+    except UsageError as exc:
+        raise UsageError(f"facedt:options: {exc.detail}; fix the job prim's options",
+                         prim=job.job_prim) from None
     cfg = Config.from_dict(options or {}, base=cfg)
     if strict is not None:
         cfg = Config.from_dict({"strict": strict}, base=cfg)
@@ -164,6 +171,8 @@ def _run(command: str, path: str, outdir: str | None, stages, *, source=None, ta
     report.inputs = {"stage": str(path), "source": source, "targets": list(targets or [])}
     t0 = time.perf_counter()
     try:
+        if front is not None:
+            parse_direction(front)  # a bad --front is a usage error before any work
         job = _checked_job(command, path, out, report, source=source, targets=targets,
                            overrides=overrides or {}, origin=origin)
         cfg = _config(job, options, strict)
@@ -213,11 +222,13 @@ def _process_stages(job: Job, ctx: RunContext) -> None:
     from facedt_usd.usd.check import OUTPUT_RULES, verify_outputs
 
     cfg, report, out = ctx.config, ctx.report, ctx.outdir
-    faces = prepare_faces(job, ctx)
+    welded, welds = _welded(job)
+    faces = prepare_faces(welded, ctx)
     results = []
     for i, tgt in enumerate(faces[1:]):
         ctx.step("transfer", i, len(faces) - 1, tgt.input.prim_path)
-        results.append(transfer_target(job, ctx, faces[0], tgt))
+        res = transfer_target(welded, ctx, faces[0], tgt)
+        results.append(unweld_result(res, welds[i + 1], welds[0]))
     ctx.step("transfer", len(faces) - 1, len(faces) - 1, "")
     # faces made of several prims: one result per part mesh, in its own local space
     results = [r for res, tgt in zip(results, job.targets)
@@ -246,16 +257,29 @@ def _process_stages(job: Job, ctx: RunContext) -> None:
             _write_reviews(faces, ctx)
 
 
+def _welded(job: Job) -> tuple[Job, list]:
+    """The job the solve runs on (collapsed edges and the targets' unwelded seams welded,
+    zero-area triangles left out: :mod:`facedt_usd.weld`), and per face (source first) the
+    map back (None when the face is unchanged)."""
+    src = weld_face(job.source)
+    tgts = [weld_face(t, seams=True) for t in job.targets]
+    welded = replace(job, source=src[0], targets=tuple(t[0] for t in tgts))
+    return welded, [src[1]] + [t[1] for t in tgts]
+
+
 def _landmarks_stages(job: Job, ctx: RunContext) -> None:
     """landmarks -> landmark primvars -> review."""
     from facedt_usd.usd.author import write_landmarks_only
 
     report = ctx.report
-    faces = prepare_faces(job, ctx)
+    welded, welds = _welded(job)
+    faces = prepare_faces(welded, ctx)
     ids = {}
-    for f in faces:
+    for f, weld, face in zip(faces, welds, (job.source, *job.targets)):
         v = f.landmarks.vertex_ids.copy()
         v[~f.landmarks.used] = -1
+        v = unweld_ids(v, weld)
+        f = replace(f, input=face)  # split by the original parts
         if f.input.parts:  # a face made of several prims: ids per part mesh
             ids.update(split_ids(v, f.input))
         else:

@@ -45,9 +45,10 @@ def triangulate(counts: np.ndarray, indices: np.ndarray, n_points: int, name: st
     counts = np.asarray(counts, dtype=np.int64).ravel()
     indices = np.asarray(indices, dtype=np.int64).ravel()
     if counts.size == 0:
-        raise MeshError("mesh has no faces (faceVertexCounts is empty)", prim=name)
+        raise MeshError("mesh has no faces (faceVertexCounts is empty); re-export the mesh "
+                        "with its polygons", prim=name)
     if (counts < 0).any():
-        raise MeshError("faceVertexCounts holds negative counts", prim=name)
+        raise MeshError("faceVertexCounts holds negative counts; re-export the mesh", prim=name)
     if int(counts.sum()) != indices.size:
         raise MeshError(
             f"faceVertexCounts sums to {int(counts.sum())} but faceVertexIndices has "
@@ -57,13 +58,16 @@ def triangulate(counts: np.ndarray, indices: np.ndarray, n_points: int, name: st
     if indices.size and (indices.min() < 0 or indices.max() >= n_points):
         bad = int(indices[(indices < 0) | (indices >= n_points)][0])
         raise MeshError(
-            f"faceVertexIndices refers to point {bad} but the mesh has {n_points} points",
+            f"faceVertexIndices refers to point {bad} but the mesh has {n_points} points "
+            f"({int(((indices < 0) | (indices >= n_points)).sum())} indices out of range); "
+            "re-export the mesh",
             prim=name,
         )
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     ntri = np.maximum(counts - 2, 0)
     if ntri.sum() == 0:
-        raise MeshError("mesh has no polygon with 3 or more vertices", prim=name)
+        raise MeshError("mesh has no polygon with 3 or more vertices (points or curves only?); "
+                        "give a polygon mesh", prim=name)
     face_of_tri = np.repeat(np.arange(counts.size), ntri)
     # k-th triangle of a polygon: (v0, v_{k+1}, v_{k+2})
     first_tri = np.concatenate([[0], np.cumsum(ntri)[:-1]])
@@ -252,3 +256,114 @@ class FaceMesh:
     def vertex_normals(self, points: np.ndarray | None = None) -> np.ndarray:
         """(n, 3) float64 area-weighted unit vertex normals of ``points`` (default: own)."""
         return vertex_normals(self.points if points is None else points, self.triangles)
+
+
+def inconsistent_edges(triangles: np.ndarray) -> np.ndarray:
+    """Directed edges (k, 2) int64 that two triangles traverse the same way: where neighbouring
+    triangles are wound opposite ways (or the edge is non-manifold). Consistently wound
+    manifold meshes have none.
+
+    triangles : (t, 3) int
+    """
+    t = _proper(triangles)
+    e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    uniq, cnt = np.unique(e, axis=0, return_counts=True)
+    return uniq[cnt > 1]
+
+
+def _proper(triangles) -> np.ndarray:
+    """(t', 3) the triangles with three distinct vertex ids."""
+    t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    return t[(t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2])]
+
+
+def shared_edge_count(triangles: np.ndarray) -> int:
+    """Number of undirected edges used by two or more triangles. triangles : (t, 3) int."""
+    t = _proper(triangles)
+    e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+    _, cnt = np.unique(e, axis=0, return_counts=True)
+    return int((cnt > 1).sum())
+
+
+def seam_pairs(points: np.ndarray, triangles: np.ndarray, tol: float,
+               offsets: np.ndarray | None = None) -> np.ndarray:
+    """Coincident, unwelded boundary vertices along open seams (two halves of a face not
+    welded): pairs of boundary vertices closer than ``tol`` whose boundary neighbours are
+    paired too (a chain of coincident boundary edges, not a lone touching point).
+
+    points : (n, 3) float ; triangles : (t, 3) int ; tol : distance, in the points' units
+    offsets : (s, n, 3) float, optional: blend-shape offsets; pairs that any shape moves apart
+        (by more than ``tol``) are lips or lids meant to open, not a seam, and are left out.
+
+    Returns (k, 2) int64 vertex pairs (i < j), sorted.
+    """
+    from scipy.spatial import cKDTree
+
+    t = np.asarray(triangles, dtype=np.int64)
+    p = np.asarray(points, dtype=np.float64)
+    e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    key = np.sort(e, axis=1)
+    uniq, cnt = np.unique(key, axis=0, return_counts=True)
+    bedges = uniq[cnt == 1]
+    if len(bedges) == 0:
+        return np.zeros((0, 2), np.int64)
+    bverts = np.unique(bedges)
+    pairs = cKDTree(p[bverts]).query_pairs(r=tol, output_type="ndarray")
+    if len(pairs) == 0:
+        return np.zeros((0, 2), np.int64)
+    pairs = np.sort(bverts[pairs], axis=1)
+    if offsets is not None and len(offsets):
+        off = np.asarray(offsets, dtype=np.float64)
+        apart = np.linalg.norm(off[:, pairs[:, 0]] - off[:, pairs[:, 1]], axis=2).max(axis=0)
+        pairs = pairs[apart <= tol]
+    paired = {}
+    for a, b in pairs.tolist():
+        paired.setdefault(a, set()).add(b)
+        paired.setdefault(b, set()).add(a)
+    nbr: dict = {}
+    for a, b in bedges.tolist():
+        nbr.setdefault(a, []).append(b)
+        nbr.setdefault(b, []).append(a)
+    keep = [any(pb in paired.get(na, ()) for na in nbr.get(a, ()) for pb in nbr.get(b, ()))
+            for a, b in pairs.tolist()]
+    out = pairs[np.asarray(keep, dtype=bool)] if len(pairs) else pairs
+    return out[np.lexsort((out[:, 1], out[:, 0]))] if len(out) else out.reshape(0, 2)
+
+
+def weld_map(n: int, pairs: np.ndarray) -> np.ndarray:
+    """(n,) int64: the vertex each vertex is welded onto (the lowest index of its group of
+    ``pairs`` (k, 2); itself when unpaired)."""
+    rep = np.arange(n, dtype=np.int64)
+
+    def find(i):
+        while rep[i] != i:
+            rep[i] = rep[rep[i]]
+            i = rep[i]
+        return i
+
+    for a, b in np.asarray(pairs, dtype=np.int64).reshape(-1, 2).tolist():
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            rep[max(ra, rb)] = min(ra, rb)
+    return np.array([find(i) for i in range(n)], dtype=np.int64)
+
+
+def zero_area(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(t,) bool: triangles of zero area (twice the area <= 1e-12 × the squared extent of the
+    points). points : (n, 3) float ; triangles : (t, 3) int."""
+    p = np.asarray(points, dtype=np.float64)
+    area2 = np.linalg.norm(triangle_normals(p, triangles, normalize=False), axis=1)
+    size = max(float(np.ptp(p, axis=0).max()), 1e-300) if len(p) else 1.0
+    return area2 <= 1e-12 * size ** 2
+
+
+def collapsed_edges(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(k, 2) int64 vertex pairs joined by an edge of zero length (a collapsed edge): they are
+    one point in space and may be welded without changing the surface."""
+    t = np.asarray(triangles, dtype=np.int64)
+    p = np.asarray(points, dtype=np.float64)
+    e = np.unique(np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1),
+                  axis=0)
+    e = e[e[:, 0] != e[:, 1]]
+    size = max(float(np.ptp(p, axis=0).max()), 1e-300) if len(p) else 1.0
+    return e[np.linalg.norm(p[e[:, 0]] - p[e[:, 1]], axis=1) <= 1e-9 * size]

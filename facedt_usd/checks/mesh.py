@@ -12,10 +12,12 @@ from facedt_usd.checks import Rule, RuleSet
 from facedt_usd.errors import MeshError
 from facedt_usd.job import FaceInput
 from facedt_usd.landmarks.ids import LandmarkIds
-from facedt_usd.mesh import triangle_normals, triangulate
+from facedt_usd.mesh import (inconsistent_edges, seam_pairs, shared_edge_count, triangulate,
+                             zero_area)
 
 __all__ = ["MESH_RULES", "PointsRule", "FinitePointsRule", "TopologyRule", "TransformRule",
-           "DegenerateTrianglesRule", "LandmarkPrimvarRule", "mesh_triangles"]
+           "DegenerateTrianglesRule", "WindingRule", "UnweldedSeamRule", "LandmarkPrimvarRule",
+           "mesh_triangles", "SEAM_TOLERANCE"]
 
 
 def _list(ids, limit: int = 8) -> str:
@@ -94,16 +96,16 @@ class TransformRule(Rule):
 
 class DegenerateTrianglesRule(Rule):
     name = "mesh-degenerate-triangles"
-    description = "triangles of zero area are named (they carry no deformation); all zero refused"
+    description = ("triangles of zero area are named and left out of the solve; a mesh of only "
+                   "such triangles is refused")
     error = MeshError
 
     def check(self, face: FaceInput):
-        tris, poly = mesh_triangles(face)
-        pts = np.asarray(face.points, np.float64).reshape(-1, 3)
-        if tris is None or len(pts) < 3 or not np.isfinite(pts).all():
+        clean = _clean(face)
+        if clean is None:
             return
-        area2 = np.linalg.norm(triangle_normals(pts, tris, normalize=False), axis=1)
-        zero = area2 <= 1e-12 * max(float(np.ptp(pts, axis=0).max()), 1e-300) ** 2
+        pts, tris, poly = clean
+        zero = zero_area(pts, tris)
         if zero.all():
             yield self.fail(face.prim_path, "every triangle of the mesh has zero area: the "
                             "points are collapsed; re-export the mesh")
@@ -111,8 +113,85 @@ class DegenerateTrianglesRule(Rule):
             faces = np.unique(poly[zero])
             yield self.warn(face.prim_path, f"{int(zero.sum())} zero-area triangle(s) of "
                             f"{len(tris)}, in polygon(s) {_list(faces)} (faceVertexCounts "
-                            "order); they are kept but carry no deformation: merge or delete "
-                            "them in the DCC if the transfer looks wrong there")
+                            "order); they are left out of the solve (collapsed edges welded) "
+                            "and their vertices follow their neighbours: merge or delete them "
+                            "in the DCC to silence this")
+
+
+WINDING_LIMIT = 0.02
+"""Share of shared edges joining oppositely wound triangles above which a mesh is refused."""
+
+SEAM_TOLERANCE = 1e-6
+"""Coincident means closer than this times the mesh's bounding-box diagonal."""
+
+
+def _clean(face: FaceInput):
+    """(points (n, 3), triangles (t, 3), polygon of each triangle) of a mesh the earlier
+    rules accept, else None."""
+    tris, poly = mesh_triangles(face)
+    pts = np.asarray(face.points, np.float64).reshape(-1, 3)
+    if tris is None or len(pts) < 3 or not np.isfinite(pts).all():
+        return None
+    return pts, tris, poly
+
+
+class WindingRule(Rule):
+    name = "mesh-winding"
+    description = "neighbouring polygons are wound the same way (normals consistent)"
+    error = MeshError
+
+    def check(self, face: FaceInput):
+        clean = _clean(face)
+        if clean is None:
+            return
+        pts, tris, poly = clean
+        bad = inconsistent_edges(tris)
+        shared = shared_edge_count(tris)
+        if not len(bad) or not shared:
+            return
+        t = np.asarray(tris)
+        e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+        first = np.flatnonzero((e[:, 0] == bad[0, 0]) & (e[:, 1] == bad[0, 1])) % len(t)
+        where = f"e.g. polygons {_list(np.unique(poly[first]))} along edge {bad[0, 0]}-{bad[0, 1]}"
+        text = (f"{len(bad)} of {shared} shared edges join polygons wound opposite ways "
+                f"({where})")
+        if len(bad) > WINDING_LIMIT * shared:
+            yield self.fail(face.prim_path, text + ": the normals flip from polygon to polygon, "
+                            "so the face renders inside-out in patches and its landmarks "
+                            "cannot be found; unify the normals (Blender: Mesh > Normals > "
+                            "Recalculate Outside; Maya: Mesh Display > Conform) and re-export")
+        else:
+            yield self.warn(face.prim_path, text + " (or non-manifold edges): unify the normals "
+                            "in the DCC if the transfer looks wrong there")
+
+
+class UnweldedSeamRule(Rule):
+    name = "mesh-unwelded-seam"
+    description = ("coincident unwelded vertices along open seams are reported; a target is "
+                   "welded for the solve and every copy gets the result")
+    error = MeshError
+
+    def check(self, face: FaceInput):
+        clean = _clean(face)
+        if clean is None:
+            return
+        pts, tris, _ = clean
+        tol = SEAM_TOLERANCE * float(np.linalg.norm(np.ptp(pts, axis=0)))
+        offsets = [b.offsets for b in face.blend_shapes]
+        pairs = seam_pairs(pts, tris, tol, np.asarray(offsets) if offsets else None)
+        if not len(pairs):
+            return
+        show = ", ".join(f"{a}/{b}" for a, b in pairs[:4].tolist())
+        text = (f"{len(pairs)} pairs of coincident vertices are not welded (vertices {show}"
+                f"{' ...' if len(pairs) > 4 else ''})")
+        if face.blend_shapes or face.time_samples is not None:
+            # a source: its shapes move both copies alike (pairs they separate are left out),
+            # the transfer reads its triangles as they are
+            yield self.note(face.prim_path, text + "; the source is read as it is")
+        else:
+            yield self.warn(face.prim_path, text + ": the mesh is split along a seam; it is "
+                            "welded for the solve and every copy gets the result; weld the "
+                            "seam in the DCC (merge by distance) to silence this")
 
 
 class LandmarkPrimvarRule(Rule):
@@ -128,5 +207,6 @@ class LandmarkPrimvarRule(Rule):
 
 
 MESH_RULES = RuleSet([PointsRule(), FinitePointsRule(), TopologyRule(), TransformRule(),
-                      DegenerateTrianglesRule(), LandmarkPrimvarRule()])
+                      DegenerateTrianglesRule(), WindingRule(), UnweldedSeamRule(),
+                      LandmarkPrimvarRule()])
 """The mesh rules in run order."""

@@ -42,7 +42,8 @@ from facedt_usd.errors import FaceDTError, InputError, JobError
 from facedt_usd.job import BlendShapeData, FaceInput, Inbetween, Job
 from facedt_usd.landmarks.ids import LandmarkIds
 from facedt_usd.parts import merge_parts
-from facedt_usd.usd.rules import STAGE_RULES, JobPlan, StageSubject, face_meshes
+from facedt_usd.usd.rules import (STAGE_RULES, JobPlan, StageSubject, authored_as_attribute,
+                                  face_meshes)
 from facedt_usd.usd.schema import FRONT_TOKENS, JOB_TYPE, register
 
 __all__ = ["open_stage", "read_job", "inspect_job", "plan_job", "read_face", "mesh_prims",
@@ -292,7 +293,7 @@ def _read_mesh(stage, prim, path, with_shapes, expressions, cache, require_shape
         landmarks = np.asarray(list(value) if value is not None else [])  # LandmarkIds checks
 
     shapes = ()
-    if with_shapes:
+    if with_shapes and len(points) >= 3:  # fewer: the mesh-points rule refuses the mesh
         shapes = _source_shapes(stage, prim, path, points, expressions, time_samples,
                                 require_shapes)
     return FaceInput(prim_path=path, points=points, face_vertex_counts=counts,
@@ -362,8 +363,15 @@ def _auto_job(stage) -> tuple[str, list[str]]:
 
 
 def _rel_targets(prim, name) -> list[str]:
+    """Forwarded targets of the relationship ``name`` ([] when it is missing or authored as an
+    attribute: the ``job-prim`` rule says so)."""
+    if authored_as_attribute(prim, name):
+        return []
     rel = prim.GetRelationship(name)
-    return [str(p) for p in rel.GetForwardedTargets()] if rel else []
+    try:
+        return [str(p) for p in rel.GetForwardedTargets()] if rel else []
+    except Tf.ErrorException:
+        return []
 
 
 def plan_job(stage, path, source: str | None = None,
@@ -477,9 +485,10 @@ def read_job(path, source: str | None = None, targets: list[str] | None = None,
 
 
 def _auto_targets_for(stage, source: str) -> list[str]:
-    prim = stage.GetPrimAtPath(source)
+    prim = stage.GetPrimAtPath(source) if Sdf.Path.IsValidPathString(source) else None
     if not prim:
-        raise JobError("no such prim on the stage: check the path", prim=source)
+        raise JobError("the source prim is not on the stage: check the path (e.g. with "
+                       "usdview)", prim=source)
     root = _skel_root_of(prim) if prim.IsA(UsdGeom.Mesh) else prim
     topo = _topology(prim) if prim.IsA(UsdGeom.Mesh) else None
     out = []

@@ -20,7 +20,7 @@ from facedt_usd.checks import Rule, RuleSet
 from facedt_usd.errors import AuthoringError, InputError, JobError
 from facedt_usd.usd.schema import FRONT_TOKENS, check_schema_version
 
-__all__ = ["JobPlan", "StageSubject", "STAGE_RULES", "face_meshes"]
+__all__ = ["JobPlan", "StageSubject", "STAGE_RULES", "face_meshes", "authored_as_attribute"]
 
 _PRED = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
 
@@ -137,6 +137,12 @@ class SchemaVersionRule(Rule):
         return ()
 
 
+def authored_as_attribute(prim, name: str) -> bool:
+    """``name`` is authored as an attribute in some layer of the prim's stack (where the
+    schema, or the user, expects a relationship)."""
+    return any(spec.attributes.get(name) is not None for spec in prim.GetPrimStack())
+
+
 class JobPrimRule(Rule):
     name = "job-prim"
     description = ("the FaceDTJob prim's facedt:source/targets/expressions are relationships, "
@@ -149,12 +155,13 @@ class JobPrimRule(Rule):
         prim = s.stage.GetPrimAtPath(s.plan.job_prim)
         jp = s.plan.job_prim
         for name in ("facedt:source", "facedt:targets", "facedt:expressions"):
-            if prim.GetAttribute(name):
+            if authored_as_attribute(prim, name):
                 yield self.fail(jp, f"{name} is authored as an attribute; it must be a "
                                 f"relationship: write `rel {name} = <{'/path/to/prim'}>`")
         src = prim.GetRelationship("facedt:source")
-        if src and len(src.GetForwardedTargets()) > 1:
-            yield self.fail(jp, f"facedt:source has {len(src.GetForwardedTargets())} targets; "
+        if src and not authored_as_attribute(prim, "facedt:source") and \
+                len(src.GetTargets()) > 1:
+            yield self.fail(jp, f"facedt:source has {len(src.GetTargets())} targets; "
                             "name exactly one")
         yield from self._options(prim, jp)
         yield from self._front(prim, jp)
@@ -198,6 +205,9 @@ class FacePrimsRule(Rule):
         if s.plan.source and s.plan.source in s.plan.targets:
             yield self.fail(s.plan.source, "the source is also listed as a target: a face cannot "
                             "be transferred onto itself; drop it from --target/facedt:targets")
+        if not s.plan.targets:
+            yield self.fail(s.plan.job_prim or s.path, "the job names no targets: author `rel "
+                            "facedt:targets` on the job prim or pass --target")
         for role, path, meshes in _faces(s):
             if not path:
                 yield self.fail(s.plan.job_prim or s.path, f"the job names no {role}: author "
@@ -258,8 +268,9 @@ class BlendShapesRule(Rule):
     def check(self, s: StageSubject):
         _, _, meshes = next(_faces(s))
         for m in meshes:
-            if m.HasAPI(UsdSkel.BindingAPI):
-                yield from self._binding(m, _n_points(m))
+            n = _n_points(m)
+            if m.HasAPI(UsdSkel.BindingAPI) and n:  # no points: the mesh-points rule says so
+                yield from self._binding(m, n)
 
     def _binding(self, mesh, n):
         binding = UsdSkel.BindingAPI(mesh)
@@ -301,6 +312,11 @@ class BlendShapesRule(Rule):
                 yield self.fail(path, f"inbetween {ib_name} of {name} has weight {w}: an "
                                 "inbetween weight must be finite and neither 0 nor 1 (1 is the "
                                 "shape itself; UsdSkel skips it); fix its weight or remove it")
+            elif not 0.0 < float(w) < 1.0:
+                yield self.warn(path, f"inbetween {ib_name} of {name} has weight {float(w):g}, "
+                                "outside (0, 1): UsdSkel evaluates it (beyond the rest pose or "
+                                "the full shape) and it is transferred as such; check it is "
+                                "intended")
             arrays += [(f"inbetween {ib_name} offsets", ib.GetOffsets()),
                        (f"inbetween {ib_name} normalOffsets", ib.GetNormalOffsets())]
         for what, value in arrays:
@@ -316,6 +332,30 @@ class BlendShapesRule(Rule):
                 k = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
                 yield self.fail(path, f"{what} of {name} hold NaN or infinite values (entry "
                                 f"{k}); fix the shape or remove it from skel:blendShapes")
+
+
+def _has_shapes(prim) -> bool:
+    if prim.HasAPI(UsdSkel.BindingAPI) and UsdSkel.BindingAPI(prim).GetBlendShapesAttr().Get():
+        return True
+    return UsdGeom.Mesh(prim).GetPointsAttr().GetNumTimeSamples() > 1
+
+
+class RolesRule(Rule):
+    name = "roles"
+    description = ("the source brings blend shapes (or a point cache) that no target has "
+                   "instead of it (swapped roles)")
+    error = JobError
+
+    def check(self, s: StageSubject):
+        faces = list(_faces(s))
+        _, src, src_meshes = faces[0]
+        if not src_meshes or any(_has_shapes(m) for m in src_meshes) or s.plan.expressions:
+            return
+        shaped = [p for _, p, meshes in faces[1:] if any(_has_shapes(m) for m in meshes)]
+        if shaped:
+            yield self.fail(src, "the source has no blend shapes but the target "
+                            f"{shaped[0]} has: the roles look swapped; pass --source "
+                            f"{shaped[0]} --target {src} (or fix the job prim's rels)")
 
 
 class OwnOutputRule(Rule):
@@ -358,6 +398,6 @@ class TargetSkelRootRule(Rule):
 
 
 STAGE_RULES = RuleSet([LayersRule(), SchemaVersionRule(), JobPrimRule(), FacePrimsRule(),
-                       OwnOutputRule(), PointCacheRule(), BlendShapesRule(),
+                       RolesRule(), OwnOutputRule(), PointCacheRule(), BlendShapesRule(),
                        TargetSkelRootRule()])
 """The stage rules in run order."""
