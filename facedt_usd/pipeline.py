@@ -18,16 +18,16 @@ from typing import Callable
 import numpy as np
 
 from facedt_usd.config import Config
-from facedt_usd.correspondence import align_similarity
 from facedt_usd.errors import CorrespondenceError, JobError
 from facedt_usd.frame import CanonicalFrame, canonical_frame
+from facedt_usd.geometry import first_unique_pairs, vertex_normals
 from facedt_usd.job import FaceInput, Inbetween, Job, ShapeResult, TargetResult
 from facedt_usd.landmarks.detector import get_detector
 from facedt_usd.landmarks.ids import LandmarkIds
 from facedt_usd.landmarks.locate import locate_landmarks
-from facedt_usd.mesh import FaceMesh, vertex_normals
-from facedt_usd.pieces import transfer_shapes
+from facedt_usd.mesh import FaceMesh
 from facedt_usd.report import Report
+from facedt_usd.transfer import align_similarity, transfer_shapes
 
 log = logging.getLogger(__name__)
 
@@ -101,14 +101,6 @@ def _override_ids(ctx: RunContext, face: FaceInput) -> np.ndarray | None:
     return None if face.landmarks is None else np.asarray(face.landmarks, dtype=np.int64)
 
 
-def _landmark_extras(lm) -> dict:
-    """The landmark result's extras the pipeline reads (its one reader of ``details``)."""
-    d = lm.details
-    return {"view_rotation": d.get("view_rotation"), "correction": d.get("correction", {}),
-            "views_tried": d.get("views_tried", []),
-            "moved_onto_skin": d.get("moved_onto_skin", []), "detector": d.get("detector", {})}
-
-
 def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
     """Source first, then every target: mesh, canonical frame, landmarks.
 
@@ -135,14 +127,13 @@ def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
             mesh = local.with_points(frame.to_canonical(face.points))
         override = _override_ids(ctx, face)
         if override is None and detector is None:
-            detector = get_detector(cfg.landmarks.detector, cfg.landmarks.model)
+            detector = get_detector(cfg.landmarks.detector, cfg.landmarks.model, cfg.landmarks)
         with report.timed("landmarks"):
             lm = locate_landmarks(mesh, mesh.points, detector, cfg.landmarks, cfg.render,
                                   override_ids=override,
                                   try_orientations=bool(cfg.landmarks.try_orientations))
-        extras = _landmark_extras(lm)
-        rot = extras["view_rotation"]
-        if rot is not None and not np.allclose(rot, np.eye(3)):
+        rot = lm.view_rotation
+        if not np.allclose(rot, np.eye(3)):
             # the face was found in another view: make that view the canonical front
             r = np.asarray(rot, dtype=np.float64)
             m = frame.matrix.copy()
@@ -153,7 +144,7 @@ def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
             report.add("info", face.prim_path,
                        f"face found in view {lm.view}; that view is used as the front",
                        "landmarks")
-        for region, reason in extras["correction"].items():
+        for region, reason in lm.correction.items():
             if not str(reason).startswith("corrected"):
                 report.add("warning", face.prim_path, f"{region} landmarks {reason}",
                            "landmarks")
@@ -171,12 +162,12 @@ def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
             "used": np.flatnonzero(lm.used),
             "vertex_ids": lm.vertex_ids,
             "override": override is not None,
-            "correction": extras["correction"],
-            "views_tried": extras["views_tried"],
-            "moved_onto_skin": extras["moved_onto_skin"],
+            "correction": lm.correction,
+            "views_tried": lm.views_tried,
+            "moved_onto_skin": lm.moved_onto_skin,
             # the detector's own figures (timings stay in "timings")
             "detector": ({"name": getattr(detector, "name", type(detector).__name__),
-                          **{k: v for k, v in extras["detector"].items()
+                          **{k: v for k, v in lm.detector_figures.items()
                              if k != "ms"}} if override is None else None),
         }
         out.append(PreparedFace(face, mesh, frame, lm, rname))
@@ -211,14 +202,9 @@ def _drop_duplicate_pairs(use: np.ndarray, s_ids: np.ndarray, t_ids: np.ndarray,
                           report: Report) -> np.ndarray:
     """(68,) bool: ``use`` without landmarks whose source or target vertex an earlier landmark
     already took (a coarse mesh can put two landmarks on one vertex)."""
-    use = use.copy()
-    seen_s, seen_t, dropped = set(), set(), []
-    for k in np.flatnonzero(use):
-        if int(s_ids[k]) in seen_s or int(t_ids[k]) in seen_t:
-            use[k] = False
-            dropped.append(int(k))
-        seen_s.add(int(s_ids[k]))
-        seen_t.add(int(t_ids[k]))
+    keep = first_unique_pairs(s_ids, t_ids, use)
+    dropped = np.flatnonzero(use & ~keep).tolist()
+    use = keep
     if dropped:
         report.add("info", prim, f"landmarks {dropped} share a vertex with another landmark on "
                    "the source or the target and are not used as markers", "correspondence")
@@ -303,8 +289,7 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
     with report.timed("transfer"):
         out = transfer_shapes(
             src_mesh, tgt.mesh, s_ids[use], t_ids[use], batch @ lin,
-            cfg.correspondence, solver=cfg.transfer.solver,
-            sparse_tolerance=cfg.transfer.sparse_tolerance, progress=relay, hold_markers=hold,
+            cfg.correspondence, cfg.transfer, progress=relay, hold_markers=hold,
             source_labels=_part_labels(job.source), target_labels=_part_labels(tgt.input))
     inv = np.linalg.inv(tgt.frame.matrix[:3, :3])
     local_off = out.target_offsets @ inv  # (s, nt, 3) target local offsets
