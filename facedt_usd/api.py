@@ -28,15 +28,15 @@ from facedt_usd import __version__
 from facedt_usd.checks import raise_for
 from facedt_usd.checks.job import JOB_RULES, RunInputs
 from facedt_usd.config import Config
-from facedt_usd.frame import parse_direction
 from facedt_usd.errors import AuthoringError, FaceDTError, StrictError, UsageError
+from facedt_usd.frame import parse_direction
 from facedt_usd.job import Job
 from facedt_usd.mesh import FaceMesh
 from facedt_usd.parts import split_ids, split_result
 from facedt_usd.pipeline import PreparedFace, Progress, RunContext, prepare_faces, transfer_target
 from facedt_usd.report import Report
-from facedt_usd.weld import unweld_ids, unweld_result, weld_face
 from facedt_usd.usd.author import file_sha256
+from facedt_usd.weld import unweld_ids, unweld_result, weld_face
 
 log = logging.getLogger(__name__)
 
@@ -165,7 +165,7 @@ def _strict_inputs(report: Report, cfg: Config) -> None:
 
 def _run(command: str, path: str, outdir: str | None, stages, *, source=None, targets=None,
          options=None, strict=None, progress=None, front=None, overrides=None,
-         origin="overrides") -> Report:
+         origin="overrides", landmarks_json=None) -> Report:
     out = Path(outdir) if outdir is not None else None
     report = Report(command=command)
     report.inputs = {"stage": str(path), "source": source, "targets": list(targets or [])}
@@ -173,6 +173,9 @@ def _run(command: str, path: str, outdir: str | None, stages, *, source=None, ta
     try:
         if front is not None:
             parse_direction(front)  # a bad --front is a usage error before any work
+        if landmarks_json:
+            overrides = {**(overrides or {}), **_read_landmarks_json(landmarks_json)}
+            origin = f"landmarks JSON {landmarks_json}"
         job = _checked_job(command, path, out, report, source=source, targets=targets,
                            overrides=overrides or {}, origin=origin)
         cfg = _config(job, options, strict)
@@ -306,10 +309,6 @@ def _validate_stages(job: Job, ctx: RunContext) -> None:
         }
 
 
-def _overrides(landmarks_json: str | None) -> tuple[dict, str]:
-    return _read_landmarks_json(landmarks_json), f"landmarks JSON {landmarks_json}"
-
-
 def process(path: str, outdir: str, *, source: str | None = None,
             targets: list[str] | None = None, options: dict | None = None,
             front=None, landmarks_json: str | None = None, strict: bool | None = None,
@@ -333,10 +332,9 @@ def process(path: str, outdir: str, *, source: str | None = None,
     Every input rule (:mod:`facedt_usd.checks`) runs first; the first error is raised, with
     every finding in the report.
     """
-    overrides, origin = _overrides(landmarks_json)
     return _run("process", path, outdir, _process_stages, source=source, targets=targets,
                 options=options, strict=strict, progress=progress, front=front,
-                overrides=overrides, origin=origin)
+                landmarks_json=landmarks_json)
 
 
 def landmarks(path: str, outdir: str, *, source: str | None = None,
@@ -344,10 +342,9 @@ def landmarks(path: str, outdir: str, *, source: str | None = None,
               landmarks_json: str | None = None, strict: bool | None = None,
               progress: Progress | None = None) -> Report:
     """Detect landmarks on every face; write review images and the landmark primvars only."""
-    overrides, origin = _overrides(landmarks_json)
     return _run("landmarks", path, outdir, _landmarks_stages, source=source, targets=targets,
                 options=options, strict=strict, progress=progress, front=front,
-                overrides=overrides, origin=origin)
+                landmarks_json=landmarks_json)
 
 
 def validate(path: str, *, source: str | None = None, targets: list[str] | None = None,

@@ -16,8 +16,6 @@ pxr = pytest.importorskip("pxr")
 from pxr import Usd, UsdGeom, UsdSkel, Vt  # noqa: E402
 
 
-
-
 def dense_shapes(wrapper: str, prim: str) -> dict:
     stage = Usd.Stage.Open(wrapper)
     mesh = stage.GetPrimAtPath(prim)

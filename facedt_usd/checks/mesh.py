@@ -12,8 +12,13 @@ from facedt_usd.checks import Rule, RuleSet
 from facedt_usd.errors import MeshError
 from facedt_usd.job import FaceInput
 from facedt_usd.landmarks.ids import LandmarkIds
-from facedt_usd.mesh import (inconsistent_edges, seam_pairs, shared_edge_count, triangulate,
-                             zero_area)
+from facedt_usd.mesh import (
+    inconsistent_edges,
+    seam_pairs,
+    shared_edge_count,
+    triangulate,
+    zero_area,
+)
 
 __all__ = ["MESH_RULES", "PointsRule", "FinitePointsRule", "TopologyRule", "TransformRule",
            "DegenerateTrianglesRule", "WindingRule", "UnweldedSeamRule", "LandmarkPrimvarRule",

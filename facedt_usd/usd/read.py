@@ -42,8 +42,13 @@ from facedt_usd.errors import FaceDTError, InputError, JobError
 from facedt_usd.job import BlendShapeData, FaceInput, Inbetween, Job
 from facedt_usd.landmarks.ids import LandmarkIds
 from facedt_usd.parts import merge_parts
-from facedt_usd.usd.rules import (STAGE_RULES, JobPlan, StageSubject, authored_as_attribute,
-                                  face_meshes)
+from facedt_usd.usd.rules import (
+    STAGE_RULES,
+    JobPlan,
+    StageSubject,
+    authored_as_attribute,
+    face_meshes,
+)
 from facedt_usd.usd.schema import FRONT_TOKENS, JOB_TYPE, register
 
 __all__ = ["open_stage", "read_job", "inspect_job", "plan_job", "read_face", "mesh_prims",

@@ -233,7 +233,7 @@ def _remove(name):
     return lambda folder: (folder / name).unlink()
 
 
-O = ("-o", "{dir}/out")  # process output folder
+OUT = ("-o", "{dir}/out")  # process output folder
 LMJ = ("--landmarks-json", "{dir}/lm.json")
 
 CASES = [
@@ -259,7 +259,7 @@ CASES = [
     Case("missing-payload", _reference("payload.usda", payload=True), 3,
          ("payload.usda", "not found")),
     Case("missing-reference-process", _reference("nothere.usda"), 3, ("nothere.usda",),
-         command="process", args=O),
+         command="process", args=OUT),
     # ---- the job prim (exit 4) -----------------------------------------------------------
     Case("options-int", _job(**{"facedt:options": ("Int", 3)}), 4,
          ("/World/Job", "facedt:options", "not a string")),
@@ -352,7 +352,7 @@ CASES = [
                                          "chin"), 4, (_shape("chin"), "neither 0 nor 1")),
     Case("inbetween-weight-nan-process", _blend(lambda bs, s: bs.GetInbetween("half")
                                                 .SetWeight(float("nan")), "chin"), 4,
-         (_shape("chin"), "inbetween half of chin"), command="process", args=O),
+         (_shape("chin"), "inbetween half of chin"), command="process", args=OUT),
     Case("inbetween-offsets-wrong-length", _blend(lambda bs, s: bs.GetInbetween("half")
                                                   .SetOffsets(Vt.Vec3fArray(2)), "chin"), 4,
          (_shape("chin"), "inbetween half offsets")),
@@ -367,7 +367,7 @@ CASES = [
     Case("target-points-empty", _edit(lambda s: _mesh(s).GetPointsAttr().Set(
         Vt.Vec3fArray())), 5, (TGT, "0 points", "author its points")),
     Case("target-points-empty-process", _edit(lambda s: _mesh(s).GetPointsAttr().Set(
-        Vt.Vec3fArray())), 5, (TGT, "0 points"), command="process", args=O),
+        Vt.Vec3fArray())), 5, (TGT, "0 points"), command="process", args=OUT),
     Case("source-points-empty", _edit(lambda s: _mesh(s, SRC).GetPointsAttr().Set(
         Vt.Vec3fArray())), 5, (SRC, "0 points")),
     Case("two-points", _set_points(TGT, lambda p: p[:2]), 5, (TGT, "2 points")),
@@ -393,7 +393,7 @@ CASES = [
     Case("flipped-winding", _set_topology(indices=_flip_every_other), 5,
          (TGT, "wound opposite ways", "Recalculate")),
     Case("flipped-winding-process", _set_topology(indices=_flip_every_other), 5,
-         (TGT, "wound opposite ways"), command="process", args=O),
+         (TGT, "wound opposite ways"), command="process", args=OUT),
     Case("zero-area-triangle-strict", _set_topology(
         counts=lambda c, i: list(c) + [3], indices=lambda c, i: list(i) + [0, 0, 1]), 10,
          ("--strict",), args=("--strict",)),
@@ -408,37 +408,37 @@ CASES = [
     Case("landmarks-below-minus-one", _landmarks(Vt.IntArray([-5] + list(range(67)))), 4,
          (TGT, "-5")),
     Case("landmarks-json-undecodable", _json("{not json"), 2,
-         ("lm.json", "cannot be decoded"), command="process", args=O + LMJ,
+         ("lm.json", "cannot be decoded"), command="process", args=OUT + LMJ,
          same_in_validate=False),
     Case("landmarks-json-not-utf8", _json(b"\xff\xfe\x00garbage"), 2, ("lm.json",),
-         command="process", args=O + LMJ, same_in_validate=False),
+         command="process", args=OUT + LMJ, same_in_validate=False),
     Case("landmarks-json-list", _json([1, 2, 3]), 2, ("lm.json", "map prim paths"),
-         command="process", args=O + LMJ, same_in_validate=False),
+         command="process", args=OUT + LMJ, same_in_validate=False),
     Case("landmarks-json-missing", _nothing, 2, ("lm.json", "--landmarks-json"),
-         command="process", args=O + LMJ, same_in_validate=False),
+         command="process", args=OUT + LMJ, same_in_validate=False),
     Case("landmarks-json-misspelt-prim", _json({"/World/Tgt/Fcae": list(range(68))}), 4,
-         ("/World/Tgt/Fcae", "valid prims", TGT), command="process", args=O + LMJ,
+         ("/World/Tgt/Fcae", "valid prims", TGT), command="process", args=OUT + LMJ,
          same_in_validate=False),
     Case("landmarks-json-float-ids", _json({TGT: [0.7] + list(range(67))}), 4,
-         (TGT, "0.7"), command="process", args=O + LMJ, same_in_validate=False),
+         (TGT, "0.7"), command="process", args=OUT + LMJ, same_in_validate=False),
     Case("landmarks-json-wrong-count", _json({TGT: [1, 2, 3]}), 4, (TGT, "68 ids"),
-         command="process", args=O + LMJ, same_in_validate=False),
+         command="process", args=OUT + LMJ, same_in_validate=False),
     Case("landmarks-json-strings", _json({TGT: ["a"] * 68}), 4, (TGT, "integers"),
-         command="process", args=O + LMJ, same_in_validate=False),
+         command="process", args=OUT + LMJ, same_in_validate=False),
     # ---- authoring and the output folder (exit 9) ----------------------------------------
     Case("target-at-stage-root", _edit(_move_target_to_root), 9, ("/Loose", "SkelRoot"),
          args=("--source", SRC, "--target", "/Loose")),
     Case("target-at-stage-root-process", _edit(_move_target_to_root), 9, ("/Loose",),
-         command="process", args=O + ("--source", SRC, "--target", "/Loose")),
+         command="process", args=OUT + ("--source", SRC, "--target", "/Loose")),
     Case("outdir-is-a-file", _outdir("file"), 9, ("out", "choose another"), command="process",
-         args=O, same_in_validate=False),
+         args=OUT, same_in_validate=False),
     Case("outdir-review-is-a-file", _outdir("review-file"), 9, ("review", "taken by a file"),
-         command="process", args=O, same_in_validate=False),
+         command="process", args=OUT, same_in_validate=False),
     Case("outdir-report-is-a-folder", _outdir("report-folder"), 9,
-         ("report.json", "taken by a folder"), command="process", args=O,
+         ("report.json", "taken by a folder"), command="process", args=OUT,
          same_in_validate=False),
     Case("outdir-wrapper-is-a-folder", _outdir("wrapper-folder"), 9,
-         ("shot.facedt.usda", "taken by a folder"), command="process", args=O,
+         ("shot.facedt.usda", "taken by a folder"), command="process", args=OUT,
          same_in_validate=False),
     Case("outdir-under-a-file", _outdir("under-file"), 9, ("blocker", "is a file"),
          command="process", args=("-o", "{dir}/blocker/out"), same_in_validate=False),
@@ -449,7 +449,7 @@ CASES = [
          args=("--set", "render.resolution=big")),
     Case("set-without-equals", _nothing, 2, ("KEY=VALUE",), args=("--set", "oops")),
     Case("front-flag-bogus", _nothing, 2, ("sideways",), command="process",
-         args=O + ("--front", "sideways"), same_in_validate=False),
+         args=OUT + ("--front", "sideways"), same_in_validate=False),
     # ---- odd but fine: exit 0 with a warning naming the prim -----------------------------
     Case("inbetween-weight-outside", _blend(lambda bs, s: bs.GetInbetween("half")
                                             .SetWeight(1.5), "chin"), 0, (),
@@ -457,10 +457,10 @@ CASES = [
     Case("zero-area-triangle", _set_topology(counts=lambda c, i: list(c) + [3],
                                              indices=lambda c, i: list(i) + [0, 0, 1]), 0, (),
          warn_rule="mesh-degenerate-triangles"),
-    Case("collapsed-edges-target", _set_points(TGT, lambda p: _collapse(p)), 0, (), command="process",
-         args=O, warn_rule="mesh-degenerate-triangles"),
-    Case("collapsed-edges-source", _set_points(SRC, lambda p: _collapse(p)), 0, (), command="process",
-         args=O, warn_rule="mesh-degenerate-triangles"),
+    Case("collapsed-edges-target", _set_points(TGT, lambda p: _collapse(p)), 0, (),
+         command="process", args=OUT, warn_rule="mesh-degenerate-triangles"),
+    Case("collapsed-edges-source", _set_points(SRC, lambda p: _collapse(p)), 0, (),
+         command="process", args=OUT, warn_rule="mesh-degenerate-triangles"),
     Case("one-flipped-polygon", _set_topology(indices=lambda c, i: _flip_first(c, i)), 0, (),
          warn_rule="mesh-winding"),
 ]

@@ -10,6 +10,7 @@ refuses the shot with the same code (it runs the same checks before any solve).
 from __future__ import annotations
 
 import hashlib
+import os
 from pathlib import Path
 
 import pytest
@@ -65,6 +66,11 @@ def test_case(case, base, tmp_path, capsys):
         for name in ("shot.facedt.usda", "shot.facedt.usdc"):
             p = outdir / name
             assert not p.is_file(), p
+    if code and case.command == "process" and outdir.is_dir():
+        import json
+
+        if (outdir / "report.json").is_file():  # how the run ended, when it can be written
+            assert json.loads((outdir / "report.json").read_text())["exit_code"] == code
     if not code and case.command == "process":
         assert (outdir / "shot.facedt.usda").is_file() and (outdir / "report.json").is_file()
     if case.warn_rule:
@@ -75,6 +81,21 @@ def test_case(case, base, tmp_path, capsys):
         vargs = _strip(vargs, ("-o", "--set"))
         vcode, _, verr = _run("validate", folder / case.stage, vargs, capsys)
         assert vcode == code, verr
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0,
+                    reason="permissions do not bind root")
+def test_non_writable_output_folder(base, tmp_path, capsys):
+    folder = tmp_path / "ro"
+    copy_base(base, folder)
+    out = folder / "out"
+    out.mkdir()
+    out.chmod(0o555)
+    try:
+        code, _, err = _run("process", folder / "shot.usda", ["-o", str(out), "-q"], capsys)
+    finally:
+        out.chmod(0o755)
+    assert code == 9 and "not writable" in err and str(out) in err
 
 
 def _strip(args, flags):
