@@ -23,6 +23,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 import facedt_usd.usd  # noqa: F401  (registers the USD schema before any stage is opened)
 from facedt_usd import __version__
 from facedt_usd.checks import raise_for
@@ -36,7 +38,7 @@ from facedt_usd.parts import split_ids, split_result
 from facedt_usd.pipeline import PreparedFace, Progress, RunContext, prepare_faces, transfer_target
 from facedt_usd.report import Report
 from facedt_usd.usd.author import file_sha256
-from facedt_usd.weld import unweld_ids, unweld_result, weld_face
+from facedt_usd.weld import unweld_ids, unweld_result, weld_face, weld_ids
 
 log = logging.getLogger(__name__)
 
@@ -226,6 +228,7 @@ def _process_stages(job: Job, ctx: RunContext) -> None:
 
     cfg, report, out = ctx.config, ctx.report, ctx.outdir
     welded, welds = _welded(job)
+    _welded_overrides(ctx, job, welds)
     faces = prepare_faces(welded, ctx)
     results = []
     for i, tgt in enumerate(faces[1:]):
@@ -270,12 +273,21 @@ def _welded(job: Job) -> tuple[Job, list]:
     return welded, [src[1]] + [t[1] for t in tgts]
 
 
+def _welded_overrides(ctx: RunContext, job: Job, welds: list) -> None:
+    """Landmark ids given for a welded face, renumbered onto its welded vertices."""
+    for face, weld in zip((job.source, *job.targets), welds):
+        if weld is not None and face.prim_path in ctx.overrides:
+            ids = np.asarray(ctx.overrides[face.prim_path], dtype=np.float64).astype(np.int64)
+            ctx.overrides[face.prim_path] = weld_ids(ids, weld)
+
+
 def _landmarks_stages(job: Job, ctx: RunContext) -> None:
     """landmarks -> landmark primvars -> review."""
     from facedt_usd.usd.author import write_landmarks_only
 
     report = ctx.report
     welded, welds = _welded(job)
+    _welded_overrides(ctx, job, welds)
     faces = prepare_faces(welded, ctx)
     ids = {}
     for f, weld, face in zip(faces, welds, (job.source, *job.targets)):

@@ -28,7 +28,7 @@ from facedt_usd.checks.mesh import SEAM_TOLERANCE
 from facedt_usd.job import BlendShapeData, FaceInput, Inbetween, ShapeResult, TargetResult
 from facedt_usd.mesh import collapsed_edges, seam_pairs, triangulate, weld_map, zero_area
 
-__all__ = ["Weld", "weld_face", "unweld_result", "unweld_ids"]
+__all__ = ["Weld", "weld_face", "weld_ids", "unweld_result", "unweld_ids"]
 
 
 @dataclass(frozen=True)
@@ -105,6 +105,11 @@ def _welded_shape(bs: BlendShapeData, keep: np.ndarray) -> BlendShapeData:
                    point_indices=None,
                    inbetweens=tuple(Inbetween(ib.name, ib.weight, sub(ib.offsets),
                                               sub(ib.normal_offsets)) for ib in bs.inbetweens))
+
+
+def weld_ids(ids: np.ndarray, weld: Weld | None) -> np.ndarray:
+    """Original vertex ids (-1 = none) as welded vertex ids."""
+    return np.asarray(ids, np.int64) if weld is None else _welded_ids(ids, weld.rep)
 
 
 def unweld_ids(ids: np.ndarray, weld: Weld | None) -> np.ndarray:

@@ -6,6 +6,8 @@ came out with exit 0, 15 % median error and still regions moving)."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -84,3 +86,16 @@ def test_unwelded_target_is_welded_for_the_solve_and_both_copies_get_the_result(
         assert err <= 1e-5 * peak, (name, err, peak)
         still = np.linalg.norm(a[name], axis=1)[orig] == 0
         assert np.abs(b[name][still]).max() <= 1e-5 * peak
+    # landmark ids given as a JSON on the split mesh, some on the copies: the same result
+    stage = Usd.Stage.Open(str(split))
+    ids = np.asarray(UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/World/Tgt/Face"))
+                     .GetPrimvar("facedt:landmarks").Get())
+    copy = {int(o): k for k, o in enumerate(orig) if k >= len(orig) - n_dup}
+    moved = [copy.get(int(i), int(i)) for i in ids]
+    assert moved != ids.tolist()
+    lm = tmp_path / "lm.json"
+    lm.write_text(json.dumps({"/World/Tgt/Face": moved}))
+    rc = api.process(str(split), str(tmp_path / "oc"), options=opts, landmarks_json=str(lm))
+    c = dense_shapes(rc.outputs["wrapper"], "/World/Tgt/Face")
+    for name in a:
+        np.testing.assert_allclose(c[name], b[name], atol=1e-6)

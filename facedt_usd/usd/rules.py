@@ -109,8 +109,9 @@ def _layer_problem(path: str) -> str | None:
         if path and Sdf.Layer.FindOrOpen(path) is not None:
             return None
     except Exception as exc:  # pxr raises Tf.ErrorException for a malformed layer
-        text = str(exc).strip().splitlines()
-        detail = f" ({text[-1].strip()[:160]})" if text else ""
+        text = str(exc).strip()
+        msg = text.rsplit(" : ", 1)[-1].strip(" '\n\t") if text else ""
+        detail = f" ({msg[:160]})" if msg else ""
     if not path or ("[" not in path and not os.path.exists(path)):
         return "layer file not found"
     if "[" not in path and not os.access(path, os.R_OK):
