@@ -81,26 +81,26 @@ def _read_landmarks_json(path: str | None) -> dict:
     return {str(k): v for k, v in data.items()}
 
 
-def _write_reviews(faces: list[PreparedFace], ctx: RunContext) -> None:
-    from facedt_usd.review import write_contact_sheet, write_face_review
+def _write_reviews(faces: list[PreparedFace], ctx: RunContext, results=()) -> None:
+    from facedt_usd.review import write_run_review
 
-    report = ctx.report
-    folder = ctx.outdir / "review"
-    folder.mkdir(parents=True, exist_ok=True)
-    for i, f in enumerate(faces):
-        ctx.step("review", i, len(faces), f.input.prim_path)
-        exr = folder / f"{f.review_name}.exr"
-        png = folder / f"{f.review_name}.png"
-        write_face_review(str(exr), str(png), f.landmarks, title=f.input.prim_path,
-                          metadata={"facedt:prim": f.input.prim_path,
-                                    "facedt:version": __version__})
-        report.faces[f.input.prim_path]["review_exr"] = str(exr)
-        report.faces[f.input.prim_path]["review_png"] = str(png)
-    sheet = folder / "contact_sheet.png"
-    write_contact_sheet(str(sheet), [(f.input.prim_path, str(folder / f"{f.review_name}.png"))
-                                     for f in faces])
-    report.outputs["contact_sheet"] = str(sheet)
-    ctx.step("review", len(faces), len(faces), "")
+    mm = 1000.0 * float(ctx.report.inputs.get("meters_per_unit") or 1.0)
+    write_run_review(ctx.outdir / "review", faces, list(results), ctx.report, ctx.config, mm,
+                     metadata={"facedt:version": __version__}, progress=ctx.step)
+
+
+def _write_failure_review(exc: FaceDTError, report: Report, out: Path) -> None:
+    """The refused face's image and page (a LandmarkError that carries its best view)."""
+    if getattr(exc, "review", None) is None or not report.config.get("output", {}).get(
+            "review", True):
+        return
+    from facedt_usd.review import write_failure_review
+
+    try:
+        write_failure_review(out / "review", exc, report,
+                             report.config.get("landmarks", {}).get("min_confidence"))
+    except (OSError, FaceDTError) as err:
+        log.warning("could not write the failure review: %s", err)
 
 
 def _provenance(path: str, cfg: Config, job: Job) -> dict:
@@ -207,6 +207,7 @@ def _run(command: str, path: str, outdir: str | None, stages, *, source=None, ta
         report.timings["total"] = time.perf_counter() - t0
         exc.report = report
         if out is not None:
+            _write_failure_review(exc, report, out)
             _write_failure_report(report, out)
         raise
 
@@ -237,6 +238,7 @@ def _process_stages(job: Job, ctx: RunContext) -> None:
         results.append(unweld_result(res, welds[i + 1], welds[0]))
     ctx.step("transfer", len(faces) - 1, len(faces) - 1, "")
     # faces made of several prims: one result per part mesh, in its own local space
+    whole = results
     results = [r for res, tgt in zip(results, job.targets)
                for r in (split_result(res, tgt) if tgt.parts else [res])]
     ctx.step("author", 0, 1, "")
@@ -260,7 +262,7 @@ def _process_stages(job: Job, ctx: RunContext) -> None:
         report.outputs["validation_errors"] = counts
     if cfg.output.review:
         with report.timed("review"):
-            _write_reviews(faces, ctx)
+            _write_reviews(faces, ctx, whole)
 
 
 def _welded(job: Job) -> tuple[Job, list]:
