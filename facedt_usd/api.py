@@ -127,7 +127,7 @@ def _output_names(command: str, stage_path: str, outdir: Path) -> dict:
 
 
 def _checked_job(command: str, path: str, outdir: Path | None, report: Report, *, source,
-                 targets, overrides: dict, origin: str) -> Job:
+                 targets, overrides: dict, origin: str, front=None) -> Job:
     """Read the job and run every input rule (stage, mesh, job, output folder) before any
     work; every problem goes into the report; the first error is raised."""
     from facedt_usd.usd.read import inspect_job
@@ -139,7 +139,7 @@ def _checked_job(command: str, path: str, outdir: Path | None, report: Report, *
         if job is not None:
             problems += JOB_RULES.run(RunInputs(
                 job, overrides, origin, None if outdir is None else str(outdir),
-                _output_names(command, job.stage_path, outdir) if outdir else {}))
+                _output_names(command, job.stage_path, outdir) if outdir else {}, front))
     for p in problems:
         report.add(p.severity, p.prim, p.message, p.rule)
     raise_for(problems)
@@ -179,7 +179,7 @@ def _run(command: str, path: str, outdir: str | None, stages, *, source=None, ta
             overrides = {**(overrides or {}), **_read_landmarks_json(landmarks_json)}
             origin = f"landmarks JSON {landmarks_json}"
         job = _checked_job(command, path, out, report, source=source, targets=targets,
-                           overrides=overrides or {}, origin=origin)
+                           overrides=overrides or {}, origin=origin, front=front)
         cfg = _config(job, options, strict)
         report.config = cfg.to_dict()
         report.inputs.update({

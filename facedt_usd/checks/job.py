@@ -10,12 +10,15 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from facedt_usd.checks import Rule, RuleSet
-from facedt_usd.errors import AuthoringError, JobError
+from facedt_usd.errors import AuthoringError, FaceDTError, JobError, MeshError
+from facedt_usd.frame import canonical_frame
 from facedt_usd.job import Job
 from facedt_usd.landmarks.ids import LandmarkIds
 
-__all__ = ["RunInputs", "JOB_RULES", "LandmarkOverridesRule", "OutputFolderRule"]
+__all__ = ["RunInputs", "JOB_RULES", "LandmarkOverridesRule", "FrameRule", "OutputFolderRule"]
 
 
 @dataclass
@@ -27,6 +30,7 @@ class RunInputs:
     overrides_origin : where they came from (``landmarks JSON <file>``, ``overrides``)
     outdir : the output folder, or None (``validate``: nothing is written)
     outputs : {role: (path, "file" or "folder")} the names the command will write in outdir
+    front : the ``--front`` direction, or None for the job's / stage's default
     """
 
     job: Job
@@ -34,6 +38,7 @@ class RunInputs:
     overrides_origin: str = "overrides"
     outdir: str | None = None
     outputs: dict = field(default_factory=dict)
+    front: object = None
 
 
 class LandmarkOverridesRule(Rule):
@@ -54,6 +59,26 @@ class LandmarkOverridesRule(Rule):
                 LandmarkIds.parse(values, len(face.points), prim, r.overrides_origin)
             except JobError as exc:  # LandmarkIdsError
                 yield self.fail(prim, exc.detail, type(exc))
+
+
+class FrameRule(Rule):
+    name = "canonical-frame"
+    description = ("every face can be put in the canonical frame: the front direction is not "
+                   "the up axis and the face has an extent seen from the front")
+    error = MeshError
+
+    def check(self, r: RunInputs):
+        front = r.front if r.front is not None else r.job.front
+        for face in (r.job.source, *r.job.targets):
+            try:
+                used = np.zeros(len(face.points), bool)
+                used[np.asarray(face.face_vertex_indices, np.int64)] = True
+                canonical_frame(face.points, face.local_to_world, r.job.up_axis, front,
+                                mask=used, name=face.prim_path)
+            except FaceDTError as exc:
+                hint = ("" if "front" not in exc.detail else
+                        "; pass --front (+Z, -Y...) or author facedt:front on the job prim")
+                yield self.fail(exc.prim or face.prim_path, exc.detail + hint, type(exc))
 
 
 class OutputFolderRule(Rule):
@@ -90,5 +115,5 @@ class OutputFolderRule(Rule):
                                 "rename it, or choose another -o OUTDIR")
 
 
-JOB_RULES = RuleSet([LandmarkOverridesRule(), OutputFolderRule()])
+JOB_RULES = RuleSet([LandmarkOverridesRule(), FrameRule(), OutputFolderRule()])
 """The job rules in run order."""
