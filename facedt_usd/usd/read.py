@@ -21,6 +21,11 @@ job's expression set left out) is a part, in path order; they are merged by
 :func:`facedt_usd.parts.merge_parts` into one FaceInput in the root prim's space
 (``FaceInput.parts`` records them). A source part brings its own UsdSkel blend shapes.
 
+Checks: :func:`inspect_job` runs the stage rules (:mod:`facedt_usd.usd.rules`) on the composed
+stage and the resolved :class:`~facedt_usd.usd.rules.JobPlan`, then reads every mesh's arrays
+unchecked and runs the mesh rules (:mod:`facedt_usd.checks.mesh`) on each before the parts are
+merged; it returns every problem found. :func:`read_job` raises the first error.
+
 Schema version: ``facedt:schemaVersion`` on job prims and on meshes carrying our
 correspondence data, and ``customLayerData["facedt"]["schemaVersion"]`` of facedt outputs
 read back: newer than this code -> JobError (upgrade), older -> read with a logged note.
