@@ -362,11 +362,12 @@ def landmarks(path: str, outdir: str, *, source: str | None = None,
 
 
 def validate(path: str, *, source: str | None = None, targets: list[str] | None = None,
-             options: dict | None = None, strict: bool | None = None) -> Report:
+             options: dict | None = None, strict: bool | None = None,
+             landmarks_json: str | None = None) -> Report:
     """Run every input rule ``process`` runs before its solve (the SkelRoot check of the
     targets included) and report every finding at once; nothing is written.
 
     Raises the first error's FaceDTError (exit code) with the full report as ``exc.report``.
     """
     return _run("validate", path, None, _validate_stages, source=source, targets=targets,
-                options=options, strict=strict)
+                options=options, strict=strict, landmarks_json=landmarks_json)

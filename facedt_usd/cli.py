@@ -66,6 +66,8 @@ def _parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("validate", help="run every input check process runs before its solve "
                         "and list every problem at once; writes nothing")
     common(sp, outdir=False)
+    sp.add_argument("--landmarks-json", metavar="FILE",
+                    help="check this landmarks JSON as process would use it")
     sp.add_argument("--list-rules", action="store_true",
                     help="print the checks (name and one-line description) in run order")
     sub.add_parser("detectors", help="list the available landmark detectors")
@@ -191,7 +193,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "validate":
             report = api.validate(args.stage, source=args.source, targets=args.targets,
-                                  options=options, strict=args.strict)
+                                  options=options, strict=args.strict,
+                                  landmarks_json=args.landmarks_json)
         else:
             if not args.outdir:
                 args.outdir = str(Path.cwd() / (Path(args.stage).stem + ".facedt"))
