@@ -8,7 +8,12 @@
     facedt-usd farm MANIFEST -o OUTROOT --engine opencue (facedt_usd.farm)
 
 Exit codes are those of :mod:`facedt_usd.errors` (0 success, 2 usage, 3 input, 4 job, 5 mesh,
-6 landmarks, 7 correspondence, 8 transfer, 9 authoring, 10 strict, 1 a bug).
+6 landmarks, 7 correspondence, 8 transfer, 9 authoring, 10 strict, 1 a bug, 130 SIGINT,
+143 SIGTERM).
+
+``--json`` prints the report document (the one written to ``report.json``, see
+:mod:`facedt_usd.report`) on stdout, on success and on failure alike; an error found before the
+run starts (a bad flag) gives the same document with ``status: "failed"`` and empty sections.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
 import time
 from pathlib import Path
@@ -27,7 +33,8 @@ log = logging.getLogger("facedt_usd.cli")
 
 
 class ArgumentParser(argparse.ArgumentParser):
-    """argparse that raises UsageError (exit 2, one line) instead of exiting; shared by every console tool."""
+    """argparse that raises UsageError (exit 2, one line) instead of exiting; shared by every
+    console tool."""
 
     def error(self, message):  # exit code 2 like UsageError, one line, no traceback
         self.print_usage(sys.stderr)
@@ -124,9 +131,44 @@ def setup_logging(verbose: int, quiet: bool) -> None:
     root.propagate = False
 
 
+def _print_json(report) -> None:
+    print(json.dumps(report.to_dict(), indent=2, sort_keys=True))
+
+
+def _failure_report(exc, args, argv):
+    """The report of a run that failed: the one the API wrote, or (an error before the run) a
+    report of the same shape."""
+    report = getattr(exc, "report", None)
+    if report is None:
+        from facedt_usd.report import Report
+
+        command = getattr(args, "command", None) or next(
+            (a for a in (argv or sys.argv[1:]) if a in ("process", "landmarks", "validate")),
+            "process")
+        report = Report(command=command, status="failed", exit_code=exc.exit_code,
+                        error=exc.to_dict())
+    return report
+
+
+def _wants_json(args, argv) -> bool:
+    if args is not None:
+        return bool(getattr(args, "json", False))
+    return "--json" in (argv if argv is not None else sys.argv[1:])
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM (a farm killing the job): handled like SIGINT, exit code 143."""
+
+    exit_code = 143
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
 def _summary(report, args) -> None:
     if args.json:
-        print(json.dumps(report.to_dict(), indent=2, sort_keys=True))
+        _print_json(report)
         return
     if args.quiet:
         return
@@ -134,7 +176,7 @@ def _summary(report, args) -> None:
         print(str(f))
     out = report.outputs
     if "wrapper" in out:
-        print(f"wrote {out['wrapper']}")
+        print(f"wrote {Path(args.outdir) / out['wrapper']}")
     if report.command != "validate":
         print(f"review images in {Path(args.outdir) / 'review'}; report in "
               f"{Path(args.outdir) / 'report.json'}")
@@ -155,13 +197,9 @@ def _list_rules() -> None:
 
 
 def _validate_failed(exc: FaceDTError, args) -> None:
-    """validate: every finding of a refused shot (stdout), the report document with --json."""
+    """validate without --json: every finding of a refused shot on stdout."""
     report = getattr(exc, "report", None)
-    if report is None:
-        return
-    if args.json:
-        print(json.dumps(report.to_dict(), indent=2, sort_keys=True))
-    elif not args.quiet:
+    if report is not None and not args.quiet:
         for f in report.findings:
             print(str(f))
 
@@ -176,6 +214,11 @@ def main(argv: list[str] | None = None) -> int:
         import importlib
         return importlib.import_module(f"facedt_usd.{argv[0]}").main(
             argv[1:], prog=f"facedt-usd {argv[0]}")
+    previous = None
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread (main() called from a thread)
+        pass
     try:
         args = _parser().parse_args(argv)
         if not args.command:
@@ -207,11 +250,19 @@ def main(argv: list[str] | None = None) -> int:
         return report.exit_code
     except FaceDTError as exc:
         sys.stderr.write(f"facedt-usd: error: {exc}\n")
-        if args is not None and getattr(args, "command", None) == "validate":
+        if _wants_json(args, argv):
+            _print_json(_failure_report(exc, args, argv))
+        elif args is not None and getattr(args, "command", None) == "validate":
             _validate_failed(exc, args)
-        elif args is not None and getattr(args, "json", False):
-            print(json.dumps(exc.to_dict(), indent=2, sort_keys=True))
         return exc.exit_code
-    except KeyboardInterrupt:
-        sys.stderr.write("facedt-usd: interrupted\n")
-        return 130
+    except KeyboardInterrupt as exc:
+        code = 143 if isinstance(exc, _Terminated) else 130
+        sys.stderr.write(f"facedt-usd: {'terminated' if code == 143 else 'interrupted'}\n")
+        report = getattr(exc, "report", None)
+        if report is not None and _wants_json(args, argv):
+            _print_json(report)
+        return code
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+

@@ -76,8 +76,8 @@ def test_unwelded_target_is_welded_for_the_solve_and_both_copies_get_the_result(
     seam = [f for f in rb.findings if f.stage == "mesh-unwelded-seam"]
     assert seam and seam[0].severity == "warning" and seam[0].prim == "/World/Tgt/Face"
     assert f"{n_dup} pairs" in seam[0].message
-    a = dense_shapes(ra.outputs["wrapper"], "/World/Tgt/Face")
-    b = dense_shapes(rb.outputs["wrapper"], "/World/Tgt/Face")
+    a = dense_shapes(str(tmp_path / "oa" / ra.outputs["wrapper"]), "/World/Tgt/Face")
+    b = dense_shapes(str(tmp_path / "ob" / rb.outputs["wrapper"]), "/World/Tgt/Face")
     assert a.keys() == b.keys()
     for name in a:
         peak = np.linalg.norm(a[name], axis=1).max()
@@ -96,6 +96,6 @@ def test_unwelded_target_is_welded_for_the_solve_and_both_copies_get_the_result(
     lm = tmp_path / "lm.json"
     lm.write_text(json.dumps({"/World/Tgt/Face": moved}))
     rc = api.process(str(split), str(tmp_path / "oc"), options=opts, landmarks_json=str(lm))
-    c = dense_shapes(rc.outputs["wrapper"], "/World/Tgt/Face")
+    c = dense_shapes(str(tmp_path / "oc" / rc.outputs["wrapper"]), "/World/Tgt/Face")
     for name in a:
         np.testing.assert_allclose(c[name], b[name], atol=1e-6)
