@@ -42,7 +42,7 @@ REPORT = "report.json"
 TIMINGS = "timings.json"
 REVIEW = "review"
 STAGING_PREFIX = ".facedt-staging-"
-_REVIEW_SUFFIXES = (".exr", ".png")
+_REVIEW_SUFFIXES = (".exr", ".png", ".html")
 
 
 def umask() -> int:
@@ -175,7 +175,7 @@ class OutputFolder:
     def abandon(self, report_data: dict, keep_review: bool = False) -> bool:
         """End a run that did not complete: drop the staging folder and every output an earlier
         run left at the final names (the layers, timings.json, and review/ when it holds only
-        review images), then write ``report.json``. ``keep_review``: the staged ``review/``
+        review images and pages), then write ``report.json``. ``keep_review``: the staged ``review/``
         holds the review of a refused face (written after the run stopped) and replaces the
         earlier one. Nothing but the report is touched when the run was refused before it
         started (:attr:`ready` unset: an earlier layer may be what the input composes).
@@ -187,8 +187,7 @@ class OutputFolder:
                 if os.path.isfile(path) or os.path.islink(path):
                     _remove(path)
             review = self.final(REVIEW)
-            if os.path.isdir(review) and all(n.endswith(_REVIEW_SUFFIXES + (".html",))
-                                             for n in os.listdir(review)):
+            if os.path.isdir(review) and _only_review_files(review):
                 shutil.rmtree(review, ignore_errors=True)
             if keep_review and staged_review and os.path.isdir(staged_review) \
                     and not os.path.lexists(review):
@@ -210,6 +209,11 @@ class OutputFolder:
         if self.staging is not None:
             shutil.rmtree(self.staging, ignore_errors=True)
             self.staging = None
+
+
+def _only_review_files(folder: str) -> bool:
+    """Whether every file under ``folder`` is a review image or page (so it is ours to clear)."""
+    return all(n.endswith(_REVIEW_SUFFIXES) for _, _, files in os.walk(folder) for n in files)
 
 
 def _inside(path: str, folder: str) -> bool:
