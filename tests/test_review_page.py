@@ -67,7 +67,8 @@ def test_every_shape_has_an_image_and_the_page_lists_it(run):
 def test_same_run_same_review_bytes(run, tmp_path):
     report, out = run
     shot = next(p for p in out.parent.iterdir() if p.suffix == ".usda")
-    again = tmp_path / "again"
+    # beside the first run: the report (and the page) name the input relative to the output
+    again = out.parent / "again"
     api.process(str(shot), str(again))
     files = sorted((out / "review").rglob("*.png")) + [out / "review" / "index.html"]
     for p in files:

@@ -271,7 +271,9 @@ def crossings(folder, run):
     tgt = next(iter(rep["targets"].values()))
     warn = sum(1 for s in tgt["shapes"].values() if (s.get("checks") or {}).get("status")
                == "warning")
-    t = tgt.get("timings", {})
+    # wall times are in timings.json (report.json is deterministic), at the report's paths
+    times = json.load(open(os.path.join(run, "timings.json")))
+    t = next(iter(times["targets"].values()), {}).get("timings", {})
     return {"cross_blink_mm": round(eyes, 2), "cross_lips_mm": round(lips, 2),
             "warned_shapes": warn, "contacts_s": round(t.get("contacts_s", 0.0), 2),
             "transfer_s": round(t.get("total_s", 0.0), 1)}
