@@ -62,6 +62,10 @@ def test_every_shape_has_an_image_and_the_page_lists_it(run):
         assert Path(face["review_png"].replace(".png", "_points.png")).exists()
     assert (review / "contact_sheet.png").exists()
     assert report.timings["review_shapes"] > 0
+    # the target is twice the source's size (an Xform scale): each face its own colour scale,
+    # and the run says so
+    notes = [f for f in report.findings if f.stage == "review"]
+    assert len(notes) == 1 and notes[0].severity == "info" and "units" in notes[0].message
 
 
 def test_same_run_same_review_bytes(run, tmp_path):

@@ -182,6 +182,14 @@ def write_run_review(folder, faces: list, results: list, report, config, mm_per_
             images = write_shape_images(folder, faces[0], list(zip(faces[1:], results)),
                                         mm_per_unit, resolution=out_cfg.review_tile)
     for prim, entries in images.items():
+        sizes = entries.pop("", {})
+        se, te = sizes.get("source_eye_mm"), sizes.get("target_eye_mm")
+        if se and te and not sizes.get("one_scale"):
+            report.add("info", prim,
+                       f"its outer eye corners are {te:.0f} mm apart against the source's "
+                       f"{se:.0f} mm: if both are human-sized, check the units (metersPerUnit) "
+                       "of its layer; the shape images give each face its own colour scale",
+                       "review")
         for name, e in entries.items():
             shp = report.targets.get(prim, {}).get("shapes", {}).get(name)
             if shp is not None:

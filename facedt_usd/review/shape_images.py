@@ -68,7 +68,8 @@ def write_shape_images(folder, source, targets, mm_per_unit: float, resolution: 
     source : PreparedFace  the source, whose ``input.blend_shapes`` are the shapes
     targets : list of (PreparedFace, TargetResult)
     Returns {target prim: {shape name: {"image": path relative to folder, "scale_mm": [source,
-    target], "source_max_mm": float, "target_max_mm": float}}}.
+    target], "source_max_mm": float, "target_max_mm": float}}}; the entry under the name ``""``
+    holds {"source_eye_mm", "target_eye_mm" (outer eye corners, or None), "one_scale": bool}.
     """
     folder = Path(folder)
     shapes = list(source.input.blend_shapes)
@@ -88,7 +89,7 @@ def write_shape_images(folder, source, targets, mm_per_unit: float, resolution: 
                   and 1 / SAME_SIZE <= s_size / t_size <= SAME_SIZE)
         tgt_views = prepare_views(tgt, resolution, cell_px)
         sub = folder / "shapes" / safe_name(prepared.review_name)
-        entries = {}
+        entries = {"": {"source_eye_mm": s_size, "target_eye_mm": t_size, "one_scale": shared}}
         for k, name in enumerate(names):
             s_max = float(src.magnitude_mm[k].max()) if src.magnitude_mm[k].size else 0.0
             t_max = float(tgt.magnitude_mm[k].max()) if tgt.magnitude_mm[k].size else 0.0
