@@ -331,10 +331,13 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     used = used_subset & on_mesh
     n_sub = int(used_subset.sum())
     if used.sum() < config.min_found_fraction * n_sub:
-        raise LandmarkError(
+        err = LandmarkError(
             f"only {int(used.sum())} of the {n_sub} landmarks used landed on the mesh in view "
             f"{view}; look at the review image, then author primvars:facedt:landmarks or pass a "
             "landmarks JSON", prim=name)
+        err.review = {"raster": raster, "confidence": conf, "view": view, "views_tried": tried,
+                      "points": detected}
+        raise err
     if (used_subset & ~on_mesh).any():
         log.warning("%s: landmarks %s found no covered pixel within %d rings and are not used",
                     name, np.flatnonzero(used_subset & ~on_mesh).tolist(), config.max_ring)

@@ -2,6 +2,7 @@
 the shape images; prints a table.
 
     .venv/bin/python tests/bench/review_time.py [SHOT ...] [--set key=value ...]
+        [--source PRIM] [--target PRIM ...]
 
 Default shot: the demo (examples/demo/shot.usda). Each shot is run twice through
 ``facedt-usd process`` (``output.review_shapes`` off, then on) in a temporary folder; the
@@ -32,8 +33,8 @@ def _cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def run(shot: str, out: str, sets: list[str]) -> tuple[dict, float]:
-    args = [FACEDT, "process", shot, "-o", out, "-q"]
+def run(shot: str, out: str, sets: list[str], extra=()) -> tuple[dict, float]:
+    args = [FACEDT, "process", shot, "-o", out, "-q", *extra]
     for s in sets:
         args += ["--set", s]
     c0 = _cpu()
@@ -46,14 +47,19 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("shots", nargs="*", default=[str(ROOT / "examples/demo/shot.usda")])
     ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--source", help="source prim (passed to facedt-usd)")
+    ap.add_argument("--target", action="append", default=[], help="target prim(s)")
     ap.add_argument("--char", help="character folder for char_case.py (MakeHuman case)")
     a = ap.parse_args()
     print(f"{'case':<28} {'shapes':>6} {'review off':>10} {'review on':>10} {'shapes s':>9} "
           f"{'extra s':>8} {'cpu extra':>9}")
     with tempfile.TemporaryDirectory() as tmp:
+        extra = (["--source", a.source] if a.source else []) + [
+            x for t in a.target for x in ("--target", t)]
         for shot in a.shots:
-            off, c_off = run(shot, os.path.join(tmp, "off"), a.set + ["output.review_shapes=0"])
-            on, c_on = run(shot, os.path.join(tmp, "on"), a.set)
+            off, c_off = run(shot, os.path.join(tmp, "off"), a.set + ["output.review_shapes=0"],
+                             extra)
+            on, c_on = run(shot, os.path.join(tmp, "on"), a.set, extra)
             n = sum(len(t["shapes"]) for t in on["targets"].values())
             t_off, t_on = off["timings"].get("review", 0), on["timings"].get("review", 0)
             print(f"{Path(shot).name:<28} {n:>6} {t_off:>10.2f} {t_on:>10.2f} "
