@@ -215,6 +215,8 @@ class OutputConfig:
     review_disagree : float
         Authored landmarks farther than this fraction of the eye-corner distance from where
         the detector puts them on the same render are marked and reported (0 = no check).
+    review_threads : int
+        Shape images drawn at once (1..16, default 2); the files are the same whatever it is.
     verify : bool
         Bake the authored shapes in a session layer and compare with the solved points.
     verify_tolerance : float
@@ -225,6 +227,7 @@ class OutputConfig:
     review_shapes: bool = True
     review_tile: int = 160
     review_disagree: float = 0.1
+    review_threads: int = 2
     verify: bool = True
     verify_tolerance: float = 1e-5
 
@@ -311,6 +314,9 @@ class Config:
                              f"{self.output.review_tile}")
         if self.output.review_disagree < 0:
             raise UsageError("output.review_disagree must be >= 0")
+        if not 1 <= self.output.review_threads <= 16:
+            raise UsageError(f"output.review_threads must be within 1..16, got "
+                             f"{self.output.review_threads}")
         if self.transfer.solver not in ("auto", "cholmod", "superlu"):
             raise UsageError("transfer.solver must be auto, cholmod or superlu")
 

@@ -180,7 +180,8 @@ def write_run_review(folder, faces: list, results: list, report, config, mm_per_
     if results and out_cfg.review_shapes:
         with report.timed("review_shapes"):
             images = write_shape_images(folder, faces[0], list(zip(faces[1:], results)),
-                                        mm_per_unit, resolution=out_cfg.review_tile)
+                                        mm_per_unit, resolution=out_cfg.review_tile,
+                                        threads=out_cfg.review_threads)
     for prim, entries in images.items():
         sizes = entries.pop("", {})
         se, te = sizes.get("source_eye_mm"), sizes.get("target_eye_mm")

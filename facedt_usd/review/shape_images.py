@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import re
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -61,12 +62,14 @@ def shape_face(prepared, local_offsets, mm_per_unit: float):
 
 
 def write_shape_images(folder, source, targets, mm_per_unit: float, resolution: int = 160,
-                       cell_px: float = 2.0) -> dict:
+                       cell_px: float = 2.0, threads: int = 1) -> dict:
     """Write every shape image of a run.
 
     folder : Path  the review folder (images go to ``folder/shapes/<target>/``)
     source : PreparedFace  the source, whose ``input.blend_shapes`` are the shapes
     targets : list of (PreparedFace, TargetResult)
+    threads : shapes drawn at once (numpy, OpenCV and the PNG writer release the GIL for much
+        of their work); the files are the same whatever the number
     Returns {target prim: {shape name: {"image": path relative to folder, "scale_mm": [source,
     target], "source_max_mm": float, "target_max_mm": float}}}; the entry under the name ``""``
     holds {"source_eye_mm", "target_eye_mm" (outer eye corners, or None), "one_scale": bool}.
@@ -90,27 +93,35 @@ def write_shape_images(folder, source, targets, mm_per_unit: float, resolution: 
         tgt_views = prepare_views(tgt, resolution, cell_px)
         sub = folder / "shapes" / safe_name(prepared.review_name)
         entries = {"": {"source_eye_mm": s_size, "target_eye_mm": t_size, "one_scale": shared}}
-        for k, name in enumerate(names):
+        note = "" if shared else "   (own scale per face: sizes differ)"
+
+        def one(k, name, tgt=tgt, tgt_views=tgt_views, shared=shared, note=note, sub=sub):
             s_max = float(src.magnitude_mm[k].max()) if src.magnitude_mm[k].size else 0.0
             t_max = float(tgt.magnitude_mm[k].max()) if tgt.magnitude_mm[k].size else 0.0
             s_scale = t_scale = nice_scale(max(s_max, t_max))
             if not shared:
                 s_scale, t_scale = nice_scale(s_max), nice_scale(t_max)
-            key = (k, s_scale)
+            key = (k, s_scale)  # one task per k at a time: no two threads fill one key
             if key not in src_cache:
                 src_cache[key] = shape_tiles(src, src_views, k, s_scale)
             t_tiles = shape_tiles(tgt, tgt_views, k, t_scale)
             rows = [(view_names[v], [src_views.neutral[v], src_cache[key][v],
                                      tgt_views.neutral[v], t_tiles[v]])
                     for v in range(len(VIEWS))]
-            note = "" if shared else "   (own scale per face: sizes differ)"
             img = compose_shape_image(
                 f"{name}   source {s_max:.2f} mm   target {t_max:.2f} mm{note}",
                 ["source neutral", "source shape", "target neutral", "target shape"], rows,
                 [s_scale, t_scale])
             rel = Path("shapes") / sub.name / f"{k:03d}_{safe_name(name)}.png"
             write_png(folder / rel, img)
-            entries[name] = {"image": rel.as_posix(), "scale_mm": [s_scale, t_scale],
-                             "source_max_mm": s_max, "target_max_mm": t_max}
+            return name, {"image": rel.as_posix(), "scale_mm": [s_scale, t_scale],
+                          "source_max_mm": s_max, "target_max_mm": t_max}
+
+        if threads > 1:
+            with ThreadPoolExecutor(max_workers=threads) as pool:
+                done = list(pool.map(lambda a: one(*a), enumerate(names)))
+        else:
+            done = [one(k, n) for k, n in enumerate(names)]
+        entries.update(done)  # in source order whatever the threads' order
         out[prepared.input.prim_path] = entries
     return out
