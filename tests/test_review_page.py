@@ -41,7 +41,7 @@ def test_every_shape_has_an_image_and_the_page_lists_it(run):
     report, out = run
     review = out / "review"
     page = review / "index.html"
-    assert report.outputs["review_page"] == str(page)
+    assert report.outputs["review_page"] == "review/index.html"  # paths relative to OUTDIR
     html = page.read_text(encoding="utf-8")
     data = _page_json(html)
     (tgt,) = data["targets"]
@@ -52,14 +52,14 @@ def test_every_shape_has_an_image_and_the_page_lists_it(run):
         img = cv2.imread(str(review / s["image"]))
         assert img is not None and img.shape[0] > 100, s
         assert report.targets[tgt["prim"]]["shapes"][s["name"]]["review_png"] == \
-            str(review / s["image"])
+            f"review/{s['image']}"
     # self-contained: no http(s) and no absolute file reference; every local src exists
     assert "http://" not in html and "https://" not in html
     for src in re.findall(r'(?:src|data-labels|data-plain)="([^"]+)"', html):
         assert not src.startswith(("/", "file:")) and (review / src).exists(), src
     for face in report.faces.values():
-        assert Path(face["review_png"]).exists()
-        assert Path(face["review_png"].replace(".png", "_points.png")).exists()
+        assert (out / face["review_png"]).exists()
+        assert (out / face["review_png"].replace(".png", "_points.png")).exists()
     assert (review / "contact_sheet.png").exists()
     assert report.timings["review_shapes"] > 0
     # the target is twice the source's size (an Xform scale): each face its own colour scale,
@@ -71,12 +71,14 @@ def test_every_shape_has_an_image_and_the_page_lists_it(run):
 def test_same_run_same_review_bytes(run, tmp_path):
     report, out = run
     shot = next(p for p in out.parent.iterdir() if p.suffix == ".usda")
-    again = tmp_path / "again"
+    again = out.parent / "again"  # a sibling: the page shows the stage relative to OUTDIR
     api.process(str(shot), str(again))
     files = sorted((out / "review").rglob("*.png")) + [out / "review" / "index.html"]
     for p in files:
         q = again / "review" / p.relative_to(out / "review")
-        assert p.read_bytes() == q.read_bytes(), p.name
+        a, b = p.read_bytes(), q.read_bytes()
+        k = next((i for i in range(min(len(a), len(b))) if a[i] != b[i]), -1)
+        assert a == b, (p.name, a[max(k - 120, 0):k + 40], b[max(k - 120, 0):k + 40])
 
 
 def test_page_handles_absent_and_partial_checks():
@@ -149,6 +151,6 @@ def test_refused_face_gets_an_image_and_a_page(tmp_path):
     img = cv2.imread(str(failed))
     assert img is not None and img.shape[0] > 256
     data = json.loads((out / "report.json").read_text())
-    assert data["outputs"]["review_failed_png"] == str(failed)
+    assert data["outputs"]["review_failed_png"] == "review/Face_failed.png"
     html = (out / "review" / "index.html").read_text(encoding="utf-8")
     assert "LandmarkError" in html and "Face_failed.png" in html
