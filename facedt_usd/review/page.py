@@ -49,7 +49,7 @@ solid #555}.card.ok{border-left-color:#4caf50}.card.warning{border-left-color:#f
 width:100%;cursor:zoom-in;display:block;border-radius:3px;background:#282828;aspect-ratio:796/368}
 .card .name{font-weight:600}.badge{display:inline-block;padding:0 6px;border-radius:8px;font-size:12px;
 margin-left:6px}.badge.ok{background:#2e5e31}.badge.warning{background:#7a5a10}.badge.none{
-background:#444}.checks{font-size:12px;color:#bbc;margin-top:3px}.checks b{color:#e6e6e6}
+background:#444}.checks{font-size:12px;color:#bbc;margin-top:3px}.checks b{color:#e6e6e6}.checks span{display:block}
 .warn{color:#ffc45e;font-size:12px}#lightbox{position:fixed;inset:0;background:rgba(0,0,0,.88);
 display:none;align-items:center;justify-content:center;z-index:9;cursor:zoom-out}#lightbox img{
 width:min(96vw,1800px);height:auto;max-height:92vh;object-fit:contain}#lightbox .cap{position:absolute;bottom:8px;

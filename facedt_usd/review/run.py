@@ -123,6 +123,11 @@ def page_data(report: dict, shape_images: dict, failed: dict | None = None,
                            "checks": s.get("checks")})
         facts = [("source", t.get("source")), ("landmark pairs", t.get("landmark_pairs")),
                  ("shapes", len(shapes))]
+        status = [(s.get("checks") or {}).get("status") if isinstance(s.get("checks"), dict)
+                  else None for s in shapes]
+        if any(v is not None for v in status):
+            facts.append(("self-checks", f"{status.count('warning')} warning(s), "
+                                         f"{status.count('ok')} ok"))
         targets.append({"prim": prim, "facts": facts, "shapes": shapes})
     return {"title": f"facedt-usd review: {Path(str(inputs.get('stage') or '')).name}",
             "run": run, "error": err_text, "faces": faces,

@@ -28,6 +28,15 @@ ROOT = Path(__file__).resolve().parents[2]
 FACEDT = str(Path(sys.executable).with_name("facedt-usd"))
 
 
+def timings(out: str) -> dict:
+    """The run's stage timings: ``timings.json`` ("stages") beside the report, or the report's
+    own ``timings`` (older layout)."""
+    t = Path(out, "timings.json")
+    if t.exists():
+        return json.loads(t.read_text()).get("stages", {})
+    return json.loads(Path(out, "report.json").read_text()).get("timings", {})
+
+
 def _cpu() -> float:
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
     return r.ru_utime + r.ru_stime
@@ -40,6 +49,7 @@ def run(shot: str, out: str, sets: list[str], extra=()) -> tuple[dict, float]:
     c0 = _cpu()
     subprocess.run(args, check=True)
     rep = json.loads(Path(out, "report.json").read_text())
+    rep["timings"] = timings(out)
     return rep, _cpu() - c0
 
 
@@ -71,7 +81,7 @@ def main() -> int:
                             out], check=True, stdout=subprocess.DEVNULL)
             rep = json.loads(Path(out, "run", "report.json").read_text())
             n = sum(len(t["shapes"]) for t in rep["targets"].values())
-            t = rep["timings"]
+            t = timings(os.path.join(out, "run"))
             print(f"{Path(a.char).name:<28} {n:>6} {'':>10} {t.get('review', 0):>10.2f} "
                   f"{t.get('review_shapes', 0):>9.2f} {'':>8} {'':>9}")
     return 0
