@@ -123,6 +123,11 @@ def page_data(report: dict, shape_images: dict, failed: dict | None = None,
                            "checks": s.get("checks")})
         facts = [("source", t.get("source")), ("landmark pairs", t.get("landmark_pairs")),
                  ("shapes", len(shapes))]
+        status = [(s.get("checks") or {}).get("status") if isinstance(s.get("checks"), dict)
+                  else None for s in shapes]
+        if any(v is not None for v in status):
+            facts.append(("self-checks", f"{status.count('warning')} warning(s), "
+                                         f"{status.count('ok')} ok"))
         targets.append({"prim": prim, "facts": facts, "shapes": shapes})
     return {"title": f"facedt-usd review: {Path(str(inputs.get('stage') or '')).name}",
             "run": run, "error": err_text, "faces": faces,
@@ -180,8 +185,17 @@ def write_run_review(folder, faces: list, results: list, report, config, mm_per_
     if results and out_cfg.review_shapes:
         with report.timed("review_shapes"):
             images = write_shape_images(folder, faces[0], list(zip(faces[1:], results)),
-                                        mm_per_unit, resolution=out_cfg.review_tile)
+                                        mm_per_unit, resolution=out_cfg.review_tile,
+                                        threads=out_cfg.review_threads)
     for prim, entries in images.items():
+        sizes = entries.pop("", {})
+        se, te = sizes.get("source_eye_mm"), sizes.get("target_eye_mm")
+        if se and te and not sizes.get("one_scale"):
+            report.add("info", prim,
+                       f"its outer eye corners are {te:.0f} mm apart against the source's "
+                       f"{se:.0f} mm: if both are human-sized, check the units (metersPerUnit) "
+                       "of its layer; the shape images give each face its own colour scale",
+                       "review")
         for name, e in entries.items():
             shp = report.targets.get(prim, {}).get("shapes", {}).get(name)
             if shp is not None:
