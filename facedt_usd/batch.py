@@ -58,6 +58,7 @@ import os
 import re
 import resource
 import shlex
+import signal
 import sys
 import threading
 import time
@@ -358,11 +359,15 @@ def verified_outputs(shot: Shot, outroot) -> tuple[bool, str]:
 # the worker (runs in a spawned process)
 
 _QUEUE = None
+_STOP = None
 
 
-def _init_worker(queue, level: int) -> None:
-    global _QUEUE
-    _QUEUE = queue
+def _init_worker(queue, stop, level: int) -> None:
+    global _QUEUE, _STOP
+    _QUEUE, _STOP = queue, stop
+    queue.cancel_join_thread()  # exiting never waits on undelivered progress lines
+    # an idle worker ignores Ctrl-C; run_shot takes it while a shot runs (see _run_round)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     root = logging.getLogger("facedt_usd")
     root.handlers[:] = []
     h = logging.StreamHandler(sys.stderr)
@@ -400,18 +405,30 @@ def run_shot(shot: Shot, outdir: str) -> dict:
     t0 = time.perf_counter()
     out = {"status": "succeeded", "exit_code": 0, "message": ""}
     prefix = f"[{shot.name}] "
+    in_worker = _QUEUE is not None
     try:
+        if in_worker:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            if _STOP.is_set():  # the batch was interrupted before this shot started
+                raise KeyboardInterrupt
         report = api.process(shot.shot, outdir, progress=_QueueProgress(shot.name),
                              **shot.api_kwargs())
         out["exit_code"] = int(report.exit_code)
         if report.exit_code:
             out["status"] = "failed"
+    except KeyboardInterrupt:
+        if in_worker:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        out.update(status="pending", exit_code=130, message="interrupted")
     except FaceDTError as exc:
         out.update(status="failed", exit_code=exc.exit_code, message=str(exc))
     except Exception as exc:  # a bug: keep the traceback in the summary, go on with the others
         out.update(status="failed", exit_code=1, message=f"bug: {type(exc).__name__}: {exc}",
                    traceback=traceback.format_exc())
         sys.stderr.write(prefix + traceback.format_exc())
+    finally:
+        if in_worker:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
     out["seconds"] = round(time.perf_counter() - t0, 3)
     out["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
     return out
@@ -515,12 +532,12 @@ def _context():
     return multiprocessing.get_context("spawn")
 
 
-def _pool(jobs: int, queue, level: int) -> ProcessPoolExecutor:
+def _pool(jobs: int, queue, stop, level: int) -> ProcessPoolExecutor:
     # one shot per worker process: a crash, leak or cache of one shot never reaches the next,
     # and the worker's peak RSS is the shot's own
     kw = {"max_tasks_per_child": 1} if sys.version_info >= (3, 11) else {}
     return ProcessPoolExecutor(max_workers=jobs, mp_context=_context(),
-                               initializer=_init_worker, initargs=(queue, level), **kw)
+                               initializer=_init_worker, initargs=(queue, stop, level), **kw)
 
 
 def run_batch(shots: list[Shot], outroot, *, jobs: int = 1, force: bool = False,
@@ -546,21 +563,26 @@ def run_batch(shots: list[Shot], outroot, *, jobs: int = 1, force: bool = False,
             todo.append(s)
     _write_summary(_summary(shots, rows, outroot, manifest, "batch", jobs), outroot)
     queue = _context().Queue()
-    reader = threading.Thread(target=_forward, args=(queue, display), daemon=True)
+    interrupt = _context().Event()
+    stop = threading.Event()
+    reader = threading.Thread(target=_forward, args=(queue, display, stop), daemon=True)
     reader.start()
     interrupted = False
     try:
-        retry = _run_round(todo, outroot, jobs, queue, log_level, worker, rows, display,
-                           shots, manifest)
+        pipes = (queue, interrupt, log_level)
+        retry = _run_round(todo, outroot, jobs, pipes, worker, rows, display, shots, manifest)
         for s in retry:  # a worker died while others ran: rerun those shots one at a time
-            _run_round([s], outroot, 1, queue, log_level, worker, rows, display, shots,
-                       manifest, last=True)
+            _run_round([s], outroot, 1, pipes, worker, rows, display, shots, manifest,
+                       last=True)
     except KeyboardInterrupt:
         interrupted = True
         raise
     finally:
-        queue.put(None)
+        # the parent never writes to the queue: a worker killed while writing may hold its lock
+        stop.set()
         reader.join(timeout=5)
+        queue.close()
+        queue.cancel_join_thread()
         summary = _summary(shots, rows, outroot, manifest, "batch", jobs)
         if interrupted:
             summary.update(interrupted=True, exit_code=130)
@@ -568,25 +590,27 @@ def run_batch(shots: list[Shot], outroot, *, jobs: int = 1, force: bool = False,
     return summary
 
 
-def _forward(queue, display: _Display) -> None:
-    while True:
+def _forward(queue, display: _Display, stop: threading.Event) -> None:
+    import queue as queue_mod
+
+    while not stop.is_set():
         try:
-            item = queue.get()
-        except (EOFError, OSError):
-            return
-        if item is None:
+            item = queue.get(timeout=0.2)
+        except queue_mod.Empty:
+            continue
+        except (EOFError, OSError, ValueError):
             return
         display.stage(*item)
 
 
-def _run_round(todo, outroot, jobs, queue, level, worker, rows, display, shots, manifest,
+def _run_round(todo, outroot, jobs, pipes, worker, rows, display, shots, manifest,
                last=False) -> list[Shot]:
     """Run ``todo`` on a pool of ``jobs``; returns the shots lost to a dead worker (to retry),
     or, with ``last``, marks them failed."""
     if not todo:
         return []
     lost = []
-    with _pool(min(jobs, len(todo)), queue, level) as pool:
+    with _pool(min(jobs, len(todo)), *pipes) as pool:
         futures = {pool.submit(worker, s, str(s.outdir(outroot))): s for s in todo}
         pending = set(futures)
         try:
@@ -608,9 +632,16 @@ def _run_round(todo, outroot, jobs, queue, level, worker, rows, display, shots, 
                     _write_summary(_summary(shots, rows, outroot, manifest, "batch", jobs),
                                    outroot)
         except KeyboardInterrupt:
-            for fut in pending:
-                fut.cancel()
-            pool.shutdown(wait=False, cancel_futures=True)
+            # stop the running shots (a Ctrl-C on a terminal reached them already; a SIGINT
+            # sent to this process alone did not), then wait for their workers to exit; shots
+            # already handed to a worker see the event and do not start
+            pipes[1].set()
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                try:
+                    os.kill(proc.pid, signal.SIGINT)
+                except OSError:
+                    pass
+            pool.shutdown(wait=True, cancel_futures=True)
             raise
     return sorted(lost, key=lambda s: s.index)
 

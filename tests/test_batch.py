@@ -301,3 +301,39 @@ def test_a_dead_worker_fails_only_its_own_shot(tmp_path):
     assert status == {"a": ("succeeded", 0), "crash": ("failed", 1), "b": ("succeeded", 0),
                       "c": ("succeeded", 0)}
     assert "worker process died" in s["shots"][1]["message"]
+
+
+def test_interrupt_stops_the_batch_and_marks_shots_pending(tmp_path):
+    """SIGINT to the batch process alone (as a hook or a farm's kill would send it): the running
+    shot is stopped, the summary says interrupted, exit 130, no traceback, nothing left behind."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    demo = str(REPO / "examples" / "demo" / "shot.usda")
+    m = write_manifest(tmp_path, [{"name": "d1", "shot": demo}, {"name": "d2", "shot": demo}])
+    exe = str(Path(sys.executable).with_name("facedt-usd"))
+    proc = subprocess.Popen([exe, "batch", str(m), "-o", str(tmp_path / "out")],
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    lines = []
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:  # wait until the first shot is running
+        line = proc.stderr.readline()
+        lines.append(line)
+        if line.startswith("  d1:") or not line:
+            break
+    os.kill(proc.pid, signal.SIGINT)
+    try:
+        _, err = proc.communicate(timeout=180)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    err = "".join(lines) + err
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err
+    s = _summary(tmp_path / "out")
+    assert s["interrupted"] and s["exit_code"] == 130
+    assert [r["status"] for r in s["shots"]] == ["pending", "pending"]
+    assert not list((tmp_path / "out").glob("d*/*.facedt.usd*"))
