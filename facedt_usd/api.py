@@ -2,7 +2,7 @@
 
     from facedt_usd import api
     report = api.process("shot.usda", "out/shot")        # raises FaceDTError subclasses
-    print(report.exit_code, report.outputs["wrapper"])
+    print(report.status, report.outputs["wrapper"])      # "ok", "shot.facedt.usda"
 
 :func:`process` reads the job from the stage, lands 68 landmarks on every face, builds the
 source→target correspondence, transfers every shape (one factorization per target, one solve per
@@ -10,8 +10,28 @@ shape), authors the result non-destructively, checks it with Pixar's UsdSkel, wr
 and ``report.json``. :func:`landmarks` stops after the landmarks (review images + primvars) so a
 TD can check a face before a full run. :func:`validate` only reads and checks the job.
 
+The input is a file path or a ``Usd.Stage`` (see :mod:`facedt_usd.usd.inputs` for when a stage is
+flattened into the output folder). Outputs are written to a staging folder, verified and renamed
+into place as the last step (:mod:`facedt_usd.outputs`): a run that stops for any reason leaves
+nothing at the final names and a ``report.json`` whose ``status`` says how it ended.
+
+Progress: ``progress(stage, done, total, message)`` is called as the run advances, ``done``
+going from 0 to ``total`` within each stage. Stages, in order: ``read`` (0/1, 1/1),
+``landmarks`` (per face), ``transfer`` (per target; inside one target ``correspondence`` per
+closest-point step, then ``transfer`` again per batch of shapes), ``author``, ``verify``,
+``review`` (per face; not when ``output.review`` is off), ``commit`` (0/1, just before the
+renames). ``message`` is the prim (or file) concerned, or "". The callback may raise: the run
+stops, writes its report (``failed``, or ``interrupted`` for KeyboardInterrupt) and the exception
+propagates unchanged.
+
+Cancel: ``cancel`` is a ``threading.Event`` or any callable returning true to stop; it is
+checked at every progress call (between stages, faces, targets and shape batches), so also just
+before the commit. A cancelled run raises :class:`~facedt_usd.errors.CancelledError` (exit code
+13) after writing a report with ``status: "cancelled"`` and no outputs.
+
 Every deliberate failure is a :class:`~facedt_usd.errors.FaceDTError` with an exit code; the report
-is written (with the error) before it propagates, so a hook always finds ``report.json``.
+is written (with the error) before it propagates, so a hook always finds ``report.json``; the
+exception carries the Report as ``exc.report``.
 """
 
 from __future__ import annotations
@@ -19,19 +39,22 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
+import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 import facedt_usd.usd  # noqa: F401  (registers the USD schema before any stage is opened)
 from facedt_usd import __version__
+from facedt_usd.checks import raise_for
+from facedt_usd.checks.job import JOB_RULES, RunInputs
 from facedt_usd.config import Config
-from facedt_usd.errors import AuthoringError, FaceDTError, StrictError, UsageError
+from facedt_usd.errors import AuthoringError, CancelledError, FaceDTError, StrictError, UsageError
 from facedt_usd.job import Job
 from facedt_usd.mesh import FaceMesh
+from facedt_usd.outputs import REPORT, REVIEW, TIMINGS, OutputFolder
 from facedt_usd.parts import split_ids, split_result
-from facedt_usd.pipeline import PreparedFace, Progress, prepare_faces, transfer_target
+from facedt_usd.pipeline import PreparedFace, Progress, RunContext, prepare_faces, transfer_target
 from facedt_usd.report import Report
 from facedt_usd.usd.author import file_sha256
 
@@ -53,47 +76,73 @@ def _config(job: Job, options: dict | None, strict: bool | None) -> Config:
 
 
 def _read_landmarks_json(path: str | None) -> dict:
-    """{prim path: (68,) int64} from a JSON file ``{"/Prim/Path": [68 ids, -1 unused]}``."""
+    """{prim path: raw values} from a JSON file ``{"/Prim/Path": [68 ids, -1 unused]}``; the
+    values are judged by the ``landmark-overrides`` rule (LandmarkIds.parse)."""
     if not path:
         return {}
     try:
         with open(path, encoding="utf-8") as fh:
             data = json.load(fh)
-    except (OSError, ValueError) as exc:
-        raise UsageError(f"cannot read landmarks JSON: {exc}", prim=str(path)) from None
+    except OSError as exc:
+        raise UsageError(f"cannot read the landmarks JSON ({exc.strerror}): check the path "
+                         "given to --landmarks-json", prim=str(path)) from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise UsageError(f"the landmarks JSON cannot be decoded ({exc}): write it as UTF-8 JSON "
+                         '{"/prim/path": [68 vertex ids, -1 unused]}', prim=str(path)) from None
     if not isinstance(data, dict):
-        raise UsageError("landmarks JSON must map prim paths to lists of 68 vertex ids",
-                         prim=str(path))
-    out = {}
-    for prim, ids in data.items():
-        arr = np.asarray(ids)
-        if arr.shape != (68,) or not np.issubdtype(arr.dtype, np.integer):
-            raise UsageError(f"entry {prim!r} must be a list of 68 integers (-1 for unused)",
-                             prim=str(path))
-        out[str(prim)] = arr.astype(np.int64)
-    return out
+        raise UsageError("the landmarks JSON must map prim paths to lists of 68 vertex ids "
+                         '({"/prim/path": [68 ids, -1 unused]})', prim=str(path))
+    return {str(k): v for k, v in data.items()}
 
 
-def _write_reviews(faces: list[PreparedFace], outdir: Path, report: Report,
-                   progress: Progress = _noop) -> None:
-    from facedt_usd.review import write_contact_sheet, write_face_review
+def _write_reviews(faces: list[PreparedFace], ctx: RunContext, out: OutputFolder,
+                   results=()) -> None:
+    from facedt_usd.review import write_run_review
 
-    folder = outdir / "review"
-    folder.mkdir(parents=True, exist_ok=True)
-    for i, f in enumerate(faces):
-        progress("review", i, len(faces), f.input.prim_path)
-        exr = folder / f"{f.review_name}.exr"
-        png = folder / f"{f.review_name}.png"
-        write_face_review(str(exr), str(png), f.landmarks, title=f.input.prim_path,
-                          metadata={"facedt:prim": f.input.prim_path,
-                                    "facedt:version": __version__})
-        report.faces[f.input.prim_path]["review_exr"] = str(exr)
-        report.faces[f.input.prim_path]["review_png"] = str(png)
-    sheet = folder / "contact_sheet.png"
-    write_contact_sheet(str(sheet), [(f.input.prim_path, str(folder / f"{f.review_name}.png"))
-                                     for f in faces])
-    report.outputs["contact_sheet"] = str(sheet)
-    progress("review", len(faces), len(faces), "")
+    mm = 1000.0 * float(ctx.report.inputs.get("meters_per_unit") or 1.0)
+    write_run_review(Path(out.staged(REVIEW)), faces, list(results), ctx.report, ctx.config, mm,
+                     metadata={"facedt:version": __version__}, progress=ctx.step)
+    _relative_paths(ctx.report, out)
+
+
+def _write_failure_review(exc: BaseException, report: Report, out: OutputFolder) -> bool:
+    """The refused face's image and page (a LandmarkError that carries its best view), staged
+    in a fresh ``review/``; True when written (the only review a stopped run keeps)."""
+    if getattr(exc, "review", None) is None or not report.config.get("output", {}).get(
+            "review", True):
+        return False
+    from facedt_usd.review import write_failure_review
+
+    folder = Path(out.staged(REVIEW))
+    shutil.rmtree(folder, ignore_errors=True)  # nothing of a review stage cut short
+    try:
+        written = write_failure_review(folder, exc, report,
+                                       report.config.get("landmarks", {}).get("min_confidence"))
+    except (OSError, FaceDTError) as err:
+        log.warning("could not write the failure review: %s", err)
+        return False
+    _relative_paths(report, out)
+    return bool(written)
+
+
+def _relative_paths(report: Report, out: OutputFolder) -> None:
+    """Every absolute path under the output (or staging) folder in the report's outputs, faces
+    and targets sections, made relative to the output folder."""
+    roots = [r for r in (out.staging, out.root) if r]
+
+    def fix(value):
+        if isinstance(value, dict):
+            return {k: fix(v) for k, v in value.items()}
+        if isinstance(value, list):
+            return [fix(v) for v in value]
+        if isinstance(value, str) and os.path.isabs(value) and any(
+                value == r or value.startswith(r + os.sep) for r in roots):
+            return out.relative(value)
+        return value
+
+    report.outputs = fix(report.outputs)
+    report.faces = fix(report.faces)
+    report.targets = fix(report.targets)
 
 
 def _provenance(path: str, cfg: Config, job: Job) -> dict:
@@ -108,35 +157,165 @@ def _provenance(path: str, cfg: Config, job: Job) -> dict:
     }
 
 
-def _finish(report: Report, cfg: Config | None, outdir: Path) -> Report:
-    if cfg is not None and cfg.strict:
-        warn = report.warnings()
-        if warn:
-            raise StrictError(f"{len(warn)} finding(s) under --strict; first: {warn[0]}")
-    report.write(str(outdir / "report.json"))
-    return report
+class _Tracker:
+    """The run's progress relay (``RunContext.progress``) and cancel check
+    (``RunContext.cancel``): remembers the current stage and marks an exception raised by the
+    caller's callbacks, so the report can say so."""
+
+    def __init__(self, callback: Progress | None, cancel):
+        self.callback = callback or _noop
+        self.cancel = cancel
+        self.stage = "read"
+        self.callback_error: BaseException | None = None
+
+    def check(self) -> None:
+        c = self.cancel
+        if c is None:
+            return
+        try:
+            stop = c.is_set() if hasattr(c, "is_set") else c()
+        except BaseException as exc:
+            self.callback_error = exc
+            raise
+        if stop:
+            raise CancelledError(f"cancelled by the caller during {self.stage}; nothing was "
+                                 "written at the final names", stage=self.stage)
+
+    def __call__(self, stage: str, done: int, total: int, message: str = "") -> None:
+        self.stage = stage
+        try:
+            self.callback(stage, done, total, message)
+        except BaseException as exc:
+            self.callback_error = exc
+            raise
+
+    def step(self, stage: str, done: int, total: int, message: str = "") -> None:
+        """What RunContext.step does: progress, then the cancel check."""
+        self(stage, done, total, message)
+        self.check()
 
 
-def _run(command: str, path: str, outdir: str, body, *, source=None, targets=None,
-         options=None, strict=None, progress=None, read_only=False) -> Report:
-    from facedt_usd.usd.read import read_job
+def _ended(report: Report, exc: BaseException, track: _Tracker) -> None:
+    """Record in ``report`` how a run that did not complete ended."""
+    report.outputs = {}
+    if isinstance(exc, FaceDTError):
+        report.error = exc.to_dict()
+        report.exit_code = exc.exit_code
+        report.status = "cancelled" if isinstance(exc, CancelledError) else "failed"
+        return
+    name = type(exc).__name__
+    by_callback = exc is track.callback_error
+    if not isinstance(exc, Exception):  # KeyboardInterrupt, SystemExit
+        # 130: SIGINT; the CLI's SIGTERM interrupt carries 143
+        report.status, report.exit_code = "interrupted", int(getattr(exc, "exit_code", 130))
+        message = f"interrupted ({name}{' from a callback' if by_callback else ''})"
+    else:
+        report.status, report.exit_code = "failed", 1
+        message = (f"the progress or cancel callback raised {name}: {exc}" if by_callback else
+                   f"unexpected {name}: {exc} (a bug: please report it with the traceback)")
+    report.error = {"error": name, "exit_code": report.exit_code, "stage": track.stage,
+                    "prim": None,
+                    "message": f"{message} during {track.stage}; nothing was written at the "
+                               "final names"}
 
-    progress = progress or _noop
-    out = Path(outdir)
+
+def _output_names(out: OutputFolder) -> dict:
+    """{role: (path, "file"/"folder")} the run writes in the output folder (output rule)."""
+    roles = dict(zip(("wrapper", "delta", "input"), out.names))
+    names = {role: (out.final(n), "file") for role, n in roles.items()}
+    names.update(report=(out.final(REPORT), "file"), timings=(out.final(TIMINGS), "file"),
+                 review=(out.final(REVIEW), "folder"))
+    return names
+
+
+def _input_file(ref, out: OutputFolder | None, scratch: list) -> str:
+    """The file to read: the input path, or the stage flattened (into the staging folder; for
+    ``validate`` into a scratch folder that is removed)."""
+    from facedt_usd.usd.inputs import flatten_input
+
+    if not ref.flatten:
+        return ref.path
+    if out is not None:
+        _make_folder(out)
+        return flatten_input(ref, out.staged(ref.flattened_name))
+    scratch.append(tempfile.TemporaryDirectory(prefix="facedt-validate-"))
+    return flatten_input(ref, os.path.join(scratch[-1].name, ref.flattened_name))
+
+
+def _checked_job(command: str, path: str, out: OutputFolder | None, report: Report, *, source,
+                 targets, overrides: dict, origin: str) -> Job:
+    """Read the job and run every input rule (stage, mesh, job, output folder) before any
+    work; every problem goes into the report; the first error is raised."""
+    from facedt_usd.usd.read import inspect_job
+
+    with report.timed("read"):
+        job, problems = inspect_job(str(path), source=source,
+                                    targets=list(targets) if targets else None,
+                                    authoring=command in ("process", "validate"))
+        if job is not None:
+            problems += JOB_RULES.run(RunInputs(
+                job, overrides, origin, None if out is None else out.root,
+                _output_names(out) if out is not None else {}))
+    for p in problems:
+        report.add(p.severity, p.prim, p.message, p.rule)
+    raise_for(problems)
+    return job
+
+
+def _claim_outputs(out: OutputFolder, ref) -> None:
+    """Before any work: refuse an input that composes a file this run would replace (a shot in
+    OUTDIR sublayering an earlier delta there). From then on a stopped run clears what an
+    earlier run left at the final names."""
+    from facedt_usd.usd.inputs import used_layer_files
+
+    if not ref.flatten and os.path.isfile(ref.path):
+        clash = sorted(used_layer_files(ref.path) & {out.final(n) for n in out.names})
+        if clash:
+            raise AuthoringError(f"the input composes {clash[0]}, which this run would "
+                                 "replace; choose another -o OUTDIR", prim=out.root)
+    out.ready = True
+
+
+def _make_folder(out: OutputFolder) -> None:
+    try:
+        os.makedirs(out.root, exist_ok=True)
+    except OSError as exc:
+        raise AuthoringError(f"cannot create the output folder ({exc.strerror}); choose "
+                             "another -o OUTDIR", prim=out.root) from None
+
+
+def _strict_inputs(report: Report, cfg: Config) -> None:
+    """Under --strict a warning of the input rules stops the run before any work."""
+    warn = report.warnings()
+    if cfg.strict and warn:
+        raise StrictError(f"{len(warn)} finding(s) of the input checks under --strict; first: "
+                          f"{warn[0]}")
+
+
+def _run(command: str, stage, outdir: str | None, stages, *, source=None, targets=None,
+         options=None, strict=None, progress=None, cancel=None, front=None, overrides=None,
+         origin="overrides") -> Report:
+    from facedt_usd.usd.inputs import describe_input
+
+    track = _Tracker(progress, cancel)
     report = Report(command=command)
-    report.inputs = {"stage": str(path), "source": source, "targets": list(targets or [])}
-    cfg = None
+    out, scratch = None, []
     t0 = time.perf_counter()
     try:
-        if not read_only:
-            try:
-                out.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise AuthoringError(f"cannot create the output folder ({exc.strerror}); choose "
-                                     "another -o OUTDIR", prim=str(out)) from None
-        with report.timed("read"):
-            job = read_job(str(path), source=source, targets=list(targets) if targets else None,
-                           authoring=command == "process")
+        ref = describe_input(stage)
+        if outdir is not None:
+            names = [f"{ref.stem}.facedt.usda", f"{ref.stem}.facedt.usdc"]
+            out = OutputFolder(outdir, names + ([ref.flattened_name] if ref.flatten else []))
+            out.input = ref
+            report.output_dir = out.root
+        report.inputs = {"stage": ref.identifier if out is None else (
+            ref.flattened_name if ref.flatten else out.relative(ref.path)),
+            "source": source, "targets": list(targets or [])}
+        if out is not None:
+            _claim_outputs(out, ref)
+        track.step("read", 0, 1, ref.identifier)
+        job = _checked_job(command, _input_file(ref, out, scratch), out, report, source=source,
+                           targets=targets, overrides=overrides or {}, origin=origin)
         cfg = _config(job, options, strict)
         report.config = cfg.to_dict()
         report.inputs.update({
@@ -146,135 +325,226 @@ def _run(command: str, path: str, outdir: str, body, *, source=None, targets=Non
             "job_prim": job.job_prim,
             "source_shapes": [b.name for b in job.source.blend_shapes],
         })
-        body(job, cfg, report, out, progress)
+        _strict_inputs(report, cfg)
+        if out is not None:
+            _make_folder(out)
+        track.step("read", 1, 1, ref.identifier)
+        ctx = RunContext(cfg, report, track, None if out is None else Path(out.root),
+                         cancel=track.check, front=front, overrides=dict(overrides or {}))
+        stages(job, ctx, out)
+        if cfg.strict and report.warnings():
+            warn = report.warnings()
+            raise StrictError(f"{len(warn)} finding(s) under --strict; first: {warn[0]}")
+        if out is not None:
+            track.step("commit", 0, 1, out.root)
+            report.outputs["timings"] = TIMINGS
         report.timings["total"] = time.perf_counter() - t0
-        if read_only:
-            if cfg.strict and report.warnings():
-                raise StrictError(f"{len(report.warnings())} finding(s) under --strict")
-            return report
-        return _finish(report, cfg, out)
-    except FaceDTError as exc:
-        report.error = exc.to_dict()
-        report.exit_code = exc.exit_code
+        report.status = "ok"
+        if out is not None:
+            out.commit(report.to_dict(), report.timings_dict())
+        return report
+    except BaseException as exc:
+        if out is not None and out.committed:
+            raise  # a SIGINT held back during the renames, delivered after a complete run
+        _ended(report, exc, track)
         report.timings["total"] = time.perf_counter() - t0
-        if not read_only:
-            try:
-                report.write(str(out / "report.json"))
-            except OSError:
-                log.warning("could not write %s", out / "report.json")
+        if out is not None:
+            keep = out.ready and _write_failure_review(exc, report, out)
+            out.abandon(report.to_dict(), keep_review=keep)
+        try:
+            exc.report = report
+        except AttributeError:
+            pass
         raise
+    finally:
+        for tmp in scratch:
+            tmp.cleanup()
 
 
-def process(path: str, outdir: str, *, source: str | None = None,
-            targets: list[str] | None = None, options: dict | None = None,
-            front=None, landmarks_json: str | None = None, strict: bool | None = None,
-            progress: Progress | None = None) -> Report:
-    """Run the whole transfer on a shot.
+def _wrapper_input(out: OutputFolder, cfg: Config) -> str:
+    """The asset path by which the wrapper sublayers the input (``output.input_path``)."""
+    from facedt_usd.usd.author import input_asset_path
 
-    Parameters
-    ----------
-    path : str
-        Input stage (``.usda``/``.usdc``/``.usdz``); never written.
-    outdir : str
-        Output folder: ``<stem>.facedt.usda`` (wrapper), ``<stem>.facedt.usdc`` (delta layer),
-        ``review/``, ``report.json``.
-    source, targets : prim paths overriding the job prim.
-    options : ``{"stage.option": value}`` overrides (see :mod:`facedt_usd.config`).
-    front : direction the faces look towards in world space (``"+Z"``, ``"-Y"``...).
-    landmarks_json : file ``{"/prim/path": [68 vertex ids]}`` used instead of detection.
-    strict : promote warnings to a StrictError.
-    progress : callback ``progress(stage, done, total, message)``.
-    """
-    overrides = _read_landmarks_json(landmarks_json)
+    ref = out.input
+    if ref.flatten:  # the flattened input ships with the outputs
+        final = out.final(ref.flattened_name)
+        return final if cfg.output.input_path == "absolute" else "./" + ref.flattened_name
+    return input_asset_path(cfg.output.input_path, ref.identifier, ref.path, out.root)
 
-    def body(job, cfg, report, out, progress):
-        from facedt_usd.usd.author import write_outputs
-        from facedt_usd.usd.check import validate as validate_layer
-        from facedt_usd.usd.check import verify_outputs
 
-        faces = prepare_faces(job, cfg, overrides, front, report, progress)
-        results = []
-        for i, tgt in enumerate(faces[1:]):
-            progress("transfer", i, len(faces) - 1, tgt.input.prim_path)
-            results.append(transfer_target(job, cfg, faces[0], tgt, report, progress))
-        progress("transfer", len(faces) - 1, len(faces) - 1, "")
-        # faces made of several prims: one result per part mesh, in its own local space
-        results = [r for res, tgt in zip(results, job.targets)
-                   for r in (split_result(res, tgt) if tgt.parts else [res])]
-        progress("author", 0, 1, "")
-        with report.timed("author"):
-            paths = write_outputs(job, results, str(out), _provenance(job.stage_path, cfg, job))
-        report.outputs.update({k: str(v) for k, v in paths.items()})
-        progress("author", 1, 1, str(paths["wrapper"]))
+def _staged_layers(write, job: Job, cfg: Config, out: OutputFolder, report: Report,
+                   data) -> dict:
+    """Write the delta and the wrapper into the staging folder; their staged paths by key."""
+    paths = write(job, data, out.open(), _provenance(job.stage_path, cfg, job),
+                  input_path=_wrapper_input(out, cfg), stem=out.input.stem)
+    report.outputs.update({k: out.relative(v) for k, v in paths.items()})
+    if out.input.flatten:
+        report.outputs["input"] = out.input.flattened_name
+    return paths
+
+
+def _check_layers(paths: dict, results, faces, ctx: RunContext, out: OutputFolder) -> None:
+    """Check the staged layers as they will resolve from the output folder: UsdSkel
+    evaluation of every shape (``output.verify``; not for ``landmarks``) and the output rules
+    (UsdValidation)."""
+    from facedt_usd.usd.author import verification_layer
+    from facedt_usd.usd.check import OUTPUT_RULES, verify_outputs
+
+    cfg, report = ctx.config, ctx.report
+    ctx.step("verify", 0, 1, report.outputs["wrapper"])
+    staged = {out.final(out.relative(p)): p for p in paths.values()}
+    if out.input.flatten:
+        staged[out.final(out.input.flattened_name)] = out.staged(out.input.flattened_name)
+    layer = verification_layer(paths["wrapper"], out.final(report.outputs["wrapper"]), staged)
+    if results is not None:
         if cfg.output.verify:
             with report.timed("verify"):
                 # tolerance relative to the smallest target (local units)
                 tol = min(cfg.output.verify_tolerance * f.mesh.face_size / f.frame.scale
                           for f in faces[1:])
-                report.outputs["verify"] = verify_outputs(paths["wrapper"], results, tol)
+                report.outputs["verify"] = verify_outputs(layer.identifier, results, tol)
         with report.timed("validate"):
             counts = {}
-            for key in ("wrapper", "delta"):
-                errors = validate_layer(str(paths[key]))
-                counts[key] = len(errors)
-                for e in errors:
-                    report.add("warning", str(paths[key]), f"UsdValidation: {e}", "validate")
+            for key, target in (("wrapper", layer.identifier), ("delta", paths["delta"])):
+                problems = OUTPUT_RULES.run(target)
+                counts[key] = len(problems)
+                for p in problems:
+                    report.add(p.severity, report.outputs[key], p.message, "validate")
             report.outputs["validation_errors"] = counts
-        if cfg.output.review:
-            with report.timed("review"):
-                _write_reviews(faces, out, report, progress)
-
-    return _run("process", path, outdir, body, source=source, targets=targets,
-                options=options, strict=strict, progress=progress)
+    ctx.step("verify", 1, 1, "")
 
 
-def landmarks(path: str, outdir: str, *, source: str | None = None,
-              targets: list[str] | None = None, options: dict | None = None, front=None,
-              landmarks_json: str | None = None, strict: bool | None = None,
-              progress: Progress | None = None) -> Report:
-    """Detect landmarks on every face; write review images and the landmark primvars only."""
-    overrides = _read_landmarks_json(landmarks_json)
+def _process_stages(job: Job, ctx: RunContext, out: OutputFolder) -> None:
+    """landmarks -> transfer per target -> author -> verify -> validate -> review."""
+    from facedt_usd.usd.author import write_outputs
 
-    def body(job, cfg, report, out, progress):
-        from facedt_usd.usd.author import write_landmarks_only
-
-        faces = prepare_faces(job, cfg, overrides, front, report, progress)
-        ids = {}
-        for f in faces:
-            v = f.landmarks.vertex_ids.copy()
-            v[~f.landmarks.used] = -1
-            if f.input.parts:  # a face made of several prims: ids per part mesh
-                ids.update(split_ids(v, f.input))
-            else:
-                ids[f.input.prim_path] = v
-        with report.timed("author"):
-            paths = write_landmarks_only(job, ids, str(out),
-                                         _provenance(job.stage_path, cfg, job))
-        report.outputs.update({k: str(v) for k, v in paths.items()})
+    cfg, report = ctx.config, ctx.report
+    faces = prepare_faces(job, ctx)
+    results = []
+    for i, tgt in enumerate(faces[1:]):
+        ctx.step("transfer", i, len(faces) - 1, tgt.input.prim_path)
+        results.append(transfer_target(job, ctx, faces[0], tgt))
+    ctx.step("transfer", len(faces) - 1, len(faces) - 1, "")
+    # faces made of several prims: one result per part mesh, in its own local space
+    whole = results
+    results = [r for res, tgt in zip(results, job.targets)
+               for r in (split_result(res, tgt) if tgt.parts else [res])]
+    ctx.step("author", 0, 1, "")
+    with report.timed("author"):
+        paths = _staged_layers(write_outputs, job, cfg, out, report, results)
+    ctx.step("author", 1, 1, report.outputs["wrapper"])
+    _check_layers(paths, results, faces, ctx, out)
+    if cfg.output.review:
         with report.timed("review"):
-            _write_reviews(faces, out, report, progress)
-
-    return _run("landmarks", path, outdir, body, source=source, targets=targets,
-                options=options, strict=strict, progress=progress)
+            _write_reviews(faces, ctx, out, whole)
 
 
-def validate(path: str, *, source: str | None = None, targets: list[str] | None = None,
+def _landmarks_stages(job: Job, ctx: RunContext, out: OutputFolder) -> None:
+    """landmarks -> landmark primvars -> review."""
+    from facedt_usd.usd.author import write_landmarks_only
+
+    report = ctx.report
+    faces = prepare_faces(job, ctx)
+    ids = {}
+    for f in faces:
+        v = f.landmarks.vertex_ids.copy()
+        v[~f.landmarks.used] = -1
+        if f.input.parts:  # a face made of several prims: ids per part mesh
+            ids.update(split_ids(v, f.input))
+        else:
+            ids[f.input.prim_path] = v
+    ctx.step("author", 0, 1, "")
+    with report.timed("author"):
+        paths = _staged_layers(write_landmarks_only, job, ctx.config, out, report, ids)
+    ctx.step("author", 1, 1, report.outputs["wrapper"])
+    _check_layers(paths, None, faces, ctx, out)
+    with report.timed("review"):
+        _write_reviews(faces, ctx, out)
+
+
+def _validate_stages(job: Job, ctx: RunContext, out=None) -> None:
+    """Per-face figures of a job the input rules accepted (nothing is written)."""
+    for face in (job.source, *job.targets):
+        m = FaceMesh(face.points, face.face_vertex_counts, face.face_vertex_indices,
+                     name=face.prim_path)
+        ctx.report.faces[face.prim_path] = {
+            "points": m.n_points, "triangles": int(len(m.triangles)),
+            "components": int(m.components.max() + 1),
+            "boundary_loops": len(m.boundary_loops),
+            "blend_shapes": [b.name for b in face.blend_shapes],
+            "landmark_override": face.landmarks is not None,
+        }
+
+
+def _overrides(landmarks_json: str | None, landmarks: dict | None) -> tuple[dict, str]:
+    """Landmark overrides (raw values, judged by the ``landmark-overrides`` rule) from the JSON
+    file and the plain data (the data wins for a prim named in both), and their origin."""
+    out = _read_landmarks_json(landmarks_json)
+    origins = [f"landmarks JSON {landmarks_json}"] if landmarks_json else []
+    if landmarks is not None:
+        if not isinstance(landmarks, dict):
+            raise UsageError("landmarks= must map prim paths to lists of 68 vertex ids "
+                             '({"/prim/path": [68 ids, -1 unused]})', prim="landmarks")
+        out.update({str(k): v for k, v in landmarks.items()})
+        origins.append("landmarks given to the API")
+    return out, " and ".join(origins) or "overrides"
+
+
+def process(stage, outdir: str, *, source: str | None = None,
+            targets: list[str] | None = None, options: dict | None = None,
+            front=None, landmarks_json: str | None = None, landmarks: dict | None = None,
+            strict: bool | None = None, progress: Progress | None = None,
+            cancel=None) -> Report:
+    """Run the whole transfer on a shot.
+
+    Parameters
+    ----------
+    stage : str, os.PathLike or Usd.Stage
+        Input stage (``.usda``/``.usdc``/``.usdz`` file, or an open stage); never written.
+    outdir : str
+        Output folder: ``<stem>.facedt.usda`` (wrapper), ``<stem>.facedt.usdc`` (delta layer),
+        ``review/``, ``timings.json``, ``report.json`` (see :mod:`facedt_usd.outputs`).
+    source, targets : prim paths overriding the job prim.
+    options : ``{"stage.option": value}`` overrides (see :mod:`facedt_usd.config`).
+    front : direction the faces look towards in world space (``"+Z"``, ``"-Y"``...).
+    landmarks_json : file ``{"/prim/path": [68 vertex ids]}`` used instead of detection.
+    landmarks : the same as plain data, ``{"/prim/path": [68 ids, -1 unused]}``; wins over the
+        file for a prim named in both.
+    strict : promote warnings to a StrictError.
+    progress : callback ``progress(stage, done, total, message)`` (see the module docstring).
+    cancel : ``threading.Event`` or callable; once set the run stops (CancelledError).
+
+    Every input rule (:mod:`facedt_usd.checks`) runs first; the first error is raised, with
+    every finding in the report. Returns the Report (``status == "ok"``). Raises FaceDTError
+    (``exc.report`` is the report written), or re-raises KeyboardInterrupt / a callback's
+    exception after writing the report.
+    """
+    overrides, origin = _overrides(landmarks_json, landmarks)
+    return _run("process", stage, outdir, _process_stages, source=source, targets=targets,
+                options=options, strict=strict, progress=progress, cancel=cancel, front=front,
+                overrides=overrides, origin=origin)
+
+
+def landmarks(stage, outdir: str, *, source: str | None = None,
+              targets: list[str] | None = None, options: dict | None = None, front=None,
+              landmarks_json: str | None = None, landmarks: dict | None = None,
+              strict: bool | None = None, progress: Progress | None = None,
+              cancel=None) -> Report:
+    """Detect landmarks on every face; write review images and the landmark primvars only.
+    Parameters as for :func:`process`."""
+    overrides, origin = _overrides(landmarks_json, landmarks)
+    return _run("landmarks", stage, outdir, _landmarks_stages, source=source, targets=targets,
+                options=options, strict=strict, progress=progress, cancel=cancel, front=front,
+                overrides=overrides, origin=origin)
+
+
+def validate(stage, *, source: str | None = None, targets: list[str] | None = None,
              options: dict | None = None, strict: bool | None = None) -> Report:
-    """Read the job and check every face's mesh; nothing is written."""
+    """Run every input rule ``process`` runs before its solve (the SkelRoot check of the
+    targets included) and report every finding at once; nothing is written. ``stage`` is a
+    path or a Usd.Stage, as for :func:`process`.
 
-    def body(job, cfg, report, out, progress):
-        for face in (job.source, *job.targets):
-            m = FaceMesh(face.points, face.face_vertex_counts, face.face_vertex_indices,
-                         name=face.prim_path)
-            report.faces[face.prim_path] = {
-                "points": m.n_points, "triangles": int(len(m.triangles)),
-                "components": int(m.components.max() + 1),
-                "boundary_loops": len(m.boundary_loops),
-                "blend_shapes": [b.name for b in face.blend_shapes],
-                "landmark_override": face.landmarks is not None,
-            }
-            if not face.blend_shapes and face is job.source and face.time_samples is None:
-                report.add("error", face.prim_path, "the source has no blend shapes", "job")
-
-    return _run("validate", path, "", body, source=source, targets=targets, options=options,
-                strict=strict, read_only=True)
+    Raises the first error's FaceDTError (exit code) with the full report as ``exc.report``.
+    """
+    return _run("validate", stage, None, _validate_stages, source=source, targets=targets,
+                options=options, strict=strict)
