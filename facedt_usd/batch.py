@@ -45,7 +45,8 @@ into the summary (the farm's summary layer runs this).
 
 Exit codes: 0 every shot succeeded or was skipped; 11 (:data:`EXIT_SOME_FAILED`) at least one
 shot failed or (``--summary-only``) has no usable report, the summary says which and why;
-2 bad command line or manifest; 130 interrupted (the summary marks the shots not run).
+2 bad command line or manifest; 130 interrupted (the running shots are stopped, the summary
+says ``"interrupted": true`` and marks the unfinished shots ``pending``).
 """
 
 from __future__ import annotations
