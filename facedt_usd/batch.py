@@ -647,6 +647,16 @@ def _run_round(todo, outroot, jobs, pipes, worker, rows, display, shots, manifes
     return sorted(lost, key=lambda s: s.index)
 
 
+def _reported_seconds(outdir: Path, report: dict) -> float | None:
+    """The run's total wall time: ``timings.json`` ``stages.total`` (or an older report's)."""
+    try:
+        stages = json.loads((outdir / "timings.json").read_text(encoding="utf-8"))["stages"]
+    except (OSError, ValueError, KeyError, TypeError):
+        stages = report.get("timings") or {}
+    total = stages.get("total") if isinstance(stages, dict) else None
+    return total if isinstance(total, (int, float)) else None
+
+
 def collect_summary(shots: list[Shot], outroot, manifest=None) -> dict:
     """Summary from the shots' existing reports, running nothing (the farm's summary layer)."""
     outroot = Path(outroot)
@@ -654,7 +664,7 @@ def collect_summary(shots: list[Shot], outroot, manifest=None) -> dict:
     for s in shots:
         ok, why = verified_outputs(s, outroot)
         report = _load_report(s.outdir(outroot)) or {}
-        seconds = (report.get("timings") or {}).get("total")
+        seconds = _reported_seconds(s.outdir(outroot), report)
         if ok:
             rows[s.name] = _row(s, outroot, status="succeeded", exit_code=0, seconds=seconds)
         elif report.get("error"):

@@ -269,6 +269,7 @@ def test_summary_only_collects_reports_and_flags_missing(three_shots, tmp_path, 
     assert printed["command"] == "batch-summary"
     rows = {r["name"]: r for r in printed["shots"]}
     assert rows["alpha"]["status"] == rows["beta"]["status"] == "succeeded"
+    assert rows["alpha"]["seconds"] > 0  # the run's own total wall time (timings.json)
     assert rows["broken"]["status"] == "failed" and rows["broken"]["exit_code"] == 5
     assert "/World/Tgt/Face: mesh has no polygon" in rows["broken"]["message"]
     assert rows["never"]["status"] == "missing" and rows["never"]["exit_code"] is None

@@ -108,12 +108,15 @@ def run_child(stage: Path, outdir: Path, resolution: int) -> dict:
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
     proc.returncode = os.waitstatus_to_exitcode(status)
-    try:
-        report = json.loads((outdir / "report.json").read_text())
-    except (OSError, ValueError):
-        report = {}
-    return {"wall": wall, "exit_code": proc.returncode, "rss_gb": usage.ru_maxrss / 1024 ** 2,
-            "report": report}
+    report = {}
+    for name in ("report.json", "timings.json"):  # wall times live in timings.json ("stages")
+        try:
+            report.update(json.loads((outdir / name).read_text()))
+        except (OSError, ValueError):
+            pass
+    report.setdefault("timings", report.get("stages", {}))
+    return {"wall": wall, "cpu": usage.ru_utime + usage.ru_stime, "exit_code": proc.returncode,
+            "rss_gb": usage.ru_maxrss / 1024 ** 2, "report": report}
 
 
 def main(argv=None) -> int:
@@ -138,8 +141,9 @@ def main(argv=None) -> int:
             rows.append(res)
             t = res["report"].get("timings", {})
             print(f"target {n} vertices (stage built in {built:.1f} s): exit {res['exit_code']}, "
-                  f"{res['wall']:.1f} s, peak RSS {res['rss_gb']:.2f} GB, "
-                  f"report total {t.get('total', float('nan')):.1f} s", flush=True)
+                  f"{res['wall']:.1f} s wall, {res['cpu']:.1f} s CPU, peak RSS "
+                  f"{res['rss_gb']:.2f} GB, report total {t.get('total', float('nan')):.1f} s; "
+                  f"load average {os.getloadavg()[0]:.1f}", flush=True)
         _table(rows)
     return 0 if all(r["exit_code"] == 0 for r in rows) else 1
 
@@ -147,14 +151,15 @@ def main(argv=None) -> int:
 def _table(rows: list[dict]) -> None:
     keys = [k for k in STAGE_ORDER if any(k in r["report"].get("timings", {}) for r in rows)]
     keys += sorted({k for r in rows for k in r["report"].get("timings", {})} - set(keys))
-    print("\nsource: ICT head 26,719 vertices, 57 shapes; seconds; peak RSS of the child in GB\n")
-    print("| target vertices | exit | wall s | issue 15 s | peak GB | issue 15 GB | "
+    print("\nsource: ICT head 26,719 vertices, 57 shapes; seconds; peak RSS of the child in GB;"
+          " CPU = the child's user + system time (less sensitive to a loaded machine than wall)\n")
+    print("| target vertices | exit | wall s | CPU s | issue 15 s | peak GB | issue 15 GB | "
           + " | ".join(keys) + " |")
-    print("|---" * (6 + len(keys)) + "|")
+    print("|---" * (7 + len(keys)) + "|")
     for r in rows:
         q = QUOTED.get(r["size"], (None, None))
         t = r["report"].get("timings", {})
-        cells = [f"{r['n']:,}", str(r["exit_code"]), f"{r['wall']:.1f}",
+        cells = [f"{r['n']:,}", str(r["exit_code"]), f"{r['wall']:.1f}", f"{r['cpu']:.1f}",
                  "" if q[0] is None else f"{q[0]:.1f}", f"{r['rss_gb']:.2f}",
                  "" if q[1] is None else f"{q[1]:.1f}"]
         cells += [f"{t[k]:.2f}" if k in t else "" for k in keys]
