@@ -1,20 +1,24 @@
 """Correspondence phase of Sumner & Popović 2004 (§5): fit the source neutral onto the target.
 
 Both meshes are in one canonical space (the source already aligned onto the target, e.g. with
-:func:`align_similarity` on the landmark pairs). The unknowns are the source vertices and the
-fourth vertices of its triangles; source marker vertex ``k`` is held on (near) target marker
-vertex ``k`` (eliminated from the system; see "Marker noise" below). The energy
+:func:`align_similarity` on the landmark pairs). The unknowns are the source vertices (and,
+for the last ``fourth_vertex_steps`` steps of the schedule, the paper's fourth vertices of its
+triangles too); source marker vertex ``k`` is held on (near) target marker vertex ``k``
+(eliminated from the system; see "Marker noise" below). The energy
 
     w_S · E_smooth (adjacent triangles deform alike) + w_I · E_identity (affine maps near I)
     + w_C · E_closest (each source vertex to its closest compatible target surface point)
 
 is minimized first with ``w_C = 0`` and then once per entry of the ``w_C`` schedule, with the
-closest points recomputed each time. ``w_C`` only adds to the diagonal of the vertex block, so the
-normal matrix's structure and its smoothness/identity part are built once; each step only adds a
-diagonal. A step whose ``w_C`` is at most ``factor_reuse_ratio`` (10) × the last factored one
-(or below 1 % of the mean diagonal after the ``w_C = 0`` factor) is solved by block CG
-preconditioned with that factor (condition number <= the ratio: a few tens of solves instead of
-a factorization); other steps refactor.
+closest points recomputed each time. Vertex-only steps (the default for every step) take each
+triangle's in-plane affine map (:func:`~facedt_usd.transfer.sparse.surface_gradient_operator`)
+and measure both terms on the displacement's gradient, so the rest shape is the exact minimum:
+a third of the unknowns and a sparser matrix, about 5x cheaper to factor, with the benchmarks'
+skin errors unchanged (docs/transfer.md). ``w_C`` only adds to the diagonal of the vertex block,
+so the normal matrix's structure and its smoothness/identity part are built once; each step
+only adds a diagonal. A step whose ``w_C`` is at most ``factor_reuse_ratio`` × the last factored
+one (or below 1 % of the mean diagonal after the ``w_C = 0`` factor) is solved by block CG
+preconditioned with that factor; other steps refactor.
 
 Marker noise: landmarks detected on a render sit about one edge (a few mm) off their true
 vertices, and a hard marker bakes that error into the fitted source. So the first solve
@@ -30,10 +34,12 @@ are released after that first solve: unknowns again, pulled towards their re-sna
 with ``marker_release · w_C`` alongside the closest-point term, so the detector's error does not
 stay baked into the fit (the system changes once: one more factorization).
 
-Symmetric closest points: in the steps with ``w_C >= symmetric_from`` every target vertex also
-pulls its closest compatible point on the current fitted source surface (a barycentric row over
-one source triangle, weight ``symmetric_weight · w_C · ns / nt``), so the fit follows target
-features no source vertex projects onto; same sparsity pattern, face onto itself still exact.
+Symmetric closest points: in the steps with ``w_C >= symmetric_from`` every target vertex (of
+an evenly spread subset, one per ``symmetric_cell`` source edges: all of them unless the target
+is much finer than the source) also pulls its closest compatible point on the current fitted
+source surface (a barycentric row over one source triangle, weight
+``symmetric_weight · w_C · ns / n_pulling``), so the fit follows target features no source
+vertex projects onto; same sparsity pattern, face onto itself still exact.
 The triangle map then pairs source and target triangles whose centroids are close
 with normals less than 90° apart, in both directions.
 
@@ -54,6 +60,7 @@ from facedt_usd.config import CorrespondenceConfig
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.geometry import (
     barycentric,
+    spread_subset,
     closest_points_on_mesh,
     edge_lengths,
     fourth_vertices,
@@ -61,7 +68,12 @@ from facedt_usd.geometry import (
     triangle_normals,
 )
 from facedt_usd.mesh import FaceMesh
-from facedt_usd.transfer.sparse import factorize, gradient_operator, triangle_adjacency
+from facedt_usd.transfer.sparse import (
+    factorize,
+    gradient_operator,
+    surface_gradient_operator,
+    triangle_adjacency,
+)
 
 __all__ = ["Correspondence", "align_similarity", "build_correspondence", "triangle_map"]
 
@@ -161,17 +173,30 @@ def align_similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- triangle map
 
 
+_BLOCK = 32768  # centroids per block of the nearest-compatible search (bounds temporaries)
+
+
 def _nearest_compatible(from_c, from_n, to_tree, to_n, min_cos, k):
-    """For each ``from`` centroid, the nearest ``to`` centroid with a compatible normal (-1)."""
+    """For each ``from`` centroid, the nearest ``to`` centroid with a compatible normal (-1).
+
+    from_c, from_n : (m, 3); to_n : (t, 3). Returns (m,) int64 index and (m,) distance,
+    searched in blocks of centroids so the (block, k, 3) temporaries stay small.
+    """
     k = min(k, to_tree.n)
-    d, idx = to_tree.query(from_c, k=k)
-    d, idx = d.reshape(len(from_c), k), idx.reshape(len(from_c), k)
-    cos = np.einsum("ij,ikj->ik", from_n, to_n[idx])
-    d = np.where(cos > min_cos, d, np.inf)
-    best = np.argmin(d, axis=1)
-    rows = np.arange(len(from_c))
-    ok = np.isfinite(d[rows, best])
-    return np.where(ok, idx[rows, best], -1), d[rows, best]
+    out_i = np.empty(len(from_c), dtype=np.int64)
+    out_d = np.empty(len(from_c))
+    for lo in range(0, len(from_c), _BLOCK):
+        hi = min(lo + _BLOCK, len(from_c))
+        d, idx = to_tree.query(from_c[lo:hi], k=k)
+        d, idx = d.reshape(hi - lo, k), idx.reshape(hi - lo, k)
+        cos = np.einsum("ij,ikj->ik", from_n[lo:hi], to_n[idx])
+        d = np.where(cos > min_cos, d, np.inf)
+        best = np.argmin(d, axis=1)
+        rows = np.arange(hi - lo)
+        ok = np.isfinite(d[rows, best])
+        out_i[lo:hi] = np.where(ok, idx[rows, best], -1)
+        out_d[lo:hi] = d[rows, best]
+    return out_i, out_d
 
 
 def triangle_map(
@@ -256,12 +281,12 @@ def _soft_markers(fac, base, free, sm, b_base, x_fixed, tpts, ttri, tnormals, tt
     closest point of the soft solution), the free unknowns (nf, 3) held by them, and the
     displacement of every marker (k,).
     """
-    m_fm = base[free][:, sm].toarray()  # (nf, k)
-    g = fac.solve(m_fm)
-    s_mat = base[sm][:, sm].toarray() - m_fm.T @ g
+    m_mf = base[sm][:, free]  # (k, nf) sparse: its products stay sparse x dense
+    g = fac.solve(m_mf.T.toarray())  # (nf, k)
+    s_mat = base[sm][:, sm].toarray() - m_mf @ g
     s_mat = 0.5 * (s_mat + s_mat.T)
     y_f = fac.solve(np.ascontiguousarray(b_base[free]))
-    r = b_base[sm] - m_fm.T @ y_f
+    r = b_base[sm] - m_mf @ y_f
     w = softness * np.diag(s_mat)
     x_m = np.linalg.solve(s_mat + np.diag(w), r + w[:, None] * x_fixed)
     cp, ctri, _ = closest_points_on_mesh(x_m, None, tpts, ttri, tnormals, np.inf, min_cos, ttree)
@@ -323,15 +348,17 @@ class _System:
     diag_scale: float
     ns: int
     nvar: int
+    fourth: bool = True
 
 
-def _build_system(source: FaceMesh, cfg: CorrespondenceConfig) -> _System:
+def _build_system(source: FaceMesh, cfg: CorrespondenceConfig, fourth: bool = True) -> _System:
     """Smoothness and identity blocks of the energy over the source's vertices + fourth
-    vertices (Sumner & Popović §5)."""
+    vertices (Sumner & Popović §5), or over the vertices alone with the in-plane maps of
+    :func:`~facedt_usd.transfer.sparse.surface_gradient_operator` (``fourth=False``)."""
     ps, ts = source.points, source.triangles
     ns, nts = len(ps), len(ts)
-    nvar = ns + nts
-    a, valid = gradient_operator(ps, ts)
+    nvar = ns + nts if fourth else ns
+    a, valid = (gradient_operator if fourth else surface_gradient_operator)(ps, ts)
     adj = triangle_adjacency(ts)
     adj = adj[valid[adj[:, 0]] & valid[adj[:, 1]]]
     na = len(adj)
@@ -348,12 +375,18 @@ def _build_system(source: FaceMesh, cfg: CorrespondenceConfig) -> _System:
     diag_scale = float(np.abs(base.diagonal()).mean()) or 1.0
     # tiny pull to the rest shape: keeps marker-less components and unused points determined
     eps = 1e-9 * diag_scale
-    x0 = np.concatenate([ps, fourth_vertices(ps, ts)])
+    x0 = np.concatenate([ps, fourth_vertices(ps, ts)]) if fourth else ps.astype(np.float64)
     vmask = np.zeros(nvar)
     vmask[:ns] = 1.0
     base = (base + sp.diags(eps * vmask)).tocsr()
-    b_base = cfg.identity_weight * b_i + eps * vmask[:, None] * x0
-    return _System(base, b_base, x0, valid, diag_scale, ns, nvar)
+    if fourth:
+        b_base = cfg.identity_weight * b_i + eps * vmask[:, None] * x0
+    else:
+        # in-plane maps of a curved surface differ from triangle to triangle at rest: measure
+        # both terms on the displacement's gradient instead (T_j - T_j(rest)), so the rest
+        # shape stays the exact minimum
+        b_base = base @ x0
+    return _System(base, b_base, x0, valid, diag_scale, ns, nvar, fourth)
 
 
 @dataclass
@@ -361,7 +394,8 @@ class _Surface:
     """The target as the closest-point steps see it (valid triangles only).
 
     points : (nt, 3); tvalid : (tt,) triangles with a non-zero area; tri : (tv, 3) those;
-    normals : (tv, 3) unit; tree : cKDTree of their centroids; vertex_normals : (nt, 3).
+    normals : (tv, 3) unit; tree : cKDTree of their centroids; vertex_normals : (nt, 3);
+    spread : (r,) int64 the target vertices whose symmetric rows pull (``symmetric_cell``).
     """
 
     points: np.ndarray
@@ -370,6 +404,7 @@ class _Surface:
     normals: np.ndarray
     tree: cKDTree
     vertex_normals: np.ndarray
+    spread: np.ndarray | None = None  # target vertices of the symmetric rows (chosen once)
 
 
 def _target_surface(target: FaceMesh) -> _Surface:
@@ -413,6 +448,17 @@ class _Fit:
         self.base_ff = base[self.free][:, self.free].tocsc()
         self.coupling = base[self.free][:, ids] @ pos  # (nfree, 3)
 
+    def switch(self, system: _System, triangles):
+        """Carry the fit over to ``system`` (the same vertices, fourth vertices added from
+        the current surface or dropped); the held markers stay eliminated."""
+        ns = system.ns
+        xv = self.x[:ns]
+        self.system = system
+        self.x = np.concatenate([xv, fourth_vertices(xv, triangles)]) if system.fourth \
+            else xv.copy()
+        self._eliminate(self.fixed_ids, self.fixed_x)
+        self.fac, self.prev_w = None, 0.0
+
     def release(self):
         """The markers not held become unknowns from the first closest-point step on."""
         self.rel_x = self.x_fixed[~self.hold]
@@ -450,10 +496,16 @@ def _symmetric_terms(fit: _Fit, source: FaceMesh, surf: _Surface, cfg, w_c, min_
     """Add the target -> source closest-point rows to ``mat`` and ``rhs`` (their count)."""
     tc = time.perf_counter()
     ns = fit.system.ns
-    pmat, goal = _reverse_rows(fit.x[:ns], source.triangles[fit.system.valid], surf.points,
-                               surf.vertex_normals, cfg.max_distance, min_cos, fit.system.nvar)
+    if surf.spread is None:  # the target vertices that pull: evenly spread, chosen once
+        cell = cfg.symmetric_cell * float(np.median(edge_lengths(source.points,
+                                                                 source.triangles)))
+        surf.spread = spread_subset(surf.points, cell)
+    ids = surf.spread
+    pmat, goal = _reverse_rows(fit.x[:ns], source.triangles[fit.system.valid], surf.points[ids],
+                               surf.vertex_normals[ids], cfg.max_distance, min_cos,
+                               fit.system.nvar)
     # per target vertex, so the two directions weigh alike whatever the resolution ratio
-    wr = w_c * (cfg.symmetric_weight * ns / max(len(surf.points), 1))
+    wr = w_c * (cfg.symmetric_weight * ns / max(len(ids), 1))
     p_f = pmat[:, fit.free]
     mat = (mat + wr * (p_f.T @ p_f)).tocsr()
     rhs = rhs + wr * (p_f.T @ (goal - pmat[:, fit.fixed_ids] @ fit.fixed_x))
@@ -577,17 +629,24 @@ def build_correspondence(
                                   cfg.min_markers)
     timings: dict = {}
     t0 = time.perf_counter()
-    system = _build_system(source, cfg)
+    schedule = (0.0,) + tuple(float(w) for w in cfg.closest_weights)
+    # the last fourth_vertex_steps steps on the paper's system, the steps before vertex-only
+    fourth = [it >= len(schedule) - cfg.fourth_vertex_steps for it in range(len(schedule))]
+    system = _build_system(source, cfg, fourth[0])
     fit = _Fit(system, sm, target.points[tm], hold)
     timings["build_s"] = time.perf_counter() - t0
 
     surf = _target_surface(target)
     min_cos = float(np.cos(np.deg2rad(cfg.normal_angle_deg)))
-    schedule = (0.0,) + tuple(float(w) for w in cfg.closest_weights)
     for it, w_c in enumerate(schedule):
         if progress:
             progress("correspondence", it, len(schedule))
+        if fourth[it] != fit.system.fourth:
+            tb = time.perf_counter()
+            fit.switch(_build_system(source, cfg, fourth[it]), source.triangles)
+            timings["build_s"] += time.perf_counter() - tb
         _run_step(fit, source, surf, cfg, w_c, it == 0, min_cos, solver, names)
+    system = fit.system
     deformed = fit.x[:system.ns].copy()
     if progress:
         progress("correspondence", len(schedule), len(schedule))
