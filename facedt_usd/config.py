@@ -205,7 +205,7 @@ class TransferConfig:
         and the target's closure differs from the source's by more than this (0.15).
     check_max_crossing_mm : float
         Self-check: a shape warns when the upper margin ends below the lower one by more than
-        this many millimetres (and deeper than the source's own crossing, scaled) (0.3).
+        this many millimetres where the source's does not (scaled) (0.3).
     """
 
     sparse_tolerance: float = 1e-5

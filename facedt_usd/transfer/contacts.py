@@ -387,8 +387,8 @@ def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
     source_offsets : (c, ns, 3), target_offsets : (c, nt, 3) skin offsets (canonical);
     to_mm : millimetres per canonical unit of the target. A region warns when the source
     closes it by more than half its gap and the target's closure differs from the source's by
-    more than ``tolerance``, or when the target crosses deeper than ``max_crossing_mm`` (and
-    deeper than the source itself, scaled).
+    more than ``tolerance``, or when the target crosses deeper than ``max_crossing_mm`` where
+    the source does not (scaled; ICT's mouthClose alone crosses the lips by design).
 
     Returns a list (one per shape) of ``{"eye_left": {...} | None, "eye_right": ..., "lips":
     ..., "status": "ok" | "warning", "warnings": [str]}`` with ``{"closure", "source_closure",
@@ -414,7 +414,7 @@ def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
             if sc is not None and cl is not None and sc > 0.5 and abs(cl - sc) > tolerance:
                 per[i]["warnings"].append(
                     f"{name}: the {label} close {cl:.2f} of their gap, the source's {sc:.2f}")
-            if cross > max_crossing_mm and cross > xs[i] * src_to_tgt * to_mm + 1e-9:
+            if cross > max_crossing_mm and xs[i] * src_to_tgt * to_mm <= max_crossing_mm:
                 per[i]["warnings"].append(
                     f"{name}: the {label} cross by {cross:.2f} mm")
     for p in per:
