@@ -155,3 +155,21 @@ def test_contact_options_are_checked():
         TransferConfig(contact_regions="eyes")
     with pytest.raises(UsageError):
         TransferConfig(contact_weight=-1)
+
+
+def test_self_check_warns_on_a_crossing_the_source_does_not_make(eyes):
+    src, tgt, s_mg, t_mg, _ = eyes
+    offs = blink(src, 0.2)[None]
+    held, _ = _solve(eyes, offs, 10.0)
+    m = t_mg["eye_right"]
+    push = np.zeros_like(held)
+    push[0, np.unique(m.upper), 1] = -0.1  # the upper lid 0.1 further down: through the lower
+    over = held + push
+    got = closure_checks(s_mg, t_mg, offs, over, to_mm=10.0)[0]
+    assert got["eye_right"]["crossing_mm"] > 0.3 and got["status"] == "warning"
+    assert any("cross" in w for w in got["warnings"])
+    # the same crossing where the source crosses as deeply is the source's design: no warning
+    s_push = np.zeros_like(offs)
+    s_push[0, np.unique(s_mg["eye_right"].upper), 1] = -0.1
+    same = closure_checks(s_mg, t_mg, offs + s_push, over, to_mm=10.0)[0]
+    assert not any("cross" in w for w in same["warnings"])
