@@ -3,7 +3,7 @@
 A character's face may be several Mesh prims under one prim (skin, eyeL, eyeR, teeth, tongue).
 The USD layer reads every part as a :class:`~facedt_usd.job.FaceInput` in its own local space;
 :func:`merge_parts` concatenates them into ONE FaceInput in the *root prim's* space, so the core
-sees one face with several disconnected pieces (see :mod:`facedt_usd.pieces`: the skin gets the
+sees one face with several disconnected pieces (see :mod:`facedt_usd.transfer.pieces`: the skin gets the
 deformation transfer, the other pieces follow rigidly). :func:`split_result` maps a
 :class:`~facedt_usd.job.TargetResult` of the merged face back to one result per part mesh, in
 that part's local space, ready to author.
