@@ -73,6 +73,8 @@ def _parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("validate", help="run every input check process runs before its solve "
                         "and list every problem at once; writes nothing")
     common(sp, outdir=False)
+    sp.add_argument("--landmarks-json", metavar="FILE",
+                    help="check this landmarks JSON as process would use it")
     sp.add_argument("--list-rules", action="store_true",
                     help="print the checks (name and one-line description) in run order")
     sub.add_parser("detectors", help="list the available landmark detectors")
@@ -195,13 +197,9 @@ def _list_rules() -> None:
 
 
 def _validate_failed(exc: FaceDTError, args) -> None:
-    """validate: every finding of a refused shot (stdout), the report document with --json."""
+    """validate without --json: every finding of a refused shot on stdout."""
     report = getattr(exc, "report", None)
-    if report is None:
-        return
-    if args.json:
-        print(json.dumps(report.to_dict(), indent=2, sort_keys=True))
-    elif not args.quiet:
+    if report is not None and not args.quiet:
         for f in report.findings:
             print(str(f))
 
@@ -238,7 +236,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "validate":
             report = api.validate(args.stage, source=args.source, targets=args.targets,
-                                  options=options, strict=args.strict)
+                                  options=options, strict=args.strict,
+                                  landmarks_json=args.landmarks_json)
         else:
             if not args.outdir:
                 args.outdir = str(Path.cwd() / (Path(args.stage).stem + ".facedt"))
