@@ -130,12 +130,14 @@ class CorrespondenceConfig:
         costs; only the first closest-point step (``w_C`` below 1 % of the mean diagonal)
         reuses the ``w_C = 0`` factor.
     fourth_vertex_steps : int
-        How many of the schedule's last steps are solved over the vertices and the
-        triangles' fourth vertices (the paper's unknowns, three times as many); the steps
-        before are solved over the vertices alone, with each triangle's in-plane affine map
-        (smoothness and identity measured on the displacement's gradient). 0 (default): every
-        step vertex-only, 3-4x less time with the benchmarks' skin errors unchanged within
-        2 % (docs/transfer.md); ``len(closest_weights) + 1``: every step as in the paper.
+        How many of the schedule's last steps (the ``w_C = 0`` step included) are solved over
+        the vertices and the triangles' fourth vertices (the paper's unknowns, three times as
+        many); the steps before over the vertices alone, with each triangle's in-plane affine
+        map (smoothness and identity measured on the displacement's gradient). 5 (default):
+        every step of the default schedule as in the paper. 0: every step vertex-only, 2.5-4x
+        less time (2.3-2.9 CPU s instead of 6-7 on the 8.7k case) with the same ground-truth
+        skin errors, but the detected-landmark runs' mouth 0.14-0.25 mm worse and, on the
+        demo, brow shapes leaking 0.69 mm onto the top of the head (docs/transfer.md).
     symmetric_cell : float
         The target vertices whose symmetric (target -> source) rows pull: one per cubic cell
         of this many median source edges (0.5; the lowest-numbered vertex of the cell), so a
@@ -156,7 +158,7 @@ class CorrespondenceConfig:
     symmetric_from: float = 500.0
     marker_release: float = 1.0
     factor_reuse_ratio: float = 1.5
-    fourth_vertex_steps: int = 0
+    fourth_vertex_steps: int = 5
     symmetric_cell: float = 0.5
 
     def __post_init__(self):

@@ -311,8 +311,8 @@ def test_surface_gradient_operator_gives_in_plane_maps():
 
 
 def test_vertex_only_and_fourth_vertex_fits_agree():
-    """The default vertex-only fit and the paper's fourth-vertex fit land on the same surface
-    at nearly the same places (sphere onto an ellipsoid of another topology)."""
+    """The vertex-only fit and the paper's fourth-vertex fit (the default) land on the same
+    surface at nearly the same places (sphere onto an ellipsoid of another topology)."""
     src = icosphere(3, name="ico")
     scale = np.array([1.3, 1.0, 0.85])
     tgt0 = uv_sphere(20, 36)
@@ -322,8 +322,8 @@ def test_vertex_only_and_fourth_vertex_fits_agree():
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     sm, tm = _marker_pairs(src.points, tgt0.points, dirs, dirs)
     cfg = CorrespondenceConfig(max_distance=0.3)
-    fast = build_correspondence(src, tgt, sm, tm, cfg)
-    paper = build_correspondence(src, tgt, sm, tm, replace(cfg, fourth_vertex_steps=5))
+    fast = build_correspondence(src, tgt, sm, tm, replace(cfg, fourth_vertex_steps=0))
+    paper = build_correspondence(src, tgt, sm, tm, cfg)
     mixed = build_correspondence(src, tgt, sm, tm, replace(cfg, fourth_vertex_steps=1))
     assert fast.stats["unknowns"] == src.n_points - len(sm)
     assert paper.stats["unknowns"] == src.n_points + len(src.triangles) - len(sm)
