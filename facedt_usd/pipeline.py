@@ -348,9 +348,9 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
     s_lm = src.landmarks.vertex_ids.copy()
     t_lm[~tgt.landmarks.used] = -1
     s_lm[~src.landmarks.used] = -1
-    dist = corr.closest_distance / tgt.frame.scale
+    dist = np.where(out.closest_distance >= 0, out.closest_distance / tgt.frame.scale, -1.0)
     return TargetResult(
         prim_path=tgt.input.prim_path, shapes=tuple(shapes), landmarks=t_lm,
         source_landmarks=s_lm, source_prim=job.source.prim_path,
-        closest_source_vertex=corr.closest_source_vertex.astype(np.int64),
+        closest_source_vertex=out.closest_source_vertex,
         correspondence_distance=dist.astype(np.float32), time_samples=time_samples)

@@ -65,6 +65,9 @@ class TransferOutput:
     stats : dict
     checks : list, one self-check dict per shape (see
         :func:`facedt_usd.transfer.contacts.closure_checks`), or None without landmarks
+    closest_source_vertex : (nt,) int64 for every target vertex, the source vertex (source
+        numbering) nearest to it on the fitted source skin; -1 off the target's skin
+    closest_distance : (nt,) float64 that distance (canonical units); -1 off the skin
     """
 
     target_offsets: np.ndarray
@@ -73,6 +76,22 @@ class TransferOutput:
     timings: dict
     stats: dict
     checks: list | None = None
+    closest_source_vertex: np.ndarray | None = None
+    closest_distance: np.ndarray | None = None
+
+
+def _closest_on_skins(corr: Correspondence, sp_, tp_) -> tuple[np.ndarray, np.ndarray]:
+    """The correspondence's closest source vertex of every target skin vertex, renumbered from
+    the skin submeshes to the whole meshes: ((nt,) int64, -1 off the skin; (nt,) float64,
+    -1 off the skin)."""
+    nt = len(tp_.skin_index)
+    vertex = np.full(nt, -1, dtype=np.int64)
+    dist = np.full(nt, -1.0)
+    on = tp_.skin_index >= 0
+    local = tp_.skin_index[on]
+    vertex[on] = sp_.skin_vertices[corr.closest_source_vertex[local]]
+    dist[on] = corr.closest_distance[local]
+    return vertex, dist
 
 
 @dataclass(frozen=True, eq=False)
@@ -268,4 +287,5 @@ def transfer_shapes(
              "matched_pieces": int(sum(m >= 0 for m in match)),
              "target_pieces": len(tp_.others), "source_pieces": len(sp_.others)}
     timings["total_s"] = time.perf_counter() - t0
-    return TransferOutput(out, corr, report, timings, stats, checks)
+    closest, dist = _closest_on_skins(corr, sp_, tp_)
+    return TransferOutput(out, corr, report, timings, stats, checks, closest, dist)

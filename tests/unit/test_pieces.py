@@ -125,6 +125,14 @@ def test_face_onto_itself_returns_its_shapes():
     assert np.abs(out.target_offsets - offs).max() < 1e-6 * m.face_size
     assert [p["rule"] for p in out.pieces] == ["transfer", "rigid", "rigid"]
     assert out.target_offsets.dtype == np.float64
+    # the closest source vertex covers every target vertex in whole-mesh numbering: each skin
+    # vertex finds itself, the pieces off the skin say -1
+    assert out.closest_source_vertex.shape == (m.n_points,)
+    skin = np.arange(starts[1])
+    np.testing.assert_array_equal(out.closest_source_vertex[skin], skin)
+    assert (out.closest_source_vertex[starts[1]:] == -1).all()
+    assert (out.closest_distance[starts[1]:] == -1).all()
+    assert out.closest_distance[skin].max() < 1e-6 * m.face_size
 
 
 def test_rigid_pieces_follow_source_rotation_on_other_topology():
