@@ -175,10 +175,11 @@ class OutputFolder:
     def abandon(self, report_data: dict, keep_review: bool = False) -> bool:
         """End a run that did not complete: drop the staging folder and every output an earlier
         run left at the final names (the layers, timings.json, and review/ when it holds only
-        review images and pages), then write ``report.json``. ``keep_review``: the staged ``review/``
-        holds the review of a refused face (written after the run stopped) and replaces the
-        earlier one. Nothing but the report is touched when the run was refused before it
-        started (:attr:`ready` unset: an earlier layer may be what the input composes).
+        review images and pages), then write ``report.json``. ``keep_review``: the staged
+        ``review/`` holds the review of a refused face (written after the run stopped) and
+        replaces the earlier one. Nothing but the report is touched when the run was refused
+        before it started (:attr:`ready` unset: an earlier layer may be what the input
+        composes).
         Returns False when the report could not be written."""
         staged_review = os.path.join(self.staging, REVIEW) if self.staging else None
         if self.ready:

@@ -376,3 +376,28 @@ def test_a_signal_mid_run_leaves_only_an_interrupted_report(tmp_path, sig, code)
     doc = _report(out)
     assert doc["status"] == "interrupted" and doc["exit_code"] == code
     assert _left(out) == []
+
+
+def test_cancel_from_another_thread(shot, tmp_path):
+    """The usual host set-up: the run in a worker thread, the cancel set from the UI thread."""
+    started, cancel, outcome = threading.Event(), threading.Event(), {}
+
+    def progress(stage, done, total, message=""):
+        if stage == "landmarks":
+            started.set()
+
+    def work():
+        try:
+            api.process(str(shot), str(tmp_path / "out"), options=FAST, progress=progress,
+                        cancel=cancel)
+            outcome["status"] = "ok"
+        except CancelledError as exc:
+            outcome["status"] = exc.report.status
+
+    worker = threading.Thread(target=work)
+    worker.start()
+    assert started.wait(60)
+    cancel.set()
+    worker.join(120)
+    assert outcome == {"status": "cancelled"}
+    assert _left(tmp_path / "out") == [] and _report(tmp_path / "out")["status"] == "cancelled"
