@@ -178,8 +178,9 @@ def _summary(report, args) -> None:
     if "wrapper" in out:
         print(f"wrote {Path(args.outdir) / out['wrapper']}")
     if report.command != "validate":
-        print(f"review images in {Path(args.outdir) / 'review'}; report in "
-              f"{Path(args.outdir) / 'report.json'}")
+        page = out.get("review_page") or out.get("contact_sheet")
+        review = f"review in {Path(args.outdir) / page}; " if page else ""
+        print(f"{review}report in {Path(args.outdir) / 'report.json'}")
     else:
         for prim, info in report.faces.items():
             print(f"{prim}: {info['points']} points, {info['triangles']} triangles, "
