@@ -42,7 +42,10 @@ import os
 import shutil
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
+
+import numpy as np
 
 import facedt_usd.usd  # noqa: F401  (registers the USD schema before any stage is opened)
 from facedt_usd import __version__
@@ -50,6 +53,7 @@ from facedt_usd.checks import raise_for
 from facedt_usd.checks.job import JOB_RULES, RunInputs
 from facedt_usd.config import Config
 from facedt_usd.errors import AuthoringError, CancelledError, FaceDTError, StrictError, UsageError
+from facedt_usd.frame import parse_direction
 from facedt_usd.job import Job
 from facedt_usd.mesh import FaceMesh
 from facedt_usd.outputs import REPORT, REVIEW, TIMINGS, OutputFolder
@@ -57,6 +61,7 @@ from facedt_usd.parts import split_ids, split_result
 from facedt_usd.pipeline import PreparedFace, Progress, RunContext, prepare_faces, transfer_target
 from facedt_usd.report import Report
 from facedt_usd.usd.author import file_sha256
+from facedt_usd.weld import unweld_ids, unweld_result, weld_face, weld_ids
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +73,11 @@ def _noop(stage: str, done: int, total: int, message: str = "") -> None:
 
 
 def _config(job: Job, options: dict | None, strict: bool | None) -> Config:
-    cfg = Config.from_dict(job.options)
+    try:
+        cfg = Config.from_dict(job.options)
+    except UsageError as exc:
+        raise UsageError(f"facedt:options: {exc.detail}; fix the job prim's options",
+                         prim=job.job_prim) from None
     cfg = Config.from_dict(options or {}, base=cfg)
     if strict is not None:
         cfg = Config.from_dict({"strict": strict}, base=cfg)
@@ -243,7 +252,7 @@ def _input_file(ref, out: OutputFolder | None, scratch: list) -> str:
 
 
 def _checked_job(command: str, path: str, out: OutputFolder | None, report: Report, *, source,
-                 targets, overrides: dict, origin: str) -> Job:
+                 targets, overrides: dict, origin: str, front=None) -> Job:
     """Read the job and run every input rule (stage, mesh, job, output folder) before any
     work; every problem goes into the report; the first error is raised."""
     from facedt_usd.usd.read import inspect_job
@@ -255,7 +264,7 @@ def _checked_job(command: str, path: str, out: OutputFolder | None, report: Repo
         if job is not None:
             problems += JOB_RULES.run(RunInputs(
                 job, overrides, origin, None if out is None else out.root,
-                _output_names(out) if out is not None else {}))
+                _output_names(out) if out is not None else {}, front))
     for p in problems:
         report.add(p.severity, p.prim, p.message, p.rule)
     raise_for(problems)
@@ -293,8 +302,8 @@ def _strict_inputs(report: Report, cfg: Config) -> None:
 
 
 def _run(command: str, stage, outdir: str | None, stages, *, source=None, targets=None,
-         options=None, strict=None, progress=None, cancel=None, front=None, overrides=None,
-         origin="overrides") -> Report:
+         options=None, strict=None, progress=None, cancel=None, front=None,
+         landmarks_json=None, landmarks=None) -> Report:
     from facedt_usd.usd.inputs import describe_input
 
     track = _Tracker(progress, cancel)
@@ -302,6 +311,10 @@ def _run(command: str, stage, outdir: str | None, stages, *, source=None, target
     out, scratch = None, []
     t0 = time.perf_counter()
     try:
+        if front is not None:
+            parse_direction(front)  # a bad --front is a usage error before any work
+        # read inside the run: a refused landmarks JSON still leaves its report
+        overrides, origin = _overrides(landmarks_json, landmarks)
         ref = describe_input(stage)
         if outdir is not None:
             names = [f"{ref.stem}.facedt.usda", f"{ref.stem}.facedt.usdc"]
@@ -315,7 +328,7 @@ def _run(command: str, stage, outdir: str | None, stages, *, source=None, target
             _claim_outputs(out, ref)
         track.step("read", 0, 1, ref.identifier)
         job = _checked_job(command, _input_file(ref, out, scratch), out, report, source=source,
-                           targets=targets, overrides=overrides or {}, origin=origin)
+                           targets=targets, overrides=overrides, origin=origin, front=front)
         cfg = _config(job, options, strict)
         report.config = cfg.to_dict()
         report.inputs.update({
@@ -330,7 +343,7 @@ def _run(command: str, stage, outdir: str | None, stages, *, source=None, target
             _make_folder(out)
         track.step("read", 1, 1, ref.identifier)
         ctx = RunContext(cfg, report, track, None if out is None else Path(out.root),
-                         cancel=track.check, front=front, overrides=dict(overrides or {}))
+                         cancel=track.check, front=front, overrides=dict(overrides))
         stages(job, ctx, out)
         if cfg.strict and report.warnings():
             warn = report.warnings()
@@ -419,11 +432,14 @@ def _process_stages(job: Job, ctx: RunContext, out: OutputFolder) -> None:
     from facedt_usd.usd.author import write_outputs
 
     cfg, report = ctx.config, ctx.report
-    faces = prepare_faces(job, ctx)
+    welded, welds = _welded(job)
+    _welded_overrides(ctx, job, welds)
+    faces = prepare_faces(welded, ctx)
     results = []
     for i, tgt in enumerate(faces[1:]):
         ctx.step("transfer", i, len(faces) - 1, tgt.input.prim_path)
-        results.append(transfer_target(job, ctx, faces[0], tgt))
+        res = transfer_target(welded, ctx, faces[0], tgt)
+        results.append(unweld_result(res, welds[i + 1], welds[0]))
     ctx.step("transfer", len(faces) - 1, len(faces) - 1, "")
     # faces made of several prims: one result per part mesh, in its own local space
     whole = results
@@ -439,16 +455,38 @@ def _process_stages(job: Job, ctx: RunContext, out: OutputFolder) -> None:
             _write_reviews(faces, ctx, out, whole)
 
 
+def _welded(job: Job) -> tuple[Job, list]:
+    """The job the solve runs on (collapsed edges and the targets' unwelded seams welded,
+    zero-area triangles left out: :mod:`facedt_usd.weld`), and per face (source first) the
+    map back (None when the face is unchanged)."""
+    src = weld_face(job.source)
+    tgts = [weld_face(t, seams=True) for t in job.targets]
+    welded = replace(job, source=src[0], targets=tuple(t[0] for t in tgts))
+    return welded, [src[1]] + [t[1] for t in tgts]
+
+
+def _welded_overrides(ctx: RunContext, job: Job, welds: list) -> None:
+    """Landmark ids given for a welded face, renumbered onto its welded vertices."""
+    for face, weld in zip((job.source, *job.targets), welds):
+        if weld is not None and face.prim_path in ctx.overrides:
+            ids = np.asarray(ctx.overrides[face.prim_path], dtype=np.float64).astype(np.int64)
+            ctx.overrides[face.prim_path] = weld_ids(ids, weld)
+
+
 def _landmarks_stages(job: Job, ctx: RunContext, out: OutputFolder) -> None:
     """landmarks -> landmark primvars -> review."""
     from facedt_usd.usd.author import write_landmarks_only
 
     report = ctx.report
-    faces = prepare_faces(job, ctx)
+    welded, welds = _welded(job)
+    _welded_overrides(ctx, job, welds)
+    faces = prepare_faces(welded, ctx)
     ids = {}
-    for f in faces:
+    for f, weld, face in zip(faces, welds, (job.source, *job.targets)):
         v = f.landmarks.vertex_ids.copy()
         v[~f.landmarks.used] = -1
+        v = unweld_ids(v, weld)
+        f = replace(f, input=face)  # split by the original parts
         if f.input.parts:  # a face made of several prims: ids per part mesh
             ids.update(split_ids(v, f.input))
         else:
@@ -519,10 +557,9 @@ def process(stage, outdir: str, *, source: str | None = None,
     (``exc.report`` is the report written), or re-raises KeyboardInterrupt / a callback's
     exception after writing the report.
     """
-    overrides, origin = _overrides(landmarks_json, landmarks)
     return _run("process", stage, outdir, _process_stages, source=source, targets=targets,
                 options=options, strict=strict, progress=progress, cancel=cancel, front=front,
-                overrides=overrides, origin=origin)
+                landmarks_json=landmarks_json, landmarks=landmarks)
 
 
 def landmarks(stage, outdir: str, *, source: str | None = None,
@@ -532,19 +569,20 @@ def landmarks(stage, outdir: str, *, source: str | None = None,
               cancel=None) -> Report:
     """Detect landmarks on every face; write review images and the landmark primvars only.
     Parameters as for :func:`process`."""
-    overrides, origin = _overrides(landmarks_json, landmarks)
     return _run("landmarks", stage, outdir, _landmarks_stages, source=source, targets=targets,
                 options=options, strict=strict, progress=progress, cancel=cancel, front=front,
-                overrides=overrides, origin=origin)
+                landmarks_json=landmarks_json, landmarks=landmarks)
 
 
 def validate(stage, *, source: str | None = None, targets: list[str] | None = None,
-             options: dict | None = None, strict: bool | None = None) -> Report:
+             options: dict | None = None, strict: bool | None = None,
+             landmarks_json: str | None = None, landmarks: dict | None = None) -> Report:
     """Run every input rule ``process`` runs before its solve (the SkelRoot check of the
-    targets included) and report every finding at once; nothing is written. ``stage`` is a
-    path or a Usd.Stage, as for :func:`process`.
+    targets included, the landmark ids given as for :func:`process`) and report every finding
+    at once; nothing is written. ``stage`` is a path or a Usd.Stage, as for :func:`process`.
 
     Raises the first error's FaceDTError (exit code) with the full report as ``exc.report``.
     """
     return _run("validate", stage, None, _validate_stages, source=source, targets=targets,
-                options=options, strict=strict)
+                options=options, strict=strict, landmarks_json=landmarks_json,
+                landmarks=landmarks)
