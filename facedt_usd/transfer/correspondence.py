@@ -10,11 +10,12 @@ triangles too); source marker vertex ``k`` is held on (near) target marker verte
     + w_C · E_closest (each source vertex to its closest compatible target surface point)
 
 is minimized first with ``w_C = 0`` and then once per entry of the ``w_C`` schedule, with the
-closest points recomputed each time. Vertex-only steps (the default for every step) take each
-triangle's in-plane affine map (:func:`~facedt_usd.transfer.sparse.surface_gradient_operator`)
-and measure both terms on the displacement's gradient, so the rest shape is the exact minimum:
-a third of the unknowns and a sparser matrix, about 5x cheaper to factor, with the benchmarks'
-skin errors unchanged (docs/transfer.md). ``w_C`` only adds to the diagonal of the vertex block,
+closest points recomputed each time. Vertex-only steps (``fourth_vertex_steps`` below the
+schedule's length; the default is the paper's unknowns in every step) take each triangle's
+in-plane affine map (:func:`~facedt_usd.transfer.sparse.surface_gradient_operator`) and measure
+both terms on the displacement's gradient, so the rest shape is the exact minimum: a third of
+the unknowns and a sparser matrix, about 5x cheaper to factor (docs/transfer.md has what it
+costs in accuracy). ``w_C`` only adds to the diagonal of the vertex block,
 so the normal matrix's structure and its smoothness/identity part are built once; each step
 only adds a diagonal. A step whose ``w_C`` is at most ``factor_reuse_ratio`` × the last factored
 one (or below 1 % of the mean diagonal after the ``w_C = 0`` factor) is solved by block CG
@@ -60,11 +61,11 @@ from facedt_usd.config import CorrespondenceConfig
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.geometry import (
     barycentric,
-    spread_subset,
     closest_points_on_mesh,
     edge_lengths,
     fourth_vertices,
     min_altitude,
+    spread_subset,
     triangle_normals,
 )
 from facedt_usd.mesh import FaceMesh
@@ -519,7 +520,10 @@ def _solve_step(fit: _Fit, mat, rhs, w_c, cfg, solver, names):
     tf = time.perf_counter()
     xf, how = None, "factor"
     ratio = cfg.factor_reuse_ratio
-    small = fit.prev_w == 0 and w_c <= 0.01 * fit.system.diag_scale and ratio > 0
+    # a small diagonal added to the w_C = 0 factor's matrix (not yet the symmetric rows, which
+    # are not a diagonal: from the w_C = 0 factor CG took 80+ iterations on them)
+    small = (fit.prev_w == 0 and w_c <= 0.01 * fit.system.diag_scale and ratio > 0
+             and not (cfg.symmetric_weight and w_c >= cfg.symmetric_from))
     if fit.fac is not None and w_c > 0 and (small or (
             fit.prev_w > 0 and w_c / fit.prev_w <= ratio)):
         # M(w2) <= (w2/w1) M(w1): the previous factor preconditions CG with a condition
