@@ -73,6 +73,28 @@ class LandmarkConfig:
         ``sdm`` detector: a region stage (eye, brow, mouth) whose points would move by more than
         this fraction of the outer-eye distance (mean) keeps the cascade's points (default
         0.12; on held-out ICT renders the mean move is 1.3-2.8 %, the largest 5.4 %).
+    inward_orientation : float
+        A connected piece whose winding score (facedt_usd/landmarks/facing.py: +1 = a sphere
+        wound outwards, -1 inwards, ~0 double-sided or flat) is below minus this value is drawn
+        reversed, so the render shows its outside (default 0.25), and, if not redrawn, counts
+        as showing its inside in the view check.
+    redraw_inward : bool
+        Draw the pieces wound inwards reversed (default True); off, the view check alone
+        refuses views of their inside.
+    check_views : bool
+        Refuse views that do not show the outside of a face (default True; see
+        docs/landmarks.md "Never a wrong face"). Off only to study the detector alone.
+    view_min_coverage : float
+        A view is refused when less than this fraction of the landmarks' convex hull is covered
+        by the mesh (default 0.5).
+    view_min_bulge : float
+        A view is refused when the nose and mouth are not at least this far (outer-eye
+        distances) nearer the camera than the jaw line: a hollow face is the inside of a
+        surface (default 0.0).
+    view_min_handedness : float
+        A view is refused when the nose tip lies more than minus this value (outer-eye
+        distances) behind the plane of the eyes and mouth, on the side the detection's
+        left/right makes the front: a mirrored detection (default -0.02).
     """
 
     detector: str = "sdm"
@@ -87,6 +109,12 @@ class LandmarkConfig:
     min_found_fraction: float = 0.5
     skin_snap: float = 0.01
     region_max_move: float = 0.12
+    inward_orientation: float = 0.25
+    redraw_inward: bool = True
+    check_views: bool = True
+    view_min_coverage: float = 0.5
+    view_min_bulge: float = 0.0
+    view_min_handedness: float = -0.02
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ from scipy.spatial import cKDTree
 from facedt_usd.errors import LandmarkError, MeshError
 from facedt_usd.frame import rotation_to_canonical
 from facedt_usd.landmarks.correct import correct_eyes_mouth, vertex_visibility
+from facedt_usd.landmarks.facing import ViewCheck, check_view, outward_triangles
 from facedt_usd.landmarks.ibug import N_LANDMARKS
 from facedt_usd.landmarks.ibug import mask as subset_mask
 from facedt_usd.landmarks.ids import LandmarkIds
@@ -166,11 +167,28 @@ def _raster_bounds(raster):
     return (tuple(corners[0]), tuple(corners[1]))
 
 
-def _view_search(draw, detector, config, try_orientations: bool, name: str):
+@dataclass
+class _View:
+    """One rendered and detected view of the search."""
+
+    conf: float
+    name: str
+    rot: np.ndarray
+    raster: Raster
+    det: object  # Detection or None
+    check: ViewCheck | None = None
+
+    @property
+    def valid(self) -> bool:
+        return self.det is not None and (self.check is None or self.check.ok)
+
+
+def _view_search(draw, detector, config, try_orientations: bool, name: str, checker):
     """Render and detect in +Z, then (if needed) in every candidate view.
 
-    draw : rotation (3, 3) -> Raster. Returns (best (conf, view, rot, raster, Detection or None),
-    tried: list of {"view", "confidence"}).
+    draw : rotation (3, 3) -> Raster; checker : (Raster, Detection, rot) -> ViewCheck or None
+    (None: not checked). A view whose check fails never wins. Returns (best valid _View or
+    None, best _View by confidence, tried: list of {"view", "confidence"[, "refused"]}).
     """
     tried = []
 
@@ -184,21 +202,34 @@ def _view_search(draw, detector, config, try_orientations: bool, name: str):
             log.debug("%s: view %s: %s", name, view, exc)
         if det is not None and not np.isfinite(np.asarray(det.points, float)).all():
             det, conf = None, 0.0
-        tried.append({"view": view, "confidence": conf})
-        return (conf, view, rot, raster, det)
+        entry = {"view": view, "confidence": conf}
+        chk = None
+        if det is not None and conf >= config.min_confidence:
+            chk = checker(raster, det, rot)
+            if chk is not None and not chk.ok:
+                entry["refused"] = chk.reason
+                log.info("%s: view %s (confidence %.2f) refused: %s", name, view, conf,
+                         chk.reason)
+        tried.append(entry)
+        return _View(conf, view, rot, raster, det, chk)
 
-    best = attempt("+Z", np.eye(3))
-    if try_orientations or best[0] < config.min_confidence:
+    def better(cand, cur):
+        return cand.valid and (cur is None or cand.conf > cur.conf)
+
+    first = attempt("+Z", np.eye(3))
+    top = first
+    best = first if first.valid else None
+    if try_orientations or best is None or best.conf < config.min_confidence:
         for view, rot in candidate_views()[1:]:
             cand = attempt(view, rot)
-            if cand[0] > best[0]:
-                best = cand
-        base_view, base_rot = best[1], best[2]
+            best = cand if better(cand, best) else best
+            top = cand if cand.conf > top.conf else top
+        base = best if best is not None else top
         for kind, deg in _STEPS:
-            cand = attempt(f"{base_view} {kind}{deg:+.0f}", base_rot @ _small_rotation(kind, deg))
-            if cand[0] > best[0]:
-                best = cand
-    return best, tried
+            cand = attempt(f"{base.name} {kind}{deg:+.0f}", base.rot @ _small_rotation(kind, deg))
+            best = cand if better(cand, best) else best
+            top = cand if cand.conf > top.conf else top
+    return best, top, tried
 
 
 def _authored(mesh, pts, override_ids, draw, used_subset) -> LandmarkResult:
@@ -221,11 +252,14 @@ def _authored(mesh, pts, override_ids, draw, used_subset) -> LandmarkResult:
         view_rotation=np.eye(3), vertex_pixels=detected.copy())
 
 
-def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask):
+def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
+               oriented):
     """Detected pixels -> vertex ids: ring search, lift, eye/mouth correction, onto the skin.
 
     view_pts : (n, 3) points in the view; raster : its render of ``tris`` (t, 3); detected
-    (68, 2); vmask : (T,) bool skin triangles of ``mesh.triangles``. Returns a dict of the
+    (68, 2); vmask : (T,) bool skin triangles of ``mesh.triangles``; oriented : (T, 3) those
+    triangles with the winding of inward pieces reversed (:func:`facing.outward_triangles`).
+    Returns a dict of the
     :class:`LandmarkResult` fields it decides (refined, moved, vertex_ids, corrected,
     correction, moved_onto_skin, not_found).
     """
@@ -235,7 +269,7 @@ def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vm
     corrected = np.zeros(N_LANDMARKS, bool)
     ids = local
     if config.correct_eyes_mouth:
-        vis_raster = render(view_pts, mesh.triangles[vmask],
+        vis_raster = render(view_pts, oriented[vmask],
                             resolution=render_config.resolution, margin=render_config.margin,
                             bounds=_raster_bounds(raster))
         vis = vertex_visibility(vis_raster, view_pts)
@@ -251,6 +285,24 @@ def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vm
     return dict(refined=refined, moved=moved, vertex_ids=ids, corrected=corrected,
                 correction=reasons, moved_onto_skin=np.flatnonzero(to_skin),
                 not_found=np.flatnonzero(~found))
+
+
+def _refuse(name, best, top, tried, config):
+    """Raise the LandmarkError of a search that found no valid view above the threshold."""
+    todo = ("look at the review image; if the mesh is a face, give up to five seed points (eye "
+            "centres, nose tip, mouth corners) or author primvars:facedt:landmarks (68 vertex "
+            "ids, -1 = unused) on the mesh or in a landmarks JSON")
+    if top.check is not None and not top.check.ok:
+        raise LandmarkError(
+            f"no view shows the outside of a face: the best-scoring view {top.name} (confidence "
+            f"{top.conf:.2f}) was refused because {top.check.reason}; check the mesh's normals "
+            "(winding) and its front and up axes, then " + todo, prim=name)
+    conf = 0.0 if best is None else best.conf
+    view = top.name if best is None else best.name
+    raise LandmarkError(
+        f"landmark confidence {max(conf, top.conf if top.check is None else 0.0):.2f} is below "
+        f"landmarks.min_confidence {config.min_confidence:.2f} (best of {len(tried)} view(s), "
+        f"{view}); " + todo, prim=name)
 
 
 def locate_landmarks(mesh, canonical_points, detector, config, render_config,
@@ -297,7 +349,17 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
         if tm.shape != (len(mesh.triangles),):
             raise MeshError(f"triangle_mask must be ({len(mesh.triangles)},) bool", prim=name)
         tri_index = np.flatnonzero(tm)
-    tris = mesh.triangles[tri_index]
+    # draw the outside of every piece whose winding is known to point inwards (facing.py)
+    oriented, flipped, scores = outward_triangles(
+        pts, mesh.triangles, mesh.triangle_components,
+        config.inward_orientation if config.redraw_inward else np.inf)
+    # drawn triangles whose piece, as drawn, is wound inwards (none once they are redrawn)
+    piece_score = scores[mesh.triangle_components] * np.where(flipped, -1.0, 1.0)
+    inward = (piece_score < -config.inward_orientation)[tri_index]
+    if flipped.any():
+        log.info("%s: %d triangles on pieces wound inwards are drawn reversed (their outside)",
+                 name, int(flipped.sum()))
+    tris = oriented[tri_index]
 
     def draw(rot):
         return render(pts @ rot, tris, resolution=render_config.resolution,
@@ -307,21 +369,31 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     if override_ids is not None:
         return _authored(mesh, pts, override_ids, draw, used_subset)
 
-    best, tried = _view_search(draw, detector, config, try_orientations, name)
-    conf, view, rot, raster, det = best
-    if det is None or conf < config.min_confidence:
-        raise LandmarkError(
-            f"landmark confidence {conf:.2f} is below landmarks.min_confidence "
-            f"{config.min_confidence:.2f} (best of {len(tried)} view(s), {view}); look at the "
-            "review image, then author primvars:facedt:landmarks (68 vertex ids, -1 = unused) "
-            "on the mesh or pass a landmarks JSON", prim=name)
+    def checker(raster, det, rot):
+        if not config.check_views:
+            return None
+        d = np.asarray(det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
+        refined, _, found = ring_search(raster.face_id, d, config.max_ring)
+        ids = lift_to_vertices(raster, tris, refined)
+        lifted = np.full((N_LANDMARKS, 3), np.nan)
+        lifted[ids >= 0] = pts[ids[ids >= 0]] @ rot
+        return check_view(raster, d, refined, found, lifted, inward,
+                          min_coverage=config.view_min_coverage,
+                          min_bulge=config.view_min_bulge,
+                          min_handedness=config.view_min_handedness)
+
+    best, top, tried = _view_search(draw, detector, config, try_orientations, name, checker)
+    if best is None or best.conf < config.min_confidence:
+        _refuse(name, best, top, tried, config)
+    conf, view, rot, raster, det = best.conf, best.name, best.rot, best.raster, best.det
     log.info("%s: landmarks from view %s, confidence %.3f", name, view, conf)
 
     detected = np.asarray(det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
     view_pts = pts @ rot
     vmask = (_skin_triangles(mesh) if visibility_mask is None
              else np.asarray(visibility_mask, dtype=bool))
-    lifted = _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask)
+    lifted = _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
+                        oriented)
     ids = lifted["vertex_ids"]
     on_mesh = ids >= 0
     used = used_subset & on_mesh
