@@ -95,6 +95,11 @@ class LandmarkConfig:
         A view is refused when the nose tip lies more than minus this value (outer-eye
         distances) behind the plane of the eyes and mouth, on the side the detection's
         left/right makes the front: a mirrored detection (default -0.02).
+    seed_tolerance : float
+        With seed points: the detection's seed points (eye centroids, nose tip, mouth corners)
+        must lie within this fraction of the seeds' eye distance of the seeds (mean); the
+        ``sdm`` detector falls back to its mean shape placed on the seeds beyond it, other
+        detectors are refused (default 0.25).
     """
 
     detector: str = "sdm"
@@ -115,6 +120,7 @@ class LandmarkConfig:
     view_min_coverage: float = 0.5
     view_min_bulge: float = 0.0
     view_min_handedness: float = -0.02
+    seed_tolerance: float = 0.25
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ from facedt_usd.landmarks.ibug import N_LANDMARKS
 from facedt_usd.landmarks.ibug import mask as subset_mask
 from facedt_usd.landmarks.ids import LandmarkIds
 from facedt_usd.landmarks.refine import lift_to_vertices, ring_search
+from facedt_usd.landmarks.seeds import SEED_LANDMARK, Seeds, seed_error, seed_view
 from facedt_usd.mesh import triangle_normals
 from facedt_usd.raster import Raster, render
 
@@ -95,6 +96,11 @@ class LandmarkResult:
     detector_figures : dict
         The detector's own JSON-able figures (:attr:`Detection.details`), e.g. the SDM's
         classifier score, spread and mirror agreement; empty for authored ids.
+    kind : (68,) str
+        Where each point comes from, for the review: ``"detected"``, ``"corrected"`` (moved
+        by the eye/mouth correction), ``"seeded"`` (a TD's seed vertex, or every point when
+        the detector could not follow the seeds and the mean shape placed on them was used),
+        ``"authored"`` (given ids); ``"unused"`` for authored -1.
     """
 
     detected: np.ndarray
@@ -114,6 +120,7 @@ class LandmarkResult:
     moved_onto_skin: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     not_found: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     detector_figures: dict = field(default_factory=dict)
+    kind: np.ndarray = field(default_factory=lambda: np.full(N_LANDMARKS, "detected", "<U9"))
 
 
 def _small_rotation(kind: str, degrees: float) -> np.ndarray:
@@ -249,7 +256,8 @@ def _authored(mesh, pts, override_ids, draw, used_subset) -> LandmarkResult:
         detected=detected, refined=refined, moved=np.zeros(N_LANDMARKS, bool),
         vertex_ids=ids, corrected=np.zeros(N_LANDMARKS, bool), used=used_subset & ok,
         confidence=1.0, view="override", raster=raster, source="override",
-        view_rotation=np.eye(3), vertex_pixels=detected.copy())
+        view_rotation=np.eye(3), vertex_pixels=detected.copy(),
+        kind=np.where(ok, "authored", "unused").astype("<U9"))
 
 
 def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
@@ -287,6 +295,93 @@ def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vm
                 not_found=np.flatnonzero(~found))
 
 
+def _seeded_view(draw, detector, seeds: Seeds, pts, config, name, checker):
+    """The view and detection the seeds ask for (module docstring of :mod:`seeds`).
+
+    Returns (_View, tried). Raises LandmarkError when the detection does not follow the seeds
+    or the view check refuses the seeded view.
+    """
+    pos = seeds.positions(pts)
+    rot = seed_view(pos)
+    view = "seeds" if rot is not None else "+Z seeded"
+    rot = np.eye(3) if rot is None else rot
+    raster = draw(rot)
+    s2d = {k: raster.project(v @ rot)[0] for k, v in pos.items()}
+    check_seeds = ("check the seeds (eye_right is the subject's right eye, on the left seen from "
+                   "the front; mouth_right likewise) and the mesh's normals, or author "
+                   "primvars:facedt:landmarks")
+    try:
+        if hasattr(detector, "detect_seeded"):
+            det = detector.detect_seeded(raster.image, raster.valid, s2d, config.seed_tolerance)
+        else:
+            det = detector.detect(raster.image, raster.valid)
+    except LandmarkError as exc:
+        raise LandmarkError(f"no face in the view the seeds ask for ({exc}); " + check_seeds,
+                            prim=name) from exc
+    err = seed_error(np.asarray(det.points, dtype=np.float64), s2d)
+    tried = [{"view": view, "confidence": float(det.confidence)}]
+    if not err <= config.seed_tolerance:
+        raise LandmarkError(
+            f"the detector's face does not follow the seeds ({err:.2f} x their scale apart, "
+            f"more than landmarks.seed_tolerance {config.seed_tolerance}); give all five "
+            "seeds, or " + check_seeds, prim=name)
+    chk = checker(raster, det, rot)
+    if chk is not None and not chk.ok:
+        tried[0]["refused"] = chk.reason
+        raise LandmarkError(
+            f"the view the seeds ask for is not the outside of a face: {chk.reason}; "
+            + check_seeds, prim=name)
+    return _View(float(det.confidence), view, rot, raster, det, chk), tried
+
+
+def _drawn_triangles(mesh, pts, triangle_mask, config):
+    """(tris (d, 3) drawn, oriented (T, 3) all, inward (d,) bool) for the detection renders.
+
+    Pieces wound inwards are reversed (drawn from outside, facing.py) unless
+    ``config.redraw_inward`` is off; ``inward`` marks drawn triangles whose piece, as drawn,
+    is wound inwards (none once they are redrawn). ``triangle_mask`` (T,) bool selects the
+    drawn triangles (default all).
+    """
+    name = mesh.name
+    tri_index = np.arange(len(mesh.triangles))
+    if triangle_mask is not None:
+        tm = np.asarray(triangle_mask, dtype=bool)
+        if tm.shape != (len(mesh.triangles),):
+            raise MeshError(f"triangle_mask must be ({len(mesh.triangles)},) bool", prim=name)
+        tri_index = np.flatnonzero(tm)
+    # draw the outside of every piece whose winding is known to point inwards (facing.py)
+    oriented, flipped, scores = outward_triangles(
+        pts, mesh.triangles, mesh.triangle_components,
+        config.inward_orientation if config.redraw_inward else np.inf)
+    # drawn triangles whose piece, as drawn, is wound inwards (none once they are redrawn)
+    piece_score = scores[mesh.triangle_components] * np.where(flipped, -1.0, 1.0)
+    inward = (piece_score < -config.inward_orientation)[tri_index]
+    if flipped.any():
+        log.info("%s: %d triangles on pieces wound inwards are drawn reversed (their outside)",
+                 name, int(flipped.sum()))
+    return oriented[tri_index], oriented, inward
+
+
+
+def _checker(pts, tris, inward, config):
+    """``check(raster, detection, rot) -> ViewCheck or None`` (None: ``config.check_views`` off)."""
+
+    def check(raster, det, rot):
+        if not config.check_views:
+            return None
+        d = np.asarray(det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
+        refined, _, found = ring_search(raster.face_id, d, config.max_ring)
+        ids = lift_to_vertices(raster, tris, refined)
+        lifted = np.full((N_LANDMARKS, 3), np.nan)
+        lifted[ids >= 0] = pts[ids[ids >= 0]] @ rot
+        return check_view(raster, d, refined, found, lifted, inward,
+                          min_coverage=config.view_min_coverage,
+                          min_bulge=config.view_min_bulge,
+                          min_handedness=config.view_min_handedness)
+
+    return check
+
+
 def _refuse(name, best, top, tried, config):
     """Raise the LandmarkError of a search that found no valid view above the threshold."""
     todo = ("look at the review image; if the mesh is a face, give up to five seed points (eye "
@@ -307,7 +402,8 @@ def _refuse(name, best, top, tried, config):
 
 def locate_landmarks(mesh, canonical_points, detector, config, render_config,
                      override_ids=None, try_orientations: bool = False,
-                     triangle_mask=None, visibility_mask=None) -> LandmarkResult:
+                     triangle_mask=None, visibility_mask=None,
+                     seeds: Seeds | None = None) -> LandmarkResult:
     """Landmarks of one face.
 
     Parameters
@@ -329,6 +425,10 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
         Triangles that decide which vertices are visible for the eye/mouth correction (default:
         the largest-area connected piece, i.e. the skin, so eyelashes, tear and occlusion
         shells in front of the eyes never hide the lid margin).
+    seeds : Seeds, optional
+        Up to five TD-given points (:meth:`Seeds.parse`): they pick the view and start the
+        detector; the view search and ``config.min_confidence`` are skipped (the seeds vouch
+        for the face), the view check is not.
 
     Raises
     ------
@@ -343,24 +443,7 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     if pts.shape != (mesh.n_points, 3) or not np.isfinite(pts).all():
         raise MeshError(f"canonical points must be finite ({mesh.n_points}, 3), got "
                         f"{pts.shape}", prim=name)
-    tri_index = np.arange(len(mesh.triangles))
-    if triangle_mask is not None:
-        tm = np.asarray(triangle_mask, dtype=bool)
-        if tm.shape != (len(mesh.triangles),):
-            raise MeshError(f"triangle_mask must be ({len(mesh.triangles)},) bool", prim=name)
-        tri_index = np.flatnonzero(tm)
-    # draw the outside of every piece whose winding is known to point inwards (facing.py)
-    oriented, flipped, scores = outward_triangles(
-        pts, mesh.triangles, mesh.triangle_components,
-        config.inward_orientation if config.redraw_inward else np.inf)
-    # drawn triangles whose piece, as drawn, is wound inwards (none once they are redrawn)
-    piece_score = scores[mesh.triangle_components] * np.where(flipped, -1.0, 1.0)
-    inward = (piece_score < -config.inward_orientation)[tri_index]
-    if flipped.any():
-        log.info("%s: %d triangles on pieces wound inwards are drawn reversed (their outside)",
-                 name, int(flipped.sum()))
-    tris = oriented[tri_index]
-
+    tris, oriented, inward = _drawn_triangles(mesh, pts, triangle_mask, config)
     def draw(rot):
         return render(pts @ rot, tris, resolution=render_config.resolution,
                       margin=render_config.margin)
@@ -369,22 +452,14 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     if override_ids is not None:
         return _authored(mesh, pts, override_ids, draw, used_subset)
 
-    def checker(raster, det, rot):
-        if not config.check_views:
-            return None
-        d = np.asarray(det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
-        refined, _, found = ring_search(raster.face_id, d, config.max_ring)
-        ids = lift_to_vertices(raster, tris, refined)
-        lifted = np.full((N_LANDMARKS, 3), np.nan)
-        lifted[ids >= 0] = pts[ids[ids >= 0]] @ rot
-        return check_view(raster, d, refined, found, lifted, inward,
-                          min_coverage=config.view_min_coverage,
-                          min_bulge=config.view_min_bulge,
-                          min_handedness=config.view_min_handedness)
-
-    best, top, tried = _view_search(draw, detector, config, try_orientations, name, checker)
-    if best is None or best.conf < config.min_confidence:
-        _refuse(name, best, top, tried, config)
+    checker = _checker(pts, tris, inward, config)
+    if seeds is not None:
+        best, tried = _seeded_view(draw, detector, seeds, pts, config, name, checker)
+    else:
+        best, top, tried = _view_search(draw, detector, config, try_orientations, name,
+                                        checker)
+        if best is None or best.conf < config.min_confidence:
+            _refuse(name, best, top, tried, config)
     conf, view, rot, raster, det = best.conf, best.name, best.rot, best.raster, best.det
     log.info("%s: landmarks from view %s, confidence %.3f", name, view, conf)
 
@@ -395,6 +470,14 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     lifted = _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
                         oriented)
     ids = lifted["vertex_ids"]
+    kind = np.where(lifted["corrected"], "corrected", "detected").astype("<U9")
+    if seeds is not None:
+        if det.details.get("seed_fallback"):
+            kind[:] = "seeded"
+        for sname, v in seeds.ids.items():
+            if SEED_LANDMARK[sname] is not None:
+                ids[SEED_LANDMARK[sname]] = v
+                kind[SEED_LANDMARK[sname]] = "seeded"
     on_mesh = ids >= 0
     used = used_subset & on_mesh
     n_sub = int(used_subset.sum())
@@ -411,4 +494,4 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     return LandmarkResult(
         detected=detected, used=used, confidence=conf, view=view, raster=raster,
         source="detector", view_rotation=np.asarray(rot, dtype=np.float64), vertex_pixels=vpix,
-        views_tried=tried, detector_figures=dict(det.details), **lifted)
+        views_tried=tried, detector_figures=dict(det.details), kind=kind, **lifted)

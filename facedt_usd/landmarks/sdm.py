@@ -292,9 +292,8 @@ class SDMDetector:
         shape = m.run_fine(image, best[0], early)
         return shape, m.score(image, shape), best[2]
 
-    def detect(self, image: np.ndarray, valid: np.ndarray) -> Detection:
-        """image (H, W) uint8, valid (H, W) bool -> Detection (68 points, confidence)."""
-        t0 = time.perf_counter()
+    @staticmethod
+    def _inputs(image, valid):
         image = np.ascontiguousarray(image, dtype=np.uint8)
         valid = np.asarray(valid, dtype=bool)
         if image.ndim != 2 or image.shape != valid.shape:
@@ -302,9 +301,60 @@ class SDMDetector:
                                 f"got {image.shape} and {valid.shape}")
         if valid.sum() < 64:
             raise LandmarkError("the render covers almost no pixels: nothing to detect on")
+        return image, valid
+
+    def detect(self, image: np.ndarray, valid: np.ndarray) -> Detection:
+        """image (H, W) uint8, valid (H, W) bool -> Detection (68 points, confidence)."""
+        t0 = time.perf_counter()
+        image, valid = self._inputs(image, valid)
+        shape, sc, hyp = self._best(image, valid)
+        fimg = np.ascontiguousarray(image[:, ::-1])
+        fval = np.ascontiguousarray(valid[:, ::-1])
+        fshape, fsc, _ = self._best(fimg, fval, only=hyp)
+        return self._finish(image, fimg, shape, sc, fshape, fsc, {"hypothesis": int(hyp)}, t0)
+
+    def detect_seeded(self, image: np.ndarray, valid: np.ndarray, seeds: dict,
+                      tolerance: float = 0.25) -> Detection:
+        """Detection started from seed points instead of the silhouette hypotheses.
+
+        seeds : {name: (x, y) pixel} with names of :data:`facedt_usd.landmarks.seeds.SEED_NAMES`
+        (two or more). The mean shape is placed on them by the least-squares similarity of its
+        own seed points (eye centroids, nose tip 30, mouth corners 48/54) and the fine stages
+        run from there (the coarse stages, trained for far starts, are skipped); the mirrored
+        run starts from the mirrored placement. If the result's seed points stray from the
+        seeds by more than ``tolerance`` x the seeds' scale (mean), the placed mean shape is
+        returned instead (``details["seed_fallback"]``: the face is unlike what the cascade
+        learned, the seeds are trusted). Confidence as in :meth:`detect`.
+        """
+        from facedt_usd.landmarks.seeds import seed_anchors, seed_error
+
+        t0 = time.perf_counter()
+        image, valid = self._inputs(image, valid)
+        m = self.model
+        names = [n for n in seeds]
+        src = seed_anchors(m.mean_shape, names)
+        dst = np.array([seeds[n] for n in names], dtype=np.float64)
+        start = apply_affine(similarity(src, dst), m.mean_shape)
+        shape = m.run_fine(image, start)
+        sc = m.score(image, shape)
+        w = image.shape[1]
+        fimg = np.ascontiguousarray(image[:, ::-1])
+        fshape = m.run_fine(fimg, mirror_points(start, w))
+        fsc = m.score(fimg, fshape)
+        det = self._finish(image, fimg, shape, sc, fshape, fsc, {"seeded": names}, t0)
+        err = seed_error(det.points, seeds)
+        det.details["seed_error"] = round(err, 4)
+        if err > tolerance:
+            det.details["seed_fallback"] = True
+            return Detection(points=start, confidence=det.confidence, details=det.details)
+        return det
+
+    def _finish(self, image, fimg, shape, sc, fshape, fsc, details, t0) -> Detection:
+        """Spread, mirror agreement, averaging, region stages and confidence of a cascade
+        result ``shape`` (68, 2) (classifier ``sc``) and its mirrored run ``fshape`` (on
+        ``fimg``, the flipped image; classifier ``fsc``)."""
         m = self.model
         cal = m.calibration
-        shape, sc, hyp = self._best(image, valid)
         # spread: re-run the later fine stages from perturbed starts
         c = shape.mean(axis=0)
         ext = extent(shape)
@@ -316,9 +366,6 @@ class SDMDetector:
         spread = float(np.mean([np.linalg.norm(r - shape, axis=1).mean() for r in runs]) / eye)
         # mirror agreement
         w = image.shape[1]
-        fimg = np.ascontiguousarray(image[:, ::-1])
-        fval = np.ascontiguousarray(valid[:, ::-1])
-        fshape, fsc, _ = self._best(fimg, fval, only=hyp)
         back = mirror_points(fshape, w)
         mirror = float(np.linalg.norm(back - shape, axis=1).mean() / eye)
         direct = np.mean([shape] + runs, axis=0)
@@ -335,14 +382,12 @@ class SDMDetector:
         p_mirror = float(np.exp(-((mirror / cal.get("mirror0", 0.06)) ** 2)))
         conf = float(np.clip(p_cls * p_spread * p_mirror, 0.0, 1.0))
         ms = (time.perf_counter() - t0) * 1e3
-        details = {"hypothesis": int(hyp), "classifier": round(float(s_cls), 4),
-                   "spread": round(spread, 5),
-                   "mirror": round(mirror, 5), "p_classifier": round(float(p_cls), 4),
-                   "p_spread": round(p_spread, 4), "p_mirror": round(p_mirror, 4),
-                   "ms": round(ms, 2), "model_version": FORMAT_VERSION,
-                   "model_sha256": m.sha256[:12], "regions": regions,
-                   "regions_skipped": skipped}
+        details = dict(details, classifier=round(float(s_cls), 4),
+                       spread=round(spread, 5),
+                       mirror=round(mirror, 5), p_classifier=round(float(p_cls), 4),
+                       p_spread=round(p_spread, 4), p_mirror=round(p_mirror, 4),
+                       ms=round(ms, 2), model_version=FORMAT_VERSION,
+                       model_sha256=m.sha256[:12], regions=regions,
+                       regions_skipped=skipped)
         log.debug("sdm detection: %s", details)
         return Detection(points=points, confidence=conf, details=details)
-
-
