@@ -4,9 +4,16 @@
     facedt-usd landmarks shot.usda [-o OUTDIR] ...
     facedt-usd validate shot.usda
     facedt-usd detectors
+    facedt-usd batch MANIFEST -o OUTROOT [--jobs N]      (facedt_usd.batch)
+    facedt-usd farm MANIFEST -o OUTROOT --engine opencue (facedt_usd.farm)
 
 Exit codes are those of :mod:`facedt_usd.errors` (0 success, 2 usage, 3 input, 4 job, 5 mesh,
-6 landmarks, 7 correspondence, 8 transfer, 9 authoring, 10 strict, 1 a bug).
+6 landmarks, 7 correspondence, 8 transfer, 9 authoring, 10 strict, 1 a bug, 130 SIGINT,
+143 SIGTERM).
+
+``--json`` prints the report document (the one written to ``report.json``, see
+:mod:`facedt_usd.report`) on stdout, on success and on failure alike; an error found before the
+run starts (a bad flag) gives the same document with ``status: "failed"`` and empty sections.
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
 import time
 from pathlib import Path
@@ -24,18 +32,21 @@ from facedt_usd.errors import FaceDTError, UsageError
 log = logging.getLogger("facedt_usd.cli")
 
 
-class _ArgumentParser(argparse.ArgumentParser):
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse that raises UsageError (exit 2, one line) instead of exiting; shared by every
+    console tool."""
+
     def error(self, message):  # exit code 2 like UsageError, one line, no traceback
         self.print_usage(sys.stderr)
         raise UsageError(message)
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _ArgumentParser(prog="facedt-usd", description=(
+    p = ArgumentParser(prog="facedt-usd", description=(
         "Transfer facial blend shapes from a source character to target faces of any topology, "
         "fully automatically."))
     p.add_argument("--version", action="version", version=f"facedt-usd {__version__}")
-    sub = p.add_subparsers(dest="command", parser_class=_ArgumentParser)
+    sub = p.add_subparsers(dest="command", parser_class=ArgumentParser)
 
     def common(sp, outdir=True):
         sp.add_argument("stage", help="input stage (.usda, .usdc, .usdz); never modified")
@@ -59,9 +70,16 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--front", help="world direction the faces look towards (+Z, -Y, ...)")
         sp.add_argument("--landmarks-json", metavar="FILE",
                         help='{"/prim/path": [68 vertex ids]} used instead of detection')
-    sp = sub.add_parser("validate", help="read the job and check the meshes; writes nothing")
+    sp = sub.add_parser("validate", help="run every input check process runs before its solve "
+                        "and list every problem at once; writes nothing")
     common(sp, outdir=False)
+    sp.add_argument("--list-rules", action="store_true",
+                    help="print the checks (name and one-line description) in run order")
     sub.add_parser("detectors", help="list the available landmark detectors")
+    # delegated to their own console tools (facedt_usd.batch / facedt_usd.farm main())
+    sub.add_parser("batch", help="run a JSON manifest of shots on a local process pool",
+                   add_help=False)
+    sub.add_parser("farm", help="write (or submit) a manifest as a render-farm job", add_help=False)
     return p
 
 
@@ -99,7 +117,7 @@ class _ProgressPrinter:
         sys.stderr.flush()
 
 
-def _setup_logging(verbose: int, quiet: bool) -> None:
+def setup_logging(verbose: int, quiet: bool) -> None:
     level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO
                                            if verbose else logging.WARNING)
     root = logging.getLogger("facedt_usd")
@@ -111,9 +129,44 @@ def _setup_logging(verbose: int, quiet: bool) -> None:
     root.propagate = False
 
 
+def _print_json(report) -> None:
+    print(json.dumps(report.to_dict(), indent=2, sort_keys=True))
+
+
+def _failure_report(exc, args, argv):
+    """The report of a run that failed: the one the API wrote, or (an error before the run) a
+    report of the same shape."""
+    report = getattr(exc, "report", None)
+    if report is None:
+        from facedt_usd.report import Report
+
+        command = getattr(args, "command", None) or next(
+            (a for a in (argv or sys.argv[1:]) if a in ("process", "landmarks", "validate")),
+            "process")
+        report = Report(command=command, status="failed", exit_code=exc.exit_code,
+                        error=exc.to_dict())
+    return report
+
+
+def _wants_json(args, argv) -> bool:
+    if args is not None:
+        return bool(getattr(args, "json", False))
+    return "--json" in (argv if argv is not None else sys.argv[1:])
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM (a farm killing the job): handled like SIGINT, exit code 143."""
+
+    exit_code = 143
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
 def _summary(report, args) -> None:
     if args.json:
-        print(json.dumps(report.to_dict(), indent=2, sort_keys=True))
+        _print_json(report)
         return
     if args.quiet:
         return
@@ -121,7 +174,7 @@ def _summary(report, args) -> None:
         print(str(f))
     out = report.outputs
     if "wrapper" in out:
-        print(f"wrote {out['wrapper']}")
+        print(f"wrote {Path(args.outdir) / out['wrapper']}")
     if report.command != "validate":
         print(f"review images in {Path(args.outdir) / 'review'}; report in "
               f"{Path(args.outdir) / 'report.json'}")
@@ -131,11 +184,43 @@ def _summary(report, args) -> None:
                   f"{len(info['blend_shapes'])} blend shapes")
 
 
+def _list_rules() -> None:
+    from facedt_usd.checks.job import JOB_RULES
+    from facedt_usd.checks.mesh import MESH_RULES
+    from facedt_usd.usd.rules import STAGE_RULES
+
+    for kind, rules in (("stage", STAGE_RULES), ("mesh", MESH_RULES), ("job", JOB_RULES)):
+        for name, text in rules.describe():
+            print(f"{kind:<6} {name:<26} {text}")
+
+
+def _validate_failed(exc: FaceDTError, args) -> None:
+    """validate: every finding of a refused shot (stdout), the report document with --json."""
+    report = getattr(exc, "report", None)
+    if report is None:
+        return
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2, sort_keys=True))
+    elif not args.quiet:
+        for f in report.findings:
+            print(str(f))
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the console script; returns the exit code."""
     from facedt_usd import api
 
     args = None
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in ("batch", "farm"):  # own console tools with their own options
+        import importlib
+        return importlib.import_module(f"facedt_usd.{argv[0]}").main(
+            argv[1:], prog=f"facedt-usd {argv[0]}")
+    previous = None
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread (main() called from a thread)
+        pass
     try:
         args = _parser().parse_args(argv)
         if not args.command:
@@ -146,8 +231,11 @@ def main(argv: list[str] | None = None) -> int:
             for name in available_detectors():
                 print(name)
             return 0
-        _setup_logging(args.verbose, args.quiet)
+        setup_logging(args.verbose, args.quiet)
         options = _options(args.options)
+        if args.command == "validate" and args.list_rules:
+            _list_rules()
+            return 0
         if args.command == "validate":
             report = api.validate(args.stage, source=args.source, targets=args.targets,
                                   options=options, strict=args.strict)
@@ -163,9 +251,19 @@ def main(argv: list[str] | None = None) -> int:
         return report.exit_code
     except FaceDTError as exc:
         sys.stderr.write(f"facedt-usd: error: {exc}\n")
-        if args is not None and getattr(args, "json", False):
-            print(json.dumps(exc.to_dict(), indent=2, sort_keys=True))
+        if _wants_json(args, argv):
+            _print_json(_failure_report(exc, args, argv))
+        elif args is not None and getattr(args, "command", None) == "validate":
+            _validate_failed(exc, args)
         return exc.exit_code
-    except KeyboardInterrupt:
-        sys.stderr.write("facedt-usd: interrupted\n")
-        return 130
+    except KeyboardInterrupt as exc:
+        code = 143 if isinstance(exc, _Terminated) else 130
+        sys.stderr.write(f"facedt-usd: {'terminated' if code == 143 else 'interrupted'}\n")
+        report = getattr(exc, "report", None)
+        if report is not None and _wants_json(args, argv):
+            _print_json(report)
+        return code
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+

@@ -22,6 +22,10 @@ code  class                       meaning
 8     TransferError               the transfer solve failed (singular system, non-finite result)
 9     AuthoringError              output could not be written or failed its evaluation check
 10    StrictError                 ``--strict``: a non-fatal finding was promoted to an error
+11    (batch)                     ``batch``: at least one shot failed (see batch_summary.json)
+12    SubmitError                 ``farm --submit``: the farm scheduler did not take the job
+13    CancelledError              the API caller's ``cancel`` was set (never from the CLI)
+130   (interrupted)               SIGINT / KeyboardInterrupt (143: SIGTERM, from the CLI)
 ====  ==========================  ==========================================================
 """
 
@@ -132,18 +136,36 @@ class StrictError(FaceDTError):
     stage_name = "report"
 
 
+class SubmitError(FaceDTError):
+    """``farm --submit``: no farm scheduler answered, or it refused the job spec."""
+
+    exit_code = 12
+    stage_name = "submit"
+
+
+class CancelledError(FaceDTError):
+    """The caller of :func:`facedt_usd.api.process` (or ``landmarks``) set its ``cancel``; the
+    run stopped between two stages, wrote nothing at the final names and a report with
+    ``status: "cancelled"``."""
+
+    exit_code = 13
+    stage_name = "cancel"
+
+
+#: one code per class; subclasses (LandmarkIdsError) share their parent's code
 EXIT_CODES = {
     cls.__name__: cls.exit_code
     for cls in (
         UsageError,
         InputError,
         JobError,
-        LandmarkIdsError,
         MeshError,
         LandmarkError,
         CorrespondenceError,
         TransferError,
         AuthoringError,
         StrictError,
+        SubmitError,
+        CancelledError,
     )
 }

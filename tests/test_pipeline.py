@@ -16,7 +16,14 @@ import numpy as np
 import pytest
 
 from facedt_usd import api, cli
-from facedt_usd.errors import AuthoringError, InputError, JobError, LandmarkError, UsageError
+from facedt_usd.errors import (
+    AuthoringError,
+    InputError,
+    JobError,
+    LandmarkError,
+    LandmarkIdsError,
+    UsageError,
+)
 from tests.fixtures.make_fixtures import ellipsoid as _ellipsoid
 from tests.fixtures.make_fixtures import sparse_blend_shape, template_landmarks
 
@@ -117,7 +124,7 @@ def test_process_authors_every_shape_and_leaves_input_untouched(tmp_path):
     report = api.process(str(shot), str(out), options={"output.review": False})
     assert _digest(tmp_path) == before
     assert report.exit_code == 0
-    wrapper = report.outputs["wrapper"]
+    wrapper = report.path("wrapper")
     shapes = read_offsets(wrapper, "/World/Tgt/Face")
     assert sorted(shapes) == sorted(SHAPES)
     # a bump on the source's left side shows up on the target's left side
@@ -145,7 +152,7 @@ def test_face_onto_itself_returns_its_own_shapes(tmp_path):
     shot = make_shot(tmp_path, target_same_as_source=True)
     report = api.process(str(shot), str(tmp_path / "out"), source="/World/Src/Face",
                          targets=["/World/Tgt/Face"], options={"output.review": False})
-    got = read_offsets(report.outputs["wrapper"], "/World/Tgt/Face")
+    got = read_offsets(report.path("wrapper"), "/World/Tgt/Face")
     src_pts, _, _ = ellipsoid(28, 20)
     size = np.linalg.norm(src_pts.max(0) - src_pts.min(0))
     for name, c in SHAPES.items():
@@ -159,7 +166,7 @@ def test_outputs_are_byte_identical_on_rerun(tmp_path):
     a = api.process(str(shot), str(tmp_path / "a"), options={"output.review": False})
     b = api.process(str(shot), str(tmp_path / "b"), options={"output.review": False})
     for key in ("wrapper", "delta"):
-        assert Path(a.outputs[key]).read_bytes() == Path(b.outputs[key]).read_bytes()
+        assert Path(a.path(key)).read_bytes() == Path(b.path(key)).read_bytes()
 
 
 def test_cli_exit_codes(tmp_path, capsys):
@@ -175,16 +182,16 @@ def test_cli_exit_codes(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     assert cli.main(["process", str(shot), "-o", str(blocker / "out")]) == 9
-    assert "cannot create the output folder" in capsys.readouterr().err
+    assert "output folder" in capsys.readouterr().err
     assert cli.main(["validate", str(shot)]) == 0
     assert json.loads((tmp_path / "o" / "report.json").read_text())["exit_code"] == 2
 
 
-def test_bad_landmark_override_is_a_usage_error(tmp_path):
+def test_bad_landmark_override_is_a_landmark_ids_error(tmp_path):
     shot = make_shot(tmp_path)
     bad = tmp_path / "lm.json"
     bad.write_text(json.dumps({"/World/Tgt/Face": [1, 2, 3]}))
-    with pytest.raises(UsageError, match="68 integers"):
+    with pytest.raises(LandmarkIdsError, match="/World/Tgt/Face: landmarks JSON .*68 ids"):
         api.process(str(shot), str(tmp_path / "o"), landmarks_json=str(bad))
 
 
@@ -211,7 +218,9 @@ def test_no_face_found_is_a_landmark_error(tmp_path):
     with pytest.raises(AuthoringError, match="not under a SkelRoot") as e:
         api.process(str(tmp_path / "blob.usda"), str(tmp_path / "o2"), targets=["/Loose"])
     report = json.loads((tmp_path / "o2" / "report.json").read_text())
-    assert report["exit_code"] == 9 and "landmarks" not in report["timings"]
+    assert report["exit_code"] == 9 and report["status"] == "failed" and report["faces"] == {}
+    assert "landmarks" not in e.value.report.timings
+    assert not (tmp_path / "o2" / "timings.json").exists()
 
 
 def test_console_script_runs_as_a_subprocess(tmp_path):
@@ -223,18 +232,27 @@ def test_console_script_runs_as_a_subprocess(tmp_path):
     assert (tmp_path / "o" / "shot.facedt.usda").exists()
 
 
-def test_strict_turns_a_warning_into_exit_code_10(tmp_path, monkeypatch, capsys):
-    """A validation finding is a warning; --strict makes it fatal (exit 10) and the report says
-    so. The finding is injected: real outputs validate clean (asserted above)."""
-    import facedt_usd.usd.check as check
-
+def test_strict_turns_a_warning_into_exit_code_10(tmp_path, capsys):
+    """A zero-area triangle is a warning of the input rules (the run goes on); --strict makes
+    it fatal (exit 10) before any landmark or solve work, and the report says so."""
     shot = make_shot(tmp_path)
-    monkeypatch.setattr(check, "validate", lambda path: ["SomeValidator: injected"])
-    report = api.process(str(shot), str(tmp_path / "lenient"), options={"output.review": False})
-    assert report.exit_code == 0 and report.warnings()
+    stage = Usd.Stage.Open(str(shot))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Tgt/Face"))
+    counts = list(mesh.GetFaceVertexCountsAttr().Get()) + [3]
+    idx = list(mesh.GetFaceVertexIndicesAttr().Get()) + [0, 0, 1]
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray(idx))
+    stage.GetRootLayer().Save()
+    report = api.validate(str(shot))
+    assert report.exit_code == 0
+    [warn] = report.warnings()
+    assert warn.stage == "mesh-degenerate-triangles" and warn.prim == "/World/Tgt/Face"
+    assert f"polygon(s) {len(counts) - 1} " in warn.message
     code = cli.main(["process", str(shot), "-o", str(tmp_path / "strict"), "--strict",
                      "--set", "output.review=false", "--json"])
     assert code == 10
     data = json.loads((tmp_path / "strict" / "report.json").read_text())
     assert data["error"]["error"] == "StrictError" and data["exit_code"] == 10
+    assert data["faces"] == {} and data["status"] == "failed"  # stopped before any work
+    assert not (tmp_path / "strict" / "shot.facedt.usda").exists()
     assert '"exit_code": 10' in capsys.readouterr().out

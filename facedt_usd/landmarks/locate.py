@@ -382,22 +382,36 @@ def _checker(pts, tris, inward, config):
     return check
 
 
+def _review(view: _View, tried) -> dict:
+    """The view shown by the failure image (facedt_usd.review.write_failure_review)."""
+    return {"raster": view.raster, "confidence": view.conf, "view": view.name,
+            "views_tried": tried,
+            "points": None if view.det is None else np.asarray(view.det.points, float)}
+
+
 def _refuse(name, best, top, tried, config):
-    """Raise the LandmarkError of a search that found no valid view above the threshold."""
+    """Raise the LandmarkError of a search that found no valid view above the threshold.
+
+    The error carries ``review`` (:func:`_review` of the best-scoring view) for the failure
+    image.
+    """
     todo = ("look at the review image; if the mesh is a face, give up to five seed points (eye "
             "centres, nose tip, mouth corners) or author primvars:facedt:landmarks (68 vertex "
             "ids, -1 = unused) on the mesh or in a landmarks JSON")
     if top.check is not None and not top.check.ok:
-        raise LandmarkError(
+        err = LandmarkError(
             f"no view shows the outside of a face: the best-scoring view {top.name} (confidence "
             f"{top.conf:.2f}) was refused because {top.check.reason}; check the mesh's normals "
             "(winding) and its front and up axes, then " + todo, prim=name)
-    conf = 0.0 if best is None else best.conf
-    view = top.name if best is None else best.name
-    raise LandmarkError(
-        f"landmark confidence {max(conf, top.conf if top.check is None else 0.0):.2f} is below "
-        f"landmarks.min_confidence {config.min_confidence:.2f} (best of {len(tried)} view(s), "
-        f"{view}); " + todo, prim=name)
+    else:
+        conf = 0.0 if best is None else best.conf
+        view = top.name if best is None else best.name
+        err = LandmarkError(
+            f"landmark confidence {max(conf, top.conf if top.check is None else 0.0):.2f} is "
+            f"below landmarks.min_confidence {config.min_confidence:.2f} (best of {len(tried)} "
+            f"view(s), {view}); " + todo, prim=name)
+    err.review = _review(top, tried)
+    raise err
 
 
 def locate_landmarks(mesh, canonical_points, detector, config, render_config,
