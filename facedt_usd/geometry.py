@@ -19,10 +19,12 @@ __all__ = [
     "triangle_normals", "vertex_normals", "edge_lengths", "local_edge", "min_altitude",
     "triangle_frames", "inverse_frames", "fourth_vertices", "deformation_gradients",
     "barycentric", "closest_on_triangles", "closest_points_on_mesh", "first_unique_pairs",
+    "spread_subset",
 ]
 
 _DEGENERATE = 1e-14  # frame area below this × (longest edge)² = degenerate triangle
 _CANDIDATES = 12  # nearest triangle centroids examined per closest-point query
+_BLOCK = 32768  # queries per block of the closest-point search (bounds its temporaries)
 
 
 # --------------------------------------------------------------------------- normals, edges
@@ -227,6 +229,22 @@ def closest_points_on_mesh(
     if tree is None:
         tree = cKDTree(points[triangles].mean(axis=1))
     k = min(_CANDIDATES, len(triangles))
+    closest = np.empty((len(q), 3))
+    triangle = np.empty(len(q), dtype=np.int64)
+    distance = np.empty(len(q))
+    # in blocks of queries: the (block · k, 3) temporaries stay a few tens of MB however
+    # many points are queried (a million-vertex target), same results
+    for lo in range(0, len(q), _BLOCK):
+        hi = min(lo + _BLOCK, len(q))
+        qn = None if query_normals is None else query_normals[lo:hi]
+        closest[lo:hi], triangle[lo:hi], distance[lo:hi] = _closest_block(
+            q[lo:hi], qn, points, triangles, tri_normals, max_distance, min_cos, tree, k)
+    return closest, triangle, distance
+
+
+def _closest_block(q, query_normals, points, triangles, tri_normals, max_distance, min_cos,
+                   tree, k):
+    """:func:`closest_points_on_mesh` for one block of queries."""
     _, cand = tree.query(q, k=k)
     cand = cand.reshape(len(q), k)
     qq = np.repeat(q, k, axis=0)
@@ -246,6 +264,20 @@ def closest_points_on_mesh(
     closest = cp.reshape(len(q), k, 3)[rows, best]
     triangle = np.where(found, cand[rows, best], -1).astype(np.int64)
     return closest, triangle, distance
+
+
+def spread_subset(points: np.ndarray, cell: float) -> np.ndarray:
+    """(r,) int64 sorted ids of an evenly spread subset of ``points`` (n, 3): the
+    lowest-numbered point of every occupied cubic cell of side ``cell`` (all points when
+    ``cell <= 0`` or no two share a cell). Deterministic; the points' order decides only
+    which point of a cell is kept.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if cell <= 0 or len(p) == 0:
+        return np.arange(len(p), dtype=np.int64)
+    key = np.floor((p - p.min(axis=0)) / cell).astype(np.int64)
+    _, first = np.unique(key, axis=0, return_index=True)
+    return np.sort(first).astype(np.int64)
 
 
 # --------------------------------------------------------------------------- marker pairs

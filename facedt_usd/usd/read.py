@@ -21,6 +21,11 @@ job's expression set left out) is a part, in path order; they are merged by
 :func:`facedt_usd.parts.merge_parts` into one FaceInput in the root prim's space
 (``FaceInput.parts`` records them). A source part brings its own UsdSkel blend shapes.
 
+Checks: :func:`inspect_job` runs the stage rules (:mod:`facedt_usd.usd.rules`) on the composed
+stage and the resolved :class:`~facedt_usd.usd.rules.JobPlan`, then reads every mesh's arrays
+unchecked and runs the mesh rules (:mod:`facedt_usd.checks.mesh`) on each before the parts are
+merged; it returns every problem found. :func:`read_job` raises the first error.
+
 Schema version: ``facedt:schemaVersion`` on job prims and on meshes carrying our
 correspondence data, and ``customLayerData["facedt"]["schemaVersion"]`` of facedt outputs
 read back: newer than this code -> JobError (upgrade), older -> read with a logged note.
@@ -42,7 +47,13 @@ from facedt_usd.errors import FaceDTError, InputError, JobError
 from facedt_usd.job import BlendShapeData, FaceInput, Inbetween, Job
 from facedt_usd.landmarks.ids import LandmarkIds
 from facedt_usd.parts import merge_parts
-from facedt_usd.usd.rules import STAGE_RULES, JobPlan, StageSubject, face_meshes
+from facedt_usd.usd.rules import (
+    STAGE_RULES,
+    JobPlan,
+    StageSubject,
+    authored_as_attribute,
+    face_meshes,
+)
 from facedt_usd.usd.schema import FRONT_TOKENS, JOB_TYPE, register
 
 __all__ = ["open_stage", "read_job", "inspect_job", "plan_job", "read_face", "mesh_prims",
@@ -292,7 +303,7 @@ def _read_mesh(stage, prim, path, with_shapes, expressions, cache, require_shape
         landmarks = np.asarray(list(value) if value is not None else [])  # LandmarkIds checks
 
     shapes = ()
-    if with_shapes:
+    if with_shapes and len(points) >= 3:  # fewer: the mesh-points rule refuses the mesh
         shapes = _source_shapes(stage, prim, path, points, expressions, time_samples,
                                 require_shapes)
     return FaceInput(prim_path=path, points=points, face_vertex_counts=counts,
@@ -362,8 +373,15 @@ def _auto_job(stage) -> tuple[str, list[str]]:
 
 
 def _rel_targets(prim, name) -> list[str]:
+    """Forwarded targets of the relationship ``name`` ([] when it is missing or authored as an
+    attribute: the ``job-prim`` rule says so)."""
+    if authored_as_attribute(prim, name):
+        return []
     rel = prim.GetRelationship(name)
-    return [str(p) for p in rel.GetForwardedTargets()] if rel else []
+    try:
+        return [str(p) for p in rel.GetForwardedTargets()] if rel else []
+    except Tf.ErrorException:
+        return []
 
 
 def plan_job(stage, path, source: str | None = None,
@@ -477,9 +495,10 @@ def read_job(path, source: str | None = None, targets: list[str] | None = None,
 
 
 def _auto_targets_for(stage, source: str) -> list[str]:
-    prim = stage.GetPrimAtPath(source)
+    prim = stage.GetPrimAtPath(source) if Sdf.Path.IsValidPathString(source) else None
     if not prim:
-        raise JobError("no such prim on the stage: check the path", prim=source)
+        raise JobError("the source prim is not on the stage: check the path (e.g. with "
+                       "usdview)", prim=source)
     root = _skel_root_of(prim) if prim.IsA(UsdGeom.Mesh) else prim
     topo = _topology(prim) if prim.IsA(UsdGeom.Mesh) else None
     out = []
