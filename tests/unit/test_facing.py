@@ -110,3 +110,21 @@ def test_refusal_corpus_quick_has_no_wrong_face():
     verdicts = dict(r[:2] for r in rows)
     assert verdicts["ict-0 mirrored"] == "found" and verdicts["ict-0 inside"] == "found"
     assert verdicts["sphere as is"] == "refused"
+
+
+def test_a_double_sided_face_seen_from_behind_is_refused_and_its_front_found():
+    """The anime failure: skin open at the back, double-sided, turned away; a confident detector
+    reads the face's inside from +Z. That view must lose to the true front (-Z)."""
+    base = face_mesh()
+    turn = np.diag([-1.0, 1.0, -1.0])
+    p = base.points @ turn
+    both = np.concatenate([base.triangles, base.triangles[:, ::-1]])
+    mesh = FaceMesh.from_triangles(p, both, base.name)
+    res = locate_landmarks(mesh, p, BoxDetector(), LandmarkConfig(), RC)
+    first = res.views_tried[0]
+    assert first["view"] == "+Z" and first["confidence"] > 0.5 and "hollow" in first["refused"]
+    assert res.view.startswith("-Z")
+    plain = locate_landmarks(base, base.points, BoxDetector(), LandmarkConfig(), RC)
+    eye_r = base.points[res.vertex_ids[36:42]].mean(0)
+    assert np.linalg.norm(eye_r - base.points[plain.vertex_ids[36:42]].mean(0)) < 0.05
+    assert eye_r[0] < 0  # the subject's right eye, not swapped
