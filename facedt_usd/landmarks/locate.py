@@ -27,10 +27,12 @@ from scipy.spatial import cKDTree
 from facedt_usd.errors import LandmarkError, MeshError
 from facedt_usd.frame import rotation_to_canonical
 from facedt_usd.landmarks.correct import correct_eyes_mouth, vertex_visibility
+from facedt_usd.landmarks.facing import ViewCheck, check_view, outward_triangles
 from facedt_usd.landmarks.ibug import N_LANDMARKS
 from facedt_usd.landmarks.ibug import mask as subset_mask
 from facedt_usd.landmarks.ids import LandmarkIds
 from facedt_usd.landmarks.refine import lift_to_vertices, ring_search
+from facedt_usd.landmarks.seeds import SEED_LANDMARK, Seeds, seed_error, seed_view
 from facedt_usd.mesh import triangle_normals
 from facedt_usd.raster import Raster, render
 
@@ -94,6 +96,11 @@ class LandmarkResult:
     detector_figures : dict
         The detector's own JSON-able figures (:attr:`Detection.details`), e.g. the SDM's
         classifier score, spread and mirror agreement; empty for authored ids.
+    kind : (68,) str
+        Where each point comes from, for the review: ``"detected"``, ``"corrected"`` (moved
+        by the eye/mouth correction), ``"seeded"`` (a TD's seed vertex, or every point when
+        the detector could not follow the seeds and the mean shape placed on them was used),
+        ``"authored"`` (given ids); ``"unused"`` for authored -1.
     """
 
     detected: np.ndarray
@@ -113,6 +120,7 @@ class LandmarkResult:
     moved_onto_skin: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     not_found: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     detector_figures: dict = field(default_factory=dict)
+    kind: np.ndarray = field(default_factory=lambda: np.full(N_LANDMARKS, "detected", "<U9"))
 
 
 def _small_rotation(kind: str, degrees: float) -> np.ndarray:
@@ -166,11 +174,28 @@ def _raster_bounds(raster):
     return (tuple(corners[0]), tuple(corners[1]))
 
 
-def _view_search(draw, detector, config, try_orientations: bool, name: str):
+@dataclass
+class _View:
+    """One rendered and detected view of the search."""
+
+    conf: float
+    name: str
+    rot: np.ndarray
+    raster: Raster
+    det: object  # Detection or None
+    check: ViewCheck | None = None
+
+    @property
+    def valid(self) -> bool:
+        return self.det is not None and (self.check is None or self.check.ok)
+
+
+def _view_search(draw, detector, config, try_orientations: bool, name: str, checker):
     """Render and detect in +Z, then (if needed) in every candidate view.
 
-    draw : rotation (3, 3) -> Raster. Returns (best (conf, view, rot, raster, Detection or None),
-    tried: list of {"view", "confidence"}).
+    draw : rotation (3, 3) -> Raster; checker : (Raster, Detection, rot) -> ViewCheck or None
+    (None: not checked). A view whose check fails never wins. Returns (best valid _View or
+    None, best _View by confidence, tried: list of {"view", "confidence"[, "refused"]}).
     """
     tried = []
 
@@ -184,21 +209,34 @@ def _view_search(draw, detector, config, try_orientations: bool, name: str):
             log.debug("%s: view %s: %s", name, view, exc)
         if det is not None and not np.isfinite(np.asarray(det.points, float)).all():
             det, conf = None, 0.0
-        tried.append({"view": view, "confidence": conf})
-        return (conf, view, rot, raster, det)
+        entry = {"view": view, "confidence": conf}
+        chk = None
+        if det is not None and conf >= config.min_confidence:
+            chk = checker(raster, det, rot)
+            if chk is not None and not chk.ok:
+                entry["refused"] = chk.reason
+                log.info("%s: view %s (confidence %.2f) refused: %s", name, view, conf,
+                         chk.reason)
+        tried.append(entry)
+        return _View(conf, view, rot, raster, det, chk)
 
-    best = attempt("+Z", np.eye(3))
-    if try_orientations or best[0] < config.min_confidence:
+    def better(cand, cur):
+        return cand.valid and (cur is None or cand.conf > cur.conf)
+
+    first = attempt("+Z", np.eye(3))
+    top = first
+    best = first if first.valid else None
+    if try_orientations or best is None or best.conf < config.min_confidence:
         for view, rot in candidate_views()[1:]:
             cand = attempt(view, rot)
-            if cand[0] > best[0]:
-                best = cand
-        base_view, base_rot = best[1], best[2]
+            best = cand if better(cand, best) else best
+            top = cand if cand.conf > top.conf else top
+        base = best if best is not None else top
         for kind, deg in _STEPS:
-            cand = attempt(f"{base_view} {kind}{deg:+.0f}", base_rot @ _small_rotation(kind, deg))
-            if cand[0] > best[0]:
-                best = cand
-    return best, tried
+            cand = attempt(f"{base.name} {kind}{deg:+.0f}", base.rot @ _small_rotation(kind, deg))
+            best = cand if better(cand, best) else best
+            top = cand if cand.conf > top.conf else top
+    return best, top, tried
 
 
 def _authored(mesh, pts, override_ids, draw, used_subset) -> LandmarkResult:
@@ -218,14 +256,18 @@ def _authored(mesh, pts, override_ids, draw, used_subset) -> LandmarkResult:
         detected=detected, refined=refined, moved=np.zeros(N_LANDMARKS, bool),
         vertex_ids=ids, corrected=np.zeros(N_LANDMARKS, bool), used=used_subset & ok,
         confidence=1.0, view="override", raster=raster, source="override",
-        view_rotation=np.eye(3), vertex_pixels=detected.copy())
+        view_rotation=np.eye(3), vertex_pixels=detected.copy(),
+        kind=np.where(ok, "authored", "unused").astype("<U9"))
 
 
-def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask):
+def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
+               oriented):
     """Detected pixels -> vertex ids: ring search, lift, eye/mouth correction, onto the skin.
 
     view_pts : (n, 3) points in the view; raster : its render of ``tris`` (t, 3); detected
-    (68, 2); vmask : (T,) bool skin triangles of ``mesh.triangles``. Returns a dict of the
+    (68, 2); vmask : (T,) bool skin triangles of ``mesh.triangles``; oriented : (T, 3) those
+    triangles with the winding of inward pieces reversed (:func:`facing.outward_triangles`).
+    Returns a dict of the
     :class:`LandmarkResult` fields it decides (refined, moved, vertex_ids, corrected,
     correction, moved_onto_skin, not_found).
     """
@@ -235,7 +277,7 @@ def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vm
     corrected = np.zeros(N_LANDMARKS, bool)
     ids = local
     if config.correct_eyes_mouth:
-        vis_raster = render(view_pts, mesh.triangles[vmask],
+        vis_raster = render(view_pts, oriented[vmask],
                             resolution=render_config.resolution, margin=render_config.margin,
                             bounds=_raster_bounds(raster))
         vis = vertex_visibility(vis_raster, view_pts)
@@ -253,9 +295,129 @@ def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vm
                 not_found=np.flatnonzero(~found))
 
 
+def _seeded_view(draw, detector, seeds: Seeds, pts, config, name, checker):
+    """The view and detection the seeds ask for (module docstring of :mod:`seeds`).
+
+    Returns (_View, tried). Raises LandmarkError when the detection does not follow the seeds
+    or the view check refuses the seeded view.
+    """
+    pos = seeds.positions(pts)
+    rot = seed_view(pos)
+    view = "seeds" if rot is not None else "+Z seeded"
+    rot = np.eye(3) if rot is None else rot
+    raster = draw(rot)
+    s2d = {k: raster.project(v @ rot)[0] for k, v in pos.items()}
+    check_seeds = ("check the seeds (eye_right is the subject's right eye, on the left seen from "
+                   "the front; mouth_right likewise) and the mesh's normals, or author "
+                   "primvars:facedt:landmarks")
+    try:
+        if hasattr(detector, "detect_seeded"):
+            det = detector.detect_seeded(raster.image, raster.valid, s2d, config.seed_tolerance)
+        else:
+            det = detector.detect(raster.image, raster.valid)
+    except LandmarkError as exc:
+        raise LandmarkError(f"no face in the view the seeds ask for ({exc}); " + check_seeds,
+                            prim=name) from exc
+    err = seed_error(np.asarray(det.points, dtype=np.float64), s2d)
+    tried = [{"view": view, "confidence": float(det.confidence)}]
+    if not err <= config.seed_tolerance:
+        raise LandmarkError(
+            f"the detector's face does not follow the seeds ({err:.2f} x their scale apart, "
+            f"more than landmarks.seed_tolerance {config.seed_tolerance}); give all five "
+            "seeds, or " + check_seeds, prim=name)
+    chk = checker(raster, det, rot)
+    if chk is not None and not chk.ok:
+        tried[0]["refused"] = chk.reason
+        raise LandmarkError(
+            f"the view the seeds ask for is not the outside of a face: {chk.reason}; "
+            + check_seeds, prim=name)
+    return _View(float(det.confidence), view, rot, raster, det, chk), tried
+
+
+def _drawn_triangles(mesh, pts, triangle_mask, config):
+    """(tris (d, 3) drawn, oriented (T, 3) all, inward (d,) bool) for the detection renders.
+
+    Pieces wound inwards are reversed (drawn from outside, facing.py) unless
+    ``config.redraw_inward`` is off; ``inward`` marks drawn triangles whose piece, as drawn,
+    is wound inwards (none once they are redrawn). ``triangle_mask`` (T,) bool selects the
+    drawn triangles (default all).
+    """
+    name = mesh.name
+    tri_index = np.arange(len(mesh.triangles))
+    if triangle_mask is not None:
+        tm = np.asarray(triangle_mask, dtype=bool)
+        if tm.shape != (len(mesh.triangles),):
+            raise MeshError(f"triangle_mask must be ({len(mesh.triangles)},) bool", prim=name)
+        tri_index = np.flatnonzero(tm)
+    # draw the outside of every piece whose winding is known to point inwards (facing.py)
+    oriented, flipped, scores = outward_triangles(
+        pts, mesh.triangles, mesh.triangle_components,
+        config.inward_orientation if config.redraw_inward else np.inf)
+    # drawn triangles whose piece, as drawn, is wound inwards (none once they are redrawn)
+    piece_score = scores[mesh.triangle_components] * np.where(flipped, -1.0, 1.0)
+    inward = (piece_score < -config.inward_orientation)[tri_index]
+    if flipped.any():
+        log.info("%s: %d triangles on pieces wound inwards are drawn reversed (their outside)",
+                 name, int(flipped.sum()))
+    return oriented[tri_index], oriented, inward
+
+
+
+def _checker(pts, tris, inward, config):
+    """``check(raster, detection, rot) -> ViewCheck or None`` (None: ``config.check_views`` off)."""
+
+    def check(raster, det, rot):
+        if not config.check_views:
+            return None
+        d = np.asarray(det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
+        refined, _, found = ring_search(raster.face_id, d, config.max_ring)
+        ids = lift_to_vertices(raster, tris, refined)
+        lifted = np.full((N_LANDMARKS, 3), np.nan)
+        lifted[ids >= 0] = pts[ids[ids >= 0]] @ rot
+        return check_view(raster, d, refined, found, lifted, inward,
+                          min_coverage=config.view_min_coverage,
+                          min_bulge=config.view_min_bulge,
+                          min_handedness=config.view_min_handedness)
+
+    return check
+
+
+def _review(view: _View, tried) -> dict:
+    """The view shown by the failure image (facedt_usd.review.write_failure_review)."""
+    return {"raster": view.raster, "confidence": view.conf, "view": view.name,
+            "views_tried": tried,
+            "points": None if view.det is None else np.asarray(view.det.points, float)}
+
+
+def _refuse(name, best, top, tried, config):
+    """Raise the LandmarkError of a search that found no valid view above the threshold.
+
+    The error carries ``review`` (:func:`_review` of the best-scoring view) for the failure
+    image.
+    """
+    todo = ("look at the review image; if the mesh is a face, give up to five seed points (eye "
+            "centres, nose tip, mouth corners) or author primvars:facedt:landmarks (68 vertex "
+            "ids, -1 = unused) on the mesh or in a landmarks JSON")
+    if top.check is not None and not top.check.ok:
+        err = LandmarkError(
+            f"no view shows the outside of a face: the best-scoring view {top.name} (confidence "
+            f"{top.conf:.2f}) was refused because {top.check.reason}; check the mesh's normals "
+            "(winding) and its front and up axes, then " + todo, prim=name)
+    else:
+        conf = 0.0 if best is None else best.conf
+        view = top.name if best is None else best.name
+        err = LandmarkError(
+            f"landmark confidence {max(conf, top.conf if top.check is None else 0.0):.2f} is "
+            f"below landmarks.min_confidence {config.min_confidence:.2f} (best of {len(tried)} "
+            f"view(s), {view}); " + todo, prim=name)
+    err.review = _review(top, tried)
+    raise err
+
+
 def locate_landmarks(mesh, canonical_points, detector, config, render_config,
                      override_ids=None, try_orientations: bool = False,
-                     triangle_mask=None, visibility_mask=None) -> LandmarkResult:
+                     triangle_mask=None, visibility_mask=None,
+                     seeds: Seeds | None = None) -> LandmarkResult:
     """Landmarks of one face.
 
     Parameters
@@ -277,6 +439,10 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
         Triangles that decide which vertices are visible for the eye/mouth correction (default:
         the largest-area connected piece, i.e. the skin, so eyelashes, tear and occlusion
         shells in front of the eyes never hide the lid margin).
+    seeds : Seeds, optional
+        Up to five TD-given points (:meth:`Seeds.parse`): they pick the view and start the
+        detector; the view search and ``config.min_confidence`` are skipped (the seeds vouch
+        for the face), the view check is not.
 
     Raises
     ------
@@ -291,14 +457,7 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     if pts.shape != (mesh.n_points, 3) or not np.isfinite(pts).all():
         raise MeshError(f"canonical points must be finite ({mesh.n_points}, 3), got "
                         f"{pts.shape}", prim=name)
-    tri_index = np.arange(len(mesh.triangles))
-    if triangle_mask is not None:
-        tm = np.asarray(triangle_mask, dtype=bool)
-        if tm.shape != (len(mesh.triangles),):
-            raise MeshError(f"triangle_mask must be ({len(mesh.triangles)},) bool", prim=name)
-        tri_index = np.flatnonzero(tm)
-    tris = mesh.triangles[tri_index]
-
+    tris, oriented, inward = _drawn_triangles(mesh, pts, triangle_mask, config)
     def draw(rot):
         return render(pts @ rot, tris, resolution=render_config.resolution,
                       margin=render_config.margin)
@@ -307,26 +466,32 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     if override_ids is not None:
         return _authored(mesh, pts, override_ids, draw, used_subset)
 
-    best, tried = _view_search(draw, detector, config, try_orientations, name)
-    conf, view, rot, raster, det = best
-    if det is None or conf < config.min_confidence:
-        err = LandmarkError(
-            f"landmark confidence {conf:.2f} is below landmarks.min_confidence "
-            f"{config.min_confidence:.2f} (best of {len(tried)} view(s), {view}); look at the "
-            "review image, then author primvars:facedt:landmarks (68 vertex ids, -1 = unused) "
-            "on the mesh or pass a landmarks JSON", prim=name)
-        # the best view for the failure image (facedt_usd.review.write_failure_review)
-        err.review = {"raster": raster, "confidence": conf, "view": view, "views_tried": tried,
-                      "points": None if det is None else np.asarray(det.points, float)}
-        raise err
+    checker = _checker(pts, tris, inward, config)
+    if seeds is not None:
+        best, tried = _seeded_view(draw, detector, seeds, pts, config, name, checker)
+    else:
+        best, top, tried = _view_search(draw, detector, config, try_orientations, name,
+                                        checker)
+        if best is None or best.conf < config.min_confidence:
+            _refuse(name, best, top, tried, config)
+    conf, view, rot, raster, det = best.conf, best.name, best.rot, best.raster, best.det
     log.info("%s: landmarks from view %s, confidence %.3f", name, view, conf)
 
     detected = np.asarray(det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
     view_pts = pts @ rot
     vmask = (_skin_triangles(mesh) if visibility_mask is None
              else np.asarray(visibility_mask, dtype=bool))
-    lifted = _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask)
+    lifted = _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
+                        oriented)
     ids = lifted["vertex_ids"]
+    kind = np.where(lifted["corrected"], "corrected", "detected").astype("<U9")
+    if seeds is not None:
+        if det.details.get("seed_fallback"):
+            kind[:] = "seeded"
+        for sname, v in seeds.ids.items():
+            if SEED_LANDMARK[sname] is not None:
+                ids[SEED_LANDMARK[sname]] = v
+                kind[SEED_LANDMARK[sname]] = "seeded"
     on_mesh = ids >= 0
     used = used_subset & on_mesh
     n_sub = int(used_subset.sum())
@@ -346,4 +511,4 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     return LandmarkResult(
         detected=detected, used=used, confidence=conf, view=view, raster=raster,
         source="detector", view_rotation=np.asarray(rot, dtype=np.float64), vertex_pixels=vpix,
-        views_tried=tried, detector_figures=dict(det.details), **lifted)
+        views_tried=tried, detector_figures=dict(det.details), kind=kind, **lifted)
