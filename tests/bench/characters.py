@@ -62,13 +62,15 @@ def load_mh():
                 skin_mask=z["skin_mask"], mpu=float(z["meters_per_unit"]), contacts=con)
 
 
-def _pairs(rest, closed, moving, far, near, upper_axis=1):
-    """Vertex pairs (upper, lower): ``i`` moving, its nearest vertex in ``closed`` within
-    ``near`` and more than ``far`` away at rest; the upper one is the higher at rest."""
+def _pairs(rest, closed, moving, far, near, allowed, upper_axis=1):
+    """Vertex pairs (upper, lower): ``i`` moving, its nearest ``allowed`` vertex in ``closed``
+    within ``near`` and more than ``far`` away at rest; the upper one is the higher at rest."""
     from scipy.spatial import cKDTree
 
     ids = np.flatnonzero(moving)
-    d, j = cKDTree(closed).query(closed[ids], k=8)
+    pool = np.flatnonzero(allowed)
+    d, j = cKDTree(closed[pool]).query(closed[ids], k=48)
+    j = pool[j]
     out = set()
     for i, dd, jj in zip(ids, d, j):
         for a, b in zip(dd, jj):
@@ -80,14 +82,15 @@ def _pairs(rest, closed, moving, far, near, upper_axis=1):
 
 
 def load_ict():
-    """The ICT head (one mesh, all pieces) in centimetres, Y up, with its own rig and pairs."""
+    """The ICT head (one mesh, all pieces), centimetres, Y up, with its own rig and pairs."""
     from pxr import Usd, UsdGeom, UsdSkel
 
     st = Usd.Stage.Open(str(ICT))
     mesh = next(p for p in st.Traverse() if p.IsA(UsdGeom.Mesh))
     m = UsdGeom.Mesh(mesh)
     pts = np.array(m.GetPointsAttr().Get(), np.float64)
-    to = lambda p: np.c_[p[..., 0], p[..., 2], -p[..., 1]] * 100.0  # noqa: E731 Z-up m -> Y-up cm
+    # the export's points are Y-up centimetres under a Z-up transform (metersPerUnit 1): the
+    # variants keep the points as they are and declare centimetres, Y up
     names, offs = [], []
     for p in st.Traverse():
         if p.IsA(UsdSkel.BlendShape):
@@ -101,22 +104,26 @@ def load_ict():
                 full[:] = o
             names.append(p.GetName())
             offs.append(full)
-    rest = to(pts)
-    offs = np.array([to(o) for o in offs])
+    rest = pts
+    offs = np.array(offs)
     idx = {n: i for i, n in enumerate(names)}
+    counts = np.array(m.GetFaceVertexCountsAttr().Get())
+    indices = np.array(m.GetFaceVertexIndicesAttr().Get())
+    from facedt_usd.mesh import FaceMesh
+
+    comp = FaceMesh(rest, counts, indices).components
+    skin = comp == np.bincount(comp).argmax()  # the pairs are on the skin, not on shells
     con = {}
     for eye, shape in (("eye_left", "eyeBlink_L"), ("eye_right", "eyeBlink_R")):
         o = offs[idx[shape]]
-        pr = _pairs(rest, rest + o, np.linalg.norm(o, axis=1) > 0.2, 0.3, 0.1)
+        pr = _pairs(rest, rest + o, skin & (np.linalg.norm(o, axis=1) > 0.2), 0.3, 0.1, skin)
         con[eye] = {"pairs_upper_lower": pr, "closing_shape": shape}
     o = offs[idx["jawOpen"]] + offs[idx["mouthClose"]]
     open_ = rest + offs[idx["jawOpen"]]
-    moving = np.linalg.norm(offs[idx["jawOpen"]], axis=1) > 0.3
-    cand = _pairs(rest, rest + o, moving, -1.0, 0.1)
+    moving = skin & (np.linalg.norm(offs[idx["jawOpen"]], axis=1) > 0.3)
+    cand = _pairs(rest, rest + o, moving, -1.0, 0.1, skin)
     con["lips"] = {"pairs_upper_lower": [
         (u, lo) for u, lo in cand if np.linalg.norm(open_[u] - open_[lo]) > 1.0]}
-    counts = np.array(m.GetFaceVertexCountsAttr().Get())
-    indices = np.array(m.GetFaceVertexIndicesAttr().Get())
     return dict(stage=None, names=names, points=rest, offsets=offs,
                 skin_mask=np.ones(len(rest), bool), mpu=0.01, contacts=con,
                 topology=(counts, indices))
