@@ -265,7 +265,8 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
     # through the fit, detected ones released after the first fit
     out = transfer_shapes(src, tgt, np.where(use, s_lm, -1), np.where(use, t_lm, -1), offs,
                           CorrespondenceConfig(), TransferConfig(solver=solver),
-                          hold_markers=np.full(len(use), not detected))
+                          hold_markers=np.full(len(use), not detected),
+                          landmarks=(s_lm, t_lm))  # the lid contacts, as the pipeline does
     wall = time.perf_counter() - t0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     to = np.einsum("snk,kj->snj", out.target_offsets, np.linalg.inv(fb.matrix[:3, :3]))
