@@ -159,10 +159,10 @@ class CorrespondenceConfig:
         A closest-point step whose ``w_C`` is at most this many times the last factored one is
         solved by conjugate gradients preconditioned with that factor instead of a new
         factorization (the results agree to round-off); 0: factor every step. 1.5: with the
-        symmetric rows the closest-point terms change from step to step and CG needed 40 to
-        140 iterations from the last factor, more than refactoring the vertex-only system
-        costs; only the first closest-point step (``w_C`` below 1 % of the mean diagonal)
-        reuses the ``w_C = 0`` factor.
+        symmetric rows the closest-point terms change from step to step and CG needed 50 to
+        140 iterations from the last factor, or failed after 80 and refactored anyway (8.7k
+        case: 5.9-6.7 CPU s with 1.5, 7.6-8.4 with 10); only the first closest-point step
+        (``w_C`` below 1 % of the mean diagonal) reuses the ``w_C = 0`` factor.
     fourth_vertex_steps : int
         How many of the schedule's last steps (the ``w_C = 0`` step included) are solved over
         the vertices and the triangles' fourth vertices (the paper's unknowns, three times as
