@@ -435,14 +435,14 @@ def _process_stages(job: Job, ctx: RunContext, out: OutputFolder) -> None:
     welded, welds = _welded(job)
     _welded_overrides(ctx, job, welds)
     faces = prepare_faces(welded, ctx)
-    results = []
+    results, solved = [], []  # per target: in the input's numbering / in the welded faces'
     for i, tgt in enumerate(faces[1:]):
         ctx.step("transfer", i, len(faces) - 1, tgt.input.prim_path)
         res = transfer_target(welded, ctx, faces[0], tgt)
+        solved.append(res)
         results.append(unweld_result(res, welds[i + 1], welds[0]))
     ctx.step("transfer", len(faces) - 1, len(faces) - 1, "")
     # faces made of several prims: one result per part mesh, in its own local space
-    whole = results
     results = [r for res, tgt in zip(results, job.targets)
                for r in (split_result(res, tgt) if tgt.parts else [res])]
     ctx.step("author", 0, 1, "")
@@ -452,7 +452,7 @@ def _process_stages(job: Job, ctx: RunContext, out: OutputFolder) -> None:
     _check_layers(paths, results, faces, ctx, out)
     if cfg.output.review:
         with report.timed("review"):
-            _write_reviews(faces, ctx, out, whole)
+            _write_reviews(faces, ctx, out, solved)  # the review draws the welded faces
 
 
 def _welded(job: Job) -> tuple[Job, list]:

@@ -99,3 +99,16 @@ def test_unwelded_target_is_welded_for_the_solve_and_both_copies_get_the_result(
     c = dense_shapes(str(tmp_path / "oc" / rc.outputs["wrapper"]), "/World/Tgt/Face")
     for name in a:
         np.testing.assert_allclose(c[name], b[name], atol=1e-6)
+
+
+def test_review_of_a_welded_target_draws_every_shape(tmp_path):
+    """The review draws the faces the solve ran on: a target welded along its seam gets its
+    shape images (offsets in the welded numbering, not the input's)."""
+    split = make_shot(tmp_path)
+    split_target(split)
+    rep = api.process(str(split), str(tmp_path / "out"),
+                      options={"output.review_tile": 96})
+    assert rep.exit_code == 0
+    shapes = rep.targets["/World/Tgt/Face"]["shapes"]
+    assert shapes and all((tmp_path / "out" / s["review_png"]).is_file()
+                          for s in shapes.values())
