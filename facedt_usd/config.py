@@ -211,7 +211,9 @@ class TransferConfig:
         The lids (lips) beyond each margin, up to ``contact_band`` × the region's width, follow
         the source's lid at the same place (width fraction, height beyond the margin / width),
         mapped as the pairs are, with ``contact_band_weight`` × ``contact_weight`` fading to 0
-        at the band's edge (0.5 and 1.0; 0: margins only).
+        at the band's edge (0.5 and 0.0: off by default; 1.0 closes MakeHuman's lids 0.80
+        instead of 0.62 but moved one lid vertex of a decimated ICT head 10.8 mm off in
+        eyeBlink_L, docs/transfer.md).
     contact_regions : str
         Comma-separated regions that get rows: ``eye_left``, ``eye_right``, ``lips`` (default
         the eyes: on the lips ICT's jawOpen + mouthClose presses the inner lip line 3-8 mm past
@@ -240,7 +242,7 @@ class TransferConfig:
     contact_weight: float = 10.0
     contact_pairs: int = 16
     contact_band: float = 0.5
-    contact_band_weight: float = 1.0
+    contact_band_weight: float = 0.0
     contact_regions: str = "eye_left,eye_right"
     contact_gap_floor_eyes: float = 0.02
     contact_gap_floor_lips: float = 0.2
