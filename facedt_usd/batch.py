@@ -369,13 +369,9 @@ def _init_worker(queue, stop, level: int) -> None:
     queue.cancel_join_thread()  # exiting never waits on undelivered progress lines
     # an idle worker ignores Ctrl-C; run_shot takes it while a shot runs (see _run_round)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    root = logging.getLogger("facedt_usd")
-    root.handlers[:] = []
-    h = logging.StreamHandler(sys.stderr)
-    h.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
-    root.addHandler(h)
-    root.setLevel(level)
-    root.propagate = False
+    from facedt_usd.cli import log_to_stderr
+
+    log_to_stderr(level)
 
 
 class _QueueProgress:

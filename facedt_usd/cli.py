@@ -120,8 +120,13 @@ class _ProgressPrinter:
 
 
 def setup_logging(verbose: int, quiet: bool) -> None:
-    level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO
-                                           if verbose else logging.WARNING)
+    """The console tools' logging from their ``-v``/``-q`` flags."""
+    log_to_stderr(logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO
+                                                 if verbose else logging.WARNING))
+
+
+def log_to_stderr(level: int) -> None:
+    """The package's records at ``level`` and above go to stderr, one line each."""
     root = logging.getLogger("facedt_usd")
     root.handlers[:] = []
     h = logging.StreamHandler(sys.stderr)
