@@ -50,7 +50,7 @@ import numpy as np
 import facedt_usd.usd  # noqa: F401  (registers the USD schema before any stage is opened)
 from facedt_usd import __version__
 from facedt_usd.checks import raise_for
-from facedt_usd.checks.job import JOB_RULES, RunInputs
+from facedt_usd.checks.job import JOB_RULES, RunInputs, face_seeds
 from facedt_usd.config import Config
 from facedt_usd.errors import AuthoringError, CancelledError, FaceDTError, StrictError, UsageError
 from facedt_usd.frame import parse_direction
@@ -85,8 +85,9 @@ def _config(job: Job, options: dict | None, strict: bool | None) -> Config:
 
 
 def _read_landmarks_json(path: str | None) -> dict:
-    """{prim path: raw values} from a JSON file ``{"/Prim/Path": [68 ids, -1 unused]}``; the
-    values are judged by the ``landmark-overrides`` rule (LandmarkIds.parse)."""
+    """{prim path: raw entry} from a JSON file ``{"/Prim/Path": [68 ids, -1 unused]}`` or
+    ``{"/Prim/Path": {"seeds": {...}}}``; split by :func:`_overrides`, the values are judged by
+    the ``landmark-overrides`` and ``landmark-seeds`` rules."""
     if not path:
         return {}
     try:
@@ -100,7 +101,8 @@ def _read_landmarks_json(path: str | None) -> dict:
                          '{"/prim/path": [68 vertex ids, -1 unused]}', prim=str(path)) from None
     if not isinstance(data, dict):
         raise UsageError("the landmarks JSON must map prim paths to lists of 68 vertex ids "
-                         '({"/prim/path": [68 ids, -1 unused]})', prim=str(path))
+                         '({"/prim/path": [68 ids, -1 unused]}) or to seeds '
+                         '({"/prim/path": {"seeds": {"nose_tip": 1234, ...}}})', prim=str(path))
     return {str(k): v for k, v in data.items()}
 
 
@@ -252,7 +254,8 @@ def _input_file(ref, out: OutputFolder | None, scratch: list) -> str:
 
 
 def _checked_job(command: str, path: str, out: OutputFolder | None, report: Report, *, source,
-                 targets, overrides: dict, origin: str, front=None) -> Job:
+                 targets, overrides: dict, origin: str, front=None, seeds=None,
+                 seeds_origin=None) -> Job:
     """Read the job and run every input rule (stage, mesh, job, output folder) before any
     work; every problem goes into the report; the first error is raised."""
     from facedt_usd.usd.read import inspect_job
@@ -264,7 +267,8 @@ def _checked_job(command: str, path: str, out: OutputFolder | None, report: Repo
         if job is not None:
             problems += JOB_RULES.run(RunInputs(
                 job, overrides, origin, None if out is None else out.root,
-                _output_names(out) if out is not None else {}, front))
+                _output_names(out) if out is not None else {}, front, seeds or {},
+                seeds_origin or {}))
     for p in problems:
         report.add(p.severity, p.prim, p.message, p.rule)
     raise_for(problems)
@@ -303,7 +307,7 @@ def _strict_inputs(report: Report, cfg: Config) -> None:
 
 def _run(command: str, stage, outdir: str | None, stages, *, source=None, targets=None,
          options=None, strict=None, progress=None, cancel=None, front=None,
-         landmarks_json=None, landmarks=None) -> Report:
+         landmarks_json=None, landmarks=None, seeds=None) -> Report:
     from facedt_usd.usd.inputs import describe_input
 
     track = _Tracker(progress, cancel)
@@ -314,7 +318,8 @@ def _run(command: str, stage, outdir: str | None, stages, *, source=None, target
         if front is not None:
             parse_direction(front)  # a bad --front is a usage error before any work
         # read inside the run: a refused landmarks JSON still leaves its report
-        overrides, origin = _overrides(landmarks_json, landmarks)
+        overrides, origin, given_seeds, seeds_origin = _overrides(landmarks_json, landmarks,
+                                                                  seeds)
         ref = describe_input(stage)
         if outdir is not None:
             names = [f"{ref.stem}.facedt.usda", f"{ref.stem}.facedt.usdc"]
@@ -328,7 +333,8 @@ def _run(command: str, stage, outdir: str | None, stages, *, source=None, target
             _claim_outputs(out, ref)
         track.step("read", 0, 1, ref.identifier)
         job = _checked_job(command, _input_file(ref, out, scratch), out, report, source=source,
-                           targets=targets, overrides=overrides, origin=origin, front=front)
+                           targets=targets, overrides=overrides, origin=origin, front=front,
+                           seeds=given_seeds, seeds_origin=seeds_origin)
         cfg = _config(job, options, strict)
         report.config = cfg.to_dict()
         report.inputs.update({
@@ -343,7 +349,8 @@ def _run(command: str, stage, outdir: str | None, stages, *, source=None, target
             _make_folder(out)
         track.step("read", 1, 1, ref.identifier)
         ctx = RunContext(cfg, report, track, None if out is None else Path(out.root),
-                         cancel=track.check, front=front, overrides=dict(overrides))
+                         cancel=track.check, front=front, overrides=dict(overrides),
+                         seeds=_parsed_seeds(job, given_seeds, seeds_origin))
         stages(job, ctx, out)
         if cfg.strict and report.warnings():
             warn = report.warnings()
@@ -466,11 +473,22 @@ def _welded(job: Job) -> tuple[Job, list]:
 
 
 def _welded_overrides(ctx: RunContext, job: Job, welds: list) -> None:
-    """Landmark ids given for a welded face, renumbered onto its welded vertices."""
+    """Landmark ids and seeds given for a welded face, renumbered onto its welded vertices."""
     for face, weld in zip((job.source, *job.targets), welds):
         if weld is not None and face.prim_path in ctx.overrides:
             ids = np.asarray(ctx.overrides[face.prim_path], dtype=np.float64).astype(np.int64)
             ctx.overrides[face.prim_path] = weld_ids(ids, weld)
+        if weld is not None and face.prim_path in ctx.seeds:
+            s = ctx.seeds[face.prim_path]
+            v = weld_ids(np.array(list(s.ids.values()), np.int64), weld)
+            ctx.seeds[face.prim_path] = replace(s, ids=dict(zip(s.ids, v.tolist())))
+
+
+def _parsed_seeds(job: Job, seeds: dict, origins: dict) -> dict:
+    """{prim path: Seeds} of the seeds given from outside (the ``landmark-seeds`` rule has
+    accepted them; positions snapped on the face's own points)."""
+    faces = {f.prim_path: f for f in (job.source, *job.targets)}
+    return {prim: face_seeds(faces[prim], seeds, origins) for prim in seeds if prim in faces}
 
 
 def _landmarks_stages(job: Job, ctx: RunContext, out: OutputFolder) -> None:
@@ -511,13 +529,29 @@ def _validate_stages(job: Job, ctx: RunContext, out=None) -> None:
             "boundary_loops": len(m.boundary_loops),
             "blend_shapes": [b.name for b in face.blend_shapes],
             "landmark_override": face.landmarks is not None,
+            "seeded": _seed_names(ctx, face),
         }
 
 
-def _overrides(landmarks_json: str | None, landmarks: dict | None) -> tuple[dict, str]:
-    """Landmark overrides (raw values, judged by the ``landmark-overrides`` rule) from the JSON
-    file and the plain data (the data wins for a prim named in both), and their origin."""
-    out = _read_landmarks_json(landmarks_json)
+def _seed_names(ctx: RunContext, face) -> list:
+    """Names of the seeds a run would use on ``face`` ([] when none, or when ids win)."""
+    if face.prim_path in ctx.overrides or face.landmarks is not None:
+        return []
+    seeds = ctx.seeds.get(face.prim_path) or face_seeds(face, {})
+    return [] if seeds is None else list(seeds.ids)
+
+
+def _overrides(landmarks_json: str | None, landmarks: dict | None,
+               seeds: dict | None = None) -> tuple[dict, str, dict, dict]:
+    """Landmark overrides (raw values, judged by the ``landmark-overrides`` rule) and seeds
+    (raw, judged by the ``landmark-seeds`` rule) from the JSON file and the plain data (the
+    data wins for a prim named in both; seeds merge name by name), and their origins:
+    (overrides, origin, {prim: seeds}, {prim: seeds origin})."""
+    entries = _read_landmarks_json(landmarks_json)
+    out = {k: v for k, v in entries.items() if not isinstance(v, dict)}
+    given = {k: dict(v["seeds"]) if set(v) == {"seeds"} and isinstance(v["seeds"], dict)
+             else v for k, v in entries.items() if isinstance(v, dict)}
+    where = {k: f"landmarks JSON {landmarks_json}: seeds" for k in given}
     origins = [f"landmarks JSON {landmarks_json}"] if landmarks_json else []
     if landmarks is not None:
         if not isinstance(landmarks, dict):
@@ -525,14 +559,26 @@ def _overrides(landmarks_json: str | None, landmarks: dict | None) -> tuple[dict
                              '({"/prim/path": [68 ids, -1 unused]})', prim="landmarks")
         out.update({str(k): v for k, v in landmarks.items()})
         origins.append("landmarks given to the API")
-    return out, " and ".join(origins) or "overrides"
+    if seeds is not None:
+        if not isinstance(seeds, dict):
+            raise UsageError("seeds= must map prim paths to seeds "
+                             '({"/prim/path": {"nose_tip": 1234, "eye_right": [x, y, z]}})',
+                             prim="seeds")
+        for k, v in seeds.items():
+            k = str(k)
+            base = given.get(k)
+            given[k] = ({**base, **v} if isinstance(base, dict) and isinstance(v, dict)
+                        else v)
+            where[k] = ("seeds (--seed or api seeds=)" if k not in where
+                        else where[k] + " and --seed / api seeds=")
+    return out, " and ".join(origins) or "overrides", given, where
 
 
 def process(stage, outdir: str, *, source: str | None = None,
             targets: list[str] | None = None, options: dict | None = None,
             front=None, landmarks_json: str | None = None, landmarks: dict | None = None,
-            strict: bool | None = None, progress: Progress | None = None,
-            cancel=None) -> Report:
+            seeds: dict | None = None, strict: bool | None = None,
+            progress: Progress | None = None, cancel=None) -> Report:
     """Run the whole transfer on a shot.
 
     Parameters
@@ -548,6 +594,11 @@ def process(stage, outdir: str, *, source: str | None = None,
     landmarks_json : file ``{"/prim/path": [68 vertex ids]}`` used instead of detection.
     landmarks : the same as plain data, ``{"/prim/path": [68 ids, -1 unused]}``; wins over the
         file for a prim named in both.
+    seeds : ``{"/prim/path": {"eye_right": id or [x, y, z], "eye_left": ..., "nose_tip": ...,
+        "mouth_right": ..., "mouth_left": ...}}`` (two to five; positions in the mesh's local
+        point space): they start the detector on a face it refuses or gets wrong
+        (:mod:`facedt_usd.landmarks.seeds`); merged name by name over the landmarks JSON's
+        ``{"seeds": {...}}`` entry; landmark ids for the same prim win (a warning says so).
     strict : promote warnings to a StrictError.
     progress : callback ``progress(stage, done, total, message)`` (see the module docstring).
     cancel : ``threading.Event`` or callable; once set the run stops (CancelledError).
@@ -559,24 +610,25 @@ def process(stage, outdir: str, *, source: str | None = None,
     """
     return _run("process", stage, outdir, _process_stages, source=source, targets=targets,
                 options=options, strict=strict, progress=progress, cancel=cancel, front=front,
-                landmarks_json=landmarks_json, landmarks=landmarks)
+                landmarks_json=landmarks_json, landmarks=landmarks, seeds=seeds)
 
 
 def landmarks(stage, outdir: str, *, source: str | None = None,
               targets: list[str] | None = None, options: dict | None = None, front=None,
               landmarks_json: str | None = None, landmarks: dict | None = None,
-              strict: bool | None = None, progress: Progress | None = None,
-              cancel=None) -> Report:
+              seeds: dict | None = None, strict: bool | None = None,
+              progress: Progress | None = None, cancel=None) -> Report:
     """Detect landmarks on every face; write review images and the landmark primvars only.
     Parameters as for :func:`process`."""
     return _run("landmarks", stage, outdir, _landmarks_stages, source=source, targets=targets,
                 options=options, strict=strict, progress=progress, cancel=cancel, front=front,
-                landmarks_json=landmarks_json, landmarks=landmarks)
+                landmarks_json=landmarks_json, landmarks=landmarks, seeds=seeds)
 
 
 def validate(stage, *, source: str | None = None, targets: list[str] | None = None,
              options: dict | None = None, strict: bool | None = None,
-             landmarks_json: str | None = None, landmarks: dict | None = None) -> Report:
+             landmarks_json: str | None = None, landmarks: dict | None = None,
+             seeds: dict | None = None) -> Report:
     """Run every input rule ``process`` runs before its solve (the SkelRoot check of the
     targets included, the landmark ids given as for :func:`process`) and report every finding
     at once; nothing is written. ``stage`` is a path or a Usd.Stage, as for :func:`process`.
@@ -585,4 +637,4 @@ def validate(stage, *, source: str | None = None, targets: list[str] | None = No
     """
     return _run("validate", stage, None, _validate_stages, source=source, targets=targets,
                 options=options, strict=strict, landmarks_json=landmarks_json,
-                landmarks=landmarks)
+                landmarks=landmarks, seeds=seeds)

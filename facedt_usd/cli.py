@@ -1,6 +1,7 @@
 """Console script ``facedt-usd``: a thin argparse layer over :mod:`facedt_usd.api`.
 
     facedt-usd process shot.usda [-o OUTDIR] [--source PRIM] [--target PRIM ...]
+                      [--seed PRIM:NAME=VALUE ...] [--landmarks-json FILE]
     facedt-usd landmarks shot.usda [-o OUTDIR] ...
     facedt-usd validate shot.usda
     facedt-usd detectors
@@ -60,6 +61,12 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--strict", action="store_true", default=None,
                         help="turn warnings into errors (exit code 10)")
         sp.add_argument("--json", action="store_true", help="print the report as JSON")
+        sp.add_argument("--seed", action="append", default=[], metavar="PRIM:NAME=VALUE",
+                        dest="seeds", help="a seed point that starts the detector on a face it "
+                        "refuses or gets wrong: NAME one of eye_right, eye_left, nose_tip, "
+                        "mouth_right, mouth_left (the subject's right/left); VALUE a vertex id "
+                        "or x,y,z in the mesh's local space; repeat, two to five per face, e.g. "
+                        "--seed /Shot/Target/Head:nose_tip=1234")
         sp.add_argument("-v", "--verbose", action="count", default=0)
         sp.add_argument("-q", "--quiet", action="store_true")
 
@@ -69,7 +76,8 @@ def _parser() -> argparse.ArgumentParser:
         common(sp)
         sp.add_argument("--front", help="world direction the faces look towards (+Z, -Y, ...)")
         sp.add_argument("--landmarks-json", metavar="FILE",
-                        help='{"/prim/path": [68 vertex ids]} used instead of detection')
+                        help='{"/prim/path": [68 vertex ids]} used instead of detection, or '
+                        '{"/prim/path": {"seeds": {"nose_tip": 1234, ...}}} to start it')
     sp = sub.add_parser("validate", help="run every input check process runs before its solve "
                         "and list every problem at once; writes nothing")
     common(sp, outdir=False)
@@ -83,6 +91,26 @@ def _parser() -> argparse.ArgumentParser:
                    add_help=False)
     sub.add_parser("farm", help="write (or submit) a manifest as a render-farm job", add_help=False)
     return p
+
+
+def _seeds(items: list[str]) -> dict | None:
+    """{prim: {name: vertex id or [x, y, z]}} from ``--seed PRIM:NAME=VALUE`` flags (the
+    ``landmark-seeds`` rule judges names and values); None without flags."""
+    out: dict = {}
+    for item in items:
+        left, sep, value = item.partition("=")
+        prim, colon, name = left.rpartition(":")
+        if not sep or not colon or not prim or not name or not value.strip():
+            raise UsageError(f"--seed expects PRIM:NAME=VALUE (e.g. /Shot/Target/Head:"
+                             f"nose_tip=1234 or ...:eye_right=3.1,160.2,9.8), got {item!r}")
+        value = value.strip()
+        parsed: object = value
+        try:
+            parsed = ([float(v) for v in value.split(",")] if "," in value else int(value))
+        except ValueError:
+            pass  # the rule names the prim and says what a value must be
+        out.setdefault(prim.strip(), {})[name.strip()] = parsed
+    return out or None
 
 
 def _options(pairs: list[str]) -> dict:
@@ -238,14 +266,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "validate":
             report = api.validate(args.stage, source=args.source, targets=args.targets,
                                   options=options, strict=args.strict,
-                                  landmarks_json=args.landmarks_json)
+                                  landmarks_json=args.landmarks_json, seeds=_seeds(args.seeds))
         else:
             if not args.outdir:
                 args.outdir = str(Path.cwd() / (Path(args.stage).stem + ".facedt"))
             fn = api.process if args.command == "process" else api.landmarks
             report = fn(args.stage, args.outdir, source=args.source, targets=args.targets,
                         options=options, front=args.front,
-                        landmarks_json=args.landmarks_json, strict=args.strict,
+                        landmarks_json=args.landmarks_json, seeds=_seeds(args.seeds),
+                        strict=args.strict,
                         progress=_ProgressPrinter(not args.quiet and not args.json))
         _summary(report, args)
         return report.exit_code

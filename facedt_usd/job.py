@@ -66,6 +66,10 @@ class FaceInput:
     landmarks : (68,) int64 or None
         Vertex ids authored on the mesh as ``primvars:facedt:landmarks`` (-1 = unused): used
         instead of detection.
+    seeds : (5,) int64 or None
+        Seed vertex ids authored as ``primvars:facedt:seeds`` in
+        :data:`~facedt_usd.landmarks.seeds.SEED_NAMES` order (eye_right, eye_left, nose_tip,
+        mouth_right, mouth_left; -1 = not given): they start the detector (landmark ids win).
     time_samples : (times (k,) float64, points (k, n, 3) float64) or None
         Animated points (a point cache).
     parts : tuple of (prim_path str, start int, count int, part_to_root (4, 4) float64)
@@ -83,6 +87,7 @@ class FaceInput:
     landmarks: np.ndarray | None = None
     time_samples: tuple | None = None
     parts: tuple = ()
+    seeds: np.ndarray | None = None
 
     @property
     def name(self) -> str:

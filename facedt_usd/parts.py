@@ -23,7 +23,7 @@ Merging rules
   without a shape contributes zero offsets; inbetweens by (name, weight); normal offsets are
   kept when any part has them (zeros elsewhere); ``point_indices`` is the union of the parts'
   sparse indices when no part holds the shape dense;
-* landmarks: each part's authored ids are offset into the merged numbering; two parts giving
+* landmarks and seeds: each part's authored ids are offset into the merged numbering; two parts giving
   an id for the same landmark is an error;
 * time samples: merged when every animated part has the same times (static parts are held at
   their rest points); different times are an error.
@@ -108,13 +108,14 @@ def merge_parts(parts: list[FaceInput], root_path: str, root_to_world: np.ndarra
         start += n
     shapes = _merge_shapes(parts, records, start)
     landmarks = _merge_landmarks(parts, records, root_path)
+    seeds = _merge_landmarks(parts, records, root_path, "seeds")
     time_samples = _merge_caches(parts, records, root_path)
     log.debug("merged %d parts under %s: %d points, %d shapes", len(parts), root_path,
               start, len(shapes))
     return FaceInput(prim_path=root_path, points=np.concatenate(points),
                      face_vertex_counts=np.concatenate(counts),
                      face_vertex_indices=np.concatenate(indices), local_to_world=r2w,
-                     blend_shapes=shapes, landmarks=landmarks,
+                     blend_shapes=shapes, landmarks=landmarks, seeds=seeds,
                      time_samples=time_samples, parts=tuple(records))
 
 
@@ -182,20 +183,23 @@ def _merge_shape(name: str, parts: list[FaceInput], records: list, n_total: int,
                           point_indices=idx, normal_offsets=nrm, inbetweens=inbs)
 
 
-def _merge_landmarks(parts: list[FaceInput], records: list, root_path: str):
-    """(68,) int64 landmark ids in root vertex numbering, or None when no part has any."""
+def _merge_landmarks(parts: list[FaceInput], records: list, root_path: str,
+                     attr: str = "landmarks"):
+    """(68,) int64 landmark ids (``attr="seeds"``: (5,) seed ids) in root vertex numbering,
+    or None when no part has any."""
     landmarks = None
     owner: dict = {}
+    what = "landmark" if attr == "landmarks" else "seed"
     for p, (path, s0, n, _) in zip(parts, records):
-        if p.landmarks is None:
+        if getattr(p, attr) is None:
             continue
-        lm = np.asarray(p.landmarks, dtype=np.int64)
+        lm = np.asarray(getattr(p, attr), dtype=np.int64)
         if landmarks is None:
             landmarks = np.full(lm.shape, -1, dtype=np.int64)
         for k in np.flatnonzero(lm >= 0):
             if landmarks[k] >= 0:
-                raise JobError(f"landmark {k} is authored on both {owner[k]} and {path}: "
-                               "keep primvars:facedt:landmarks on one part (the skin) or set "
+                raise JobError(f"{what} {k} is authored on both {owner[k]} and {path}: "
+                               f"keep primvars:facedt:{attr} on one part (the skin) or set "
                                "the other's entry to -1", prim=root_path)
             landmarks[k] = lm[k] + s0
             owner[k] = path

@@ -25,6 +25,7 @@ from facedt_usd.job import FaceInput, Inbetween, Job, ShapeResult, TargetResult
 from facedt_usd.landmarks.detector import get_detector
 from facedt_usd.landmarks.ids import LandmarkIds
 from facedt_usd.landmarks.locate import locate_landmarks
+from facedt_usd.landmarks.seeds import Seeds, seeds_from_array
 from facedt_usd.mesh import FaceMesh
 from facedt_usd.report import Report
 from facedt_usd.transfer import align_similarity, transfer_shapes
@@ -54,6 +55,9 @@ class RunContext:
     front : world direction the faces look towards, or None for the job's / stage's default
     overrides : {prim path: 68 landmark ids} used instead of detection (checked by the
         ``landmark-overrides`` rule)
+    seeds : {prim path: Seeds} seed points that start the detector (checked by the
+        ``landmark-seeds`` rule; vertex ids of the face as the pipeline sees it); a face not
+        named here uses its ``primvars:facedt:seeds``, if any
     """
 
     config: Config
@@ -63,6 +67,7 @@ class RunContext:
     cancel: Callable[[], None] | None = None
     front: object = None
     overrides: dict = field(default_factory=dict)
+    seeds: dict = field(default_factory=dict)
 
     def step(self, stage: str, done: int, total: int, message: str = "") -> None:
         """Report progress, then give ``cancel`` its chance to stop the run."""
@@ -101,11 +106,23 @@ def _override_ids(ctx: RunContext, face: FaceInput) -> np.ndarray | None:
     return None if face.landmarks is None else np.asarray(face.landmarks, dtype=np.int64)
 
 
+def _face_seeds(ctx: RunContext, face: FaceInput) -> Seeds | None:
+    """The seeds of ``face``: the run's (``ctx.seeds``), else its ``primvars:facedt:seeds``."""
+    if face.prim_path in ctx.seeds:
+        return ctx.seeds[face.prim_path]
+    if face.seeds is None:
+        return None
+    origin = "primvars:facedt:seeds"
+    return Seeds.parse(seeds_from_array(face.seeds, face.prim_path, origin), face.points,
+                       face.prim_path, origin)
+
+
 def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
     """Source first, then every target: mesh, canonical frame, landmarks.
 
     Landmarks come from ``ctx.overrides``, else the mesh's own ``primvars:facedt:landmarks``,
-    else the detector.
+    else the detector, started from the face's seeds when it has some (``ctx.seeds``, else
+    ``primvars:facedt:seeds``; ids win over seeds).
 
     Raises MeshError, LandmarkIdsError (bad override), LandmarkError (no face found).
     """
@@ -126,12 +143,14 @@ def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
                                     mask=local.used_vertices, name=face.prim_path)
             mesh = local.with_points(frame.to_canonical(face.points))
         override = _override_ids(ctx, face)
+        seeds = _face_seeds(ctx, face) if override is None else None
         if override is None and detector is None:
             detector = get_detector(cfg.landmarks.detector, cfg.landmarks.model, cfg.landmarks)
         with report.timed("landmarks"):
             lm = locate_landmarks(mesh, mesh.points, detector, cfg.landmarks, cfg.render,
                                   override_ids=override,
-                                  try_orientations=bool(cfg.landmarks.try_orientations))
+                                  try_orientations=bool(cfg.landmarks.try_orientations),
+                                  seeds=seeds)
         rot = lm.view_rotation
         if not np.allclose(rot, np.eye(3)):
             # the face was found in another view: make that view the canonical front
@@ -162,6 +181,7 @@ def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
             "used": np.flatnonzero(lm.used),
             "vertex_ids": lm.vertex_ids,
             "override": override is not None,
+            "seeded": [] if seeds is None else list(seeds.ids),
             "correction": lm.correction,
             "views_tried": lm.views_tried,
             "moved_onto_skin": lm.moved_onto_skin,

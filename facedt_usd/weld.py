@@ -85,6 +85,7 @@ def weld_face(face: FaceInput, seams: bool = False) -> tuple[FaceInput, Weld | N
         ts = (face.time_samples[0], np.asarray(face.time_samples[1])[:, keep])
     welded = replace(face, points=pts[keep], face_vertex_counts=np.full(len(wt), 3, np.int64),
                      face_vertex_indices=wt.ravel(), landmarks=_welded_ids(face.landmarks, rep),
+                     seeds=_welded_ids(face.seeds, rep),
                      parts=parts, time_samples=ts,
                      blend_shapes=tuple(_welded_shape(b, keep) for b in face.blend_shapes))
     return welded, weld

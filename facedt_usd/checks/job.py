@@ -1,8 +1,8 @@
 """Rules on the job as a whole and on where it will be written (pure Python/numpy).
 
 They run after the stage and mesh rules, on a :class:`RunInputs`: the job read from the stage,
-the landmark ids given from outside (``--landmarks-json``, API overrides) and the output files
-the command will write.
+the landmark ids and seeds given from outside (``--landmarks-json``, ``--seed``, API overrides)
+and the output files the command will write.
 """
 
 from __future__ import annotations
@@ -17,8 +17,10 @@ from facedt_usd.errors import AuthoringError, FaceDTError, JobError, MeshError
 from facedt_usd.frame import canonical_frame
 from facedt_usd.job import Job
 from facedt_usd.landmarks.ids import LandmarkIds
+from facedt_usd.landmarks.seeds import Seeds, seeds_from_array
 
-__all__ = ["RunInputs", "JOB_RULES", "LandmarkOverridesRule", "FrameRule", "OutputFolderRule"]
+__all__ = ["RunInputs", "JOB_RULES", "LandmarkOverridesRule", "LandmarkSeedsRule", "FrameRule",
+           "OutputFolderRule", "face_seeds"]
 
 
 @dataclass
@@ -31,6 +33,9 @@ class RunInputs:
     outdir : the output folder, or None (``validate``: nothing is written)
     outputs : {role: (path, "file" or "folder")} the names the command will write in outdir
     front : the ``--front`` direction, or None for the job's / stage's default
+    seeds : {prim path: raw seeds data} given from outside (``--seed``, landmarks JSON
+        ``{"seeds": {...}}`` entries, API ``seeds=``)
+    seeds_origin : {prim path: where its seeds came from}
     """
 
     job: Job
@@ -39,6 +44,21 @@ class RunInputs:
     outdir: str | None = None
     outputs: dict = field(default_factory=dict)
     front: object = None
+    seeds: dict = field(default_factory=dict)
+    seeds_origin: dict = field(default_factory=dict)
+
+
+def face_seeds(face, seeds: dict, origins: dict | None = None) -> Seeds | None:
+    """The :class:`Seeds` of ``face`` (a FaceInput): those given from outside (``seeds``
+    {prim: raw data}), else its ``primvars:facedt:seeds``, else None. Raises LandmarkIdsError."""
+    prim = face.prim_path
+    if prim in seeds:
+        origin = (origins or {}).get(prim, "seeds")
+        return Seeds.parse(seeds[prim], face.points, prim, origin)
+    if face.seeds is None:
+        return None
+    origin = "primvars:facedt:seeds"
+    return Seeds.parse(seeds_from_array(face.seeds, prim, origin), face.points, prim, origin)
 
 
 class LandmarkOverridesRule(Rule):
@@ -59,6 +79,35 @@ class LandmarkOverridesRule(Rule):
                 LandmarkIds.parse(values, len(face.points), prim, r.overrides_origin)
             except JobError as exc:  # LandmarkIdsError
                 yield self.fail(prim, exc.detail, type(exc))
+
+
+class LandmarkSeedsRule(Rule):
+    name = "landmark-seeds"
+    description = ("seed points given from outside name a face of the job and fit its mesh; "
+                   "seeds of a face that has landmark ids are not used (the ids win)")
+    error = JobError
+
+    def check(self, r: RunInputs):
+        faces = {f.prim_path: f for f in (r.job.source, *r.job.targets)}
+        for prim in r.seeds:
+            if prim not in faces:
+                origin = r.seeds_origin.get(prim, "seeds")
+                yield self.fail(prim, f"{origin} names a prim that is not a face of this job; "
+                                "valid prims: " + ", ".join(faces)
+                                + " (fix the prim path, or add the prim with --target)")
+        for prim, face in faces.items():
+            try:
+                seeds = face_seeds(face, r.seeds, r.seeds_origin)
+            except JobError as exc:  # LandmarkIdsError
+                yield self.fail(prim, exc.detail, type(exc))
+                continue
+            if seeds is None:
+                continue
+            ids = (r.overrides_origin if prim in r.overrides else
+                   "primvars:facedt:landmarks" if face.landmarks is not None else None)
+            if ids:
+                yield self.warn(prim, f"the seeds ({seeds.origin}) are not used: landmark ids "
+                                f"are given ({ids}) and win; drop one of the two")
 
 
 class FrameRule(Rule):
@@ -115,5 +164,6 @@ class OutputFolderRule(Rule):
                                 "rename it, or choose another -o OUTDIR")
 
 
-JOB_RULES = RuleSet([LandmarkOverridesRule(), FrameRule(), OutputFolderRule()])
+JOB_RULES = RuleSet([LandmarkOverridesRule(), LandmarkSeedsRule(), FrameRule(),
+                     OutputFolderRule()])
 """The job rules in run order."""

@@ -12,6 +12,7 @@ from facedt_usd.checks import Rule, RuleSet
 from facedt_usd.errors import MeshError
 from facedt_usd.job import FaceInput
 from facedt_usd.landmarks.ids import LandmarkIds
+from facedt_usd.landmarks.seeds import Seeds, seeds_from_array
 from facedt_usd.mesh import (
     inconsistent_edges,
     seam_pairs,
@@ -22,6 +23,7 @@ from facedt_usd.mesh import (
 
 __all__ = ["MESH_RULES", "PointsRule", "FinitePointsRule", "TopologyRule", "TransformRule",
            "DegenerateTrianglesRule", "WindingRule", "UnweldedSeamRule", "LandmarkPrimvarRule",
+           "SeedPrimvarRule",
            "mesh_triangles", "SEAM_TOLERANCE"]
 
 
@@ -211,7 +213,22 @@ class LandmarkPrimvarRule(Rule):
         return ()
 
 
+class SeedPrimvarRule(Rule):
+    name = "seed-primvar"
+    description = ("primvars:facedt:seeds, when authored, holds 5 vertex ids of this mesh "
+                   "(eye_right, eye_left, nose_tip, mouth_right, mouth_left; -1 not given), "
+                   "at least two given")
+    error = MeshError  # Seeds.parse raises LandmarkIdsError (exit 4)
+
+    def check(self, face: FaceInput):
+        if face.seeds is not None and len(face.points) >= 3:
+            origin = "primvars:facedt:seeds"
+            Seeds.parse(seeds_from_array(face.seeds, face.prim_path, origin),
+                        face.points, face.prim_path, origin)
+        return ()
+
+
 MESH_RULES = RuleSet([PointsRule(), FinitePointsRule(), TopologyRule(), TransformRule(),
                       DegenerateTrianglesRule(), WindingRule(), UnweldedSeamRule(),
-                      LandmarkPrimvarRule()])
+                      LandmarkPrimvarRule(), SeedPrimvarRule()])
 """The mesh rules in run order."""

@@ -30,7 +30,8 @@ from scipy.spatial import cKDTree
 from facedt_usd.errors import LandmarkIdsError
 from facedt_usd.landmarks.ibug import EYE_LEFT, EYE_RIGHT
 
-__all__ = ["SEED_NAMES", "SEED_LANDMARK", "Seeds", "seed_anchors", "seed_error", "seed_view"]
+__all__ = ["SEED_NAMES", "SEED_LANDMARK", "Seeds", "seeds_from_array", "seed_anchors",
+           "seed_error", "seed_view"]
 
 SEED_NAMES = ("eye_right", "eye_left", "nose_tip", "mouth_right", "mouth_left")
 #: the iBUG landmark a seed *is* (eye centres are not landmarks: None)
@@ -103,6 +104,22 @@ class Seeds:
         """{name: (3,) position} of the seeds in ``points`` (n, 3) (any frame)."""
         p = np.asarray(points, dtype=np.float64)
         return {k: p[v] for k, v in self.ids.items()}
+
+
+def seeds_from_array(values, prim: str | None, origin: str) -> dict:
+    """{name: vertex id} of a primvar's ``values`` (5,) ints in :data:`SEED_NAMES` order, -1 =
+    not given (``primvars:facedt:seeds``); ready for :meth:`Seeds.parse`.
+
+    Raises LandmarkIdsError (not 5 integers) naming ``prim`` and ``origin``.
+    """
+    a = np.asarray(list(values) if values is not None else [])
+    if a.shape != (len(SEED_NAMES),) or (a.size and not np.issubdtype(a.dtype, np.integer)):
+        raise LandmarkIdsError(
+            f"{origin}: expected int[{len(SEED_NAMES)}] (vertex ids of "
+            + ", ".join(SEED_NAMES) + f" in this order, -1 = not given), got {a.size} "
+            f"value(s); author e.g. `int[] primvars:facedt:seeds = [1234, 5678, -1, 910, 1112]` "
+            "(constant)", prim=prim)
+    return {name: int(v) for name, v in zip(SEED_NAMES, a.tolist()) if int(v) != -1}
 
 
 def seed_anchors(shape: np.ndarray, names) -> np.ndarray:

@@ -233,6 +233,8 @@ def _checked(parts: list[FaceInput]) -> tuple[list[FaceInput], list[Problem]]:
     out = [part if part.landmarks is None else replace(part, landmarks=LandmarkIds.parse(
         part.landmarks, len(part.points), part.prim_path, "primvars:facedt:landmarks").ids)
         for part in parts]
+    out = [part if part.seeds is None else replace(part, seeds=np.asarray(
+        part.seeds, dtype=np.int64)) for part in out]  # checked by the seed-primvar rule
     return out, problems
 
 
@@ -301,6 +303,11 @@ def _read_mesh(stage, prim, path, with_shapes, expressions, cache, require_shape
     if lm and lm.HasAuthoredValue():
         value = lm.Get()
         landmarks = np.asarray(list(value) if value is not None else [])  # LandmarkIds checks
+    seeds = None
+    sv = UsdGeom.PrimvarsAPI(prim).GetPrimvar("facedt:seeds")
+    if sv and sv.HasAuthoredValue():
+        value = sv.Get()
+        seeds = np.asarray(list(value) if value is not None else [])  # seed-primvar rule checks
 
     shapes = ()
     if with_shapes and len(points) >= 3:  # fewer: the mesh-points rule refuses the mesh
@@ -308,7 +315,7 @@ def _read_mesh(stage, prim, path, with_shapes, expressions, cache, require_shape
                                 require_shapes)
     return FaceInput(prim_path=path, points=points, face_vertex_counts=counts,
                      face_vertex_indices=indices, local_to_world=l2w, blend_shapes=shapes,
-                     landmarks=landmarks, time_samples=time_samples)
+                     landmarks=landmarks, time_samples=time_samples, seeds=seeds)
 
 
 def _source_shapes(stage, prim, path, points, expressions, time_samples, require_shapes):
