@@ -7,8 +7,9 @@ that asks for action):
 ``detected``   green        a detection on a covered pixel, used as is
 ``moved``      blue         the ring search moved it onto the mesh (thin line from the detection)
 ``corrected``  cyan         the eye/mouth correction placed it on the lid/lip loop (a normal step)
-``seeded``     magenta      a point the TD gave as a seed (``result.seeded``, when the result
-                            has that field: (68,) bool or a list of indices)
+``seeded``     magenta      a point the TD gave as a seed (``result.kind == "seeded"``: the
+                            seeded nose tip and mouth corners, or every point when the
+                            detector fell back to the mean shape placed on the seeds)
 ``authored``   white        a hand-authored id (primvar or landmarks JSON)
 ``disagrees``  red ring     an authored point far from where the detector puts it (line to the
                             detection): check that vertex
@@ -60,29 +61,15 @@ _GROUP_OF.update({i: np.arange(42, 48) for i in range(42, 48)})
 _GROUP_OF.update({i: np.arange(48, 68) for i in range(48, 68)})
 
 
-def _flags(result, key) -> np.ndarray:
-    """(68,) bool from the field ``key`` (list of indices or (68,) bools); all False if the
-    result has no such field or it is None."""
-    n = len(result.vertex_ids)
-    v = getattr(result, key, None)
-    out = np.zeros(n, bool)
-    if v is None:
-        return out
-    a = np.asarray(v)
-    if a.dtype == bool and a.shape == (n,):
-        return a.copy()
-    a = a.astype(np.int64).reshape(-1)
-    out[a[(a >= 0) & (a < n)]] = True
-    return out
-
-
 def landmark_classes(result, disagree=None) -> list:
     """(68,) list of class names (keys of :data:`COLOURS`) for a LandmarkResult.
 
     disagree : (68,) bool, optional  authored points the detector places elsewhere.
     """
     authored = result.view == "override" or getattr(result, "source", "") == "override"
-    seeded = _flags(result, "seeded")
+    kind = getattr(result, "kind", None)
+    seeded = (np.zeros(len(result.vertex_ids), bool) if kind is None
+              else np.asarray(kind) == "seeded")
     dis = np.zeros(len(result.vertex_ids), bool) if disagree is None else np.asarray(disagree)
     out = []
     for i in range(len(result.vertex_ids)):

@@ -129,6 +129,26 @@ def test_classes_and_legend(result):
         assert (np.abs(strip.astype(int) - COLOURS[c]).max(axis=2) < 3).any(), c
 
 
+def test_seeded_points_are_read_from_kind_and_drawn_in_their_colour(result):
+    import dataclasses
+
+    from facedt_usd.review import landmark_classes
+    from facedt_usd.review.thumbnail import draw_landmarks
+
+    assert "seeded" not in landmark_classes(result)
+    kind = result.kind.copy()
+    picks = np.flatnonzero(result.used)[:3]
+    kind[picks] = "seeded"
+    seeded = dataclasses.replace(result, kind=kind)
+    cls = landmark_classes(seeded)
+    assert [cls[i] for i in picks] == ["seeded"] * 3 and cls.count("seeded") == 3
+    img = draw_landmarks(seeded.raster.image, seeded, scale=2)
+    magenta = np.asarray(COLOURS["seeded"])
+    assert (np.abs(img.astype(int) - magenta).max(axis=2) < 3).any()
+    assert not (np.abs(draw_landmarks(result.raster.image, result, scale=2).astype(int)
+                       - magenta).max(axis=2) < 3).any()
+
+
 def test_labels_change_the_image_and_authored_disagreement_is_marked(result):
     import dataclasses
 
