@@ -144,7 +144,7 @@ def test_bad_seeds_are_refused_before_any_work_naming_prim_and_remedy(tmp_path, 
     code = cli.main(["validate", str(SHOT), *bad])
     assert code == JobError.exit_code == 4
     out = capsys.readouterr().out
-    for words in (f"{TGT}: --seed", "unknown seed name(s) ear", f"{SRC}:",
+    for words in (f"[error] {TGT}: seeds (--seed", "unknown seed name(s) ear", f"{SRC}:",
                   "neither a vertex id nor [x, y, z]", "/Shot/Nope:",
                   f"valid prims: {SRC}, {TGT}", "eye_right, eye_left, nose_tip"):
         assert words in out, (words, out)
@@ -159,7 +159,7 @@ def test_bad_seeds_are_refused_before_any_work_naming_prim_and_remedy(tmp_path, 
     report = json.loads((out / "report.json").read_text())
     assert report["status"] == "failed" and report["faces"] == {}
     assert "landmarks" not in report.get("timings", {}) and not (out / "review").exists()
-    assert [f["rule"] for f in report["findings"] if f["severity"] == "error"] == [
+    assert [f["stage"] for f in report["findings"] if f["severity"] == "error"] == [
         "landmark-seeds"]
     # a flag that is not PRIM:NAME=VALUE is a usage error
     assert cli.main(["validate", str(SHOT), "--seed", "nose_tip=12"]) == 2
@@ -170,7 +170,7 @@ def test_ids_win_over_seeds_with_a_warning(tmp_path, truth):
     report = api.validate(str(SHOT), landmarks_json=lm,
                           seeds={SRC: {"nose_tip": 10, "mouth_left": 20},
                                  TGT: {"nose_tip": 10, "mouth_left": 20}})
-    warn = [f for f in report.findings if f.rule == "landmark-seeds"]
+    warn = [f for f in report.findings if f.stage == "landmark-seeds"]
     assert [(f.severity, f.prim) for f in warn] == [("warning", SRC)]
     assert "not used" in warn[0].message and "win" in warn[0].message
     assert report.faces[SRC]["seeded"] == [] and report.faces[TGT]["seeded"] == [
