@@ -17,6 +17,7 @@ from typing import Callable
 
 import numpy as np
 
+from facedt_usd.checks.job import face_seeds
 from facedt_usd.config import Config
 from facedt_usd.errors import CorrespondenceError, JobError
 from facedt_usd.frame import CanonicalFrame, canonical_frame
@@ -25,7 +26,7 @@ from facedt_usd.job import FaceInput, Inbetween, Job, ShapeResult, TargetResult
 from facedt_usd.landmarks.detector import get_detector
 from facedt_usd.landmarks.ids import LandmarkIds
 from facedt_usd.landmarks.locate import locate_landmarks
-from facedt_usd.landmarks.seeds import Seeds, seeds_from_array
+from facedt_usd.landmarks.seeds import Seeds
 from facedt_usd.mesh import FaceMesh
 from facedt_usd.report import Report
 from facedt_usd.transfer import align_similarity, transfer_shapes
@@ -110,11 +111,7 @@ def _face_seeds(ctx: RunContext, face: FaceInput) -> Seeds | None:
     """The seeds of ``face``: the run's (``ctx.seeds``), else its ``primvars:facedt:seeds``."""
     if face.prim_path in ctx.seeds:
         return ctx.seeds[face.prim_path]
-    if face.seeds is None:
-        return None
-    origin = "primvars:facedt:seeds"
-    return Seeds.parse(seeds_from_array(face.seeds, face.prim_path, origin), face.points,
-                       face.prim_path, origin)
+    return face_seeds(face, {})
 
 
 def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:

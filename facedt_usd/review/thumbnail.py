@@ -73,14 +73,14 @@ def landmark_classes(result, disagree=None) -> list:
     dis = np.zeros(len(result.vertex_ids), bool) if disagree is None else np.asarray(disagree)
     out = []
     for i in range(len(result.vertex_ids)):
-        if not result.used[i]:
+        if seeded[i] and not authored:  # shown even where the subset leaves it out (48, 54)
+            out.append("seeded")
+        elif not result.used[i]:
             out.append("unused")
         elif authored and dis[i]:
             out.append("disagrees")
         elif authored:
             out.append("authored")
-        elif seeded[i]:
-            out.append("seeded")
         elif result.corrected[i]:
             out.append("corrected")
         elif result.moved[i]:

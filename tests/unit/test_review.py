@@ -137,7 +137,7 @@ def test_seeded_points_are_read_from_kind_and_drawn_in_their_colour(result):
 
     assert "seeded" not in landmark_classes(result)
     kind = result.kind.copy()
-    picks = np.flatnonzero(result.used)[:3]
+    picks = np.r_[np.flatnonzero(result.used)[:2], np.flatnonzero(~result.used)[:1]]
     kind[picks] = "seeded"
     seeded = dataclasses.replace(result, kind=kind)
     cls = landmark_classes(seeded)
