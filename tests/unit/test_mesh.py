@@ -74,3 +74,21 @@ def test_with_points_checks_shape_and_face_size():
         m.with_points(pts[:4])
     n = m.vertex_normals()
     assert np.allclose(n, [0, 0, 1])
+
+
+def test_seed_ids_follow_the_weld_of_an_unwelded_seam():
+    from facedt_usd.job import FaceInput
+    from facedt_usd.weld import weld_face
+
+    pts, quads = grid(5, 3)  # columns 0..4; split along column 2
+    n = len(pts)
+    copy = {j * 5 + 2: n + j for j in range(3)}  # a second copy of column 2's vertices
+    split = np.array([[copy.get(v, v) if q.min() % 5 >= 2 else v for v in q] for q in quads])
+    pts2 = np.concatenate([pts, pts[[j * 5 + 2 for j in range(3)]]])
+    face = FaceInput("/F", pts2, np.full(len(split), 4), split.ravel(),
+                     seeds=np.array([0, n + 1, 7, -1, 14]))
+    welded, weld = weld_face(face, seams=True)
+    assert weld is not None and len(welded.points) == n
+    np.testing.assert_array_equal(welded.points[welded.seeds[1]], pts[7])  # the copy -> 7
+    assert welded.seeds[1] == welded.seeds[2] and welded.seeds[3] == -1
+    np.testing.assert_array_equal(welded.points[welded.seeds[[0, 4]]], pts[[0, 14]])

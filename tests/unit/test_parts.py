@@ -154,3 +154,15 @@ def test_merge_errors(parts):
                      time_samples=(np.array([1.0, 3.0]), np.stack([parts[1].points] * 2)))
     with pytest.raises(JobError, match="different time samples"):
         merge_parts([parts[0], late], "/C", np.eye(4))
+
+
+def test_merge_seed_primvars_into_root_numbering(parts):
+    from dataclasses import replace
+
+    skin = replace(parts[0], seeds=np.array([1, 2, -1, -1, -1]))
+    eye = replace(parts[1], seeds=np.array([-1, -1, 3, -1, -1]))
+    m = merge_parts([skin, eye, parts[2]], "/C", np.eye(4))
+    assert m.seeds.tolist() == [1, 2, 8 + 3, -1, -1]
+    assert merge_parts(parts, "/C", np.eye(4)).seeds is None
+    with pytest.raises(JobError, match="seed 0 is authored on both /C/skin and /C/eyeL"):
+        merge_parts([skin, replace(eye, seeds=np.array([4, -1, -1, -1, -1]))], "/C", np.eye(4))
