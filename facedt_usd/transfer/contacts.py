@@ -31,8 +31,9 @@ instead. ``o_s`` is how far the source's tightest shape pushes the pair past its
 blink: the upper margin ends 16 % of the gap below the lower one, passing in front of it): the
 source's full closure maps onto the target's margins meeting, not overlapping. The lids beyond
 each margin (a band up to ``contact_band`` × the width) follow the source's lid at the same
-place (width fraction, height beyond the margin / width) through the same map, so the whole lid
-travels, not only its rim. The rows are soft (weight ``TransferConfig.contact_weight`` × the
+place in 3-D (width fraction; height beyond the margin and depth in front of it, both /
+width; without the depth a lid vertex followed the lashes welded in front of it) through the
+same map, so the whole lid travels, not only its rim. The rows are soft (weight ``TransferConfig.contact_weight`` × the
 mean diagonal), the same for every shape: one factorization per target, per-shape right-hand
 sides.
 
@@ -71,8 +72,9 @@ class Margins:
     gap along ``height``; width, height, depth : (3,) unit axes; size : width of the region
     (corner to corner along ``width``); loop : (m,) the loop; centre : (3,) its centroid;
     upper_arc, lower_arc : (a,) loop vertices of each margin from the low corner to the high
-    one; band : {"upper" | "lower": (ids (b,), tau (b,), eta (b,))} skin vertices of the lids
-    (lips) beyond each margin with their width fraction and height beyond the margin / size.
+    one; band : {"upper" | "lower": (ids (b,), tau (b,), eta (b,), zeta (b,))} skin vertices of
+    the lids (lips) beyond each margin with their width fraction, height beyond the margin /
+    size and depth in front of the margin / size.
     """
 
     upper: np.ndarray
@@ -212,17 +214,19 @@ def _with_band(points: np.ndarray, mg: Margins, visible, extent: float) -> Margi
     inside = (t > 0.02) & (t < 0.98) & (np.abs(dep) < extent * mg.size)
     if visible is not None:
         inside &= np.asarray(visible, dtype=bool)
-    edges = {}
+    edges, fronts = {}, {}
     for side, arc in (("upper", mg.upper_arc), ("lower", mg.lower_arc)):
         qa = points[arc] - mg.centre
         ta = (qa @ mg.width - lo_s) / mg.size
         o = np.argsort(ta, kind="stable")
         edges[side] = np.interp(t, ta[o], (qa @ mg.height)[o])
+        fronts[side] = np.interp(t, ta[o], (qa @ mg.depth)[o])
     band = {}
     for side, sign in (("upper", 1.0), ("lower", -1.0)):
         eta = sign * (hgt - edges[side]) / mg.size
+        zeta = (dep - fronts[side]) / mg.size
         sel = np.flatnonzero(inside & (eta > 0) & (eta <= extent))
-        band[side] = (sel.astype(np.int64), t[sel], eta[sel])
+        band[side] = (sel.astype(np.int64), t[sel], eta[sel], zeta[sel])
     return Margins(mg.upper, mg.upper_w, mg.lower, mg.lower_w, mg.tau, mg.rest_gap, mg.width,
                    mg.height, mg.depth, mg.size, mg.loop, mg.centre, mg.upper_arc,
                    mg.lower_arc, band)
@@ -285,16 +289,19 @@ def _floor(name: str, floors) -> float:
 
 def _band_rows(s: Margins, t: Margins, alpha, m_w, ns, nt, weight, k=4):
     """Rows holding every target band vertex at the mapped motion of the source's band at the
-    same (width fraction, height beyond the margin / width): (target op, source op, maps)."""
+    same (width fraction, height beyond the margin, depth in front of it; both / width): (target
+    op, source op, maps)."""
     from scipy.spatial import cKDTree
 
     tops, sops, maps = [], [], []
     for side in ("upper", "lower"):
-        tid, tt, te = t.band[side]
-        sid, st, se = s.band[side]
+        tid, tt, te, tz = t.band[side]
+        sid, st, se, sz = s.band[side]
         if len(tid) == 0 or len(sid) < k:
             continue
-        d, j = cKDTree(np.c_[st, se]).query(np.c_[tt, te], k=k)
+        # the same place in 3-D: lashes and tear shells welded to the lid share the lid skin's
+        # (width, height) but sit in front of / behind it and move otherwise
+        d, j = cKDTree(np.c_[st, se, sz]).query(np.c_[tt, te, tz], k=k)
         wj = 1.0 / np.maximum(d, 1e-9)
         wj /= wj.sum(1, keepdims=True)
         extent = max(float(te.max()), 1e-12)

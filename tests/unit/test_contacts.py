@@ -173,3 +173,24 @@ def test_self_check_warns_on_a_crossing_the_source_does_not_make(eyes):
     s_push[0, np.unique(s_mg["eye_right"].upper), 1] = -0.1
     same = closure_checks(s_mg, t_mg, offs + s_push, over, to_mm=10.0)[0]
     assert not any("cross" in w for w in same["warnings"])
+
+
+def test_band_follows_the_source_lid_not_a_layer_in_front_of_it(eyes):
+    """Lashes (tear shells) welded to the source's lid share the lid skin's width fraction and
+    height beyond the margin but sit in front of it and sweep several times as far: a target
+    lid vertex must follow the source's lid skin, not them (a decimated ICT lid followed
+    ICT's lashes 10.8 mm off in eyeBlink)."""
+    import dataclasses
+
+    src, tgt, s_mg, t_mg, _ = eyes
+    s = s_mg["eye_right"]
+    ids, tau, eta, zeta = s.band["upper"]
+    lash = src.n_points + np.arange(len(ids))  # a copy of the band 0.4 × width in front
+    band = dict(s.band, upper=(np.r_[ids, lash], np.r_[tau, tau], np.r_[eta, eta],
+                               np.r_[zeta, zeta + 0.4]))
+    s2 = {"eye_right": dataclasses.replace(s, band=band)}
+    ns = src.n_points + len(lash)
+    rows = contact_rows(s2, t_mg, ns, tgt.n_points, band_weight=1.0)
+    on_lash = np.abs(rows.source[:, src.n_points:]).sum()
+    assert rows.source.shape == (len(rows), ns) and np.abs(rows.source).sum() > 0
+    assert on_lash == 0.0, on_lash
