@@ -278,7 +278,7 @@ class TransferConfig:
     contact_weight: float = 10.0
     contact_pairs: int = 16
     contact_band: float = 0.5
-    contact_band_weight: float = 0.0
+    contact_band_weight: float = 1.0
     contact_regions: str = "eye_left,eye_right"
     contact_gap_floor_eyes: float = 0.02
     contact_gap_floor_lips: float = 0.2

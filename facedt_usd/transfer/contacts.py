@@ -287,10 +287,23 @@ def _floor(name: str, floors) -> float:
     return floors[1] if name == "lips" else floors[0]
 
 
+def _opposite(m: Margins, side: str, tau: np.ndarray):
+    """(b, 4) vertex ids and weights of the point of the margin facing ``side`` at width
+    fractions ``tau`` (b,): linear between its pair points, the end pairs beyond them."""
+    ids, w = (m.lower, m.lower_w) if side == "upper" else (m.upper, m.upper_w)
+    k = len(m.tau)
+    i = np.clip(np.searchsorted(m.tau, tau) - 1, 0, k - 2)
+    a = np.clip((tau - m.tau[i]) / np.maximum(m.tau[i + 1] - m.tau[i], 1e-12), 0.0, 1.0)
+    return (np.c_[ids[i], ids[i + 1]],
+            np.c_[w[i] * (1.0 - a)[:, None], w[i + 1] * a[:, None]])
+
+
 def _band_rows(s: Margins, t: Margins, alpha, m_w, ns, nt, weight, k=4):
-    """Rows holding every target band vertex at the mapped motion of the source's band at the
-    same (width fraction, height beyond the margin, depth in front of it; both / width): (target
-    op, source op, maps)."""
+    """Rows holding every target band vertex, relative to the facing margin at its width
+    fraction, at the mapped relative motion of the source's band at the same (width fraction,
+    height beyond the margin, depth in front of it; both / width): (target op, source op,
+    maps). Relative as the pair rows are, so a motion both lids share (a look down, a squint)
+    is left to the gradients and not scaled by the gap ratio."""
     from scipy.spatial import cKDTree
 
     tops, sops, maps = [], [], []
@@ -307,9 +320,18 @@ def _band_rows(s: Margins, t: Margins, alpha, m_w, ns, nt, weight, k=4):
         extent = max(float(te.max()), 1e-12)
         root = np.sqrt(weight * np.clip(1.0 - te / (extent * 1.0001), 0.0, 1.0))
         r = len(tid)
-        tops.append(sp.csr_matrix((root, (np.arange(r), tid)), shape=(r, nt)))
-        sops.append(sp.csr_matrix(((wj * root[:, None]).ravel(), (np.repeat(np.arange(r), k),
-                                   sid[j].ravel())), shape=(r, ns)))
+        rr = np.arange(r)
+        ot, owt = _opposite(t, side, tt)
+        src_tau = (wj * st[j]).sum(1)
+        os_, ows = _opposite(s, side, src_tau)
+        tc = np.c_[tid, ot]
+        tv = np.c_[np.ones(r), -owt] * root[:, None]
+        tops.append(sp.csr_matrix((tv.ravel(), (np.repeat(rr, tc.shape[1]), tc.ravel())),
+                                  shape=(r, nt)))
+        sc = np.c_[sid[j], os_]
+        sv = np.c_[wj, -ows] * root[:, None]
+        sops.append(sp.csr_matrix((sv.ravel(), (np.repeat(rr, sc.shape[1]), sc.ravel())),
+                                  shape=(r, ns)))
         a = np.interp(tt, t.tau, alpha)
         maps.append(a[:, None, None] * np.outer(t.height, s.height)[None] + m_w[None])
     return tops, sops, maps
