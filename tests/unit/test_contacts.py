@@ -194,3 +194,18 @@ def test_band_follows_the_source_lid_not_a_layer_in_front_of_it(eyes):
     on_lash = np.abs(rows.source[:, src.n_points:]).sum()
     assert rows.source.shape == (len(rows), ns) and np.abs(rows.source).sum() > 0
     assert on_lash == 0.0, on_lash
+
+
+def test_a_motion_both_lids_share_is_not_scaled_by_the_gap_ratio(eyes):
+    """A look down moves both lids together: the band rows hold the lid relative to the facing
+    margin, so the target's twice-as-open eye does not make its lids travel twice as far."""
+    src, tgt, _, t_mg, _ = eyes
+    p = src.points
+    fall = np.clip((1 - np.abs(p[:, :2]).max(1)) / 0.1, 0, 1)  # all but the border
+    offs = np.zeros_like(p)
+    offs[:, 1] = -0.1 * fall
+    plain, _ = _solve(eyes, offs[None], 0.0)
+    held, _ = _solve(eyes, offs[None], 10.0)
+    band = np.r_[t_mg["eye_right"].band["upper"][0], t_mg["eye_right"].band["lower"][0]]
+    ratio = (held[0, band, 1]).mean() / (plain[0, band, 1]).mean()
+    assert 0.8 < ratio < 1.2, ratio
