@@ -245,11 +245,11 @@ class TransferConfig:
         Margin point pairs per eye and for the lips (16).
     contact_band, contact_band_weight : float
         The lids (lips) beyond each margin, up to ``contact_band`` × the region's width, follow
-        the source's lid at the same place (width fraction, height beyond the margin / width),
-        mapped as the pairs are, with ``contact_band_weight`` × ``contact_weight`` fading to 0
-        at the band's edge (0.5 and 0.0: off by default; 1.0 closes MakeHuman's lids 0.80
-        instead of 0.62 but moved one lid vertex of a decimated ICT head 10.8 mm off in
-        eyeBlink_L, docs/transfer.md).
+        the source's lid at the same place in 3-D (width fraction; height beyond the margin and
+        depth in front of it, both / width), relative to the facing margin and mapped as the
+        pairs are, with ``contact_band_weight`` × ``contact_weight`` fading to 0 at the band's
+        edge (0.5 and 1.0; 0 = pairs only: MakeHuman's lids close 0.51 / 0.52 of its rig's
+        blink instead of 0.63 / 0.64, docs/transfer.md).
     contact_regions : str
         Comma-separated regions that get rows: ``eye_left``, ``eye_right``, ``lips`` (default
         the eyes: on the lips ICT's jawOpen + mouthClose presses the inner lip line 3-8 mm past
