@@ -32,10 +32,11 @@ blink: the upper margin ends 16 % of the gap below the lower one, passing in fro
 source's full closure maps onto the target's margins meeting, not overlapping. The lids beyond
 each margin (a band up to ``contact_band`` × the width) follow the source's lid at the same
 place in 3-D (width fraction; height beyond the margin and depth in front of it, both /
-width; without the depth a lid vertex followed the lashes welded in front of it) through the
-same map, so the whole lid travels, not only its rim. The rows are soft (weight ``TransferConfig.contact_weight`` × the
-mean diagonal), the same for every shape: one factorization per target, per-shape right-hand
-sides.
+width; without the depth a lid vertex followed the lashes welded in front of it), relative to
+the facing margin at its width fraction (as the pairs: a motion both lids share is not scaled
+by ``α``), through the same map, so the whole lid travels, not only its rim. The rows are soft
+(weight ``TransferConfig.contact_weight`` × the mean diagonal), the same for every shape: one
+factorization per target, per-shape right-hand sides.
 
 **Checks.** :func:`closure_checks` measures, per shape, each region's closure (fraction of the
 rest gap closed along the height, mean over the pairs; 1 = margins meet), the source's, and the
