@@ -31,10 +31,12 @@ instead. ``o_s`` is how far the source's tightest shape pushes the pair past its
 blink: the upper margin ends 16 % of the gap below the lower one, passing in front of it): the
 source's full closure maps onto the target's margins meeting, not overlapping. The lids beyond
 each margin (a band up to ``contact_band`` × the width) follow the source's lid at the same
-place (width fraction, height beyond the margin / width) through the same map, so the whole lid
-travels, not only its rim. The rows are soft (weight ``TransferConfig.contact_weight`` × the
-mean diagonal), the same for every shape: one factorization per target, per-shape right-hand
-sides.
+place in 3-D (width fraction; height beyond the margin and depth in front of it, both /
+width; without the depth a lid vertex followed the lashes welded in front of it), relative to
+the facing margin at its width fraction (as the pairs: a motion both lids share is not scaled
+by ``α``), through the same map, so the whole lid travels, not only its rim. The rows are soft
+(weight ``TransferConfig.contact_weight`` × the mean diagonal), the same for every shape: one
+factorization per target, per-shape right-hand sides.
 
 **Checks.** :func:`closure_checks` measures, per shape, each region's closure (fraction of the
 rest gap closed along the height, mean over the pairs; 1 = margins meet), the source's, and the
@@ -71,8 +73,9 @@ class Margins:
     gap along ``height``; width, height, depth : (3,) unit axes; size : width of the region
     (corner to corner along ``width``); loop : (m,) the loop; centre : (3,) its centroid;
     upper_arc, lower_arc : (a,) loop vertices of each margin from the low corner to the high
-    one; band : {"upper" | "lower": (ids (b,), tau (b,), eta (b,))} skin vertices of the lids
-    (lips) beyond each margin with their width fraction and height beyond the margin / size.
+    one; band : {"upper" | "lower": (ids (b,), tau (b,), eta (b,), zeta (b,))} skin vertices of
+    the lids (lips) beyond each margin with their width fraction, height beyond the margin /
+    size and depth in front of the margin / size.
     """
 
     upper: np.ndarray
@@ -212,17 +215,19 @@ def _with_band(points: np.ndarray, mg: Margins, visible, extent: float) -> Margi
     inside = (t > 0.02) & (t < 0.98) & (np.abs(dep) < extent * mg.size)
     if visible is not None:
         inside &= np.asarray(visible, dtype=bool)
-    edges = {}
+    edges, fronts = {}, {}
     for side, arc in (("upper", mg.upper_arc), ("lower", mg.lower_arc)):
         qa = points[arc] - mg.centre
         ta = (qa @ mg.width - lo_s) / mg.size
         o = np.argsort(ta, kind="stable")
         edges[side] = np.interp(t, ta[o], (qa @ mg.height)[o])
+        fronts[side] = np.interp(t, ta[o], (qa @ mg.depth)[o])
     band = {}
     for side, sign in (("upper", 1.0), ("lower", -1.0)):
         eta = sign * (hgt - edges[side]) / mg.size
+        zeta = (dep - fronts[side]) / mg.size
         sel = np.flatnonzero(inside & (eta > 0) & (eta <= extent))
-        band[side] = (sel.astype(np.int64), t[sel], eta[sel])
+        band[side] = (sel.astype(np.int64), t[sel], eta[sel], zeta[sel])
     return Margins(mg.upper, mg.upper_w, mg.lower, mg.lower_w, mg.tau, mg.rest_gap, mg.width,
                    mg.height, mg.depth, mg.size, mg.loop, mg.centre, mg.upper_arc,
                    mg.lower_arc, band)
@@ -283,26 +288,51 @@ def _floor(name: str, floors) -> float:
     return floors[1] if name == "lips" else floors[0]
 
 
+def _opposite(m: Margins, side: str, tau: np.ndarray):
+    """(b, 4) vertex ids and weights of the point of the margin facing ``side`` at width
+    fractions ``tau`` (b,): linear between its pair points, the end pairs beyond them."""
+    ids, w = (m.lower, m.lower_w) if side == "upper" else (m.upper, m.upper_w)
+    k = len(m.tau)
+    i = np.clip(np.searchsorted(m.tau, tau) - 1, 0, k - 2)
+    a = np.clip((tau - m.tau[i]) / np.maximum(m.tau[i + 1] - m.tau[i], 1e-12), 0.0, 1.0)
+    return (np.c_[ids[i], ids[i + 1]],
+            np.c_[w[i] * (1.0 - a)[:, None], w[i + 1] * a[:, None]])
+
+
 def _band_rows(s: Margins, t: Margins, alpha, m_w, ns, nt, weight, k=4):
-    """Rows holding every target band vertex at the mapped motion of the source's band at the
-    same (width fraction, height beyond the margin / width): (target op, source op, maps)."""
+    """Rows holding every target band vertex, relative to the facing margin at its width
+    fraction, at the mapped relative motion of the source's band at the same (width fraction,
+    height beyond the margin, depth in front of it; both / width): (target op, source op,
+    maps). Relative as the pair rows are, so a motion both lids share (a look down, a squint)
+    is left to the gradients and not scaled by the gap ratio."""
     from scipy.spatial import cKDTree
 
     tops, sops, maps = [], [], []
     for side in ("upper", "lower"):
-        tid, tt, te = t.band[side]
-        sid, st, se = s.band[side]
+        tid, tt, te, tz = t.band[side]
+        sid, st, se, sz = s.band[side]
         if len(tid) == 0 or len(sid) < k:
             continue
-        d, j = cKDTree(np.c_[st, se]).query(np.c_[tt, te], k=k)
+        # the same place in 3-D: lashes and tear shells welded to the lid share the lid skin's
+        # (width, height) but sit in front of / behind it and move otherwise
+        d, j = cKDTree(np.c_[st, se, sz]).query(np.c_[tt, te, tz], k=k)
         wj = 1.0 / np.maximum(d, 1e-9)
         wj /= wj.sum(1, keepdims=True)
         extent = max(float(te.max()), 1e-12)
         root = np.sqrt(weight * np.clip(1.0 - te / (extent * 1.0001), 0.0, 1.0))
         r = len(tid)
-        tops.append(sp.csr_matrix((root, (np.arange(r), tid)), shape=(r, nt)))
-        sops.append(sp.csr_matrix(((wj * root[:, None]).ravel(), (np.repeat(np.arange(r), k),
-                                   sid[j].ravel())), shape=(r, ns)))
+        rr = np.arange(r)
+        ot, owt = _opposite(t, side, tt)
+        src_tau = (wj * st[j]).sum(1)
+        os_, ows = _opposite(s, side, src_tau)
+        tc = np.c_[tid, ot]
+        tv = np.c_[np.ones(r), -owt] * root[:, None]
+        tops.append(sp.csr_matrix((tv.ravel(), (np.repeat(rr, tc.shape[1]), tc.ravel())),
+                                  shape=(r, nt)))
+        sc = np.c_[sid[j], os_]
+        sv = np.c_[wj, -ows] * root[:, None]
+        sops.append(sp.csr_matrix((sv.ravel(), (np.repeat(rr, sc.shape[1]), sc.ravel())),
+                                  shape=(r, ns)))
         a = np.interp(tt, t.tau, alpha)
         maps.append(a[:, None, None] * np.outer(t.height, s.height)[None] + m_w[None])
     return tops, sops, maps
