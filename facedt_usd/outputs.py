@@ -34,7 +34,7 @@ from contextlib import contextmanager
 from facedt_usd.errors import AuthoringError
 
 __all__ = ["OutputFolder", "REPORT", "TIMINGS", "REVIEW", "STAGING_PREFIX", "umask",
-           "write_json"]
+           "replacing", "write_json"]
 
 log = logging.getLogger(__name__)
 
@@ -59,22 +59,30 @@ def umask() -> int:
     return old
 
 
-def write_json(path: str, data: dict) -> None:
-    """Write ``data`` as indented, key-sorted JSON through a temporary file in the same folder and
-    rename it into place; the file gets the umask's permissions (not mkstemp's 0600)."""
+@contextmanager
+def replacing(path):
+    """Write a file whole or not at all: yields a temporary path in the same folder (made with
+    its parents); when the block ends normally the file gets the umask's permissions (not
+    mkstemp's 0600) and is renamed onto ``path``; otherwise it is removed."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=folder)
+    stem, ext = os.path.splitext(os.path.basename(path))
+    fd, tmp = tempfile.mkstemp(prefix=f".{stem}.", suffix=ext, dir=folder)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=2, sort_keys=True, allow_nan=False)
-            fh.write("\n")
+        yield tmp
         os.chmod(tmp, 0o666 & ~umask())
         os.replace(tmp, path)
-    except BaseException:
+    finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-        raise
+
+
+def write_json(path: str, data: dict) -> None:
+    """Write ``data`` as indented, key-sorted JSON, whole or not at all (:func:`replacing`)."""
+    with replacing(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(data, fh, indent=2, sort_keys=True, allow_nan=False)
+        fh.write("\n")
 
 
 @contextmanager

@@ -32,15 +32,13 @@ temporary name in the same folder and renamed into place.
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
 
 from facedt_usd.errors import AuthoringError
-from facedt_usd.review.png import default_mode
+from facedt_usd.review.png import write_image
 from facedt_usd.review.thumbnail import draw_landmarks, write_thumbnail
 
 __all__ = ["write_face_review", "read_face_review", "camera_depth", "PARTS", "EMPTY_ID",
@@ -154,29 +152,7 @@ def write_face_review(exr_path, png_path, result, title: str, metadata: dict,
     _attributes(specs[0], result, title, metadata, camera_z)
     data = [beauty, lmk, ids[:, :, None], aovs]
 
-    exr_path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{exr_path.stem}.", suffix=".exr", dir=exr_path.parent)
-    os.close(fd)
-    try:
-        out = oiio.ImageOutput.create(tmp)
-        if out is None:
-            raise AuthoringError(f"OpenImageIO has no EXR writer: {oiio.geterror()}",
-                                 prim=str(exr_path))
-        ok = out.open(tmp, specs)
-        for k, (spec, pixels) in enumerate(zip(specs, data)):
-            if ok and k:
-                ok = out.open(tmp, spec, "AppendSubimage")
-            ok = ok and out.write_image(np.ascontiguousarray(pixels))
-        err = out.geterror()
-        ok = out.close() and ok
-        if not ok:
-            raise AuthoringError(f"could not write the review EXR: {err or out.geterror()}",
-                                 prim=str(exr_path))
-        default_mode(tmp)
-        os.replace(tmp, exr_path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    write_image(exr_path, specs, data, "review EXR")
     log.debug("wrote %s", exr_path)
     if png_path is not None:
         write_thumbnail(png_path, result, title, disagree=disagree, detections=detections)

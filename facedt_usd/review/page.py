@@ -22,13 +22,9 @@ from __future__ import annotations
 
 import html
 import json
-from pathlib import Path
-
 import math
-import os
-import tempfile
 
-from facedt_usd.review.png import default_mode
+from facedt_usd.outputs import replacing
 
 __all__ = ["render_page", "write_page"]
 
@@ -241,15 +237,5 @@ def render_page(data: dict) -> str:
 
 def write_page(path, data: dict) -> None:
     """Write :func:`render_page` to ``path`` (temporary file in the same folder, renamed)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".index.", suffix=".html", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(render_page(data))
-        default_mode(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with replacing(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(render_page(data))

@@ -1,4 +1,4 @@
-"""PNG writing through OpenImageIO: temporary file in the same folder, then ``os.replace``.
+"""Image files through OpenImageIO (PNG, multi-part EXR), each written whole or not at all.
 
 The bytes depend on the pixels only (OpenImageIO's ``DateTime`` is blanked; ``Software`` names
 the OpenImageIO version, constant for an install).
@@ -6,25 +6,17 @@ the OpenImageIO version, constant for an install).
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
 
 from facedt_usd.errors import AuthoringError
+from facedt_usd.outputs import replacing
 
-__all__ = ["write_png", "default_mode"]
+__all__ = ["write_png", "write_image"]
 
 _PNG_FILTER_SUB = 0x10  # libpng's PNG_FILTER_SUB flag
-
-
-def default_mode(path) -> None:
-    """Give a mkstemp file (0600) the permissions a plain ``open`` would (0666 & ~umask)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(path, 0o666 & ~mask)
 
 
 def write_png(path, rgb: np.ndarray, compression: int = 3) -> None:
@@ -43,22 +35,28 @@ def write_png(path, rgb: np.ndarray, compression: int = 3) -> None:
     # one fixed row filter (SUB) instead of libpng's per-row choice: twice as fast to write,
     # about 10 % larger (measured on the shape images)
     spec.attribute("png:filter", _PNG_FILTER_SUB)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
+    write_image(path, [spec], [px], "PNG")
+
+
+def write_image(path, specs: list, pixels: list, kind: str) -> None:
+    """Write one image per spec (a multi-part file for several: declared at open, then
+    appended), whole or not at all (:func:`facedt_usd.outputs.replacing`).
+
+    specs : list of oiio.ImageSpec; pixels : list of (H, W, C) arrays matching them.
+    Raises AuthoringError naming ``path`` when OpenImageIO cannot write it.
+    """
+    with replacing(path) as tmp:
         out = oiio.ImageOutput.create(tmp)
         if out is None:
-            raise AuthoringError(f"OpenImageIO has no PNG writer: {oiio.geterror()}",
+            raise AuthoringError(f"OpenImageIO has no {kind} writer: {oiio.geterror()}",
                                  prim=str(path))
-        ok = out.open(tmp, spec) and out.write_image(px)
+        ok = out.open(tmp, specs) if len(specs) > 1 else out.open(tmp, specs[0])
+        for k, (spec, px) in enumerate(zip(specs, pixels)):
+            if ok and k:
+                ok = out.open(tmp, spec, "AppendSubimage")
+            ok = ok and out.write_image(np.ascontiguousarray(px))
         err = out.geterror()
         ok = out.close() and ok
         if not ok:
-            raise AuthoringError(f"could not write the PNG: {err or out.geterror()}",
+            raise AuthoringError(f"could not write the {kind}: {err or out.geterror()}",
                                  prim=str(path))
-        default_mode(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)

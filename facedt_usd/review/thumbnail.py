@@ -22,16 +22,15 @@ so the index labels (one per point, beside it, away from the face's centre) stay
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import cv2
 import numpy as np
 
 from facedt_usd.errors import AuthoringError
-from facedt_usd.review.png import default_mode, write_png
+from facedt_usd.review.png import write_png
 
 __all__ = ["COLOURS", "LEGEND", "landmark_classes", "draw_landmarks", "write_thumbnail",
-           "write_contact_sheet", "write_png_atomic", "write_failure_image", "default_mode"]
+           "write_contact_sheet", "write_failure_image"]
 
 #: RGB uint8 per class
 COLOURS = {
@@ -209,11 +208,6 @@ def legend_strip(width: int, classes=None) -> np.ndarray:
         if x > width - 60:
             break
     return strip
-
-
-def write_png_atomic(path, rgb: np.ndarray) -> None:
-    """Write (H, W, 3) uint8 RGB as PNG (OpenImageIO; temp file, then os.replace)."""
-    write_png(path, rgb)
 
 
 def _title(img, text):

@@ -15,14 +15,13 @@ import hashlib
 import logging
 import math
 import os
-import tempfile
 
 import numpy as np
 from pxr import Ar, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
 from facedt_usd.errors import AuthoringError
 from facedt_usd.job import Job, TargetResult
-from facedt_usd.outputs import umask
+from facedt_usd.outputs import replacing
 from facedt_usd.parts import split_ids
 from facedt_usd.usd.schema import CORRESPONDENCE_API, SCHEMA_VERSION, register
 
@@ -372,20 +371,12 @@ def _author_target(sess: _Session, job: Job, res: TargetResult, src_anim, face_r
 
 def _save_layer(layer, path: str) -> None:
     """Export ``layer`` to a temp file in the same folder, then rename it into place."""
-    d = os.path.dirname(os.path.abspath(path))
-    ext = os.path.splitext(path)[1]
-    fd, tmp = tempfile.mkstemp(prefix=".facedt-", suffix=ext, dir=d)
-    os.close(fd)
     try:
-        if not layer.Export(tmp):
-            raise AuthoringError("USD could not write the layer", prim=path)
-        os.chmod(tmp, 0o666 & ~umask())  # mkstemp made it 0600: give it the umask's mode
-        os.replace(tmp, path)
+        with replacing(path) as tmp:
+            if not layer.Export(tmp):
+                raise AuthoringError("USD could not write the layer", prim=path)
     except (OSError, Tf.ErrorException) as exc:
         raise AuthoringError(f"cannot write the output ({exc}); check the folder", prim=path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _stage_info(src_root, key: str):
