@@ -101,17 +101,37 @@ class TransformRule(Rule):
                             "some axis: fix the xformOp:scale of the mesh or its ancestors")
 
 
-class DegenerateTrianglesRule(Rule):
+def _clean(face: FaceInput):
+    """(points (n, 3), triangles (t, 3), polygon of each triangle) of a mesh the earlier
+    rules accept, else None."""
+    tris, poly = mesh_triangles(face)
+    pts = np.asarray(face.points, np.float64).reshape(-1, 3)
+    if tris is None or len(pts) < 3 or not np.isfinite(pts).all():
+        return None
+    return pts, tris, poly
+
+
+class _GeometryRule(Rule):
+    """A mesh rule that looks at the triangulated geometry: it runs only on meshes the earlier
+    rules accept (:func:`_clean`) and implements :meth:`check_geometry`."""
+
+    def check(self, face: FaceInput):
+        clean = _clean(face)
+        if clean is not None:
+            yield from self.check_geometry(face, *clean)
+
+    def check_geometry(self, face: FaceInput, pts, tris, poly):
+        """pts : (n, 3) float64; tris : (t, 3) int64; poly : (t,) polygon of each triangle."""
+        raise NotImplementedError
+
+
+class DegenerateTrianglesRule(_GeometryRule):
     name = "mesh-degenerate-triangles"
     description = ("triangles of zero area are named and left out of the solve; a mesh of only "
                    "such triangles is refused")
     error = MeshError
 
-    def check(self, face: FaceInput):
-        clean = _clean(face)
-        if clean is None:
-            return
-        pts, tris, poly = clean
+    def check_geometry(self, face: FaceInput, pts, tris, poly):
         zero = zero_area(pts, tris)
         if zero.all():
             yield self.fail(face.prim_path, "every triangle of the mesh has zero area: the "
@@ -132,26 +152,12 @@ SEAM_TOLERANCE = 1e-6
 """Coincident means closer than this times the mesh's bounding-box diagonal."""
 
 
-def _clean(face: FaceInput):
-    """(points (n, 3), triangles (t, 3), polygon of each triangle) of a mesh the earlier
-    rules accept, else None."""
-    tris, poly = mesh_triangles(face)
-    pts = np.asarray(face.points, np.float64).reshape(-1, 3)
-    if tris is None or len(pts) < 3 or not np.isfinite(pts).all():
-        return None
-    return pts, tris, poly
-
-
-class WindingRule(Rule):
+class WindingRule(_GeometryRule):
     name = "mesh-winding"
     description = "neighbouring polygons are wound the same way (normals consistent)"
     error = MeshError
 
-    def check(self, face: FaceInput):
-        clean = _clean(face)
-        if clean is None:
-            return
-        pts, tris, poly = clean
+    def check_geometry(self, face: FaceInput, pts, tris, poly):
         bad = inconsistent_edges(tris)
         shared = shared_edge_count(tris)
         if not len(bad) or not shared:
@@ -172,17 +178,13 @@ class WindingRule(Rule):
                             "in the DCC if the transfer looks wrong there")
 
 
-class UnweldedSeamRule(Rule):
+class UnweldedSeamRule(_GeometryRule):
     name = "mesh-unwelded-seam"
     description = ("coincident unwelded vertices along open seams are reported; a target is "
                    "welded for the solve and every copy gets the result")
     error = MeshError
 
-    def check(self, face: FaceInput):
-        clean = _clean(face)
-        if clean is None:
-            return
-        pts, tris, _ = clean
+    def check_geometry(self, face: FaceInput, pts, tris, poly):
         tol = SEAM_TOLERANCE * float(np.linalg.norm(np.ptp(pts, axis=0)))
         offsets = [b.offsets for b in face.blend_shapes]
         pairs = seam_pairs(pts, tris, tol, np.asarray(offsets) if offsets else None)
