@@ -18,6 +18,14 @@ __all__ = [
 ]
 
 
+def _non_negative(section: str, options, keys) -> None:
+    """UsageError naming ``section.key`` for the first of ``keys`` that is negative or NaN."""
+    for k in keys:
+        v = getattr(options, k)
+        if not v >= 0:
+            raise UsageError(f"{section}.{k} must be >= 0, got {v}")
+
+
 @dataclass(frozen=True)
 class RenderConfig:
     """Front-view rasterization.
@@ -199,10 +207,9 @@ class CorrespondenceConfig:
         if self.min_markers < 3:
             raise UsageError(f"correspondence.min_markers must be at least 3, got "
                              f"{self.min_markers}")
-        for k in ("symmetric_weight", "marker_release", "factor_reuse_ratio",
-                  "symmetric_cell", "fourth_vertex_steps"):
-            if getattr(self, k) < 0:
-                raise UsageError(f"correspondence.{k} must be >= 0, got {getattr(self, k)}")
+        _non_negative("correspondence", self, ("symmetric_weight", "marker_release",
+                                               "factor_reuse_ratio", "symmetric_cell",
+                                               "fourth_vertex_steps"))
 
 
 @dataclass(frozen=True)
@@ -286,13 +293,11 @@ class TransferConfig:
     check_max_crossing_mm: float = 0.3
 
     def __post_init__(self):
-        for k in ("regularization", "on_vertex", "static_snap", "guide_limit", "guide_weight",
-                  "rigid_tolerance", "weld_tolerance", "sparse_tolerance", "contact_weight",
-                  "contact_band", "contact_band_weight",
-                  "contact_gap_floor_eyes", "contact_gap_floor_lips", "check_tolerance",
-                  "check_max_crossing_mm"):
-            if getattr(self, k) < 0:
-                raise UsageError(f"transfer.{k} must be >= 0, got {getattr(self, k)}")
+        _non_negative("transfer", self, (
+            "regularization", "on_vertex", "static_snap", "guide_limit", "guide_weight",
+            "rigid_tolerance", "weld_tolerance", "sparse_tolerance", "contact_weight",
+            "contact_band", "contact_band_weight", "contact_gap_floor_eyes",
+            "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm"))
         bad = set(self.contact_regions.replace(" ", "").split(",")) - {
             "eye_left", "eye_right", "lips", ""}
         if bad:
@@ -413,9 +418,7 @@ class Config:
         if not 0.0 < lm.min_found_fraction <= 1.0:
             raise UsageError("landmarks.min_found_fraction must be within (0, 1], got "
                              f"{lm.min_found_fraction}")
-        for key in ("correction_fit_weight", "skin_snap", "region_max_move"):
-            if not getattr(lm, key) >= 0.0:
-                raise UsageError(f"landmarks.{key} must be >= 0, got {getattr(lm, key)}")
+        _non_negative("landmarks", lm, ("correction_fit_weight", "skin_snap", "region_max_move"))
         if self.correspondence.hold_markers not in ("authored", "all", "none"):
             raise UsageError("correspondence.hold_markers must be authored, all or none, got "
                              f"{self.correspondence.hold_markers!r}")
@@ -425,8 +428,7 @@ class Config:
         if not 64 <= self.output.review_tile <= 512:
             raise UsageError(f"output.review_tile must be within 64..512, got "
                              f"{self.output.review_tile}")
-        if self.output.review_disagree < 0:
-            raise UsageError("output.review_disagree must be >= 0")
+        _non_negative("output", self.output, ("review_disagree",))
         if not 1 <= self.output.review_threads <= 16:
             raise UsageError(f"output.review_threads must be within 1..16, got "
                              f"{self.output.review_threads}")
