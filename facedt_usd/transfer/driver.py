@@ -43,6 +43,7 @@ from facedt_usd.transfer.pieces import (
     low_motion_guides,
     match_pieces,
     move_piece,
+    piece_triangles,
     source_under,
     split_pieces,
     static_anchors,
@@ -192,7 +193,9 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
         if j >= 0:
             sids = sp_.others[j]
             moved, rule, rel = move_piece(source.points[sids], offs[:, sids],
-                                          target.points[ids], tcfg.rigid_tolerance, to_target)
+                                          target.points[ids], tcfg.rigid_tolerance, to_target,
+                                          piece_triangles(source.triangles, sids),
+                                          piece_triangles(target.triangles, ids))
             entry["rigid_residual"] = rel
             out[:, ids] = moved
         else:

@@ -42,12 +42,19 @@ from scipy.spatial import cKDTree
 
 from facedt_usd.config import TransferConfig
 from facedt_usd.errors import CorrespondenceError
-from facedt_usd.geometry import barycentric, closest_points_on_mesh, local_edge, triangle_normals
+from facedt_usd.geometry import (
+    barycentric,
+    closest_points_on_mesh,
+    local_edge,
+    triangle_normals,
+    vertex_normals,
+)
 from facedt_usd.mesh import FaceMesh
 from facedt_usd.transfer.correspondence import Correspondence
 
 __all__ = [
-    "Pieces", "split_pieces", "match_pieces", "kabsch", "move_piece", "follow_skin",
+    "Pieces", "split_pieces", "match_pieces", "kabsch", "move_piece", "piece_triangles",
+    "follow_skin",
     "static_anchors", "source_under", "low_motion_guides", "carry", "pivots",
 ]
 
@@ -368,8 +375,47 @@ def pivots(rest: np.ndarray, r: np.ndarray, t: np.ndarray, min_angle: float = 1e
     return out, turned
 
 
+def piece_triangles(triangles: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """(t', 3) the triangles of ``triangles`` (t, 3) whose three vertices are in ``ids`` (p,),
+    renumbered 0..p-1 in the order of ``ids``."""
+    ids = np.asarray(ids, dtype=np.int64)
+    local = np.full(int(max(triangles.max(), ids.max())) + 1, -1, dtype=np.int64)
+    local[ids] = np.arange(len(ids))
+    t = local[np.asarray(triangles, dtype=np.int64)]
+    return t[(t >= 0).all(axis=1)]
+
+
+def _residual_at(placed: np.ndarray, resid: np.ndarray, target_rest: np.ndarray,
+                 source_triangles, target_triangles) -> np.ndarray:
+    """(s, p, 3) the source residual (s, q, 3) at every target piece vertex.
+
+    The same vertex when both pieces have the same triangles (the same mesh: a vertex pair that
+    coincides at rest but parts in a shape, as ICT's gums along the closed mouth, keeps its
+    own motion); else barycentric on the closest triangle of the source piece placed on the
+    target (``placed`` (q, 3)) facing the same way (normals < 90° apart); the nearest placed
+    source vertex when there are no triangles."""
+    if source_triangles is None or target_triangles is None or not len(source_triangles):
+        return resid[:, cKDTree(placed).query(target_rest)[1]]
+    if (len(placed) == len(target_rest) and source_triangles.shape == target_triangles.shape
+            and np.array_equal(source_triangles, target_triangles)):
+        return resid
+    tn = triangle_normals(placed, source_triangles)
+    normals = vertex_normals(target_rest, target_triangles)
+    cp, tri, _ = closest_points_on_mesh(target_rest, normals, placed, source_triangles, tn,
+                                        np.inf, 0.0)
+    miss = tri < 0
+    if miss.any():
+        cp2, tri2, _ = closest_points_on_mesh(target_rest[miss], None, placed,
+                                              source_triangles, tn, np.inf)
+        cp[miss], tri[miss] = cp2, tri2
+    v = source_triangles[tri]
+    w = barycentric(cp, *(placed[v[:, k]] for k in range(3)))
+    return np.einsum("pk,spkj->spj", w, resid[:, v])
+
+
 def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest: np.ndarray,
-               rigid_tolerance: float, carry_to_target=None):
+               rigid_tolerance: float, carry_to_target=None, source_triangles=None,
+               target_triangles=None):
     """Offsets of a target piece matched to a source piece: the rigid rules.
 
     source_rest : (q, 3) the source piece, source_offsets : (s, q, 3) its offsets in the
@@ -386,8 +432,10 @@ def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest:
     centre) it is placed at the same spot of the target piece (centres matched, sizes
     normalized); outside (a jaw turning about its hinge) it is carried by the correspondence.
     A shape that does not turn moves the target piece's centre as the source centre moves.
-    **rigid+residual**: plus the source piece's non-rigid residual, copied from the nearest
-    source-piece vertex in the piece's own frame (centres matched, sizes normalized).
+    **rigid+residual**: plus the source piece's non-rigid residual (scaled by the size ratio)
+    in the piece's own frame (centres matched, sizes normalized), taken where each target
+    vertex lies on the source piece (:func:`_residual_at`; ``source_triangles`` /
+    ``target_triangles`` (t, 3) piece-local, optional: without them the nearest source vertex).
     """
     rest = source_rest
     r, t, res = kabsch(rest, rest + source_offsets)
@@ -410,6 +458,6 @@ def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest:
         rule = "rigid+residual"
         fit = np.einsum("pi,sij->spj", rest - cs, r) + cs + t[:, None]
         resid = rest + source_offsets - fit  # (s, p, 3)
-        near = cKDTree(rest - cs).query((pt - ct) / ratio)[1]
-        moved = moved + ratio * resid[:, near]
+        moved = moved + ratio * _residual_at((rest - cs) * ratio + ct, resid, pt,
+                                             source_triangles, target_triangles)
     return moved - pt, rule, rel

@@ -67,8 +67,48 @@ def _bary(p, a, b, c):
     return np.c_[1 - v - w, v, w]
 
 
-def remesh(points, triangles, comp0_vertices, mode):
-    """Re-mesh ICT component 0 (skin); other pieces keep their topology.
+def _decimate(points, t0, target):
+    """Quadric decimation of the triangles ``t0`` (t, 3) to ``target`` vertices, the new
+    vertices projected back onto the original surface: (p (m, 3), faces (f, 3) in 0..m-1,
+    sampled triangles (m, 3) ids into ``points``, barycentric weights (m, 3))."""
+    import fast_simplification
+
+    used0 = np.unique(t0)
+    red = 1.0 - target / len(used0)
+    p0, f0, coll = fast_simplification.simplify(
+        points.astype(np.float64), t0.astype(np.int64), target_reduction=red,
+        return_collapses=True)
+    _, f_r, mapping = fast_simplification.replay_simplification(
+        points.astype(np.float32), t0.astype(np.int32), coll)
+    p0 = np.asarray(p0, dtype=np.float64)
+    assert len(np.asarray(f_r)) == len(f0), "replay does not reproduce the decimation"
+    # project each new vertex onto B, among the original triangles around the vertices
+    # that collapsed into it (a plain closest point can jump across the lips' slit)
+    mapping = np.asarray(mapping, dtype=np.int64)
+    cand_v = np.repeat(np.arange(len(t0)), 3)
+    cand_new = mapping[t0.ravel()]
+    key = np.unique(np.c_[cand_new, cand_v], axis=0)
+    key = key[(key[:, 0] >= 0) & (key[:, 0] < len(p0))]
+    from facedt_usd.geometry import closest_on_triangles
+
+    tt_all = t0[key[:, 1]]
+    q = p0[key[:, 0]]
+    cpk = closest_on_triangles(q, points[tt_all[:, 0]], points[tt_all[:, 1]],
+                                points[tt_all[:, 2]])
+    dk = np.linalg.norm(cpk - q, axis=1)
+    order = np.lexsort((dk, key[:, 0]))
+    first = order[np.r_[True, key[order[1:], 0] != key[order[:-1], 0]]]
+    assert len(first) == len(p0), "a decimated vertex has no source triangle"
+    cp = cpk[first]
+    tt = tt_all[first]
+    w = np.clip(_bary(cp, points[tt[:, 0]], points[tt[:, 1]], points[tt[:, 2]]), 0, 1)
+    w /= w.sum(1, keepdims=True)
+    return cp, np.asarray(f0, dtype=np.int64), tt, w
+
+
+def remesh(points, triangles, comp0_vertices, mode, pieces=()):
+    """Re-mesh ICT component 0 (skin) and the vertex sets ``pieces`` ((k,) ids each, decimated
+    to 40 % of their vertices); other pieces keep their topology.
 
     Returns new points (n', 3), triangles (t', 3), and the sampling of B: (n', 3) vertex ids
     and (n', 3) barycentric weights (ground truth = weights · (B + delta)[ids]).
@@ -77,7 +117,6 @@ def remesh(points, triangles, comp0_vertices, mode):
     in0[comp0_vertices] = True
     t0 = triangles[in0[triangles[:, 0]]]
     rest_t = triangles[~in0[triangles[:, 0]]]
-    used0 = np.unique(t0)
     if mode == "50k":  # midpoint subdivision: new vertices lie on B's surface exactly
         e = np.sort(np.concatenate([t0[:, [0, 1]], t0[:, [1, 2]], t0[:, [2, 0]]]), axis=1)
         ue, inv = np.unique(e, axis=0, return_inverse=True)
@@ -94,46 +133,35 @@ def remesh(points, triangles, comp0_vertices, mode):
         w = np.vstack([np.tile([1.0, 0, 0], (len(points), 1)),
                        np.tile([0.5, 0.5, 0], (len(ue), 1))])
         tri = np.vstack([new_t0, rest_t])
-    else:  # quadric decimation, vertices projected back onto B
-        import fast_simplification
-
-        target = {"10k": 10000}[mode]
-        red = 1.0 - target / len(used0)
-        p0, f0, coll = fast_simplification.simplify(
-            points.astype(np.float64), t0.astype(np.int64), target_reduction=red,
-            return_collapses=True)
-        _, f_r, mapping = fast_simplification.replay_simplification(
-            points.astype(np.float32), t0.astype(np.int32), coll)
-        p0 = np.asarray(p0, dtype=np.float64)
-        assert len(np.asarray(f_r)) == len(f0), "replay does not reproduce the decimation"
-        # project each new vertex onto B, among the original triangles around the vertices
-        # that collapsed into it (a plain closest point can jump across the lips' slit)
-        mapping = np.asarray(mapping, dtype=np.int64)
-        cand_v = np.repeat(np.arange(len(t0)), 3)
-        cand_new = mapping[t0.ravel()]
-        key = np.unique(np.c_[cand_new, cand_v], axis=0)
-        key = key[(key[:, 0] >= 0) & (key[:, 0] < len(p0))]
-        from facedt_usd.geometry import closest_on_triangles
-
-        tt_all = t0[key[:, 1]]
-        q = p0[key[:, 0]]
-        cpk = closest_on_triangles(q, points[tt_all[:, 0]], points[tt_all[:, 1]],
-                                    points[tt_all[:, 2]])
-        dk = np.linalg.norm(cpk - q, axis=1)
-        order = np.lexsort((dk, key[:, 0]))
-        first = order[np.r_[True, key[order[1:], 0] != key[order[:-1], 0]]]
-        assert len(first) == len(p0), "a decimated vertex has no source triangle"
-        cp = cpk[first]
-        tt = tt_all[first]
-        w = np.clip(_bary(cp, points[tt[:, 0]], points[tt[:, 1]], points[tt[:, 2]]), 0, 1)
-        w /= w.sum(1, keepdims=True)
-        others = np.flatnonzero(~in0)
-        remap = np.full(len(points), -1)
-        remap[others] = len(p0) + np.arange(len(others))
-        pts = np.vstack([cp, points[others]])
-        ids = np.vstack([tt, np.c_[others, others, others]])
-        w = np.vstack([w, np.tile([1.0, 0, 0], (len(others), 1))])
-        tri = np.vstack([np.asarray(f0, dtype=np.int64), remap[rest_t]])
+        return pts, tri, ids, w
+    # quadric decimation of the skin (and of the listed pieces)
+    parts = [(t0, {"10k": 10000}[mode])]
+    taken = in0.copy()
+    for vs in pieces:
+        sel = np.zeros(len(points), dtype=bool)
+        sel[vs] = True
+        sel &= ~taken
+        tp = triangles[sel[triangles[:, 0]]]
+        if len(tp):
+            parts.append((tp, max(8, int(round(0.4 * len(np.unique(tp)))))))
+            taken |= sel
+    rest_t = triangles[~taken[triangles[:, 0]]]
+    pts_l, tri_l, ids_l, w_l = [], [], [], []
+    n = 0
+    for tp, target in parts:
+        cp, f, tt, wp = _decimate(points, tp, target)
+        pts_l.append(cp)
+        tri_l.append(f + n)
+        ids_l.append(tt)
+        w_l.append(wp)
+        n += len(cp)
+    others = np.flatnonzero(~taken)
+    remap = np.full(len(points), -1)
+    remap[others] = n + np.arange(len(others))
+    pts = np.vstack(pts_l + [points[others]])
+    ids = np.vstack(ids_l + [np.c_[others, others, others]])
+    w = np.vstack(w_l + [np.tile([1.0, 0, 0], (len(others), 1))])
+    tri = np.vstack(tri_l + [remap[rest_t]])
     return pts, tri, ids, w
 
 
@@ -209,8 +237,52 @@ def detect_landmarks(mesh):
     return np.where(lm.used, lm.vertex_ids, -1).astype(np.int64)
 
 
+def _blender_frame(deg=30.0):
+    """(3, 3) R: ICT's Y-up centimetres as a Blender export sees them (Z-up, front -Y), turned
+    ``deg`` about the up axis; points in metres are ``0.01 * p @ R.T``."""
+    to_zup = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+    a = np.radians(deg)
+    yaw = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+    return yaw @ to_zup
+
+
+def piece_errors(d, ids, w, names, to_mm, gt_mm):
+    """Per ICT piece of the target (Teeth, GumsAndTongue, eyeballs): mean error in mm over the
+    shapes whose ground truth moves the piece by > 0.5 mm on average, and the lower teeth's
+    jawOpen travel (ours, ground truth)."""
+    rng = d["component_vertex_ranges"]
+    cn = list(d["component_names"])
+    out = {}
+    for piece in ("Teeth", "GumsAndTongue", "EyeballLeft", "EyeballRight"):
+        lo, hi = rng[cn.index(piece)]
+        sel = ((ids >= lo) & (ids <= hi) | (w == 0)).all(1)
+        if not sel.any():
+            continue
+        gm = np.linalg.norm(gt_mm[:, sel], axis=-1).mean(1)
+        err = np.linalg.norm(to_mm[:, sel] - gt_mm[:, sel], axis=-1)
+        mv = np.flatnonzero(gm > 0.5)
+        if not len(mv):
+            continue
+        worst = int(mv[np.argmax(err[mv].mean(1))])
+        out[piece] = {"vertices": int(sel.sum()), "shapes": int(len(mv)),
+                      "mean_mm": float(err[mv].mean()), "worst_shape": names[worst],
+                      "worst_mean_mm": float(err[worst].mean()),
+                      "max_mm": float(err[mv].max())}
+        if piece == "Teeth" and "jawOpen" in names:
+            j = names.index("jawOpen")
+            lower = sel.copy()
+            lower[sel] = np.linalg.norm(gt_mm[j, sel], axis=-1) > 1.0
+            if lower.any():
+                out[piece]["jawOpen_lower_travel_mm"] = (
+                    float(np.linalg.norm(to_mm[j, lower], axis=-1).mean()),
+                    float(np.linalg.norm(gt_mm[j, lower], axis=-1).mean()))
+    return out
+
+
 def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
-        detected=False):
+        detected=False, blender=False):
+    """One target; ``blender``: the teeth and gums/tongue pieces decimated too (40 %) and the
+    target given in metres, Z-up, turned 30° about its up axis (a Blender export)."""
     d = load_ict()
     names = list(d["expression_names"])
     fc, fi = d["face_vertex_counts"], d["face_vertex_indices"]
@@ -229,7 +301,12 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
         ids = np.repeat(np.arange(len(B))[:, None], 3, 1)
         w = np.tile([1.0, 0, 0], (len(B), 1))
     else:
-        pts, tri, ids, w = remesh(B, b_full.triangles, comp0, res)
+        pieces = ()
+        if blender:
+            rng, cn = d["component_vertex_ranges"], list(d["component_names"])
+            pieces = [np.arange(rng[cn.index(k)][0], rng[cn.index(k)][1] + 1)
+                      for k in ("Teeth", "GumsAndTongue")]
+        pts, tri, ids, w = remesh(B, b_full.triangles, comp0, res, pieces)
     tgt_local = FaceMesh.from_triangles(pts, tri, name=f"B_{res}")
     gt_rest = (w[:, :, None] * B[ids]).sum(1)
     gt_off = (w[None, :, :, None] * E[:, ids]).sum(2)  # (s, nt, 3) cm
@@ -246,8 +323,11 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
         got = cur
     t_lm = np.asarray(got, dtype=np.int64)
 
-    fa, fb = canonical_frame(A), canonical_frame(pts)
-    ac, bc = fa.to_canonical(A), fb.to_canonical(pts)
+    rot = _blender_frame() if blender else np.eye(3)
+    pts_in = 0.01 * pts @ rot.T if blender else pts
+    fa = canonical_frame(A)
+    fb = canonical_frame(pts_in, up_axis="Z") if blender else canonical_frame(pts)
+    ac, bc = fa.to_canonical(A), fb.to_canonical(pts_in)
     s_lm = lm
     if detected:  # the real landmark stage on both canonical heads
         s_lm = detect_landmarks(FaceMesh(ac, fc, fi, "A"))
@@ -270,6 +350,8 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
     wall = time.perf_counter() - t0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     to = np.einsum("snk,kj->snj", out.target_offsets, np.linalg.inv(fb.matrix[:3, :3]))
+    if blender:  # back to the ground truth's centimetres, Y-up
+        to = to @ rot / 0.01
     to_mm, gt_mm = to * 10.0, gt_off * 10.0
 
     skin = (ids < SKIN_END).all(1) & (w.sum(1) > 0)
@@ -389,7 +471,8 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
         "still_far_count": int(far.sum()),
         "eye": eye_err, "timings": out.timings, "wall": wall, "stats": out.stats,
         "pieces": out.pieces, "rss_mb": rss / 1024, "rss_delta_mb": (rss - rss0) / 1024,
-        "baseline": base,
+        "baseline": base, "piece_err": piece_errors(d, ids, w, names, to_mm, gt_mm),
+        "blender": blender,
     }
 
 
@@ -405,8 +488,11 @@ def main(argv=None):
     ap.add_argument("--jitter", type=int, default=0,
                     help="also run with landmarks moved N random edges and print the error "
                          "ratio against the ground-truth landmark run")
+    ap.add_argument("--blender", action="store_true",
+                    help="also decimate the teeth and gums/tongue pieces and give the target "
+                         "in metres, Z-up, turned 30 degrees (as a Blender re-mesh exports it)")
     args = ap.parse_args(argv)
-    results = [run(r, solver=args.solver, baseline=args.baseline)
+    results = [run(r, solver=args.solver, baseline=args.baseline, blender=args.blender)
                for r in args.res.split(",")]
     if args.jitter:
         for r in results:
@@ -428,7 +514,8 @@ def main(argv=None):
     for r in results:
         t = r["timings"]
         sv = r["stats"]["transfer"]
-        print(f"\n=== target {r['res']}: {r['target_vertices']} vertices "
+        how = " (metres, Z-up, turned, pieces decimated)" if r["blender"] else ""
+        print(f"\n=== target {r['res']}{how}: {r['target_vertices']} vertices "
               f"({r['skin_vertices']} measured skin), solver {sv['solver']}, "
               f"{sv['unknowns']} unknowns, {sv['anchors']} anchors ===")
         rows = r["rows"]
@@ -478,6 +565,13 @@ def main(argv=None):
             print(f"  eyeLook eyeball rotation error: max {ee.max():.4f} deg over {len(ee)} "
                   f"(shape, eye) with source rotations {min(e[2] for e in r['eye']):.1f}-"
                   f"{max(e[2] for e in r['eye']):.1f} deg")
+        for piece, pe in r["piece_err"].items():
+            trav = pe.get("jawOpen_lower_travel_mm")
+            print(f"  piece {piece:14s} ({pe['vertices']} vertices): mean error "
+                  f"{pe['mean_mm']:.3f} mm over {pe['shapes']} shapes, worst shape "
+                  f"{pe['worst_shape']} {pe['worst_mean_mm']:.3f} mm, max {pe['max_mm']:.2f} mm"
+                  + (f"; lower teeth jawOpen travel {trav[0]:.1f} mm (ground truth "
+                     f"{trav[1]:.1f})" if trav else ""))
         rules = {}
         for p in r["pieces"]:
             rules[p["rule"]] = rules.get(p["rule"], 0) + 1
