@@ -231,3 +231,42 @@ def test_rigid_piece_turns_about_the_source_pivot_not_its_own_centre():
     got, _, _ = move_piece(eye, turn, teye, 0.02, lambda p: p + 100.0)
     c = teye.mean(0)
     np.testing.assert_allclose(got[0], (teye - c) @ rot[0].T + c - teye, atol=1e-9)
+
+
+def _closed_mouth():
+    """Two square sheets meeting at y = 0 with coincident vertices (an upper gum facing down,
+    a lower gum facing up, as one piece): (points (2m, 3), triangles (t, 3), lower (2m,) bool)."""
+    g = np.stack(np.meshgrid(np.linspace(0, 1, 5), np.linspace(0, 1, 5)), -1).reshape(-1, 2)
+    sheet = np.c_[g[:, 0], np.zeros(len(g)), g[:, 1]]
+    quads = [(i * 5 + j, i * 5 + j + 1, (i + 1) * 5 + j + 1, (i + 1) * 5 + j)
+             for i in range(4) for j in range(4)]
+    up = np.array([(a, b, c) for a, b, c, d in quads] + [(a, c, d) for a, b, c, d in quads])
+    down = up[:, ::-1] + len(sheet)  # the other sheet wound the other way: normal -Y
+    pts = np.vstack([sheet, sheet])
+    lower = np.r_[np.ones(len(sheet), bool), np.zeros(len(sheet), bool)]
+    return pts, np.vstack([up, down]), lower
+
+
+def test_a_deforming_piece_keeps_coincident_vertices_apart():
+    """The lower gum opens away from the upper one (the piece deforms: rigid + residual).
+    Every target vertex takes the motion of the gum it lies on, though both gums' vertices
+    coincide at rest: the same vertex for the same mesh, the same-facing triangle for another
+    numbering (the nearest vertex took either copy)."""
+    from facedt_usd.transfer.pieces import move_piece, piece_triangles
+
+    pts, tris, lower = _closed_mouth()
+    offs = np.zeros((1, len(pts), 3))
+    offs[0, lower, 1] = -0.5 * (1.0 + pts[lower, 0])  # the lower gum drops, more at the back
+    got, rule, _ = move_piece(pts, offs, pts, 0.02, None, tris, tris)
+    assert rule == "rigid+residual"
+    np.testing.assert_allclose(got, offs, atol=1e-9)
+    # the target numbered otherwise (vertex order reversed): found through the facing
+    order = np.arange(len(pts))[::-1]
+    inv = np.argsort(order)
+    got2, _, _ = move_piece(pts, offs, pts[order], 0.02, None, tris, inv[tris])
+    np.testing.assert_allclose(got2, offs[:, order], atol=1e-9)
+    # piece_triangles renumbers the triangles of a subset in the subset's order
+    ids = np.flatnonzero(lower)[::-1]
+    sub = piece_triangles(tris, ids)
+    assert len(sub) == 32 and sub.max() == len(ids) - 1
+    np.testing.assert_array_equal(ids[sub], tris[:32])
