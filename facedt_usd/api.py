@@ -344,6 +344,8 @@ def _run(command: str, stage, outdir: str | None, stages, *, source=None, target
             "job_prim": job.job_prim,
             "source_shapes": [b.name for b in job.source.blend_shapes],
         })
+        if given_seeds:
+            report.inputs["seeds"] = _plain_seeds(given_seeds)
         _strict_inputs(report, cfg)
         if out is not None:
             _make_folder(out)
@@ -379,6 +381,17 @@ def _run(command: str, stage, outdir: str | None, stages, *, source=None, target
     finally:
         for tmp in scratch:
             tmp.cleanup()
+
+
+def _plain_seeds(seeds: dict) -> dict:
+    """The seeds given from outside as JSON data ``{prim: {name: id or [x, y, z]}}`` (checked
+    by the ``landmark-seeds`` rule before this), key-sorted."""
+    out = {}
+    for prim in sorted(seeds):
+        pts = seeds[prim] or {}
+        out[prim] = {n: ([float(c) for c in pts[n]] if np.ndim(pts[n]) else int(pts[n]))
+                     for n in sorted(pts)}
+    return out
 
 
 def _wrapper_input(out: OutputFolder, cfg: Config) -> str:

@@ -16,8 +16,10 @@ Shot keys are those of ``facedt-usd process`` (:func:`facedt_usd.api.process`): 
 (required; the output folder ``OUTROOT/<name>`` and the farm layer name: letters, digits,
 ``_`` and ``-``), ``shot`` (required; the input stage), ``source``, ``targets`` (list of prim
 paths), ``options`` (``{"stage.option": value}``, see :mod:`facedt_usd.config`), ``front``
-(``"+Z"``, ``"-Y"``...), ``landmarks_json`` (file), ``strict`` (``true`` = ``--strict``;
-``false`` leaves the job prim's own setting). ``defaults`` holds the same keys but ``name`` and
+(``"+Z"``, ``"-Y"``...), ``landmarks_json`` (file), ``seeds`` (``{"/prim/path": {"nose_tip":
+1234, "eye_right": [x, y, z], ...}}``: two to five seed points per face that start the detector
+on a face it refuses, as ``--seed``), ``strict`` (``true`` = ``--strict``; ``false`` leaves the
+job prim's own setting). ``defaults`` holds the same keys but ``name`` and
 ``shot``; a shot's own keys win, its ``options`` are merged over the defaults' options.
 
 The whole manifest is checked before anything runs; every problem is listed at once, each
@@ -28,7 +30,7 @@ worker's peak RSS is that shot's. One shot's failure does not stop the others.
 
 Resumable: a shot whose verified outputs exist is skipped (status ``skipped``): its
 ``report.json`` says the run succeeded, every file it lists exists, it is of the same input file
-with the same source, targets and options, and it is newer than the input stage and the
+with the same source, targets, seeds and options, and it is newer than the input stage and the
 landmarks JSON. ``--force`` reruns every shot.
 
 ``OUTROOT/batch_summary.json`` (rewritten after every shot, key-sorted, shots in manifest order)::
@@ -82,7 +84,7 @@ EXIT_SOME_FAILED = 11
 SUMMARY_NAME = "batch_summary.json"
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
-_OPTION_KEYS = ("source", "targets", "options", "front", "landmarks_json", "strict")
+_OPTION_KEYS = ("source", "targets", "options", "front", "landmarks_json", "seeds", "strict")
 _SHOT_KEYS = ("name", "shot", *_OPTION_KEYS)
 _SUCCESS_STATUS = ("succeeded", "success", "ok", "complete", "completed")
 
@@ -91,7 +93,8 @@ _SUCCESS_STATUS = ("succeeded", "success", "ok", "complete", "completed")
 class Shot:
     """One validated manifest entry; paths are absolute.
 
-    ``options`` is a tuple of ``(key, value)`` pairs (hashable, in manifest order)."""
+    ``options`` is a tuple of ``(key, value)`` pairs (hashable, in manifest order); ``seeds``
+    a tuple of ``(prim, ((name, id or (x, y, z)), ...))`` (see :func:`seeds_dict`)."""
 
     index: int
     name: str
@@ -101,6 +104,7 @@ class Shot:
     options: tuple = ()
     front: str | None = None
     landmarks_json: str | None = None
+    seeds: tuple = ()
     strict: bool = False
 
     @property
@@ -114,7 +118,13 @@ class Shot:
         """Keyword arguments of :func:`facedt_usd.api.process` (besides path and outdir)."""
         return {"source": self.source, "targets": list(self.targets) if self.targets else None,
                 "options": dict(self.options), "front": self.front,
-                "landmarks_json": self.landmarks_json, "strict": True if self.strict else None}
+                "landmarks_json": self.landmarks_json, "seeds": self.seeds_dict() or None,
+                "strict": True if self.strict else None}
+
+    def seeds_dict(self) -> dict:
+        """``{prim: {name: id or [x, y, z]}}`` of the shot's seeds ({} without)."""
+        return {prim: {n: list(v) if isinstance(v, tuple) else v for n, v in pts}
+                for prim, pts in self.seeds}
 
     def argv(self, outroot, executable: str = "facedt-usd") -> list[str]:
         """The equivalent ``facedt-usd process ...`` command line (a farm layer's command)."""
@@ -130,6 +140,10 @@ class Shot:
             cmd.append(f"--front={self.front}")  # "-Y" would read as an option
         if self.landmarks_json:
             cmd += ["--landmarks-json", self.landmarks_json]
+        for prim, pts in self.seeds:
+            for n, v in pts:
+                text = ",".join(repr(float(c)) for c in v) if isinstance(v, tuple) else str(v)
+                cmd += ["--seed", f"{prim}:{n}={text}"]
         if self.strict:
             cmd.append("--strict")
         return cmd
@@ -235,6 +249,7 @@ def _check_entry(i: int, entry, defaults: dict, base: Path) -> tuple[Shot | None
             parse_direction(front)
         except UsageError as exc:
             errs.append(f"{label}: \"front\" {front!r}: {exc}")
+    seeds = _check_seeds(label, merged.get("seeds"), errs)
     strict = merged.get("strict", False)
     if not isinstance(strict, bool):
         errs.append(f"{label}: \"strict\" must be true or false, got {strict!r}")
@@ -244,7 +259,46 @@ def _check_entry(i: int, entry, defaults: dict, base: Path) -> tuple[Shot | None
     return Shot(index=i, name=name, shot=shot_file, source=source,
                 targets=tuple(targets) if targets else None,
                 options=tuple(merged["options"].items()), front=front,
-                landmarks_json=lm_file, strict=strict), []
+                landmarks_json=lm_file, seeds=seeds, strict=strict), []
+
+
+def _check_seeds(label: str, value, errs: list) -> tuple:
+    """The manifest's ``seeds`` as a hashable tuple (see :class:`Shot`); problems to ``errs``.
+    The ``landmark-seeds`` rule judges them again against the face when the shot runs."""
+    from facedt_usd.landmarks.seeds import SEED_NAMES
+
+    if value is None:
+        return ()
+    how = ('{"/prim/path": {"nose_tip": 1234, "eye_right": [x, y, z], ...}} with two to five of '
+           + ", ".join(SEED_NAMES))
+    if not isinstance(value, dict) or not value:
+        errs.append(f"{label}: \"seeds\" must be an object {how}, got {value!r}")
+        return ()
+    out = []
+    for prim in sorted(value):
+        pts = value[prim]
+        if not _is_prim(prim):
+            errs.append(f"{label}: \"seeds\": {prim!r} is not an absolute prim path")
+            continue
+        if not isinstance(pts, dict) or not 2 <= len(pts) <= len(SEED_NAMES):
+            errs.append(f"{label}: \"seeds\" of {prim}: give {how}, got {pts!r}")
+            continue
+        row = []
+        for name in sorted(pts):
+            v = pts[name]
+            if name not in SEED_NAMES:
+                errs.append(f"{label}: \"seeds\" of {prim}: unknown seed {name!r} (known: "
+                            + ", ".join(SEED_NAMES) + ")")
+            elif isinstance(v, int) and not isinstance(v, bool) and v >= 0:
+                row.append((name, v))
+            elif (isinstance(v, list) and len(v) == 3 and all(
+                    isinstance(c, (int, float)) and not isinstance(c, bool) for c in v)):
+                row.append((name, tuple(float(c) for c in v)))
+            else:
+                errs.append(f"{label}: \"seeds\" of {prim}: {name} must be a vertex id (int "
+                            f">= 0) or a position [x, y, z] in the mesh's points, got {v!r}")
+        out.append((prim, tuple(row)))
+    return tuple(out)
 
 
 def _is_prim(value) -> bool:
@@ -342,6 +396,8 @@ def verified_outputs(shot: Shot, outroot) -> tuple[bool, str]:
         return False, "report.json is of another source prim"
     if shot.targets and list(inputs.get("targets") or []) != list(shot.targets):
         return False, "report.json is of other target prims"
+    if (inputs.get("seeds") or {}) != shot.seeds_dict():
+        return False, "report.json is of other seeds"
     try:
         reported = Config.from_dict(report.get("config") or {})
         wanted = dict(shot.options, **({"strict": True} if shot.strict else {}))

@@ -112,7 +112,8 @@ SECTIONS: tuple[tuple[str, str], ...] = (
     ("status", "how the run ended: ok, failed, cancelled, interrupted"),
     ("exit_code", "the process exit code of the run (0 on success)"),
     ("error", "null, or what stopped the run: error, exit_code, stage, prim, message"),
-    ("inputs", "stage, source, targets, up_axis, meters_per_unit, job_prim, source_shapes"),
+    ("inputs", "stage, source, targets, up_axis, meters_per_unit, job_prim, source_shapes, "
+               "seeds (when given)"),
     ("outputs", "wrapper, delta, input, contact_sheet, verify, validation_errors"),
     ("config", "the resolved config (every stage's options)"),
     ("faces", "per face prim: landmarks, view, confidence, review images"),

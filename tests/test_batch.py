@@ -176,6 +176,7 @@ def test_command_line_is_the_same_run_as_the_api_call(tmp_path):
         "name": "a", "shot": "s.usda", "source": "/World/Src/Face",
         "targets": ["/World/Tgt/Face"], "front": "-Y", "strict": True,
         "landmarks_json": "ids.json",
+        "seeds": {"/World/Tgt/Face": {"nose_tip": 12, "eye_right": [0.25, 0.5, -1.0]}},
         "options": {"render.resolution": 256, "output.review": False,
                     "correspondence.closest_weights": [1, 50, 500]}}])
     shot, = batch.load_manifest(m)
@@ -187,6 +188,29 @@ def test_command_line_is_the_same_run_as_the_api_call(tmp_path):
     assert (args.source, args.targets, args.front) == (kw["source"], kw["targets"], kw["front"])
     assert (args.landmarks_json, args.strict) == (kw["landmarks_json"], kw["strict"])
     assert Config.from_dict(cli._options(args.options)) == Config.from_dict(kw["options"])
+    assert cli._seeds(args.seeds) == kw["seeds"] == {
+        "/World/Tgt/Face": {"eye_right": [0.25, 0.5, -1.0], "nose_tip": 12}}
+
+
+def test_manifest_seeds_are_checked_with_the_rest(tmp_path, capsys):
+    tiny_shot(tmp_path / "ok.usda")
+    m = write_manifest(tmp_path, [
+        {"name": "a", "shot": "ok.usda", "seeds": {"Face": {"nose_tip": 1, "eye_left": 2}}},
+        {"name": "b", "shot": "ok.usda", "seeds": {"/World/Tgt/Face": {"nose_tip": 1}}},
+        {"name": "c", "shot": "ok.usda",
+         "seeds": {"/World/Tgt/Face": {"nose": 1, "eye_left": [1, 2], "eye_right": -3}}},
+        {"name": "d", "shot": "ok.usda", "seeds": [1, 2]},
+    ])
+    assert batch.main([str(m), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    for needle in ("shots[0] 'a': \"seeds\": 'Face' is not an absolute prim path",
+                   "shots[1] 'b': \"seeds\" of /World/Tgt/Face: give {",
+                   "shots[2] 'c': \"seeds\" of /World/Tgt/Face: unknown seed 'nose'",
+                   "shots[2] 'c': \"seeds\" of /World/Tgt/Face: eye_left must be a vertex id",
+                   "shots[2] 'c': \"seeds\" of /World/Tgt/Face: eye_right must be a vertex id",
+                   "shots[3] 'd': \"seeds\" must be an object",
+                   "6 problem(s) in the manifest"):
+        assert needle in err, needle
 
 
 # --- running ------------------------------------------------------------------------------------
@@ -255,6 +279,26 @@ def test_resume_reruns_when_options_or_input_change(tmp_path):
                                                  "s.usda changed after the reported run")
     assert batch.run_batch([shot], out)["shots"][0]["status"] == "succeeded"
     assert batch.verified_outputs(shot, out) == (True, "")
+
+
+def test_resume_reruns_when_the_seeds_change(tmp_path):
+    """Seeds given in the manifest are recorded in the report (inputs.seeds); other seeds
+    (or none) are another run."""
+    tiny_shot(tmp_path / "s.usda")
+    seeds = {"/World/Tgt/Face": {"nose_tip": 3, "mouth_left": 5}}
+    shot, = batch.load_manifest(write_manifest(tmp_path, [
+        {"name": "a", "shot": "s.usda", "seeds": seeds, "options": {"output.review": False}}]))
+    out = tmp_path / "out"
+    assert batch.run_batch([shot], out)["shots"][0]["status"] == "succeeded"
+    report = json.loads((out / "a" / "report.json").read_text())
+    assert report["inputs"]["seeds"] == {"/World/Tgt/Face": {"mouth_left": 5, "nose_tip": 3}}
+    assert batch.verified_outputs(shot, out) == (True, "")
+    for other_seeds in ({"/World/Tgt/Face": {"nose_tip": 4, "mouth_left": 5}}, None):
+        entry = {"name": "a", "shot": "s.usda", "options": {"output.review": False}}
+        if other_seeds:
+            entry["seeds"] = other_seeds
+        other, = batch.load_manifest(write_manifest(tmp_path, [entry]))
+        assert batch.verified_outputs(other, out) == (False, "report.json is of other seeds")
 
 
 def test_summary_only_collects_reports_and_flags_missing(three_shots, tmp_path, capsys):
