@@ -64,3 +64,22 @@ def test_a_failing_validation_stops_the_publish_before_extraction(tmp_path):
     assert [name for name, _ in errors] == ["ValidateFaceDTShot"]
     assert "/World/Nope" in errors[0][1]
     assert not out.exists()  # the extractor never ran
+
+
+def test_seeds_reach_the_validation_and_the_run(tmp_path):
+    """``facedtSeeds`` is judged by the validator (a bad seed stops the publish, naming it)
+    and recorded by the extraction (report inputs.seeds)."""
+    shot = make_shot(tmp_path)
+    out = tmp_path / "publish" / "hero_face"
+    bad = {"/World/Tgt/Face": {"nose": 1, "eye_left": 2}}
+    context = pyblish.util.publish(plugins=[_collector(shot, out, facedtSeeds=bad),
+                                            ValidateFaceDTShot, ExtractFaceDTTransfer])
+    errors = _errors(context)
+    assert [name for name, _ in errors] == ["ValidateFaceDTShot"] and "nose" in errors[0][1]
+    assert not out.exists()
+    good = {"/World/Tgt/Face": {"nose_tip": 1, "mouth_left": 2}}
+    context = pyblish.util.publish(plugins=[_collector(shot, out, facedtSeeds=good),
+                                            ValidateFaceDTShot, ExtractFaceDTTransfer])
+    assert _errors(context) == []
+    assert context[0].data["facedtReport"]["inputs"]["seeds"] == {
+        "/World/Tgt/Face": {"mouth_left": 2, "nose_tip": 1}}

@@ -13,6 +13,8 @@ key                 meaning
 ``facedtOptions``   ``{"stage.option": value}`` config overrides, e.g.
                     ``{"output.input_path": "absolute"}`` when the publish moves the folder
 ``facedtLandmarks`` ``{"/prim": [68 vertex ids]}`` landmark overrides
+``facedtSeeds``     ``{"/prim": {"nose_tip": 1234, "eye_right": [x, y, z], ...}}`` two to five
+                    seed points per face that start the detector on a face it refuses
 ==================  =========================================================================
 
 :class:`ValidateFaceDTShot` (``ValidatorOrder``) runs :func:`facedt_usd.api.validate` and fails on
@@ -41,7 +43,8 @@ def _job_args(instance) -> dict:
     if "facedtStage" not in data:
         raise KeyError(f"instance {instance.name!r} has no facedtStage (the shot to transfer)")
     return {"source": data.get("facedtSource"), "targets": data.get("facedtTargets"),
-            "options": data.get("facedtOptions")}
+            "options": data.get("facedtOptions"), "landmarks": data.get("facedtLandmarks"),
+            "seeds": data.get("facedtSeeds")}
 
 
 class ValidateFaceDTShot(pyblish.api.InstancePlugin):
@@ -84,7 +87,7 @@ class ExtractFaceDTTransfer(pyblish.api.InstancePlugin):
                 self.log.debug("%s %d/%d %s", stage, done, total, message)
 
         report = api.process(instance.data["facedtStage"], outdir, **_job_args(instance),
-                             landmarks=instance.data.get("facedtLandmarks"), progress=progress)
+                             progress=progress)
         outputs = {k: report.path(k) for k, v in report.outputs.items() if isinstance(v, str)}
         instance.data["facedtReport"] = report.to_dict()
         instance.data["facedtOutputs"] = outputs
