@@ -66,6 +66,11 @@ class LandmarkConfig:
     try_orientations : bool
         Always search the candidate view directions (not only when the score is low); use it
         when the stage's front direction is unknown.
+    frontal_turn_min_deg : float
+        After the landmarks are found, a face turned about its up axis by more than this
+        (degrees; the eye line against the camera's) is squared up: its canonical frame is
+        turned so that it looks along +Z for the transfer (contacts, margins and their
+        visibility are measured from the front). 0 = always; a large value turns nothing.
     correction_fit_weight : float
         Weight of a boundary loop's misfit to the detected eye/mouth contour when the correction
         picks the loop (default 2.0; 0 = the loop nearest the points' centre and width, which
@@ -118,6 +123,7 @@ class LandmarkConfig:
     correction_blend: float = 0.7
     subset: str = "inner"
     try_orientations: bool = False
+    frontal_turn_min_deg: float = 2.0
     correction_fit_weight: float = 2.0
     min_found_fraction: float = 0.5
     skin_snap: float = 0.01
@@ -418,7 +424,8 @@ class Config:
         if not 0.0 < lm.min_found_fraction <= 1.0:
             raise UsageError("landmarks.min_found_fraction must be within (0, 1], got "
                              f"{lm.min_found_fraction}")
-        _non_negative("landmarks", lm, ("correction_fit_weight", "skin_snap", "region_max_move"))
+        _non_negative("landmarks", lm, ("correction_fit_weight", "skin_snap", "region_max_move",
+                                          "frontal_turn_min_deg"))
         if self.correspondence.hold_markers not in ("authored", "all", "none"):
             raise UsageError("correspondence.hold_markers must be authored, all or none, got "
                              f"{self.correspondence.hold_markers!r}")

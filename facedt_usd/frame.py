@@ -14,7 +14,8 @@ import numpy as np
 
 from facedt_usd.errors import MeshError, UsageError
 
-__all__ = ["CanonicalFrame", "canonical_frame", "rotation_to_canonical", "parse_direction"]
+__all__ = ["CanonicalFrame", "canonical_frame", "rotation_to_canonical", "parse_direction",
+           "frontal_turn", "turned"]
 
 _AXES = {
     "+X": (1, 0, 0), "-X": (-1, 0, 0), "+Y": (0, 1, 0),
@@ -141,3 +142,40 @@ def canonical_frame(
     full[:3, :3] = lin @ rot * s
     full[3, :3] = (m[3, :3] @ rot - centre) * s
     return CanonicalFrame(matrix=full, scale=s * abs(det) ** (1.0 / 3.0))
+
+
+def frontal_turn(points: np.ndarray, landmarks: np.ndarray) -> tuple[float, np.ndarray] | None:
+    """The turn about the canonical up axis (+Y) that squares a face up with the camera.
+
+    points : (n, 3) canonical points; landmarks : (68,) int vertex ids (-1 = none). The eye
+    line (centroid of the subject's right-eye points 36-41 to the left-eye ones 42-47) is
+    turned onto +X, so a face modelled or exported turned about its up axis looks along +Z
+    (the stage's up axis is kept: no roll or pitch is taken from the landmarks).
+
+    Returns (angle in degrees, (3, 3) row-vector rotation ``p @ R``), or None when either eye
+    has fewer than 3 points or the eye line does not run towards +X (a face seen from behind
+    is the landmark stage's to refuse, not this to turn).
+    """
+    ids = np.asarray(landmarks, dtype=np.int64).ravel()
+    if ids.shape != (68,):
+        return None
+    p = np.asarray(points, dtype=np.float64)
+    right, left = ids[36:42], ids[42:48]
+    right, left = right[right >= 0], left[left >= 0]
+    if len(right) < 3 or len(left) < 3:
+        return None
+    e = p[left].mean(axis=0) - p[right].mean(axis=0)
+    if not e[0] > 0:
+        return None
+    a = float(np.arctan2(e[2], e[0]))
+    c, s = np.cos(a), np.sin(a)
+    return float(np.degrees(a)), np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+
+
+def turned(frame: CanonicalFrame, rotation: np.ndarray) -> CanonicalFrame:
+    """``frame`` followed by the row-vector rotation (3, 3) about the canonical origin."""
+    r = np.asarray(rotation, dtype=np.float64)
+    m = frame.matrix.copy()
+    m[:3, :3] = m[:3, :3] @ r
+    m[3, :3] = m[3, :3] @ r
+    return CanonicalFrame(matrix=m, scale=frame.scale)

@@ -20,7 +20,7 @@ import numpy as np
 from facedt_usd.checks.job import face_seeds
 from facedt_usd.config import Config
 from facedt_usd.errors import CorrespondenceError, JobError
-from facedt_usd.frame import CanonicalFrame, canonical_frame
+from facedt_usd.frame import CanonicalFrame, canonical_frame, frontal_turn, turned
 from facedt_usd.geometry import first_unique_pairs, vertex_normals
 from facedt_usd.job import FaceInput, Inbetween, Job, ShapeResult, TargetResult
 from facedt_usd.landmarks.detector import get_detector
@@ -114,6 +114,20 @@ def _face_seeds(ctx: RunContext, face: FaceInput) -> Seeds | None:
     return face_seeds(face, {})
 
 
+def _squared_up(report, face, local, frame, mesh, lm, lcfg):
+    """(frame, mesh) turned about the up axis so the face looks along +Z, when its landmarks
+    say it is turned by more than ``frontal_turn_min_deg`` (:func:`frontal_turn`)."""
+    ids = np.where(np.asarray(lm.used, dtype=bool), lm.vertex_ids, -1)
+    turn = frontal_turn(mesh.points, ids)
+    if turn is None or abs(turn[0]) <= lcfg.frontal_turn_min_deg:
+        return frame, mesh
+    frame = turned(frame, turn[1])
+    report.add("info", face.prim_path, f"the face is turned {turn[0]:+.1f} deg about the up "
+               "axis (eye line against the camera's); the transfer squares it up (the "
+               "landmarks and the review images keep the view it was found in)", "landmarks")
+    return frame, local.with_points(frame.to_canonical(face.points))
+
+
 def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
     """Source first, then every target: mesh, canonical frame, landmarks.
 
@@ -151,15 +165,12 @@ def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
         rot = lm.view_rotation
         if not np.allclose(rot, np.eye(3)):
             # the face was found in another view: make that view the canonical front
-            r = np.asarray(rot, dtype=np.float64)
-            m = frame.matrix.copy()
-            m[:3, :3] = m[:3, :3] @ r
-            m[3, :3] = m[3, :3] @ r
-            frame = CanonicalFrame(matrix=m, scale=frame.scale)
+            frame = turned(frame, rot)
             mesh = local.with_points(frame.to_canonical(face.points))
             report.add("info", face.prim_path,
                        f"face found in view {lm.view}; that view is used as the front",
                        "landmarks")
+        frame, mesh = _squared_up(report, face, local, frame, mesh, lm, cfg.landmarks)
         for region, reason in lm.correction.items():
             if not str(reason).startswith("corrected"):
                 report.add("warning", face.prim_path, f"{region} landmarks {reason}",

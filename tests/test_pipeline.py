@@ -256,3 +256,35 @@ def test_strict_turns_a_warning_into_exit_code_10(tmp_path, capsys):
     assert data["faces"] == {} and data["status"] == "failed"  # stopped before any work
     assert not (tmp_path / "strict" / "shot.facedt.usda").exists()
     assert '"exit_code": 10' in capsys.readouterr().out
+
+
+def test_a_target_turned_about_its_up_axis_is_squared_up(tmp_path):
+    """The same target turned 35° about the up axis in its layer: the run says it squared the
+    face up, and the transferred offsets are the unturned run's turned with it (the transfer
+    sees the face from its front either way). With the turn switched off the note is gone."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    plain = make_shot(tmp_path / "a")
+    turned_shot = make_shot(tmp_path / "b")
+    stage = Usd.Stage.Open(str(turned_shot))
+    UsdGeom.Xformable(stage.GetPrimAtPath("/World/Tgt")).AddRotateYOp().Set(35.0)
+    stage.GetRootLayer().Save()
+    opts = {"output.review": False}
+    ra = api.process(str(plain), str(tmp_path / "out_a"), options=opts)
+    rb = api.process(str(turned_shot), str(tmp_path / "out_b"), options=opts)
+    notes = [f.message for f in rb.findings if "squares it up" in f.message]
+    assert len(notes) == 1, notes
+    deg = float(notes[0].split("turned ")[1].split(" deg")[0])
+    assert abs(deg + 35.0) < 3.0  # the ellipsoid's eye points are not quite level
+    assert not [f for f in ra.findings if "squares it up" in f.message]
+    # squared up exactly both times (the plain face's own 1.2° is under the default 2°)
+    ra = api.process(str(plain), str(tmp_path / "out_a0"),
+                     options={**opts, "landmarks.frontal_turn_min_deg": 0})
+    a = read_offsets(ra.path("wrapper"), "/World/Tgt/Face")
+    b = read_offsets(rb.path("wrapper"), "/World/Tgt/Face")
+    for name in SHAPES:  # offsets are local: the turn is above the mesh, so they agree
+        scale = np.abs(a[name][0]).max()
+        assert np.abs(a[name][0] - b[name][0]).max() < 1e-4 * scale, name
+    rc = api.process(str(turned_shot), str(tmp_path / "out_c"),
+                     options={**opts, "landmarks.frontal_turn_min_deg": 90})
+    assert not [f for f in rc.findings if "squares it up" in f.message]

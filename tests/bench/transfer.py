@@ -27,8 +27,8 @@ from scipy.spatial import cKDTree
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from facedt_usd.config import CorrespondenceConfig, TransferConfig  # noqa: E402
-from facedt_usd.frame import canonical_frame  # noqa: E402
+from facedt_usd.config import CorrespondenceConfig, LandmarkConfig, TransferConfig  # noqa: E402
+from facedt_usd.frame import canonical_frame, frontal_turn  # noqa: E402
 from facedt_usd.mesh import FaceMesh  # noqa: E402
 from facedt_usd.transfer import (  # noqa: E402
     TransferSolver,
@@ -328,6 +328,11 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
     fa = canonical_frame(A)
     fb = canonical_frame(pts_in, up_axis="Z") if blender else canonical_frame(pts)
     ac, bc = fa.to_canonical(A), fb.to_canonical(pts_in)
+    square = np.eye(3)  # as the pipeline does: a target turned about its up axis squared up
+    turn = frontal_turn(bc, t_lm)
+    if turn is not None and abs(turn[0]) > LandmarkConfig().frontal_turn_min_deg:
+        square = turn[1]
+        bc = bc @ square
     s_lm = lm
     if detected:  # the real landmark stage on both canonical heads
         s_lm = detect_landmarks(FaceMesh(ac, fc, fi, "A"))
@@ -349,7 +354,8 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
                           landmarks=(s_lm, t_lm))  # the lid contacts, as the pipeline does
     wall = time.perf_counter() - t0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    to = np.einsum("snk,kj->snj", out.target_offsets, np.linalg.inv(fb.matrix[:3, :3]))
+    to = np.einsum("snk,kj->snj", out.target_offsets @ square.T,
+                   np.linalg.inv(fb.matrix[:3, :3]))
     if blender:  # back to the ground truth's centimetres, Y-up
         to = to @ rot / 0.01
     to_mm, gt_mm = to * 10.0, gt_off * 10.0

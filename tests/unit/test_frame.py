@@ -63,3 +63,34 @@ def test_direction_parsing_and_errors():
         canonical_frame(np.eye(3), np.zeros((4, 4)), name="/X")
     with pytest.raises(UsageError):
         canonical_frame(np.eye(3), up_axis="X")
+
+
+def test_frontal_turn_squares_up_a_face_turned_about_its_up_axis():
+    """Eye points of a face turned 25° about +Y: the turn found is 25° and applying it puts the
+    eye line on +X; a face seen from behind (eye line towards -X) or without eyes is not
+    turned."""
+    from facedt_usd.frame import frontal_turn, turned
+
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(200, 3)) * 0.2
+    pts[:6] = [-0.4, 0.2, 0.1] + rng.normal(size=(6, 3)) * 0.02   # the subject's right eye
+    pts[6:12] = [0.4, 0.2, 0.1] + rng.normal(size=(6, 3)) * 0.02  # the left eye
+    ids = -np.ones(68, dtype=np.int64)
+    ids[36:42], ids[42:48] = np.arange(6), np.arange(6, 12)
+    e0 = pts[6:12].mean(0) - pts[:6].mean(0)
+    flat = np.arctan2(e0[2], e0[0])
+    a = np.radians(25.0)
+    yaw = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    deg, rot = frontal_turn(pts @ yaw, ids)
+    assert deg == pytest.approx(25.0 + np.degrees(flat), abs=1e-9)
+    e = (pts @ yaw @ rot)[6:12].mean(0) - (pts @ yaw @ rot)[:6].mean(0)
+    assert abs(e[2]) < 1e-12 and e[0] > 0 and np.allclose(rot @ rot.T, np.eye(3))
+    back = ids.copy()
+    back[36:42], back[42:48] = ids[42:48], ids[36:42]
+    assert frontal_turn(pts, back) is None
+    none = ids.copy()
+    none[36:40] = -1
+    assert frontal_turn(pts, none) is None
+    frame = canonical_frame(pts)
+    f2 = turned(frame, rot)
+    np.testing.assert_allclose(f2.to_canonical(pts), frame.to_canonical(pts) @ rot, atol=1e-12)
