@@ -265,6 +265,19 @@ class TransferConfig:
     contact_gap_floor_eyes, contact_gap_floor_lips : float
         ``δ / region width``: rest gaps small against ``δ`` scale with the region's width
         instead of the gap ratio (lids: 0.02; lips, which may touch at rest: 0.2).
+    seal_pairs : str
+        The shape pairs whose sum seals the lips (facedt_usd/transfer/seal.py): ``"auto"``
+        (found from the source's lip motion: a shape opening the lips by more than
+        ``seal_opening`` × the mouth width and the shape that cancels it best, accepted when the
+        residual is below ``seal_residual``), ``""`` (off) or ``"jawOpen+mouthClose,..."``. The
+        closing shape is solved with the lip rows so that the pair's sum holds the target's
+        lips as at rest (MakeHuman: lip gap 8.06 → 1.95 mm, its rig's 1.95; docs/transfer.md).
+    seal_press : float
+        Fraction of the source's own sealed state (its lips pressed past their rest, mapped
+        through the lip rows) the target keeps in a seal pair's sum (0: lips meet as at rest).
+    seal_opening, seal_residual : float
+        The ``auto`` thresholds (0.25 and 0.5; ICT's jawOpen opens 0.53, mouthClose cancels it
+        to 0.28).
     check_tolerance : float
         Self-check: a shape warns when the source closes a region by more than half its gap
         and the target's closure differs from the source's by more than this (0.15).
@@ -289,6 +302,10 @@ class TransferConfig:
     contact_regions: str = "eye_left,eye_right"
     contact_gap_floor_eyes: float = 0.02
     contact_gap_floor_lips: float = 0.2
+    seal_pairs: str = "auto"
+    seal_press: float = 0.0
+    seal_opening: float = 0.25
+    seal_residual: float = 0.5
     check_tolerance: float = 0.15
     check_max_crossing_mm: float = 0.3
 
@@ -297,7 +314,15 @@ class TransferConfig:
             "regularization", "on_vertex", "static_snap", "guide_limit", "guide_weight",
             "rigid_tolerance", "weld_tolerance", "sparse_tolerance", "contact_weight",
             "contact_band", "contact_band_weight", "contact_gap_floor_eyes",
-            "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm"))
+            "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm", "seal_press",
+            "seal_opening", "seal_residual"))
+        for item in self.seal_pairs.split(","):
+            a, plus, b = item.partition("+")
+            if item.strip() and item.strip().lower() != "auto" and not (
+                    plus and a.strip() and b.strip()):
+                raise UsageError(f"transfer.seal_pairs: {item.strip()!r} is not "
+                                 "'opening+closing'; use auto, an empty string (off) or e.g. "
+                                 "jawOpen+mouthClose")
         bad = set(self.contact_regions.replace(" ", "").split(",")) - {
             "eye_left", "eye_right", "lips", ""}
         if bad:

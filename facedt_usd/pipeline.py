@@ -288,11 +288,17 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
     batch, layout = _shape_batch(job.source) if shapes_in else (np.zeros((0,) + src_pts.shape),
                                                                [])
     n_shape_rows = len(batch)
+    row_names = [(None, 0.0)] * n_shape_rows  # (shape name, weight) per row: the seal pairs
+    for entry in layout:
+        row_names[entry["row"]] = (entry["shape"].name, 1.0)
+        for ib, row in entry["inbetweens"]:
+            row_names[row] = (entry["shape"].name, float(ib.weight))
     frames = None
     if cache is not None:
         times, pts = cache
         frames = np.asarray(pts, dtype=np.float64) - job.source.points[None]
         batch = np.concatenate([batch, frames], axis=0)
+        row_names += [(None, 0.0)] * len(frames)
     if len(batch) == 0:
         raise JobError("the source has neither blend shapes nor animated points",
                        prim=job.source.prim_path)
@@ -311,7 +317,7 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
             src_mesh, tgt.mesh, s_ids[use], t_ids[use], batch @ lin,
             cfg.correspondence, cfg.transfer, progress=relay, hold_markers=hold,
             source_labels=_part_labels(job.source), target_labels=_part_labels(tgt.input),
-            landmarks=(s_ids, t_ids), mm_per_unit=mm_canonical)
+            landmarks=(s_ids, t_ids), mm_per_unit=mm_canonical, shapes=row_names)
     inv = np.linalg.inv(tgt.frame.matrix[:3, :3])
     local_off = out.target_offsets @ inv  # (s, nt, 3) target local offsets
     # the same relative tolerance the transfer applied in canonical space, in local units
@@ -361,6 +367,12 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
         "shapes": per_shape,
         "frames": 0 if frames is None else int(len(frames)),
     }
+    if out.seals is not None:
+        report.targets[tgt.input.prim_path]["seals"] = out.seals
+        for seal in out.seals:
+            for w in seal["warnings"]:
+                report.add("warning", tgt.input.prim_path, f"seal {seal['opening']} + "
+                           f"{seal['closing']}: {w}", "transfer")
     t_lm = tgt.landmarks.vertex_ids.copy()
     s_lm = src.landmarks.vertex_ids.copy()
     t_lm[~tgt.landmarks.used] = -1

@@ -36,6 +36,7 @@ from facedt_usd.transfer.contacts import (
     skin_visibility,
 )
 from facedt_usd.transfer.correspondence import Correspondence, build_correspondence
+from facedt_usd.transfer.seal import apply_seals, seal_checks
 from facedt_usd.transfer.pieces import (
     Pieces,
     carry,
@@ -65,6 +66,7 @@ class TransferOutput:
     stats : dict
     checks : list, one self-check dict per shape (see
         :func:`facedt_usd.transfer.contacts.closure_checks`), or None without landmarks
+    seals : list, one dict per seal pair (:func:`facedt_usd.transfer.seal.seal_checks`)
     closest_source_vertex : (nt,) int64 for every target vertex, the source vertex (source
         numbering) nearest to it on the fitted source skin; -1 off the target's skin
     closest_distance : (nt,) float64 that distance (canonical units); -1 off the skin
@@ -78,6 +80,7 @@ class TransferOutput:
     checks: list | None = None
     closest_source_vertex: np.ndarray | None = None
     closest_distance: np.ndarray | None = None
+    seals: list | None = None
 
 
 def _closest_on_skins(corr: Correspondence, sp_, tp_) -> tuple[np.ndarray, np.ndarray]:
@@ -153,10 +156,10 @@ def _skin_margins(mesh: FaceMesh, pieces: Pieces, landmarks, tcfg: TransferConfi
                         band=tcfg.contact_band)
 
 
-def _transfer_skin(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_offs,
-                   tcfg: TransferConfig, progress, timings, rows=None):
-    """Step 3: anchors, guides, one factorization, every shape. Returns (skin offsets
-    (s, nt_skin, 3), solver, anchors, guides)."""
+def _skin_solver(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_offs,
+                 tcfg: TransferConfig, rows=None):
+    """The skin's solver for the shapes ``skin_offs`` (s, ns_skin, 3): their static anchors,
+    low-motion guides, one factorization. Returns (solver, anchors, guides, factorize s)."""
     static_tol = tcfg.sparse_tolerance * source.face_size
     under = source_under(sp_.skin, tp_.skin, corr.deformed_source)
     anchors = static_anchors(sp_.skin, tp_.skin, corr.triangle_pairs, skin_offs, static_tol,
@@ -166,7 +169,15 @@ def _transfer_skin(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_
     t1 = time.perf_counter()
     ts = TransferSolver(sp_.skin, tp_.skin, corr.triangle_pairs, anchors, tcfg.solver, guides,
                         tcfg.regularization, rows, tcfg.contact_weight)
-    timings["factorize_s"] = time.perf_counter() - t1
+    return ts, anchors, guides, time.perf_counter() - t1
+
+
+def _transfer_skin(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_offs,
+                   tcfg: TransferConfig, progress, timings, rows=None):
+    """Step 3: anchors, guides, one factorization, every shape. Returns (skin offsets
+    (s, nt_skin, 3), solver, anchors, guides)."""
+    ts, anchors, guides, timings["factorize_s"] = _skin_solver(source, sp_, tp_, corr,
+                                                               skin_offs, tcfg, rows)
     t2 = time.perf_counter()
     skin_t = ts.solve_offsets(skin_offs, progress)
     timings["solve_s"] = time.perf_counter() - t2
@@ -208,7 +219,7 @@ def transfer_shapes(
     source_offsets: np.ndarray, config: CorrespondenceConfig | None = None,
     transfer_config: TransferConfig | None = None, progress=None,
     hold_markers: np.ndarray | None = None, source_labels=None, target_labels=None,
-    landmarks=None, mm_per_unit: float = 1.0,
+    landmarks=None, mm_per_unit: float = 1.0, shapes=None,
 ) -> TransferOutput:
     """The whole transfer of a shape set onto one target face.
 
@@ -229,6 +240,10 @@ def transfer_shapes(
         points find the margins for the contact rows and the self-checks.
     mm_per_unit : float
         Millimetres per canonical unit of the target (the self-checks' crossing depth).
+    shapes : sequence of (name, weight), optional
+        Per offsets row: the blend shape's name and weight (1 = the shape, else an inbetween's
+        weight; name None = a point-cache frame); default every row a shape named ``#row``.
+        The seal pairs (:mod:`~facedt_usd.transfer.seal`) pair full shapes.
     """
     cfg = config or CorrespondenceConfig()
     tcfg = transfer_config or TransferConfig()
@@ -263,10 +278,22 @@ def transfer_shapes(
     timings["contacts_s"] = time.perf_counter() - t1
     skin_t, ts, anchors, guides = _transfer_skin(source, sp_, tp_, corr, skin_offs, tcfg,
                                                  progress, timings, rows)
-    checks = None
+    t4 = time.perf_counter()
+    rows_of = list(shapes) if shapes is not None else [(f"#{k}", 1.0) for k in range(len(offs))]
+
+    def seal_solver(r, offsets):
+        return _skin_solver(source, sp_, tp_, corr, offsets, tcfg, r)[0]
+
+    seal_pairs = apply_seals(s_mg, t_mg, skin_offs, skin_t, rows_of, tcfg, seal_solver,
+                             source.name) if t_mg else []
+    timings["seal_s"] = time.perf_counter() - t4
+    checks = seals = None
     if landmarks is not None:
         checks = closure_checks(s_mg, t_mg, skin_offs, skin_t, mm_per_unit, floors,
                                 tcfg.check_tolerance, tcfg.check_max_crossing_mm)
+        seals = seal_checks(s_mg["lips"], t_mg["lips"], seal_pairs, skin_offs, skin_t,
+                            mm_per_unit, floors[1], tcfg.seal_press,
+                            tcfg.check_max_crossing_mm) if seal_pairs else []
     t3 = time.perf_counter()
     out = np.zeros((len(offs), target.n_points, 3))
     sv = tp_.skin_index >= 0
@@ -288,4 +315,4 @@ def transfer_shapes(
              "target_pieces": len(tp_.others), "source_pieces": len(sp_.others)}
     timings["total_s"] = time.perf_counter() - t0
     closest, dist = _closest_on_skins(corr, sp_, tp_)
-    return TransferOutput(out, corr, report, timings, stats, checks, closest, dist)
+    return TransferOutput(out, corr, report, timings, stats, checks, closest, dist, seals)

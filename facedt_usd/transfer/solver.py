@@ -177,6 +177,27 @@ class TransferSolver:
             b += ct_t @ want.transpose(1, 0, 2).reshape(len(rows), nc * 3)
         return b
 
+    def solve_contact_bias(self, bias: np.ndarray) -> np.ndarray:
+        """(c, nt, 3) displacement that extra wanted contact motions add to a solve.
+
+        bias : (c, r, 3) added to the wanted target relative motions of the contact rows (the
+        system is linear: a shape solved with ``want + bias`` is ``solve_offsets(d) +
+        solve_contact_bias(bias)``). Needs the contact rows (``contacts=``,
+        ``contact_weight > 0``).
+        """
+        if self._contacts is None:
+            raise TransferError("solve_contact_bias needs contact rows", prim=self.target.name)
+        rows, ct_t = self._contacts
+        b = np.asarray(bias, dtype=np.float64)
+        if b.ndim != 3 or b.shape[1:] != (len(rows), 3):
+            raise TransferError(f"contact bias must be (c, {len(rows)}, 3), got {b.shape}",
+                                prim=self.target.name)
+        nc, nt = len(b), self.target.n_points
+        rhs = (ct_t @ b.transpose(1, 0, 2).reshape(len(rows), nc * 3))[self._free]
+        u = np.zeros((self._nvar, nc * 3))
+        u[self._free] = self._factor.solve(rhs)
+        return u[:nt].reshape(nt, nc, 3).transpose(1, 0, 2)
+
     def solve(self, source_deformed_points: np.ndarray, progress=None) -> np.ndarray:
         """Transfer shapes given as points.
 
