@@ -272,9 +272,15 @@ class TransferConfig:
         residual is below ``seal_residual``), ``""`` (off) or ``"jawOpen+mouthClose,..."``. The
         closing shape is solved with the lip rows so that the pair's sum holds the target's
         lips as at rest (MakeHuman: lip gap 8.06 → 1.95 mm, its rig's 1.95; docs/transfer.md).
-    seal_press : float
-        Fraction of the source's own sealed state (its lips pressed past their rest, mapped
-        through the lip rows) the target keeps in a seal pair's sum (0: lips meet as at rest).
+    seal_mode : str
+        How a seal pair's sum holds the target's lips: ``"rest"`` (default: the closing shape
+        re-solved, the lips meet as in the target's neutral) or ``"source"`` (the ordinary
+        transfer: the target keeps the source's own sealed state, right for a target of the
+        source's rig family; ICT onto another ICT identity, whose lips press past each other as
+        ICT's do; docs/transfer.md).
+    seal_band : float
+        The closing shape's lip band rows reach this far beyond the lip margins (× the mouth
+        width): the lips return to rest against each other, the chin below stays open.
     seal_opening, seal_residual : float
         The ``auto`` thresholds (0.25 and 0.5; ICT's jawOpen opens 0.53, mouthClose cancels it
         to 0.28).
@@ -303,7 +309,8 @@ class TransferConfig:
     contact_gap_floor_eyes: float = 0.02
     contact_gap_floor_lips: float = 0.2
     seal_pairs: str = "auto"
-    seal_press: float = 0.0
+    seal_mode: str = "rest"
+    seal_band: float = 0.2
     seal_opening: float = 0.25
     seal_residual: float = 0.5
     check_tolerance: float = 0.15
@@ -314,8 +321,11 @@ class TransferConfig:
             "regularization", "on_vertex", "static_snap", "guide_limit", "guide_weight",
             "rigid_tolerance", "weld_tolerance", "sparse_tolerance", "contact_weight",
             "contact_band", "contact_band_weight", "contact_gap_floor_eyes",
-            "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm", "seal_press",
-            "seal_opening", "seal_residual"))
+            "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm",
+            "seal_band", "seal_opening", "seal_residual"))
+        if self.seal_mode not in ("rest", "source"):
+            raise UsageError(f"transfer.seal_mode must be rest or source, got "
+                             f"{self.seal_mode!r}")
         for item in self.seal_pairs.split(","):
             a, plus, b = item.partition("+")
             if item.strip() and item.strip().lower() != "auto" and not (

@@ -209,6 +209,28 @@ def _shape_batch(source: FaceInput):
     return batch, layout
 
 
+def _row_names(layout, n_rows: int) -> list:
+    """(shape name, weight) per row of the batch: 1 for a shape, an inbetween's weight, (None,
+    0) for a point-cache frame (the transfer's seal pairs pair full shapes by these names)."""
+    names = [(None, 0.0)] * n_rows
+    for entry in layout:
+        names[entry["row"]] = (entry["shape"].name, 1.0)
+        for ib, row in entry["inbetweens"]:
+            names[row] = (entry["shape"].name, float(ib.weight))
+    return names
+
+
+def _report_seals(report: Report, prim: str, seals) -> None:
+    """The target's seal pairs (their self-check) into the report; warnings as findings."""
+    if seals is None:
+        return
+    report.targets[prim]["seals"] = seals
+    for seal in seals:
+        for w in seal["warnings"]:
+            report.add("warning", prim, f"seal {seal['opening']} + {seal['closing']}: {w}",
+                       "transfer")
+
+
 def _normal_offsets(target_local: FaceMesh, offsets: np.ndarray) -> np.ndarray:
     """(n, 3) normal offsets of a target shape: normals(neutral + offsets) - normals(neutral)."""
     base = vertex_normals(target_local.points, target_local.triangles)
@@ -288,17 +310,11 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
     batch, layout = _shape_batch(job.source) if shapes_in else (np.zeros((0,) + src_pts.shape),
                                                                [])
     n_shape_rows = len(batch)
-    row_names = [(None, 0.0)] * n_shape_rows  # (shape name, weight) per row: the seal pairs
-    for entry in layout:
-        row_names[entry["row"]] = (entry["shape"].name, 1.0)
-        for ib, row in entry["inbetweens"]:
-            row_names[row] = (entry["shape"].name, float(ib.weight))
     frames = None
     if cache is not None:
         times, pts = cache
         frames = np.asarray(pts, dtype=np.float64) - job.source.points[None]
         batch = np.concatenate([batch, frames], axis=0)
-        row_names += [(None, 0.0)] * len(frames)
     if len(batch) == 0:
         raise JobError("the source has neither blend shapes nor animated points",
                        prim=job.source.prim_path)
@@ -317,7 +333,8 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
             src_mesh, tgt.mesh, s_ids[use], t_ids[use], batch @ lin,
             cfg.correspondence, cfg.transfer, progress=relay, hold_markers=hold,
             source_labels=_part_labels(job.source), target_labels=_part_labels(tgt.input),
-            landmarks=(s_ids, t_ids), mm_per_unit=mm_canonical, shapes=row_names)
+            landmarks=(s_ids, t_ids), mm_per_unit=mm_canonical,
+            shapes=_row_names(layout, len(batch)))
     inv = np.linalg.inv(tgt.frame.matrix[:3, :3])
     local_off = out.target_offsets @ inv  # (s, nt, 3) target local offsets
     # the same relative tolerance the transfer applied in canonical space, in local units
@@ -367,12 +384,7 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
         "shapes": per_shape,
         "frames": 0 if frames is None else int(len(frames)),
     }
-    if out.seals is not None:
-        report.targets[tgt.input.prim_path]["seals"] = out.seals
-        for seal in out.seals:
-            for w in seal["warnings"]:
-                report.add("warning", tgt.input.prim_path, f"seal {seal['opening']} + "
-                           f"{seal['closing']}: {w}", "transfer")
+    _report_seals(report, tgt.input.prim_path, out.seals)
     t_lm = tgt.landmarks.vertex_ids.copy()
     s_lm = src.landmarks.vertex_ids.copy()
     t_lm[~tgt.landmarks.used] = -1

@@ -177,8 +177,29 @@ def _arc_points(q, s_norm, path, taus):
     return pos, wts
 
 
-def _margins(points: np.ndarray, loop: np.ndarray, n_pairs: int, inset: float):
-    """Margins of one loop, or None when it does not split into two arcs."""
+def _side_heights(adjacency, visible, loop, arcs, hh_of):
+    """Mean height of the skin just beyond each arc (its off-loop neighbours, visible ones when
+    known), or None when an arc has none: the upper lid (lip) lies above its margin even where
+    the two margins touch at rest and their own heights cannot tell them apart."""
+    on = np.zeros(adjacency.shape[0], dtype=bool)
+    on[loop] = True
+    out = []
+    for arc in arcs:
+        nb = np.unique(adjacency[loop[np.asarray(arc)]].indices)
+        nb = nb[~on[nb]]
+        if visible is not None:
+            nb = nb[np.asarray(visible, dtype=bool)[nb]]
+        if len(nb) == 0:
+            return None
+        out.append(float(hh_of(nb).mean()))
+    return out
+
+
+def _margins(points: np.ndarray, loop: np.ndarray, n_pairs: int, inset: float,
+             adjacency=None, visible=None):
+    """Margins of one loop, or None when it does not split into two arcs. With the skin's
+    ``adjacency`` the upper arc is the one whose neighbours beyond the loop lie higher (lips
+    that touch at rest), else the higher arc."""
     q = points[loop]
     mu, w, h, d = _axes(q)
     s = (q - mu) @ w
@@ -191,7 +212,10 @@ def _margins(points: np.ndarray, loop: np.ndarray, n_pairs: int, inset: float):
         return None
     hh = (q - mu) @ h
     arc2 = arc2[::-1]  # both from the low corner to the high corner
-    upper, lower = (arc1, arc2) if hh[arc1].mean() >= hh[arc2].mean() else (arc2, arc1)
+    side = None if adjacency is None else _side_heights(
+        adjacency, visible, loop, (arc1[1:-1], arc2[1:-1]), lambda v: (points[v] - mu) @ h)
+    high = side if side is not None else [hh[arc1].mean(), hh[arc2].mean()]
+    upper, lower = (arc1, arc2) if high[0] >= high[1] else (arc2, arc1)
     s_norm = (s - s[lo]) / size
     taus = np.linspace(inset, 1.0 - inset, n_pairs)
     up, uw = _arc_points(q, s_norm, np.asarray(upper), taus)
@@ -254,7 +278,8 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
         loop = loops.get(region)
         if loop is None:
             continue
-        mg = _margins(skin.points, np.asarray(loop, dtype=np.int64), n_pairs, inset)
+        mg = _margins(skin.points, np.asarray(loop, dtype=np.int64), n_pairs, inset,
+                      skin.adjacency, visible)
         if mg is not None:
             out[name] = _with_band(skin.points, mg, visible, band)
     return out

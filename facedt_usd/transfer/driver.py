@@ -36,7 +36,6 @@ from facedt_usd.transfer.contacts import (
     skin_visibility,
 )
 from facedt_usd.transfer.correspondence import Correspondence, build_correspondence
-from facedt_usd.transfer.seal import apply_seals, seal_checks
 from facedt_usd.transfer.pieces import (
     Pieces,
     carry,
@@ -48,6 +47,7 @@ from facedt_usd.transfer.pieces import (
     split_pieces,
     static_anchors,
 )
+from facedt_usd.transfer.seal import apply_seals, seal_checks
 from facedt_usd.transfer.solver import TransferSolver
 
 __all__ = ["TransferOutput", "transfer_shapes"]
@@ -292,8 +292,8 @@ def transfer_shapes(
         checks = closure_checks(s_mg, t_mg, skin_offs, skin_t, mm_per_unit, floors,
                                 tcfg.check_tolerance, tcfg.check_max_crossing_mm)
         seals = seal_checks(s_mg["lips"], t_mg["lips"], seal_pairs, skin_offs, skin_t,
-                            mm_per_unit, floors[1], tcfg.seal_press,
-                            tcfg.check_max_crossing_mm) if seal_pairs else []
+                            mm_per_unit, floors[1], tcfg.check_max_crossing_mm,
+                            tcfg.seal_mode) if seal_pairs else []
     t3 = time.perf_counter()
     out = np.zeros((len(offs), target.n_points, 3))
     sv = tp_.skin_index >= 0

@@ -4,44 +4,50 @@ A source's ``jawOpen + mouthClose`` means "jaw open, lips sealed", but what "sea
 is the rig's own choice: ICT's sum does not bring its inner lip line back to rest, it presses it
 6-10 mm past itself along the height (the upper lip rolls in front of the lower one); the
 MakeHuman rig's sum returns its lip margins to their rest configuration (within 0.1-0.4 mm).
-A faithful linear map of the source's relative lip motion (the contact rows of
-:mod:`facedt_usd.transfer.contacts`) carries ICT's pressing-past over as a crossing, and the plain
-gradient transfer does the same (MakeHuman: 8 mm at the rig's lip pairs). This module fixes the
-sum, not each shape's look:
+Carried over as it is (the gradients, or the contact rows of
+:mod:`facedt_usd.transfer.contacts` mapping the source's relative lip motion) ICT's pressing-past
+leaves MakeHuman's lips 8 mm apart at its rig's lip pairs, crossed. This module fixes the sum,
+not each shape's look:
 
 **Seal pairs** (found from the data, not from names). At the source's lip margin pairs
 (:class:`~facedt_usd.transfer.contacts.Margins`), ``r_s`` (k, 3) is a shape's relative motion
 (upper minus lower point). An *opening* shape ``i`` opens the lips by more than
 ``TransferConfig.seal_opening`` × the mouth width along the height (mean over the pairs; ICT's
-jawOpen: 0.53); its *closing* shape ``j`` is the full shape that best cancels it,
-``ρ = ‖r_i + r_j‖ / ‖r_i‖`` smallest (ICT's mouthClose: 0.28; the next best shape 0.95), accepted
-when ``ρ < TransferConfig.seal_residual`` (0.5). ``TransferConfig.seal_pairs``: ``"auto"`` (the
-rule above), ``""`` (off) or explicit ``"jawOpen+mouthClose,..."`` names.
+jawOpen: 0.51-0.53); its *closing* shape ``j`` is the full shape, itself no opening one, that
+best cancels it, ``ρ = ‖r_i + r_j‖ / ‖r_i‖`` smallest (ICT's mouthClose: 0.29), accepted when
+``ρ < TransferConfig.seal_residual`` (0.5); a closing shape seals one opening (the best).
+``TransferConfig.seal_pairs``: ``"auto"`` (the rule above), ``""`` (off) or explicit
+``"jawOpen+mouthClose,..."`` names.
 
-**Seal rows.** Every shape but the closing one keeps the ordinary transfer (the lip rows stay
-off: on MakeHuman they cost the median cosine to its rig 0.764 → 0.711). The closing shape is
-solved with the lip rows on (pairs and lip bands, the contact rows' second factorization) and
-their wanted relative motion set to
+**Seal rows** (``TransferConfig.seal_mode = "rest"``). Every shape but the closing ones keeps
+the ordinary transfer (the lip rows stay off there: on MakeHuman they cost the median cosine
+to its rig 0.764 → 0.711). The closing shapes are solved once more, with the lip rows on (a
+second factorization with the static anchors of the closing shapes alone) and the rows'
+wanted relative motion set to
 
-    C u_j = - C u_i + p M (r_i + r_j)
+    C u_j = - C u_i
 
-with ``C`` the target's lip row operator, ``u_i`` the transferred opening shape and ``p`` =
-``TransferConfig.seal_press``: with ``p = 0`` (default) ``u_i + u_j`` holds the target's lips in
-their rest configuration at every lip row (margins and bands), ``p = 1`` keeps the source's
-sealed state mapped through the rows (ICT onto ICT-like lips). An inbetween of the closing shape
-at weight ``w`` gets ``w`` × that. Each shape stays one fixed shape (sums with every other shape
-are linear); point-cache frames keep the ordinary transfer.
+with ``C`` the target's lip row operator (margin pairs, and the lip band up to
+``TransferConfig.seal_band`` × the width beyond the margins, relative to the facing margin)
+and ``u_i`` the transferred opening shape: ``u_i + u_j`` holds the target's lips in their rest
+configuration against each other; below the band the chin stays where the gradients put it
+(the jaw stays open: with the eyes' 0.5 band the chin was pulled back up, 17 mm off on ICT). An
+inbetween of the closing shape at weight ``w`` gets ``w`` × that. Each shape stays one fixed
+shape (sums with every other shape are linear); point-cache frames keep the ordinary transfer.
+``seal_mode = "source"`` keeps the ordinary transfer (the target keeps the source's sealed
+state: right for a target of the source's rig family, which no geometry here tells apart).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 
 import numpy as np
 
 from facedt_usd.errors import JobError
-from facedt_usd.transfer.contacts import Margins, region_closure
+from facedt_usd.transfer.contacts import Margins, contact_rows, region_closure
 
 __all__ = ["SealPair", "find_seal_pairs", "seal_bias", "seal_checks"]
 
@@ -153,7 +159,7 @@ def find_seal_pairs(lips: Margins, source_offsets: np.ndarray, shapes, spec: str
 
 
 def seal_bias(rows, pair: SealPair, shapes, source_offsets: np.ndarray,
-              target_offsets: np.ndarray, press: float = 0.0) -> tuple:
+              target_offsets: np.ndarray) -> tuple:
     """The closing shape's rows (and its inbetweens') and their contact bias.
 
     rows : ContactRows with a ``lips`` region (the seal solver's); shapes : (name, weight) per
@@ -163,9 +169,7 @@ def seal_bias(rows, pair: SealPair, shapes, source_offsets: np.ndarray,
     """
     lips = rows.regions["lips"]
     d = np.asarray(source_offsets)
-    opened = rows.target @ np.asarray(target_offsets[pair.opening])  # (r, 3)
-    sealed = rows.want((d[pair.opening] + d[pair.closing])[None])[0]  # source's state, mapped
-    state = -opened + press * sealed
+    state = -(rows.target @ np.asarray(target_offsets[pair.opening]))  # (r, 3): back to rest
     which = [k for k, (n, w) in enumerate(shapes) if n == pair.closing_name and w is not None]
     ids = np.array(which, dtype=np.int64)
     want = rows.want(d[ids])  # (b, r, 3)
@@ -176,15 +180,18 @@ def seal_bias(rows, pair: SealPair, shapes, source_offsets: np.ndarray,
 
 
 def seal_checks(source: Margins, target: Margins, pairs, source_offsets, target_offsets,
-                to_mm: float, floor: float, press: float = 0.0,
-                max_crossing_mm: float = 0.3) -> list:
+                to_mm: float, floor: float, max_crossing_mm: float = 0.3,
+                mode: str = "rest") -> list:
     """The self-check of every seal pair: one dict per pair for the report.
 
-    ``gap_change_mm`` / ``source_gap_change_mm``: mean change of the lip gap along the height
-    at the margin pairs after opening + closing (0 = as at rest; negative = pressed past;
-    the source's scaled by the mouth widths); ``crossing_mm``, ``source_crossing_mm`` (scaled):
-    deepest upper-below-lower. Warns when the target's lips stay open by more than
-    ``max_crossing_mm``, or cross deeper than it beyond ``press`` × the source's crossing.
+    ``mode``: ``rest`` (the closing shape was re-solved: the sum holds the target's lips as at
+    rest) or ``source`` (the ordinary transfer: the target keeps the source's sealed state);
+    ``gap_change_mm`` / ``source_gap_change_mm``:
+    mean change of the lip gap along the height at the margin pairs after opening + closing
+    (0 = as at rest; negative = pressed past; the source's scaled by the mouth widths);
+    ``crossing_mm``, ``source_crossing_mm`` (scaled): deepest upper-below-lower. Warns when the
+    target's lips stay open by more than ``max_crossing_mm``, or cross deeper than it (beyond
+    the source's own crossing in ``source`` mode).
     """
     out = []
     ratio = target.size / source.size
@@ -200,48 +207,62 @@ def seal_checks(source: Margins, target: Margins, pairs, source_offsets, target_
         warnings = []
         if gt > max_crossing_mm:
             warnings.append(f"lips: {label} leaves them {gt:.2f} mm open")
-        if xt_mm > max_crossing_mm + press * xs_mm:
+        allowed = max_crossing_mm + (xs_mm if mode == "source" else 0.0)
+        if xt_mm > allowed:
             warnings.append(f"lips: {label} crosses them by {xt_mm:.2f} mm")
-        out.append({"opening": p.opening_name, "closing": p.closing_name,
-                    "residual": round(p.residual, 4), "opening_width": round(p.opening_width, 4),
-                    "press": press, "gap_change_mm": round(gt, 4),
-                    "source_gap_change_mm": round(gs, 4), "crossing_mm": round(xt_mm, 4),
-                    "source_crossing_mm": round(xs_mm, 4),
-                    "status": "warning" if warnings else "ok", "warnings": warnings})
+        entry = {"opening": p.opening_name, "closing": p.closing_name,
+                 "residual": round(p.residual, 4), "opening_width": round(p.opening_width, 4),
+                 "mode": mode, "gap_change_mm": round(gt, 4),
+                 "source_gap_change_mm": round(gs, 4), "crossing_mm": round(xt_mm, 4),
+                 "source_crossing_mm": round(xs_mm, 4)}
+        entry.update({"status": "warning" if warnings else "ok", "warnings": warnings})
+        out.append(entry)
     return out
+
+
+def _narrow_band(m: Margins, extent: float) -> Margins:
+    """The margins with their bands cut to ``extent`` × the width beyond the margin."""
+    if not m.band:
+        return m
+    band = {side: tuple(x[eta <= extent] for x in (ids, tau, eta, zeta))
+            for side, (ids, tau, eta, zeta) in m.band.items()}
+    return dataclasses.replace(m, band=band)
 
 
 def apply_seals(source: dict, target: dict, source_offsets: np.ndarray,
                 target_offsets: np.ndarray, shapes, tcfg, make_solver,
                 source_name: str = "") -> list:
-    """Find the seal pairs and re-solve their closing shapes in place; returns the pairs.
+    """Find the seal pairs and re-solve the closing shapes that need it, in place.
 
     source, target : ``find_margins`` of each skin; source_offsets (c, ns, 3), target_offsets
     (c, nt, 3) the skin's ordinary transfer (closing rows are overwritten); shapes : (name,
     weight) per row; tcfg : TransferConfig; make_solver : callable(ContactRows, offsets (b, ns,
-    3)) -> TransferSolver with the static anchors and guides of those shapes.
+    3)) -> TransferSolver with the static anchors and guides of those shapes. Returns the
+    pairs.
     """
-    from facedt_usd.transfer.contacts import contact_rows
-
     if "lips" not in source or "lips" not in target or tcfg.contact_weight <= 0:
         return []
     pairs = find_seal_pairs(source["lips"], source_offsets, shapes, tcfg.seal_pairs,
                             tcfg.seal_opening, tcfg.seal_residual, source_name)
-    if not pairs:
-        return []
+    for p in pairs:
+        log.info("%s: %s + %s seal the lips (residual %.2f): %s", source_name, p.opening_name,
+                 p.closing_name, p.residual, "the source's sealed state kept (seal_mode = "
+                 "source)" if tcfg.seal_mode == "source" else
+                 f"{p.closing_name} re-solved to hold the lips as at rest")
+    if not pairs or tcfg.seal_mode == "source":
+        return pairs
     regions = {r.strip() for r in tcfg.contact_regions.split(",") if r.strip()} | {"lips"}
     floors = (tcfg.contact_gap_floor_eyes, tcfg.contact_gap_floor_lips)
-    rows = contact_rows(source, target, len(source_offsets[0]), len(target_offsets[0]), floors,
+    # the lips beyond the margins, not the chin: the jaw stays open in a seal
+    src = {**source, "lips": _narrow_band(source["lips"], tcfg.seal_band)}
+    tgt = {**target, "lips": _narrow_band(target["lips"], tcfg.seal_band)}
+    rows = contact_rows(src, tgt, len(source_offsets[0]), len(target_offsets[0]), floors,
                         tcfg.contact_band_weight, tuple(sorted(regions)), source_offsets)
-    work = [seal_bias(rows, p, shapes, source_offsets, target_offsets, tcfg.seal_press)
-            for p in pairs]
+    work = [seal_bias(rows, p, shapes, source_offsets, target_offsets) for p in pairs]
     ids = np.concatenate([w[0] for w in work])
     bias = np.concatenate([w[1] for w in work])
     # the closing shapes' own static anchors: held where the source is still in them
     solver = make_solver(rows, source_offsets[ids])
     target_offsets[ids] = solver.solve_offsets(source_offsets[ids]) + \
         solver.solve_contact_bias(bias)
-    for p in pairs:
-        log.info("%s: %s + %s seal the lips (residual %.2f): %s re-solved with the lip rows",
-                 source_name, p.opening_name, p.closing_name, p.residual, p.closing_name)
     return pairs

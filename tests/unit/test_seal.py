@@ -1,0 +1,195 @@
+"""Lips that seal: seal pairs found from the source's lip motion, the closing shape re-solved so
+that opening + closing holds the target's lips as at rest, the seal's self-check."""
+
+import numpy as np
+import pytest
+
+from facedt_usd.config import TransferConfig
+from facedt_usd.errors import JobError, UsageError
+from facedt_usd.transfer import TransferSolver, triangle_map
+from facedt_usd.transfer.contacts import _margins, find_margins, region_closure
+from facedt_usd.transfer.pieces import static_anchors
+from facedt_usd.transfer.seal import apply_seals, find_seal_pairs, seal_checks
+
+from .test_contacts import eye_mesh
+
+
+def mouth_landmarks(mesh, rim):
+    """(68,) ids with the inner-lip points (60-67) on the rim, -1 elsewhere."""
+    p = mesh.points
+    ids = np.full(68, -1)
+    ids[60], ids[64] = rim[np.argmin(p[rim, 0])], rim[np.argmax(p[rim, 0])]
+    up, lo = rim[p[rim, 1] > 0], rim[p[rim, 1] < 0]
+    for k, x in zip((61, 62, 63), (-0.23, 0.0, 0.23)):
+        ids[k] = up[np.argmin(np.abs(p[up, 0] - x))]
+    for k, x in zip((65, 66, 67), (0.23, 0.0, -0.23)):
+        ids[k] = lo[np.argmin(np.abs(p[lo, 0] - x))]
+    return ids
+
+
+def _fall(p, half_height, side, reach):
+    ye = half_height * np.sqrt(np.clip(1 - (p[:, 0] / 0.7) ** 2, 0, None))
+    on = (p[:, 1] < 0) if side == "lower" else (p[:, 1] > 0)
+    across = np.clip(1 - (np.abs(p[:, 0]) / 1.0) ** 2, 0, 1)
+    return np.where(on, np.clip(1 - (np.abs(p[:, 1]) - ye) / reach, 0, 1) ** 2, 0.0) * across
+
+
+def shapes(mesh, half_height):
+    """(4, n, 3): open (the jaw drops the lower lip and the chin), close (lifts the lower lip
+    back, not the chin, and presses the upper lip
+    0.3 down past the lower one: the source's own 'sealed' state is not its rest), smile (a
+    small pull of the corners), close at half weight (an inbetween)."""
+    p = mesh.points
+    opn = np.zeros_like(p)
+    opn[:, 1] = -0.8 * _fall(p, half_height, "lower", 1.2)
+    press = np.zeros_like(p)
+    f = _fall(p, half_height, "upper", 0.5)
+    press[:, 1], press[:, 2] = -0.3 * f, 0.05 * f
+    smile = np.zeros_like(p)
+    smile[:, 0] = 0.03 * np.sign(p[:, 0]) * np.clip(np.abs(p[:, 0]) - 0.3, 0, None)
+    lift = np.zeros_like(p)  # the lower lip only: the chin stays down, as in ICT's mouthClose
+    lift[:, 1] = 0.8 * _fall(p, half_height, "lower", 0.3)
+    close = lift + press
+    return np.stack([opn, close, smile, 0.5 * close])
+
+
+NAMES = [("jawOpen", 1.0), ("mouthClose", 1.0), ("mouthSmile", 1.0), ("mouthClose", 0.5)]
+
+
+@pytest.fixture(scope="module")
+def lips():
+    src, srim = eye_mesh(27, 3, 0.05, "src")
+    tgt, trim = eye_mesh(20, 4, 0.05, "tgt")  # another tessellation
+    s_mg = find_margins(src, mouth_landmarks(src, srim))
+    t_mg = find_margins(tgt, mouth_landmarks(tgt, trim))
+    pairs = triangle_map(src.points, src.triangles, tgt.points, tgt.triangles, 0.02)
+    return src, tgt, s_mg, t_mg, pairs, shapes(src, 0.05)
+
+
+def _plain(lips):
+    src, tgt, _, _, pairs, offs = lips
+    anchors = static_anchors(src, tgt, pairs, offs, 1e-6)
+    return TransferSolver(src, tgt, pairs, anchors).solve_offsets(offs)
+
+
+def _sealed(lips, **cfg):
+    src, tgt, s_mg, t_mg, pairs, offs = lips
+    out = _plain(lips)
+
+    def make(rows, sub):
+        anchors = static_anchors(src, tgt, pairs, sub, 1e-6)
+        return TransferSolver(src, tgt, pairs, anchors, contacts=rows, contact_weight=10.0)
+
+    found = apply_seals(s_mg, t_mg, offs, out, NAMES, TransferConfig(**cfg), make, "src")
+    return out, found
+
+
+def test_seal_pair_found_from_the_lip_motion(lips):
+    _, _, s_mg, _, _, offs = lips
+    assert set(s_mg) == {"lips"}
+    names = [("A", 1.0), ("B", 1.0), ("C", 1.0), ("B", 0.5)]
+    found = find_seal_pairs(s_mg["lips"], offs, names)
+    assert [(p.opening_name, p.closing_name) for p in found] == [("A", "B")]
+    assert found[0].residual < 0.5 and found[0].opening_width > 0.25
+    # the order of the shapes and their names do not matter
+    rev = find_seal_pairs(s_mg["lips"], offs[::-1], names[::-1])
+    assert [(p.opening_name, p.closing_name) for p in rev] == [("A", "B")]
+    assert find_seal_pairs(s_mg["lips"], offs, names, spec="") == []
+    # nothing opens the lips far enough: no pair
+    assert find_seal_pairs(s_mg["lips"], offs, names, opening=5.0) == []
+    # a closing shape that does not cancel the opening well enough is refused
+    assert find_seal_pairs(s_mg["lips"], offs, names, residual=0.05) == []
+
+
+def test_explicit_seal_pairs_by_name(lips):
+    _, _, s_mg, _, _, offs = lips
+    got = find_seal_pairs(s_mg["lips"], offs, NAMES, spec="JAWOPEN+mouthclose")
+    assert [(p.opening, p.closing) for p in got] == [(0, 1)]
+    with pytest.raises(JobError, match="mouthShut"):
+        find_seal_pairs(s_mg["lips"], offs, NAMES, spec="jawOpen+mouthShut")
+    with pytest.raises(JobError, match="itself"):
+        find_seal_pairs(s_mg["lips"], offs, NAMES, spec="jawOpen+jawOpen")
+
+
+def test_opening_plus_closing_holds_the_target_lips_at_rest(lips):
+    src, tgt, s_mg, t_mg, _, offs = lips
+    m = t_mg["lips"]
+    plain = _plain(lips)
+    sealed, found = _sealed(lips)
+    assert [(p.opening_name, p.closing_name) for p in found] == [("jawOpen", "mouthClose")]
+    # the source's sum presses the upper lip past the lower one; transferred as it is, the
+    # target's lips cross
+    _, xs = region_closure(s_mg["lips"], (offs[0] + offs[1])[None], 0.2)
+    _, x0 = region_closure(m, (plain[0] + plain[1])[None], 0.2)
+    assert xs[0] > 0.05 and x0[0] > 0.03, (xs, x0)
+    rel = m.relative((sealed[0] + sealed[1])[None])[0]
+    rel0 = m.relative((plain[0] + plain[1])[None])[0]
+    _, x1 = region_closure(m, (sealed[0] + sealed[1])[None], 0.2)
+    assert x1[0] < 0.002 and np.abs(rel).max() < 0.1 * np.abs(rel0).max(), (x1, rel, rel0)
+    # the opening shape and the others keep their ordinary transfer
+    np.testing.assert_array_equal(sealed[[0, 2]], plain[[0, 2]])
+    # the inbetween at half weight holds half the opening
+    half = m.relative((0.5 * sealed[0] + sealed[3])[None])[0]
+    assert np.abs(half).max() < 0.1 * np.abs(rel0).max()
+    # and the closing shape still closes what the opening opened, it is no rest pose
+    assert (m.relative(sealed[1][None])[0] @ m.height).mean() < -0.2
+
+
+def test_seal_mode_source_keeps_the_ordinary_transfer(lips):
+    plain = _plain(lips)
+    kept, found = _sealed(lips, seal_mode="source")
+    assert [(p.opening_name, p.closing_name) for p in found] == [("jawOpen", "mouthClose")]
+    np.testing.assert_array_equal(kept, plain)
+
+
+def test_seal_off_changes_nothing(lips):
+    plain = _plain(lips)
+    off, found = _sealed(lips, seal_pairs="")
+    assert found == []
+    np.testing.assert_array_equal(off, plain)
+
+
+def test_seal_check_reports_and_warns(lips):
+    _, _, s_mg, t_mg, _, offs = lips
+    plain = _plain(lips)
+    sealed, found = _sealed(lips)
+    ok = seal_checks(s_mg["lips"], t_mg["lips"], found, offs, sealed, 10.0, 0.2)
+    bad = seal_checks(s_mg["lips"], t_mg["lips"], found, offs, plain, 10.0, 0.2)
+    kept = seal_checks(s_mg["lips"], t_mg["lips"], found, offs, plain, 10.0, 0.2,
+                       mode="source")
+    assert ok[0]["opening"] == "jawOpen" and ok[0]["closing"] == "mouthClose"
+    assert ok[0]["status"] == "ok" and ok[0]["crossing_mm"] < 0.3
+    assert bad[0]["status"] == "warning" and bad[0]["crossing_mm"] > 0.3
+    assert any("cross" in w for w in bad[0]["warnings"])
+    assert ok[0]["source_crossing_mm"] > 0.3  # the source itself presses past
+    # keeping the source's sealed state, a crossing within the source's own is no warning
+    assert kept[0]["mode"] == "source" and kept[0]["status"] == "ok", kept
+
+
+def test_seal_options_are_checked():
+    with pytest.raises(UsageError, match="seal_pairs"):
+        TransferConfig(seal_pairs="jawOpen")
+    with pytest.raises(UsageError, match="seal_mode"):
+        TransferConfig(seal_mode="auto")
+    with pytest.raises(UsageError, match="seal_band"):
+        TransferConfig(seal_band=-1.0)
+    assert TransferConfig(seal_pairs="jawOpen+mouthClose, a+b").seal_pairs
+    assert TransferConfig(seal_pairs="").seal_pairs == ""
+
+
+def test_upper_lip_is_the_one_above_even_when_the_margins_cross_at_rest():
+    """Lips that touch at rest can have their margins cross (the upper one dipping below the
+    lower one): the upper margin is the one whose skin beyond the loop lies above."""
+    mesh, rim = eye_mesh(41, 3, 0.1, "touching")
+    p = mesh.points.copy()
+    up = rim[p[rim, 1] > 0]
+    lo = rim[p[rim, 1] < 0]
+    inner = np.abs(p[rim, 0]) < 0.6
+    p[rim[inner & (p[rim, 1] > 0)], 1] -= 0.25  # the upper margin now below the lower one
+    p[rim[inner & (p[rim, 1] < 0)], 1] += 0.25
+    loop = find_margins(mesh, mouth_landmarks(mesh, rim))["lips"].loop
+    m = _margins(p, loop, 16, 0.1, mesh.adjacency)
+    # the arcs' own heights mislead: most of the 'upper' arc is the lower lip's
+    assert np.isin(_margins(p, loop, 16, 0.1).upper_arc, lo).mean() > 0.5
+    assert np.isin(m.upper_arc, up).mean() > 0.9 and np.isin(m.lower_arc, lo).mean() > 0.9
+    assert np.median(m.rest_gap) < 0  # crossed at rest, and read so
