@@ -258,10 +258,10 @@ class TransferConfig:
         edge (0.5 and 1.0; 0 = pairs only: MakeHuman's lids close 0.51 / 0.52 of its rig's
         blink instead of 0.63 / 0.64, docs/transfer.md).
     contact_regions : str
-        Comma-separated regions that get rows: ``eye_left``, ``eye_right``, ``lips`` (default
-        the eyes: on the lips ICT's jawOpen + mouthClose presses the inner lip line 3-8 mm past
-        itself, which the rows carry over as a crossing; docs/transfer.md). Every region is
-        self-checked either way.
+        Comma-separated regions that get rows in every shape: ``eye_left``, ``eye_right``,
+        ``lips`` (default the eyes: lip rows in every shape cost MakeHuman's median cosine
+        0.764 → 0.711; the lips get rows in the closing shape of a seal pair, ``seal_pairs``;
+        docs/transfer.md). Every region is self-checked either way.
     contact_gap_floor_eyes, contact_gap_floor_lips : float
         ``δ / region width``: rest gaps small against ``δ`` scale with the region's width
         instead of the gap ratio (lids: 0.02; lips, which may touch at rest: 0.2).
@@ -278,6 +278,9 @@ class TransferConfig:
         transfer: the target keeps the source's own sealed state, right for a target of the
         source's rig family; ICT onto another ICT identity, whose lips press past each other as
         ICT's do; docs/transfer.md).
+    seal_weight : float
+        Weight of the lip rows in the closing shape's solve, relative to the mean diagonal (100;
+        with the lids' 10 the demo's sealed lips still crossed by 0.40 mm, 0.07 mm with 100).
     seal_band : float
         The closing shape's lip band rows reach this far beyond the lip margins (× the mouth
         width): the lips return to rest against each other, the chin below stays open.
@@ -310,6 +313,7 @@ class TransferConfig:
     contact_gap_floor_lips: float = 0.2
     seal_pairs: str = "auto"
     seal_mode: str = "rest"
+    seal_weight: float = 100.0
     seal_band: float = 0.2
     seal_opening: float = 0.25
     seal_residual: float = 0.5
@@ -322,7 +326,8 @@ class TransferConfig:
             "rigid_tolerance", "weld_tolerance", "sparse_tolerance", "contact_weight",
             "contact_band", "contact_band_weight", "contact_gap_floor_eyes",
             "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm",
-            "seal_band", "seal_opening", "seal_residual"))
+            "seal_weight", "seal_band", "seal_opening",
+            "seal_residual"))
         if self.seal_mode not in ("rest", "source"):
             raise UsageError(f"transfer.seal_mode must be rest or source, got "
                              f"{self.seal_mode!r}")

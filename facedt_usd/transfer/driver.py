@@ -292,7 +292,7 @@ def transfer_shapes(
         checks = closure_checks(s_mg, t_mg, skin_offs, skin_t, mm_per_unit, floors,
                                 tcfg.check_tolerance, tcfg.check_max_crossing_mm)
         seals = seal_checks(s_mg["lips"], t_mg["lips"], seal_pairs, skin_offs, skin_t,
-                            mm_per_unit, floors[1], tcfg.check_max_crossing_mm,
+                            mm_per_unit, tcfg.check_max_crossing_mm,
                             tcfg.seal_mode) if seal_pairs else []
     t3 = time.perf_counter()
     out = np.zeros((len(offs), target.n_points, 3))

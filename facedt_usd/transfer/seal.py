@@ -22,7 +22,8 @@ best cancels it, ``ρ = ‖r_i + r_j‖ / ‖r_i‖`` smallest (ICT's mouthClose
 **Seal rows** (``TransferConfig.seal_mode = "rest"``). Every shape but the closing ones keeps
 the ordinary transfer (the lip rows stay off there: on MakeHuman they cost the median cosine
 to its rig 0.764 → 0.711). The closing shapes are solved once more, with the lip rows on (a
-second factorization with the static anchors of the closing shapes alone) and the rows'
+second factorization with the static anchors of the closing shapes alone, the lip rows weighted
+``TransferConfig.seal_weight``) and the rows'
 wanted relative motion set to
 
     C u_j = - C u_i
@@ -45,9 +46,10 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from facedt_usd.errors import JobError
-from facedt_usd.transfer.contacts import Margins, contact_rows, region_closure
+from facedt_usd.transfer.contacts import ContactRows, Margins, contact_rows
 
 __all__ = ["SealPair", "find_seal_pairs", "seal_bias", "seal_checks"]
 
@@ -179,8 +181,15 @@ def seal_bias(rows, pair: SealPair, shapes, source_offsets: np.ndarray,
     return ids, bias
 
 
+def _crossing(m: Margins, offsets: np.ndarray) -> float:
+    """Deepest upper-below-lower of offsets (1, n, 3) beyond the pair's own at rest (lips that
+    touch at rest may cross a little there already)."""
+    now = m.rest_gap + m.relative(offsets)[0] @ m.height
+    return float(np.max(np.maximum(-now, 0.0) - np.maximum(-m.rest_gap, 0.0), initial=0.0))
+
+
 def seal_checks(source: Margins, target: Margins, pairs, source_offsets, target_offsets,
-                to_mm: float, floor: float, max_crossing_mm: float = 0.3,
+                to_mm: float, max_crossing_mm: float = 0.3,
                 mode: str = "rest") -> list:
     """The self-check of every seal pair: one dict per pair for the report.
 
@@ -189,7 +198,8 @@ def seal_checks(source: Margins, target: Margins, pairs, source_offsets, target_
     ``gap_change_mm`` / ``source_gap_change_mm``:
     mean change of the lip gap along the height at the margin pairs after opening + closing
     (0 = as at rest; negative = pressed past; the source's scaled by the mouth widths);
-    ``crossing_mm``, ``source_crossing_mm`` (scaled): deepest upper-below-lower. Warns when the
+    ``crossing_mm``, ``source_crossing_mm`` (scaled): deepest upper-below-lower beyond the
+    pair's own crossing at rest. Warns when the
     target's lips stay open by more than ``max_crossing_mm``, or cross deeper than it (beyond
     the source's own crossing in ``source`` mode).
     """
@@ -200,9 +210,8 @@ def seal_checks(source: Margins, target: Margins, pairs, source_offsets, target_
         dt = np.asarray(target_offsets[p.opening] + target_offsets[p.closing])[None]
         gs = float((source.relative(ds)[0] @ source.height).mean() * ratio * to_mm)
         gt = float((target.relative(dt)[0] @ target.height).mean() * to_mm)
-        _, xs = region_closure(source, ds, floor)
-        _, xt = region_closure(target, dt, floor)
-        xs_mm, xt_mm = float(xs[0] * ratio * to_mm), float(xt[0] * to_mm)
+        xs_mm = _crossing(source, ds) * ratio * to_mm
+        xt_mm = _crossing(target, dt) * to_mm
         label = f"{p.opening_name} + {p.closing_name}"
         warnings = []
         if gt > max_crossing_mm:
@@ -227,6 +236,15 @@ def _narrow_band(m: Margins, extent: float) -> Margins:
     band = {side: tuple(x[eta <= extent] for x in (ids, tau, eta, zeta))
             for side, (ids, tau, eta, zeta) in m.band.items()}
     return dataclasses.replace(m, band=band)
+
+
+def _weighted(rows: ContactRows, region: str, factor: float) -> ContactRows:
+    """The rows with one region's weight multiplied by ``factor`` (its rows by its root)."""
+    scale = np.ones(len(rows))
+    scale[rows.regions[region]] = np.sqrt(factor)
+    d = sp.diags(scale)
+    return ContactRows((d @ rows.target).tocsr(), (d @ rows.source).tocsr(), rows.maps,
+                       rows.regions)
 
 
 def apply_seals(source: dict, target: dict, source_offsets: np.ndarray,
@@ -256,8 +274,9 @@ def apply_seals(source: dict, target: dict, source_offsets: np.ndarray,
     # the lips beyond the margins, not the chin: the jaw stays open in a seal
     src = {**source, "lips": _narrow_band(source["lips"], tcfg.seal_band)}
     tgt = {**target, "lips": _narrow_band(target["lips"], tcfg.seal_band)}
-    rows = contact_rows(src, tgt, len(source_offsets[0]), len(target_offsets[0]), floors,
-                        tcfg.contact_band_weight, tuple(sorted(regions)), source_offsets)
+    rows = _weighted(contact_rows(src, tgt, len(source_offsets[0]), len(target_offsets[0]),
+                                  floors, tcfg.contact_band_weight, tuple(sorted(regions)),
+                                  source_offsets), "lips", tcfg.seal_weight / tcfg.contact_weight)
     work = [seal_bias(rows, p, shapes, source_offsets, target_offsets) for p in pairs]
     ids = np.concatenate([w[0] for w in work])
     bias = np.concatenate([w[1] for w in work])

@@ -14,8 +14,9 @@ Every case is scored by ``/work/shared/tools/char_case.py`` (blink closure at th
 1 = as closed as the rig's own blink; lid gap excess over the rig's closed gap; lip gap after
 jawOpen + mouthClose over the rig's; median cosine of the displacement fields against the rig's
 shapes) plus, from the same output, the deepest crossing (upper margin below the lower one along
-the rest direction of the rig's pairs) in eyeBlink and in jawOpen + mouthClose, and the worst
-self-check of the report. The ICT head's contact pairs are found from its own rig (vertices its
+the rest direction of the rig's pairs) in eyeBlink and in jawOpen + mouthClose, the worst
+self-check of the report and the seal pairs it reports (``targets/.../seals``: detected pair,
+mode, status). The ICT head's contact pairs are found from its own rig (vertices its
 blink / jawOpen + mouthClose bring within 1 mm of a vertex that was > 3 mm away).
 
 usage: python tests/bench/characters.py [--cases makehuman,mh-eyes1.5,...] [--out DIR]
@@ -281,8 +282,11 @@ def crossings(folder, run):
     # wall times are in timings.json (report.json is deterministic), at the report's paths
     times = json.load(open(os.path.join(run, "timings.json")))
     t = next(iter(times["targets"].values()), {}).get("timings", {})
+    seals = tgt.get("seals") or []
+    seal = ", ".join(f"{x['opening']}+{x['closing']} {x['mode']} {x['status']}" for x in seals)
     return {"cross_blink_mm": round(eyes, 2), "cross_lips_mm": round(lips, 2),
             "warned_shapes": warn, "contacts_s": round(t.get("contacts_s", 0.0), 2),
+            "seal": seal or "none", "seal_s": round(t.get("seal_s", 0.0), 2),
             "transfer_s": round(t.get("total_s", 0.0), 1)}
 
 
@@ -301,7 +305,8 @@ COLUMNS = [("eye_left_closure", "blink L"), ("eye_right_closure", "blink R"),
            ("lid_gap_excess_mm", "lid excess mm"), ("lips_excess_mm", "lips excess mm"),
            ("cosine_median", "cos med"), ("cross_blink_mm", "cross blink"),
            ("cross_lips_mm", "cross jO+mC"), ("warned_shapes", "warned"),
-           ("contacts_s", "contacts s"), ("transfer_s", "transfer s")]
+           ("seal", "seal pair (report)"), ("contacts_s", "contacts s"), ("seal_s", "seal s"),
+           ("transfer_s", "transfer s")]
 
 
 def table(rows):

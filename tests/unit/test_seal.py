@@ -153,9 +153,9 @@ def test_seal_check_reports_and_warns(lips):
     _, _, s_mg, t_mg, _, offs = lips
     plain = _plain(lips)
     sealed, found = _sealed(lips)
-    ok = seal_checks(s_mg["lips"], t_mg["lips"], found, offs, sealed, 10.0, 0.2)
-    bad = seal_checks(s_mg["lips"], t_mg["lips"], found, offs, plain, 10.0, 0.2)
-    kept = seal_checks(s_mg["lips"], t_mg["lips"], found, offs, plain, 10.0, 0.2,
+    ok = seal_checks(s_mg["lips"], t_mg["lips"], found, offs, sealed, 10.0)
+    bad = seal_checks(s_mg["lips"], t_mg["lips"], found, offs, plain, 10.0)
+    kept = seal_checks(s_mg["lips"], t_mg["lips"], found, offs, plain, 10.0,
                        mode="source")
     assert ok[0]["opening"] == "jawOpen" and ok[0]["closing"] == "mouthClose"
     assert ok[0]["status"] == "ok" and ok[0]["crossing_mm"] < 0.3
