@@ -193,3 +193,22 @@ def test_upper_lip_is_the_one_above_even_when_the_margins_cross_at_rest():
     assert np.isin(_margins(p, loop, 16, 0.1).upper_arc, lo).mean() > 0.5
     assert np.isin(m.upper_arc, up).mean() > 0.9 and np.isin(m.lower_arc, lo).mean() > 0.9
     assert np.median(m.rest_gap) < 0  # crossed at rest, and read so
+
+
+def test_the_pipeline_names_every_row_for_the_seal():
+    from types import SimpleNamespace as NS
+
+    from facedt_usd.pipeline import _report_seals, _row_names
+    from facedt_usd.report import Report
+
+    layout = [{"shape": NS(name="jawOpen"), "row": 0, "inbetweens": []},
+              {"shape": NS(name="mouthClose"), "row": 1,
+               "inbetweens": [(NS(weight=0.5), 2)]}]
+    assert _row_names(layout, 4) == [("jawOpen", 1.0), ("mouthClose", 1.0),
+                                     ("mouthClose", 0.5), (None, 0.0)]  # row 3: a frame
+    report = Report()
+    report.targets["/T"] = {}
+    seal = {"opening": "jawOpen", "closing": "mouthClose", "warnings": ["lips: open"]}
+    _report_seals(report, "/T", [seal])
+    assert report.targets["/T"]["seals"] == [seal]
+    assert any("jawOpen + mouthClose" in f["message"] for f in report.to_dict()["findings"])
