@@ -259,6 +259,9 @@ def apply_seals(source: dict, target: dict, source_offsets: np.ndarray,
     pairs.
     """
     if "lips" not in source or "lips" not in target or tcfg.contact_weight <= 0:
+        if tcfg.seal_pairs.strip():
+            log.info("%s: no seal (the lip loop was not found on both faces, or the contact "
+                     "rows are off)", source_name)
         return []
     pairs = find_seal_pairs(source["lips"], source_offsets, shapes, tcfg.seal_pairs,
                             tcfg.seal_opening, tcfg.seal_residual, source_name)
