@@ -8,7 +8,6 @@ import json
 import re
 import shutil
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -154,3 +153,17 @@ def test_refused_face_gets_an_image_and_a_page(tmp_path):
     assert data["outputs"]["review_failed_png"] == "review/Face_failed.png"
     html = (out / "review" / "index.html").read_text(encoding="utf-8")
     assert "LandmarkError" in html and "Face_failed.png" in html
+
+
+def test_page_shows_the_seal_pairs_of_a_target():
+    seal = {"opening": "jawOpen", "closing": "mouthClose", "mode": "rest",
+            "gap_change_mm": 0.0005, "crossing_mm": 0.0, "source_gap_change_mm": -0.95,
+            "source_crossing_mm": 1.13, "status": "ok", "warnings": []}
+    report = {"command": "process", "inputs": {"stage": "s.usda", "targets": ["/T"]},
+              "exit_code": 0, "faces": {}, "findings": [],
+              "targets": {"/T": {"source": "/S", "shapes": {}, "seals": [
+                  seal, {"opening": "a", "closing": "b", "status": "warning"}]}}}
+    html = render_page(page_data(report, {}))
+    assert ("seal jawOpen + mouthClose (rest): lips 0.00 mm from rest, crossing 0.00 mm "
+            "(source -0.95 mm, 1.13 mm), ok") in html
+    assert "seal a + b (-): lips - from rest, crossing - (source -, -), warning" in html

@@ -80,6 +80,19 @@ def _face_entry(prim: str, info: dict, image: str | None, plain: str | None) -> 
             "facts": facts}
 
 
+def _seal_text(seal: dict) -> str:
+    """One line for a seal pair of the report (``targets[t]["seals"]``, see
+    :func:`facedt_usd.transfer.seal.seal_checks`); missing figures read "-"."""
+    def mm(key):
+        v = seal.get(key)
+        return f"{v:.2f} mm" if isinstance(v, (int, float)) else "-"
+
+    return (f"{seal.get('opening', '?')} + {seal.get('closing', '?')} ({seal.get('mode', '-')}"
+            f"): lips {mm('gap_change_mm')} from rest, crossing {mm('crossing_mm')} (source "
+            f"{mm('source_gap_change_mm')}, {mm('source_crossing_mm')}), "
+            f"{seal.get('status', '-')}")
+
+
 def page_data(report: dict, shape_images: dict, failed: dict | None = None,
               folder=None) -> dict:
     """The page's data (see :func:`facedt_usd.review.page.render_page`) from a report dict;
@@ -128,6 +141,8 @@ def page_data(report: dict, shape_images: dict, failed: dict | None = None,
         if any(v is not None for v in status):
             facts.append(("self-checks", f"{status.count('warning')} warning(s), "
                                          f"{status.count('ok')} ok"))
+        for seal in t.get("seals") or []:
+            facts.append(("seal", _seal_text(seal)))
         targets.append({"prim": prim, "facts": facts, "shapes": shapes})
     return {"title": f"facedt-usd review: {Path(str(inputs.get('stage') or '')).name}",
             "run": run, "error": err_text, "faces": faces,
