@@ -20,16 +20,18 @@ pair's rest gap along the region's height axis ``h`` (upper minus lower).
 mapped through the pair's proportions (linear, so sums of shapes are right):
 
     u(U_t) - u(L_t) = M (d(U_s) - d(L_s)),
-    M = α h_t h_sᵀ + σ (w_t w_sᵀ + n_t n_sᵀ),   α = (g_t + δ_t) / (g_s + o_s + δ_s)
+    M = α h_t h_sᵀ + σ (w_t w_sᵀ + n_t n_sᵀ),   α = (g_t + δ_t) / (g_s + δ_s)
 
 with ``w``, ``h``, ``n`` the region's width, height and depth axes on each face, ``σ`` the ratio
 of the region widths and ``δ = gap_floor × width`` (``TransferConfig.contact_gap_floor_eyes`` /
 ``_lips``): along the height a source shape that closes a fraction ``f`` of the source's rest gap
 closes the same fraction of the target's (the margins meet when the source's meet, whatever the
 target's opening); gaps small against ``δ`` (lips that touch at rest) scale with the width
-instead. ``o_s`` is how far the source's tightest shape pushes the pair past its rest gap (ICT's
-blink: the upper margin ends 16 % of the gap below the lower one, passing in front of it): the
-source's full closure maps onto the target's margins meeting, not overlapping. The lids beyond
+instead. A source shape that closes a pair *past* its rest gap (ICT's blink: the upper margin
+ends 4-50 % of the gap below the lower one) makes the target's margins overlap by the same
+fraction: real lids close so (MakeHuman's own blink closes these margins by 0.83-1.69, its upper
+rim sliding past the lower one), and mapping the source's full closure onto margins that just
+meet left MakeHuman's lids open (docs/transfer.md). The lids beyond
 each margin (a band up to ``contact_band`` × the width) follow the source's lid at the same
 place in 3-D (width fraction; height beyond the margin and depth in front of it, both /
 width; without the depth a lid vertex followed the lashes welded in front of it), relative to
@@ -40,7 +42,9 @@ factorization per target, per-shape right-hand sides.
 
 **Checks.** :func:`closure_checks` measures, per shape, each region's closure (fraction of the
 rest gap closed along the height, mean over the pairs; 1 = margins meet), the source's, and the
-deepest crossing (upper margin below the lower) on both the target result and the source.
+deepest crossing (upper margin below the lower, i.e. the overlap of the margins along the
+height) on both the target result and the source: both rigs' blinks overlap by design, so a
+crossing warns only where the source's does not.
 """
 
 from __future__ import annotations
@@ -338,17 +342,6 @@ def _band_rows(s: Margins, t: Margins, alpha, m_w, ns, nt, weight, k=4):
     return tops, sops, maps
 
 
-def overshoot(margins: Margins, source_offsets: np.ndarray) -> np.ndarray:
-    """(k,) how far the source's tightest shape pushes each pair past its rest gap (>= 0,
-    at most the rest gap): ICT's blink brings the upper margin 16 % of the gap below the lower
-    one along the height (the upper lid passes in front)."""
-    if source_offsets is None or len(source_offsets) == 0:
-        return np.zeros(len(margins.tau))
-    close = -(margins.relative(source_offsets) @ margins.height)  # (c, k)
-    g = np.maximum(margins.rest_gap, 0.0)
-    return np.clip(close.max(axis=0) - g, 0.0, g)
-
-
 def contact_rows(source: dict, target: dict, ns: int, nt: int, floors=(0.02, 0.2),
                  band_weight: float = 0.0, regions_on=("eye_left", "eye_right", "lips"),
                  source_offsets: np.ndarray | None = None):
@@ -356,9 +349,9 @@ def contact_rows(source: dict, target: dict, ns: int, nt: int, floors=(0.02, 0.2
 
     floors : (eyes, lips) gap floors ``δ / width``; band_weight : weight of the band rows
     relative to the pair rows (0: pairs only); regions_on : regions that get rows;
-    source_offsets : (c, ns, 3) the source's shapes: a pair the source pushes past its rest
-    gap (:func:`overshoot`) has its full closure (rest gap + overshoot) mapped onto the
-    target's rest gap, so the source's tightest closure is the target's margins meeting.
+    source_offsets : (c, ns, 3) the source's shapes, optional (the lid rows do not depend on
+    them: a source closing a pair past its rest gap makes the target's margins overlap by the
+    same fraction of their gap).
     """
     tops, sops, maps, regions = [], [], [], {}
     start = 0
@@ -369,7 +362,7 @@ def contact_rows(source: dict, target: dict, ns: int, nt: int, floors=(0.02, 0.2
         sigma = t.size / s.size
         fl = _floor(name, floors)
         alpha = (np.maximum(t.rest_gap, 0) + fl * t.size) / (
-            np.maximum(s.rest_gap, 0) + overshoot(s, source_offsets) + fl * s.size)
+            np.maximum(s.rest_gap, 0) + fl * s.size)
         m_w = sigma * (np.outer(t.width, s.width) + np.outer(t.depth, s.depth))
         m = alpha[:, None, None] * np.outer(t.height, s.height)[None] + m_w[None]
         tops.append(t.operator(nt))
@@ -388,6 +381,13 @@ def contact_rows(source: dict, target: dict, ns: int, nt: int, floors=(0.02, 0.2
         return None
     return ContactRows(sp.vstack(tops).tocsr(), sp.vstack(sops).tocsr(),
                        np.concatenate(maps), regions)
+
+
+def _overlap(margins: Margins, offsets: np.ndarray) -> np.ndarray:
+    """(c, k) how far each pair's upper point ends below the lower one along the height
+    (>= 0) for offsets (c, n, 3)."""
+    now = margins.rest_gap[None] + margins.relative(offsets) @ margins.height
+    return np.maximum(-now, 0.0)
 
 
 def region_closure(margins: Margins, offsets: np.ndarray, floor: float):
@@ -418,7 +418,10 @@ def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
     to_mm : millimetres per canonical unit of the target. A region warns when the source
     closes it by more than half its gap and the target's closure differs from the source's by
     more than ``tolerance``, or when the target crosses deeper than ``max_crossing_mm`` where
-    the source does not (scaled; ICT's mouthClose alone crosses the lips by design).
+    the source does not: for the lids, beyond the source's own overlap mapped pair by pair by
+    the ratio of the gaps (both rigs' blinks overlap their margins by design: ICT's 4-50 % of
+    the gap, MakeHuman's 0-69 %); for the lips, where the source's crossing (scaled by the
+    widths) stays below it (ICT's mouthClose alone crosses the lips by design).
 
     Returns a list (one per shape) of ``{"eye_left": {...} | None, "eye_right": ..., "lips":
     ..., "status": "ok" | "warning", "warnings": [str]}`` with ``{"closure", "source_closure",
@@ -434,7 +437,12 @@ def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
         s, t = source[name], target[name]
         fs, xs = region_closure(s, source_offsets, fl)
         ft, xt = region_closure(t, target_offsets, fl)
-        src_to_tgt = t.size / s.size
+        if name == "lips":  # the source's crossing scaled by the widths
+            excess = np.where(xs * t.size / s.size * to_mm <= max_crossing_mm, xt, 0.0)
+        else:  # the lids' overlap beyond the source's, mapped pair by pair as the rows map it
+            alpha = (np.maximum(t.rest_gap, 0) + fl * t.size) / (
+                np.maximum(s.rest_gap, 0) + fl * s.size)
+            excess = (_overlap(t, target_offsets) - alpha * _overlap(s, source_offsets)).max(1)
         for i in range(c):
             cl = None if np.isnan(ft[i]) else round(float(ft[i]), 4)
             sc = None if np.isnan(fs[i]) else round(float(fs[i]), 4)
@@ -444,9 +452,10 @@ def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
             if sc is not None and cl is not None and sc > 0.5 and abs(cl - sc) > tolerance:
                 per[i]["warnings"].append(
                     f"{name}: the {label} close {cl:.2f} of their gap, the source's {sc:.2f}")
-            if cross > max_crossing_mm and xs[i] * src_to_tgt * to_mm <= max_crossing_mm:
+            if cross > max_crossing_mm and excess[i] * to_mm > max_crossing_mm:
                 per[i]["warnings"].append(
-                    f"{name}: the {label} cross by {cross:.2f} mm")
+                    f"{name}: the {label} cross by {cross:.2f} mm "
+                    f"({excess[i] * to_mm:.2f} mm beyond the source's, in proportion)")
     for p in per:
         p["status"] = "warning" if p["warnings"] else "ok"
     return per
