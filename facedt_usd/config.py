@@ -257,6 +257,12 @@ class TransferConfig:
         pairs are, with ``contact_band_weight`` × ``contact_weight`` fading to 0 at the band's
         edge (0.5 and 1.0; 0 = pairs only: MakeHuman's lids close 0.51 / 0.52 of its rig's
         blink instead of 0.63 / 0.64, docs/transfer.md).
+    contact_band_hidden : float
+        The target's lid bands also take its hidden skin (the lids' back, behind the eyeball:
+        front visibility leaves it out) within this distance of the margin along the skin (×
+        the eye's width; 0.2; 0 = visible skin only). It then moves with the lid instead of
+        dragging it (MakeHuman's blink closes 0.78 of its rig's instead of 0.74; 0.3 closed
+        0.79 but left ICT's right lid 0.23 mm wider; docs/transfer.md).
     contact_regions : str
         Comma-separated regions that get rows: ``eye_left``, ``eye_right``, ``lips`` (default
         the eyes: on the lips ICT's jawOpen + mouthClose presses the inner lip line 3-8 mm past
@@ -286,6 +292,7 @@ class TransferConfig:
     contact_pairs: int = 16
     contact_band: float = 0.5
     contact_band_weight: float = 1.0
+    contact_band_hidden: float = 0.2
     contact_regions: str = "eye_left,eye_right"
     contact_gap_floor_eyes: float = 0.02
     contact_gap_floor_lips: float = 0.2
@@ -296,7 +303,8 @@ class TransferConfig:
         _non_negative("transfer", self, (
             "regularization", "on_vertex", "static_snap", "guide_limit", "guide_weight",
             "rigid_tolerance", "weld_tolerance", "sparse_tolerance", "contact_weight",
-            "contact_band", "contact_band_weight", "contact_gap_floor_eyes",
+            "contact_band", "contact_band_weight", "contact_band_hidden",
+            "contact_gap_floor_eyes",
             "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm"))
         bad = set(self.contact_regions.replace(" ", "").split(",")) - {
             "eye_left", "eye_right", "lips", ""}

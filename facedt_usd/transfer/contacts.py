@@ -207,9 +207,25 @@ def _margins(points: np.ndarray, loop: np.ndarray, n_pairs: int, inset: float):
                    loop[np.asarray(upper)], loop[np.asarray(lower)])
 
 
-def _with_band(points: np.ndarray, mg: Margins, visible, extent: float) -> Margins:
+def _surface_distance(skin: FaceMesh, arc: np.ndarray, limit: float) -> np.ndarray:
+    """(n,) distance from the vertices of ``arc`` along the skin's edges (inf beyond
+    ``limit``)."""
+    from scipy.sparse.csgraph import dijkstra
+
+    a = skin.adjacency.tocoo()
+    ln = np.linalg.norm(skin.points[a.row] - skin.points[a.col], axis=1)
+    g = sp.csr_matrix((np.maximum(ln, 1e-300), (a.row, a.col)), shape=a.shape)
+    return np.asarray(dijkstra(g, directed=False, indices=np.asarray(arc), limit=limit,
+                               min_only=True))
+
+
+def _with_band(skin: FaceMesh, mg: Margins, visible, extent: float,
+               hidden: float = 0.0) -> Margins:
     """The margins with the lid (lip) band: visible vertices within ``extent`` × width beyond
-    each margin (along the height) and between the corners."""
+    each margin (along the height) and between the corners; with ``hidden`` > 0 also the
+    hidden ones (the lid's back, behind the eyeball) within ``hidden`` × width of the margin
+    along the skin and nearer to it than to the other margin."""
+    points = skin.points
     q = points - mg.centre
     # width fractions relative to the corners, as the pairs use them
     lo_s = float(((points[mg.upper_arc[0]] - mg.centre) @ mg.width))
@@ -217,8 +233,15 @@ def _with_band(points: np.ndarray, mg: Margins, visible, extent: float) -> Margi
     hgt = q @ mg.height
     dep = q @ mg.depth
     inside = (t > 0.02) & (t < 0.98) & (np.abs(dep) < extent * mg.size)
-    if visible is not None:
-        inside &= np.asarray(visible, dtype=bool)
+    seen = np.ones(len(points), dtype=bool) if visible is None else np.asarray(visible, bool)
+    back = {"upper": np.zeros(len(points), dtype=bool), "lower": np.zeros(len(points), bool)}
+    if hidden > 0 and visible is not None:
+        du = _surface_distance(skin, mg.upper_arc, hidden * mg.size)
+        dl = _surface_distance(skin, mg.lower_arc, hidden * mg.size)
+        off_loop = np.ones(len(points), dtype=bool)
+        off_loop[mg.loop] = False
+        back["upper"] = ~seen & off_loop & np.isfinite(du) & (du < dl)
+        back["lower"] = ~seen & off_loop & np.isfinite(dl) & (dl <= du)
     edges, fronts = {}, {}
     for side, arc in (("upper", mg.upper_arc), ("lower", mg.lower_arc)):
         qa = points[arc] - mg.centre
@@ -230,8 +253,9 @@ def _with_band(points: np.ndarray, mg: Margins, visible, extent: float) -> Margi
     for side, sign in (("upper", 1.0), ("lower", -1.0)):
         eta = sign * (hgt - edges[side]) / mg.size
         zeta = (dep - fronts[side]) / mg.size
-        sel = np.flatnonzero(inside & (eta > 0) & (eta <= extent))
-        band[side] = (sel.astype(np.int64), t[sel], eta[sel], zeta[sel])
+        # the back is chosen by its distance along the skin: it may hang below the rim's line
+        sel = np.flatnonzero(inside & ((seen & (eta > 0) & (eta <= extent)) | back[side]))
+        band[side] = (sel.astype(np.int64), t[sel], np.maximum(eta[sel], 0.0), zeta[sel])
     return Margins(mg.upper, mg.upper_w, mg.lower, mg.lower_w, mg.tau, mg.rest_gap, mg.width,
                    mg.height, mg.depth, mg.size, mg.loop, mg.centre, mg.upper_arc,
                    mg.lower_arc, band)
@@ -239,7 +263,7 @@ def _with_band(points: np.ndarray, mg: Margins, visible, extent: float) -> Margi
 
 def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
                  inset: float = 0.1, visible: np.ndarray | None = None,
-                 band: float = 0.3) -> dict:
+                 band: float = 0.3, hidden: float = 0.0) -> dict:
     """Region name (``eye_left``, ``eye_right``, ``lips``) -> :class:`Margins`, for the regions
     whose loop the face's landmarks find.
 
@@ -247,7 +271,9 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
     skin vertex ids (-1 = none); n_pairs pairs at width fractions ``inset .. 1 - inset``;
     visible : (n,) bool front-visible skin vertices (:func:`skin_visibility`), whose rims are
     candidate loops besides the true holes; band : extent of the lid bands beyond each
-    margin (× the region's width).
+    margin (× the region's width); hidden : the lid bands also take the hidden skin (the
+    lids' back, behind the eyeball) within this distance of the margin along the skin (×
+    the width; 0: visible vertices only).
     """
     ids = np.asarray(landmarks, dtype=np.int64)
     if ids.shape != (68,):
@@ -260,7 +286,7 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
             continue
         mg = _margins(skin.points, np.asarray(loop, dtype=np.int64), n_pairs, inset)
         if mg is not None:
-            out[name] = _with_band(skin.points, mg, visible, band)
+            out[name] = _with_band(skin, mg, visible, band, hidden)
     return out
 
 
@@ -454,8 +480,9 @@ def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
                     f"{name}: the {label} close {cl:.2f} of their gap, the source's {sc:.2f}")
             if cross > max_crossing_mm and excess[i] * to_mm > max_crossing_mm:
                 per[i]["warnings"].append(
-                    f"{name}: the {label} cross by {cross:.2f} mm "
-                    f"({excess[i] * to_mm:.2f} mm beyond the source's, in proportion)")
+                    f"{name}: the {label} cross by {cross:.2f} mm" + (
+                        "" if name == "lips" else
+                        f" ({excess[i] * to_mm:.2f} mm beyond the source's, in proportion)"))
     for p in per:
         p["status"] = "warning" if p["warnings"] else "ok"
     return per

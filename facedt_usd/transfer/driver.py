@@ -150,7 +150,7 @@ def _skin_margins(mesh: FaceMesh, pieces: Pieces, landmarks, tcfg: TransferConfi
             draw[comp == c] = False
     vis = skin_visibility(mesh, pieces.skin_vertices, draw)
     return find_margins(pieces.skin, skin_ids, tcfg.contact_pairs, visible=vis,
-                        band=tcfg.contact_band)
+                        band=tcfg.contact_band, hidden=tcfg.contact_band_hidden)
 
 
 def _transfer_skin(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_offs,

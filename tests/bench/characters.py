@@ -14,8 +14,9 @@ Every case is scored by ``/work/shared/tools/char_case.py`` (blink closure at th
 1 = as closed as the rig's own blink; lid gap excess over the rig's closed gap; lip gap after
 jawOpen + mouthClose over the rig's; median cosine of the displacement fields against the rig's
 shapes) plus, from the same output, the deepest crossing (upper margin below the lower one along
-the rest direction of the rig's pairs) in eyeBlink and in jawOpen + mouthClose, and the worst
-self-check of the report. The ICT head's contact pairs are found from its own rig (vertices its
+the rest direction of the rig's pairs) in eyeBlink and in jawOpen + mouthClose (and the rig's own
+blink measured alike: real lids overlap when they close), and the worst self-check of the
+report. The ICT head's contact pairs are found from its own rig (vertices its
 blink / jawOpen + mouthClose bring within 1 mm of a vertex that was > 3 mm away).
 
 usage: python tests/bench/characters.py [--cases makehuman,mh-eyes1.5,...] [--out DIR]
@@ -273,6 +274,12 @@ def crossings(folder, run):
 
     eyes = max(depth(ours[n], con[e]["pairs_upper_lower"]) for e in ("eye_left", "eye_right")
                for n in ("eyeBlink_L", "eyeBlink_R") if n in ours)
+    # the rig's own blink, measured alike: its lids overlap too (the upper one passes the lower)
+    sm = z["skin_mask"]
+    rig_blinks = [z["offsets"][i][sm].astype(np.float64) for i, n in enumerate(z["names"])
+                  if str(n).lower().startswith("eyeblink")]
+    rig_eyes = max((depth(o, con[e]["pairs_upper_lower"]) for e in ("eye_left", "eye_right")
+                    for o in rig_blinks), default=float("nan"))
     lips = depth(ours["jawOpen"] + ours["mouthClose"], con["lips"]["pairs_upper_lower"])
     rep = json.load(open(os.path.join(run, "report.json")))
     tgt = next(iter(rep["targets"].values()))
@@ -281,7 +288,8 @@ def crossings(folder, run):
     # wall times are in timings.json (report.json is deterministic), at the report's paths
     times = json.load(open(os.path.join(run, "timings.json")))
     t = next(iter(times["targets"].values()), {}).get("timings", {})
-    return {"cross_blink_mm": round(eyes, 2), "cross_lips_mm": round(lips, 2),
+    return {"cross_blink_mm": round(eyes, 2), "rig_cross_blink_mm": round(rig_eyes, 2),
+            "cross_lips_mm": round(lips, 2),
             "warned_shapes": warn, "contacts_s": round(t.get("contacts_s", 0.0), 2),
             "transfer_s": round(t.get("total_s", 0.0), 1)}
 
@@ -300,7 +308,8 @@ def score(folder, out):
 COLUMNS = [("eye_left_closure", "blink L"), ("eye_right_closure", "blink R"),
            ("lid_gap_excess_mm", "lid excess mm"), ("lips_excess_mm", "lips excess mm"),
            ("cosine_median", "cos med"), ("cross_blink_mm", "cross blink"),
-           ("cross_lips_mm", "cross jO+mC"), ("warned_shapes", "warned"),
+           ("rig_cross_blink_mm", "rig's cross blink"), ("cross_lips_mm", "cross jO+mC"),
+           ("warned_shapes", "warned"),
            ("contacts_s", "contacts s"), ("transfer_s", "transfer s")]
 
 

@@ -209,3 +209,29 @@ def test_a_motion_both_lids_share_is_not_scaled_by_the_gap_ratio(eyes):
     band = np.r_[t_mg["eye_right"].band["upper"][0], t_mg["eye_right"].band["lower"][0]]
     ratio = (held[0, band, 1]).mean() / (plain[0, band, 1]).mean()
     assert 0.8 < ratio < 1.2, ratio
+
+
+def test_the_target_band_takes_the_hidden_back_of_the_lid(eyes):
+    """Front visibility leaves out the lid's back (behind the eyeball on a real face); with
+    ``hidden`` the band takes the hidden skin near the margin along the surface (so it moves
+    with the lid instead of dragging it: measured on MakeHuman, docs/transfer.md); hidden skin
+    far from the margin stays out."""
+    src, tgt, s_mg, _, _ = eyes
+    p = tgt.points
+    ye = 0.4 * np.sqrt(np.clip(1 - (p[:, 0] / 0.7) ** 2, 0, None))
+    above = p[:, 1] - ye
+    near = (np.abs(p[:, 0]) < 0.3) & (above > 0.01) & (above < 0.2)
+    far = (np.abs(p[:, 0]) < 0.3) & (above > 0.5)
+    visible = ~(near | far)  # pretend the skin just above the rim and far above is hidden
+    _, rim = eye_mesh(18, 2, 0.4, "tgt")  # the fixture's target, its rim
+    lm = eye_landmarks(tgt, rim)
+    m0 = find_margins(tgt, lm, visible=visible)["eye_right"]
+    m1 = find_margins(tgt, lm, visible=visible, hidden=0.2)["eye_right"]
+    b0, b1 = set(m0.band["upper"][0].tolist()), set(m1.band["upper"][0].tolist())
+    assert not b0 & set(np.flatnonzero(near | far).tolist())
+    assert near.sum() >= 3 and set(np.flatnonzero(near).tolist()) <= b1
+    assert not b1 & set(np.flatnonzero(far).tolist())
+    # and the rows hold them (relative to the facing margin, as the visible band)
+    rows = contact_rows(s_mg, {"eye_right": m1}, src.n_points, tgt.n_points, band_weight=1.0)
+    held = np.flatnonzero(np.abs(rows.target).sum(0).A1 > 0)
+    assert set(np.flatnonzero(near).tolist()) <= set(held.tolist())
