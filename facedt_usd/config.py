@@ -258,11 +258,12 @@ class TransferConfig:
         edge (0.5 and 1.0; 0 = pairs only: MakeHuman's lids close 0.51 / 0.52 of its rig's
         blink instead of 0.63 / 0.64, docs/transfer.md).
     contact_band_hidden : float
-        The target's lid bands also take its hidden skin (the lids' back, behind the eyeball:
-        front visibility leaves it out) within this distance of the margin along the skin (×
-        the eye's width; 0.2; 0 = visible skin only). It then moves with the lid instead of
-        dragging it (MakeHuman's blink closes 0.78 of its rig's instead of 0.74; 0.3 closed
-        0.79 but left ICT's right lid 0.23 mm wider; docs/transfer.md).
+        The lid bands of both faces also take the hidden skin (the lids' back, behind the
+        eyeball, and on ICT the lid skin under the welded lashes: front visibility leaves it
+        out) within this distance of the margin along the skin (× the eye's width; 0.2; 0 =
+        visible skin only). It then moves with the lid instead of dragging it (MakeHuman's
+        blink closes 0.76 of its rig's instead of 0.74, ICT's eyes 1.5× larger 0.97-0.99
+        instead of 0.92-0.94; 0.1 and 0.3 traded one for the other; docs/transfer.md).
     contact_regions : str
         Comma-separated regions that get rows: ``eye_left``, ``eye_right``, ``lips`` (default
         the eyes: on the lips ICT's jawOpen + mouthClose presses the inner lip line 3-8 mm past

@@ -271,9 +271,9 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
     skin vertex ids (-1 = none); n_pairs pairs at width fractions ``inset .. 1 - inset``;
     visible : (n,) bool front-visible skin vertices (:func:`skin_visibility`), whose rims are
     candidate loops besides the true holes; band : extent of the lid bands beyond each
-    margin (× the region's width); hidden : the lid bands also take the hidden skin (the
-    lids' back, behind the eyeball) within this distance of the margin along the skin (×
-    the width; 0: visible vertices only).
+    margin (× the region's width); hidden : the lid bands (eyes only) also take the hidden
+    skin (the lids' back, behind the eyeball) within this distance of the margin along the
+    skin (× the width; 0: visible vertices only).
     """
     ids = np.asarray(landmarks, dtype=np.int64)
     if ids.shape != (68,):
@@ -286,7 +286,7 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
             continue
         mg = _margins(skin.points, np.asarray(loop, dtype=np.int64), n_pairs, inset)
         if mg is not None:
-            out[name] = _with_band(skin, mg, visible, band, hidden)
+            out[name] = _with_band(skin, mg, visible, band, 0.0 if name == "lips" else hidden)
     return out
 
 
