@@ -36,7 +36,9 @@ each margin (a band up to ``contact_band`` × the width) follow the source's lid
 place in 3-D (width fraction; height beyond the margin and depth in front of it, both /
 width; without the depth a lid vertex followed the lashes welded in front of it), relative to
 the facing margin at its width fraction (as the pairs: a motion both lids share is not scaled
-by ``α``), through the same map, so the whole lid travels, not only its rim. The rows are soft
+by ``α``), through the same map, so the whole lid travels, not only its rim. The bands hold the
+front-visible skin and, for the eyes, the hidden skin near the margin along the surface (the
+lids' back behind the eyeball, ``TransferConfig.contact_band_hidden``). The rows are soft
 (weight ``TransferConfig.contact_weight`` × the mean diagonal), the same for every shape: one
 factorization per target, per-shape right-hand sides.
 
@@ -318,6 +320,13 @@ def _floor(name: str, floors) -> float:
     return floors[1] if name == "lips" else floors[0]
 
 
+def _gap_ratio(s: Margins, t: Margins, floor: float) -> np.ndarray:
+    """(k,) ``α`` of every pair: the target's rest gap over the source's, both + ``floor`` ×
+    their width."""
+    return (np.maximum(t.rest_gap, 0) + floor * t.size) / (
+        np.maximum(s.rest_gap, 0) + floor * s.size)
+
+
 def _opposite(m: Margins, side: str, tau: np.ndarray):
     """(b, 4) vertex ids and weights of the point of the margin facing ``side`` at width
     fractions ``tau`` (b,): linear between its pair points, the end pairs beyond them."""
@@ -387,8 +396,7 @@ def contact_rows(source: dict, target: dict, ns: int, nt: int, floors=(0.02, 0.2
         s, t = source[name], target[name]
         sigma = t.size / s.size
         fl = _floor(name, floors)
-        alpha = (np.maximum(t.rest_gap, 0) + fl * t.size) / (
-            np.maximum(s.rest_gap, 0) + fl * s.size)
+        alpha = _gap_ratio(s, t, fl)
         m_w = sigma * (np.outer(t.width, s.width) + np.outer(t.depth, s.depth))
         m = alpha[:, None, None] * np.outer(t.height, s.height)[None] + m_w[None]
         tops.append(t.operator(nt))
@@ -466,8 +474,7 @@ def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
         if name == "lips":  # the source's crossing scaled by the widths
             excess = np.where(xs * t.size / s.size * to_mm <= max_crossing_mm, xt, 0.0)
         else:  # the lids' overlap beyond the source's, mapped pair by pair as the rows map it
-            alpha = (np.maximum(t.rest_gap, 0) + fl * t.size) / (
-                np.maximum(s.rest_gap, 0) + fl * s.size)
+            alpha = _gap_ratio(s, t, fl)
             excess = (_overlap(t, target_offsets) - alpha * _overlap(s, source_offsets)).max(1)
         for i in range(c):
             cl = None if np.isnan(ft[i]) else round(float(ft[i]), 4)
