@@ -209,20 +209,24 @@ def _margins(points: np.ndarray, loop: np.ndarray, n_pairs: int, inset: float):
                    loop[np.asarray(upper)], loop[np.asarray(lower)])
 
 
-def _surface_distance(skin: FaceMesh, arc: np.ndarray, limit: float) -> np.ndarray:
-    """(n,) distance from the vertices of ``arc`` along the skin's edges (inf beyond
-    ``limit``)."""
-    from scipy.sparse.csgraph import dijkstra
-
+def _edge_graph(skin: FaceMesh) -> sp.csr_matrix:
+    """(n, n) csr: the skin's edges weighted by their length."""
     a = skin.adjacency.tocoo()
     ln = np.linalg.norm(skin.points[a.row] - skin.points[a.col], axis=1)
-    g = sp.csr_matrix((np.maximum(ln, 1e-300), (a.row, a.col)), shape=a.shape)
-    return np.asarray(dijkstra(g, directed=False, indices=np.asarray(arc), limit=limit,
+    return sp.csr_matrix((np.maximum(ln, 1e-300), (a.row, a.col)), shape=a.shape)
+
+
+def _surface_distance(graph: sp.csr_matrix, arc: np.ndarray, limit: float) -> np.ndarray:
+    """(n,) distance from the vertices of ``arc`` along the edges of ``graph``
+    (:func:`_edge_graph`; inf beyond ``limit``)."""
+    from scipy.sparse.csgraph import dijkstra
+
+    return np.asarray(dijkstra(graph, directed=False, indices=np.asarray(arc), limit=limit,
                                min_only=True))
 
 
 def _with_band(skin: FaceMesh, mg: Margins, visible, extent: float,
-               hidden: float = 0.0) -> Margins:
+               hidden: float = 0.0, graph: sp.csr_matrix | None = None) -> Margins:
     """The margins with the lid (lip) band: visible vertices within ``extent`` × width beyond
     each margin (along the height) and between the corners; with ``hidden`` > 0 also the
     hidden ones (the lid's back, behind the eyeball) within ``hidden`` × width of the margin
@@ -238,8 +242,9 @@ def _with_band(skin: FaceMesh, mg: Margins, visible, extent: float,
     seen = np.ones(len(points), dtype=bool) if visible is None else np.asarray(visible, bool)
     back = {"upper": np.zeros(len(points), dtype=bool), "lower": np.zeros(len(points), bool)}
     if hidden > 0 and visible is not None:
-        du = _surface_distance(skin, mg.upper_arc, hidden * mg.size)
-        dl = _surface_distance(skin, mg.lower_arc, hidden * mg.size)
+        graph = _edge_graph(skin) if graph is None else graph
+        du = _surface_distance(graph, mg.upper_arc, hidden * mg.size)
+        dl = _surface_distance(graph, mg.lower_arc, hidden * mg.size)
         off_loop = np.ones(len(points), dtype=bool)
         off_loop[mg.loop] = False
         back["upper"] = ~seen & off_loop & np.isfinite(du) & (du < dl)
@@ -281,6 +286,7 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
     if ids.shape != (68,):
         return {}
     loops = _loops(skin, ids, visible)
+    graph = _edge_graph(skin) if hidden > 0 and visible is not None else None
     out = {}
     for name, (region, _) in REGIONS.items():
         loop = loops.get(region)
@@ -288,7 +294,8 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
             continue
         mg = _margins(skin.points, np.asarray(loop, dtype=np.int64), n_pairs, inset)
         if mg is not None:
-            out[name] = _with_band(skin, mg, visible, band, 0.0 if name == "lips" else hidden)
+            out[name] = _with_band(skin, mg, visible, band, 0.0 if name == "lips" else hidden,
+                                   graph)
     return out
 
 
