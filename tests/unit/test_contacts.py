@@ -235,3 +235,22 @@ def test_the_target_band_takes_the_hidden_back_of_the_lid(eyes):
     rows = contact_rows(s_mg, {"eye_right": m1}, src.n_points, tgt.n_points, band_weight=1.0)
     held = np.flatnonzero(np.abs(rows.target).sum(0).A1 > 0)
     assert set(np.flatnonzero(near).tolist()) <= set(held.tolist())
+
+
+def test_a_lid_overlap_in_proportion_to_the_source_s_is_not_a_crossing(eyes):
+    """Real lids overlap when they close (ICT's blink by 4-51 % of the gap, MakeHuman's by up to
+    69 %): the target's margins overlapping by the source's overlap times the gap ratio is
+    what the rows ask, no warning; deeper than that warns even though the source overlaps."""
+    src, tgt, s_mg, t_mg, _ = eyes
+    offs = blink(src, 0.2)[None]
+    held, _ = _solve(eyes, offs, 10.0)
+    s_up, t_up = np.unique(s_mg["eye_right"].upper), np.unique(t_mg["eye_right"].upper)
+    s_over = offs.copy()
+    s_over[0, s_up, 1] -= 0.05  # the source's upper margin 0.05 past the lower one
+    ratio = np.median(t_mg["eye_right"].rest_gap / s_mg["eye_right"].rest_gap)
+    for extra, warns in ((0.0, False), (0.1, True)):
+        t_over = held.copy()
+        t_over[0, t_up, 1] -= 0.05 * ratio + extra
+        got = closure_checks(s_mg, t_mg, s_over, t_over, to_mm=10.0)[0]
+        assert got["eye_right"]["crossing_mm"] > 0.3
+        assert any("cross" in w for w in got["warnings"]) == warns, got
