@@ -20,27 +20,33 @@ pair's rest gap along the region's height axis ``h`` (upper minus lower).
 mapped through the pair's proportions (linear, so sums of shapes are right):
 
     u(U_t) - u(L_t) = M (d(U_s) - d(L_s)),
-    M = α h_t h_sᵀ + σ (w_t w_sᵀ + n_t n_sᵀ),   α = (g_t + δ_t) / (g_s + o_s + δ_s)
+    M = α h_t h_sᵀ + σ (w_t w_sᵀ + n_t n_sᵀ),   α = (g_t + δ_t) / (g_s + δ_s)
 
 with ``w``, ``h``, ``n`` the region's width, height and depth axes on each face, ``σ`` the ratio
 of the region widths and ``δ = gap_floor × width`` (``TransferConfig.contact_gap_floor_eyes`` /
 ``_lips``): along the height a source shape that closes a fraction ``f`` of the source's rest gap
 closes the same fraction of the target's (the margins meet when the source's meet, whatever the
 target's opening); gaps small against ``δ`` (lips that touch at rest) scale with the width
-instead. ``o_s`` is how far the source's tightest shape pushes the pair past its rest gap (ICT's
-blink: the upper margin ends 16 % of the gap below the lower one, passing in front of it): the
-source's full closure maps onto the target's margins meeting, not overlapping. The lids beyond
+instead. A source shape that closes a pair *past* its rest gap (ICT's blink: the upper margin
+ends 4-50 % of the gap below the lower one) makes the target's margins overlap by the same
+fraction: real lids close so (MakeHuman's own blink closes these margins by 0.83-1.69, its upper
+rim sliding past the lower one), and mapping the source's full closure onto margins that just
+meet left MakeHuman's lids open (docs/transfer.md). The lids beyond
 each margin (a band up to ``contact_band`` × the width) follow the source's lid at the same
 place in 3-D (width fraction; height beyond the margin and depth in front of it, both /
 width; without the depth a lid vertex followed the lashes welded in front of it), relative to
 the facing margin at its width fraction (as the pairs: a motion both lids share is not scaled
-by ``α``), through the same map, so the whole lid travels, not only its rim. The rows are soft
+by ``α``), through the same map, so the whole lid travels, not only its rim. The bands hold the
+front-visible skin and, for the eyes, the hidden skin near the margin along the surface (the
+lids' back behind the eyeball, ``TransferConfig.contact_band_hidden``). The rows are soft
 (weight ``TransferConfig.contact_weight`` × the mean diagonal), the same for every shape: one
 factorization per target, per-shape right-hand sides.
 
 **Checks.** :func:`closure_checks` measures, per shape, each region's closure (fraction of the
 rest gap closed along the height, mean over the pairs; 1 = margins meet), the source's, and the
-deepest crossing (upper margin below the lower) on both the target result and the source.
+deepest crossing (upper margin below the lower, i.e. the overlap of the margins along the
+height) on both the target result and the source: both rigs' blinks overlap by design, so a
+crossing warns only where the source's does not.
 """
 
 from __future__ import annotations
@@ -227,9 +233,29 @@ def _margins(points: np.ndarray, loop: np.ndarray, n_pairs: int, inset: float,
                    loop[np.asarray(upper)], loop[np.asarray(lower)])
 
 
-def _with_band(points: np.ndarray, mg: Margins, visible, extent: float) -> Margins:
+def _edge_graph(skin: FaceMesh) -> sp.csr_matrix:
+    """(n, n) csr: the skin's edges weighted by their length."""
+    a = skin.adjacency.tocoo()
+    ln = np.linalg.norm(skin.points[a.row] - skin.points[a.col], axis=1)
+    return sp.csr_matrix((np.maximum(ln, 1e-300), (a.row, a.col)), shape=a.shape)
+
+
+def _surface_distance(graph: sp.csr_matrix, arc: np.ndarray, limit: float) -> np.ndarray:
+    """(n,) distance from the vertices of ``arc`` along the edges of ``graph``
+    (:func:`_edge_graph`; inf beyond ``limit``)."""
+    from scipy.sparse.csgraph import dijkstra
+
+    return np.asarray(dijkstra(graph, directed=False, indices=np.asarray(arc), limit=limit,
+                               min_only=True))
+
+
+def _with_band(skin: FaceMesh, mg: Margins, visible, extent: float,
+               hidden: float = 0.0, graph: sp.csr_matrix | None = None) -> Margins:
     """The margins with the lid (lip) band: visible vertices within ``extent`` × width beyond
-    each margin (along the height) and between the corners."""
+    each margin (along the height) and between the corners; with ``hidden`` > 0 also the
+    hidden ones (the lid's back, behind the eyeball) within ``hidden`` × width of the margin
+    along the skin and nearer to it than to the other margin."""
+    points = skin.points
     q = points - mg.centre
     # width fractions relative to the corners, as the pairs use them
     lo_s = float(((points[mg.upper_arc[0]] - mg.centre) @ mg.width))
@@ -237,8 +263,16 @@ def _with_band(points: np.ndarray, mg: Margins, visible, extent: float) -> Margi
     hgt = q @ mg.height
     dep = q @ mg.depth
     inside = (t > 0.02) & (t < 0.98) & (np.abs(dep) < extent * mg.size)
-    if visible is not None:
-        inside &= np.asarray(visible, dtype=bool)
+    seen = np.ones(len(points), dtype=bool) if visible is None else np.asarray(visible, bool)
+    back = {"upper": np.zeros(len(points), dtype=bool), "lower": np.zeros(len(points), bool)}
+    if hidden > 0 and visible is not None:
+        graph = _edge_graph(skin) if graph is None else graph
+        du = _surface_distance(graph, mg.upper_arc, hidden * mg.size)
+        dl = _surface_distance(graph, mg.lower_arc, hidden * mg.size)
+        off_loop = np.ones(len(points), dtype=bool)
+        off_loop[mg.loop] = False
+        back["upper"] = ~seen & off_loop & np.isfinite(du) & (du < dl)
+        back["lower"] = ~seen & off_loop & np.isfinite(dl) & (dl <= du)
     edges, fronts = {}, {}
     for side, arc in (("upper", mg.upper_arc), ("lower", mg.lower_arc)):
         qa = points[arc] - mg.centre
@@ -250,8 +284,9 @@ def _with_band(points: np.ndarray, mg: Margins, visible, extent: float) -> Margi
     for side, sign in (("upper", 1.0), ("lower", -1.0)):
         eta = sign * (hgt - edges[side]) / mg.size
         zeta = (dep - fronts[side]) / mg.size
-        sel = np.flatnonzero(inside & (eta > 0) & (eta <= extent))
-        band[side] = (sel.astype(np.int64), t[sel], eta[sel], zeta[sel])
+        # the back is chosen by its distance along the skin: it may hang below the rim's line
+        sel = np.flatnonzero(inside & ((seen & (eta > 0) & (eta <= extent)) | back[side]))
+        band[side] = (sel.astype(np.int64), t[sel], np.maximum(eta[sel], 0.0), zeta[sel])
     return Margins(mg.upper, mg.upper_w, mg.lower, mg.lower_w, mg.tau, mg.rest_gap, mg.width,
                    mg.height, mg.depth, mg.size, mg.loop, mg.centre, mg.upper_arc,
                    mg.lower_arc, band)
@@ -259,7 +294,7 @@ def _with_band(points: np.ndarray, mg: Margins, visible, extent: float) -> Margi
 
 def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
                  inset: float = 0.1, visible: np.ndarray | None = None,
-                 band: float = 0.3) -> dict:
+                 band: float = 0.3, hidden: float = 0.0) -> dict:
     """Region name (``eye_left``, ``eye_right``, ``lips``) -> :class:`Margins`, for the regions
     whose loop the face's landmarks find.
 
@@ -267,12 +302,15 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
     skin vertex ids (-1 = none); n_pairs pairs at width fractions ``inset .. 1 - inset``;
     visible : (n,) bool front-visible skin vertices (:func:`skin_visibility`), whose rims are
     candidate loops besides the true holes; band : extent of the lid bands beyond each
-    margin (× the region's width).
+    margin (× the region's width); hidden : the lid bands (eyes only) also take the hidden
+    skin (the lids' back, behind the eyeball) within this distance of the margin along the
+    skin (× the width; 0: visible vertices only).
     """
     ids = np.asarray(landmarks, dtype=np.int64)
     if ids.shape != (68,):
         return {}
     loops = _loops(skin, ids, visible)
+    graph = _edge_graph(skin) if hidden > 0 and visible is not None else None
     out = {}
     for name, (region, _) in REGIONS.items():
         loop = loops.get(region)
@@ -281,7 +319,8 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
         mg = _margins(skin.points, np.asarray(loop, dtype=np.int64), n_pairs, inset,
                       skin.adjacency, visible)
         if mg is not None:
-            out[name] = _with_band(skin.points, mg, visible, band)
+            out[name] = _with_band(skin, mg, visible, band, 0.0 if name == "lips" else hidden,
+                                   graph)
     return out
 
 
@@ -311,6 +350,13 @@ class ContactRows:
 
 def _floor(name: str, floors) -> float:
     return floors[1] if name == "lips" else floors[0]
+
+
+def _gap_ratio(s: Margins, t: Margins, floor: float) -> np.ndarray:
+    """(k,) ``α`` of every pair: the target's rest gap over the source's, both + ``floor`` ×
+    their width."""
+    return (np.maximum(t.rest_gap, 0) + floor * t.size) / (
+        np.maximum(s.rest_gap, 0) + floor * s.size)
 
 
 def _opposite(m: Margins, side: str, tau: np.ndarray):
@@ -363,17 +409,6 @@ def _band_rows(s: Margins, t: Margins, alpha, m_w, ns, nt, weight, k=4):
     return tops, sops, maps
 
 
-def overshoot(margins: Margins, source_offsets: np.ndarray) -> np.ndarray:
-    """(k,) how far the source's tightest shape pushes each pair past its rest gap (>= 0,
-    at most the rest gap): ICT's blink brings the upper margin 16 % of the gap below the lower
-    one along the height (the upper lid passes in front)."""
-    if source_offsets is None or len(source_offsets) == 0:
-        return np.zeros(len(margins.tau))
-    close = -(margins.relative(source_offsets) @ margins.height)  # (c, k)
-    g = np.maximum(margins.rest_gap, 0.0)
-    return np.clip(close.max(axis=0) - g, 0.0, g)
-
-
 def contact_rows(source: dict, target: dict, ns: int, nt: int, floors=(0.02, 0.2),
                  band_weight: float = 0.0, regions_on=("eye_left", "eye_right", "lips"),
                  source_offsets: np.ndarray | None = None):
@@ -381,9 +416,9 @@ def contact_rows(source: dict, target: dict, ns: int, nt: int, floors=(0.02, 0.2
 
     floors : (eyes, lips) gap floors ``δ / width``; band_weight : weight of the band rows
     relative to the pair rows (0: pairs only); regions_on : regions that get rows;
-    source_offsets : (c, ns, 3) the source's shapes: a pair the source pushes past its rest
-    gap (:func:`overshoot`) has its full closure (rest gap + overshoot) mapped onto the
-    target's rest gap, so the source's tightest closure is the target's margins meeting.
+    source_offsets : (c, ns, 3) the source's shapes, optional (the lid rows do not depend on
+    them: a source closing a pair past its rest gap makes the target's margins overlap by the
+    same fraction of their gap).
     """
     tops, sops, maps, regions = [], [], [], {}
     start = 0
@@ -393,8 +428,7 @@ def contact_rows(source: dict, target: dict, ns: int, nt: int, floors=(0.02, 0.2
         s, t = source[name], target[name]
         sigma = t.size / s.size
         fl = _floor(name, floors)
-        alpha = (np.maximum(t.rest_gap, 0) + fl * t.size) / (
-            np.maximum(s.rest_gap, 0) + overshoot(s, source_offsets) + fl * s.size)
+        alpha = _gap_ratio(s, t, fl)
         m_w = sigma * (np.outer(t.width, s.width) + np.outer(t.depth, s.depth))
         m = alpha[:, None, None] * np.outer(t.height, s.height)[None] + m_w[None]
         tops.append(t.operator(nt))
@@ -413,6 +447,13 @@ def contact_rows(source: dict, target: dict, ns: int, nt: int, floors=(0.02, 0.2
         return None
     return ContactRows(sp.vstack(tops).tocsr(), sp.vstack(sops).tocsr(),
                        np.concatenate(maps), regions)
+
+
+def _overlap(margins: Margins, offsets: np.ndarray) -> np.ndarray:
+    """(c, k) how far each pair's upper point ends below the lower one along the height
+    (>= 0) for offsets (c, n, 3)."""
+    now = margins.rest_gap[None] + margins.relative(offsets) @ margins.height
+    return np.maximum(-now, 0.0)
 
 
 def region_closure(margins: Margins, offsets: np.ndarray, floor: float):
@@ -443,7 +484,10 @@ def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
     to_mm : millimetres per canonical unit of the target. A region warns when the source
     closes it by more than half its gap and the target's closure differs from the source's by
     more than ``tolerance``, or when the target crosses deeper than ``max_crossing_mm`` where
-    the source does not (scaled; ICT's mouthClose alone crosses the lips by design).
+    the source does not: for the lids, beyond the source's own overlap mapped pair by pair by
+    the ratio of the gaps (both rigs' blinks overlap their margins by design: ICT's 4-50 % of
+    the gap, MakeHuman's 0-69 %); for the lips, where the source's crossing (scaled by the
+    widths) stays below it (ICT's mouthClose alone crosses the lips by design).
 
     Returns a list (one per shape) of ``{"eye_left": {...} | None, "eye_right": ..., "lips":
     ..., "status": "ok" | "warning", "warnings": [str]}`` with ``{"closure", "source_closure",
@@ -459,7 +503,11 @@ def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
         s, t = source[name], target[name]
         fs, xs = region_closure(s, source_offsets, fl)
         ft, xt = region_closure(t, target_offsets, fl)
-        src_to_tgt = t.size / s.size
+        if name == "lips":  # the source's crossing scaled by the widths
+            excess = np.where(xs * t.size / s.size * to_mm <= max_crossing_mm, xt, 0.0)
+        else:  # the lids' overlap beyond the source's, mapped pair by pair as the rows map it
+            alpha = _gap_ratio(s, t, fl)
+            excess = (_overlap(t, target_offsets) - alpha * _overlap(s, source_offsets)).max(1)
         for i in range(c):
             cl = None if np.isnan(ft[i]) else round(float(ft[i]), 4)
             sc = None if np.isnan(fs[i]) else round(float(fs[i]), 4)
@@ -469,9 +517,11 @@ def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
             if sc is not None and cl is not None and sc > 0.5 and abs(cl - sc) > tolerance:
                 per[i]["warnings"].append(
                     f"{name}: the {label} close {cl:.2f} of their gap, the source's {sc:.2f}")
-            if cross > max_crossing_mm and xs[i] * src_to_tgt * to_mm <= max_crossing_mm:
+            if cross > max_crossing_mm and excess[i] * to_mm > max_crossing_mm:
                 per[i]["warnings"].append(
-                    f"{name}: the {label} cross by {cross:.2f} mm")
+                    f"{name}: the {label} cross by {cross:.2f} mm" + (
+                        "" if name == "lips" else
+                        f" ({excess[i] * to_mm:.2f} mm beyond the source's, in proportion)"))
     for p in per:
         p["status"] = "warning" if p["warnings"] else "ok"
     return per
