@@ -152,6 +152,7 @@ def render(
     light=None,
     cull_backfaces: bool = True,
     bounds=None,
+    shade: bool = True,
 ) -> Raster:
     """Rasterize a triangle mesh orthographically along -Z.
 
@@ -174,6 +175,9 @@ def render(
     bounds : ((xmin, ymin), (xmax, ymax)), optional
         Canonical window to frame (the larger side fills the image, centred); default = bounding
         box of the points used by ``triangles``, made square, plus ``margin``.
+    shade : bool
+        Fill ``image`` (default); False leaves it black (a visibility render needs only the
+        face ids, barycentrics and depths, and skips the vertex normals of every vertex).
 
     Returns
     -------
@@ -192,34 +196,23 @@ def render(
 
     face_id = np.full((res, res), -1, np.int32)
     depth = np.full(res * res, -np.inf)
-    n_tri = len(tris)
-    if n_tri:
-        fn = np.cross(pts[tris[:, 1]] - pts[tris[:, 0]], pts[tris[:, 2]] - pts[tris[:, 0]])
-        ln = np.linalg.norm(fn, axis=1)
-        tri_normal = fn / np.where(ln > 0, ln, 1.0)[:, None]
-        pix = np.empty((len(pts), 2))
-        pix[:, 0] = pts[:, 0] * scale + offset[0]
-        pix[:, 1] = -pts[:, 1] * scale + offset[1]
-        p2 = pix[tris]  # (t, 3, 2)
-        coef, area = _edge_coefficients(p2)
-        keep = np.abs(area) > 1e-12
-        if cull_backfaces:
-            keep &= fn[:, 2] > 0
-        bx0 = np.ceil(p2[:, :, 0].min(axis=1))
-        bx1 = np.floor(p2[:, :, 0].max(axis=1))
-        by0 = np.ceil(p2[:, :, 1].min(axis=1))
-        by1 = np.floor(p2[:, :, 1].max(axis=1))
-        bx0 = np.clip(bx0, 0, res)
-        by0 = np.clip(by0, 0, res)
-        bx1 = np.clip(bx1, -1, res - 1)
-        by1 = np.clip(by1, -1, res - 1)
-        w = (bx1 - bx0 + 1).astype(np.int64)
-        h = (by1 - by0 + 1).astype(np.int64)
-        keep &= (w > 0) & (h > 0)
-        idx = np.flatnonzero(keep)
-        zc = pts[:, 2][tris]  # (t, 3)
-        _zbuffer(idx, w, h, bx0.astype(np.int64), by0.astype(np.int64), coef, zc, res,
-                 depth, face_id.reshape(-1))
+    pix = np.empty((len(pts), 2))
+    pix[:, 0] = pts[:, 0] * scale + offset[0]
+    pix[:, 1] = -pts[:, 1] * scale + offset[1]
+    # cull first: only triangles whose pixel box holds a pixel centre are set up (a dense mesh
+    # has most triangles smaller than a pixel; every per-triangle figure below is computed
+    # element-wise, so the subset gives the same numbers as the whole)
+    cand, bx0, by0, w, h = _covering(pix, tris, res)
+    sub = tris[cand]
+    fn = np.cross(pts[sub[:, 1]] - pts[sub[:, 0]], pts[sub[:, 2]] - pts[sub[:, 0]])
+    coef, area = _edge_coefficients(pix[sub])
+    keep = np.abs(area) > 1e-12
+    if cull_backfaces:
+        keep &= fn[:, 2] > 0
+    idx = np.flatnonzero(keep)
+    if len(idx):
+        zc = pts[:, 2][sub]  # (c, 3)
+        _zbuffer(idx, w, h, bx0, by0, coef, zc, res, depth, face_id.reshape(-1))
     valid = face_id >= 0
     depth_img = np.where(valid.reshape(-1), depth, 0.0).reshape(res, res).astype(np.float32)
 
@@ -228,30 +221,73 @@ def render(
     image = np.zeros((res, res), np.uint8)
     rows, cols = np.nonzero(valid)
     if len(rows):
-        fid = face_id[rows, cols]
-        c = coef[fid]  # (m, 3, 3)
+        lid = face_id[rows, cols]  # local: index into ``sub``
+        c = coef[lid]  # (m, 3, 3)
         b = c[:, :, 0] * cols[:, None] + c[:, :, 1] * rows[:, None] + c[:, :, 2]
         b = np.clip(b, 0.0, None)
         b /= np.maximum(b.sum(axis=1, keepdims=True), 1e-12)
         bary[rows, cols] = b
-        normal[rows, cols] = tri_normal[fid]
-        vn = vertex_normals(pts, tris)
-        sn = np.einsum("mk,mkd->md", b, vn[tris[fid]])
-        sn /= np.maximum(np.linalg.norm(sn, axis=1, keepdims=True), 1e-12)
-        # two-sided shading: orient the shading normal towards the camera
-        sn *= np.where(sn[:, 2] < 0, -1.0, 1.0)[:, None]
-        lt = np.asarray(DEFAULT_LIGHT if light is None else light, dtype=np.float64)
-        lt = lt / max(np.linalg.norm(lt), 1e-12)
-        lam = np.clip(sn @ lt, 0.0, 1.0)
-        alb = (
-            np.full(len(fid), _DEFAULT_ALBEDO)
-            if albedo is None
-            else np.asarray(albedo, dtype=np.float64).reshape(-1)[fid]
-        )
-        shade = alb * (_AMBIENT + (1.0 - _AMBIENT) * lam)
-        image[rows, cols] = np.clip(np.rint(shade * 255.0), 1, 255).astype(np.uint8)
+        ln = np.linalg.norm(fn, axis=1)
+        tri_normal = fn / np.where(ln > 0, ln, 1.0)[:, None]
+        normal[rows, cols] = tri_normal[lid]
+        fid = cand[lid]
+        face_id[rows, cols] = fid.astype(np.int32)
+        if shade:
+            image[rows, cols] = _shade(pts, tris, fid, b, albedo, light)
     return Raster(face_id=face_id, bary=bary, depth=depth_img, normal=normal, image=image,
                   scale=float(scale), offset=offset)
+
+
+def _covering(pix, tris, res):
+    """Triangles whose clipped pixel box holds at least one pixel centre.
+
+    pix : (n, 2) pixel positions; tris : (t, 3). Returns (candidate triangle ids (c,) int64,
+    and per candidate: box origin x, y and width, height (c,) int64).
+    """
+    bx0 = np.full(len(tris), np.inf)
+    bx1 = np.full(len(tris), -np.inf)
+    by0 = np.full(len(tris), np.inf)
+    by1 = np.full(len(tris), -np.inf)
+    for k in range(3):
+        px, py = pix[tris[:, k], 0], pix[tris[:, k], 1]
+        np.minimum(bx0, px, out=bx0)
+        np.maximum(bx1, px, out=bx1)
+        np.minimum(by0, py, out=by0)
+        np.maximum(by1, py, out=by1)
+    bx0 = np.clip(np.ceil(bx0), 0, res)
+    by0 = np.clip(np.ceil(by0), 0, res)
+    bx1 = np.clip(np.floor(bx1), -1, res - 1)
+    by1 = np.clip(np.floor(by1), -1, res - 1)
+    cand = np.flatnonzero((bx1 >= bx0) & (by1 >= by0))
+    w = (bx1[cand] - bx0[cand] + 1).astype(np.int64)
+    h = (by1[cand] - by0[cand] + 1).astype(np.int64)
+    return cand, bx0[cand].astype(np.int64), by0[cand].astype(np.int64), w, h
+
+
+def _shade(pts, tris, fid, b, albedo, light):
+    """(m,) uint8 Lambert + ambient grey of the pixels showing triangles ``fid`` (m,) at
+    barycentrics ``b`` (m, 3), with smooth (area-weighted vertex) normals."""
+    corners = tris[fid]  # (m, 3)
+    need = np.zeros(len(pts), bool)
+    need[corners.ravel()] = True
+    # the normals of the shown vertices only: the triangles touching one, in their order (the
+    # same sums as over every triangle, for those vertices)
+    touch = tris[need[tris].any(axis=1)]
+    vn = vertex_normals(pts, touch)
+    sn = np.einsum("mk,mkd->md", b, vn[corners])
+    sn /= np.maximum(np.linalg.norm(sn, axis=1, keepdims=True), 1e-12)
+    # two-sided shading: orient the shading normal towards the camera
+    sn *= np.where(sn[:, 2] < 0, -1.0, 1.0)[:, None]
+    lt = np.asarray(DEFAULT_LIGHT if light is None else light, dtype=np.float64)
+    lt = lt / max(np.linalg.norm(lt), 1e-12)
+    lam = np.clip(sn @ lt, 0.0, 1.0)
+    alb = (
+        np.full(len(fid), _DEFAULT_ALBEDO)
+        if albedo is None
+        else np.asarray(albedo, dtype=np.float64).reshape(-1)[fid]
+    )
+    shade = alb * (_AMBIENT + (1.0 - _AMBIENT) * lam)
+    return np.clip(np.rint(shade * 255.0), 1, 255).astype(np.uint8)
 
 
 def _zbuffer(idx, w, h, bx0, by0, coef, zc, res, depth, face_flat):

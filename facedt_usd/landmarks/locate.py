@@ -279,7 +279,7 @@ def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vm
     if config.correct_eyes_mouth:
         vis_raster = render(view_pts, oriented[vmask],
                             resolution=render_config.resolution, margin=render_config.margin,
-                            bounds=_raster_bounds(raster))
+                            bounds=_raster_bounds(raster), shade=False)
         vis = vertex_visibility(vis_raster, view_pts)
         corr = correct_eyes_mouth(mesh, view_pts, local, visible=vis, detected=detected,
                                   to_image=raster.project, blend=config.correction_blend,
