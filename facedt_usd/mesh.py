@@ -19,7 +19,7 @@ from facedt_usd.geometry import triangle_normals, vertex_normals
 
 # triangle_normals and vertex_normals live in facedt_usd.geometry (re-exported here for the
 # callers that build meshes)
-__all__ = ["FaceMesh", "triangulate", "triangle_normals", "vertex_normals"]
+__all__ = ["FaceMesh", "triangulate", "triangle_normals", "vertex_normals", "loops_of_edges"]
 
 
 def triangulate(counts: np.ndarray, indices: np.ndarray, n_points: int, name: str = "mesh"):
@@ -191,14 +191,33 @@ class FaceMesh:
         return float(np.linalg.norm(p.max(0) - p.min(0)))
 
     @cached_property
-    def boundary_edges(self) -> np.ndarray:
-        """(e, 2) int64 directed boundary edges (edges used by exactly one triangle)."""
+    def edge_ids(self) -> np.ndarray:
+        """(3 t,) int64 undirected edge id of every directed triangle edge, in the order edges
+        (0, 1) of all triangles, then (1, 2), then (2, 0); ids number the distinct edges."""
         t = self.triangles
         e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
         # one int64 key per undirected edge (a row-wise np.unique sorts ~15x slower)
         key = np.minimum(e[:, 0], e[:, 1]) * self.n_points + np.maximum(e[:, 0], e[:, 1])
-        _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-        return e[cnt[inv] == 1]
+        _, inv = np.unique(key, return_inverse=True)
+        return inv.ravel()
+
+    @cached_property
+    def boundary_edges(self) -> np.ndarray:
+        """(e, 2) int64 directed boundary edges (edges used by exactly one triangle)."""
+        return self.subset_boundary_edges(None)
+
+    def subset_boundary_edges(self, triangle_mask: np.ndarray | None) -> np.ndarray:
+        """(e, 2) int64 directed boundary edges of the triangles ``triangle_mask`` (t,) bool
+        (None: all): the same edges, in the same order, as the ``boundary_edges`` of a mesh
+        made of those triangles alone, without building it."""
+        t = self.triangles
+        e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+        eid = self.edge_ids
+        if triangle_mask is not None:
+            keep = np.tile(np.asarray(triangle_mask, dtype=bool), 3)
+            e, eid = e[keep], eid[keep]
+        cnt = np.bincount(eid, minlength=int(self.edge_ids.max(initial=-1)) + 1)
+        return e[cnt[eid] == 1]
 
     @cached_property
     def boundary_loops(self) -> tuple[np.ndarray, ...]:
@@ -207,39 +226,45 @@ class FaceMesh:
         Non-manifold boundary vertices (more than one outgoing boundary edge) are walked greedily;
         open chains that do not close are dropped.
         """
-        edges = self.boundary_edges
-        if len(edges) == 0:
-            return ()
-        nxt: dict[int, list[int]] = {}
-        for a, b in edges.tolist():
-            nxt.setdefault(a, []).append(b)
-        used: set[tuple[int, int]] = set()
-        loops = []
-        for a0, b0 in edges.tolist():
-            if (a0, b0) in used:
-                continue
-            loop = [a0]
-            used.add((a0, b0))
-            cur = b0
-            closed = False
-            for _ in range(len(edges) + 1):
-                if cur == a0:
-                    closed = True
-                    break
-                loop.append(cur)
-                cands = [c for c in nxt.get(cur, []) if (cur, c) not in used]
-                if not cands:
-                    break
-                used.add((cur, cands[0]))
-                cur = cands[0]
-            if closed and len(loop) >= 3:
-                loops.append(np.asarray(loop, dtype=np.int64))
-        loops.sort(key=lambda x: (-len(x), int(x.min())))
-        return tuple(loops)
+        return loops_of_edges(self.boundary_edges)
 
     def vertex_normals(self, points: np.ndarray | None = None) -> np.ndarray:
         """(n, 3) float64 area-weighted unit vertex normals of ``points`` (default: own)."""
         return vertex_normals(self.points if points is None else points, self.triangles)
+
+
+def loops_of_edges(edges: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Closed loops of directed boundary edges (e, 2), as ordered vertex-id arrays, longest
+    first (:attr:`FaceMesh.boundary_loops`). Non-manifold vertices (more than one outgoing
+    edge) are walked greedily; open chains that do not close are dropped."""
+    if len(edges) == 0:
+        return ()
+    nxt: dict[int, list[int]] = {}
+    for a, b in edges.tolist():
+        nxt.setdefault(a, []).append(b)
+    used: set[tuple[int, int]] = set()
+    loops = []
+    for a0, b0 in edges.tolist():
+        if (a0, b0) in used:
+            continue
+        loop = [a0]
+        used.add((a0, b0))
+        cur = b0
+        closed = False
+        for _ in range(len(edges) + 1):
+            if cur == a0:
+                closed = True
+                break
+            loop.append(cur)
+            cands = [c for c in nxt.get(cur, []) if (cur, c) not in used]
+            if not cands:
+                break
+            used.add((cur, cands[0]))
+            cur = cands[0]
+        if closed and len(loop) >= 3:
+            loops.append(np.asarray(loop, dtype=np.int64))
+    loops.sort(key=lambda x: (-len(x), int(x.min())))
+    return tuple(loops)
 
 
 def inconsistent_edges(triangles: np.ndarray) -> np.ndarray:

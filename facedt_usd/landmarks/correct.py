@@ -54,6 +54,7 @@ import numpy as np
 
 from facedt_usd.errors import MeshError
 from facedt_usd.landmarks.ids import LandmarkIds
+from facedt_usd.mesh import loops_of_edges, triangle_normals
 
 __all__ = ["Region", "REGIONS", "Correction", "correct_eyes_mouth", "vertex_visibility",
            "loop_axes"]
@@ -160,13 +161,11 @@ def _loop_candidates(mesh, points, visible):
                             prim=mesh.name)
         tv = vis[mesh.triangles].all(axis=1)
         if tv.any() and not tv.all():
-            from facedt_usd.mesh import FaceMesh
-
-            try:
-                sub = FaceMesh.from_triangles(points, mesh.triangles[tv], name=mesh.name)
-                cands += [(loop, "visible") for loop in sub.boundary_loops]
-            except MeshError:  # every visible triangle degenerate: no loops
-                pass
+            area2 = np.linalg.norm(triangle_normals(points, mesh.triangles[tv],
+                                                    normalize=False), axis=1)
+            if (area2 > 0).any():  # else every visible triangle is degenerate: no loops
+                edges = mesh.subset_boundary_edges(tv)
+                cands += [(loop, "visible") for loop in loops_of_edges(edges)]
     return cands
 
 
