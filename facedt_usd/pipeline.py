@@ -313,10 +313,14 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
             source_labels=_part_labels(job.source), target_labels=_part_labels(tgt.input),
             landmarks=(s_ids, t_ids), mm_per_unit=mm_canonical)
     inv = np.linalg.inv(tgt.frame.matrix[:3, :3])
-    local_off = out.target_offsets @ inv  # (s, nt, 3) target local offsets
     # the same relative tolerance the transfer applied in canonical space, in local units
     tol = cfg.transfer.sparse_tolerance * tgt.mesh.face_size / tgt.frame.scale
-    local_off[np.linalg.norm(local_off, axis=2) <= tol] = 0.0
+    # (s, nt, 3) target local offsets, turned from canonical in place one shape at a time (the
+    # same numbers as one batched product; no second (s, nt, 3) array on a large target)
+    local_off = out.target_offsets
+    for k in range(len(local_off)):
+        local_off[k] = local_off[k] @ inv
+        local_off[k][np.linalg.norm(local_off[k], axis=1) <= tol] = 0.0
 
     tgt_local = tgt.mesh.with_points(tgt.input.points)
     solve_times = list(out.timings.get("solve_s_per_shape", []))

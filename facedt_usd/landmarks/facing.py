@@ -45,18 +45,20 @@ _NOSE_TIP = 30
 
 
 def piece_orientation(points: np.ndarray, triangles: np.ndarray,
-                      pieces: np.ndarray) -> np.ndarray:
+                      pieces: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
     """Winding orientation score of every piece (see the module docstring).
 
     points : (n, 3); triangles : (t, 3) int; pieces : (t,) int piece id of each triangle,
-    0..k-1. Returns (k,) float64 in [-1, 1] (0 for a piece of zero area).
+    0..k-1; normals : (t, 3), optional, the triangles' unnormalized normals
+    (``triangle_normals(points, triangles, normalize=False)``) when the caller has them.
+    Returns (k,) float64 in [-1, 1] (0 for a piece of zero area).
     """
     p = np.asarray(points, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
     pc = np.asarray(pieces, dtype=np.int64)
     k = int(pc.max()) + 1 if len(pc) else 0
     v0, v1, v2 = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
-    fn = np.cross(v1 - v0, v2 - v0)
+    fn = np.cross(v1 - v0, v2 - v0) if normals is None else np.asarray(normals)
     area = np.linalg.norm(fn, axis=1)
     cen = (v0 + v1 + v2) / 3.0
     tot = np.bincount(pc, weights=area, minlength=k)
@@ -71,14 +73,15 @@ def piece_orientation(points: np.ndarray, triangles: np.ndarray,
 
 
 def outward_triangles(points: np.ndarray, triangles: np.ndarray, pieces: np.ndarray,
-                      threshold: float):
+                      threshold: float, normals: np.ndarray | None = None):
     """Triangles with the winding of inward pieces reversed.
 
     Returns (triangles (t, 3) int64, flipped (t,) bool, scores (k,) from
-    :func:`piece_orientation`). A piece is reversed when its score is below ``-threshold``.
+    :func:`piece_orientation`; ``normals`` as there). A piece is reversed when its score is
+    below ``-threshold``.
     """
     tri = np.asarray(triangles, dtype=np.int64)
-    scores = piece_orientation(points, tri, pieces)
+    scores = piece_orientation(points, tri, pieces, normals)
     flipped = scores[np.asarray(pieces, dtype=np.int64)] < -float(threshold)
     out = tri.copy()
     out[flipped] = out[flipped][:, ::-1]

@@ -140,9 +140,12 @@ def candidate_views():
             for name, front, up in _AXIS_VIEWS]
 
 
-def _skin_triangles(mesh) -> np.ndarray:
-    """(t,) bool: triangles of the connected piece with the largest area."""
-    area = np.linalg.norm(triangle_normals(mesh.points, mesh.triangles, normalize=False), axis=1)
+def _skin_triangles(mesh, normals=None) -> np.ndarray:
+    """(t,) bool: triangles of the connected piece with the largest area (``normals``: the
+    unnormalized triangle normals of ``mesh.points``, if the caller has them)."""
+    if normals is None:
+        normals = triangle_normals(mesh.points, mesh.triangles, normalize=False)
+    area = np.linalg.norm(normals, axis=1)
     comp = mesh.triangle_components
     return comp == int(np.argmax(np.bincount(comp, weights=area)))
 
@@ -334,13 +337,14 @@ def _seeded_view(draw, detector, seeds: Seeds, pts, config, name, checker):
     return _View(float(det.confidence), view, rot, raster, det, chk), tried
 
 
-def _drawn_triangles(mesh, pts, triangle_mask, config):
+def _drawn_triangles(mesh, pts, triangle_mask, config, normals):
     """(tris (d, 3) drawn, oriented (T, 3) all, inward (d,) bool) for the detection renders.
 
     Pieces wound inwards are reversed (drawn from outside, facing.py) unless
     ``config.redraw_inward`` is off; ``inward`` marks drawn triangles whose piece, as drawn,
     is wound inwards (none once they are redrawn). ``triangle_mask`` (T,) bool selects the
-    drawn triangles (default all).
+    drawn triangles (default all). ``normals`` (T, 3): unnormalized triangle normals of
+    ``pts``.
     """
     name = mesh.name
     tri_index = np.arange(len(mesh.triangles))
@@ -352,7 +356,7 @@ def _drawn_triangles(mesh, pts, triangle_mask, config):
     # draw the outside of every piece whose winding is known to point inwards (facing.py)
     oriented, flipped, scores = outward_triangles(
         pts, mesh.triangles, mesh.triangle_components,
-        config.inward_orientation if config.redraw_inward else np.inf)
+        config.inward_orientation if config.redraw_inward else np.inf, normals)
     # drawn triangles whose piece, as drawn, is wound inwards (none once they are redrawn)
     piece_score = scores[mesh.triangle_components] * np.where(flipped, -1.0, 1.0)
     inward = (piece_score < -config.inward_orientation)[tri_index]
@@ -457,7 +461,9 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     if pts.shape != (mesh.n_points, 3) or not np.isfinite(pts).all():
         raise MeshError(f"canonical points must be finite ({mesh.n_points}, 3), got "
                         f"{pts.shape}", prim=name)
-    tris, oriented, inward = _drawn_triangles(mesh, pts, triangle_mask, config)
+    # unnormalized triangle normals, shared by the piece orientation and the skin's area
+    normals = triangle_normals(pts, mesh.triangles, normalize=False)
+    tris, oriented, inward = _drawn_triangles(mesh, pts, triangle_mask, config, normals)
     def draw(rot):
         return render(pts @ rot, tris, resolution=render_config.resolution,
                       margin=render_config.margin)
@@ -479,7 +485,8 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
 
     detected = np.asarray(det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
     view_pts = pts @ rot
-    vmask = (_skin_triangles(mesh) if visibility_mask is None
+    same = pts is mesh.points or np.array_equal(pts, mesh.points)
+    vmask = (_skin_triangles(mesh, normals if same else None) if visibility_mask is None
              else np.asarray(visibility_mask, dtype=bool))
     lifted = _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
                         oriented)

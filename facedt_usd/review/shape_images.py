@@ -38,17 +38,28 @@ def safe_name(name: str) -> str:
 
 def shape_face(prepared, local_offsets, mm_per_unit: float):
     """(eye-corner distance in mm or None, ShapeFace) of a PreparedFace with ``local_offsets``
-    (s, n, 3) in its local point space.
+    (s, n, 3) in its local point space (an array, or a sequence of s (n, 3) arrays).
 
     mm_per_unit : millimetres per world unit (1000 * metersPerUnit).
     """
-    off = np.asarray(local_offsets, dtype=np.float64).reshape(-1, prepared.mesh.n_points, 3)
+    n = prepared.mesh.n_points
+    rows = (np.asarray(local_offsets, dtype=np.float64).reshape(-1, n, 3)
+            if isinstance(local_offsets, np.ndarray) else local_offsets)
     lin = prepared.frame.matrix[:3, :3]
     to_world = np.asarray(prepared.input.local_to_world, dtype=np.float64)[:3, :3]
-    mag = np.linalg.norm(off @ to_world, axis=2) * float(mm_per_unit)
+    # one shape at a time (the same numbers as the batched products): a 500k-vertex target
+    # holds no (s, n, 3) temporaries beyond the canonical offsets the tiles need
+    offsets = np.empty((len(rows), n, 3))
+    mag = np.empty((len(rows), n))
     lm = prepared.landmarks
     ids = np.asarray(lm.vertex_ids)
     ok = np.asarray(lm.used, bool) & (ids >= 0)
+    lm_off = np.empty((len(rows), int(ok.sum()), 3))
+    for k, row in enumerate(rows):
+        o = np.asarray(row, dtype=np.float64).reshape(n, 3)
+        mag[k] = np.linalg.norm(o @ to_world, axis=1) * float(mm_per_unit)
+        offsets[k] = o @ lin
+        lm_off[k] = o[ids[ok]]
     eyes = np.asarray([36, 45])
     size = None
     if ok[eyes].all():
@@ -57,8 +68,8 @@ def shape_face(prepared, local_offsets, mm_per_unit: float):
     return size, ShapeFace(
         name=prepared.input.prim_path, points=prepared.mesh.points,
         triangles=prepared.mesh.triangles, components=prepared.mesh.components,
-        offsets=off @ lin, magnitude_mm=mag, landmark_points=prepared.mesh.points[ids[ok]],
-        landmark_offsets=off[:, ids[ok]] @ lin)
+        offsets=offsets, magnitude_mm=mag, landmark_points=prepared.mesh.points[ids[ok]],
+        landmark_offsets=lm_off @ lin)
 
 
 def write_shape_images(folder, source, targets, mm_per_unit: float, resolution: int = 160,
@@ -86,8 +97,7 @@ def write_shape_images(folder, source, targets, mm_per_unit: float, resolution: 
     view_names = [v for v, _ in VIEWS]
     for prepared, result in targets:
         names = [s.name for s in result.shapes]
-        t_size, tgt = shape_face(prepared, np.stack([s.offsets for s in result.shapes]),
-                                 mm_per_unit)
+        t_size, tgt = shape_face(prepared, [s.offsets for s in result.shapes], mm_per_unit)
         shared = (s_size is not None and t_size is not None and t_size > 0
                   and 1 / SAME_SIZE <= s_size / t_size <= SAME_SIZE)
         tgt_views = prepare_views(tgt, resolution, cell_px)

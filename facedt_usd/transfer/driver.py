@@ -280,8 +280,8 @@ def transfer_shapes(
                                      source_labels, target_labels)
     report += pieces
     timings["pieces_s"] = time.perf_counter() - t3
-    small = np.linalg.norm(out, axis=-1) < tcfg.sparse_tolerance * target.face_size
-    out[small] = 0.0
+    for k in range(len(out)):  # one shape at a time: no (s, nt) temporaries
+        out[k][np.linalg.norm(out[k], axis=-1) < tcfg.sparse_tolerance * target.face_size] = 0.0
     stats = {"correspondence": corr.stats, "transfer": ts.stats,
              "dropped_duplicate_markers": mk.dropped,
              "matched_pieces": int(sum(m >= 0 for m in match)),

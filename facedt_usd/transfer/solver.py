@@ -36,6 +36,7 @@ __all__ = ["TransferSolver"]
 log = logging.getLogger(__name__)
 
 _CHUNK = 8  # shapes per batched solve (bounds memory: 3 * 8 right-hand sides)
+_GOAL_VALUES = 1 << 22  # per-triangle goal values built at once (32 MB of float64)
 _THREADS = max(1, min(2, os.cpu_count() or 1))  # right-hand-side builders
 
 
@@ -121,22 +122,37 @@ class TransferSolver:
             gid, gsv, gbw, gw = (np.asarray(x) for x in guides)
             gw = np.asarray(gw, dtype=np.float64) * diag_scale
             np.add.at(reg, gid.astype(np.int64), gw)
-            self._guides = (gid.astype(np.int64), gsv.astype(np.int64),
-                            gbw.astype(np.float64) * gw[:, None])
+            self._guides = [gid.astype(np.int64), gsv.astype(np.int64),
+                            gbw.astype(np.float64) * gw[:, None]]
         self._contacts = None
         if contacts is not None and len(contacts) and contact_weight > 0:
             cw = contact_weight * diag_scale
             ct = sp.hstack([contacts.target, sp.csr_matrix((len(contacts), nvar - nt))]).tocsr()
             m = m + cw * (ct.T @ ct)
-            self._contacts = (contacts, cw * ct.T.tocsr())
+            self._contacts = [contacts, cw * ct.T.tocsr()]
         m = (m + sp.diags(reg)).tocsr()
         free = np.ones(nvar, dtype=bool)
         free[anchors] = False
         self._free = np.flatnonzero(free)
-        self._a_t = a.T.tocsr()
+        # right-hand sides are built on the free rows only (a row subset of a CSR product is
+        # the same row sums): no (nvar, 3 c) array is made and then cut
+        self._a_t = a.T.tocsr()[self._free]
+        del a
+        # where each free vertex sits among the free unknowns (the solve's vertex rows)
+        self._free_vertices = self._free[self._free < nt]
         self._src_inv = inverse_frames(source.points, source.triangles)
+        n_guided = 0 if self._guides is None else int(len(self._guides[0]))
+        if self._guides is not None:  # guide rows on the free unknowns (anchored ones drop)
+            pos = np.full(nvar, -1, dtype=np.int64)
+            pos[self._free] = np.arange(len(self._free))
+            keep = pos[self._guides[0]] >= 0
+            self._guides = [pos[self._guides[0]][keep], self._guides[1][keep],
+                            self._guides[2][keep]]
+        if self._contacts is not None:
+            self._contacts[1] = self._contacts[1][self._free]
         t1 = time.perf_counter()
         mff = m[self._free][:, self._free]
+        del m
         try:
             self._factor = factorize(mff, solver)
         except Exception as exc:  # CHOLMOD refuses a non-PD matrix with a RuntimeError
@@ -148,7 +164,7 @@ class TransferSolver:
         self.stats = {
             "unknowns": int(len(self._free)), "pairs": int(len(pairs)),
             "anchors": int(len(anchors)), "uncovered_target_triangles": int(len(rest_tris)),
-            "guided": 0 if self._guides is None else int(len(self._guides[0])),
+            "guided": n_guided,
             "contacts": 0 if self._contacts is None else int(len(contacts)),
             "unanchored_components": int((~anchored_comp[np.unique(comp[target.used_vertices])]
                                           ).sum()),
@@ -158,14 +174,22 @@ class TransferSolver:
         log.debug("transfer %s: %s", names, self.stats)
 
     def _rhs(self, deformed: np.ndarray) -> np.ndarray:
-        """(c, ns, 3) deformed source points -> (nvar, 3 c) right-hand sides."""
+        """(c, ns, 3) deformed source points -> (free unknowns, 3 c) right-hand sides."""
         s = deformation_gradients(self.source.points, deformed, self.source.triangles,
                                   self._src_inv)
         s -= np.eye(3)
         nc, ts = s.shape[:2]
-        # (ts, 3 k, c, 3 d) -> mean over partners -> rows 3 t + k, columns (c, d)
-        g = self._avg @ s.transpose(1, 3, 0, 2).reshape(ts, -1)
-        b = self._a_t @ g.reshape(-1, nc * 3)
+        tt = self._avg.shape[0]
+        b = np.empty((self._a_t.shape[0], nc * 3))
+        # a few shapes at a time, so the per-target-triangle goals (tt, 9 per shape) stay
+        # within _GOAL_VALUES; every column is the same sum whatever the grouping
+        step = max(1, min(nc, _GOAL_VALUES // max(1, 9 * tt)))
+        for c0 in range(0, nc, step):
+            k = min(step, nc - c0)
+            # (ts, 3 k, c, 3 d) -> mean over partners -> rows 3 t + k, columns (c, d)
+            g = self._avg @ s[c0:c0 + k].transpose(1, 3, 0, 2).reshape(ts, -1)
+            b[:, 3 * c0:3 * (c0 + k)] = self._a_t @ g.reshape(-1, k * 3)
+            del g
         if self._guides is not None:
             gid, gsv, gbw = self._guides
             off = deformed[:, gsv] - self.source.points[gsv]  # (c, h, 3, 3)
@@ -210,12 +234,15 @@ class TransferSolver:
         starts = list(range(0, len(d), _CHUNK))
 
         def rhs(lo):
-            return self._rhs(d[lo:lo + _CHUNK] + self.source.points)[self._free]
+            return self._rhs(d[lo:lo + _CHUNK] + self.source.points)
 
+        nv = len(self._free_vertices)
         # the right-hand sides (deformation gradients of every source triangle) cost ~8x the
         # solve with the factor: build them on a second thread while the solves run here
         with ThreadPoolExecutor(max_workers=_THREADS) as pool:
-            window = 2 * _THREADS  # chunks in flight: bounds memory for long point caches
+            # chunks in flight: one per builder thread (each holds a (free, 3 c) array; on a
+            # 500k-vertex target that is 140 MB a chunk)
+            window = _THREADS
             pending = {lo: pool.submit(rhs, lo) for lo in starts[:window]}
             for i, lo in enumerate(starts):
                 tc = time.perf_counter()
@@ -223,13 +250,16 @@ class TransferSolver:
                 if i + window < len(starts):
                     nxt = starts[i + window]
                     pending[nxt] = pool.submit(rhs, nxt)
-                u = np.zeros((self._nvar, b.shape[1]))
-                u[self._free] = self._factor.solve(b)
-                if not np.isfinite(u).all():
+                x = self._factor.solve(b)
+                del b
+                if not np.isfinite(x).all():
                     raise TransferError("the transfer solve gave non-finite points",
                                         prim=self.target.name)
                 k = min(_CHUNK, len(d) - lo)
-                out[lo:lo + k] = u[:nt].reshape(nt, k, 3).transpose(1, 0, 2)
+                u = np.zeros((nt, x.shape[1]))  # vertex rows; anchored ones stay exact zeros
+                u[self._free_vertices] = x[:nv]
+                del x
+                out[lo:lo + k] = u.reshape(nt, k, 3).transpose(1, 0, 2)
                 per_shape += [(time.perf_counter() - tc) / k] * k
                 if progress:
                     progress("transfer", lo + k, len(d))
