@@ -211,13 +211,13 @@ class FaceMesh:
         (None: all): the same edges, in the same order, as the ``boundary_edges`` of a mesh
         made of those triangles alone, without building it."""
         t = self.triangles
-        e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
         eid = self.edge_ids
-        if triangle_mask is not None:
-            keep = np.tile(np.asarray(triangle_mask, dtype=bool), 3)
-            e, eid = e[keep], eid[keep]
-        cnt = np.bincount(eid, minlength=int(self.edge_ids.max(initial=-1)) + 1)
-        return e[cnt[eid] == 1]
+        pos = (np.arange(len(eid)) if triangle_mask is None
+               else np.flatnonzero(np.tile(np.asarray(triangle_mask, dtype=bool), 3)))
+        cnt = np.bincount(eid[pos], minlength=int(eid.max(initial=-1)) + 1)
+        pos = pos[cnt[eid[pos]] == 1]  # the half-edges whose edge the subset uses once
+        tri, corner = pos % len(t), pos // len(t)  # half-edge (corner, corner + 1) of tri
+        return np.stack([t[tri, corner], t[tri, (corner + 1) % 3]], axis=1)
 
     @cached_property
     def boundary_loops(self) -> tuple[np.ndarray, ...]:

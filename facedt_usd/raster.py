@@ -205,11 +205,12 @@ def render(
     cand, bx0, by0, w, h = _covering(pix, tris, res)
     sub = tris[cand]
     fn = np.cross(pts[sub[:, 1]] - pts[sub[:, 0]], pts[sub[:, 2]] - pts[sub[:, 0]])
+    if cull_backfaces:  # back faces never reach the Z-buffer: drop them before the set-up
+        front = np.flatnonzero(fn[:, 2] > 0)
+        cand, sub, fn = cand[front], sub[front], fn[front]
+        bx0, by0, w, h = bx0[front], by0[front], w[front], h[front]
     coef, area = _edge_coefficients(pix[sub])
-    keep = np.abs(area) > 1e-12
-    if cull_backfaces:
-        keep &= fn[:, 2] > 0
-    idx = np.flatnonzero(keep)
+    idx = np.flatnonzero(np.abs(area) > 1e-12)
     if len(idx):
         zc = pts[:, 2][sub]  # (c, 3)
         _zbuffer(idx, w, h, bx0, by0, coef, zc, res, depth, face_id.reshape(-1))

@@ -464,8 +464,17 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     # unnormalized triangle normals, shared by the piece orientation and the skin's area
     normals = triangle_normals(pts, mesh.triangles, normalize=False)
     tris, oriented, inward = _drawn_triangles(mesh, pts, triangle_mask, config, normals)
+    rotated = {}  # the points in the last view drawn (a 500k-point product costs ~0.1 s)
+
+    def in_view(rot):
+        key = np.asarray(rot, dtype=np.float64).tobytes()
+        if key not in rotated:
+            rotated.clear()
+            rotated[key] = pts @ rot
+        return rotated[key]
+
     def draw(rot):
-        return render(pts @ rot, tris, resolution=render_config.resolution,
+        return render(in_view(rot), tris, resolution=render_config.resolution,
                       margin=render_config.margin)
 
     used_subset = subset_mask(config.subset)
@@ -484,7 +493,8 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     log.info("%s: landmarks from view %s, confidence %.3f", name, view, conf)
 
     detected = np.asarray(det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
-    view_pts = pts @ rot
+    view_pts = in_view(rot)
+    rotated.clear()
     same = pts is mesh.points or np.array_equal(pts, mesh.points)
     vmask = (_skin_triangles(mesh, normals if same else None) if visibility_mask is None
              else np.asarray(visibility_mask, dtype=bool))

@@ -270,7 +270,9 @@ def transfer_shapes(
     t3 = time.perf_counter()
     out = np.zeros((len(offs), target.n_points, 3))
     sv = tp_.skin_index >= 0
-    out[:, sv] = skin_t[:, tp_.skin_index[sv]]
+    skin_of = tp_.skin_index[sv]
+    for k in range(len(out)):  # one shape at a time: no (s, skin, 3) gathered copy
+        out[k, sv] = skin_t[k, skin_of]
     report = [{"piece": "skin", "target_vertices": int(sv.sum()), "rule": "transfer",
                "source_vertices": int((sp_.skin_index >= 0).sum()),
                "anchors": int(len(anchors)), "guided": int(len(guides[0])),
