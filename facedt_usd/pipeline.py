@@ -88,6 +88,32 @@ class PreparedFace:
     review_name: str
 
 
+_DETECTORS: dict = {}  # the built-in detector per (model file state, config): see _detector
+
+
+def _detector(cfg: Config):
+    """The run's landmark detector. The built-in ``sdm`` (stateless between calls) is loaded
+    once per process and model file state (path, size, modification time) and reused by later
+    runs in the same process (an API caller running many shots: 0.1-0.2 s a run saved);
+    other detectors (plugins, which may hold state) are made afresh for every run."""
+    lc = cfg.landmarks
+    if lc.detector != "sdm":
+        return get_detector(lc.detector, lc.model, lc)
+    from facedt_usd.landmarks.sdm import DEFAULT_MODEL
+
+    path = Path(lc.model) if lc.model else DEFAULT_MODEL
+    try:
+        st = path.stat()
+        state = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    except OSError:  # missing: get_detector raises the error that names it
+        return get_detector(lc.detector, lc.model, lc)
+    key = (state, lc)
+    if key not in _DETECTORS:
+        _DETECTORS.clear()  # one model held at a time
+        _DETECTORS[key] = get_detector(lc.detector, lc.model, lc)
+    return _DETECTORS[key]
+
+
 def review_names(faces: list[FaceInput]) -> list[str]:
     """File stem of each face's review images: its prim name, or its whole path (``/`` → ``_``)
     where two faces share a name."""
@@ -142,7 +168,7 @@ def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
         override = _override_ids(ctx, face)
         seeds = _face_seeds(ctx, face) if override is None else None
         if override is None and detector is None:
-            detector = get_detector(cfg.landmarks.detector, cfg.landmarks.model, cfg.landmarks)
+            detector = _detector(cfg)
         with report.timed("landmarks"):
             lm = locate_landmarks(mesh, mesh.points, detector, cfg.landmarks, cfg.render,
                                   override_ids=override,
