@@ -169,8 +169,10 @@ def _proxy(face: ShapeFace, rot: np.ndarray, bounds, cell: float, reach: np.ndar
 
 def prepare_views(face: ShapeFace, resolution: int = 160, cell_px: float = 2.0) -> FaceViews:
     """Windows, proxies and neutral tiles of a face for every view of :data:`VIEWS`."""
-    reach_v = np.linalg.norm(face.offsets, axis=2).max(axis=0) if len(face.offsets) else None
-    reach = float(reach_v.max()) if reach_v is not None and reach_v.size else 0.0
+    reach = 0.0  # the longest offset of any shape (one shape at a time: no (s, n) temporaries)
+    if face.offsets.shape[1]:
+        for off in face.offsets:
+            reach = max(reach, float(np.linalg.norm(off, axis=1).max()))
     rots, bounds, avgs, tris, neutral, centres, extent, pixels = [], [], [], [], [], [], [], []
     for _, yaw in VIEWS:
         rot = _yaw(yaw)
