@@ -80,6 +80,11 @@ def triangulate(counts: np.ndarray, indices: np.ndarray, n_points: int, name: st
     return tris.astype(np.int64), face_of_tri.astype(np.int64)
 
 
+#: FaceMesh cached properties that depend on the triangles alone (kept by ``with_points``)
+TOPOLOGY_CACHE = ("used_vertices", "adjacency", "components", "triangle_components",
+                  "edge_ids", "boundary_edges", "boundary_loops")
+
+
 @dataclass(frozen=True, eq=False)
 class FaceMesh:
     """A polygon mesh with its triangulation.
@@ -138,13 +143,33 @@ class FaceMesh:
         return cls(points, np.full(len(tri), 3), tri.ravel(), name)
 
     def with_points(self, points: np.ndarray) -> "FaceMesh":
-        """Same topology, new points (n, 3)."""
+        """Same topology, new points (n, 3).
+
+        The triangulation and the figures that depend on the topology alone (pieces, boundary
+        edges and loops, used vertices: :data:`TOPOLOGY_CACHE`) are carried over, not computed
+        again: a source aligned onto each of several targets, or a face moved into its
+        canonical frame, keeps them.
+        """
         p = np.asarray(points, dtype=np.float64)
         if p.shape != self.points.shape:
             raise MeshError(
                 f"expected points of shape {self.points.shape}, got {p.shape}", prim=self.name
             )
-        return FaceMesh(p, self.face_vertex_counts, self.face_vertex_indices, self.name)
+        if not np.isfinite(p).all():
+            raise MeshError("points hold NaN or infinite values", prim=self.name)
+        area2 = np.linalg.norm(triangle_normals(p, self.triangles, normalize=False), axis=1)
+        if not (area2 > 0).any():
+            raise MeshError("every triangle of the mesh has zero area", prim=self.name)
+        p.setflags(write=False)
+        new = object.__new__(FaceMesh)
+        for f in ("face_vertex_counts", "face_vertex_indices", "name", "triangles",
+                  "tri_to_face"):
+            object.__setattr__(new, f, getattr(self, f))
+        object.__setattr__(new, "points", p)
+        for key in TOPOLOGY_CACHE:
+            if key in self.__dict__:
+                new.__dict__[key] = self.__dict__[key]
+        return new
 
     @property
     def n_points(self) -> int:
