@@ -333,11 +333,12 @@ def _big_triangle(t0, w, h, bx0, by0, coef, zc, res, depth, face_flat):
 
 
 def _test(t, x, y, coef, zc, res, depth, face_flat):
-    c = coef[t]
+    # ``t`` never decreases along the candidates (triangles in index order, _chunk)
     xf = x.astype(np.float64)
     yf = y.astype(np.float64)
-    l0 = c[:, 0, 0] * xf + c[:, 0, 1] * yf + c[:, 0, 2]
-    l1 = c[:, 1, 0] * xf + c[:, 1, 1] * yf + c[:, 1, 2]
+    # the six coefficients used, gathered one by one (not the whole (m, 3, 3) block)
+    l0 = coef[t, 0, 0] * xf + coef[t, 0, 1] * yf + coef[t, 0, 2]
+    l1 = coef[t, 1, 0] * xf + coef[t, 1, 1] * yf + coef[t, 1, 2]
     l2 = 1.0 - l0 - l1
     eps = -1e-9
     inside = (l0 >= eps) & (l1 >= eps) & (l2 >= eps)
@@ -348,7 +349,8 @@ def _test(t, x, y, coef, zc, res, depth, face_flat):
     p = y[inside] * res + x[inside]
     np.maximum.at(depth, p, z)
     win = z >= depth[p]
-    # ties: the highest triangle index wins (stable, deterministic)
+    # ties: the highest triangle index wins (stable, deterministic); ``tw`` is already in
+    # non-decreasing order, so a stable sort by pixel is the (pixel, triangle) order
     pw, tw = p[win], t[win]
-    order = np.lexsort((tw, pw))
+    order = np.argsort(pw, kind="stable")
     face_flat[pw[order]] = tw[order].astype(np.int32)
