@@ -36,6 +36,25 @@ def safe_name(name: str) -> str:
     return s or "face"
 
 
+class _CanonicalOffsets:
+    """(s, n, 3) canonical offsets of a face, made from its local ones when a shape is read
+    (``rows[k] @ lin``: the same numbers every time): ``shape``, ``len``, ``[k]`` and iteration
+    as an array has them, without holding all shapes at once."""
+
+    def __init__(self, rows, lin: np.ndarray, n: int):
+        self.rows, self.lin, self.n = rows, lin, n
+        self.shape = (len(rows), n, 3)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        return np.asarray(self.rows[k], dtype=np.float64).reshape(self.n, 3) @ self.lin
+
+    def __iter__(self):
+        return (self[k] for k in range(len(self)))
+
+
 def shape_face(prepared, local_offsets, mm_per_unit: float):
     """(eye-corner distance in mm or None, ShapeFace) of a PreparedFace with ``local_offsets``
     (s, n, 3) in its local point space (an array, or a sequence of s (n, 3) arrays).
@@ -48,8 +67,9 @@ def shape_face(prepared, local_offsets, mm_per_unit: float):
     lin = prepared.frame.matrix[:3, :3]
     to_world = np.asarray(prepared.input.local_to_world, dtype=np.float64)[:3, :3]
     # one shape at a time (the same numbers as the batched products): a 500k-vertex target
-    # holds no (s, n, 3) temporaries beyond the canonical offsets the tiles need
-    offsets = np.empty((len(rows), n, 3))
+    # holds no (s, n, 3) array beyond its own offsets; the canonical ones are made per shape
+    # when drawn (_CanonicalOffsets)
+    offsets = _CanonicalOffsets(rows, lin, n)
     mag = np.empty((len(rows), n))
     lm = prepared.landmarks
     ids = np.asarray(lm.vertex_ids)
@@ -58,7 +78,6 @@ def shape_face(prepared, local_offsets, mm_per_unit: float):
     for k, row in enumerate(rows):
         o = np.asarray(row, dtype=np.float64).reshape(n, 3)
         mag[k] = np.linalg.norm(o @ to_world, axis=1) * float(mm_per_unit)
-        offsets[k] = o @ lin
         lm_off[k] = o[ids[ok]]
     eyes = np.asarray([36, 45])
     size = None

@@ -58,7 +58,8 @@ class ShapeFace:
     points : (n, 3) float64 canonical neutral points
     triangles : (t, 3) int64
     components : (n,) int64 connected-piece label of every vertex
-    offsets : (s, n, 3) float64 canonical offsets of every shape
+    offsets : (s, n, 3) float64 canonical offsets of every shape (an array, or a sequence with
+        ``shape``, ``len`` and ``[k]`` -> (n, 3) that makes them per shape)
     magnitude_mm : (s, n) float64 displacement magnitude of every vertex in mm (world units)
     landmark_points : (k, 3) float64 canonical points of the used landmarks (framing), k may be 0
     landmark_offsets : (s, k, 3) float64 their offsets in every shape (the framing holds them
