@@ -108,6 +108,10 @@ def _detector(cfg: Config):
     except OSError:  # missing: get_detector raises the error that names it
         return get_detector(lc.detector, lc.model, lc)
     key = (state, lc)
+    try:
+        hash(key)
+    except TypeError:  # a config value that cannot be a key: no reuse
+        return get_detector(lc.detector, lc.model, lc)
     if key not in _DETECTORS:
         _DETECTORS.clear()  # one model held at a time
         _DETECTORS[key] = get_detector(lc.detector, lc.model, lc)
