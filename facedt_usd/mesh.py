@@ -19,7 +19,7 @@ from facedt_usd.geometry import triangle_normals, vertex_normals
 
 # triangle_normals and vertex_normals live in facedt_usd.geometry (re-exported here for the
 # callers that build meshes)
-__all__ = ["FaceMesh", "triangulate", "triangle_normals", "vertex_normals"]
+__all__ = ["FaceMesh", "triangulate", "triangle_normals", "vertex_normals", "loops_of_edges"]
 
 
 def triangulate(counts: np.ndarray, indices: np.ndarray, n_points: int, name: str = "mesh"):
@@ -80,6 +80,11 @@ def triangulate(counts: np.ndarray, indices: np.ndarray, n_points: int, name: st
     return tris.astype(np.int64), face_of_tri.astype(np.int64)
 
 
+#: FaceMesh cached properties that depend on the triangles alone (kept by ``with_points``)
+TOPOLOGY_CACHE = ("used_vertices", "adjacency", "components", "triangle_components",
+                  "edge_ids", "boundary_edges", "boundary_loops")
+
+
 @dataclass(frozen=True, eq=False)
 class FaceMesh:
     """A polygon mesh with its triangulation.
@@ -138,13 +143,33 @@ class FaceMesh:
         return cls(points, np.full(len(tri), 3), tri.ravel(), name)
 
     def with_points(self, points: np.ndarray) -> "FaceMesh":
-        """Same topology, new points (n, 3)."""
+        """Same topology, new points (n, 3).
+
+        The triangulation and the figures that depend on the topology alone (pieces, boundary
+        edges and loops, used vertices: :data:`TOPOLOGY_CACHE`) are carried over, not computed
+        again: a source aligned onto each of several targets, or a face moved into its
+        canonical frame, keeps them.
+        """
         p = np.asarray(points, dtype=np.float64)
         if p.shape != self.points.shape:
             raise MeshError(
                 f"expected points of shape {self.points.shape}, got {p.shape}", prim=self.name
             )
-        return FaceMesh(p, self.face_vertex_counts, self.face_vertex_indices, self.name)
+        if not np.isfinite(p).all():
+            raise MeshError("points hold NaN or infinite values", prim=self.name)
+        area2 = np.linalg.norm(triangle_normals(p, self.triangles, normalize=False), axis=1)
+        if not (area2 > 0).any():
+            raise MeshError("every triangle of the mesh has zero area", prim=self.name)
+        p.setflags(write=False)
+        new = object.__new__(FaceMesh)
+        for f in ("face_vertex_counts", "face_vertex_indices", "name", "triangles",
+                  "tri_to_face"):
+            object.__setattr__(new, f, getattr(self, f))
+        object.__setattr__(new, "points", p)
+        for key in TOPOLOGY_CACHE:
+            if key in self.__dict__:
+                new.__dict__[key] = self.__dict__[key]
+        return new
 
     @property
     def n_points(self) -> int:
@@ -170,7 +195,13 @@ class FaceMesh:
     @cached_property
     def components(self) -> np.ndarray:
         """(n,) int64 connected-component label of every vertex (isolated points get their own)."""
-        _, labels = connected_components(self.adjacency, directed=False)
+        # two edges per triangle connect its corners: the same pieces (and labels, numbered
+        # by their first vertex) as the full adjacency, ~9x faster to build on a dense mesh
+        t, n = self.triangles, self.n_points
+        graph = sp.csr_matrix((np.ones(2 * len(t), np.int8),
+                               (np.concatenate([t[:, 0], t[:, 1]]),
+                                np.concatenate([t[:, 1], t[:, 2]]))), shape=(n, n))
+        _, labels = connected_components(graph, directed=False)
         return labels.astype(np.int64)
 
     @cached_property
@@ -185,13 +216,33 @@ class FaceMesh:
         return float(np.linalg.norm(p.max(0) - p.min(0)))
 
     @cached_property
-    def boundary_edges(self) -> np.ndarray:
-        """(e, 2) int64 directed boundary edges (edges used by exactly one triangle)."""
+    def edge_ids(self) -> np.ndarray:
+        """(3 t,) int64 undirected edge id of every directed triangle edge, in the order edges
+        (0, 1) of all triangles, then (1, 2), then (2, 0); ids number the distinct edges."""
         t = self.triangles
         e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
-        key = np.sort(e, axis=1)
-        _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-        return e[cnt[inv.ravel()] == 1]
+        # one int64 key per undirected edge (a row-wise np.unique sorts ~15x slower)
+        key = np.minimum(e[:, 0], e[:, 1]) * self.n_points + np.maximum(e[:, 0], e[:, 1])
+        _, inv = np.unique(key, return_inverse=True)
+        return inv.ravel()
+
+    @cached_property
+    def boundary_edges(self) -> np.ndarray:
+        """(e, 2) int64 directed boundary edges (edges used by exactly one triangle)."""
+        return self.subset_boundary_edges(None)
+
+    def subset_boundary_edges(self, triangle_mask: np.ndarray | None) -> np.ndarray:
+        """(e, 2) int64 directed boundary edges of the triangles ``triangle_mask`` (t,) bool
+        (None: all): the same edges, in the same order, as the ``boundary_edges`` of a mesh
+        made of those triangles alone, without building it."""
+        t = self.triangles
+        eid = self.edge_ids
+        pos = (np.arange(len(eid)) if triangle_mask is None
+               else np.flatnonzero(np.tile(np.asarray(triangle_mask, dtype=bool), 3)))
+        cnt = np.bincount(eid[pos], minlength=int(eid.max(initial=-1)) + 1)
+        pos = pos[cnt[eid[pos]] == 1]  # the half-edges whose edge the subset uses once
+        tri, corner = pos % len(t), pos // len(t)  # half-edge (corner, corner + 1) of tri
+        return np.stack([t[tri, corner], t[tri, (corner + 1) % 3]], axis=1)
 
     @cached_property
     def boundary_loops(self) -> tuple[np.ndarray, ...]:
@@ -200,39 +251,45 @@ class FaceMesh:
         Non-manifold boundary vertices (more than one outgoing boundary edge) are walked greedily;
         open chains that do not close are dropped.
         """
-        edges = self.boundary_edges
-        if len(edges) == 0:
-            return ()
-        nxt: dict[int, list[int]] = {}
-        for a, b in edges.tolist():
-            nxt.setdefault(a, []).append(b)
-        used: set[tuple[int, int]] = set()
-        loops = []
-        for a0, b0 in edges.tolist():
-            if (a0, b0) in used:
-                continue
-            loop = [a0]
-            used.add((a0, b0))
-            cur = b0
-            closed = False
-            for _ in range(len(edges) + 1):
-                if cur == a0:
-                    closed = True
-                    break
-                loop.append(cur)
-                cands = [c for c in nxt.get(cur, []) if (cur, c) not in used]
-                if not cands:
-                    break
-                used.add((cur, cands[0]))
-                cur = cands[0]
-            if closed and len(loop) >= 3:
-                loops.append(np.asarray(loop, dtype=np.int64))
-        loops.sort(key=lambda x: (-len(x), int(x.min())))
-        return tuple(loops)
+        return loops_of_edges(self.boundary_edges)
 
     def vertex_normals(self, points: np.ndarray | None = None) -> np.ndarray:
         """(n, 3) float64 area-weighted unit vertex normals of ``points`` (default: own)."""
         return vertex_normals(self.points if points is None else points, self.triangles)
+
+
+def loops_of_edges(edges: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Closed loops of directed boundary edges (e, 2), as ordered vertex-id arrays, longest
+    first (:attr:`FaceMesh.boundary_loops`). Non-manifold vertices (more than one outgoing
+    edge) are walked greedily; open chains that do not close are dropped."""
+    if len(edges) == 0:
+        return ()
+    nxt: dict[int, list[int]] = {}
+    for a, b in edges.tolist():
+        nxt.setdefault(a, []).append(b)
+    used: set[tuple[int, int]] = set()
+    loops = []
+    for a0, b0 in edges.tolist():
+        if (a0, b0) in used:
+            continue
+        loop = [a0]
+        used.add((a0, b0))
+        cur = b0
+        closed = False
+        for _ in range(len(edges) + 1):
+            if cur == a0:
+                closed = True
+                break
+            loop.append(cur)
+            cands = [c for c in nxt.get(cur, []) if (cur, c) not in used]
+            if not cands:
+                break
+            used.add((cur, cands[0]))
+            cur = cands[0]
+        if closed and len(loop) >= 3:
+            loops.append(np.asarray(loop, dtype=np.int64))
+    loops.sort(key=lambda x: (-len(x), int(x.min())))
+    return tuple(loops)
 
 
 def inconsistent_edges(triangles: np.ndarray) -> np.ndarray:

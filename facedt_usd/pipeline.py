@@ -88,6 +88,36 @@ class PreparedFace:
     review_name: str
 
 
+_DETECTORS: dict = {}  # the built-in detector per (model file state, config): see _detector
+
+
+def _detector(cfg: Config):
+    """The run's landmark detector. The built-in ``sdm`` (stateless between calls) is loaded
+    once per process and model file state (path, size, modification time) and reused by later
+    runs in the same process (an API caller running many shots: 0.1-0.2 s a run saved);
+    other detectors (plugins, which may hold state) are made afresh for every run."""
+    lc = cfg.landmarks
+    if lc.detector != "sdm":
+        return get_detector(lc.detector, lc.model, lc)
+    from facedt_usd.landmarks.sdm import DEFAULT_MODEL
+
+    path = Path(lc.model) if lc.model else DEFAULT_MODEL
+    try:
+        st = path.stat()
+        state = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    except OSError:  # missing: get_detector raises the error that names it
+        return get_detector(lc.detector, lc.model, lc)
+    key = (state, lc)
+    try:
+        hash(key)
+    except TypeError:  # a config value that cannot be a key: no reuse
+        return get_detector(lc.detector, lc.model, lc)
+    if key not in _DETECTORS:
+        _DETECTORS.clear()  # one model held at a time
+        _DETECTORS[key] = get_detector(lc.detector, lc.model, lc)
+    return _DETECTORS[key]
+
+
 def review_names(faces: list[FaceInput]) -> list[str]:
     """File stem of each face's review images: its prim name, or its whole path (``/`` → ``_``)
     where two faces share a name."""
@@ -156,7 +186,7 @@ def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
         override = _override_ids(ctx, face)
         seeds = _face_seeds(ctx, face) if override is None else None
         if override is None and detector is None:
-            detector = get_detector(cfg.landmarks.detector, cfg.landmarks.model, cfg.landmarks)
+            detector = _detector(cfg)
         with report.timed("landmarks"):
             lm = locate_landmarks(mesh, mesh.points, detector, cfg.landmarks, cfg.render,
                                   override_ids=override,
@@ -347,10 +377,14 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
             landmarks=(s_ids, t_ids), mm_per_unit=mm_canonical,
             shapes=_row_names(layout, len(batch)))
     inv = np.linalg.inv(tgt.frame.matrix[:3, :3])
-    local_off = out.target_offsets @ inv  # (s, nt, 3) target local offsets
     # the same relative tolerance the transfer applied in canonical space, in local units
     tol = cfg.transfer.sparse_tolerance * tgt.mesh.face_size / tgt.frame.scale
-    local_off[np.linalg.norm(local_off, axis=2) <= tol] = 0.0
+    # (s, nt, 3) target local offsets, turned from canonical in place one shape at a time (the
+    # same numbers as one batched product; no second (s, nt, 3) array on a large target)
+    local_off = out.target_offsets
+    for k in range(len(local_off)):
+        local_off[k] = local_off[k] @ inv
+        local_off[k][np.linalg.norm(local_off[k], axis=1) <= tol] = 0.0
 
     tgt_local = tgt.mesh.with_points(tgt.input.points)
     solve_times = list(out.timings.get("solve_s_per_shape", []))

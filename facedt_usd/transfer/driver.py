@@ -300,7 +300,9 @@ def transfer_shapes(
     t3 = time.perf_counter()
     out = np.zeros((len(offs), target.n_points, 3))
     sv = tp_.skin_index >= 0
-    out[:, sv] = skin_t[:, tp_.skin_index[sv]]
+    skin_of = tp_.skin_index[sv]
+    for k in range(len(out)):  # one shape at a time: no (s, skin, 3) gathered copy
+        out[k, sv] = skin_t[k, skin_of]
     report = [{"piece": "skin", "target_vertices": int(sv.sum()), "rule": "transfer",
                "source_vertices": int((sp_.skin_index >= 0).sum()),
                "anchors": int(len(anchors)), "guided": int(len(guides[0])),
@@ -310,8 +312,8 @@ def transfer_shapes(
                                      source_labels, target_labels)
     report += pieces
     timings["pieces_s"] = time.perf_counter() - t3
-    small = np.linalg.norm(out, axis=-1) < tcfg.sparse_tolerance * target.face_size
-    out[small] = 0.0
+    for k in range(len(out)):  # one shape at a time: no (s, nt) temporaries
+        out[k][np.linalg.norm(out[k], axis=-1) < tcfg.sparse_tolerance * target.face_size] = 0.0
     stats = {"correspondence": corr.stats, "transfer": ts.stats,
              "dropped_duplicate_markers": mk.dropped,
              "matched_pieces": int(sum(m >= 0 for m in match)),
