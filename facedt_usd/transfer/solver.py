@@ -217,10 +217,11 @@ class TransferSolver:
             raise TransferError(f"contact bias must be (c, {len(rows)}, 3), got {b.shape}",
                                 prim=self.target.name)
         nc, nt = len(b), self.target.n_points
-        rhs = (ct_t @ b.transpose(1, 0, 2).reshape(len(rows), nc * 3))[self._free]
-        u = np.zeros((self._nvar, nc * 3))
-        u[self._free] = self._factor.solve(rhs)
-        return u[:nt].reshape(nt, nc, 3).transpose(1, 0, 2)
+        rhs = ct_t @ b.transpose(1, 0, 2).reshape(len(rows), nc * 3)  # on the free rows
+        x = self._factor.solve(rhs)
+        u = np.zeros((nt, nc * 3))
+        u[self._free_vertices] = x[:len(self._free_vertices)]
+        return u.reshape(nt, nc, 3).transpose(1, 0, 2)
 
     def solve(self, source_deformed_points: np.ndarray, progress=None) -> np.ndarray:
         """Transfer shapes given as points.
