@@ -3,8 +3,8 @@
 A character's face may be several Mesh prims under one prim (skin, eyeL, eyeR, teeth, tongue).
 The USD layer reads every part as a :class:`~facedt_usd.job.FaceInput` in its own local space;
 :func:`merge_parts` concatenates them into ONE FaceInput in the *root prim's* space, so the core
-sees one face with several disconnected pieces (see :mod:`facedt_usd.transfer.pieces`: the skin gets the
-deformation transfer, the other pieces follow rigidly). :func:`split_result` maps a
+sees one face with several disconnected pieces (see :mod:`facedt_usd.transfer.pieces`: the skin
+gets the deformation transfer, the other pieces follow rigidly). :func:`split_result` maps a
 :class:`~facedt_usd.job.TargetResult` of the merged face back to one result per part mesh, in
 that part's local space, ready to author.
 
@@ -23,8 +23,8 @@ Merging rules
   without a shape contributes zero offsets; inbetweens by (name, weight); normal offsets are
   kept when any part has them (zeros elsewhere); ``point_indices`` is the union of the parts'
   sparse indices when no part holds the shape dense;
-* landmarks and seeds: each part's authored ids are offset into the merged numbering; two parts giving
-  an id for the same landmark is an error;
+* landmarks and seeds: each part's authored ids are offset into the merged numbering; two parts
+  giving an id for the same landmark is an error;
 * time samples: merged when every animated part has the same times (static parts are held at
   their rest points); different times are an error.
 

@@ -17,7 +17,8 @@ seen through an opening, or a mesh whose normals point inwards, renders as a hol
    the landmarks' convex hull must be mostly covered (``coverage``: a few interior fragments seen
    through a culled shell are not a face) by the front faces of pieces not known to be wound
    inwards (``inside``: the fraction of the hull's pixels showing a piece whose drawn winding
-   scores below ``-threshold``, i.e. its inside; 0 when step 1 redrew them), the face must bulge towards the camera (``bulge``:
+   scores below ``-threshold``, i.e. its inside; 0 when step 1 redrew them), the face must bulge
+   towards the camera (``bulge``:
    the nose and mouth nearer than the jaw line, in outer-eye distances; seen from inside, a face
    is hollow and the order reverses) and the nose tip must stand out of the eye-mouth plane
    along the normal that the detection's own left/right gives (``handedness``: the normal
@@ -154,11 +155,11 @@ def check_view(raster, detected: np.ndarray, refined: np.ndarray, found: np.ndar
             groups = [q[g][np.isfinite(q[g]).all(axis=1)] for g in (EYE_RIGHT, EYE_LEFT, _MOUTH)]
             tip = q[_NOSE_TIP]
             if all(len(g) >= 2 for g in groups) and np.isfinite(tip).all():
-                r, l, m = (g.mean(axis=0) for g in groups)
-                n = np.cross(l - r, 0.5 * (r + l) - m)
+                r, lf, m = (g.mean(axis=0) for g in groups)
+                n = np.cross(lf - r, 0.5 * (r + lf) - m)
                 nn = float(np.linalg.norm(n))
                 if nn > 0:
-                    plane = (r + l + m) / 3.0
+                    plane = (r + lf + m) / 3.0
                     figures["handedness"] = float((tip - plane) @ (n / nn) / eye)
     failed = []
     if figures["coverage"] < min_coverage or not np.isfinite(figures["coverage"]):

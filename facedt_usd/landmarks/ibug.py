@@ -1,8 +1,9 @@
 """The iBUG-68 tables: point groups, the left/right mirror permutation, the named subsets.
 
 The one home of these tables (the detector, its region stages, the correction, the training and
-the benchmarks all read them here). Indices follow the standard iBUG / Multi-PIE 68-point order. "Right" and "left" are the
-subject's: the right eye (36-41) is on the image's left, at canonical -X.
+the benchmarks all read them here). Indices follow the standard iBUG / Multi-PIE 68-point
+order. "Right" and "left" are the subject's: the right eye (36-41) is on the image's left, at
+canonical -X.
 
 The ``"inner"`` subset (46 points, the count the paper uses) drops the points whose definition
 changes from one rig, mesh or detector to the next, so that they do not pull the correspondence:

@@ -55,7 +55,8 @@ class LandmarkIds:
         except (TypeError, ValueError) as exc:  # ragged nesting
             fail(f"not a flat list of numbers ({exc})")
         if arr.dtype == object or arr.dtype.kind in "USb":
-            fail(f"expected integers, got {'mixed values' if arr.dtype == object else arr.dtype.name}")
+            got = "mixed values" if arr.dtype == object else arr.dtype.name
+            fail(f"expected integers, got {got}")
         if arr.ndim != 1 or arr.shape[0] != N_LANDMARKS:
             fail(f"expected {N_LANDMARKS} ids, got shape {tuple(arr.shape)}")
         if arr.dtype.kind == "f":

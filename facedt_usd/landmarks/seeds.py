@@ -157,17 +157,17 @@ def seed_view(positions: dict):
     """
     if "eye_right" not in positions or "eye_left" not in positions:
         return None
-    r, l = positions["eye_right"], positions["eye_left"]
+    r, le = positions["eye_right"], positions["eye_left"]
     low = [positions[k] for k in ("mouth_right", "mouth_left") if k in positions]
     if not low and "nose_tip" in positions:
         low = [positions["nose_tip"]]
     if not low:
         return None
-    ex = l - r
+    ex = le - r
     if not np.linalg.norm(ex) > 0:
         return None
     ex = ex / np.linalg.norm(ex)
-    up = 0.5 * (r + l) - np.mean(low, axis=0)
+    up = 0.5 * (r + le) - np.mean(low, axis=0)
     up = up - (up @ ex) * ex
     if not np.linalg.norm(up) > 1e-9:
         return None

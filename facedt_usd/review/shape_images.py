@@ -19,8 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from facedt_usd.review.png import write_png
-from facedt_usd.review.shapes import (VIEWS, ShapeFace, compose_shape_image, nice_scale,
-                                      prepare_views, shape_tiles)
+from facedt_usd.review.shapes import (
+    VIEWS,
+    ShapeFace,
+    compose_shape_image,
+    nice_scale,
+    prepare_views,
+    shape_tiles,
+)
 
 __all__ = ["shape_face", "write_shape_images", "safe_name"]
 

@@ -7,8 +7,8 @@ small size. Speed comes from three things, none of which changes what a supervis
   vertex inside it, or close enough to move into it, and not facing away from the camera by
   more than ``BACK_LIMIT``) are collapsed by vertex clustering on a grid of a couple of pixels
   (``cell_px``, 2 by default), cluster by cluster within each connected piece, so an eyelid
-  never merges with the eyeball behind it and the lids' rest gap (several pixels) is kept. A 48k-triangle
-  head becomes a few thousand triangles that cover the same pixels; a shape moves the
+  never merges with the eyeball behind it and the lids' rest gap (several pixels) is kept. A
+  48k-triangle head becomes a few thousand triangles that cover the same pixels; a shape moves the
   cluster centres through one sparse averaging matrix (``(c, n) @ (n, 3)``).
 - **the neutral rendered once per face and view**, reused for every shape;
 - **source tiles rendered once**, reused for every target.
@@ -250,9 +250,9 @@ def _update_tile(neutral_tile, neutral_c, shape_c, magnitude_c, ctris, bounds, r
     A cluster moves when it travels more than ``_STILL_PX`` pixels or takes a heat colour.
     Pixels farther than ``_PASTE`` pixels from every moving triangle are those of the neutral
     tile (nothing visible there changed); the window, widened by ``_GUARD`` pixels so the
-    smooth normals near its edge are complete, is rendered on the same pixel grid with every proxy triangle
-    that overlaps it and pasted back. ``box`` is the neutral pixel box of every proxy triangle,
-    ((tc, 2) min, (tc, 2) max).
+    smooth normals near its edge are complete, is rendered on the same pixel grid with every proxy
+    triangle that overlaps it and pasted back. ``box`` is the neutral pixel box of every proxy
+    triangle, ((tc, 2) min, (tc, 2) max).
     """
     px_n = neutral_c  # neutral pixels, precomputed per view
     px_s = _pixels(shape_c, bounds, res)

@@ -25,8 +25,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from facedt_usd.landmarks.sdm import DEFAULT_MODEL, SDMDetector, nme  # noqa: E402
 from facedt_train.synth import HELDOUT_STREAM, ICTModel, make_scene, rotation  # noqa: E402
+from facedt_usd.landmarks.sdm import DEFAULT_MODEL, SDMDetector, nme  # noqa: E402
 from facedt_usd.raster import render  # noqa: E402
 
 

@@ -53,11 +53,11 @@ sys.path.insert(0, str(ROOT / "examples"))
 
 import ictdata  # noqa: E402
 
+from facedt_train.synth import HELDOUT_STREAM  # noqa: E402
 from facedt_usd.config import LandmarkConfig, RenderConfig  # noqa: E402
 from facedt_usd.errors import LandmarkError  # noqa: E402
 from facedt_usd.frame import canonical_frame  # noqa: E402
 from facedt_usd.landmarks.detector import Detection, get_detector  # noqa: E402
-from facedt_usd.landmarks.locate import locate_landmarks  # noqa: E402
 from facedt_usd.landmarks.ibug import (  # noqa: E402
     BROWS,
     EYE_LEFT,
@@ -68,7 +68,7 @@ from facedt_usd.landmarks.ibug import (  # noqa: E402
     NOSE,
     select,
 )
-from facedt_train.synth import HELDOUT_STREAM  # noqa: E402
+from facedt_usd.landmarks.locate import locate_landmarks  # noqa: E402
 from facedt_usd.mesh import FaceMesh  # noqa: E402
 
 GROUPS = {

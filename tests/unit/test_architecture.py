@@ -125,11 +125,13 @@ def test_no_module_level_switches():
     assert found == []
 
 
-@pytest.mark.parametrize("lib, home", [("pxr", "facedt_usd.usd"), ("OpenImageIO", "facedt_usd.review")])
+@pytest.mark.parametrize("lib, home", [("pxr", "facedt_usd.usd"),
+                                       ("OpenImageIO", "facedt_usd.review")])
 def test_layering(lib, home):
     bad = [name for name, (path, tree) in MODULES.items()
            for mod, _, _ in _imports(name, path, tree)
-           if (mod == lib or mod.startswith(lib + ".")) and not (name == home or name.startswith(home + "."))]
+           if (mod == lib or mod.startswith(lib + "."))
+           and not (name == home or name.startswith(home + "."))]
     assert bad == []
 
 
@@ -140,5 +142,6 @@ def test_no_private_names_across_modules_and_no_training_code():
             if mod.split(".")[0] == "facedt_train":
                 bad.append(f"{name} imports {mod}")
             if mod.startswith("facedt_usd") and mod != name:
-                bad += [f"{name} imports {mod}.{n}" for n in names if n.startswith("_") and n != "__version__"]
+                bad += [f"{name} imports {mod}.{n}" for n in names
+                        if n.startswith("_") and n != "__version__"]
     assert bad == []

@@ -7,9 +7,9 @@ import cv2
 import numpy as np
 import pytest
 
-from facedt_usd.errors import LandmarkError, UsageError
 from facedt_train.ridge import ridge
 from facedt_train.train import fit_fine_stages
+from facedt_usd.errors import LandmarkError, UsageError
 from facedt_usd.landmarks import Detection, available_detectors, get_detector, register_detector
 from facedt_usd.landmarks.features import grid_descriptor, local_descriptors, orientation_integrals
 from facedt_usd.landmarks.ibug import MIRROR, mirror_points
