@@ -14,6 +14,13 @@ Variants (``kind``):
 * ``mask`` - only the Face component (or its narrow area), eye and mouth holes open.
 * ``parts`` - no eyeballs and/or no mouth interior.
 * ``lowpoly`` - vertex-clustering decimation and/or flat shading (unwelded triangles).
+* ``anime`` / ``toon`` (:data:`STYLE_KINDS`, :mod:`facedt_train.stylize`) - cartoon proportions
+  and drawn-on parts: separate eye-white / iris / highlight / lash / brow meshes in front of the
+  skin (``anime``), or closed skin with painted or round eyes and animal-like muzzles (``toon``);
+  either may be decimated, flat-shaded and/or cel-shaded. Drawn only with ``stylized > 0`` (the
+  share of such scenes) or asked for by ``kind``; the decision comes from its own RNG
+  ``default_rng([stream, index, 1])`` and the style from ``default_rng([stream, index, 2])``, so
+  with ``stylized=0`` every scene is bitwise what it was before the stylized kinds existed.
 """
 
 from __future__ import annotations
@@ -26,7 +33,10 @@ import numpy as np
 from facedt_usd.mesh import triangulate
 from facedt_usd.raster import render
 
-__all__ = ["ICTModel", "Scene", "make_scene", "rotation", "TRAIN_STREAM", "HELDOUT_STREAM", "KINDS"]
+from facedt_train.stylize import STYLE_KINDS, style_parts, toon_quantize, warp_proportions
+
+__all__ = ["ICTModel", "Scene", "make_scene", "rotation", "TRAIN_STREAM", "HELDOUT_STREAM", "KINDS",
+           "STYLE_KINDS"]
 
 TRAIN_STREAM = 20190
 HELDOUT_STREAM = 777001
@@ -87,7 +97,14 @@ class Scene:
 
 
 def _decimate(points, tris, cell):
-    """Vertex-clustering decimation: (n,3), (t,3) -> new points, triangles."""
+    """Vertex-clustering decimation: (n,3), (t,3) -> new points, triangles, (n,) cluster of each
+    point."""
+    newp, t, inv, ok = _decimate_kept(points, tris, cell)
+    return newp, t[ok], inv
+
+
+def _decimate_kept(points, tris, cell):
+    """As :func:`_decimate`, but all (t, 3) re-indexed triangles and the (t,) bool kept mask."""
     key = np.floor(points / cell).astype(np.int64)
     _, inv = np.unique(key, axis=0, return_inverse=True)
     inv = inv.ravel()
@@ -97,20 +114,25 @@ def _decimate(points, tris, cell):
     newp = sums / cnt[:, None]
     t = inv[tris]
     ok = (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2])
-    return newp, t[ok], inv
+    return newp, t, inv, ok
 
 
 def make_scene(model: ICTModel, stream: int, index: int, resolution: int = 288,
                kind: str | None = None, yaw: float | None = None,
                identity_sigma: float | None = None,
-               expressions: bool | None = None) -> Scene:
+               expressions: bool | None = None, stylized: float = 0.0) -> Scene:
     """Render scene ``index`` of RNG stream ``stream`` (optionally forcing some factors).
 
-    Without ``yaw`` the yaw is drawn uniformly in +/-32 degrees.
+    Without ``yaw`` the yaw is drawn uniformly in +/-32 degrees. ``stylized`` in [0, 1]: the share
+    of scenes (drawn without ``kind``) that become one of :data:`STYLE_KINDS`.
     """
     rng = np.random.default_rng([stream, index])
     if kind is None:
         kind = str(rng.choice(KINDS, p=_KIND_P))
+        if stylized > 0:
+            pick = np.random.default_rng([stream, index, 1])
+            if pick.random() < stylized:
+                kind = STYLE_KINDS[int(pick.integers(len(STYLE_KINDS)))]
     sig = identity_sigma
     if sig is None:
         sig = 1.5 if rng.random() > 0.12 else 2.5
@@ -128,6 +150,12 @@ def make_scene(model: ICTModel, stream: int, index: int, resolution: int = 288,
     pitch, roll = rng.uniform(-20, 20), rng.uniform(-10, 10)
     if yaw is not None:
         pitch, roll = pitch * 0.25, roll * 0.25
+    params = {"yaw": yw, "pitch": pitch, "roll": roll, "sigma": sig, "expr": bool(want_expr),
+              "stream": stream, "index": index}
+    if kind in STYLE_KINDS:
+        return _styled_scene(model, pts, kind, rot_angles=(yw, pitch, roll),
+                             rng=np.random.default_rng([stream, index, 2]),
+                             resolution=resolution, params=params)
     centre = pts[model.landmarks].mean(axis=0)
     rot = rotation(yw, pitch, roll)
     pts = (pts - centre) @ rot.T
@@ -176,9 +204,47 @@ def make_scene(model: ICTModel, stream: int, index: int, resolution: int = 288,
     if paint_eyes:
         image = _paint_eyes(model, ras, pts, t_use, tri_sel, rot, rng)
     truth = ras.project(pts[model.landmarks])
-    return Scene(image=image, valid=ras.valid, truth=truth, kind=kind,
-                 params={"yaw": yw, "pitch": pitch, "roll": roll, "sigma": sig,
-                         "expr": bool(want_expr), "stream": stream, "index": index})
+    return Scene(image=image, valid=ras.valid, truth=truth, kind=kind, params=params)
+
+
+def _styled_scene(model, pts, kind, rot_angles, rng, resolution, params):
+    """An ``anime`` / ``toon`` scene of the (n, 3) head ``pts`` (identity and expression
+    applied, head frame); the pose is applied after the warp and the parts."""
+    lm = model.landmarks
+    warped, style = warp_proportions(pts, lm, rng, kind)
+    keep = np.ones(len(model.triangles), bool)
+    allp, tri_sel, extra, ict_alb, extra_alb, flags = style_parts(model, warped, keep, rng, kind)
+    centre = allp[lm].mean(axis=0)
+    rot = rotation(*rot_angles)
+    allp = (allp - centre) @ rot.T
+    n = len(model.neutral)
+    t_ict = model.triangles[tri_sel]
+    p_use, alb_ict = allp, ict_alb
+    low = rng.random()
+    if low < 0.3:  # decimate the skin, keep the parts as they are
+        cell = rng.uniform(0.25, 0.7)
+        newp, t_all, _, ok = _decimate_kept(allp[:n], t_ict, cell)
+        t_ict, alb_ict = t_all[ok], ict_alb[ok]
+        p_use = np.vstack([newp, allp[n:]])
+        extra = extra - n + len(newp)
+    tris = np.concatenate([t_ict, extra])
+    alb = np.concatenate([alb_ict, extra_alb])
+    if rng.random() < 0.3:  # flat shading: unweld
+        p_use = p_use[tris].reshape(-1, 3)
+        tris = np.arange(len(p_use)).reshape(-1, 3)
+    toon = rng.random() < 0.5
+    side = 0.5 if toon else 1.0  # cel shading under a grazing light leaves half a face black
+    light = np.array([rng.uniform(-side, side), rng.uniform(-0.4, 0.8), rng.uniform(0.8, 1.5)])
+    margin = rng.uniform(0.01, 0.12)
+    ras = render(p_use, tris, resolution=resolution, margin=margin, albedo=alb, light=light)
+    image = ras.image
+    levels = 0
+    if toon:
+        levels = int(rng.integers(3, 6))
+        image = toon_quantize(image, ras.valid, levels)
+    truth = ras.project(allp[lm])
+    params = dict(params, style=dict(style, **flags, lowpoly=bool(low < 0.3), toon=levels))
+    return Scene(image=image, valid=ras.valid, truth=truth, kind=kind, params=params)
 
 
 def _paint_eyes(model, ras, pts, t_use, tri_sel, rot, rng):

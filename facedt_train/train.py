@@ -47,7 +47,7 @@ log = logging.getLogger(__name__)
 DEFAULTS = {"renders": 2800, "resolution": 288, "seed": 7, "coarse_stages": 3,
             "patches": [40.0, 34.0, 28.0, 24.0, 20.0, 16.0], "ridge_coarse": [0.3, 1.0, 3.0],
             "ridge": [0.3, 1.0, 3.0], "rank": 80, "hypotheses": 3, "fine_starts": 2,
-            "frame": 160, "mean_extent": 105.0}
+            "frame": 160, "mean_extent": 105.0, "stylized": 0.25}
 
 #: Options of the training that were measured, not kept, and removed (pose-selected late stages,
 #: extra near-frontal scenes, a share of large renders, prefiltered warps; the findings are in
@@ -61,7 +61,8 @@ RECORDED = {"large_every": 0, "large_factor": 1.75, "prefilter": False, "pose_sp
 def _render_one(i):
     from facedt_train.synth import TRAIN_STREAM, make_scene
 
-    s = make_scene(SHARED["ict"], TRAIN_STREAM, i, resolution=SHARED["resolution"])
+    s = make_scene(SHARED["ict"], TRAIN_STREAM, i, resolution=SHARED["resolution"],
+                   stylized=SHARED["stylized"])
     return s.image, s.valid, s.truth
 
 
@@ -180,15 +181,17 @@ def _perturb(unit, truth, rng, scale_sd, shift, rot_sd):
     return (unit @ r.T) * ext * f + c + rng.uniform(-shift, shift, 2) * ext
 
 
-def render_scenes(data: str, renders: int, resolution: int, workers: int = 1):
-    """Training scenes 0..renders-1 of TRAIN_STREAM, each also mirrored.
+def render_scenes(data: str, renders: int, resolution: int, workers: int = 1,
+                  stylized: float = 0.0):
+    """Training scenes 0..renders-1 of TRAIN_STREAM (a share ``stylized`` of them of the
+    stylized kinds, :func:`synth.make_scene`), each also mirrored.
 
     Returns (images list of (H, W) uint8, valids list of (H, W) bool, truths list of (68, 2)):
     image ``2 i`` is scene i, ``2 i + 1`` its mirror.
     """
     from facedt_train.synth import ICTModel
 
-    with shared(ict=ICTModel(data), resolution=resolution):
+    with shared(ict=ICTModel(data), resolution=resolution, stylized=stylized):
         scenes = pmap(_render_one, range(renders), workers)
     images, valids, truths = [], [], []
     for image, valid, truth in scenes:
@@ -261,10 +264,10 @@ def _fit_classifier(proto, images, truths, f_cur, f_owner, fine_starts, unit, rn
 def train(data: str, renders: int, resolution: int, seed: int, coarse_stages: int,
           patches, ridge_factor, rank: int, n_hyp: int, fine_starts: int = 3,
           frame: int = 160, mean_extent: float = 105.0, workers: int = 1,
-          ridge_coarse=None) -> SDMModel:
+          ridge_coarse=None, stylized: float = 0.0) -> SDMModel:
     """Render the training scenes and fit the whole cascade (see the module docstring)."""
     t0 = time.perf_counter()
-    images, valids, truths = render_scenes(data, renders, resolution, workers)
+    images, valids, truths = render_scenes(data, renders, resolution, workers, stylized)
     log.info("rendered %d scenes in %.1f s", len(images) // 2, time.perf_counter() - t0)
     rng = np.random.default_rng(seed)
     mean_shape = _mean_shape(truths, frame, mean_extent)
@@ -323,6 +326,9 @@ def main(argv=None) -> int:
                     help="fine stage patch sizes (px in the fine frame), one per stage")
     ap.add_argument("--ridge", type=float, nargs="+", default=DEFAULTS["ridge"],
                     help="ridge factor candidates of the fine stages")
+    ap.add_argument("--stylized", type=float, default=DEFAULTS["stylized"],
+                    help="share of stylized scenes (synth.STYLE_KINDS); 0 = the human-only "
+                         "scenes of models before them")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                     help="processes for rendering and descriptors (output does not depend on it)")
     ap.add_argument("-v", "--verbose", action="store_true")
@@ -330,12 +336,13 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
                         format="%(asctime)s %(message)s", stream=sys.stderr)
     cfg = dict(DEFAULTS, renders=a.renders, resolution=a.resolution, seed=a.seed,
-               patches=list(a.patches), ridge=list(a.ridge))
+               patches=list(a.patches), ridge=list(a.ridge), stylized=a.stylized)
     t0 = time.perf_counter()
     model = train(a.data, cfg["renders"], cfg["resolution"], cfg["seed"],
                   cfg["coarse_stages"], cfg["patches"], cfg["ridge"], cfg["rank"],
                   cfg["hypotheses"], cfg["fine_starts"], cfg["frame"], cfg["mean_extent"],
-                  workers=a.workers, ridge_coarse=cfg["ridge_coarse"])
+                  workers=a.workers, ridge_coarse=cfg["ridge_coarse"],
+                  stylized=cfg["stylized"])
     from facedt_train.synth import HELDOUT_STREAM, TRAIN_STREAM
 
     model.config = dict(cfg, **RECORDED, train_stream=TRAIN_STREAM,

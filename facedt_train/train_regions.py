@@ -54,7 +54,7 @@ REGION_DEFS = {
 DEFAULTS = {"scenes": 4000, "first_index": 100_000, "res_min": 384, "res_max": 640, "seed": 11,
             "regions": ["eye", "mouth", "brow"], "stages": 4, "scales": {},
             "patches_fine": [16.0, 12.0, 9.0, 7.0], "ridge": [0.1, 0.3, 1.0, 3.0, 10.0],
-            "shift": 0.02, "scale_sd": 0.04, "rot_sd": 3.0, "point_sd": 0.01}
+            "shift": 0.02, "scale_sd": 0.04, "rot_sd": 3.0, "point_sd": 0.01, "stylized": 0.25}
 
 
 def _render_detect(i):
@@ -64,7 +64,8 @@ def _render_detect(i):
     d = SHARED
     rng = np.random.default_rng([d["seed"], 0, i])
     res = int(rng.integers(d["res_min"], d["res_max"] + 1))
-    s = make_scene(d["ict"], TRAIN_STREAM, d["first_index"] + i, resolution=res)
+    s = make_scene(d["ict"], TRAIN_STREAM, d["first_index"] + i, resolution=res,
+                   stylized=d["stylized"])
     det = d["detector"].detect(s.image, s.valid)
     return s.image, s.truth, det.points
 
@@ -171,7 +172,7 @@ def render_detect(data: str, model, cfg: dict, workers: int = 2):
     t0 = time.perf_counter()
     with shared(ict=ICTModel(data), detector=detector, seed=cfg["seed"],
                 res_min=cfg["res_min"], res_max=cfg["res_max"],
-                first_index=cfg["first_index"]):
+                first_index=cfg["first_index"], stylized=cfg.get("stylized", 0.0)):
         scenes = pmap(_render_detect, range(cfg["scenes"]), workers)
     log.info("%d scenes rendered and detected in %.0f s", len(scenes), time.perf_counter() - t0)
     return scenes
@@ -218,13 +219,16 @@ def main(argv=None) -> int:
                     default=DEFAULTS["regions"])
     ap.add_argument("--patches", type=float, nargs="+", default=DEFAULTS["patches_fine"],
                     help="patch side per stage in fine-frame px (x region scale)")
+    ap.add_argument("--stylized", type=float, default=DEFAULTS["stylized"],
+                    help="share of stylized scenes (synth.STYLE_KINDS); 0 = human-only scenes")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s: %(message)s")
     cfg = dict(DEFAULTS, scenes=args.scenes, regions=list(args.regions),
-               patches_fine=list(args.patches), stages=len(args.patches))
+               patches_fine=list(args.patches), stages=len(args.patches),
+               stylized=args.stylized)
     t0 = time.perf_counter()
     model = train_regions(args.data, args.base, cfg, workers=args.workers)
     model.save(args.out)
