@@ -267,10 +267,12 @@ def _cap(parts, p, ids, scale, dz, albedo):
     parts.add(*_fan(ring, _on_plane(c[None], plane, dz)[0]), albedo)
 
 
-def style_parts(model, p, keep, rng, kind):
+def style_parts(model, p, keep, rng, kind, plain=False):
     """Part meshes and triangle selection of a stylized head (head frame, before the pose).
 
-    p : (n, 3) warped ICT points; keep : (t,) bool ICT triangles kept so far (updated here).
+    p : (n, 3) warped ICT points; keep : (t,) bool ICT triangles kept so far (updated here);
+    ``plain``: the scene is rendered with one albedo (as the pipeline renders a USD stage, where
+    painted shapes do not show), so ``toon`` eyes are mostly round eyeballs (geometry).
     Returns (points (n + m, 3), ICT triangle ids kept (k,), extra triangles (e, 3) into the
     points, ICT albedo (k,), extra albedo (e,), flags dict).
     """
@@ -306,7 +308,7 @@ def style_parts(model, p, keep, rng, kind):
             line = _open_curve(p[lm[[48, 61, 62, 63, 54]]], 24)
             parts.add(*_strip(line, rng.uniform(0.015, 0.04) * eye, 0.08, taper=True),
                       mouth_dark)
-        round_eyes = rng.random() < 0.5
+        round_eyes = rng.random() < (0.85 if plain else 0.5)
         flags["round_eyes"] = bool(round_eyes)
         for ids in (lm[36:42], lm[42:48]):
             _cap(parts, p, ids, 1.2, -0.05, skin)  # closed skin over the eye hole

@@ -211,9 +211,11 @@ def _styled_scene(model, pts, kind, rot_angles, rng, resolution, params):
     """An ``anime`` / ``toon`` scene of the (n, 3) head ``pts`` (identity and expression
     applied, head frame); the pose is applied after the warp and the parts."""
     lm = model.landmarks
+    plain = rng.random() < 0.5  # the pipeline's own render: one albedo, default light
     warped, style = warp_proportions(pts, lm, rng, kind)
     keep = np.ones(len(model.triangles), bool)
-    allp, tri_sel, extra, ict_alb, extra_alb, flags = style_parts(model, warped, keep, rng, kind)
+    allp, tri_sel, extra, ict_alb, extra_alb, flags = style_parts(model, warped, keep, rng, kind,
+                                                                  plain)
     centre = allp[lm].mean(axis=0)
     rot = rotation(*rot_angles)
     allp = (allp - centre) @ rot.T
@@ -232,18 +234,20 @@ def _styled_scene(model, pts, kind, rot_angles, rng, resolution, params):
     if rng.random() < 0.3:  # flat shading: unweld
         p_use = p_use[tris].reshape(-1, 3)
         tris = np.arange(len(p_use)).reshape(-1, 3)
-    toon = rng.random() < 0.5
+    toon = not plain and rng.random() < 0.5
     side = 0.5 if toon else 1.0  # cel shading under a grazing light leaves half a face black
     light = np.array([rng.uniform(-side, side), rng.uniform(-0.4, 0.8), rng.uniform(0.8, 1.5)])
     margin = rng.uniform(0.01, 0.12)
-    ras = render(p_use, tris, resolution=resolution, margin=margin, albedo=alb, light=light)
+    ras = render(p_use, tris, resolution=resolution, margin=margin,
+                 albedo=None if plain else alb, light=None if plain else light)
     image = ras.image
     levels = 0
     if toon:
         levels = int(rng.integers(3, 6))
         image = toon_quantize(image, ras.valid, levels)
     truth = ras.project(allp[lm])
-    params = dict(params, style=dict(style, **flags, lowpoly=bool(low < 0.3), toon=levels))
+    params = dict(params, style=dict(style, **flags, lowpoly=bool(low < 0.3), toon=levels,
+                                         plain=bool(plain)))
     return Scene(image=image, valid=ras.valid, truth=truth, kind=kind, params=params)
 
 
