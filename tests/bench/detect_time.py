@@ -30,8 +30,9 @@ from facedt_usd.raster import render  # noqa: E402
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=8)
+    ap.add_argument("--model", default=None, help="SDM model file (default: the shipped one)")
     args = ap.parse_args()
-    det = get_detector("sdm")
+    det = get_detector("sdm", args.model or "")
     rc = RenderConfig()
     sets = L.ICTSets()
     faces = [("ICT frontal", sets.face(100_000 + i)) for i in range(4)]

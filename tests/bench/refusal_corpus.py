@@ -1,6 +1,6 @@
 """Never a wrong face: the refusal corpus (not collected by pytest).
 
-    python tests/bench/refusal_corpus.py [--quick] [--only NAME] [--resolution 512]
+    python tests/bench/refusal_corpus.py [--quick] [--only NAME] [--resolution 512] [--model PATH]
 
 Every face mesh available (held-out ICT identities, the demo's source and target, MakeHuman,
 the MediaPipe canonical face, the Blender export of ICT) is put through the product path
@@ -179,8 +179,8 @@ def judge(ref, got, mirrored):
     return "found", err
 
 
-def run(quick=False, only=None, resolution=512, verbose=True, lcfg=None):
-    det = get_detector("sdm")
+def run(quick=False, only=None, resolution=512, verbose=True, lcfg=None, model=None):
+    det = get_detector("sdm", model or "")
     lcfg = LandmarkConfig() if lcfg is None else lcfg
     rcfg = RenderConfig(resolution=resolution)
     rows = []
@@ -238,6 +238,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="one ICT head and one non-face")
     ap.add_argument("--only", default=None, help="only bases whose name contains this")
     ap.add_argument("--resolution", type=int, default=512)
+    ap.add_argument("--model", default=None, help="SDM model file (default: the shipped one)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a landmarks.* config key, e.g. --set check_views=false "
                          "--set inward_orientation=2 (never redraw inward pieces)")
@@ -246,7 +247,7 @@ def main(argv=None) -> int:
 
     lcfg = Config.from_dict({f"landmarks.{kv.split('=')[0]}": kv.split("=", 1)[1]
                              for kv in a.set}).landmarks
-    rows = run(a.quick, a.only, a.resolution, lcfg=lcfg)
+    rows = run(a.quick, a.only, a.resolution, lcfg=lcfg, model=a.model)
     n = len(rows)
     wrong = [r for r in rows if r[1].startswith("WRONG")]
     found = [r for r in rows if r[1] == "found"]

@@ -1,7 +1,7 @@
 """Seed and re-detect (not collected by pytest): stylized warps of held-out heads, refused or
 wrong without seeds, found with five seed points.
 
-    python tests/bench/seeded.py [--faces 3]
+    python tests/bench/seeded.py [--faces 3] [--model PATH]
 
 Faces: held-out ICT identities and the MakeHuman head (its reference = its own unseeded
 detection), warped towards stylized proportions, the warp carrying the ground-truth vertex ids:
@@ -81,8 +81,9 @@ def faces(n):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--faces", type=int, default=3)
+    ap.add_argument("--model", default=None, help="SDM model file (default: the shipped one)")
     a = ap.parse_args(argv)
-    det = get_detector("sdm")
+    det = get_detector("sdm", a.model or "")
     lcfg, rcfg = LandmarkConfig(), RenderConfig()
     rows = []
     for name, m, canon, gt in faces(a.faces):

@@ -91,7 +91,7 @@ def seeds_for(points, truth):
 def run(chars_dir: Path, model=None, images=None, with_seeds=False, names=None):
     import make_stylized
 
-    det = get_detector("sdm", model)
+    det = get_detector("sdm", model or "")
     lcfg, rcfg = LandmarkConfig(), RenderConfig()
     rows = []
     for name in names or make_stylized.CHARACTERS:
