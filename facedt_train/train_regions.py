@@ -37,7 +37,7 @@ from facedt_usd.landmarks.regions import Region, region_frame, region_integrals
 from facedt_usd.landmarks.warp import apply_affine, extent
 
 __all__ = ["DEFAULTS", "REGION_DEFS", "frame_size", "jitter", "fit_region", "render_detect",
-           "fit_regions", "train_regions", "main"]
+           "fit_regions", "train_regions", "copy_regions", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -208,6 +208,24 @@ def train_regions(data: str, base: str, cfg: dict, workers: int = 2):
     return model
 
 
+def copy_regions(base: str, source: str):
+    """Base model (path) with the region stages of the model ``source`` (path), untrained:
+    -> :class:`sdm.SDMModel`. The regions read the image at the base cascade's result; they were
+    trained on ``source``'s cascade, so use it only between cascades trained alike (measured
+    so for the stylized cascade, docs/landmarks-detector.md)."""
+    import hashlib
+
+    from facedt_usd.landmarks.sdm import SDMModel
+
+    model = SDMModel.load(base)
+    src = SDMModel.load(source)
+    model.regions = src.regions
+    digest = hashlib.sha256(open(source, "rb").read()).hexdigest()
+    model.config = dict(model.config, regions=dict(src.config.get("regions") or {},
+                                                   copied_from_sha256=digest))
+    return model
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m facedt_train.train_regions",
                                  description=__doc__.split("\n")[0])
@@ -221,6 +239,8 @@ def main(argv=None) -> int:
                     help="patch side per stage in fine-frame px (x region scale)")
     ap.add_argument("--stylized", type=float, default=DEFAULTS["stylized"],
                     help="share of stylized scenes (synth.STYLE_KINDS); 0 = human-only scenes")
+    ap.add_argument("--regions-from", metavar="MODEL", default=None,
+                    help="copy this model's region stages onto the base cascade (no training)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
@@ -230,7 +250,10 @@ def main(argv=None) -> int:
                patches_fine=list(args.patches), stages=len(args.patches),
                stylized=args.stylized)
     t0 = time.perf_counter()
-    model = train_regions(args.data, args.base, cfg, workers=args.workers)
+    if args.regions_from:
+        model = copy_regions(args.base, args.regions_from)
+    else:
+        model = train_regions(args.data, args.base, cfg, workers=args.workers)
     model.save(args.out)
     log.info("saved %s in %.0f s", args.out, time.perf_counter() - t0)
     return 0
