@@ -72,7 +72,7 @@ def verdict(ref, got, view):
         return f"WRONG (off by {err:.2f})", errs
     if err > 0.10:
         return "coarse", errs
-    front = view.startswith("+Z") or view == "seeds"
+    front = view in ("+Z", "seeds")
     return f"found ({'front' if front else view})", errs
 
 
