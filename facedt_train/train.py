@@ -47,7 +47,7 @@ log = logging.getLogger(__name__)
 DEFAULTS = {"renders": 2800, "resolution": 288, "seed": 7, "coarse_stages": 3,
             "patches": [40.0, 34.0, 28.0, 24.0, 20.0, 16.0], "ridge_coarse": [0.3, 1.0, 3.0],
             "ridge": [0.3, 1.0, 3.0], "rank": 80, "hypotheses": 3, "fine_starts": 2,
-            "frame": 160, "mean_extent": 105.0, "stylized": 0.25}
+            "frame": 160, "mean_extent": 105.0}
 
 #: Options of the training that were measured, not kept, and removed (pose-selected late stages,
 #: extra near-frontal scenes, a share of large renders, prefiltered warps; the findings are in
@@ -326,9 +326,10 @@ def main(argv=None) -> int:
                     help="fine stage patch sizes (px in the fine frame), one per stage")
     ap.add_argument("--ridge", type=float, nargs="+", default=DEFAULTS["ridge"],
                     help="ridge factor candidates of the fine stages")
-    ap.add_argument("--stylized", type=float, default=DEFAULTS["stylized"],
-                    help="share of stylized scenes (synth.STYLE_KINDS); 0 = the human-only "
-                         "scenes of models before them")
+    ap.add_argument("--stylized", type=float, default=0.0,
+                    help="share of stylized scenes (synth.STYLE_KINDS); 0 (default) = the scenes "
+                         "of the shipped model (the key is then left out of the model's config, "
+                         "so the command still writes its bytes)")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                     help="processes for rendering and descriptors (output does not depend on it)")
     ap.add_argument("-v", "--verbose", action="store_true")
@@ -336,13 +337,15 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
                         format="%(asctime)s %(message)s", stream=sys.stderr)
     cfg = dict(DEFAULTS, renders=a.renders, resolution=a.resolution, seed=a.seed,
-               patches=list(a.patches), ridge=list(a.ridge), stylized=a.stylized)
+               patches=list(a.patches), ridge=list(a.ridge))
+    if a.stylized > 0:
+        cfg["stylized"] = a.stylized
     t0 = time.perf_counter()
     model = train(a.data, cfg["renders"], cfg["resolution"], cfg["seed"],
                   cfg["coarse_stages"], cfg["patches"], cfg["ridge"], cfg["rank"],
                   cfg["hypotheses"], cfg["fine_starts"], cfg["frame"], cfg["mean_extent"],
                   workers=a.workers, ridge_coarse=cfg["ridge_coarse"],
-                  stylized=cfg["stylized"])
+                  stylized=cfg.get("stylized", 0.0))
     from facedt_train.synth import HELDOUT_STREAM, TRAIN_STREAM
 
     model.config = dict(cfg, **RECORDED, train_stream=TRAIN_STREAM,

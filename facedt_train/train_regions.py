@@ -37,7 +37,7 @@ from facedt_usd.landmarks.regions import Region, region_frame, region_integrals
 from facedt_usd.landmarks.warp import apply_affine, extent
 
 __all__ = ["DEFAULTS", "REGION_DEFS", "frame_size", "jitter", "fit_region", "render_detect",
-           "fit_regions", "train_regions", "copy_regions", "main"]
+           "fit_regions", "train_regions", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +54,7 @@ REGION_DEFS = {
 DEFAULTS = {"scenes": 4000, "first_index": 100_000, "res_min": 384, "res_max": 640, "seed": 11,
             "regions": ["eye", "mouth", "brow"], "stages": 4, "scales": {},
             "patches_fine": [16.0, 12.0, 9.0, 7.0], "ridge": [0.1, 0.3, 1.0, 3.0, 10.0],
-            "shift": 0.02, "scale_sd": 0.04, "rot_sd": 3.0, "point_sd": 0.01, "stylized": 0.25}
+            "shift": 0.02, "scale_sd": 0.04, "rot_sd": 3.0, "point_sd": 0.01}
 
 
 def _render_detect(i):
@@ -208,24 +208,6 @@ def train_regions(data: str, base: str, cfg: dict, workers: int = 2):
     return model
 
 
-def copy_regions(base: str, source: str):
-    """Base model (path) with the region stages of the model ``source`` (path), untrained:
-    -> :class:`sdm.SDMModel`. The regions read the image at the base cascade's result; they were
-    trained on ``source``'s cascade, so use it only between cascades trained alike (measured
-    so for the stylized cascade, docs/landmarks-detector.md)."""
-    import hashlib
-
-    from facedt_usd.landmarks.sdm import SDMModel
-
-    model = SDMModel.load(base)
-    src = SDMModel.load(source)
-    model.regions = src.regions
-    digest = hashlib.sha256(open(source, "rb").read()).hexdigest()
-    model.config = dict(model.config, regions=dict(src.config.get("regions") or {},
-                                                   copied_from_sha256=digest))
-    return model
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m facedt_train.train_regions",
                                  description=__doc__.split("\n")[0])
@@ -237,23 +219,20 @@ def main(argv=None) -> int:
                     default=DEFAULTS["regions"])
     ap.add_argument("--patches", type=float, nargs="+", default=DEFAULTS["patches_fine"],
                     help="patch side per stage in fine-frame px (x region scale)")
-    ap.add_argument("--stylized", type=float, default=DEFAULTS["stylized"],
-                    help="share of stylized scenes (synth.STYLE_KINDS); 0 = human-only scenes")
-    ap.add_argument("--regions-from", metavar="MODEL", default=None,
-                    help="copy this model's region stages onto the base cascade (no training)")
+    ap.add_argument("--stylized", type=float, default=0.0,
+                    help="share of stylized scenes (synth.STYLE_KINDS); 0 (default) = the scenes "
+                         "of the shipped model (key then left out of the stored config)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s: %(message)s")
     cfg = dict(DEFAULTS, scenes=args.scenes, regions=list(args.regions),
-               patches_fine=list(args.patches), stages=len(args.patches),
-               stylized=args.stylized)
+               patches_fine=list(args.patches), stages=len(args.patches))
+    if args.stylized > 0:
+        cfg["stylized"] = args.stylized
     t0 = time.perf_counter()
-    if args.regions_from:
-        model = copy_regions(args.base, args.regions_from)
-    else:
-        model = train_regions(args.data, args.base, cfg, workers=args.workers)
+    model = train_regions(args.data, args.base, cfg, workers=args.workers)
     model.save(args.out)
     log.info("saved %s in %.0f s", args.out, time.perf_counter() - t0)
     return 0
