@@ -4,8 +4,9 @@ on them).
     python examples/stylized/make_stylized.py OUTDIR [--only NAME]
 
 Writes, per character, ``OUTDIR/<name>.usda`` (Y up, one ``Xform "Face"`` holding a ``Mesh
-"Skin"`` first and the separate part meshes after it, as a TD's asset; ``facedt-usd landmarks
-OUTDIR/<name>.usda --target /Face`` runs on it) and ``OUTDIR/<name>.truth.json``: vertex ids into
+"Skin"`` first and the separate part meshes after it, as a TD's asset), ``OUTDIR/<name>.shot.usda``
+(the demo's source head and the character as ``/Shot/Target``: ``facedt-usd landmarks
+OUTDIR/<name>.shot.usda --target /Shot/Target`` runs on it) and ``OUTDIR/<name>.truth.json``: vertex ids into
 the Skin (= the first points of the merged face) of the subject's right eye, left eye and mouth,
 and for the ICT-based characters the 68 iBUG landmark ids.
 
@@ -45,6 +46,19 @@ import ictdata  # noqa: E402
 HELDOUT_STREAM = 777001  # = facedt_train.synth.HELDOUT_STREAM (identities never trained on)
 CHARACTERS = ("anime-ict", "animal-ict", "anime-mh", "animal-mh")
 RIGHT_EYE, LEFT_EYE = slice(36, 42), slice(42, 48)
+#: a shot with the demo's source head and the character as the target
+SHOT = """#usda 1.0
+(
+    defaultPrim = "Shot"
+    metersPerUnit = 0.01
+    upAxis = "Y"
+)
+def Xform "Shot"
+{{
+    def Xform "Source" ( prepend references = @{source}@ ) {{ }}
+    def Xform "Target" ( prepend references = @{target}@ ) {{ }}
+}}
+"""
 
 
 # ----------------------------------------------------------------------------- base faces
@@ -171,10 +185,10 @@ def _rings(outline, centre, depth_profile, n_rings=5):
 
 
 def _face_plus_z(tris, pts):
+    """The triangles, all re-wound together (consistent winding) so that the area-weighted
+    normal points at +Z."""
     n = np.cross(pts[tris[:, 1]] - pts[tris[:, 0]], pts[tris[:, 2]] - pts[tris[:, 0]])
-    tris = tris.copy()
-    tris[n[:, 2] < 0] = tris[n[:, 2] < 0][:, ::-1]
-    return tris
+    return tris[:, ::-1].copy() if n[:, 2].sum() < 0 else tris.copy()
 
 
 def _ellipse(c, rx, ry, n=24):
@@ -415,6 +429,8 @@ def write(outdir: Path, name: str) -> Path:
         mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*q.min(0).tolist()),
                                              Gf.Vec3f(*q.max(0).tolist())]))
     stage.GetRootLayer().Export(str(path))
+    (outdir / f"{name}.shot.usda").write_text(SHOT.format(
+        source=(REPO / "examples" / "demo" / "source_head.usdc").resolve(), target=path.resolve()))
     (outdir / f"{name}.truth.json").write_text(json.dumps(
         dict(truth, skin="/Face/Skin", note="vertex ids into /Face/Skin points"), indent=1))
     return path

@@ -99,6 +99,8 @@ def test_stylized_characters_are_written_with_their_truth(shared, tmp_path):
         again = make_stylized.write(tmp_path / "again", name)
         assert path.read_bytes() == again.read_bytes()  # deterministic
         truth = json.loads((tmp_path / f"{name}.truth.json").read_text())
+        shot = Usd.Stage.Open(str(tmp_path / f"{name}.shot.usda"))
+        assert shot.GetPrimAtPath("/Shot/Target/Skin").IsA(UsdGeom.Mesh)
         stage = Usd.Stage.Open(str(path))
         meshes = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
         assert str(meshes[0].GetPath()) == "/Face/Skin" and len(meshes) >= 5
