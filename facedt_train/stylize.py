@@ -216,7 +216,7 @@ class _Parts:
         return np.vstack(self.pts), np.concatenate(self.tris), np.concatenate(self.alb)
 
 
-def _anime_eye(parts, p, ids, rng, skin_alb, eye_w):
+def _anime_eye(parts, p, ids, rng, eye_w):
     contour = _closed_curve(p[ids], 30)
     c = contour.mean(axis=0)
     plane = _fit_plane(contour)
@@ -295,7 +295,7 @@ def style_parts(model, p, keep, rng, kind, plain=False):
             keep &= ~(model.comp_mask(_SKIN) & (tri_z < cut) & (tri_y > p[lm[8], 1]))
             flags["open_back"] = True
         for ids in (lm[36:42], lm[42:48]):
-            _anime_eye(parts, p, ids, rng, skin, float(np.linalg.norm(p[ids[0]] - p[ids[3]])))
+            _anime_eye(parts, p, ids, rng, float(np.linalg.norm(p[ids[0]] - p[ids[3]])))
         if rng.random() < 0.9:
             dz = rng.uniform(0.1, 0.5)
             _brow(parts, p, lm[17:22], rng, eye, dz, False)
