@@ -10,7 +10,8 @@ Run from the repository root (the wheel does not ship this package)::
 * :mod:`facedt_train.synth` - seeded training and held-out scenes: ICT-FaceKit heads rendered by
   :func:`facedt_usd.raster.render`;
 * :mod:`facedt_train.parallel` - the forked worker pool both trainings share;
-* :mod:`facedt_train.ridge` - validated ridge regression into :class:`~facedt_usd.landmarks.sdm.LinearStage`;
+* :mod:`facedt_train.ridge` - validated ridge regression into
+  :class:`~facedt_usd.landmarks.sdm.LinearStage`;
 * :mod:`facedt_train.train` - the cascade (coarse and fine stages, face classifier);
 * :mod:`facedt_train.train_regions` - the region stages on top of a trained cascade.
 

@@ -8,9 +8,9 @@ rotation, in the head's own frame (centimetres, +Y up, +Z forward):
   in front of the skin hole: an eye-white disc, an iris, a pupil, one or two highlights, an upper
   (and sometimes lower) lash line, brows floating in front of the skin; the head often open at the
   back.
-* ``toon`` - closed skin, animal-like: eyes x1.2-1.7 and rounder, wide mouth, no nose bridge, often a
-  muzzle pushed forward; eye and mouth holes capped flush with the skin; the eyes either painted as
-  dark shapes on the cap or big round white eyeballs with dark pupils in front of it; brows painted
+* ``toon`` - closed skin, animal-like: eyes x1.2-1.7 and rounder, wide mouth, no nose bridge, often
+  a muzzle pushed forward; eye and mouth holes capped flush with the skin; the eyes either painted
+  as dark shapes on the cap or big round white eyeballs with dark pupils in front of it; brows painted
   as dark strips (or absent); a dark mouth cap and often a mouth line; sometimes a dark animal
   nose.
 

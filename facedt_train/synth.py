@@ -30,10 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
+from facedt_train.stylize import STYLE_KINDS, style_parts, toon_quantize, warp_proportions
 from facedt_usd.mesh import triangulate
 from facedt_usd.raster import render
-
-from facedt_train.stylize import STYLE_KINDS, style_parts, toon_quantize, warp_proportions
 
 __all__ = ["ICTModel", "Scene", "make_scene", "rotation", "TRAIN_STREAM", "HELDOUT_STREAM", "KINDS",
            "STYLE_KINDS"]

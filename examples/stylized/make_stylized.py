@@ -6,9 +6,9 @@ on them).
 Writes, per character, ``OUTDIR/<name>.usda`` (Y up, one ``Xform "Face"`` holding a ``Mesh
 "Skin"`` first and the separate part meshes after it, as a TD's asset), ``OUTDIR/<name>.shot.usda``
 (the demo's source head and the character as ``/Shot/Target``: ``facedt-usd landmarks
-OUTDIR/<name>.shot.usda --target /Shot/Target`` runs on it) and ``OUTDIR/<name>.truth.json``: vertex ids into
-the Skin (= the first points of the merged face) of the subject's right eye, left eye and mouth,
-and for the ICT-based characters the 68 iBUG landmark ids.
+OUTDIR/<name>.shot.usda --target /Shot/Target`` runs on it) and ``OUTDIR/<name>.truth.json``:
+vertex ids into the Skin (= the first points of the merged face) of the subject's right eye, left
+eye and mouth, and for the ICT-based characters the 68 iBUG landmark ids.
 
 Characters (the geometry is built here, independently of the training scenes of
 ``facedt_train.stylize``; the ICT identities are draws of ``synth.HELDOUT_STREAM`` at indices
@@ -320,7 +320,8 @@ def anime(base):
         back = -0.06 * eye
         white = oc + (outline - oc) * 1.15
         white[:, 2] = np.minimum(white[:, 2], oc[2]) + back
-        parts[f"EyeWhite{side}"] = _rings(white, oc + [0, 0, back], lambda s: 0.05 * eye * (1 - s * s))
+        parts[f"EyeWhite{side}"] = _rings(white, oc + [0, 0, back],
+                                          lambda s: 0.05 * eye * (1 - s * s))
         ic = oc + [0, -0.05 * eh, 0]
         ic[2] = oc[2] + back + 0.02 * eye
         iris = _ellipse(ic, 0.3 * ew, min(0.42 * ew, 0.48 * eh))

@@ -164,14 +164,14 @@ def centroids(points, ids):
 
 def judge(ref, got, mirrored):
     """'found' or 'WRONG ...' for accepted landmarks; ref/got: (R, L, M) in one frame."""
-    r, l, m = ref
+    r, lf, m = ref
     if mirrored:  # the character's right eye is the mirror image of the original's left
-        r, l = l * [-1, 1, 1], r * [-1, 1, 1]
+        r, lf = lf * [-1, 1, 1], r * [-1, 1, 1]
         m = m * [-1, 1, 1]
-    eye = float(np.linalg.norm(r - l))
+    eye = float(np.linalg.norm(r - lf))
     gr, gl, gm = got
-    err = max(np.linalg.norm(gr - r), np.linalg.norm(gl - l), np.linalg.norm(gm - m)) / eye
-    swapped = np.linalg.norm(gr - l) < np.linalg.norm(gr - r)
+    err = max(np.linalg.norm(gr - r), np.linalg.norm(gl - lf), np.linalg.norm(gm - m)) / eye
+    swapped = np.linalg.norm(gr - lf) < np.linalg.norm(gr - r)
     if swapped:
         return f"WRONG (left/right swapped, {err:.2f})", err
     if not err <= 0.25:

@@ -6,7 +6,8 @@ wrong without seeds, found with five seed points.
 Faces: held-out ICT identities and the MakeHuman head (its reference = its own unseeded
 detection), warped towards stylized proportions, the warp carrying the ground-truth vertex ids:
 ``big-eyes`` (the eye regions scaled x1.7 about each eye centre, smooth fall-off), ``cartoon``
-(eyes x2.1, the nose x0.4 and flattened to 0.2 of its depth, mouth x1.5 wide, chin pulled up), and the ``double-back`` head of
+(eyes x2.1, the nose x0.4 and flattened to 0.2 of its depth, mouth x1.5 wide, chin pulled up),
+and the ``double-back`` head of
 tests/bench/refusal_corpus.py (open at the back, double-sided, turned away). Each runs without
 seeds and with the five seeds (eye centres as 3D positions, nose tip and mouth corners as vertex
 ids of the ground truth). Verdicts as in refusal_corpus.py (found / refused / WRONG).

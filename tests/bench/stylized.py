@@ -16,7 +16,8 @@ default ``LandmarkConfig``: the +Z view, the view search when it scores low). Ve
 * ``refused``; ``WRONG``: accepted with left and right swapped or a centroid > 0.25 off.
 
 ``--seeds`` also runs each character with the five seeds of its truth (eye centres, nose tip and
-mouth corners where 68 ids exist, else eye centres and the outermost lip vertices). Exit 1 if any case is WRONG.
+mouth corners where 68 ids exist, else eye centres and the outermost lip vertices). Exit 1 if any
+case is WRONG.
 """
 
 from __future__ import annotations
@@ -60,13 +61,13 @@ def truth_centroids(points, truth):
 
 
 def verdict(ref, got, view):
-    r, l, m = ref
-    eye = float(np.linalg.norm(r - l))
+    r, lf, m = ref
+    eye = float(np.linalg.norm(r - lf))
     errs = [float(np.linalg.norm(g - t)) / eye for g, t in zip(got, ref)]
     err = max(errs)
     if not np.isfinite(err):
         return "WRONG (no points)", errs
-    if np.linalg.norm(got[0] - l) < np.linalg.norm(got[0] - r):
+    if np.linalg.norm(got[0] - lf) < np.linalg.norm(got[0] - r):
         return f"WRONG (mirrored, {err:.2f})", errs
     if err > 0.25:
         return f"WRONG (off by {err:.2f})", errs
@@ -78,12 +79,12 @@ def verdict(ref, got, view):
 
 def seeds_for(points, truth):
     ids = truth.get("ids68")
-    r, l, m = truth_centroids(points, truth)
+    r, lf, m = truth_centroids(points, truth)
     if ids is not None:
-        return {"eye_right": r.tolist(), "eye_left": l.tolist(), "nose_tip": int(ids[30]),
+        return {"eye_right": r.tolist(), "eye_left": lf.tolist(), "nose_tip": int(ids[30]),
                 "mouth_right": int(ids[48]), "mouth_left": int(ids[54])}
     mouth = points[np.asarray(truth["mouth"])]
-    return {"eye_right": r.tolist(), "eye_left": l.tolist(),
+    return {"eye_right": r.tolist(), "eye_left": lf.tolist(),
             "mouth_right": mouth[np.argmin(mouth[:, 0])].tolist(),
             "mouth_left": mouth[np.argmax(mouth[:, 0])].tolist()}
 
