@@ -10,9 +10,9 @@ rotation, in the head's own frame (centimetres, +Y up, +Z forward):
   back.
 * ``toon`` - closed skin, animal-like: eyes x1.2-1.7 and rounder, wide mouth, no nose bridge, often
   a muzzle pushed forward; eye and mouth holes capped flush with the skin; the eyes either painted
-  as dark shapes on the cap or big round white eyeballs with dark pupils in front of it; brows painted
-  as dark strips (or absent); a dark mouth cap and often a mouth line; sometimes a dark animal
-  nose.
+  as dark shapes on the cap or big round white eyeballs with dark pupils in front of it; brows
+  painted as dark strips (or absent); a dark mouth cap and often a mouth line; sometimes a dark
+  animal nose.
 
 Every warp moves the ICT vertices, so the ICT 68 landmark vertices carry the ground truth with
 them (:func:`warp_proportions`). Added parts are appended *after* the ICT points, so
