@@ -93,9 +93,11 @@ def _row_of(name: str, full: dict, source: str) -> int:
     low = {k.lower(): v for k, v in full.items()}
     if name.lower() in low:
         return low[name.lower()]
+    names = sorted(full)
+    shown = ", ".join(names[:12]) + (f" and {len(names) - 12} more" if len(names) > 12 else "")
     raise JobError(f"transfer.seal_pairs names the shape {name!r}, which the source has not "
-                   f"(its shapes: {', '.join(sorted(full))[:200]}); fix the names or set "
-                   "transfer.seal_pairs = auto", prim=source)
+                   f"(its shapes: {shown}); fix the names or set transfer.seal_pairs = auto",
+                   prim=source)
 
 
 def find_seal_pairs(lips: Margins, source_offsets: np.ndarray, shapes, spec: str = "auto",
