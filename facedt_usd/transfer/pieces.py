@@ -254,17 +254,24 @@ def source_under(source_skin: FaceMesh, target_skin: FaceMesh, fitted_source: np
     of one lip never lands on the other lip); vertices with no such triangle take the plain
     closest point.
     """
-    st = source_skin.triangles
-    tn = triangle_normals(fitted_source, st)
-    cp, under, _ = closest_points_on_mesh(
-        target_skin.points, target_skin.vertex_normals(), fitted_source, st, tn, np.inf, 0.0)
-    miss = under < 0
+    return _closest_facing(target_skin.points, target_skin.vertex_normals(), fitted_source,
+                           source_skin.triangles)
+
+
+def _closest_facing(query: np.ndarray, query_normals: np.ndarray, points: np.ndarray,
+                    triangles: np.ndarray):
+    """Closest point of each query (q, 3) on the surface (points (n, 3), triangles (t, 3))
+    among the triangles facing the same way as its normal (q, 3) (less than 90° apart), else
+    the plain closest point: (q, 3) vertex ids of its triangle and (q, 3) barycentric
+    weights."""
+    tn = triangle_normals(points, triangles)
+    cp, tri, _ = closest_points_on_mesh(query, query_normals, points, triangles, tn, np.inf, 0.0)
+    miss = tri < 0
     if miss.any():
-        cp2, under2, _ = closest_points_on_mesh(
-            target_skin.points[miss], None, fitted_source, st, tn, np.inf)
-        cp[miss], under[miss] = cp2, under2
-    a, b, c = (fitted_source[st[under, k]] for k in range(3))
-    return st[under], barycentric(cp, a, b, c)
+        cp2, tri2, _ = closest_points_on_mesh(query[miss], None, points, triangles, tn, np.inf)
+        cp[miss], tri[miss] = cp2, tri2
+    v = triangles[tri]
+    return v, barycentric(cp, *(points[v[:, k]] for k in range(3)))
 
 
 def static_anchors(source_skin: FaceMesh, target_skin: FaceMesh, pairs: np.ndarray,
@@ -399,17 +406,8 @@ def _residual_at(placed: np.ndarray, resid: np.ndarray, target_rest: np.ndarray,
     if (len(placed) == len(target_rest) and source_triangles.shape == target_triangles.shape
             and np.array_equal(source_triangles, target_triangles)):
         return resid
-    tn = triangle_normals(placed, source_triangles)
-    normals = vertex_normals(target_rest, target_triangles)
-    cp, tri, _ = closest_points_on_mesh(target_rest, normals, placed, source_triangles, tn,
-                                        np.inf, 0.0)
-    miss = tri < 0
-    if miss.any():
-        cp2, tri2, _ = closest_points_on_mesh(target_rest[miss], None, placed,
-                                              source_triangles, tn, np.inf)
-        cp[miss], tri[miss] = cp2, tri2
-    v = source_triangles[tri]
-    w = barycentric(cp, *(placed[v[:, k]] for k in range(3)))
+    v, w = _closest_facing(target_rest, vertex_normals(target_rest, target_triangles), placed,
+                           source_triangles)
     return np.einsum("pk,spkj->spj", w, resid[:, v])
 
 

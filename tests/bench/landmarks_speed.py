@@ -103,14 +103,10 @@ def _run(root: Path, stage: Path, face: str, source: str | None, target: str | N
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
-def _uptime() -> str:
-    try:
-        return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
-    except OSError:
-        return "?"
-
-
 def main(argv=None) -> int:
+    sys.path.insert(0, str(ROOT))
+    from tests.bench.speed import uptime
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--before", help="another checkout of the product for the 'before' column")
     ap.add_argument("--repeat", type=int, default=3)
@@ -128,7 +124,7 @@ def main(argv=None) -> int:
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     trees = [("after", ROOT)] + ([("before", Path(args.before))] if args.before else [])
-    print(f"load before: {_uptime()}")
+    print(f"load before: {uptime()}")
     head = " | ".join(f"{lbl} CPU s | {lbl} wall s | {lbl} peak MB" for lbl, _ in trees)
     print(f"\nlocate_landmarks per face, default settings, median of {args.repeat} calls\n")
     print(f"| face | vertices | triangles | {head} | same ids/view |")
@@ -155,7 +151,7 @@ def main(argv=None) -> int:
                 "yes" if (a["ids"], a["view"], a["confidence"]) == (b["ids"], b["view"],
                                                                    b["confidence"]) else "NO")
             print("| " + " | ".join(cells + [same]) + " |", flush=True)
-    print(f"\nload after: {_uptime()}")
+    print(f"\nload after: {uptime()}")
     return 0
 
 

@@ -73,14 +73,10 @@ def _child(root: Path, shot: Path, out: Path) -> dict:
     return row
 
 
-def _uptime() -> str:
-    try:
-        return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
-    except OSError:
-        return "?"
-
-
 def main(argv=None) -> int:
+    sys.path.insert(0, str(ROOT))
+    from tests.bench.speed import uptime
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--before", help="another checkout of the product for the 'before' column")
     ap.add_argument("--targets", type=int, default=3)
@@ -91,7 +87,7 @@ def main(argv=None) -> int:
         folder = Path(args.keep or tmp)
         folder.mkdir(parents=True, exist_ok=True)
         shot = build_shot(folder, args.targets)
-        print(f"load before: {_uptime()}")
+        print(f"load before: {uptime()}")
         rows = {}
         for label, root in trees:
             rows[label] = _child(root, shot, folder / f"out_{label}")
@@ -115,7 +111,7 @@ def main(argv=None) -> int:
                                  capture_output=True, text=True)
             print("\ncompare_outputs before after: " + " / ".join(
                 cmp.stdout.strip().splitlines()[-2:]))
-        print(f"\nload after: {_uptime()}")
+        print(f"\nload after: {uptime()}")
     return 0
 
 

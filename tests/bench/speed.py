@@ -178,7 +178,8 @@ def _med(res, key):
     return float(np.median(vals))
 
 
-def _uptime() -> str:
+def uptime() -> str:
+    """The machine's load line (``uptime``), "?" without the command."""
     try:
         return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
     except OSError:
@@ -203,7 +204,7 @@ def main(argv=None):
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     trees = [("after", ROOT)] + ([("before", Path(args.before))] if args.before else [])
-    print(f"load before: {_uptime()}")
+    print(f"load before: {uptime()}")
     keys = ("wall", "cpu", "factorize_s", "solve_s", "closest_s", "build_s", "triangle_map_s")
     for name in [c for c in args.cases.split(",") if c]:
         cf = build_case(name, cache)
@@ -241,7 +242,7 @@ def main(argv=None):
                   + " |")
         print("| peak RSS MB | " + " | ".join(
             f"{res[lbl]['peak_rss_mb']:.0f}" if res[lbl] else "?" for lbl, _ in trees) + " |")
-    print(f"\nload after: {_uptime()}")
+    print(f"\nload after: {uptime()}")
 
 
 if __name__ == "__main__":

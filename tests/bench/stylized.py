@@ -39,21 +39,10 @@ sys.path.insert(0, str(ROOT / "examples" / "stylized"))
 from facedt_usd.config import LandmarkConfig, RenderConfig  # noqa: E402
 from facedt_usd.errors import LandmarkError  # noqa: E402
 from facedt_usd.landmarks.detector import get_detector  # noqa: E402
-from facedt_usd.landmarks.ibug import EYE_LEFT, EYE_RIGHT, MOUTH_INNER, MOUTH_OUTER  # noqa: E402
+from facedt_usd.landmarks.ibug import EYE_LEFT, EYE_RIGHT  # noqa: E402
 from facedt_usd.landmarks.locate import locate_landmarks  # noqa: E402
 from facedt_usd.landmarks.seeds import Seeds  # noqa: E402
-from tests.bench.refusal_corpus import usd_meshes  # noqa: E402
-
-MOUTH = np.concatenate([MOUTH_OUTER, MOUTH_INNER])
-
-
-def detected_centroids(points, ids):
-    out = []
-    for grp in (EYE_RIGHT, EYE_LEFT, MOUTH):
-        v = ids[grp]
-        v = v[v >= 0]
-        out.append(points[v].mean(axis=0) if len(v) else np.full(3, np.nan))
-    return out
+from tests.bench.refusal_corpus import centroids, usd_meshes  # noqa: E402
 
 
 def truth_centroids(points, truth):
@@ -107,7 +96,7 @@ def run(chars_dir: Path, model=None, images=None, with_seeds=False, names=None):
             t0 = time.perf_counter()
             try:
                 res = locate_landmarks(mesh, canon, det, lcfg, rcfg, seeds=seeds)
-                v, errs = verdict(ref, detected_centroids(canon, res.vertex_ids), res.view)
+                v, errs = verdict(ref, centroids(canon, res.vertex_ids), res.view)
                 conf, view = res.confidence, res.view
                 if images is not None:
                     _save(images, f"{name}{'-seeded' if seeded else ''}", mesh, canon, res)
