@@ -88,6 +88,7 @@ class FaceInput:
     time_samples: tuple | None = None
     parts: tuple = ()
     seeds: np.ndarray | None = None
+    meters_per_unit: float | None = None
 
     @property
     def name(self) -> str:

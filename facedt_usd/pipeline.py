@@ -223,6 +223,7 @@ def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
             "correction": lm.correction,
             "views_tried": lm.views_tried,
             "moved_onto_skin": lm.moved_onto_skin,
+            "meters_per_unit": face.meters_per_unit,
             # the detector's own figures (timings stay in "timings")
             "detector": ({"name": getattr(detector, "name", type(detector).__name__),
                           **{k: v for k, v in lm.detector_figures.items()
@@ -367,7 +368,9 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
     authored = src.landmarks.view == "override" and tgt.landmarks.view == "override"
     hold = np.full(int(use.sum()), mode == "all" or (mode == "authored" and authored))
     to_world = tgt.input.local_to_world[:3, :3]
-    mm = 1000.0 * job.meters_per_unit
+    # the target's own millimetres (an asset of other units referenced without the scale that
+    # fits it keeps its asset's: facedt_usd.usd.units)
+    mm = 1000.0 * (tgt.input.meters_per_unit or job.meters_per_unit)
     mm_canonical = mm * float(np.cbrt(abs(np.linalg.det(to_world)))) / tgt.frame.scale
     with report.timed("transfer"):
         out = transfer_shapes(

@@ -65,8 +65,11 @@ def shape_face(prepared, local_offsets, mm_per_unit: float):
     """(eye-corner distance in mm or None, ShapeFace) of a PreparedFace with ``local_offsets``
     (s, n, 3) in its local point space (an array, or a sequence of s (n, 3) arrays).
 
-    mm_per_unit : millimetres per world unit (1000 * metersPerUnit).
+    mm_per_unit : millimetres per world unit (1000 * metersPerUnit); the face's own units win
+    where it has them (``FaceInput.meters_per_unit``).
     """
+    own = getattr(prepared.input, "meters_per_unit", None)
+    mm_per_unit = 1000.0 * own if own else mm_per_unit
     n = prepared.mesh.n_points
     rows = (np.asarray(local_offsets, dtype=np.float64).reshape(-1, n, 3)
             if isinstance(local_offsets, np.ndarray) else local_offsets)

@@ -55,6 +55,7 @@ from facedt_usd.usd.rules import (
     face_meshes,
 )
 from facedt_usd.usd.schema import FRONT_TOKENS, JOB_TYPE, register
+from facedt_usd.usd.units import face_units
 
 __all__ = ["open_stage", "read_job", "inspect_job", "plan_job", "read_face", "mesh_prims",
            "find_jobs", "part_meshes"]
@@ -459,7 +460,10 @@ def inspect_job(path, source: str | None = None, targets: list[str] | None = Non
                                                 cache))
             problems += found
             if not errors_of(found):
-                faces.append(_merged(stage, face_path, parts, cache, i == 0))
+                face = _merged(stage, face_path, parts, cache, i == 0)
+                excl = (plan.expressions,) if plan.expressions and i == 0 else ()
+                units = face_units(stage, face_meshes(stage, face_path, excl), cache)
+                faces.append(replace(face, meters_per_unit=units.meters_per_unit))
         except FaceDTError as exc:
             problems.append(Problem("read", "error", exc.prim or face_path, exc.detail,
                                     type(exc)))

@@ -398,7 +398,24 @@ class TargetSkelRootRule(Rule):
                     yield self.fail(m.GetPath(), problem)
 
 
+class LayerUnitsRule(Rule):
+    name = "layer-units"
+    description = ("each face is in the stage's units, or the shot scales the asset layer it "
+                   "comes from to fit (metersPerUnit is not rescaled by composition)")
+    error = JobError
+
+    def check(self, s: StageSubject):
+        from facedt_usd.usd.units import face_units
+
+        cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+        for _, path, meshes in _faces(s):
+            units = face_units(s.stage, meshes, cache)
+            if units.mismatch:
+                report = self.warn if units.believed else self.note
+                yield report(path, units.message())
+
+
 STAGE_RULES = RuleSet([LayersRule(), SchemaVersionRule(), JobPrimRule(), FacePrimsRule(),
                        RolesRule(), OwnOutputRule(), PointCacheRule(), BlendShapesRule(),
-                       TargetSkelRootRule()])
+                       TargetSkelRootRule(), LayerUnitsRule()])
 """The stage rules in run order."""

@@ -1,0 +1,152 @@
+"""The units a face was modelled in, when it comes from a layer of other units (pxr).
+
+USD reads ``metersPerUnit`` from the stage's root layer only: a head referenced from an asset
+in decimetres (``metersPerUnit = 0.1``) into a shot in centimetres (``0.01``) keeps its numbers,
+so in the shot it is ten times smaller than its asset says, unless the shot authors the
+corrective scale on the referencing prim (``UsdGeom`` leaves that to the pipeline). The
+transfer does not care (it works in each face's own canonical frame), but every figure in
+millimetres does: the report's self-checks, the review's colour bars, the lid and lip
+thresholds.
+
+:func:`face_units` finds, for a face's mesh, the layer stack that gives its points their value
+(``Usd.Attribute.GetResolveInfo``), that layer stack's authored ``metersPerUnit``, and the scale
+the shot puts on the asset (the mesh's world scale in the shot over its world scale in the
+asset opened alone). When the asset's units differ and that scale does not make up for them,
+the face's millimetres are taken in the asset's units and the ``layer-units`` rule warns.
+
+Some DCCs author units that do not match their numbers (Blender's exporter writes
+``metersPerUnit = 1`` over centimetre values), so the asset's units are believed only where
+they make the face a face: its largest extent within :data:`FACE_EXTENT_M` metres. Where only
+the shot's units do, those are kept and the rule notes the asset's claim; where neither does,
+the shot's are kept.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+from pxr import Usd, UsdGeom
+
+__all__ = ["FaceUnits", "face_units", "authored_meters_per_unit"]
+
+#: relative difference under which two scales (or two unit sizes) count as equal
+_SAME = 1e-3
+#: (min, max) largest extent in metres of anything that can be a face (a definition of what a
+#: head's size can be, from a mouse's to a giant's; not a tuning knob)
+FACE_EXTENT_M = (0.04, 4.0)
+
+
+@dataclass(frozen=True)
+class FaceUnits:
+    """Units of one face.
+
+    meters_per_unit : metres per world unit of the shot *for this face* (the stage's unless the
+    face comes uncorrected from a layer of other units); stage_mpu : the stage's; layer : the
+    asset layer of other units (None when the face is in the stage's units or corrected);
+    layer_mpu : its metersPerUnit; wanted_scale : the scale the shot should put on the asset
+    (layer_mpu / stage_mpu); found_scale : the scale it puts.
+    """
+
+    meters_per_unit: float
+    stage_mpu: float
+    layer: str | None = None
+    layer_mpu: float | None = None
+    wanted_scale: float = 1.0
+    found_scale: float = 1.0
+    believed: bool = True
+
+
+    @property
+    def mismatch(self) -> bool:
+        return self.layer is not None
+
+    def message(self) -> str:
+        """What is wrong and what to do (for a mismatched face)."""
+        name = os.path.basename(self.layer or "")
+        if not self.believed:
+            return (f"its points come from {name}, which authors metersPerUnit "
+                    f"{self.layer_mpu:g} (the stage: {self.stage_mpu:g}), but in those units "
+                    "the face would not be face-sized: its numbers are taken in the stage's "
+                    "units (a DCC that writes units unlike its values); set the asset's "
+                    "metersPerUnit to match its values")
+        return (f"its points come from {name} (metersPerUnit {self.layer_mpu:g}) into a stage of "
+                f"metersPerUnit {self.stage_mpu:g}, scaled x{self.found_scale:.4g} where the "
+                f"units want x{self.wanted_scale:.4g}: USD does not rescale references, so the "
+                "face's size in this shot is not its asset's. The transfer is unaffected; its "
+                "millimetres (report, review, lid and lip checks) are taken in the asset's units. "
+                f"To fix the shot, scale the referencing prim by {self.wanted_scale:.4g} or give "
+                "the shot the asset's metersPerUnit")
+
+
+def authored_meters_per_unit(layer) -> float | None:
+    """The ``metersPerUnit`` a layer authors, or None when it authors none."""
+    root = layer.pseudoRoot
+    if root.HasInfo(UsdGeom.Tokens.metersPerUnit):
+        try:
+            return float(root.GetInfo(UsdGeom.Tokens.metersPerUnit))
+        except (TypeError, ValueError):
+            return None
+    return None
+
+
+def _scale(m) -> float:
+    a = np.array(m, dtype=np.float64).reshape(4, 4)[:3, :3]
+    return float(np.cbrt(abs(np.linalg.det(a))))
+
+
+def _extent(points, to_world) -> float:
+    """Largest extent of points (n, 3) under a (4, 4) row-vector transform, world units."""
+    if points is None or len(points) == 0:
+        return 0.0
+    m = np.array(to_world, dtype=np.float64).reshape(4, 4)
+    w = np.asarray(points, dtype=np.float64) @ m[:3, :3]
+    return float(np.ptp(w, axis=0).max())
+
+
+def _is_face_sized(extent_m: float) -> bool:
+    return FACE_EXTENT_M[0] <= extent_m <= FACE_EXTENT_M[1]
+
+
+def face_units(stage: Usd.Stage, meshes, cache=None) -> FaceUnits:
+    """Units of the face made of the Mesh prims ``meshes`` (see the module docstring): those
+    of the layer stack that gives the largest mesh its points.
+
+    cache : a UsdGeom.XformCache of the shot at the default time (made when None).
+    """
+    stage_mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
+    plain = FaceUnits(stage_mpu, stage_mpu)
+    if not meshes:
+        return plain
+    cache = cache or UsdGeom.XformCache(Usd.TimeCode.Default())
+    sized = []
+    for m in meshes:
+        pts = UsdGeom.Mesh(m).GetPointsAttr().Get(Usd.TimeCode.Default())
+        sized.append((0 if pts is None else len(pts), m, pts))
+    _, mesh_prim, points = max(sized, key=lambda x: x[0])
+    attr = UsdGeom.Mesh(mesh_prim).GetPointsAttr()
+    info = attr.GetResolveInfo(Usd.TimeCode.Default()) if attr else None
+    node = info.GetNode() if info is not None else None
+    if node is None or not node or node.IsRootNode():
+        return plain
+    root_layer = node.layerStack.identifier.rootLayer
+    layer_mpu = authored_meters_per_unit(root_layer) if root_layer else None
+    if layer_mpu is None or layer_mpu <= 0 or abs(layer_mpu / stage_mpu - 1.0) <= _SAME:
+        return plain
+    in_shot = _scale(cache.GetLocalToWorldTransform(mesh_prim))
+    asset = Usd.Stage.Open(root_layer, Usd.Stage.LoadNone)
+    prim = asset.GetPrimAtPath(node.path) if asset else None
+    in_asset = (_scale(UsdGeom.XformCache(Usd.TimeCode.Default()).GetLocalToWorldTransform(prim))
+                if prim else 1.0)
+    found = in_shot / max(in_asset, 1e-300)
+    wanted = layer_mpu / stage_mpu
+    if abs(found / wanted - 1.0) <= _SAME:
+        return plain
+    extent = _extent(points, cache.GetLocalToWorldTransform(mesh_prim))  # shot world units
+    mpu = layer_mpu / max(found, 1e-300)
+    # where neither makes it a face the stage's are kept (the review compares the faces' sizes)
+    believed = _is_face_sized(extent * mpu)
+    return FaceUnits(mpu if believed else stage_mpu, stage_mpu,
+                     root_layer.realPath or root_layer.identifier, layer_mpu, wanted, found,
+                     believed)
