@@ -306,6 +306,10 @@ class TransferConfig:
     check_max_crossing_mm : float
         Self-check: a shape warns when the upper margin ends below the lower one by more than
         this many millimetres where the source's does not (scaled) (0.3).
+    check_fold_ratio, check_fold_slack : float
+        Self-check (:mod:`facedt_usd.transfer.folds`): a shape warns when the share of the skin
+        triangles it moves that turn over exceeds ``ratio`` × the source's share + ``slack``
+        (2.0 and 0.01) and at least 10 turn over.
     """
 
     sparse_tolerance: float = 1e-5
@@ -333,6 +337,8 @@ class TransferConfig:
     seal_residual: float = 0.5
     check_tolerance: float = 0.15
     check_max_crossing_mm: float = 0.3
+    check_fold_ratio: float = 2.0
+    check_fold_slack: float = 0.01
 
     def __post_init__(self):
         _non_negative("transfer", self, (
@@ -341,6 +347,7 @@ class TransferConfig:
             "contact_band", "contact_band_weight", "contact_band_hidden",
             "contact_gap_floor_eyes",
             "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm",
+            "check_fold_ratio", "check_fold_slack",
             "seal_weight", "seal_band", "seal_opening",
             "seal_residual"))
         if self.seal_mode not in ("rest", "source"):

@@ -36,6 +36,7 @@ from facedt_usd.transfer.contacts import (
     skin_visibility,
 )
 from facedt_usd.transfer.correspondence import Correspondence, build_correspondence
+from facedt_usd.transfer.folds import fold_checks
 from facedt_usd.transfer.pieces import (
     Pieces,
     carry,
@@ -217,6 +218,17 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
     return report, match
 
 
+def _add_folds(checks: list, folds: list) -> None:
+    """Put each shape's fold figures (:func:`~facedt_usd.transfer.folds.fold_checks`) into its
+    self-check, a folded shape's warning with the others."""
+    for check, fold in zip(checks, folds):
+        warning = fold.pop("warning")
+        check["folds"] = fold
+        if warning:
+            check["warnings"].append(warning)
+            check["status"] = "warning"
+
+
 def transfer_shapes(
     source: FaceMesh, target: FaceMesh, source_markers: np.ndarray, target_markers: np.ndarray,
     source_offsets: np.ndarray, config: CorrespondenceConfig | None = None,
@@ -297,6 +309,9 @@ def transfer_shapes(
         seals = seal_checks(s_mg["lips"], t_mg["lips"], seal_pairs, skin_offs, skin_t,
                             mm_per_unit, tcfg.check_max_crossing_mm,
                             tcfg.seal_mode) if seal_pairs else []
+        _add_folds(checks, fold_checks(sp_.skin, tp_.skin, skin_offs, skin_t,
+                                       ratio=tcfg.check_fold_ratio,
+                                       slack=tcfg.check_fold_slack))
     t3 = time.perf_counter()
     out = np.zeros((len(offs), target.n_points, 3))
     sv = tp_.skin_index >= 0
