@@ -166,6 +166,11 @@ def _skin_solver(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_of
     under = source_under(sp_.skin, tp_.skin, corr.deformed_source)
     anchors = static_anchors(sp_.skin, tp_.skin, corr.triangle_pairs, skin_offs, static_tol,
                              corr.deformed_source, under, tcfg)
+    if rows is not None and len(rows):
+        # a vertex a lid or lip row holds is not a static anchor: held at rest it would leave
+        # the row unmet (an anime head's lips, narrower than the source's, lie partly under
+        # source skin that the closing shape does not move)
+        anchors = np.setdiff1d(anchors, np.unique(rows.target.indices))
     guides = low_motion_guides(sp_.skin, skin_offs, under, anchors,
                                tcfg.guide_limit * source.face_size, tcfg.guide_weight)
     t1 = time.perf_counter()

@@ -212,3 +212,29 @@ def test_the_pipeline_names_every_row_for_the_seal():
     _report_seals(report, "/T", [seal])
     assert report.targets["/T"]["seals"] == [seal]
     assert any("jawOpen + mouthClose" in f["message"] for f in report.to_dict()["findings"])
+
+
+def test_a_vertex_a_lip_row_holds_is_never_a_static_anchor(lips):
+    """An anime mouth narrower than the source's lies partly under source skin the closing shape
+    does not move: held at rest as static, those lip vertices left the seal unmet (4.9 mm
+    open); the driver frees every vertex a row holds."""
+    from facedt_usd.transfer.contacts import contact_rows
+    from facedt_usd.transfer.correspondence import Correspondence
+    from facedt_usd.transfer.driver import _skin_solver
+    from facedt_usd.transfer.pieces import split_pieces
+
+    src, tgt, s_mg, t_mg, pairs, offs = lips
+    close = offs[1:2].copy()
+    close[0, src.points[:, 0] > 0.2] = 0.0  # the closing shape leaves one side still
+    sp_, tp_ = split_pieces(src, np.array([0])), split_pieces(tgt, np.array([0]))
+    corr = Correspondence(src.points.copy(), pairs, np.zeros(tgt.n_points, np.int64),
+                          np.zeros(tgt.n_points))
+    rows = contact_rows(s_mg, t_mg, src.n_points, tgt.n_points, band_weight=1.0)
+    held = np.unique(rows.target.indices)
+    tcfg = TransferConfig(sparse_tolerance=1e-6)
+    plain = static_anchors(src, tgt, pairs, close, 1e-6 * src.face_size)
+    assert np.isin(held, plain).any()  # without the rule some would be anchored
+    _, anchors, _, _ = _skin_solver(src, sp_, tp_, corr, close, tcfg, rows)
+    assert len(anchors) and not np.isin(held, anchors).any()
+    _, without, _, _ = _skin_solver(src, sp_, tp_, corr, close, tcfg, None)
+    assert np.isin(held, without).any()
