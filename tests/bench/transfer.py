@@ -1,6 +1,6 @@
 """Benchmark: ICT identity A -> identity B (full resolution and re-meshed), all 57 shapes.
 
-Run:  python tests/bench/transfer.py [--res full,10k,50k] [--baseline 6] [--solver auto]
+Run:  python tests/bench/transfer.py [--res full,10k,3k,50k] [--baseline 6] [--solver auto]
 
 Prints per target: per-shape mean/max skin error in mm against ground truth (B + the same ICT
 delta, sampled at the target's vertices), eyeBlink lid gaps, jawOpen+mouthClose lip gap, the
@@ -135,7 +135,7 @@ def remesh(points, triangles, comp0_vertices, mode, pieces=()):
         tri = np.vstack([new_t0, rest_t])
         return pts, tri, ids, w
     # quadric decimation of the skin (and of the listed pieces)
-    parts = [(t0, {"10k": 10000}[mode])]
+    parts = [(t0, {"10k": 10000, "3k": 3000}[mode])]
     taken = in0.copy()
     for vs in pieces:
         sel = np.zeros(len(points), dtype=bool)
@@ -211,15 +211,28 @@ def rot_angle(r):
     return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1))))
 
 
-def gt_landmarks(name, points, gt_points):
-    """Default landmark source: nearest target vertex of each ICT landmark position."""
-    return cKDTree(points).query(gt_points)[1]
+def gt_landmarks(name, points, gt_points, components=None):
+    """Default landmark source: nearest target vertex of each ICT landmark position; with the
+    target's vertex ``components``, a landmark whose nearest vertex lies off the skin (the
+    piece most landmarks land on: on a coarse re-mesh the dense lashes and eyeballs are nearer
+    to the lid landmarks than the decimated lid) takes the nearest skin vertex instead."""
+    ids = cKDTree(points).query(gt_points)[1]
+    if components is None:
+        return ids
+    comp = np.asarray(components)
+    skin = np.bincount(comp[ids]).argmax()
+    off = comp[ids] != skin
+    if off.any():
+        on = np.flatnonzero(comp == skin)
+        ids = ids.copy()
+        ids[off] = on[cKDTree(points[on]).query(gt_points[off])[1]]
+    return ids
 
 
 def jittered_landmarks(rings=1, seed=0):
     """A landmark source for the ratio column: ground truth moved ``rings`` random edges."""
-    def fn(name, points, gt_points):
-        ids = gt_landmarks(name, points, gt_points)
+    def fn(name, points, gt_points, components=None):
+        ids = gt_landmarks(name, points, gt_points, components)
         return ids, rings, seed
     return fn
 
@@ -310,7 +323,7 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
     tgt_local = FaceMesh.from_triangles(pts, tri, name=f"B_{res}")
     gt_rest = (w[:, :, None] * B[ids]).sum(1)
     gt_off = (w[None, :, :, None] * E[:, ids]).sum(2)  # (s, nt, 3) cm
-    got = landmarks(tgt_local.name, tgt_local.points, B[lm])
+    got = landmarks(tgt_local.name, tgt_local.points, B[lm], tgt_local.components)
     if isinstance(got, tuple):  # jittered: walk random edges from the ground-truth ids
         ids0, rings, seed = got
         rng_ = np.random.default_rng(seed)
