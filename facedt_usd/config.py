@@ -176,16 +176,25 @@ class CorrespondenceConfig:
         symmetric rows the closest-point terms change from step to step and CG needed 50 to
         140 iterations from the last factor, or failed after 80 and refactored anyway (8.7k
         case: 5.9-6.7 CPU s with 1.5, 7.6-8.4 with 10); only the first closest-point step
-        (``w_C`` below 1 % of the mean diagonal) reuses the ``w_C = 0`` factor.
+        (``w_C`` below 1 % of the mean diagonal) reuses the ``w_C = 0`` factor, and only when
+        both steps are on the same unknowns (not with the default ``fourth_vertex_first``).
     fourth_vertex_steps : int
         How many of the schedule's last steps (the ``w_C = 0`` step included) are solved over
         the vertices and the triangles' fourth vertices (the paper's unknowns, three times as
-        many); the steps before over the vertices alone, with each triangle's in-plane affine
-        map (smoothness and identity measured on the displacement's gradient). 5 (default):
-        every step of the default schedule as in the paper. 0: every step vertex-only, 2.5-4x
-        less time (2.3-2.9 CPU s instead of 6-7 on the 8.7k case) with the same ground-truth
-        skin errors, but the detected-landmark runs' mouth 0.14-0.25 mm worse and, on the
-        demo, brow shapes leaking 0.69 mm onto the top of the head (docs/transfer.md).
+        many); the other steps over the vertices alone, with each triangle's in-plane affine
+        map (smoothness and identity measured on the displacement's gradient). 0 (default,
+        with ``fourth_vertex_first``): the closest-point steps are vertex-only. 5: every step
+        of the default schedule as in the paper.
+    fourth_vertex_first : bool
+        The first (``w_C = 0``, soft-marker) step on the paper's unknowns whatever
+        ``fourth_vertex_steps`` says (True). That step decides where the soft markers settle
+        and is the one whose vertex-only version changed results (the demo's brow shapes
+        reaching the crown, docs/transfer.md); the closest-point steps after it lock the
+        tangential placement it chose, and vertex-only they give the same errors (ICT 10k and
+        Blender-style re-mesh, MakeHuman: docs/performance.md) in 0.6x the time of the paper's
+        unknowns in every step (8.7k case: 2.8-3.2 instead of 4.6-6.0 CPU s). With
+        ``fourth_vertex_steps = 0`` and False: every step vertex-only (2.3-2.9 CPU s, the
+        trade-offs measured in docs/transfer.md).
     symmetric_cell : float
         The target vertices whose symmetric (target -> source) rows pull: one per cubic cell
         of this many median source edges (0.5; the lowest-numbered vertex of the cell), so a
@@ -206,7 +215,8 @@ class CorrespondenceConfig:
     symmetric_from: float = 500.0
     marker_release: float = 1.0
     factor_reuse_ratio: float = 1.5
-    fourth_vertex_steps: int = 5
+    fourth_vertex_steps: int = 0
+    fourth_vertex_first: bool = True
     symmetric_cell: float = 0.5
 
     def __post_init__(self):

@@ -11,8 +11,8 @@ triangles too); source marker vertex ``k`` is held on (near) target marker verte
 
 is minimized first with ``w_C = 0`` and then once per entry of the ``w_C`` schedule, with the
 closest points recomputed each time. Vertex-only steps (``fourth_vertex_steps`` below the
-schedule's length; the default is the paper's unknowns in every step) take each triangle's
-in-plane affine map (:func:`~facedt_usd.transfer.sparse.surface_gradient_operator`) and measure
+schedule's length; the default: every closest-point step, the soft-marker ``w_C = 0`` step on
+the paper's unknowns by ``fourth_vertex_first``) take each triangle's in-plane affine map (:func:`~facedt_usd.transfer.sparse.surface_gradient_operator`) and measure
 both terms on the displacement's gradient, so the rest shape is the exact minimum: a third of
 the unknowns and a sparser matrix, about 5x cheaper to factor (docs/transfer.md has what it
 costs in accuracy). ``w_C`` only adds to the diagonal of the vertex block,
@@ -352,15 +352,17 @@ class _System:
     fourth: bool = True
 
 
-def _build_system(source: FaceMesh, cfg: CorrespondenceConfig, fourth: bool = True) -> _System:
+def _build_system(source: FaceMesh, cfg: CorrespondenceConfig, fourth: bool = True,
+                  adjacency: np.ndarray | None = None) -> _System:
     """Smoothness and identity blocks of the energy over the source's vertices + fourth
     vertices (Sumner & Popović §5), or over the vertices alone with the in-plane maps of
-    :func:`~facedt_usd.transfer.sparse.surface_gradient_operator` (``fourth=False``)."""
+    :func:`~facedt_usd.transfer.sparse.surface_gradient_operator` (``fourth=False``).
+    ``adjacency``: the source's :func:`triangle_adjacency` when the caller has it."""
     ps, ts = source.points, source.triangles
     ns, nts = len(ps), len(ts)
     nvar = ns + nts if fourth else ns
     a, valid = (gradient_operator if fourth else surface_gradient_operator)(ps, ts)
-    adj = triangle_adjacency(ts)
+    adj = triangle_adjacency(ts) if adjacency is None else adjacency
     adj = adj[valid[adj[:, 0]] & valid[adj[:, 1]]]
     na = len(adj)
     diff = sp.csr_matrix(
@@ -635,8 +637,11 @@ def build_correspondence(
     t0 = time.perf_counter()
     schedule = (0.0,) + tuple(float(w) for w in cfg.closest_weights)
     # the last fourth_vertex_steps steps on the paper's system, the steps before vertex-only
-    fourth = [it >= len(schedule) - cfg.fourth_vertex_steps for it in range(len(schedule))]
-    system = _build_system(source, cfg, fourth[0])
+    # (and the soft-marker w_C = 0 step with fourth_vertex_first)
+    fourth = [it >= len(schedule) - cfg.fourth_vertex_steps or (it == 0 and cfg.fourth_vertex_first)
+              for it in range(len(schedule))]
+    adjacency = triangle_adjacency(source.triangles)  # both kinds of system use it
+    system = _build_system(source, cfg, fourth[0], adjacency)
     fit = _Fit(system, sm, target.points[tm], hold)
     timings["build_s"] = time.perf_counter() - t0
 
@@ -647,7 +652,7 @@ def build_correspondence(
             progress("correspondence", it, len(schedule))
         if fourth[it] != fit.system.fourth:
             tb = time.perf_counter()
-            fit.switch(_build_system(source, cfg, fourth[it]), source.triangles)
+            fit.switch(_build_system(source, cfg, fourth[it], adjacency), source.triangles)
             timings["build_s"] += time.perf_counter() - tb
         _run_step(fit, source, surf, cfg, w_c, it == 0, min_cos, solver, names)
     system = fit.system

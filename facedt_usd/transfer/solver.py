@@ -6,8 +6,11 @@ displacements ``u`` (vertices and fourth vertices) minimize
 
     Σ_(s, t) in pairs w_t ‖ A_t u_d - (S_s - I)[d, :] ‖²      (d = x, y, z)
 
-plus, for target triangles no pair covers, ‖A_t u_d‖² (they stay undeformed). The normal matrix
-``AᵀA`` depends only on the target and the map: :class:`TransferSolver` builds and factors it
+plus, for target triangles no pair covers, ‖A_t u_d‖² (they stay undeformed). Each fourth
+vertex enters only its own triangle's rows, so it is eliminated exactly
+(:func:`facedt_usd.transfer.sparse.vertex_gradient_operator`): the unknowns are the target
+vertices alone (a third of the paper's), the solution the same up to round-off. The normal matrix
+depends only on the target and the map: :class:`TransferSolver` builds and factors it
 once and then solves any number of shapes, batched (3 right-hand sides per shape).
 
 Translation: hard anchors (target vertices held at rest, eliminated from the system) fix it;
@@ -29,7 +32,7 @@ import scipy.sparse as sp
 from facedt_usd.errors import TransferError
 from facedt_usd.geometry import deformation_gradients, inverse_frames
 from facedt_usd.mesh import FaceMesh
-from facedt_usd.transfer.sparse import factorize, gradient_operator
+from facedt_usd.transfer.sparse import factorize, vertex_gradient_operator
 
 __all__ = ["TransferSolver"]
 
@@ -99,7 +102,9 @@ class TransferSolver:
         anchors = np.unique(np.asarray([] if anchors is None else anchors, dtype=np.int64))
         if len(anchors) and (anchors.min() < 0 or anchors.max() >= nt):
             raise TransferError(f"anchor ids outside [0, {nt})", prim=names)
-        a, valid = gradient_operator(target.points, target.triangles)
+        # the fourth vertices appear in no term but their triangle's rows: eliminated exactly
+        # (sparse.vertex_gradient_operator), the unknowns are the target vertices alone
+        a, valid, full_diag = vertex_gradient_operator(target.points, target.triangles)
         # every target triangle's goal is the mean affine map of its source partners; target
         # triangles without a partner keep their shape (goal = identity)
         cnt = np.bincount(pairs[:, 1], minlength=tt).astype(np.float64)
@@ -107,16 +112,17 @@ class TransferSolver:
                                   shape=(tt, ts))
         covered = cnt > 0
         rest_tris = np.flatnonzero(~covered & valid)
-        nvar = a.shape[1]
         m = (a.T @ a).tocsr()
         # regularize vertex unknowns of components without any anchor, and unused points
         comp = target.components
         anchored_comp = np.zeros(comp.max() + 1, dtype=bool)
         anchored_comp[comp[anchors]] = True
         weak = ~anchored_comp[comp] | ~target.used_vertices
-        diag_scale = float(np.abs(m.diagonal()).mean()) or 1.0
-        reg = np.zeros(nvar)
-        reg[:nt][weak] = regularization * diag_scale
+        # the scale of the paper's system (vertices and fourth vertices), as before the
+        # elimination: the weights relative to it stay the same
+        diag_scale = float(np.abs(full_diag).mean()) or 1.0
+        reg = np.zeros(nt)
+        reg[weak] = regularization * diag_scale
         self._guides = None
         if guides is not None and len(guides[0]):
             gid, gsv, gbw, gw = (np.asarray(x) for x in guides)
@@ -127,23 +133,22 @@ class TransferSolver:
         self._contacts = None
         if contacts is not None and len(contacts) and contact_weight > 0:
             cw = contact_weight * diag_scale
-            ct = sp.hstack([contacts.target, sp.csr_matrix((len(contacts), nvar - nt))]).tocsr()
+            ct = contacts.target.tocsr()
             m = m + cw * (ct.T @ ct)
             self._contacts = [contacts, cw * ct.T.tocsr()]
         m = (m + sp.diags(reg)).tocsr()
-        free = np.ones(nvar, dtype=bool)
+        free = np.ones(nt, dtype=bool)
         free[anchors] = False
         self._free = np.flatnonzero(free)
         # right-hand sides are built on the free rows only (a row subset of a CSR product is
-        # the same row sums): no (nvar, 3 c) array is made and then cut
+        # the same row sums): no (nt, 3 c) array is made and then cut
         self._a_t = a.T.tocsr()[self._free]
         del a
-        # where each free vertex sits among the free unknowns (the solve's vertex rows)
-        self._free_vertices = self._free[self._free < nt]
+        self._free_vertices = self._free  # the unknowns are the vertices
         self._src_inv = inverse_frames(source.points, source.triangles)
         n_guided = 0 if self._guides is None else int(len(self._guides[0]))
         if self._guides is not None:  # guide rows on the free unknowns (anchored ones drop)
-            pos = np.full(nvar, -1, dtype=np.int64)
+            pos = np.full(nt, -1, dtype=np.int64)
             pos[self._free] = np.arange(len(self._free))
             keep = pos[self._guides[0]] >= 0
             self._guides = [pos[self._guides[0]][keep], self._guides[1][keep],
@@ -170,7 +175,7 @@ class TransferSolver:
                                           ).sum()),
             "solver": self._factor.solver,
         }
-        self._nvar = nvar
+        self._nvar = nt
         log.debug("transfer %s: %s", names, self.stats)
 
     def _rhs(self, deformed: np.ndarray) -> np.ndarray:

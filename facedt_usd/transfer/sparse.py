@@ -21,8 +21,8 @@ import scipy.sparse.linalg as spla
 
 from facedt_usd.geometry import triangle_frames
 
-__all__ = ["gradient_operator", "surface_gradient_operator", "triangle_adjacency",
-           "available_solvers", "factorize", "Factor"]
+__all__ = ["gradient_operator", "vertex_gradient_operator", "surface_gradient_operator",
+           "triangle_adjacency", "available_solvers", "factorize", "Factor"]
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +62,44 @@ def gradient_operator(points: np.ndarray, triangles: np.ndarray):
     a = sp.csr_matrix((v, (r, c)), shape=(3 * t, n + t))
     a.sum_duplicates()
     return a, valid
+
+
+def vertex_gradient_operator(points: np.ndarray, triangles: np.ndarray):
+    """:func:`gradient_operator` with the fourth vertices eliminated exactly, for energies
+    ``‖A x - g‖²`` in which each fourth vertex is free and appears in no other term.
+
+    Fourth vertex ``j`` only enters triangle ``j``'s three rows (column ``c_j``), so its block
+    of ``AᵀA`` is the scalar ``d_j = |c_j|²`` and minimizing over it replaces the triangle's
+    rows by their projection ``P_j = I - c_j c_jᵀ / d_j`` (Botsch et al. 2006 show the same for
+    deformation transfer): ``min over f ‖A [v; f] - g‖² = ‖P (A_v v - g)‖²`` with ``P``
+    block-diagonal and idempotent. So with ``R = P A_v`` the vertex solution of
+    ``RᵀR v = Rᵀ g`` (plus any terms on the vertices alone) is the vertex part of the full
+    solution (equal up to round-off), with a third of the unknowns and the vertices' own
+    sparsity pattern (their one-ring).
+
+    points : (n, 3) float rest positions, triangles : (t, 3) int
+
+    Returns
+    -------
+    R : (3 t, n) csr_matrix
+        ``P A_v``; ``Rᵀ g`` is the reduced right-hand side of goals ``g`` (3 t, k).
+    valid : (t,) bool
+        Triangles with an invertible frame.
+    diagonal : (n + t,) float64
+        The diagonal of the full ``AᵀA`` (vertices then fourth vertices), for scales that
+        should not change with the elimination.
+    """
+    a, valid = gradient_operator(points, triangles)
+    n = len(points)
+    a = a.tocsc()
+    av, af = a[:, :n], a[:, n:]
+    d = np.asarray(af.multiply(af).sum(axis=0)).ravel()  # (t,) |c_j|²
+    dinv = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
+    # P A_v = A_v - A_f D⁻¹ (A_fᵀ A_v): the same pattern as A_v (triangle j's rows and vertices)
+    red = (av - af @ sp.diags(dinv) @ (af.T @ av)).tocsr()
+    red.sum_duplicates()
+    diagonal = np.concatenate([np.asarray(av.multiply(av).sum(axis=0)).ravel(), d])
+    return red, valid, diagonal
 
 
 def surface_gradient_operator(points: np.ndarray, triangles: np.ndarray):

@@ -191,7 +191,9 @@ def test_factor_reuse_matches_refactoring_every_step():
     tgt = FaceMesh.from_triangles(tgt0.points * [1.2, 1.0, 0.9], tgt0.triangles, name="ell")
     dirs = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
     sm, tm = _marker_pairs(src.points, tgt0.points, dirs, dirs)
-    cfg = CorrespondenceConfig(max_distance=0.3)
+    # the paper's unknowns in every step: the w_C = 1 step reuses the w_C = 0 factor
+    cfg = CorrespondenceConfig(max_distance=0.3, fourth_vertex_steps=5,
+                               fourth_vertex_first=False)
     reused = build_correspondence(src, tgt, sm, tm, cfg)
     assert any(s["solve"].startswith("pcg") for s in reused.stats["steps"])
     fresh = build_correspondence(src, tgt, sm, tm, replace(cfg, factor_reuse_ratio=0.0))
@@ -311,8 +313,9 @@ def test_surface_gradient_operator_gives_in_plane_maps():
 
 
 def test_vertex_only_and_fourth_vertex_fits_agree():
-    """The vertex-only fit and the paper's fourth-vertex fit (the default) land on the same
-    surface at nearly the same places (sphere onto an ellipsoid of another topology)."""
+    """The vertex-only fit, the paper's fourth-vertex fit and the default (the paper's unknowns
+    in the soft-marker step only) land on the same surface at nearly the same places (sphere
+    onto an ellipsoid of another topology)."""
     src = icosphere(3, name="ico")
     scale = np.array([1.3, 1.0, 0.85])
     tgt0 = uv_sphere(20, 36)
@@ -321,13 +324,18 @@ def test_vertex_only_and_fourth_vertex_fits_agree():
                      [1, 1, 1], [-1, 1, -1], [1, -1, -1], [-1, -1, 1]], dtype=float)
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     sm, tm = _marker_pairs(src.points, tgt0.points, dirs, dirs)
-    cfg = CorrespondenceConfig(max_distance=0.3)
+    default = CorrespondenceConfig(max_distance=0.3)
+    cfg = replace(default, fourth_vertex_first=False)
     fast = build_correspondence(src, tgt, sm, tm, replace(cfg, fourth_vertex_steps=0))
-    paper = build_correspondence(src, tgt, sm, tm, cfg)
+    paper = build_correspondence(src, tgt, sm, tm, replace(cfg, fourth_vertex_steps=5))
     mixed = build_correspondence(src, tgt, sm, tm, replace(cfg, fourth_vertex_steps=1))
+    first = build_correspondence(src, tgt, sm, tm, default)
     assert fast.stats["unknowns"] == src.n_points - len(sm)
     assert paper.stats["unknowns"] == src.n_points + len(src.triangles) - len(sm)
-    for c in (fast, paper, mixed):
+    # the default's last steps are vertex-only; its first is the paper's (a factor either way)
+    assert first.stats["unknowns"] == fast.stats["unknowns"]
+    assert not np.array_equal(first.deformed_source, fast.deformed_source)
+    for c in (fast, paper, mixed, first):
         r = np.linalg.norm(c.deformed_source / scale, axis=1)
         assert np.abs(r - 1).max() < 0.03
     # the same placement within a fifth of an edge (median; 0.14 here) and half an edge (worst)
@@ -335,8 +343,9 @@ def test_vertex_only_and_fourth_vertex_fits_agree():
                                           - src.points[src.triangles[:, 1]], axis=1)))
     diff = np.linalg.norm(fast.deformed_source - paper.deformed_source, axis=1)
     assert np.median(diff) < 0.2 * edge and diff.max() < 0.5 * edge
-    diff = np.linalg.norm(mixed.deformed_source - paper.deformed_source, axis=1)
-    assert np.median(diff) < 0.2 * edge
+    for c in (mixed, first):
+        diff = np.linalg.norm(c.deformed_source - paper.deformed_source, axis=1)
+        assert np.median(diff) < 0.2 * edge
 
 
 def test_spread_subset_is_even_and_deterministic():

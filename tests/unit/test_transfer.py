@@ -8,7 +8,11 @@ from facedt_usd.geometry import deformation_gradients, fourth_vertices
 from facedt_usd.mesh import FaceMesh
 from facedt_usd.transfer import TransferSolver
 from facedt_usd.transfer.pieces import static_anchors
-from facedt_usd.transfer.sparse import available_solvers, gradient_operator
+from facedt_usd.transfer.sparse import (
+    available_solvers,
+    gradient_operator,
+    vertex_gradient_operator,
+)
 from tests.conftest import grid_triangles
 
 
@@ -171,6 +175,25 @@ def test_gradient_operator_reproduces_affine_maps():
     t = (a @ x).reshape(-1, 3, 3).transpose(0, 2, 1)
     np.testing.assert_allclose(t, deformation_gradients(m.points, q, m.triangles), atol=1e-12)
     assert valid.all()
+
+
+def test_fourth_vertices_eliminated_exactly():
+    """The vertex operator's least-squares solution is the vertex part of the paper's
+    (vertices + fourth vertices), a degenerate triangle (no fourth vertex) included; the
+    diagonal is the full system's."""
+    m = grid(5)
+    tri = np.r_[m.triangles, [[0, 1, 1]]]  # a degenerate triangle: zero rows
+    rng = np.random.default_rng(4)
+    g = rng.normal(size=(3 * len(tri), 3))
+    a, valid = gradient_operator(m.points, tri)
+    r, valid_r, diag = vertex_gradient_operator(m.points, tri)
+    np.testing.assert_array_equal(valid, valid_r)
+    assert r.shape == (3 * len(tri), m.n_points) and not valid[-1]
+    np.testing.assert_allclose(diag, (a.toarray() ** 2).sum(0), rtol=1e-12)
+    keep = np.arange(a.shape[1] - 1)  # without the degenerate triangle's (free) fourth vertex
+    full = np.linalg.lstsq(a.toarray()[:, keep][:, 1:], g, rcond=None)[0]  # vertex 0 held
+    red = np.linalg.lstsq(r.toarray()[:, 1:], g, rcond=None)[0]
+    np.testing.assert_allclose(red, full[:m.n_points - 1], atol=1e-9)
 
 
 def test_guides_pull_vertices_to_their_source_motion():
