@@ -19,7 +19,7 @@ __all__ = [
     "triangle_normals", "vertex_normals", "edge_lengths", "local_edge", "min_altitude",
     "triangle_frames", "inverse_frames", "fourth_vertices", "deformation_gradients",
     "barycentric", "closest_on_triangles", "closest_points_on_mesh", "first_unique_pairs",
-    "spread_subset",
+    "spread_subset", "centroid_radii",
 ]
 
 _DEGENERATE = 1e-14  # frame area below this × (longest edge)² = degenerate triangle
@@ -215,12 +215,14 @@ def closest_on_triangles(p, a, b, c):
 def closest_points_on_mesh(
     query: np.ndarray, query_normals: np.ndarray | None, points: np.ndarray,
     triangles: np.ndarray, tri_normals: np.ndarray, max_distance: float,
-    min_cos: float = 0.0, tree: cKDTree | None = None,
+    min_cos: float = 0.0, tree: cKDTree | None = None, radii: np.ndarray | None = None,
 ):
     """Closest compatible surface point of every query point.
 
     query : (q, 3), query_normals : (q, 3) unit or None (no normal test), points : (n, 3),
-    triangles : (t, 3), tri_normals : (t, 3) unit, tree : cKDTree of the triangle centroids.
+    triangles : (t, 3), tri_normals : (t, 3) unit, tree : cKDTree of the triangle centroids,
+    radii : (t,) :func:`centroid_radii` of the triangles (with ``tree``, when the caller keeps
+    them for many searches on one surface).
 
     Returns
     -------
@@ -228,11 +230,17 @@ def closest_points_on_mesh(
     (inf when none). A candidate (one of the 12 triangles with the nearest centroids) is
     compatible when its normal makes an angle below ``arccos(min_cos)`` with the query normal
     and it lies within ``max_distance``.
+
+    The exact point-triangle test runs on the nearest few candidates first and then only on
+    the candidates whose distance bound (centroid distance minus the triangle's radius about
+    its centroid) does not exceed the best distance found: the same result as testing all 12.
     """
     q = np.asarray(query, dtype=np.float64)
     if tree is None:
         tree = cKDTree(points[triangles].mean(axis=1))
     k = min(_CANDIDATES, len(triangles))
+    if radii is None and len(q) * k >= 2 * len(triangles):  # cheap next to the tests saved
+        radii = centroid_radii(points, triangles, tree.data)
     closest = np.empty((len(q), 3))
     triangle = np.empty(len(q), dtype=np.int64)
     distance = np.empty(len(q))
@@ -242,30 +250,70 @@ def closest_points_on_mesh(
         hi = min(lo + _BLOCK, len(q))
         qn = None if query_normals is None else query_normals[lo:hi]
         closest[lo:hi], triangle[lo:hi], distance[lo:hi] = _closest_block(
-            q[lo:hi], qn, points, triangles, tri_normals, max_distance, min_cos, tree, k)
+            q[lo:hi], qn, points, triangles, tri_normals, max_distance, min_cos, tree, k, radii)
     return closest, triangle, distance
 
 
+def centroid_radii(points: np.ndarray, triangles: np.ndarray, centroids: np.ndarray):
+    """(t,) float64 distance from each triangle's centroid (t, 3) to its farthest corner."""
+    c = np.asarray(centroids, dtype=np.float64)
+    r = np.zeros(len(triangles))
+    for i in range(3):
+        r = np.maximum(r, np.linalg.norm(points[triangles[:, i]] - c, axis=1))
+    return r
+
+
+_FIRST = 3  # candidates every query tests exactly before the distance bounds prune the rest
+
+
 def _closest_block(q, query_normals, points, triangles, tri_normals, max_distance, min_cos,
-                   tree, k):
+                   tree, k, radii=None):
     """:func:`closest_points_on_mesh` for one block of queries."""
-    _, cand = tree.query(q, k=k)
-    cand = cand.reshape(len(q), k)
-    qq = np.repeat(q, k, axis=0)
+    dc, cand = tree.query(q, k=k)
+    dc, cand = dc.reshape(len(q), k), cand.reshape(len(q), k)
     cf = cand.ravel()
-    tri = triangles[cf]
-    cp = closest_on_triangles(qq, points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]])
-    dist = np.linalg.norm(cp - qq, axis=1).reshape(len(q), k)
-    ok = dist <= max_distance
+    ok = np.ones((len(q), k), dtype=bool)
     if query_normals is not None:
         cos = (np.repeat(query_normals, k, axis=0) * tri_normals[cf]).sum(1).reshape(len(q), k)
         ok &= cos > min_cos
+    dist = np.full((len(q), k), np.inf)
+    cp = np.empty((len(q), k, 3))  # read only where tested
+
+    def test(mask):
+        """Exact distances of the (query, candidate) pairs in ``mask`` (q, k)."""
+        qi, ci = np.nonzero(mask)
+        tri = triangles[cand[qi, ci]]
+        pq = q[qi]
+        c = closest_on_triangles(pq, points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]])
+        cp[qi, ci] = c
+        dist[qi, ci] = np.linalg.norm(c - pq, axis=1)
+
+    if radii is None or k <= _FIRST:
+        test(ok)
+    else:
+        first = ok.copy()
+        first[:, _FIRST:] = False
+        test(first)
+        best = np.where(dist <= max_distance, dist, np.inf).min(axis=1)
+        reach = np.minimum(best, max_distance)
+        bound = dc - radii[cand]
+        # a candidate whose bound exceeds the best distance cannot be nearer (nor tie: the
+        # margin covers the rounding of the bound)
+        margin = 1e-9 * (dc + radii[cand]) + 1e-300
+        rest = ok & ~first & (bound <= reach[:, None] + margin)
+        test(rest)
+    ok &= dist <= max_distance
     dist_ok = np.where(ok, dist, np.inf)
     best = np.argmin(dist_ok, axis=1)
     rows = np.arange(len(q))
     distance = dist_ok[rows, best]
     found = np.isfinite(distance)
-    closest = cp.reshape(len(q), k, 3)[rows, best]
+    # a query with no compatible candidate gets the point on its nearest-centroid candidate
+    # (as when every candidate was tested)
+    none = np.zeros((len(q), k), dtype=bool)
+    none[:, 0] = ~found & ~np.isfinite(dist[:, 0])
+    test(none)
+    closest = cp[rows, best]
     triangle = np.where(found, cand[rows, best], -1).astype(np.int64)
     return closest, triangle, distance
 

@@ -12,10 +12,11 @@ triangles too); source marker vertex ``k`` is held on (near) target marker verte
 is minimized first with ``w_C = 0`` and then once per entry of the ``w_C`` schedule, with the
 closest points recomputed each time. Vertex-only steps (``fourth_vertex_steps`` below the
 schedule's length; the default: every closest-point step, the soft-marker ``w_C = 0`` step on
-the paper's unknowns by ``fourth_vertex_first``) take each triangle's in-plane affine map (:func:`~facedt_usd.transfer.sparse.surface_gradient_operator`) and measure
-both terms on the displacement's gradient, so the rest shape is the exact minimum: a third of
-the unknowns and a sparser matrix, about 5x cheaper to factor (docs/transfer.md has what it
-costs in accuracy). ``w_C`` only adds to the diagonal of the vertex block,
+the paper's unknowns by ``fourth_vertex_first``) take each triangle's in-plane affine map
+(:func:`~facedt_usd.transfer.sparse.surface_gradient_operator`) and measure both terms on the
+displacement's gradient, so the rest shape is the exact minimum: a third of the unknowns and a
+sparser matrix, about 5x cheaper to factor (docs/transfer.md and docs/performance.md have what
+it costs in accuracy). ``w_C`` only adds to the diagonal of the vertex block,
 so the normal matrix's structure and its smoothness/identity part are built once; each step
 only adds a diagonal. A step whose ``w_C`` is at most ``factor_reuse_ratio`` × the last factored
 one (or below 1 % of the mean diagonal after the ``w_C = 0`` factor) is solved by block CG
