@@ -62,6 +62,7 @@ from facedt_usd.config import CorrespondenceConfig
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.geometry import (
     barycentric,
+    centroid_radii,
     closest_points_on_mesh,
     edge_lengths,
     fourth_vertices,
@@ -399,6 +400,7 @@ class _Surface:
 
     points : (nt, 3); tvalid : (tt,) triangles with a non-zero area; tri : (tv, 3) those;
     normals : (tv, 3) unit; tree : cKDTree of their centroids; vertex_normals : (nt, 3);
+    radii : (tv,) their :func:`~facedt_usd.geometry.centroid_radii` (the closest-point bounds);
     spread : (r,) int64 the target vertices whose symmetric rows pull (``symmetric_cell``).
     """
 
@@ -408,6 +410,7 @@ class _Surface:
     normals: np.ndarray
     tree: cKDTree
     vertex_normals: np.ndarray
+    radii: np.ndarray
     spread: np.ndarray | None = None  # target vertices of the symmetric rows (chosen once)
 
 
@@ -415,8 +418,9 @@ def _target_surface(target: FaceMesh) -> _Surface:
     tpts, ttri = target.points, target.triangles
     tvalid = np.linalg.norm(triangle_normals(tpts, ttri, normalize=False), axis=1) > 0
     ttri_v = ttri[tvalid]
-    return _Surface(tpts, tvalid, ttri_v, triangle_normals(tpts, ttri_v),
-                    cKDTree(tpts[ttri_v].mean(1)), target.vertex_normals(tpts))
+    tree = cKDTree(tpts[ttri_v].mean(1))
+    return _Surface(tpts, tvalid, ttri_v, triangle_normals(tpts, ttri_v), tree,
+                    target.vertex_normals(tpts), centroid_radii(tpts, ttri_v, tree.data))
 
 
 class _Fit:
@@ -485,7 +489,7 @@ def _closest_terms(fit: _Fit, source: FaceMesh, surf: _Surface, cfg, w_c, min_co
         vn = source.vertex_normals(fit.x[:ns])
         cp, ctri, cd = closest_points_on_mesh(
             fit.x[:ns], vn, surf.points, surf.tri, surf.normals, cfg.max_distance, min_cos,
-            surf.tree)
+            surf.tree, surf.radii)
         ok = ctri >= 0
         diag[:ns][ok] += w_c
         rhs_c[:ns][ok] += w_c * cp[ok]
@@ -517,9 +521,10 @@ def _symmetric_terms(fit: _Fit, source: FaceMesh, surf: _Surface, cfg, w_c, min_
     return mat, rhs, pmat.shape[0]
 
 
-def _solve_step(fit: _Fit, mat, rhs, w_c, cfg, solver, names):
+def _solve_step(fit: _Fit, mat, rhs, w_c, cfg, solver, names, solve=True):
     """Solve one step: CG preconditioned with the last factor when ``w_c`` is close enough to
-    the last factored weight, else a new factorization. Returns (x_free, how)."""
+    the last factored weight, else a new factorization. Returns (x_free, how); x_free is None
+    with ``solve=False`` (only the factor is wanted: the soft-marker step solves itself)."""
     tf = time.perf_counter()
     xf, how = None, "factor"
     ratio = cfg.factor_reuse_ratio
@@ -543,7 +548,7 @@ def _solve_step(fit: _Fit, mat, rhs, w_c, cfg, solver, names):
             ) from exc
         fit.times["factorize_s"] += time.perf_counter() - tf
         ts_ = time.perf_counter()
-        xf = fit.fac.solve(rhs)
+        xf = fit.fac.solve(rhs) if solve else None
         fit.times["solve_s"] += time.perf_counter() - ts_
         fit.prev_w = w_c
     else:
@@ -564,8 +569,10 @@ def _run_step(fit: _Fit, source, surf, cfg, w_c, first, min_cos, solver, names):
         # symmetric closest points: the target's vertices pull the fitted source surface too
         # (rows inside source triangles: within the existing sparsity pattern)
         mat, rhs, n_rev = _symmetric_terms(fit, source, surf, cfg, w_c, min_cos, mat, rhs)
-    xf, how = _solve_step(fit, mat, rhs, w_c, cfg, solver, names)
-    if first and cfg.marker_softness > 0:
+    soft = first and cfg.marker_softness > 0
+    xf, how = _solve_step(fit, mat, rhs, w_c, cfg, solver, names, solve=not soft)
+    if soft:
+        ts_ = time.perf_counter()
         fit.x_fixed, xf, fit.moved = _soft_markers(
             fit.fac, system.base, fit.free, fit.sm, system.b_base, fit.x_fixed, surf.points,
             surf.tri, surf.normals, surf.tree, min_cos, cfg.marker_softness)
@@ -573,6 +580,7 @@ def _run_step(fit: _Fit, source, surf, cfg, w_c, first, min_cos, solver, names):
         fit.coupling = system.base[fit.free][:, fit.sm] @ fit.x_fixed
         rhs = system.b_base[fit.free] - fit.coupling
         fit.x[fit.sm] = fit.x_fixed
+        fit.times["solve_s"] += time.perf_counter() - ts_
     if not np.isfinite(xf).all():
         raise CorrespondenceError(
             f"the correspondence solve gave non-finite positions at w_C = {w_c}; the source "
