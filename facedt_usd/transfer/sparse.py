@@ -89,16 +89,26 @@ def vertex_gradient_operator(points: np.ndarray, triangles: np.ndarray):
         The diagonal of the full ``AᵀA`` (vertices then fourth vertices), for scales that
         should not change with the elimination.
     """
-    a, valid = gradient_operator(points, triangles)
-    n = len(points)
-    a = a.tocsc()
-    av, af = a[:, :n], a[:, n:]
-    d = np.asarray(af.multiply(af).sum(axis=0)).ravel()  # (t,) |c_j|²
+    pts = np.asarray(points, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    n, t = len(pts), len(tri)
+    frames, valid = triangle_frames(pts, tri)
+    winv = np.zeros((t, 3, 3))
+    if valid.any():
+        winv[valid] = np.linalg.inv(frames[valid])
+    # as gradient_operator: row (j, k) is sum_m W[m, k] (x_{m+1} - x_1), m over (v2, v3, v4);
+    # B (t, k, 3) its coefficients on (v1, v2, v3), c (t, k) the fourth vertex's
+    b = np.stack([-winv.sum(axis=1), winv[:, 0], winv[:, 1]], axis=2)
+    c = winv[:, 2]
+    d = (c * c).sum(axis=1)  # (t,) |c_j|², the fourth vertex's diagonal
     dinv = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
-    # P A_v = A_v - A_f D⁻¹ (A_fᵀ A_v): the same pattern as A_v (triangle j's rows and vertices)
-    red = (av - af @ sp.diags(dinv) @ (af.T @ av)).tocsr()
+    r = b - c[:, :, None] * (np.einsum("tk,tkv->tv", c, b) * dinv[:, None])[:, None, :]
+    cols = np.repeat(tri[:, None, :], 3, axis=1)  # (t, k, 3)
+    red = sp.csr_matrix((r.ravel(), cols.ravel(), np.arange(0, 9 * t + 1, 3)),
+                        shape=(3 * t, n))
     red.sum_duplicates()
-    diagonal = np.concatenate([np.asarray(av.multiply(av).sum(axis=0)).ravel(), d])
+    diagonal = np.concatenate([np.bincount(tri.ravel(), weights=(b * b).sum(axis=1).ravel(),
+                                           minlength=n), d])
     return red, valid, diagonal
 
 
