@@ -239,7 +239,7 @@ def closest_points_on_mesh(
     if tree is None:
         tree = cKDTree(points[triangles].mean(axis=1))
     k = min(_CANDIDATES, len(triangles))
-    if radii is None and len(q) * k >= 2 * len(triangles):  # cheap next to the tests saved
+    if radii is None and len(q) * k >= len(triangles):  # cheap next to the tests saved
         radii = centroid_radii(points, triangles, tree.data)
     closest = np.empty((len(q), 3))
     triangle = np.empty(len(q), dtype=np.int64)
@@ -271,17 +271,18 @@ def _closest_block(q, query_normals, points, triangles, tri_normals, max_distanc
     """:func:`closest_points_on_mesh` for one block of queries."""
     dc, cand = tree.query(q, k=k)
     dc, cand = dc.reshape(len(q), k), cand.reshape(len(q), k)
-    cf = cand.ravel()
-    ok = np.ones((len(q), k), dtype=bool)
-    if query_normals is not None:
-        cos = (np.repeat(query_normals, k, axis=0) * tri_normals[cf]).sum(1).reshape(len(q), k)
-        ok &= cos > min_cos
+    ok = np.zeros((len(q), k), dtype=bool)  # compatible normal; set where looked at
     dist = np.full((len(q), k), np.inf)
     cp = np.empty((len(q), k, 3))  # read only where tested
 
     def test(mask):
-        """Exact distances of the (query, candidate) pairs in ``mask`` (q, k)."""
+        """Exact distances of the compatible (query, candidate) pairs in ``mask`` (q, k)."""
         qi, ci = np.nonzero(mask)
+        if query_normals is not None:
+            cos = (query_normals[qi] * tri_normals[cand[qi, ci]]).sum(1)
+            keep = cos > min_cos
+            qi, ci = qi[keep], ci[keep]
+        ok[qi, ci] = True
         tri = triangles[cand[qi, ci]]
         pq = q[qi]
         c = closest_on_triangles(pq, points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]])
@@ -289,10 +290,10 @@ def _closest_block(q, query_normals, points, triangles, tri_normals, max_distanc
         dist[qi, ci] = np.linalg.norm(c - pq, axis=1)
 
     if radii is None or k <= _FIRST:
-        test(ok)
+        test(np.ones((len(q), k), dtype=bool))
     else:
-        first = ok.copy()
-        first[:, _FIRST:] = False
+        first = np.zeros((len(q), k), dtype=bool)
+        first[:, :_FIRST] = True
         test(first)
         best = np.where(dist <= max_distance, dist, np.inf).min(axis=1)
         reach = np.minimum(best, max_distance)
@@ -300,7 +301,7 @@ def _closest_block(q, query_normals, points, triangles, tri_normals, max_distanc
         # a candidate whose bound exceeds the best distance cannot be nearer (nor tie: the
         # margin covers the rounding of the bound)
         margin = 1e-9 * (dc + radii[cand]) + 1e-300
-        rest = ok & ~first & (bound <= reach[:, None] + margin)
+        rest = ~first & (bound <= reach[:, None] + margin)
         test(rest)
     ok &= dist <= max_distance
     dist_ok = np.where(ok, dist, np.inf)
@@ -310,9 +311,11 @@ def _closest_block(q, query_normals, points, triangles, tri_normals, max_distanc
     found = np.isfinite(distance)
     # a query with no compatible candidate gets the point on its nearest-centroid candidate
     # (as when every candidate was tested)
-    none = np.zeros((len(q), k), dtype=bool)
-    none[:, 0] = ~found & ~np.isfinite(dist[:, 0])
-    test(none)
+    none = np.flatnonzero(~found & ~np.isfinite(dist[:, 0]))
+    if len(none):
+        tri = triangles[cand[none, 0]]
+        cp[none, 0] = closest_on_triangles(q[none], points[tri[:, 0]], points[tri[:, 1]],
+                                           points[tri[:, 2]])
     closest = cp[rows, best]
     triangle = np.where(found, cand[rows, best], -1).astype(np.int64)
     return closest, triangle, distance
