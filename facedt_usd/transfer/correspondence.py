@@ -456,16 +456,22 @@ class _Fit:
         self.base_ff = base[self.free][:, self.free].tocsc()
         self.coupling = base[self.free][:, ids] @ pos  # (nfree, 3)
 
-    def switch(self, system: _System, triangles):
+    def switch(self, system: _System, triangles, eliminate=True):
         """Carry the fit over to ``system`` (the same vertices, fourth vertices added from
-        the current surface or dropped); the held markers stay eliminated."""
+        the current surface or dropped); the held markers stay eliminated (``eliminate=False``
+        when :meth:`release` follows at once and eliminates them itself)."""
         ns = system.ns
         xv = self.x[:ns]
         self.system = system
         self.x = np.concatenate([xv, fourth_vertices(xv, triangles)]) if system.fourth \
             else xv.copy()
-        self._eliminate(self.fixed_ids, self.fixed_x)
+        if eliminate:
+            self._eliminate(self.fixed_ids, self.fixed_x)
         self.fac, self.prev_w = None, 0.0
+
+    def releases_at(self, w_c: float) -> bool:
+        """Whether the step at weight ``w_c`` releases the markers not held."""
+        return w_c > 0 and self.rel_x is None and len(self.rel_ids) > 0
 
     def release(self):
         """The markers not held become unknowns from the first closest-point step on."""
@@ -559,7 +565,7 @@ def _solve_step(fit: _Fit, mat, rhs, w_c, cfg, solver, names, solve=True):
 def _run_step(fit: _Fit, source, surf, cfg, w_c, first, min_cos, solver, names):
     """One entry of the ``w_C`` schedule: closest points, assembly, solve, bookkeeping."""
     system = fit.system
-    if w_c > 0 and fit.rel_x is None and len(fit.rel_ids):
+    if fit.releases_at(w_c):
         fit.release()
     diag, rhs_c, matched, mean_d = _closest_terms(fit, source, surf, cfg, w_c, min_cos)
     mat = (fit.base_ff + sp.diags(diag[fit.free])).tocsr() if w_c > 0 else fit.base_ff
@@ -661,7 +667,8 @@ def build_correspondence(
             progress("correspondence", it, len(schedule))
         if fourth[it] != fit.system.fourth:
             tb = time.perf_counter()
-            fit.switch(_build_system(source, cfg, fourth[it], adjacency), source.triangles)
+            fit.switch(_build_system(source, cfg, fourth[it], adjacency), source.triangles,
+                       eliminate=not fit.releases_at(w_c))
             timings["build_s"] += time.perf_counter() - tb
         _run_step(fit, source, surf, cfg, w_c, it == 0, min_cos, solver, names)
     system = fit.system
