@@ -39,7 +39,6 @@ __all__ = ["TransferSolver"]
 log = logging.getLogger(__name__)
 
 _CHUNK = 8  # shapes per batched solve (bounds memory: 3 * 8 right-hand sides)
-_GOAL_VALUES = 1 << 22  # per-triangle goal values built at once (32 MB of float64)
 _THREADS = max(1, min(2, os.cpu_count() or 1))  # right-hand-side builders
 
 
@@ -142,8 +141,12 @@ class TransferSolver:
         self._free = np.flatnonzero(free)
         # right-hand sides are built on the free rows only (a row subset of a CSR product is
         # the same row sums): no (nt, 3 c) array is made and then cut
-        self._a_t = a.T.tocsr()[self._free]
-        del a
+        # one operator from the source triangles' gradients to the right-hand side: the
+        # (free rows of) Rᵀ times the partner mean, so no per-target-triangle goals are built
+        # (a target finer than the source has many triangles per source triangle)
+        avg3 = sp.kron(self._avg, sp.eye(3), format="csr")  # rows 3 t + k, columns 3 s + k
+        self._rhs_op = (a.T.tocsr()[self._free] @ avg3).tocsr()
+        del a, avg3
         self._free_vertices = self._free  # the unknowns are the vertices
         self._src_inv = inverse_frames(source.points, source.triangles)
         n_guided = 0 if self._guides is None else int(len(self._guides[0]))
@@ -184,17 +187,8 @@ class TransferSolver:
                                   self._src_inv)
         s -= np.eye(3)
         nc, ts = s.shape[:2]
-        tt = self._avg.shape[0]
-        b = np.empty((self._a_t.shape[0], nc * 3))
-        # a few shapes at a time, so the per-target-triangle goals (tt, 9 per shape) stay
-        # within _GOAL_VALUES; every column is the same sum whatever the grouping
-        step = max(1, min(nc, _GOAL_VALUES // max(1, 9 * tt)))
-        for c0 in range(0, nc, step):
-            k = min(step, nc - c0)
-            # (ts, 3 k, c, 3 d) -> mean over partners -> rows 3 t + k, columns (c, d)
-            g = self._avg @ s[c0:c0 + k].transpose(1, 3, 0, 2).reshape(ts, -1)
-            b[:, 3 * c0:3 * (c0 + k)] = self._a_t @ g.reshape(-1, k * 3)
-            del g
+        # (c, ts, d, k) -> rows 3 s + k, columns (c, d)
+        b = self._rhs_op @ s.transpose(1, 3, 0, 2).reshape(3 * ts, nc * 3)
         if self._guides is not None:
             gid, gsv, gbw = self._guides
             off = deformed[:, gsv] - self.source.points[gsv]  # (c, h, 3, 3)
