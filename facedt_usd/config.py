@@ -192,7 +192,7 @@ class CorrespondenceConfig:
         reaching the crown, docs/transfer.md); the closest-point steps after it lock the
         tangential placement it chose, and vertex-only they give the same errors (ICT 10k and
         Blender-style re-mesh, MakeHuman: docs/performance.md) in 0.6x the time of the paper's
-        unknowns in every step (8.7k case: 2.8-3.2 instead of 4.6-6.0 CPU s). With
+        unknowns in every step (8.7k case: 2.5-3.3 instead of 4.7-7.0 CPU s, the same runs). With
         ``fourth_vertex_steps = 0`` and False: every step vertex-only (2.3-2.9 CPU s, the
         trade-offs measured in docs/transfer.md).
     symmetric_cell : float
