@@ -11,11 +11,12 @@ triangles too); source marker vertex ``k`` is held on (near) target marker verte
 
 is minimized first with ``w_C = 0`` and then once per entry of the ``w_C`` schedule, with the
 closest points recomputed each time. Vertex-only steps (``fourth_vertex_steps`` below the
-schedule's length; the default is the paper's unknowns in every step) take each triangle's
-in-plane affine map (:func:`~facedt_usd.transfer.sparse.surface_gradient_operator`) and measure
-both terms on the displacement's gradient, so the rest shape is the exact minimum: a third of
-the unknowns and a sparser matrix, about 5x cheaper to factor (docs/transfer.md has what it
-costs in accuracy). ``w_C`` only adds to the diagonal of the vertex block,
+schedule's length; the default: every closest-point step, the soft-marker ``w_C = 0`` step on
+the paper's unknowns by ``fourth_vertex_first``) take each triangle's in-plane affine map
+(:func:`~facedt_usd.transfer.sparse.surface_gradient_operator`) and measure both terms on the
+displacement's gradient, so the rest shape is the exact minimum: a third of the unknowns and a
+sparser matrix, about 5x cheaper to factor (docs/transfer.md and docs/performance.md have what
+it costs in accuracy). ``w_C`` only adds to the diagonal of the vertex block,
 so the normal matrix's structure and its smoothness/identity part are built once; each step
 only adds a diagonal. A step whose ``w_C`` is at most ``factor_reuse_ratio`` × the last factored
 one (or below 1 % of the mean diagonal after the ``w_C = 0`` factor) is solved by block CG
@@ -61,6 +62,7 @@ from facedt_usd.config import CorrespondenceConfig
 from facedt_usd.errors import CorrespondenceError
 from facedt_usd.geometry import (
     barycentric,
+    centroid_radii,
     closest_points_on_mesh,
     edge_lengths,
     fourth_vertices,
@@ -352,15 +354,17 @@ class _System:
     fourth: bool = True
 
 
-def _build_system(source: FaceMesh, cfg: CorrespondenceConfig, fourth: bool = True) -> _System:
+def _build_system(source: FaceMesh, cfg: CorrespondenceConfig, fourth: bool = True,
+                  adjacency: np.ndarray | None = None) -> _System:
     """Smoothness and identity blocks of the energy over the source's vertices + fourth
     vertices (Sumner & Popović §5), or over the vertices alone with the in-plane maps of
-    :func:`~facedt_usd.transfer.sparse.surface_gradient_operator` (``fourth=False``)."""
+    :func:`~facedt_usd.transfer.sparse.surface_gradient_operator` (``fourth=False``).
+    ``adjacency``: the source's :func:`triangle_adjacency` when the caller has it."""
     ps, ts = source.points, source.triangles
     ns, nts = len(ps), len(ts)
     nvar = ns + nts if fourth else ns
     a, valid = (gradient_operator if fourth else surface_gradient_operator)(ps, ts)
-    adj = triangle_adjacency(ts)
+    adj = triangle_adjacency(ts) if adjacency is None else adjacency
     adj = adj[valid[adj[:, 0]] & valid[adj[:, 1]]]
     na = len(adj)
     diff = sp.csr_matrix(
@@ -396,6 +400,7 @@ class _Surface:
 
     points : (nt, 3); tvalid : (tt,) triangles with a non-zero area; tri : (tv, 3) those;
     normals : (tv, 3) unit; tree : cKDTree of their centroids; vertex_normals : (nt, 3);
+    radii : (tv,) their :func:`~facedt_usd.geometry.centroid_radii` (the closest-point bounds);
     spread : (r,) int64 the target vertices whose symmetric rows pull (``symmetric_cell``).
     """
 
@@ -405,6 +410,7 @@ class _Surface:
     normals: np.ndarray
     tree: cKDTree
     vertex_normals: np.ndarray
+    radii: np.ndarray
     spread: np.ndarray | None = None  # target vertices of the symmetric rows (chosen once)
 
 
@@ -412,8 +418,9 @@ def _target_surface(target: FaceMesh) -> _Surface:
     tpts, ttri = target.points, target.triangles
     tvalid = np.linalg.norm(triangle_normals(tpts, ttri, normalize=False), axis=1) > 0
     ttri_v = ttri[tvalid]
-    return _Surface(tpts, tvalid, ttri_v, triangle_normals(tpts, ttri_v),
-                    cKDTree(tpts[ttri_v].mean(1)), target.vertex_normals(tpts))
+    tree = cKDTree(tpts[ttri_v].mean(1))
+    return _Surface(tpts, tvalid, ttri_v, triangle_normals(tpts, ttri_v), tree,
+                    target.vertex_normals(tpts), centroid_radii(tpts, ttri_v, tree.data))
 
 
 class _Fit:
@@ -449,16 +456,22 @@ class _Fit:
         self.base_ff = base[self.free][:, self.free].tocsc()
         self.coupling = base[self.free][:, ids] @ pos  # (nfree, 3)
 
-    def switch(self, system: _System, triangles):
+    def switch(self, system: _System, triangles, eliminate=True):
         """Carry the fit over to ``system`` (the same vertices, fourth vertices added from
-        the current surface or dropped); the held markers stay eliminated."""
+        the current surface or dropped); the held markers stay eliminated (``eliminate=False``
+        when :meth:`release` follows at once and eliminates them itself)."""
         ns = system.ns
         xv = self.x[:ns]
         self.system = system
         self.x = np.concatenate([xv, fourth_vertices(xv, triangles)]) if system.fourth \
             else xv.copy()
-        self._eliminate(self.fixed_ids, self.fixed_x)
+        if eliminate:
+            self._eliminate(self.fixed_ids, self.fixed_x)
         self.fac, self.prev_w = None, 0.0
+
+    def releases_at(self, w_c: float) -> bool:
+        """Whether the step at weight ``w_c`` releases the markers not held."""
+        return w_c > 0 and self.rel_x is None and len(self.rel_ids) > 0
 
     def release(self):
         """The markers not held become unknowns from the first closest-point step on."""
@@ -482,7 +495,7 @@ def _closest_terms(fit: _Fit, source: FaceMesh, surf: _Surface, cfg, w_c, min_co
         vn = source.vertex_normals(fit.x[:ns])
         cp, ctri, cd = closest_points_on_mesh(
             fit.x[:ns], vn, surf.points, surf.tri, surf.normals, cfg.max_distance, min_cos,
-            surf.tree)
+            surf.tree, surf.radii)
         ok = ctri >= 0
         diag[:ns][ok] += w_c
         rhs_c[:ns][ok] += w_c * cp[ok]
@@ -514,9 +527,10 @@ def _symmetric_terms(fit: _Fit, source: FaceMesh, surf: _Surface, cfg, w_c, min_
     return mat, rhs, pmat.shape[0]
 
 
-def _solve_step(fit: _Fit, mat, rhs, w_c, cfg, solver, names):
+def _solve_step(fit: _Fit, mat, rhs, w_c, cfg, solver, names, solve=True):
     """Solve one step: CG preconditioned with the last factor when ``w_c`` is close enough to
-    the last factored weight, else a new factorization. Returns (x_free, how)."""
+    the last factored weight, else a new factorization. Returns (x_free, how); x_free is None
+    with ``solve=False`` (only the factor is wanted: the soft-marker step solves itself)."""
     tf = time.perf_counter()
     xf, how = None, "factor"
     ratio = cfg.factor_reuse_ratio
@@ -540,7 +554,7 @@ def _solve_step(fit: _Fit, mat, rhs, w_c, cfg, solver, names):
             ) from exc
         fit.times["factorize_s"] += time.perf_counter() - tf
         ts_ = time.perf_counter()
-        xf = fit.fac.solve(rhs)
+        xf = fit.fac.solve(rhs) if solve else None
         fit.times["solve_s"] += time.perf_counter() - ts_
         fit.prev_w = w_c
     else:
@@ -551,7 +565,7 @@ def _solve_step(fit: _Fit, mat, rhs, w_c, cfg, solver, names):
 def _run_step(fit: _Fit, source, surf, cfg, w_c, first, min_cos, solver, names):
     """One entry of the ``w_C`` schedule: closest points, assembly, solve, bookkeeping."""
     system = fit.system
-    if w_c > 0 and fit.rel_x is None and len(fit.rel_ids):
+    if fit.releases_at(w_c):
         fit.release()
     diag, rhs_c, matched, mean_d = _closest_terms(fit, source, surf, cfg, w_c, min_cos)
     mat = (fit.base_ff + sp.diags(diag[fit.free])).tocsr() if w_c > 0 else fit.base_ff
@@ -561,8 +575,10 @@ def _run_step(fit: _Fit, source, surf, cfg, w_c, first, min_cos, solver, names):
         # symmetric closest points: the target's vertices pull the fitted source surface too
         # (rows inside source triangles: within the existing sparsity pattern)
         mat, rhs, n_rev = _symmetric_terms(fit, source, surf, cfg, w_c, min_cos, mat, rhs)
-    xf, how = _solve_step(fit, mat, rhs, w_c, cfg, solver, names)
-    if first and cfg.marker_softness > 0:
+    soft = first and cfg.marker_softness > 0
+    xf, how = _solve_step(fit, mat, rhs, w_c, cfg, solver, names, solve=not soft)
+    if soft:
+        ts_ = time.perf_counter()
         fit.x_fixed, xf, fit.moved = _soft_markers(
             fit.fac, system.base, fit.free, fit.sm, system.b_base, fit.x_fixed, surf.points,
             surf.tri, surf.normals, surf.tree, min_cos, cfg.marker_softness)
@@ -570,6 +586,7 @@ def _run_step(fit: _Fit, source, surf, cfg, w_c, first, min_cos, solver, names):
         fit.coupling = system.base[fit.free][:, fit.sm] @ fit.x_fixed
         rhs = system.b_base[fit.free] - fit.coupling
         fit.x[fit.sm] = fit.x_fixed
+        fit.times["solve_s"] += time.perf_counter() - ts_
     if not np.isfinite(xf).all():
         raise CorrespondenceError(
             f"the correspondence solve gave non-finite positions at w_C = {w_c}; the source "
@@ -635,8 +652,11 @@ def build_correspondence(
     t0 = time.perf_counter()
     schedule = (0.0,) + tuple(float(w) for w in cfg.closest_weights)
     # the last fourth_vertex_steps steps on the paper's system, the steps before vertex-only
-    fourth = [it >= len(schedule) - cfg.fourth_vertex_steps for it in range(len(schedule))]
-    system = _build_system(source, cfg, fourth[0])
+    # (and the soft-marker w_C = 0 step with fourth_vertex_first)
+    fourth = [it >= len(schedule) - cfg.fourth_vertex_steps or (it == 0 and cfg.fourth_vertex_first)
+              for it in range(len(schedule))]
+    adjacency = triangle_adjacency(source.triangles)  # both kinds of system use it
+    system = _build_system(source, cfg, fourth[0], adjacency)
     fit = _Fit(system, sm, target.points[tm], hold)
     timings["build_s"] = time.perf_counter() - t0
 
@@ -647,7 +667,8 @@ def build_correspondence(
             progress("correspondence", it, len(schedule))
         if fourth[it] != fit.system.fourth:
             tb = time.perf_counter()
-            fit.switch(_build_system(source, cfg, fourth[it]), source.triangles)
+            fit.switch(_build_system(source, cfg, fourth[it], adjacency), source.triangles,
+                       eliminate=not fit.releases_at(w_c))
             timings["build_s"] += time.perf_counter() - tb
         _run_step(fit, source, surf, cfg, w_c, it == 0, min_cos, solver, names)
     system = fit.system

@@ -21,8 +21,8 @@ import scipy.sparse.linalg as spla
 
 from facedt_usd.geometry import triangle_frames
 
-__all__ = ["gradient_operator", "surface_gradient_operator", "triangle_adjacency",
-           "available_solvers", "factorize", "Factor"]
+__all__ = ["gradient_operator", "vertex_gradient_operator", "surface_gradient_operator",
+           "triangle_adjacency", "available_solvers", "factorize", "Factor"]
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +62,54 @@ def gradient_operator(points: np.ndarray, triangles: np.ndarray):
     a = sp.csr_matrix((v, (r, c)), shape=(3 * t, n + t))
     a.sum_duplicates()
     return a, valid
+
+
+def vertex_gradient_operator(points: np.ndarray, triangles: np.ndarray):
+    """:func:`gradient_operator` with the fourth vertices eliminated exactly, for energies
+    ``‖A x - g‖²`` in which each fourth vertex is free and appears in no other term.
+
+    Fourth vertex ``j`` only enters triangle ``j``'s three rows (column ``c_j``), so its block
+    of ``AᵀA`` is the scalar ``d_j = |c_j|²`` and minimizing over it replaces the triangle's
+    rows by their projection ``P_j = I - c_j c_jᵀ / d_j`` (Botsch et al. 2006 show the same for
+    deformation transfer): ``min over f ‖A [v; f] - g‖² = ‖P (A_v v - g)‖²`` with ``P``
+    block-diagonal and idempotent. So with ``R = P A_v`` the vertex solution of
+    ``RᵀR v = Rᵀ g`` (plus any terms on the vertices alone) is the vertex part of the full
+    solution (equal up to round-off), with a third of the unknowns and the vertices' own
+    sparsity pattern (their one-ring).
+
+    points : (n, 3) float rest positions, triangles : (t, 3) int
+
+    Returns
+    -------
+    R : (3 t, n) csr_matrix
+        ``P A_v``; ``Rᵀ g`` is the reduced right-hand side of goals ``g`` (3 t, k).
+    valid : (t,) bool
+        Triangles with an invertible frame.
+    diagonal : (n + t,) float64
+        The diagonal of the full ``AᵀA`` (vertices then fourth vertices), for scales that
+        should not change with the elimination.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    n, t = len(pts), len(tri)
+    frames, valid = triangle_frames(pts, tri)
+    winv = np.zeros((t, 3, 3))
+    if valid.any():
+        winv[valid] = np.linalg.inv(frames[valid])
+    # as gradient_operator: row (j, k) is sum_m W[m, k] (x_{m+1} - x_1), m over (v2, v3, v4);
+    # B (t, k, 3) its coefficients on (v1, v2, v3), c (t, k) the fourth vertex's
+    b = np.stack([-winv.sum(axis=1), winv[:, 0], winv[:, 1]], axis=2)
+    c = winv[:, 2]
+    d = (c * c).sum(axis=1)  # (t,) |c_j|², the fourth vertex's diagonal
+    dinv = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
+    r = b - c[:, :, None] * (np.einsum("tk,tkv->tv", c, b) * dinv[:, None])[:, None, :]
+    cols = np.repeat(tri[:, None, :], 3, axis=1)  # (t, k, 3)
+    red = sp.csr_matrix((r.ravel(), cols.ravel(), np.arange(0, 9 * t + 1, 3)),
+                        shape=(3 * t, n))
+    red.sum_duplicates()
+    diagonal = np.concatenate([np.bincount(tri.ravel(), weights=(b * b).sum(axis=1).ravel(),
+                                           minlength=n), d])
+    return red, valid, diagonal
 
 
 def surface_gradient_operator(points: np.ndarray, triangles: np.ndarray):
