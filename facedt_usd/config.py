@@ -317,9 +317,9 @@ class TransferConfig:
         Self-check: a shape warns when the upper margin ends below the lower one by more than
         this many millimetres where the source's does not (scaled) (0.3).
     check_fold_ratio, check_fold_slack : float
-        Self-check (:mod:`facedt_usd.transfer.folds`): a shape warns when the share of the skin
-        triangles it moves that turn over exceeds ``ratio`` × the source's share + ``slack``
-        (2.0 and 0.01) and at least 10 turn over.
+        Self-check (:mod:`facedt_usd.transfer.folds`): a shape warns when the turned-over share
+        of the skin area it moves exceeds ``ratio`` × the source's share + ``slack`` (2.0 and
+        0.001) and at least 10 triangles turn over.
     """
 
     sparse_tolerance: float = 1e-5
@@ -348,7 +348,7 @@ class TransferConfig:
     check_tolerance: float = 0.15
     check_max_crossing_mm: float = 0.3
     check_fold_ratio: float = 2.0
-    check_fold_slack: float = 0.01
+    check_fold_slack: float = 0.001
 
     def __post_init__(self):
         _non_negative("transfer", self, (

@@ -8,7 +8,9 @@ there. Nothing here changes the result; the check makes it visible (a warning pe
 error with ``--strict``) instead of a wrong shape authored silently.
 
 Per shape, on each face, the *moving* triangles are those with a vertex moved more than
-``moving`` × the shape's largest motion; the *folded fraction* is the turned-over share of them.
+``moving`` × the shape's largest motion; the *folded fraction* is the turned-over share of their
+deformed area (by area: a sliver that flips by round-off weighs nothing, a torn lid a lot; by
+count the anime blink's 0.9-1.0 % was not told from an ICT variant's mouthRollLower at 0.5 %).
 A target shape warns when at least ``min_triangles`` of its triangles turn over and its
 fraction exceeds ``ratio`` × the source's + ``slack`` (``TransferConfig.check_fold_*``).
 """
@@ -24,13 +26,13 @@ __all__ = ["folded", "fold_checks"]
 
 def folded(points: np.ndarray, triangles: np.ndarray, offsets: np.ndarray,
            moving: float = 0.01):
-    """(turned over (c,) int, moving (c,) int) triangles for offsets (c, n, 3) on a mesh
-    (points (n, 3), triangles (t, 3)), one shape at a time."""
+    """(turned over (c,) int, their share of the moving triangles' deformed area (c,) float)
+    for offsets (c, n, 3) on a mesh (points (n, 3), triangles (t, 3)), one shape at a time."""
     tris = np.asarray(triangles, dtype=np.int64)
     n0 = triangle_normals(points, tris)
     ok = np.linalg.norm(n0, axis=1) > 0.5  # degenerate triangles at rest say nothing
     flips = np.zeros(len(offsets), dtype=np.int64)
-    moved = np.zeros(len(offsets), dtype=np.int64)
+    share = np.zeros(len(offsets))
     for k, off in enumerate(offsets):
         d = np.linalg.norm(off, axis=1)
         top = float(d.max()) if d.size else 0.0
@@ -39,32 +41,35 @@ def folded(points: np.ndarray, triangles: np.ndarray, offsets: np.ndarray,
         mv = ok & (d[tris] > moving * top).any(axis=1)
         if not mv.any():
             continue
-        n1 = triangle_normals(points + off, tris[mv])
-        flips[k] = int(((n0[mv] * n1).sum(axis=1) < 0).sum())
-        moved[k] = int(mv.sum())
-    return flips, moved
+        q = points + off
+        t = tris[mv]
+        cross = np.cross(q[t[:, 1]] - q[t[:, 0]], q[t[:, 2]] - q[t[:, 0]])
+        area = np.linalg.norm(cross, axis=1)
+        over = (n0[mv] * cross).sum(axis=1) < 0
+        flips[k] = int(over.sum())
+        share[k] = float(area[over].sum() / max(area.sum(), 1e-300))
+    return flips, share
 
 
 def fold_checks(source, target, source_offsets, target_offsets, moving: float = 0.01,
-                ratio: float = 2.0, slack: float = 0.01, min_triangles: int = 10) -> list:
+                ratio: float = 2.0, slack: float = 0.001, min_triangles: int = 10) -> list:
     """Per shape ``{"target": int, "source": int, "target_fraction": float,
     "source_fraction": float, "warning": str | None}``.
 
     source, target : the skins (FaceMesh, canonical); source_offsets (c, ns, 3),
     target_offsets (c, nt, 3) their offsets.
     """
-    fs, ms = folded(source.points, source.triangles, source_offsets, moving)
-    ft, mt = folded(target.points, target.triangles, target_offsets, moving)
+    fs, s_share = folded(source.points, source.triangles, source_offsets, moving)
+    ft, t_share = folded(target.points, target.triangles, target_offsets, moving)
     out = []
     for k in range(len(target_offsets)):
-        s_frac = fs[k] / ms[k] if ms[k] else 0.0
-        t_frac = ft[k] / mt[k] if mt[k] else 0.0
+        s_frac, t_frac = float(s_share[k]), float(t_share[k])
         warn = None
         if ft[k] >= min_triangles and t_frac > ratio * s_frac + slack:
-            warn = (f"the skin folds: {int(ft[k])} of the {int(mt[k])} triangles it moves turn "
-                    f"over ({100 * t_frac:.1f} %; the source's shape turns {100 * s_frac:.1f} % "
-                    "of its own): look at the shape before use; if the lids or lips fold, try "
-                    "without their rows (transfer.contact_regions, transfer.seal_pairs)")
+            warn = (f"the skin folds: {int(ft[k])} triangles turn over, {100 * t_frac:.2f} % of "
+                    f"the area it moves (the source's shape: {100 * s_frac:.2f} % of its own): "
+                    "look at the shape before use; if the lids or lips fold, try without their "
+                    "rows (transfer.contact_regions, transfer.seal_pairs)")
         out.append({"target": int(ft[k]), "source": int(fs[k]),
                     "target_fraction": round(float(t_frac), 4),
                     "source_fraction": round(float(s_frac), 4), "warning": warn})

@@ -29,8 +29,8 @@ def _lift(mesh, rows):
 
 def test_a_shape_that_turns_its_triangles_over_is_counted():
     m = _grid()
-    flips, moved = folded(m.points, m.triangles, _lift(m, [5]))
-    assert moved[0] > 0 and flips[0] >= 2 * 11 - 2
+    flips, share = folded(m.points, m.triangles, _lift(m, [5]))
+    assert 0 < share[0] < 1 and flips[0] >= 2 * 11 - 2
     flips, _ = folded(m.points, m.triangles, _lift(m, []))
     assert flips[0] == 0
 
