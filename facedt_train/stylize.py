@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["STYLE_KINDS", "warp_proportions", "style_parts", "toon_quantize", "scale_about"]
+__all__ = ["STYLE_KINDS", "warp_proportions", "style_parts", "add_accessories", "toon_quantize",
+           "scale_about"]
 
 STYLE_KINDS = ("anime", "toon")
 _SKIN = ("Face", "HeadAndNeck")
@@ -267,12 +268,14 @@ def _cap(parts, p, ids, scale, dz, albedo):
     parts.add(*_fan(ring, _on_plane(c[None], plane, dz)[0]), albedo)
 
 
-def style_parts(model, p, keep, rng, kind, plain=False):
+def style_parts(model, p, keep, rng, kind, plain=False, accessories=None):
     """Part meshes and triangle selection of a stylized head (head frame, before the pose).
 
     p : (n, 3) warped ICT points; keep : (t,) bool ICT triangles kept so far (updated here);
     ``plain``: the scene is rendered with one albedo (as the pipeline renders a USD stage, where
-    painted shapes do not show), so ``toon`` eyes are mostly round eyeballs (geometry).
+    painted shapes do not show), so ``toon`` eyes are mostly round eyeballs (geometry);
+    ``accessories``: None, or the RNG of the ears, hair and hats added by
+    :func:`add_accessories` (its own stream, so the rest of the scene is drawn as without).
     Returns (points (n + m, 3), ICT triangle ids kept (k,), extra triangles (e, 3) into the
     points, ICT albedo (k,), extra albedo (e,), flags dict).
     """
@@ -346,9 +349,141 @@ def style_parts(model, p, keep, rng, kind, plain=False):
             sp, st, _ = _sphere(p[lm[30]] + [0, 0, -0.3 * r], r, 8, 14)
             sp[:, 1] = p[lm[30], 1] + (sp[:, 1] - p[lm[30], 1]) * 0.75
             parts.add(sp, st, rng.uniform(0.03, 0.2))
+    if accessories is not None:
+        flags.update(add_accessories(parts, p, model, accessories, kind))
     pts, extra_tris, extra_alb = parts.arrays()
     tri_sel = np.flatnonzero(keep)
     return pts, tri_sel, extra_tris, ict_alb[tri_sel], extra_alb, flags
+
+
+# ----------------------------------------------------------------------------- head accessories
+def _cone(base, axis, radius, height, n=14):
+    """A closed cone: base centre (3,), unit ``axis`` (3,) -> points (n + 2, 3), triangles facing
+    outward."""
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    a = np.cross(axis, [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(axis, a)
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = base + radius * (np.cos(t)[:, None] * a + np.sin(t)[:, None] * b)
+    pts = np.vstack([ring, base + height * axis, base])
+    i = np.arange(n)
+    tris = np.concatenate([np.stack([i, (i + 1) % n, np.full(n, n)], 1),
+                           np.stack([(i + 1) % n, i, np.full(n, n + 1)], 1)])
+    centre = base + 0.3 * height * axis
+    nrm = np.cross(pts[tris[:, 1]] - pts[tris[:, 0]], pts[tris[:, 2]] - pts[tris[:, 0]])
+    inward = np.einsum("ij,ij->i", nrm, pts[tris].mean(1) - centre) < 0
+    tris[inward] = tris[inward][:, ::-1]
+    return pts, tris
+
+
+def _ellipsoid(centre, radii, axis=None, n_lat=10, n_lon=16):
+    """An ellipsoid (radii (3,) along x, y, z; its y axis turned onto unit ``axis``)."""
+    _, tris, unit = _sphere(np.zeros(3), 1.0, n_lat, n_lon)
+    pts = unit * np.asarray(radii, float)
+    if axis is not None:
+        y = np.asarray(axis, float) / np.linalg.norm(axis)
+        x = np.cross(y, [0.0, 0.0, 1.0] if abs(y[2]) < 0.9 else [1.0, 0.0, 0.0])
+        x /= np.linalg.norm(x)
+        pts = pts @ np.stack([x, y, np.cross(x, y)])
+    return pts + centre, tris
+
+
+def _surface_point(cranium, centre, direction):
+    """The cranium point (k, 3) farthest along ``direction`` (3,) within ~25 deg of it."""
+    v = cranium - centre
+    d = np.linalg.norm(v, axis=1)
+    cos = v @ direction / np.maximum(d, 1e-9)
+    near = cos > 0.9
+    if not near.any():
+        near = cos >= cos.max()
+    return cranium[near][np.argmax((v @ direction)[near])]
+
+
+def add_accessories(parts, p, model, rng, kind):
+    """Ears, hair, hair spikes and hats on the cranium of a stylized head (head frame).
+
+    They change the silhouette above and beside the face (the detector's start hypotheses
+    hang from the silhouette box) and never cover the face: every part lies above the brows or
+    beside and behind the face. ``parts`` (:class:`_Parts`) receives them; returns flags.
+    """
+    lm = model.landmarks
+    eye = float(np.linalg.norm(p[lm[36]] - p[lm[45]]))
+    skin_ids = [i for i, n in enumerate(model.component_names) if n in _SKIN]
+    brow_y = p[lm[17:27], 1].max()
+    face_z = p[lm[[36, 45]], 2].mean()
+    skin = p[np.isin(model.vertex_comp, skin_ids)]
+    cranium = skin[skin[:, 1] > brow_y + 0.1 * eye]
+    lo, hi = cranium.min(0), cranium.max(0)
+    ch = 0.5 * (lo + hi)
+    ch[1] = brow_y
+    rh = 0.5 * (hi - lo)
+    flags = {}
+    alb = rng.uniform(0.05, 1.0)
+    if rng.random() < (0.6 if kind == "toon" else 0.3):  # ears
+        shape = str(rng.choice(["cone", "round", "long"]))
+        ang = np.radians(rng.uniform(5, 80))
+        back = rng.uniform(-0.2, 0.5)
+        size = rng.uniform(0.25, 0.65) * eye
+        length = size * (rng.uniform(1.0, 2.2) if shape == "cone" else
+                         rng.uniform(0.8, 1.2) if shape == "round" else rng.uniform(2.5, 4.5))
+        for side in (-1.0, 1.0):
+            d = np.array([side * np.sin(ang), np.cos(ang), -back])
+            d /= np.linalg.norm(d)
+            base = _surface_point(cranium, ch, d)
+            axis = d + [side * rng.uniform(-0.15, 0.15), 0, -rng.uniform(0, 0.3)]
+            axis /= np.linalg.norm(axis)
+            if shape == "cone":
+                parts.add(*_cone(base - 0.15 * length * axis, axis, size, length), alb)
+            else:
+                r = (size, 0.5 * length, size * rng.uniform(0.3, 0.8))
+                parts.add(*_ellipsoid(base + 0.3 * length * axis, r, axis), alb)
+        flags["ears"] = shape
+    if rng.random() < (0.3 if kind == "toon" else 0.6):  # hair: a cap over the cranium
+        hair = rng.uniform(0.05, 0.9)
+        line = brow_y + rng.uniform(0.15, 0.6) * eye
+        rad = rh * rng.uniform(1.04, 1.2, 3)
+        cen = ch + [0, rng.uniform(0.0, 0.3) * rh[1], -rng.uniform(0.0, 0.15) * rh[2]]
+        hp, ht = _ellipsoid(cen, rad, n_lat=16, n_lon=24)
+        tc = hp[ht].mean(1)
+        ok = (tc[:, 1] > line) | (tc[:, 2] < face_z - 0.6 * eye)
+        ok &= tc[:, 1] > p[lm[8], 1]  # not below the chin
+        parts.add(hp, ht[ok], hair)
+        flags["hair"] = True
+        if rng.random() < 0.5:  # spikes or tufts
+            for _ in range(int(rng.integers(3, 10))):
+                a = rng.uniform(-1.3, 1.3)
+                d = np.array([np.sin(a), np.cos(a), -rng.uniform(0.0, 0.8)])
+                d /= np.linalg.norm(d)
+                base = cen + d * rad * 0.95
+                parts.add(*_cone(base, d, rng.uniform(0.1, 0.3) * eye,
+                                 rng.uniform(0.3, 1.3) * eye, 8), hair)
+            flags["spikes"] = True
+        if kind == "anime" and rng.random() < 0.4:  # side locks beside and behind the cheeks
+            for side in (-1.0, 1.0):
+                top = np.array([side * rh[0] * rng.uniform(0.85, 1.05), line,
+                                face_z - rng.uniform(0.5, 0.9) * eye])
+                ln = rng.uniform(0.6, 1.4) * eye
+                parts.add(*_ellipsoid(top - [0, 0.5 * ln, 0],
+                                      (rng.uniform(0.15, 0.35) * eye, 0.5 * ln, 0.3 * eye)), hair)
+            flags["side_locks"] = True
+    if rng.random() < 0.15:  # a hat on top
+        top = _surface_point(cranium, ch, np.array([0.0, 1.0, 0.0]))
+        tilt = np.radians(rng.uniform(-15, 15))
+        axis = np.array([np.sin(tilt), np.cos(tilt), -rng.uniform(0, 0.3)])
+        axis /= np.linalg.norm(axis)
+        r = rh[0] * rng.uniform(0.5, 0.95)
+        h = rng.uniform(0.5, 2.0) * eye
+        hat = rng.uniform(0.05, 1.0)
+        if rng.random() < 0.5:
+            parts.add(*_cone(top - 0.3 * eye * axis, axis, r, h), hat)
+        else:
+            parts.add(*_ellipsoid(top + 0.5 * h * axis, (r, 0.5 * h, r), axis, 6, 16), hat)
+        if rng.random() < 0.5:  # a brim
+            parts.add(*_ellipsoid(top, (r * rng.uniform(1.3, 1.8), 0.04 * eye,
+                                        r * rng.uniform(1.3, 1.8)), axis, 4, 20), hat)
+        flags["hat"] = True
+    return flags
 
 
 def toon_quantize(image, valid, levels):

@@ -119,11 +119,14 @@ def _decimate_kept(points, tris, cell):
 def make_scene(model: ICTModel, stream: int, index: int, resolution: int = 288,
                kind: str | None = None, yaw: float | None = None,
                identity_sigma: float | None = None,
-               expressions: bool | None = None, stylized: float = 0.0) -> Scene:
+               expressions: bool | None = None, stylized: float = 0.0,
+               accessories: bool = False) -> Scene:
     """Render scene ``index`` of RNG stream ``stream`` (optionally forcing some factors).
 
     Without ``yaw`` the yaw is drawn uniformly in +/-32 degrees. ``stylized`` in [0, 1]: the share
-    of scenes (drawn without ``kind``) that become one of :data:`STYLE_KINDS`.
+    of scenes (drawn without ``kind``) that become one of :data:`STYLE_KINDS`. ``accessories``:
+    stylized heads may wear ears, hair and hats (:func:`stylize.add_accessories`, drawn from
+    ``default_rng([stream, index, 3])``; the rest of the scene is bitwise as without).
     """
     rng = np.random.default_rng([stream, index])
     if kind is None:
@@ -154,7 +157,9 @@ def make_scene(model: ICTModel, stream: int, index: int, resolution: int = 288,
     if kind in STYLE_KINDS:
         return _styled_scene(model, pts, kind, rot_angles=(yw, pitch, roll),
                              rng=np.random.default_rng([stream, index, 2]),
-                             resolution=resolution, params=params)
+                             resolution=resolution, params=params,
+                             acc_rng=(np.random.default_rng([stream, index, 3]) if accessories
+                                      else None))
     centre = pts[model.landmarks].mean(axis=0)
     rot = rotation(yw, pitch, roll)
     pts = (pts - centre) @ rot.T
@@ -206,7 +211,7 @@ def make_scene(model: ICTModel, stream: int, index: int, resolution: int = 288,
     return Scene(image=image, valid=ras.valid, truth=truth, kind=kind, params=params)
 
 
-def _styled_scene(model, pts, kind, rot_angles, rng, resolution, params):
+def _styled_scene(model, pts, kind, rot_angles, rng, resolution, params, acc_rng=None):
     """An ``anime`` / ``toon`` scene of the (n, 3) head ``pts`` (identity and expression
     applied, head frame); the pose is applied after the warp and the parts."""
     lm = model.landmarks
@@ -214,7 +219,7 @@ def _styled_scene(model, pts, kind, rot_angles, rng, resolution, params):
     warped, style = warp_proportions(pts, lm, rng, kind)
     keep = np.ones(len(model.triangles), bool)
     allp, tri_sel, extra, ict_alb, extra_alb, flags = style_parts(model, warped, keep, rng, kind,
-                                                                  plain)
+                                                                  plain, acc_rng)
     centre = allp[lm].mean(axis=0)
     rot = rotation(*rot_angles)
     allp = (allp - centre) @ rot.T

@@ -62,7 +62,7 @@ def _render_one(i):
     from facedt_train.synth import TRAIN_STREAM, make_scene
 
     s = make_scene(SHARED["ict"], TRAIN_STREAM, i, resolution=SHARED["resolution"],
-                   stylized=SHARED["stylized"])
+                   stylized=SHARED["stylized"], accessories=SHARED["accessories"])
     return s.image, s.valid, s.truth
 
 
@@ -157,8 +157,11 @@ def _mean_shape(truths, frame, mean_extent):
     return m + (frame / 2.0 - 0.5)
 
 
-def _hypotheses(truths, valids, k):
-    """(k, 3) face extent / box width, centre y below box top / width, centre x offset / width."""
+def _hypotheses(truths, valids, k, rows_per_size: int = 1):
+    """(k x rows_per_size, 3) face extent / box width, centre y below box top / width, centre x
+    offset / width (set to 0): the medians of ``k`` groups by face size, each split into
+    ``rows_per_size`` groups by the centre's height (ears, hair and hats above a head move the
+    box's top, so one height per size does not fit every silhouette)."""
     rows = []
     for t, v in zip(truths, valids):
         r, c = np.nonzero(v)
@@ -168,7 +171,10 @@ def _hypotheses(truths, valids, k):
         rows.append([extent(t) / w, (cen[1] - r.min()) / w, (cen[0] - cx) / w])
     rows = np.array(rows)
     order = np.argsort(rows[:, 0], kind="stable")
-    groups = np.array_split(order, k)
+    groups = []
+    for g in np.array_split(order, k):
+        by_y = g[np.argsort(rows[g, 1], kind="stable")]
+        groups += np.array_split(by_y, rows_per_size)
     return np.array([np.median(rows[g], axis=0) for g in groups]) * [1, 1, 0]
 
 
@@ -182,16 +188,18 @@ def _perturb(unit, truth, rng, scale_sd, shift, rot_sd):
 
 
 def render_scenes(data: str, renders: int, resolution: int, workers: int = 1,
-                  stylized: float = 0.0):
+                  stylized: float = 0.0, accessories: bool = False):
     """Training scenes 0..renders-1 of TRAIN_STREAM (a share ``stylized`` of them of the
-    stylized kinds, :func:`synth.make_scene`), each also mirrored.
+    stylized kinds, with ``accessories`` ears, hair and hats, :func:`synth.make_scene`), each
+    also mirrored.
 
     Returns (images list of (H, W) uint8, valids list of (H, W) bool, truths list of (68, 2)):
     image ``2 i`` is scene i, ``2 i + 1`` its mirror.
     """
     from facedt_train.synth import ICTModel
 
-    with shared(ict=ICTModel(data), resolution=resolution, stylized=stylized):
+    with shared(ict=ICTModel(data), resolution=resolution, stylized=stylized,
+                accessories=accessories):
         scenes = pmap(_render_one, range(renders), workers)
     images, valids, truths = [], [], []
     for image, valid, truth in scenes:
@@ -264,16 +272,18 @@ def _fit_classifier(proto, images, truths, f_cur, f_owner, fine_starts, unit, rn
 def train(data: str, renders: int, resolution: int, seed: int, coarse_stages: int,
           patches, ridge_factor, rank: int, n_hyp: int, fine_starts: int = 3,
           frame: int = 160, mean_extent: float = 105.0, workers: int = 1,
-          ridge_coarse=None, stylized: float = 0.0) -> SDMModel:
+          ridge_coarse=None, stylized: float = 0.0, accessories: bool = False,
+          hyp_rows: int = 1) -> SDMModel:
     """Render the training scenes and fit the whole cascade (see the module docstring)."""
     t0 = time.perf_counter()
-    images, valids, truths = render_scenes(data, renders, resolution, workers, stylized)
+    images, valids, truths = render_scenes(data, renders, resolution, workers, stylized,
+                                           accessories)
     log.info("rendered %d scenes in %.1f s", len(images) // 2, time.perf_counter() - t0)
     rng = np.random.default_rng(seed)
     mean_shape = _mean_shape(truths, frame, mean_extent)
     unit = mean_shape - 0.5 * (mean_shape.min(0) + mean_shape.max(0))
     unit = unit / extent(unit)
-    hyp = _hypotheses(truths, valids, n_hyp)
+    hyp = _hypotheses(truths, valids, n_hyp, hyp_rows)
     proto = SDMModel(mean_shape=mean_shape, coarse=[], fine=[], patches=list(patches),
                      classifier=None, hypotheses=hyp, frame=int(frame))
     n = len(images)
@@ -330,6 +340,12 @@ def main(argv=None) -> int:
                     help="share of stylized scenes (synth.STYLE_KINDS); 0 (default) = the scenes "
                          "of the shipped model (the key is then left out of the model's config, "
                          "so the command still writes its bytes)")
+    ap.add_argument("--accessories", action="store_true",
+                    help="stylized heads may wear ears, hair and hats (stylize.add_accessories)")
+    ap.add_argument("--rank", type=int, default=DEFAULTS["rank"],
+                    help="rank of each fine stage's stored matrix (SVD)")
+    ap.add_argument("--hyp-rows", type=int, default=1,
+                    help="start hypotheses per face size, by height below the box's top")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                     help="processes for rendering and descriptors (output does not depend on it)")
     ap.add_argument("-v", "--verbose", action="store_true")
@@ -337,15 +353,20 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
                         format="%(asctime)s %(message)s", stream=sys.stderr)
     cfg = dict(DEFAULTS, renders=a.renders, resolution=a.resolution, seed=a.seed,
-               patches=list(a.patches), ridge=list(a.ridge))
-    if a.stylized > 0:
+               patches=list(a.patches), ridge=list(a.ridge), rank=a.rank)
+    if a.stylized > 0:  # keys left out at their defaults: the command still writes old bytes
         cfg["stylized"] = a.stylized
+    if a.accessories:
+        cfg["accessories"] = True
+    if a.hyp_rows != 1:
+        cfg["hyp_rows"] = a.hyp_rows
     t0 = time.perf_counter()
     model = train(a.data, cfg["renders"], cfg["resolution"], cfg["seed"],
                   cfg["coarse_stages"], cfg["patches"], cfg["ridge"], cfg["rank"],
                   cfg["hypotheses"], cfg["fine_starts"], cfg["frame"], cfg["mean_extent"],
                   workers=a.workers, ridge_coarse=cfg["ridge_coarse"],
-                  stylized=cfg.get("stylized", 0.0))
+                  stylized=cfg.get("stylized", 0.0), accessories=cfg.get("accessories", False),
+                  hyp_rows=cfg.get("hyp_rows", 1))
     from facedt_train.synth import HELDOUT_STREAM, TRAIN_STREAM
 
     model.config = dict(cfg, **RECORDED, train_stream=TRAIN_STREAM,
