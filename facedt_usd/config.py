@@ -113,6 +113,14 @@ class LandmarkConfig:
         must lie within this fraction of the seeds' eye distance of the seeds (mean); the
         ``sdm`` detector falls back to its mean shape placed on the seeds beyond it, other
         detectors are refused (default 0.25).
+    stylized_fallback : bool
+        ``sdm`` detector: when its (human) cascade's confidence in a view is below
+        ``min_confidence``, run the second, stylized cascade (anime and cartoon heads) in the
+        same view and keep its result if it reaches ``min_confidence`` (default True; the view
+        check judges either). Faces the human cascade accepts never reach it.
+    stylized_model : str
+        Model file of that stylized cascade ("" = the shipped ``sdm68-stylized.npz`` beside the
+        default model).
     """
 
     detector: str = "sdm"
@@ -135,6 +143,8 @@ class LandmarkConfig:
     view_min_bulge: float = 0.0
     view_min_handedness: float = -0.02
     seed_tolerance: float = 0.25
+    stylized_fallback: bool = True
+    stylized_model: str = ""
 
 
 @dataclass(frozen=True)

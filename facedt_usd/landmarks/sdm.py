@@ -47,13 +47,16 @@ from facedt_usd.landmarks.ibug import mirror_points
 from facedt_usd.landmarks.regions import Region, refine_regions
 from facedt_usd.landmarks.warp import apply_affine, extent, invert_affine, similarity, warp_image
 
-__all__ = ["SDMModel", "SDMDetector", "LinearStage", "DEFAULT_MODEL", "FORMAT_VERSION", "CROP",
+__all__ = ["SDMModel", "SDMDetector", "LinearStage", "DEFAULT_MODEL", "DEFAULT_STYLIZED",
+           "FORMAT_VERSION", "CROP",
            "similarity", "fine_features", "coarse_features", "crop_transform", "nme"]
 
 log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "sdm68.npz"
+#: the stylized cascade run when the human one refuses (``LandmarkConfig.stylized_fallback``)
+DEFAULT_STYLIZED = Path(__file__).resolve().parent / "models" / "sdm68-stylized.npz"
 #: coarse-stage crop side (px) and crop side / face extent: fixed by format version 1 (the coarse
 #: stages of every model of this format were trained on this crop; the file does not store it)
 CROP = 64
@@ -252,34 +255,54 @@ class SDMModel:
 class SDMDetector:
     """The built-in ``sdm`` detector (see the module docstring).
 
-    model : SDMModel
-    config : LandmarkConfig or None (defaults); reads ``region_max_move``.
-    use_regions : run the model's region stages (if it has any) on the final points; the
+    model : SDMModel (the human cascade)
+    config : LandmarkConfig or None (defaults); reads ``region_max_move`` and
+        ``min_confidence`` (the fallback's trigger).
+    use_regions : run a model's region stages (if it has any) on the final points; the
         region training turns them off to get the cascade's own result.
+    fallback : SDMModel or None, the stylized cascade: run in the same image only when
+        ``model``'s confidence is below ``config.min_confidence``; its result replaces the
+        human one only if it reaches ``min_confidence`` itself (``details["cascade"] ==
+        "stylized"``). A face the human cascade accepts is returned exactly as without it.
     """
 
     name = "sdm"
 
-    def __init__(self, model: SDMModel, config=None, use_regions: bool = True):
+    def __init__(self, model: SDMModel, config=None, use_regions: bool = True,
+                 fallback: SDMModel | None = None):
         from facedt_usd.config import LandmarkConfig
 
         self.model = model
         self.config = config if config is not None else LandmarkConfig()
         self.use_regions = bool(use_regions)
+        self.fallback = fallback
 
     @classmethod
     def load(cls, path=None, config=None) -> "SDMDetector":
-        """The detector of the model file ``path`` (None = the shipped model)."""
-        return cls(SDMModel.load(DEFAULT_MODEL if path is None else path), config)
+        """The detector of the model file ``path`` (None = the shipped model), with the
+        stylized fallback of ``config`` (``stylized_fallback``, ``stylized_model``)."""
+        from facedt_usd.config import LandmarkConfig
 
-    def _best(self, image, valid, only: int | None = None):
-        """Run every start hypothesis (or only hypothesis ``only``) through the cascade.
+        cfg = config if config is not None else LandmarkConfig()
+        fallback = None
+        if cfg.stylized_fallback:
+            fb = Path(cfg.stylized_model) if cfg.stylized_model else DEFAULT_STYLIZED
+            if not fb.is_file():
+                raise UsageError(f"stylized SDM model {str(fb)!r} does not exist; set "
+                                 "landmarks.stylized_model to an existing file or "
+                                 "landmarks.stylized_fallback to false", prim=str(fb))
+            fallback = SDMModel.load(fb)
+        return cls(SDMModel.load(DEFAULT_MODEL if path is None else path), cfg,
+                   fallback=fallback)
+
+    def _best(self, m: SDMModel, image, valid, only: int | None = None):
+        """Run every start hypothesis of ``m`` (or only hypothesis ``only``) through its
+        cascade.
 
         Hypotheses are compared by the classifier after the first fine stage; the best one
         finishes.
         Returns (shape (68, 2), classifier score, hypothesis index).
         """
-        m = self.model
         early = min(1, len(m.fine))
         best = None
         for h, start in enumerate(m.start_shapes(valid)):
@@ -303,15 +326,37 @@ class SDMDetector:
             raise LandmarkError("the render covers almost no pixels: nothing to detect on")
         return image, valid
 
+    def _cascade(self, m: SDMModel, image, valid, fimg, fval, t0) -> Detection:
+        shape, sc, hyp = self._best(m, image, valid)
+        fshape, fsc, _ = self._best(m, fimg, fval, only=hyp)
+        return self._finish(m, image, fimg, shape, sc, fshape, fsc, {"hypothesis": int(hyp)},
+                            t0)
+
+    def _choose(self, human: Detection, run_stylized, t0) -> Detection:
+        """``human`` if it reaches ``min_confidence`` (or there is no fallback), else the
+        stylized detection ``run_stylized()`` if that does; else ``human``."""
+        threshold = self.config.min_confidence
+        if self.fallback is None or human.confidence >= threshold:
+            return human
+        alt = run_stylized()
+        ms = round((time.perf_counter() - t0) * 1e3, 2)
+        if alt.confidence < threshold:
+            return Detection(points=human.points, confidence=human.confidence,
+                             details=dict(human.details, ms=ms,
+                                          stylized_confidence=round(alt.confidence, 4)))
+        return Detection(points=alt.points, confidence=alt.confidence,
+                         details=dict(alt.details, ms=ms, cascade="stylized",
+                                      human_confidence=round(human.confidence, 4)))
+
     def detect(self, image: np.ndarray, valid: np.ndarray) -> Detection:
         """image (H, W) uint8, valid (H, W) bool -> Detection (68 points, confidence)."""
         t0 = time.perf_counter()
         image, valid = self._inputs(image, valid)
-        shape, sc, hyp = self._best(image, valid)
         fimg = np.ascontiguousarray(image[:, ::-1])
         fval = np.ascontiguousarray(valid[:, ::-1])
-        fshape, fsc, _ = self._best(fimg, fval, only=hyp)
-        return self._finish(image, fimg, shape, sc, fshape, fsc, {"hypothesis": int(hyp)}, t0)
+        human = self._cascade(self.model, image, valid, fimg, fval, t0)
+        return self._choose(human, lambda: self._cascade(self.fallback, image, valid, fimg,
+                                                         fval, t0), t0)
 
     def detect_seeded(self, image: np.ndarray, valid: np.ndarray, seeds: dict,
                       tolerance: float = 0.25) -> Detection:
@@ -324,13 +369,19 @@ class SDMDetector:
         run starts from the mirrored placement. If the result's seed points stray from the
         seeds by more than ``tolerance`` x the seeds' scale (mean), the placed mean shape is
         returned instead (``details["seed_fallback"]``: the face is unlike what the cascade
-        learned, the seeds are trusted). Confidence as in :meth:`detect`.
+        learned, the seeds are trusted). Confidence as in :meth:`detect`; the stylized
+        fallback runs from the same seeds when the human result is below ``min_confidence``.
         """
-        from facedt_usd.landmarks.seeds import seed_anchors, seed_error
-
         t0 = time.perf_counter()
         image, valid = self._inputs(image, valid)
-        m = self.model
+        fimg = np.ascontiguousarray(image[:, ::-1])
+        human = self._seeded(self.model, image, fimg, seeds, tolerance, t0)
+        return self._choose(human, lambda: self._seeded(self.fallback, image, fimg, seeds,
+                                                        tolerance, t0), t0)
+
+    def _seeded(self, m: SDMModel, image, fimg, seeds, tolerance, t0) -> Detection:
+        from facedt_usd.landmarks.seeds import seed_anchors, seed_error
+
         names = [n for n in seeds]
         src = seed_anchors(m.mean_shape, names)
         dst = np.array([seeds[n] for n in names], dtype=np.float64)
@@ -338,10 +389,9 @@ class SDMDetector:
         shape = m.run_fine(image, start)
         sc = m.score(image, shape)
         w = image.shape[1]
-        fimg = np.ascontiguousarray(image[:, ::-1])
         fshape = m.run_fine(fimg, mirror_points(start, w))
         fsc = m.score(fimg, fshape)
-        det = self._finish(image, fimg, shape, sc, fshape, fsc, {"seeded": names}, t0)
+        det = self._finish(m, image, fimg, shape, sc, fshape, fsc, {"seeded": names}, t0)
         err = seed_error(det.points, seeds)
         det.details["seed_error"] = round(err, 4)
         if err > tolerance:
@@ -349,11 +399,11 @@ class SDMDetector:
             return Detection(points=start, confidence=det.confidence, details=det.details)
         return det
 
-    def _finish(self, image, fimg, shape, sc, fshape, fsc, details, t0) -> Detection:
-        """Spread, mirror agreement, averaging, region stages and confidence of a cascade
-        result ``shape`` (68, 2) (classifier ``sc``) and its mirrored run ``fshape`` (on
-        ``fimg``, the flipped image; classifier ``fsc``)."""
-        m = self.model
+    def _finish(self, m: SDMModel, image, fimg, shape, sc, fshape, fsc, details,
+                t0) -> Detection:
+        """Spread, mirror agreement, averaging, region stages and confidence of a result
+        ``shape`` (68, 2) of the cascade ``m`` (classifier ``sc``) and its mirrored run
+        ``fshape`` (on ``fimg``, the flipped image; classifier ``fsc``)."""
         cal = m.calibration
         # spread: re-run the later fine stages from perturbed starts
         c = shape.mean(axis=0)

@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from facedt_train.synth import HELDOUT_STREAM, ICTModel, make_scene, rotation  # noqa: E402
+from facedt_usd.config import LandmarkConfig  # noqa: E402
 from facedt_usd.landmarks.sdm import DEFAULT_MODEL, SDMDetector, nme  # noqa: E402
 from facedt_usd.raster import render  # noqa: E402
 
@@ -107,12 +108,17 @@ def main():
     ap.add_argument("--resolution", type=int, default=512)
     ap.add_argument("--heldout", type=int, default=0,
                     help="only run heldout_nme(N) on N frontal faces")
+    ap.add_argument("--stylized-model", default="",
+                    help="stylized fallback cascade (default: the shipped one)")
+    ap.add_argument("--no-fallback", action="store_true",
+                    help="the human cascade alone (landmarks.stylized_fallback false)")
     a = ap.parse_args()
     if a.heldout:
         heldout_nme(a.heldout, a.model, a.resolution)
         return
     data = shared_data()
-    det = SDMDetector.load(a.model)
+    det = SDMDetector.load(a.model, LandmarkConfig(stylized_model=a.stylized_model,
+                                                   stylized_fallback=not a.no_fallback))
     ict = ICTModel(data / "ict-facekit" / "ict_facekit.npz")
     n, res = a.per_set, a.resolution
     sets = {

@@ -466,13 +466,17 @@ def main(argv=None):
     ap.add_argument("--failures", type=int, default=4, help="inputs per provoked-failure kind")
     ap.add_argument("--resolution", type=int, default=RenderConfig().resolution)
     ap.add_argument("--model", default="", help="SDM model file (default: the shipped one)")
+    ap.add_argument("--stylized-model", default="",
+                    help="stylized fallback cascade (default: the shipped one)")
+    ap.add_argument("--no-fallback", action="store_true",
+                    help="the human cascade alone (landmarks.stylized_fallback false)")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     t_all = time.perf_counter()
     load0 = os.getloadavg()[0]
-    lcfg = LandmarkConfig()
+    lcfg = LandmarkConfig(stylized_model=a.stylized_model, stylized_fallback=not a.no_fallback)
     rcfg = RenderConfig(resolution=a.resolution)
-    detector = get_detector("sdm", a.model)
+    detector = get_detector("sdm", a.model, lcfg)
     from facedt_usd.landmarks.sdm import DEFAULT_MODEL
 
     model_path = Path(a.model) if a.model else DEFAULT_MODEL

@@ -1,6 +1,7 @@
 """Never a wrong face: the refusal corpus (not collected by pytest).
 
     python tests/bench/refusal_corpus.py [--quick] [--only NAME] [--resolution 512] [--model PATH]
+        [--stylized] [--stylized-model PATH] [--no-fallback]
 
 Every face mesh available (held-out ICT identities, the demo's source and target, MakeHuman,
 the MediaPipe canonical face, the Blender export of ICT) is put through the product path
@@ -18,7 +19,8 @@ face from +Z or show it wrongly:
 * ``mirrored``: the points scaled by -1 in X (a legitimately mirrored character; its winding is
   now inward).
 
-plus non-faces (spheres, lumpy blobs, a box, the usdwg-morph cube and sphere). Each case is
+(``--stylized``: also the four stylized test characters of examples/stylized, reference = their
+truth), plus non-faces (spheres, lumpy blobs, a box, the usdwg-morph cube and sphere). Each case is
 *refused* (a ``LandmarkError``), *found* (accepted, eye and mouth centroids within 0.25 of the
 eye distance of where the unmodified mesh has them, left and right not swapped) or *WRONG*
 (accepted otherwise). For ``mirrored`` the expected right eye is the mirror image of the
@@ -55,6 +57,23 @@ from tests.bench.landmarks3d import (  # noqa: E402
 )
 
 MOUTH = np.concatenate([MOUTH_OUTER, MOUTH_INNER])
+
+
+def add_fallback_args(ap) -> None:
+    """The stylized-fallback options shared by the landmark benchmarks."""
+    ap.add_argument("--stylized-model", default="",
+                    help="stylized fallback cascade (default: the shipped one)")
+    ap.add_argument("--no-fallback", action="store_true",
+                    help="the human cascade alone (landmarks.stylized_fallback false)")
+
+
+def fallback_config(a, lcfg=None) -> LandmarkConfig:
+    """``lcfg`` (default LandmarkConfig()) with the options of :func:`add_fallback_args`."""
+    import dataclasses
+
+    lcfg = LandmarkConfig() if lcfg is None else lcfg
+    return dataclasses.replace(lcfg, stylized_model=a.stylized_model or lcfg.stylized_model,
+                               stylized_fallback=lcfg.stylized_fallback and not a.no_fallback)
 VARIANTS = ("back", "inside", "inside-back", "double-back", "mirrored")
 TURN = np.diag([-1.0, 1.0, -1.0])  # row-vector rotation by 180 deg about +Y
 
@@ -82,6 +101,24 @@ def usd_meshes(path, under=None, name=None):
     up = str(UsdGeom.GetStageUpAxis(stage))
     fr = canonical_frame(p, None, up, mask=mesh.used_vertices, name=mesh.name)
     return mesh, fr.to_canonical(p)
+
+
+def stylized_bases(folder):
+    """The stylized test characters of examples/stylized/make_stylized.py (written into
+    ``folder``): [(name, FaceMesh, canonical points, truth dict)], the truth dict holding the
+    Skin's vertex ids of ``eye_right``, ``eye_left`` and ``mouth``."""
+    import json
+
+    sys.path.insert(0, str(ROOT / "examples" / "stylized"))
+    import make_stylized
+
+    out = []
+    for name in make_stylized.CHARACTERS:
+        make_stylized.write(Path(folder), name)
+        truth = json.loads((Path(folder) / f"{name}.truth.json").read_text())
+        m, canon = usd_meshes(Path(folder) / f"{name}.usda", name=f"/{name}")
+        out.append((name, m, canon, truth))
+    return out
 
 
 def bases(quick: bool):
@@ -179,9 +216,12 @@ def judge(ref, got, mirrored):
     return "found", err
 
 
-def run(quick=False, only=None, resolution=512, verbose=True, lcfg=None, model=None):
-    det = get_detector("sdm", model or "")
+def run(quick=False, only=None, resolution=512, verbose=True, lcfg=None, model=None,
+        stylized_dir=None):
+    """Every case's (name, verdict, error, confidence, view, seconds, refusal message);
+    ``stylized_dir``: also the stylized test characters (written there) as bases."""
     lcfg = LandmarkConfig() if lcfg is None else lcfg
+    det = get_detector("sdm", model or "", lcfg)
     rcfg = RenderConfig(resolution=resolution)
     rows = []
 
@@ -193,7 +233,8 @@ def run(quick=False, only=None, resolution=512, verbose=True, lcfg=None, model=N
         except LandmarkError as exc:
             return None, str(exc), time.perf_counter() - t0
 
-    for name, m, canon, gt in bases(quick):
+    every = bases(quick) + (stylized_bases(stylized_dir) if stylized_dir else [])
+    for name, m, canon, gt in every:
         if only and only not in name:
             continue
         if gt is None:
@@ -202,7 +243,11 @@ def run(quick=False, only=None, resolution=512, verbose=True, lcfg=None, model=N
                 print(f"{name}: the unmodified mesh is refused ({why[:80]}); skipped")
                 continue
             gt = res.vertex_ids
-        ref = centroids(canon, np.asarray(gt))
+        if isinstance(gt, dict):  # a stylized character's truth
+            ref = [canon[np.asarray(gt[k])].mean(axis=0) for k in ("eye_right", "eye_left",
+                                                                    "mouth")]
+        else:
+            ref = centroids(canon, np.asarray(gt))
         for kind in VARIANTS:
             cm, cp, orig, mirrored = variant(m, canon, kind)
             res, why, secs = attempt(name, cm, cp)
@@ -242,12 +287,20 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a landmarks.* config key, e.g. --set check_views=false "
                          "--set inward_orientation=2 (never redraw inward pieces)")
+    ap.add_argument("--stylized", action="store_true",
+                    help="also the 4 stylized test characters (examples/stylized) as bases")
+    add_fallback_args(ap)
     a = ap.parse_args(argv)
+    import tempfile
+
     from facedt_usd.config import Config
 
     lcfg = Config.from_dict({f"landmarks.{kv.split('=')[0]}": kv.split("=", 1)[1]
                              for kv in a.set}).landmarks
-    rows = run(a.quick, a.only, a.resolution, lcfg=lcfg, model=a.model)
+    lcfg = fallback_config(a, lcfg)
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = run(a.quick, a.only, a.resolution, lcfg=lcfg, model=a.model,
+                   stylized_dir=tmp if a.stylized else None)
     n = len(rows)
     wrong = [r for r in rows if r[1].startswith("WRONG")]
     found = [r for r in rows if r[1] == "found"]

@@ -26,13 +26,20 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "examples"))
 
-from facedt_usd.config import LandmarkConfig, RenderConfig  # noqa: E402
+from facedt_usd.config import RenderConfig  # noqa: E402
 from facedt_usd.errors import LandmarkError  # noqa: E402
 from facedt_usd.landmarks.detector import get_detector  # noqa: E402
 from facedt_usd.landmarks.locate import locate_landmarks  # noqa: E402
 from facedt_usd.landmarks.seeds import Seeds  # noqa: E402
 from tests.bench.landmarks3d import ICTSets, shared_data  # noqa: E402
-from tests.bench.refusal_corpus import centroids, judge, usd_meshes, variant  # noqa: E402
+from tests.bench.refusal_corpus import (  # noqa: E402
+    add_fallback_args,
+    centroids,
+    fallback_config,
+    judge,
+    usd_meshes,
+    variant,
+)
 
 
 def seeds_of(points, gt) -> dict:
@@ -83,9 +90,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--faces", type=int, default=3)
     ap.add_argument("--model", default=None, help="SDM model file (default: the shipped one)")
+    add_fallback_args(ap)
     a = ap.parse_args(argv)
-    det = get_detector("sdm", a.model or "")
-    lcfg, rcfg = LandmarkConfig(), RenderConfig()
+    lcfg, rcfg = fallback_config(a), RenderConfig()
+    det = get_detector("sdm", a.model or "", lcfg)
     rows = []
     for name, m, canon, gt in faces(a.faces):
         if gt is None:

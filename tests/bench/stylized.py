@@ -42,7 +42,12 @@ from facedt_usd.landmarks.detector import get_detector  # noqa: E402
 from facedt_usd.landmarks.ibug import EYE_LEFT, EYE_RIGHT  # noqa: E402
 from facedt_usd.landmarks.locate import locate_landmarks  # noqa: E402
 from facedt_usd.landmarks.seeds import Seeds  # noqa: E402
-from tests.bench.refusal_corpus import centroids, usd_meshes  # noqa: E402
+from tests.bench.refusal_corpus import (  # noqa: E402
+    add_fallback_args,
+    centroids,
+    fallback_config,
+    usd_meshes,
+)
 
 
 def truth_centroids(points, truth):
@@ -78,11 +83,11 @@ def seeds_for(points, truth):
             "mouth_left": mouth[np.argmax(mouth[:, 0])].tolist()}
 
 
-def run(chars_dir: Path, model=None, images=None, with_seeds=False, names=None):
+def run(chars_dir: Path, model=None, images=None, with_seeds=False, names=None, lcfg=None):
     import make_stylized
 
-    det = get_detector("sdm", model or "")
-    lcfg, rcfg = LandmarkConfig(), RenderConfig()
+    lcfg, rcfg = LandmarkConfig() if lcfg is None else lcfg, RenderConfig()
+    det = get_detector("sdm", model or "", lcfg)
     rows = []
     for name in names or make_stylized.CHARACTERS:
         stage = chars_dir / f"{name}.usda"
@@ -135,9 +140,10 @@ def main(argv=None) -> int:
     ap.add_argument("--images", default=None, help="write each result's front render here")
     ap.add_argument("--seeds", action="store_true")
     ap.add_argument("--only", action="append", default=None)
+    add_fallback_args(ap)
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
-        rows = run(Path(a.chars or tmp), a.model, a.images, a.seeds, a.only)
+        rows = run(Path(a.chars or tmp), a.model, a.images, a.seeds, a.only, fallback_config(a))
     print("\n| character | seeds | verdict | right eye / left eye / mouth error (eye dist.) "
           "| confidence | view | s |")
     print("|---|---|---|---|---|---|---|")
