@@ -2,6 +2,7 @@
 pytest)
 
     python tests/bench/stylized.py [--model PATH] [--chars DIR] [--images DIR] [--seeds]
+        [--stylized-model PATH] [--no-fallback] [--heldout N]
 
 Builds the characters of examples/stylized/make_stylized.py (anime and cartoon-animal heads warped
 from a held-out ICT identity and from MakeHuman, parts as separate meshes; into a temporary
@@ -14,6 +15,11 @@ default ``LandmarkConfig``: the +Z view, the view search when it scores low). Ve
 * ``found (VIEW)``: as above, accepted in another view of the search;
 * ``coarse``: accepted, not mirrored, but a centroid 0.10-0.25 eye distances off;
 * ``refused``; ``WRONG``: accepted with left and right swapped or a centroid > 0.25 off.
+
+``--heldout N``: instead, the two cascades on 2D renders: N held-out ``anime`` / ``toon``
+training-kind scenes (``synth.HELDOUT_STREAM`` 610 000+, with ears, hair and hats) and 3 N
+held-out scenes of the human kinds (620 000+); for each scene the human cascade refuses, the
+stylized cascade's confidence and NME (what the fallback would accept at each threshold).
 
 ``--seeds`` also runs each character with the five seeds of its truth (eye centres, nose tip and
 mouth corners where 68 ids exist, else eye centres and the outermost lip vertices). Exit 1 if any
@@ -114,6 +120,44 @@ def run(chars_dir: Path, model=None, images=None, with_seeds=False, names=None, 
     return rows
 
 
+def heldout(n: int, stylized_model: str = "") -> None:
+    """Print the ``--heldout`` table (see the module docstring)."""
+    from facedt_train.synth import HELDOUT_STREAM, ICTModel, make_scene
+    from facedt_usd.landmarks.sdm import (
+        DEFAULT_MODEL,
+        DEFAULT_STYLIZED,
+        SDMDetector,
+        SDMModel,
+        nme,
+    )
+    from tests.bench.landmarks3d import shared_data
+
+    ict = ICTModel(shared_data() / "ict-facekit" / "ict_facekit.npz")
+    cfg = LandmarkConfig()
+    human = SDMDetector(SDMModel.load(DEFAULT_MODEL), cfg)
+    styl = SDMDetector(SDMModel.load(stylized_model or DEFAULT_STYLIZED), cfg)
+    print("| scenes | n | human accepts (NME mean) | human refuses | stylized >= 0.5 of those "
+          "(NME mean / max) | stylized < 0.5 |")
+    print("|---|---|---|---|---|---|")
+    for label, count, start, kw in (("anime / toon", n, 610_000, True),
+                                    ("human kinds", 3 * n, 620_000, False)):
+        acc, fb_ok, fb_no = [], [], []
+        for i in range(count):
+            extra = dict(kind=("anime", "toon")[i % 2], accessories=True) if kw else {}
+            s = make_scene(ict, HELDOUT_STREAM, start + i, resolution=512, **extra)
+            h = human.detect(s.image, s.valid)
+            if h.confidence >= cfg.min_confidence:
+                acc.append(nme(h.points, s.truth))
+                continue
+            d = styl.detect(s.image, s.valid)
+            (fb_ok if d.confidence >= cfg.min_confidence else fb_no).append(
+                nme(d.points, s.truth))
+        ok = f"{len(fb_ok)} ({100 * np.mean(fb_ok):.1f} / {100 * np.max(fb_ok):.1f} %)" \
+            if fb_ok else "0"
+        print(f"| {label} | {count} | {len(acc)} ({100 * np.mean(acc) if acc else 0:.1f} %) | "
+              f"{count - len(acc)} | {ok} | {len(fb_no)} |", flush=True)
+
+
 def _save(folder, name, mesh, canon, res):
     import cv2
 
@@ -140,8 +184,13 @@ def main(argv=None) -> int:
     ap.add_argument("--images", default=None, help="write each result's front render here")
     ap.add_argument("--seeds", action="store_true")
     ap.add_argument("--only", action="append", default=None)
+    ap.add_argument("--heldout", type=int, default=0,
+                    help="the cascades on N held-out stylized and 3 N human-kind renders")
     add_fallback_args(ap)
     a = ap.parse_args(argv)
+    if a.heldout:
+        heldout(a.heldout, a.stylized_model)
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         rows = run(Path(a.chars or tmp), a.model, a.images, a.seeds, a.only, fallback_config(a))
     print("\n| character | seeds | verdict | right eye / left eye / mouth error (eye dist.) "
