@@ -326,27 +326,34 @@ class SDMDetector:
             raise LandmarkError("the render covers almost no pixels: nothing to detect on")
         return image, valid
 
-    def _cascade(self, m: SDMModel, image, valid, fimg, fval, t0) -> Detection:
+    def _cascade(self, m: SDMModel, image, valid, fimg, fval, t0, defer: bool = False):
+        """Detection of cascade ``m`` (or, with ``defer``, see :meth:`_finish`)."""
         shape, sc, hyp = self._best(m, image, valid)
         fshape, fsc, _ = self._best(m, fimg, fval, only=hyp)
         return self._finish(m, image, fimg, shape, sc, fshape, fsc, {"hypothesis": int(hyp)},
-                            t0)
+                            t0, defer)
 
-    def _choose(self, human: Detection, run_stylized, t0) -> Detection:
+    def _choose(self, human, run_stylized, t0) -> Detection:
         """``human`` if it reaches ``min_confidence`` (or there is no fallback), else the
-        stylized detection ``run_stylized()`` if that does; else ``human``."""
+        stylized detection ``run_stylized()`` if that does; else ``human``. ``human`` is a
+        Detection or the ``(confidence, complete)`` of a deferred :meth:`_finish`."""
         threshold = self.config.min_confidence
-        if self.fallback is None or human.confidence >= threshold:
+        if isinstance(human, Detection) and (self.fallback is None
+                                             or human.confidence >= threshold):
             return human
+        conf, complete = ((human.confidence, lambda: human) if isinstance(human, Detection)
+                          else human)
         alt = run_stylized()
-        ms = round((time.perf_counter() - t0) * 1e3, 2)
         if alt.confidence < threshold:
-            return Detection(points=human.points, confidence=human.confidence,
-                             details=dict(human.details, ms=ms,
+            kept = complete()
+            ms = round((time.perf_counter() - t0) * 1e3, 2)
+            return Detection(points=kept.points, confidence=kept.confidence,
+                             details=dict(kept.details, ms=ms,
                                           stylized_confidence=round(alt.confidence, 4)))
+        ms = round((time.perf_counter() - t0) * 1e3, 2)
         return Detection(points=alt.points, confidence=alt.confidence,
                          details=dict(alt.details, ms=ms, cascade="stylized",
-                                      human_confidence=round(human.confidence, 4)))
+                                      human_confidence=round(conf, 4)))
 
     def detect(self, image: np.ndarray, valid: np.ndarray) -> Detection:
         """image (H, W) uint8, valid (H, W) bool -> Detection (68 points, confidence)."""
@@ -354,7 +361,8 @@ class SDMDetector:
         image, valid = self._inputs(image, valid)
         fimg = np.ascontiguousarray(image[:, ::-1])
         fval = np.ascontiguousarray(valid[:, ::-1])
-        human = self._cascade(self.model, image, valid, fimg, fval, t0)
+        human = self._cascade(self.model, image, valid, fimg, fval, t0,
+                              defer=self.fallback is not None)
         return self._choose(human, lambda: self._cascade(self.fallback, image, valid, fimg,
                                                          fval, t0), t0)
 
@@ -400,10 +408,16 @@ class SDMDetector:
         return det
 
     def _finish(self, m: SDMModel, image, fimg, shape, sc, fshape, fsc, details,
-                t0) -> Detection:
+                t0, defer: bool = False):
         """Spread, mirror agreement, averaging, region stages and confidence of a result
         ``shape`` (68, 2) of the cascade ``m`` (classifier ``sc``) and its mirrored run
-        ``fshape`` (on ``fimg``, the flipped image; classifier ``fsc``)."""
+        ``fshape`` (on ``fimg``, the flipped image; classifier ``fsc``) -> Detection.
+
+        ``defer``: when the confidence is below ``min_confidence`` (the stylized cascade runs
+        next), return ``(confidence, complete)`` instead, ``complete()`` giving the same
+        Detection later: the region stages only move points (~1 % of the eye distance), so
+        they are run only if this result is kept.
+        """
         cal = m.calibration
         # spread: re-run the later fine stages from perturbed starts
         c = shape.mean(axis=0)
@@ -420,24 +434,31 @@ class SDMDetector:
         mirror = float(np.linalg.norm(back - shape, axis=1).mean() / eye)
         direct = np.mean([shape] + runs, axis=0)
         points = 0.5 * (direct + back)
-        regions = [r.name for r in m.regions] if self.use_regions else []
-        skipped = []
-        if regions:
-            points = refine_regions(m.regions, image, points, m.mean_shape, flipped=fimg,
-                                    skipped=skipped, max_move=self.config.region_max_move)
         s_cls = 0.5 * (sc + fsc)
         z = (s_cls - cal.get("cls_mid", 0.0)) / cal.get("cls_width", 0.15)
         p_cls = 1.0 / (1.0 + np.exp(-z))
         p_spread = float(np.exp(-((spread / cal.get("spread0", 0.05)) ** 2)))
         p_mirror = float(np.exp(-((mirror / cal.get("mirror0", 0.06)) ** 2)))
         conf = float(np.clip(p_cls * p_spread * p_mirror, 0.0, 1.0))
-        ms = (time.perf_counter() - t0) * 1e3
-        details = dict(details, classifier=round(float(s_cls), 4),
+
+        def complete() -> Detection:
+            pts = points
+            regions = [r.name for r in m.regions] if self.use_regions else []
+            skipped = []
+            if regions:
+                pts = refine_regions(m.regions, image, points, m.mean_shape, flipped=fimg,
+                                     skipped=skipped, max_move=self.config.region_max_move)
+            ms = (time.perf_counter() - t0) * 1e3
+            out = dict(details, classifier=round(float(s_cls), 4),
                        spread=round(spread, 5),
                        mirror=round(mirror, 5), p_classifier=round(float(p_cls), 4),
                        p_spread=round(p_spread, 4), p_mirror=round(p_mirror, 4),
                        ms=round(ms, 2), model_version=FORMAT_VERSION,
                        model_sha256=m.sha256[:12], regions=regions,
                        regions_skipped=skipped)
-        log.debug("sdm detection: %s", details)
-        return Detection(points=points, confidence=conf, details=details)
+            log.debug("sdm detection: %s", out)
+            return Detection(points=pts, confidence=conf, details=out)
+
+        if defer and conf < self.config.min_confidence:
+            return conf, complete
+        return complete()
