@@ -3,6 +3,7 @@ its result passes the same view check, it is deterministic, and it accepts no wr
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -159,3 +160,14 @@ def test_stylized_results_pass_the_view_check_and_no_variant_is_wrong(tmp_path_f
                         * (r.vertex_ids >= 0) - (r.vertex_ids < 0))
         verdicts[kind] = judge(ref, got, mirrored)[0]
     assert not [k for k, v in verdicts.items() if v.startswith("WRONG")], verdicts
+    # the view check judges the stylized cascade's results too: the head turned away and inside
+    # out shows its hollow inside from +Z, which the stylized cascade takes for a face (without
+    # the check it is accepted there); the check refuses that view and the search finds the front
+    cm, cp, _, _ = variant(mesh, canon, "inside-back")
+    r = locate_landmarks(cm, cp, det, cfg, rc)
+    front = r.views_tried[0]
+    assert front["view"] == "+Z" and front["confidence"] >= cfg.min_confidence
+    assert "hollow" in front["refused"] and r.view.startswith("-Z")
+    blind = dataclasses.replace(cfg, check_views=False)
+    wrong = locate_landmarks(cm, cp, det, blind, rc)
+    assert wrong.view == "+Z" and wrong.detector_figures["cascade"] == "stylized"
