@@ -270,3 +270,26 @@ def test_a_deforming_piece_keeps_coincident_vertices_apart():
     sub = piece_triangles(tris, ids)
     assert len(sub) == 32 and sub.max() == len(ids) - 1
     np.testing.assert_array_equal(ids[sub], tris[:32])
+
+
+def test_piece_triangles_by_component_are_the_whole_scan():
+    """driver._PieceTriangles scans a piece's own components: the same rows, same order."""
+    from facedt_usd.mesh import FaceMesh
+    from facedt_usd.transfer.driver import _PieceTriangles
+    from facedt_usd.transfer.pieces import piece_triangles
+
+    rng = np.random.default_rng(3)
+    blocks, tris, n = [], [], 0
+    for k in range(4):  # four separate fans, one a single triangle
+        m = 3 if k == 2 else 6
+        blocks.append(rng.normal(size=(m, 3)) + 5 * k)
+        tris += [[n, n + i, n + i + 1] for i in range(1, m - 1)]
+        n += m
+    mesh = FaceMesh.from_triangles(np.vstack(blocks), np.asarray(tris))
+    by = _PieceTriangles(mesh)
+    c = mesh.components
+    for ids in (np.flatnonzero(c == c[0]), np.flatnonzero(c == c[6])[::-1],
+                np.r_[np.flatnonzero(c == c[12]), np.flatnonzero(c == c[15])]):
+        want = piece_triangles(mesh.triangles, ids)
+        got = by.of(ids)
+        assert len(want) and np.array_equal(got, want)
