@@ -68,7 +68,7 @@ def shape_face(prepared, local_offsets, mm_per_unit: float):
     mm_per_unit : millimetres per world unit (1000 * metersPerUnit); the face's own units win
     where it has them (``FaceInput.meters_per_unit``).
     """
-    own = getattr(prepared.input, "meters_per_unit", None)
+    own = prepared.input.meters_per_unit
     mm_per_unit = 1000.0 * own if own else mm_per_unit
     n = prepared.mesh.n_points
     rows = (np.asarray(local_offsets, dtype=np.float64).reshape(-1, n, 3)

@@ -19,7 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from facedt_usd.geometry import triangle_frames
+from facedt_usd.geometry import inverse_frames, triangle_frames
 
 __all__ = ["gradient_operator", "vertex_gradient_operator", "surface_gradient_operator",
            "triangle_adjacency", "available_solvers", "factorize", "Factor"]
@@ -43,10 +43,7 @@ def gradient_operator(points: np.ndarray, triangles: np.ndarray):
     pts = np.asarray(points, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
     n, t = len(pts), len(tri)
-    frames, valid = triangle_frames(pts, tri)
-    winv = np.zeros((t, 3, 3))
-    if valid.any():
-        winv[valid] = np.linalg.inv(frames[valid])
+    winv, valid = inverse_frames(pts, tri)
     # T[d, k] = sum_m W[m, k] (x_{m+1} - x_1), m over (v2, v3, v4)
     cols = np.stack([tri[:, 1], tri[:, 2], n + np.arange(t)], axis=1)  # (t, 3)
     rows = 3 * np.arange(t)[:, None] + np.arange(3)[None, :]  # (t, 3) row of (j, k)
@@ -92,10 +89,7 @@ def vertex_gradient_operator(points: np.ndarray, triangles: np.ndarray):
     pts = np.asarray(points, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
     n, t = len(pts), len(tri)
-    frames, valid = triangle_frames(pts, tri)
-    winv = np.zeros((t, 3, 3))
-    if valid.any():
-        winv[valid] = np.linalg.inv(frames[valid])
+    winv, valid = inverse_frames(pts, tri)
     # as gradient_operator: row (j, k) is sum_m W[m, k] (x_{m+1} - x_1), m over (v2, v3, v4);
     # B (t, k, 3) its coefficients on (v1, v2, v3), c (t, k) the fourth vertex's
     b = np.stack([-winv.sum(axis=1), winv[:, 0], winv[:, 1]], axis=2)

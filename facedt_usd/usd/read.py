@@ -55,7 +55,6 @@ from facedt_usd.usd.rules import (
     face_meshes,
 )
 from facedt_usd.usd.schema import FRONT_TOKENS, JOB_TYPE, register
-from facedt_usd.usd.units import face_units
 
 __all__ = ["open_stage", "read_job", "inspect_job", "plan_job", "read_face", "mesh_prims",
            "find_jobs", "part_meshes"]
@@ -449,7 +448,8 @@ def inspect_job(path, source: str | None = None, targets: list[str] | None = Non
     """
     stage = open_stage(path)
     plan = plan_job(stage, path, source, targets)
-    problems = STAGE_RULES.run(StageSubject(stage, os.fspath(path), plan, authoring))
+    subject = StageSubject(stage, os.fspath(path), plan, authoring)
+    problems = STAGE_RULES.run(subject)
     if errors_of(problems):
         return None, problems
     cache = UsdGeom.XformCache(Usd.TimeCode.Default())
@@ -461,9 +461,8 @@ def inspect_job(path, source: str | None = None, targets: list[str] | None = Non
             problems += found
             if not errors_of(found):
                 face = _merged(stage, face_path, parts, cache, i == 0)
-                excl = (plan.expressions,) if plan.expressions and i == 0 else ()
-                units = face_units(stage, face_meshes(stage, face_path, excl), cache)
-                faces.append(replace(face, meters_per_unit=units.meters_per_unit))
+                units = subject.units.get(face_path)  # the layer-units rule's
+                faces.append(replace(face, meters_per_unit=units and units.meters_per_unit))
         except FaceDTError as exc:
             problems.append(Problem("read", "error", exc.prim or face_path, exc.detail,
                                     type(exc)))

@@ -45,12 +45,14 @@ class JobPlan:
 @dataclass
 class StageSubject:
     """What the stage rules look at: the stage, its file, the plan, whether blend shapes will
-    be authored on the targets."""
+    be authored on the targets. ``units`` collects the ``layer-units`` rule's
+    :class:`~facedt_usd.usd.units.FaceUnits` per face path, for the reader to reuse."""
 
     stage: Usd.Stage
     path: str
     plan: JobPlan
     authoring: bool = False
+    units: dict = field(default_factory=dict)
 
 
 def face_meshes(stage, path: str, exclude=()) -> list:
@@ -409,7 +411,7 @@ class LayerUnitsRule(Rule):
 
         cache = UsdGeom.XformCache(Usd.TimeCode.Default())
         for _, path, meshes in _faces(s):
-            units = face_units(s.stage, meshes, cache)
+            units = s.units[path] = face_units(s.stage, meshes, cache)
             if units.mismatch:
                 report = self.warn if units.believed else self.note
                 yield report(path, units.message())
