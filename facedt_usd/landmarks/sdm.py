@@ -333,16 +333,13 @@ class SDMDetector:
         return self._finish(m, image, fimg, shape, sc, fshape, fsc, {"hypothesis": int(hyp)},
                             t0, defer)
 
-    def _choose(self, human, run_stylized, t0) -> Detection:
-        """``human`` if it reaches ``min_confidence`` (or there is no fallback), else the
-        stylized detection ``run_stylized()`` if that does; else ``human``. ``human`` is a
-        Detection or the ``(confidence, complete)`` of a deferred :meth:`_finish`."""
+    def _choose(self, conf: float, complete, run_stylized, t0) -> Detection:
+        """The human detection ``complete()`` (confidence ``conf``) if it reaches
+        ``min_confidence`` (or there is no fallback), else the stylized detection
+        ``run_stylized()`` if that does; else the human one."""
         threshold = self.config.min_confidence
-        if isinstance(human, Detection) and (self.fallback is None
-                                             or human.confidence >= threshold):
-            return human
-        conf, complete = ((human.confidence, lambda: human) if isinstance(human, Detection)
-                          else human)
+        if self.fallback is None or conf >= threshold:
+            return complete()
         alt = run_stylized()
         if alt.confidence < threshold:
             kept = complete()
@@ -361,10 +358,9 @@ class SDMDetector:
         image, valid = self._inputs(image, valid)
         fimg = np.ascontiguousarray(image[:, ::-1])
         fval = np.ascontiguousarray(valid[:, ::-1])
-        human = self._cascade(self.model, image, valid, fimg, fval, t0,
-                              defer=self.fallback is not None)
-        return self._choose(human, lambda: self._cascade(self.fallback, image, valid, fimg,
-                                                         fval, t0), t0)
+        conf, complete = self._cascade(self.model, image, valid, fimg, fval, t0, defer=True)
+        return self._choose(conf, complete, lambda: self._cascade(self.fallback, image, valid,
+                                                                  fimg, fval, t0), t0)
 
     def detect_seeded(self, image: np.ndarray, valid: np.ndarray, seeds: dict,
                       tolerance: float = 0.25) -> Detection:
@@ -384,8 +380,9 @@ class SDMDetector:
         image, valid = self._inputs(image, valid)
         fimg = np.ascontiguousarray(image[:, ::-1])
         human = self._seeded(self.model, image, fimg, seeds, tolerance, t0)
-        return self._choose(human, lambda: self._seeded(self.fallback, image, fimg, seeds,
-                                                        tolerance, t0), t0)
+        return self._choose(human.confidence, lambda: human,
+                            lambda: self._seeded(self.fallback, image, fimg, seeds, tolerance,
+                                                 t0), t0)
 
     def _seeded(self, m: SDMModel, image, fimg, seeds, tolerance, t0) -> Detection:
         from facedt_usd.landmarks.seeds import seed_anchors, seed_error
@@ -413,10 +410,10 @@ class SDMDetector:
         ``shape`` (68, 2) of the cascade ``m`` (classifier ``sc``) and its mirrored run
         ``fshape`` (on ``fimg``, the flipped image; classifier ``fsc``) -> Detection.
 
-        ``defer``: when the confidence is below ``min_confidence`` (the stylized cascade runs
-        next), return ``(confidence, complete)`` instead, ``complete()`` giving the same
-        Detection later: the region stages only move points (~1 % of the eye distance), so
-        they are run only if this result is kept.
+        ``defer``: return ``(confidence, complete)`` instead, ``complete()`` giving the same
+        Detection later (:meth:`_choose` calls it only if this result is kept: the region
+        stages only move points, ~1 % of the eye distance, and a refused view whose stylized
+        reading wins needs none of them).
         """
         cal = m.calibration
         # spread: re-run the later fine stages from perturbed starts
@@ -459,6 +456,4 @@ class SDMDetector:
             log.debug("sdm detection: %s", out)
             return Detection(points=pts, confidence=conf, details=out)
 
-        if defer and conf < self.config.min_confidence:
-            return conf, complete
-        return complete()
+        return (conf, complete) if defer else complete()
