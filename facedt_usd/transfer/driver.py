@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from facedt_usd.config import CorrespondenceConfig, TransferConfig
 from facedt_usd.errors import CorrespondenceError
@@ -44,6 +45,7 @@ from facedt_usd.transfer.pieces import (
     low_motion_guides,
     match_pieces,
     move_piece,
+    nearest_source_vertex,
     piece_triangles,
     source_under,
     split_pieces,
@@ -159,18 +161,18 @@ def _skin_margins(mesh: FaceMesh, pieces: Pieces, landmarks, tcfg: TransferConfi
 
 
 def _skin_solver(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_offs,
-                 tcfg: TransferConfig, rows=None, under=None, operator=None):
+                 tcfg: TransferConfig, rows=None, under=None, operator=None, nearest=None):
     """The skin's solver for the shapes ``skin_offs`` (s, ns_skin, 3): their static anchors,
-    low-motion guides, one factorization. ``under``: the :func:`source_under` of this
-    correspondence when already found, ``operator``: the target skin's
-    :class:`~facedt_usd.transfer.solver.TargetOperator` when a solver already built it (the
-    seal's second solver reuses the first's). Returns (solver, anchors, guides,
+    low-motion guides, one factorization. ``under`` / ``nearest``: the :func:`source_under` /
+    :func:`nearest_source_vertex` of this correspondence when already found, ``operator``: the
+    target skin's :class:`~facedt_usd.transfer.solver.TargetOperator` when a solver already
+    built it (the seal's second solver reuses the first's). Returns (solver, anchors, guides,
     factorize s)."""
     static_tol = tcfg.sparse_tolerance * source.face_size
     if under is None:
         under = source_under(sp_.skin, tp_.skin, corr.deformed_source)
     anchors = static_anchors(sp_.skin, tp_.skin, corr.triangle_pairs, skin_offs, static_tol,
-                             corr.deformed_source, under, tcfg)
+                             corr.deformed_source, under, tcfg, nearest)
     if rows is not None and len(rows):
         # a vertex a lid or lip row holds is not a static anchor: held at rest it would leave
         # the row unmet (an anime head's lips, narrower than the source's, lie partly under
@@ -185,11 +187,13 @@ def _skin_solver(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_of
 
 
 def _transfer_skin(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_offs,
-                   tcfg: TransferConfig, progress, timings, rows=None, under=None):
+                   tcfg: TransferConfig, progress, timings, rows=None, under=None,
+                   nearest=None):
     """Step 3: anchors, guides, one factorization, every shape. Returns (skin offsets
     (s, nt_skin, 3), solver, anchors, guides)."""
     ts, anchors, guides, timings["factorize_s"] = _skin_solver(source, sp_, tp_, corr,
-                                                               skin_offs, tcfg, rows, under)
+                                                               skin_offs, tcfg, rows, under,
+                                                               nearest=nearest)
     t2 = time.perf_counter()
     skin_t = ts.solve_offsets(skin_offs, progress)
     timings["solve_s"] = time.perf_counter() - t2
@@ -231,6 +235,7 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
         return carry(p, sp_.skin.points, corr.deformed_source)
 
     s_tris, t_tris = _PieceTriangles(source), _PieceTriangles(target)
+    skin_tree = None  # one tree of the target skin for every piece that follows it
     for i, ids in enumerate(tp_.others):
         j = match[i]
         entry = {"piece": f"component@{int(ids[0])}", "target_vertices": int(len(ids)),
@@ -244,7 +249,9 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
             entry["rigid_residual"] = rel
         else:
             rule = "follow_skin"
-            moved = follow_skin(target.points, tp_.skin.points, skin_t, ids)
+            if skin_tree is None:
+                skin_tree = cKDTree(tp_.skin.points)
+            moved = follow_skin(target.points, tp_.skin.points, skin_t, ids, tree=skin_tree)
         for k in range(len(out)):  # out[:, ids] = moved, the rows moved as blocks
             put_rows(out[k], ids, moved[k])
         entry["rule"] = rule
@@ -325,15 +332,18 @@ def transfer_shapes(
                         tcfg.contact_band_weight,
                         tuple(r.strip() for r in tcfg.contact_regions.split(",")), skin_offs)
     timings["contacts_s"] = time.perf_counter() - t1
-    # the source point under every target skin vertex: one search for both skin solvers
+    # the source point under every target skin vertex and its nearest fitted source vertex:
+    # one search each for both skin solvers
     under = source_under(sp_.skin, tp_.skin, corr.deformed_source)
+    nearest = nearest_source_vertex(sp_.skin, tp_.skin, corr.deformed_source)
     skin_t, ts, anchors, guides = _transfer_skin(source, sp_, tp_, corr, skin_offs, tcfg,
-                                                 progress, timings, rows, under)
+                                                 progress, timings, rows, under, nearest)
     t4 = time.perf_counter()
     rows_of = list(shapes) if shapes is not None else [(f"#{k}", 1.0) for k in range(len(offs))]
 
     def seal_solver(r, offsets):
-        return _skin_solver(source, sp_, tp_, corr, offsets, tcfg, r, under, ts.operator)[0]
+        return _skin_solver(source, sp_, tp_, corr, offsets, tcfg, r, under, ts.operator,
+                            nearest)[0]
 
     seal_pairs = apply_seals(s_mg, t_mg, skin_offs, skin_t, rows_of, tcfg, seal_solver,
                              source.name) if t_mg else []

@@ -47,6 +47,7 @@ from facedt_usd.geometry import (
     closest_points_on_mesh,
     local_edge,
     triangle_normals,
+    turn_rows,
     vertex_normals,
 )
 from facedt_usd.mesh import FaceMesh, sorted_unique, take_rows
@@ -54,8 +55,8 @@ from facedt_usd.transfer.correspondence import Correspondence
 
 __all__ = [
     "Pieces", "split_pieces", "match_pieces", "kabsch", "move_piece", "piece_triangles",
-    "follow_skin",
-    "static_anchors", "source_under", "low_motion_guides", "carry", "pivots",
+    "follow_skin", "static_anchors", "nearest_source_vertex", "source_under",
+    "low_motion_guides", "carry", "pivots",
 ]
 
 log = logging.getLogger(__name__)
@@ -274,16 +275,28 @@ def _closest_facing(query: np.ndarray, query_normals: np.ndarray, points: np.nda
     return v, barycentric(cp, *(points[v[:, k]] for k in range(3)))
 
 
+def nearest_source_vertex(source_skin: FaceMesh, target_skin: FaceMesh,
+                          fitted_source: np.ndarray) -> tuple:
+    """What :func:`static_anchors` needs of the fitted source whatever the shapes: the fitted
+    source's local edge (ns,), every target skin vertex's distance (nt,) to its nearest fitted
+    source vertex and that vertex (nt,) int, and the target's local edge (nt,). One search for
+    every solver of a target (the skin's and the seal's)."""
+    local = local_edge(fitted_source, source_skin.triangles)
+    dn, vn = cKDTree(fitted_source).query(target_skin.points)
+    return local, dn, vn, local_edge(target_skin.points, target_skin.triangles)
+
+
 def static_anchors(source_skin: FaceMesh, target_skin: FaceMesh, pairs: np.ndarray,
                    source_offsets: np.ndarray, tolerance: float,
                    fitted_source: np.ndarray | None = None, under=None,
-                   config: TransferConfig | None = None) -> np.ndarray:
+                   config: TransferConfig | None = None, nearest=None) -> np.ndarray:
     """Target skin vertices the source does not move in any shape.
 
     source_offsets : (s, ns, 3) skin offsets; tolerance : length below which a vertex is static;
     fitted_source : (ns, 3) source skin fitted onto the target (default: its rest points);
     pairs : (m, 2) triangle map (target triangles without a partner never anchor);
-    under : optional :func:`source_under` result.
+    under : optional :func:`source_under` result; nearest : optional
+    :func:`nearest_source_vertex` result of the same fitted source.
     A target vertex qualifies when the source motion interpolated at its closest point on the
     fitted source (barycentric weights of the per-vertex peak offsets) is below the tolerance,
     or, sitting on a source vertex (within ``config.on_vertex`` of its local edge), when that
@@ -297,7 +310,6 @@ def static_anchors(source_skin: FaceMesh, target_skin: FaceMesh, pairs: np.ndarr
     bad_v = np.ones(target_skin.n_points, dtype=bool)
     bad_v[target_skin.triangles[covered].ravel()] = False
     fs = source_skin.points if fitted_source is None else fitted_source
-    st = source_skin.triangles
     sv, w = under if under is not None else source_under(source_skin, target_skin, fs)
     peak = _peak(source_offsets, source_skin.n_points)
     moving = (w * peak[sv]).sum(1) > tolerance
@@ -308,14 +320,14 @@ def static_anchors(source_skin: FaceMesh, target_skin: FaceMesh, pairs: np.ndarr
     # is within static_snap edges, an edge being the larger of the two meshes' local edges: a
     # coarser target cannot place the border of the moving region more finely than its own
     # edges (docs/transfer.md has the measurements)
-    local = local_edge(fs, st)
-    dn, vn = cKDTree(fs).query(target_skin.points)
+    local, dn, vn, target_local = (nearest if nearest is not None
+                                   else nearest_source_vertex(source_skin, target_skin, fs))
     on_vertex = dn < cfg.on_vertex * local[vn]
     moving &= ~(on_vertex & (peak[vn] <= tolerance))
     still = np.flatnonzero(peak <= tolerance)
     if len(still):
         ds, vs = cKDTree(fs[still]).query(target_skin.points)
-        reach = np.maximum(local[still[vs]], local_edge(target_skin.points, target_skin.triangles))
+        reach = np.maximum(local[still[vs]], target_local)
         moving &= ~(~on_vertex & (ds < cfg.static_snap * reach))
     bad_v |= moving
     return np.flatnonzero(~bad_v & target_skin.used_vertices).astype(np.int64)
@@ -346,14 +358,16 @@ def low_motion_guides(source_skin: FaceMesh, source_offsets: np.ndarray, under, 
     return ids, sv[ids], w[ids], weight * (1.0 - m[ids] / limit) ** 2
 
 
-def follow_skin(points_t, skin_t_points, skin_offsets, ids, k=4):
+def follow_skin(points_t, skin_t_points, skin_offsets, ids, k=4, tree: cKDTree | None = None):
     """(s, len(ids), 3) displacement interpolated from the k nearest target skin vertices.
 
     points_t : (n, 3) target points, skin_t_points : (k_s, 3) target skin, skin_offsets :
-    (s, k_s, 3) transferred skin offsets, ids : (p,) target vertices of the piece.
+    (s, k_s, 3) transferred skin offsets, ids : (p,) target vertices of the piece; tree :
+    optional cKDTree of ``skin_t_points`` (one tree for every piece of a target).
     """
     k = min(k, len(skin_t_points))
-    d, i = cKDTree(skin_t_points).query(points_t[ids], k=k)
+    tree = cKDTree(skin_t_points) if tree is None else tree
+    d, i = tree.query(points_t[ids], k=k)
     d, i = d.reshape(len(ids), k), i.reshape(len(ids), k)
     w = 1.0 / np.maximum(d, 1e-12)
     w /= w.sum(1, keepdims=True)
@@ -457,13 +471,13 @@ def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest:
     far = turned & (np.linalg.norm(piv_s - cs, axis=1) > 0.5 * _size(rest))
     if far.any() and carry_to_target is not None:
         piv_t[far] = carry_to_target(piv_s[far])
-    moved = np.einsum("spi,sij->spj", pt[None] - piv_t[:, None], r) + (piv_t + tau)[:, None]
+    moved = turn_rows(pt[None] - piv_t[:, None], r) + (piv_t + tau)[:, None]
     rule = "rigid"
     if rel > rigid_tolerance:
         # the source piece also deforms (a pupil dilating, a tongue): add its non-rigid
         # residual, copied from the nearest source piece vertex in the piece's own frame
         rule = "rigid+residual"
-        fit = np.einsum("pi,sij->spj", rest - cs, r) + cs + t[:, None]
+        fit = turn_rows(rest - cs, r) + cs + t[:, None]
         resid = rest + source_offsets - fit  # (s, p, 3)
         moved = moved + ratio * _residual_at((rest - cs) * ratio + ct, resid, pt,
                                              source_triangles, target_triangles)

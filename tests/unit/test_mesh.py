@@ -111,3 +111,16 @@ def test_unique_rows_and_values_as_numpy(flags):
         assert np.array_equal(sorted_unique(rows), np.unique(rows))
     assert unique_rows(np.zeros((0, 2), np.int64)).shape == (0, 2)
     assert sorted_unique(np.zeros(0, np.int64)).shape == (0,)
+
+
+def test_turn_rows_is_einsum():
+    from facedt_usd.geometry import turn_rows
+
+    rng = np.random.default_rng(3)
+    mats = rng.normal(size=(5, 3, 3))
+    per_shape = rng.normal(size=(5, 40, 3)) * 1e3
+    shared = rng.normal(size=(40, 3))
+    # the same products added in the same order as einsum: equal, not only close
+    assert np.array_equal(turn_rows(per_shape, mats), np.einsum("spi,sij->spj", per_shape, mats))
+    assert np.array_equal(turn_rows(shared, mats), np.einsum("pi,sij->spj", shared, mats))
+    assert turn_rows(np.zeros((0, 3)), mats).shape == (5, 0, 3)
