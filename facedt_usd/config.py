@@ -355,6 +355,10 @@ class TransferConfig:
         Self-check (:mod:`facedt_usd.transfer.folds`): a shape warns when the turned-over share
         of the skin area it moves exceeds ``ratio`` × the source's share + ``slack`` (2.0 and
         0.001) and at least 10 triangles turn over.
+    threads : int
+        Threads of the transfer's nearest-neighbour searches (k-d tree queries) and of its
+        right-hand-side builders (1..16; default 2, at most the machine's cores). The results
+        are the same bytes whatever it is; on a farm node shared by several jobs, 1.
     """
 
     sparse_tolerance: float = 1e-5
@@ -384,8 +388,11 @@ class TransferConfig:
     check_max_crossing_mm: float = 0.3
     check_fold_ratio: float = 2.0
     check_fold_slack: float = 0.001
+    threads: int = 2
 
     def __post_init__(self):
+        if not 1 <= self.threads <= 16:
+            raise UsageError(f"transfer.threads must be within 1..16, got {self.threads}")
         _non_negative("transfer", self, (
             "regularization", "on_vertex", "static_snap", "guide_limit", "guide_weight",
             "rigid_tolerance", "weld_tolerance", "sparse_tolerance", "contact_weight",

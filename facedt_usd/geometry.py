@@ -12,6 +12,10 @@ vertex ``v4 = v1 + n / sqrt(|n|)`` (``n`` the unnormalized normal), so that its 
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import os
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -20,7 +24,7 @@ __all__ = [
     "triangle_frames", "inverse_frames", "fourth_vertices", "deformation_gradients",
     "barycentric", "closest_on_triangles", "closest_points_on_mesh", "first_unique_pairs",
     "spread_subset", "centroid_radii", "take_rows", "row_norms",
-    "cross3", "dot3", "turn_rows",
+    "cross3", "dot3", "turn_rows", "search_threads", "knn",
 ]
 
 _DEGENERATE = 1e-14  # frame area below this × (longest edge)² = degenerate triangle
@@ -29,6 +33,27 @@ _BLOCK = 32768  # queries per block of the closest-point search (bounds its temp
 
 
 # --------------------------------------------------------------------------- rows
+
+
+_SEARCH_THREADS = contextvars.ContextVar("facedt_search_threads", default=1)
+
+
+@contextlib.contextmanager
+def search_threads(n: int):
+    """Within the block, :func:`knn` (and every search of this module) queries its k-d tree
+    on ``n`` threads, at most the machine's cores (scipy's ``workers``; the answers are the
+    same whatever ``n``). Scoped to the calling thread's context: other threads keep 1."""
+    token = _SEARCH_THREADS.set(max(1, min(int(n), os.cpu_count() or 1)))
+    try:
+        yield
+    finally:
+        _SEARCH_THREADS.reset(token)
+
+
+def knn(tree: cKDTree, query: np.ndarray, k: int = 1):
+    """``tree.query(query, k=k)`` on the threads :func:`search_threads` allows: (distances,
+    indices), shaped as scipy returns them ((m,) for k == 1, else (m, k))."""
+    return tree.query(query, k=k, workers=_SEARCH_THREADS.get())
 
 
 def take_rows(values: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -333,7 +358,7 @@ _FIRST = 3  # candidates every query tests exactly before the distance bounds pr
 def _closest_block(q, query_normals, points, triangles, tri_normals, max_distance, min_cos,
                    tree, k, radii=None):
     """:func:`closest_points_on_mesh` for one block of queries."""
-    dc, cand = tree.query(q, k=k)
+    dc, cand = knn(tree, q, k)
     dc, cand = dc.reshape(len(q), k), cand.reshape(len(q), k)
     ok = np.zeros((len(q), k), dtype=bool)  # compatible normal; set where looked at
     dist = np.full((len(q), k), np.inf)

@@ -66,6 +66,7 @@ from facedt_usd.geometry import (
     closest_points_on_mesh,
     edge_lengths,
     fourth_vertices,
+    knn,
     min_altitude,
     spread_subset,
     triangle_normals,
@@ -190,7 +191,7 @@ def _nearest_compatible(from_c, from_n, to_tree, to_n, min_cos, k):
     out_d = np.empty(len(from_c))
     for lo in range(0, len(from_c), _BLOCK):
         hi = min(lo + _BLOCK, len(from_c))
-        d, idx = to_tree.query(from_c[lo:hi], k=k)
+        d, idx = knn(to_tree, from_c[lo:hi], k)
         d, idx = d.reshape(hi - lo, k), idx.reshape(hi - lo, k)
         cos = np.einsum("ij,ikj->ik", from_n[lo:hi], to_n[idx])
         d = np.where(cos > min_cos, d, np.inf)
@@ -610,7 +611,7 @@ def _map_triangles(source: FaceMesh, deformed, surf: _Surface, valid, cfg, min_c
     pairs = triangle_map(deformed, ts[valid], surf.points, surf.tri, radius, min_cos,
                          cfg.max_distance)
     pairs = np.stack([np.flatnonzero(valid)[pairs[:, 0]], tri_idx[pairs[:, 1]]], 1)
-    d, cv = cKDTree(deformed).query(surf.points)
+    d, cv = knn(cKDTree(deformed), surf.points)
     if len(pairs) == 0:
         raise CorrespondenceError(
             "no source triangle lies near a target triangle with a compatible normal; the "

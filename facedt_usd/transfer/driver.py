@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from facedt_usd.config import CorrespondenceConfig, TransferConfig
 from facedt_usd.errors import CorrespondenceError
-from facedt_usd.geometry import first_unique_pairs
+from facedt_usd.geometry import first_unique_pairs, search_threads
 from facedt_usd.mesh import FaceMesh, put_rows, row_norms, take_rows
 from facedt_usd.transfer.contacts import (
     closure_checks,
@@ -182,7 +182,7 @@ def _skin_solver(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_of
                                tcfg.guide_limit * source.face_size, tcfg.guide_weight)
     t1 = time.perf_counter()
     ts = TransferSolver(sp_.skin, tp_.skin, corr.triangle_pairs, anchors, tcfg.solver, guides,
-                        tcfg.regularization, rows, tcfg.contact_weight, operator)
+                        tcfg.regularization, rows, tcfg.contact_weight, operator, tcfg.threads)
     return ts, anchors, guides, time.perf_counter() - t1
 
 
@@ -313,6 +313,16 @@ def transfer_shapes(
     if sm.shape != tm.shape:
         raise CorrespondenceError(f"{sm.size} source markers but {tm.size} target markers",
                                   prim=f"{source.name} -> {target.name}")
+    with search_threads(tcfg.threads):
+        return _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress,
+                                 hold_markers, source_labels, target_labels, landmarks,
+                                 mm_per_unit, shapes)
+
+
+def _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress, hold_markers,
+                      source_labels, target_labels, landmarks, mm_per_unit,
+                      shapes) -> TransferOutput:
+    """:func:`transfer_shapes` on checked inputs (sm, tm (k,) int64; offs (s, ns, 3))."""
     timings: dict = {}
     t0 = time.perf_counter()
     sp_ = split_pieces(source, sm, tcfg.weld_tolerance)

@@ -45,6 +45,7 @@ from facedt_usd.errors import CorrespondenceError
 from facedt_usd.geometry import (
     barycentric,
     closest_points_on_mesh,
+    knn,
     local_edge,
     triangle_normals,
     turn_rows,
@@ -239,7 +240,7 @@ def carry(points: np.ndarray, skin_rest: np.ndarray, fitted: np.ndarray, k: int 
     the fitted source skin's displacement (fitted (ns, 3) - skin_rest (ns, 3)) at its k nearest
     source skin vertices (inverse-distance weights)."""
     k = min(k, len(skin_rest))
-    dd, ii = cKDTree(skin_rest).query(points, k=k)
+    dd, ii = knn(cKDTree(skin_rest), points, k)
     w = 1.0 / np.maximum(dd.reshape(len(points), k), 1e-12)
     disp = fitted - skin_rest
     return points + (disp[ii.reshape(len(points), k)] * w[:, :, None]).sum(1) / w.sum(
@@ -282,7 +283,7 @@ def nearest_source_vertex(source_skin: FaceMesh, target_skin: FaceMesh,
     source vertex and that vertex (nt,) int, and the target's local edge (nt,). One search for
     every solver of a target (the skin's and the seal's)."""
     local = local_edge(fitted_source, source_skin.triangles)
-    dn, vn = cKDTree(fitted_source).query(target_skin.points)
+    dn, vn = knn(cKDTree(fitted_source), target_skin.points)
     return local, dn, vn, local_edge(target_skin.points, target_skin.triangles)
 
 
@@ -326,7 +327,7 @@ def static_anchors(source_skin: FaceMesh, target_skin: FaceMesh, pairs: np.ndarr
     moving &= ~(on_vertex & (peak[vn] <= tolerance))
     still = np.flatnonzero(peak <= tolerance)
     if len(still):
-        ds, vs = cKDTree(fs[still]).query(target_skin.points)
+        ds, vs = knn(cKDTree(fs[still]), target_skin.points)
         reach = np.maximum(local[still[vs]], target_local)
         moving &= ~(~on_vertex & (ds < cfg.static_snap * reach))
     bad_v |= moving
@@ -367,7 +368,7 @@ def follow_skin(points_t, skin_t_points, skin_offsets, ids, k=4, tree: cKDTree |
     """
     k = min(k, len(skin_t_points))
     tree = cKDTree(skin_t_points) if tree is None else tree
-    d, i = tree.query(points_t[ids], k=k)
+    d, i = knn(tree, points_t[ids], k)
     d, i = d.reshape(len(ids), k), i.reshape(len(ids), k)
     w = 1.0 / np.maximum(d, 1e-12)
     w /= w.sum(1, keepdims=True)
@@ -422,7 +423,7 @@ def _residual_at(placed: np.ndarray, resid: np.ndarray, target_rest: np.ndarray,
     target (``placed`` (q, 3)) facing the same way (normals < 90° apart); the nearest placed
     source vertex when there are no triangles."""
     if source_triangles is None or target_triangles is None or not len(source_triangles):
-        return resid[:, cKDTree(placed).query(target_rest)[1]]
+        return resid[:, knn(cKDTree(placed), target_rest)[1]]
     if (len(placed) == len(target_rest) and source_triangles.shape == target_triangles.shape
             and np.array_equal(source_triangles, target_triangles)):
         return resid

@@ -40,7 +40,6 @@ __all__ = ["TransferSolver", "TargetOperator", "target_operator"]
 log = logging.getLogger(__name__)
 
 _CHUNK = 8  # shapes per batched solve (bounds memory: 3 * 8 right-hand sides)
-_THREADS = max(1, min(2, os.cpu_count() or 1))  # right-hand-side builders
 
 
 @dataclass(frozen=True)
@@ -101,6 +100,9 @@ class TransferSolver:
     operator : TargetOperator, optional
         The target's own matrices (:func:`target_operator`), when another solver of the same
         target already built them (its ``operator`` attribute); built here otherwise.
+    threads : int
+        Threads building the right-hand sides while the solves run (default 2, at most the
+        machine's cores; ``TransferConfig.threads``); the offsets are the same whatever it is.
 
     Attributes
     ----------
@@ -116,9 +118,10 @@ class TransferSolver:
     def __init__(self, source: FaceMesh, target: FaceMesh, triangle_pairs: np.ndarray,
                  anchors: np.ndarray | None = None, solver: str = "auto", guides=None,
                  regularization: float = 1e-10, contacts=None, contact_weight: float = 0.0,
-                 operator: "TargetOperator | None" = None):
+                 operator: "TargetOperator | None" = None, threads: int = 2):
         t0 = time.perf_counter()
         self.source, self.target = source, target
+        self.threads = max(1, min(int(threads), os.cpu_count() or 1))
         names = f"{source.name} -> {target.name}"
         pairs = np.asarray(triangle_pairs)
         if pairs.ndim != 2 or pairs.shape[1] != 2 or not np.issubdtype(pairs.dtype, np.integer):
@@ -298,10 +301,10 @@ class TransferSolver:
         fixed = np.setdiff1d(np.arange(nt), self._free_vertices)
         # the right-hand sides (deformation gradients of every source triangle) cost ~8x the
         # solve with the factor: build them on a second thread while the solves run here
-        with ThreadPoolExecutor(max_workers=_THREADS) as pool:
+        with ThreadPoolExecutor(max_workers=self.threads) as pool:
             # chunks in flight: one per builder thread (each holds a (free, 3 c) array; on a
             # 500k-vertex target that is 140 MB a chunk)
-            window = _THREADS
+            window = self.threads
             pending = {lo: pool.submit(rhs, lo) for lo in starts[:window]}
             for i, lo in enumerate(starts):
                 tc = time.perf_counter()
