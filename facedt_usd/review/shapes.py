@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 import scipy.sparse as sp
 
-from facedt_usd.geometry import cross3
+from facedt_usd.geometry import cross3, take_rows
 from facedt_usd.mesh import row_norms, sorted_unique, unique_rows
 from facedt_usd.raster import render
 
@@ -143,8 +143,10 @@ def _proxy(face: ShapeFace, rot: np.ndarray, bounds, cell: float, reach: np.ndar
     inside = ((q[:, 0] >= x0 - reach) & (q[:, 0] <= x1 + reach)
               & (q[:, 1] >= y0 - reach) & (q[:, 1] <= y1 + reach))
     tris = face.triangles
-    keep = inside[tris].any(axis=1)
-    p = q[tris[keep]]
+    # (a reduction over a 3-long axis and a 2-d fancy index are slow in numpy: spelled out,
+    # the same values; the corners gathered as rows)
+    keep = inside[tris[:, 0]] | inside[tris[:, 1]] | inside[tris[:, 2]]
+    p = take_rows(q, tris[keep])
     fn = cross3(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
     ln = row_norms(fn)
     keep[np.flatnonzero(keep)] = fn[:, 2] >= BACK_LIMIT * np.maximum(ln, 1e-300)
