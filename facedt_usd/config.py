@@ -315,6 +315,17 @@ class TransferConfig:
         visible skin only). It then moves with the lid instead of dragging it (MakeHuman's
         blink closes 0.76 of its rig's instead of 0.74, ICT's eyes 1.5× larger 0.97-0.99
         instead of 0.92-0.94; 0.1 and 0.3 traded one for the other; docs/transfer.md).
+    contact_absolute, contact_absolute_from, contact_absolute_full : float
+        Where a target eye's opening differs much from the source's (the median gap ratio
+        ``α`` of its margin pairs beyond ``from``× either way), each margin point also follows
+        the source's margin point at the same width fraction mapped through the pair's map
+        (the height scaled by ``α``), not only relative to the facing margin: the source's
+        split of a blink between the upper and the lower lid, and a smooth meeting line, where
+        the gradients alone leave the extra travel to the lids' stiffness (an anime eye 2.5×
+        the source's opening closed along a jagged line). Weight ``contact_absolute`` (1.0,
+        relative to the pair rows) at ``α`` ≥ ``full``× (2.0), 0 within ``from``× (1.25),
+        log-linear between; not for the lips. Off for faces of the source's proportions (ICT
+        identities, MakeHuman: α 0.86-1.1); docs/transfer.md has the measurements.
     contact_regions : str
         Comma-separated regions that get rows in every shape: ``eye_left``, ``eye_right``,
         ``lips`` (default the eyes: lip rows in every shape cost MakeHuman's median cosine
@@ -389,14 +400,21 @@ class TransferConfig:
     check_fold_ratio: float = 2.0
     check_fold_slack: float = 0.001
     threads: int = 2
+    contact_absolute: float = 1.0
+    contact_absolute_from: float = 1.25
+    contact_absolute_full: float = 2.0
 
     def __post_init__(self):
+        if not 1.0 <= self.contact_absolute_from <= self.contact_absolute_full:
+            raise UsageError("transfer.contact_absolute_from must be >= 1 and at most "
+                             f"contact_absolute_full, got {self.contact_absolute_from} and "
+                             f"{self.contact_absolute_full}")
         if not 1 <= self.threads <= 16:
             raise UsageError(f"transfer.threads must be within 1..16, got {self.threads}")
         _non_negative("transfer", self, (
             "regularization", "on_vertex", "static_snap", "guide_limit", "guide_weight",
             "rigid_tolerance", "weld_tolerance", "sparse_tolerance", "contact_weight",
-            "contact_band", "contact_band_weight", "contact_band_hidden",
+            "contact_band", "contact_band_weight", "contact_band_hidden", "contact_absolute",
             "contact_gap_floor_eyes",
             "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm",
             "check_fold_ratio", "check_fold_slack",

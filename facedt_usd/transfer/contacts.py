@@ -42,6 +42,17 @@ lids' back behind the eyeball, ``TransferConfig.contact_band_hidden``). The rows
 (weight ``TransferConfig.contact_weight`` × the mean diagonal), the same for every shape: one
 factorization per target, per-shape right-hand sides.
 
+**Absolute rows.** Where a target eye opens much more (or less) than the source's (median ``α``
+beyond ``TransferConfig.contact_absolute_from``), the pair rows fix how far the margins close
+but not where they meet: the gradients leave the extra travel to the lids' stiffness, and an
+anime eye 2.5× the source's opening closed along a jagged line. There each margin point also
+follows the source's point at its width fraction, absolutely, through the same ``M``:
+``u(U_t) = M d(U_s)``, ``u(L_t) = M d(L_s)``, so the target splits a blink between its lids as
+the source does and the meeting line is as smooth as the source's. A motion both lids share
+is then scaled by ``α`` along the height too (the eye region is that much taller). The weight
+ramps from 0 at ``contact_absolute_from`` to ``contact_absolute`` at ``contact_absolute_full``
+(log of ``α``); the lips get none (the seal holds them).
+
 **Checks.** :func:`closure_checks` measures, per shape, each region's closure (fraction of the
 rest gap closed along the height, mean over the pairs; 1 = margins meet), the source's, and the
 deepest crossing (upper margin below the lower, i.e. the overlap of the margins along the
@@ -414,16 +425,36 @@ def _band_rows(s: Margins, t: Margins, alpha, m_w, ns, nt, weight, k=4):
     return tops, sops, maps
 
 
+def _absolute_weight(alpha: np.ndarray, weight: float, ramp) -> float:
+    """Weight of a region's absolute margin rows: 0 while the median gap ratio ``α`` is within
+    ``ramp[0]`` of 1 (either way), ``weight`` from ``ramp[1]`` on, log-linear between."""
+    if weight <= 0 or not len(alpha):
+        return 0.0
+    a = abs(float(np.log(max(float(np.median(alpha)), 1e-12))))
+    lo, hi = np.log(ramp[0]), np.log(ramp[1])
+    return float(weight * np.clip((a - lo) / max(hi - lo, 1e-12), 0.0, 1.0))
+
+
+def _point_op(ids: np.ndarray, w: np.ndarray, n: int, scale: float) -> sp.csr_matrix:
+    """(k, n) sparse: row i = the point of segment ``ids[i]`` with weights ``w[i]``, × scale."""
+    k = len(ids)
+    return sp.csr_matrix(((w * scale).ravel(), (np.repeat(np.arange(k), ids.shape[1]),
+                                                 ids.ravel())), shape=(k, n))
+
+
 def contact_rows(source: dict, target: dict, ns: int, nt: int, floors=(0.02, 0.2),
                  band_weight: float = 0.0, regions_on=("eye_left", "eye_right", "lips"),
-                 source_offsets: np.ndarray | None = None):
+                 source_offsets: np.ndarray | None = None, absolute_weight: float = 0.0,
+                 absolute_ramp=(1.25, 2.0)):
     """Rows for the regions found on both faces (``find_margins`` of each), or None.
 
     floors : (eyes, lips) gap floors ``δ / width``; band_weight : weight of the band rows
     relative to the pair rows (0: pairs only); regions_on : regions that get rows;
     source_offsets : (c, ns, 3) the source's shapes, optional (the lid rows do not depend on
     them: a source closing a pair past its rest gap makes the target's margins overlap by the
-    same fraction of their gap).
+    same fraction of their gap); absolute_weight, absolute_ramp : the eyes' absolute margin
+    rows (module docstring), weight relative to the pair rows and the (from, full) gap ratios
+    of its ramp.
     """
     tops, sops, maps, regions = [], [], [], {}
     start = 0
@@ -440,6 +471,14 @@ def contact_rows(source: dict, target: dict, ns: int, nt: int, floors=(0.02, 0.2
         sops.append(s.operator(ns))
         maps.append(m)
         n_rows = len(t.tau)
+        weight = _absolute_weight(alpha, absolute_weight, absolute_ramp)
+        if weight > 0 and name != "lips":
+            root = float(np.sqrt(weight))
+            for side in ("upper", "lower"):
+                tops.append(_point_op(getattr(t, side), getattr(t, side + "_w"), nt, root))
+                sops.append(_point_op(getattr(s, side), getattr(s, side + "_w"), ns, root))
+                maps.append(m)
+                n_rows += len(t.tau)
         if band_weight > 0 and s.band and t.band:
             bt, bs, bm = _band_rows(s, t, alpha, m_w, ns, nt, band_weight)
             tops += bt

@@ -340,7 +340,9 @@ def _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress, hold_ma
     floors = (tcfg.contact_gap_floor_eyes, tcfg.contact_gap_floor_lips)
     rows = contact_rows(s_mg, t_mg, sp_.skin.n_points, tp_.skin.n_points, floors,
                         tcfg.contact_band_weight,
-                        tuple(r.strip() for r in tcfg.contact_regions.split(",")), skin_offs)
+                        tuple(r.strip() for r in tcfg.contact_regions.split(",")), skin_offs,
+                        tcfg.contact_absolute,
+                        (tcfg.contact_absolute_from, tcfg.contact_absolute_full))
     timings["contacts_s"] = time.perf_counter() - t1
     # the source point under every target skin vertex and its nearest fitted source vertex:
     # one search each for both skin solvers

@@ -281,7 +281,10 @@ def apply_seals(source: dict, target: dict, source_offsets: np.ndarray,
     tgt = {**target, "lips": _narrow_band(target["lips"], tcfg.seal_band)}
     rows = _weighted(contact_rows(src, tgt, len(source_offsets[0]), len(target_offsets[0]),
                                   floors, tcfg.contact_band_weight, tuple(sorted(regions)),
-                                  source_offsets), "lips", tcfg.seal_weight / tcfg.contact_weight)
+                                  source_offsets, tcfg.contact_absolute,
+                                  (tcfg.contact_absolute_from, tcfg.contact_absolute_full)),
+                     "lips",
+                     tcfg.seal_weight / tcfg.contact_weight)
     work = [seal_bias(rows, p, shapes, source_offsets, target_offsets) for p in pairs]
     ids = np.concatenate([w[0] for w in work])
     bias = np.concatenate([w[1] for w in work])

@@ -36,6 +36,7 @@ import argparse
 import glob
 import json
 import os
+import shlex
 import subprocess
 import sys
 import tempfile
@@ -423,8 +424,8 @@ def crossings(folder, run):
             "transfer_s": round(t.get("total_s", 0.0), 1)}
 
 
-def score(folder, out):
-    r = subprocess.run([sys.executable, str(TOOL), FACEDT, folder, out], capture_output=True,
+def score(folder, out, facedt=FACEDT):
+    r = subprocess.run([sys.executable, str(TOOL), facedt, folder, out], capture_output=True,
                        text=True)
     last = (r.stdout.strip().splitlines() or [""])[-1]
     figs = dict(kv.split("=", 1) for kv in last.split(": ", 1)[-1].split() if "=" in kv)
@@ -486,11 +487,21 @@ def main():
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")
+    ap.add_argument("--options", nargs="*", default=[],
+                    help="key=value settings passed to every run (facedt-usd --set)")
     a = ap.parse_args()
     if a.timing:
         timing()
         return 0
     out = a.out or tempfile.mkdtemp(prefix="facedt-chars-")
+    facedt = FACEDT
+    if a.options:  # char_case.py runs one command: a wrapper that adds the settings
+        os.makedirs(out, exist_ok=True)
+        facedt = os.path.join(out, "facedt-usd-with-options")
+        sets = " ".join(f"--set {shlex.quote(kv)}" for kv in a.options)
+        with open(facedt, "w") as fh:
+            fh.write(f'#!/bin/sh\nexec {shlex.quote(str(FACEDT))} "$@" {sets}\n')
+        os.chmod(facedt, 0o755)
     rows = []
     chars = {}
     for case in a.cases.split(","):
@@ -506,7 +517,7 @@ def main():
             else:
                 kind, k = WARPS[warp]
                 folder = variant(chars[base], kind, k, os.path.join(out, case, "char"))
-        r = score(folder, os.path.join(out, case, "out"))
+        r = score(folder, os.path.join(out, case, "out"), facedt)
         rows.append((case, r))
         print(f"{case}: {r} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
     table(rows)

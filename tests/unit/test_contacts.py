@@ -155,6 +155,10 @@ def test_contact_options_are_checked():
         TransferConfig(contact_regions="eyes")
     with pytest.raises(UsageError):
         TransferConfig(contact_weight=-1)
+    with pytest.raises(UsageError, match="contact_absolute_from"):
+        TransferConfig(contact_absolute_from=2.5)
+    with pytest.raises(UsageError, match="threads"):
+        TransferConfig(threads=0)
 
 
 def test_self_check_warns_on_a_crossing_the_source_does_not_make(eyes):
@@ -311,3 +315,37 @@ def test_lid_skin_on_the_opening_side_of_the_margin_joins_the_band(eyes):
     assert len(fl) >= 3 and not fl & set(m0.band["upper"][0].tolist())
     assert fl <= set(m1.band["upper"][0].tolist())
     assert not fl & set(m1.band["lower"][0].tolist())
+
+
+def test_an_eye_twice_as_open_splits_a_blink_between_its_lids_as_the_source_does(eyes):
+    """The source's upper lid makes 90 % of its blink, the lower 10 %. With the pair rows alone
+    the target (twice the opening) leaves the extra travel to the lids' stiffness; with its
+    absolute rows (α = 2: full weight) each margin follows the source's in proportion."""
+    src, tgt, s_mg, t_mg, pairs = eyes
+    p = src.points
+    offs = blink(src, 0.2)
+    offs[p[:, 1] < 0] *= 0.2
+    offs[p[:, 1] > 0] *= 1.8
+    offs = offs[None]
+    m = t_mg["eye_right"]
+    shares = []
+    for weight in (0.0, 1.0):
+        anchors = static_anchors(src, tgt, pairs, offs, 1e-6)
+        rows = contact_rows(s_mg, t_mg, src.n_points, tgt.n_points, band_weight=1.0,
+                            absolute_weight=weight)
+        assert len(rows) == len(contact_rows(s_mg, t_mg, src.n_points, tgt.n_points,
+                                             band_weight=1.0)) + (2 * len(m.tau) if weight else 0)
+        out = TransferSolver(src, tgt, pairs, anchors, contacts=rows,
+                             contact_weight=10.0).solve_offsets(offs)[0]
+        closed, _ = region_closure(m, out[None], 0.02)
+        assert closed[0] > 0.95
+        lower = ((out[m.lower] * m.lower_w[..., None]).sum(1) @ m.height).mean()
+        shares.append(lower / m.rest_gap.mean())
+    assert abs(shares[1] - 0.1) < 0.02 and abs(shares[1] - 0.1) < abs(shares[0] - 0.1) - 0.02, \
+        shares
+
+
+def test_absolute_rows_are_off_for_an_eye_of_the_source_s_proportions(eyes):
+    src, _, s_mg, _, _ = eyes
+    own = contact_rows(s_mg, s_mg, src.n_points, src.n_points, absolute_weight=1.0)
+    assert len(own) == len(contact_rows(s_mg, s_mg, src.n_points, src.n_points))
