@@ -202,7 +202,8 @@ def test_band_follows_the_source_lid_not_a_layer_in_front_of_it(eyes):
 
 def test_a_motion_both_lids_share_is_not_scaled_by_the_gap_ratio(eyes):
     """A look down moves both lids together: the band rows hold the lid relative to the facing
-    margin, so the target's twice-as-open eye does not make its lids travel twice as far."""
+    margin, so the target's twice-as-open eye does not make its lids travel twice as far
+    through them (the absolute margin rows, off here, scale it by design)."""
     src, tgt, _, t_mg, _ = eyes
     p = src.points
     fall = np.clip((1 - np.abs(p[:, :2]).max(1)) / 0.1, 0, 1)  # all but the border
