@@ -316,16 +316,17 @@ class TransferConfig:
         blink closes 0.76 of its rig's instead of 0.74, ICT's eyes 1.5× larger 0.97-0.99
         instead of 0.92-0.94; 0.1 and 0.3 traded one for the other; docs/transfer.md).
     contact_absolute, contact_absolute_from, contact_absolute_full : float
-        Where a target eye's opening differs much from the source's (the median gap ratio
-        ``α`` of its margin pairs beyond ``from``× either way), each margin point also follows
+        Where a target eye opens much more than the source's (the median gap ratio ``α`` of
+        its margin pairs beyond ``from``×), each margin point also follows
         the source's margin point at the same width fraction mapped through the pair's map
         (the height scaled by ``α``), not only relative to the facing margin: the source's
         split of a blink between the upper and the lower lid, and a smooth meeting line, where
         the gradients alone leave the extra travel to the lids' stiffness (an anime eye 2.5×
         the source's opening closed along a jagged line). Weight ``contact_absolute`` (1.0,
-        relative to the pair rows) at ``α`` ≥ ``full``× (2.0), 0 within ``from``× (1.25),
-        log-linear between; not for the lips. Off for faces of the source's proportions (ICT
-        identities, MakeHuman: α 0.86-1.1); docs/transfer.md has the measurements.
+        relative to the pair rows) at ``α`` ≥ ``full``× (2.0), 0 below ``from``× (1.25),
+        log-linear between; not for the lips, nor for eyes that open less than the source's.
+        Off for faces of the source's proportions (ICT identities, MakeHuman: α 0.86-1.1);
+        docs/transfer.md has the measurements.
     contact_regions : str
         Comma-separated regions that get rows in every shape: ``eye_left``, ``eye_right``,
         ``lips`` (default the eyes: lip rows in every shape cost MakeHuman's median cosine

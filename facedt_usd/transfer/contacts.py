@@ -42,8 +42,8 @@ lids' back behind the eyeball, ``TransferConfig.contact_band_hidden``). The rows
 (weight ``TransferConfig.contact_weight`` × the mean diagonal), the same for every shape: one
 factorization per target, per-shape right-hand sides.
 
-**Absolute rows.** Where a target eye opens much more (or less) than the source's (median ``α``
-beyond ``TransferConfig.contact_absolute_from``), the pair rows fix how far the margins close
+**Absolute rows.** Where a target eye opens much more than the source's (median ``α`` beyond
+``TransferConfig.contact_absolute_from``), the pair rows fix how far the margins close
 but not where they meet: the gradients leave the extra travel to the lids' stiffness, and an
 anime eye 2.5× the source's opening closed along a jagged line. There each margin point also
 follows the source's point at its width fraction, absolutely, through the same ``M``:
@@ -426,11 +426,14 @@ def _band_rows(s: Margins, t: Margins, alpha, m_w, ns, nt, weight, k=4):
 
 
 def _absolute_weight(alpha: np.ndarray, weight: float, ramp) -> float:
-    """Weight of a region's absolute margin rows: 0 while the median gap ratio ``α`` is within
-    ``ramp[0]`` of 1 (either way), ``weight`` from ``ramp[1]`` on, log-linear between."""
+    """Weight of a region's absolute margin rows: 0 while the median gap ratio ``α`` is below
+    ``ramp[0]``, ``weight`` from ``ramp[1]`` on, log-linear between. Eyes that open less than
+    the source's get none: there the gradients bring the lids past each other and the pair
+    rows stop them (no jagged closure), and the rows cost likeness (MakeHuman's eyes × 0.7:
+    median cosine 0.77 → 0.72 at a quarter of the weight)."""
     if weight <= 0 or not len(alpha):
         return 0.0
-    a = abs(float(np.log(max(float(np.median(alpha)), 1e-12))))
+    a = float(np.log(max(float(np.median(alpha)), 1e-12)))
     lo, hi = np.log(ramp[0]), np.log(ramp[1])
     return float(weight * np.clip((a - lo) / max(hi - lo, 1e-12), 0.0, 1.0))
 

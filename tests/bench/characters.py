@@ -6,7 +6,7 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
   contact pairs);
 * stylized variants of MakeHuman and of the ICT head made here by smooth warps of the neutral
   *and of every rig shape* (``W(P + O) - W(P)``), so the truth is known: the warped rig's blink
-  still closes, its jawOpen + mouthClose still seals: ``eyes1.5`` / ``eyes2`` (the eye regions
+  still closes, its jawOpen + mouthClose still seals: ``eyes1.5`` / ``eyes2`` / ``eyes0.7`` (the eye regions
   scaled about the eye centres), ``mouth1.3`` / ``mouth0.75`` (the mouth widened / narrowed),
   ``long`` / ``short`` (the face below the eyes stretched ×1.25 / ×0.8 in height);
 * ``mask``: a coarse face mask of MakeHuman / the ICT head, as another studio's face rig may
@@ -53,7 +53,8 @@ FACEDT = str(Path(sys.executable).with_name("facedt-usd"))
 MH = DATA / "makehuman-faceunits"
 ICT = DATA / "blender-export" / "ict_head_57_shapekeys.usdc"
 
-WARPS = {"eyes1.5": ("eyes", 1.5), "eyes2": ("eyes", 2.0), "mouth1.3": ("mouth", 1.3),
+WARPS = {"eyes1.5": ("eyes", 1.5), "eyes2": ("eyes", 2.0), "eyes0.7": ("eyes", 0.7),
+         "mouth1.3": ("mouth", 1.3),
          "mouth0.75": ("mouth", 0.75), "long": ("face", 1.25), "short": ("face", 0.8)}
 
 

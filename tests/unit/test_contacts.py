@@ -346,7 +346,10 @@ def test_an_eye_twice_as_open_splits_a_blink_between_its_lids_as_the_source_does
         shares
 
 
-def test_absolute_rows_are_off_for_an_eye_of_the_source_s_proportions(eyes):
-    src, _, s_mg, _, _ = eyes
+def test_absolute_rows_are_off_for_an_eye_of_the_source_s_proportions_or_smaller(eyes):
+    src, tgt, s_mg, t_mg, _ = eyes
     own = contact_rows(s_mg, s_mg, src.n_points, src.n_points, absolute_weight=1.0)
     assert len(own) == len(contact_rows(s_mg, s_mg, src.n_points, src.n_points))
+    # the other way round: the target's eye opens half as wide as the source's
+    half = contact_rows(t_mg, s_mg, tgt.n_points, src.n_points, absolute_weight=1.0)
+    assert len(half) == len(contact_rows(t_mg, s_mg, tgt.n_points, src.n_points))
