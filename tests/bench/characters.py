@@ -7,7 +7,8 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
 * stylized variants of MakeHuman and of the ICT head made here by smooth warps of the neutral
   *and of every rig shape* (``W(P + O) - W(P)``), so the truth is known: the warped rig's blink
   still closes, its jawOpen + mouthClose still seals: ``eyes1.5`` / ``eyes2`` / ``eyes0.7``
-  (the eye regions scaled about the eye centres), ``mouth1.3`` / ``mouth0.75`` (the mouth widened / narrowed),
+  (the eye regions scaled about the eye centres), ``mouth1.3`` / ``mouth0.75`` (the mouth
+  widened / narrowed),
   ``long`` / ``short`` (the face below the eyes stretched ×1.25 / ×0.8 in height);
 * ``mask``: a coarse face mask of MakeHuman / the ICT head, as another studio's face rig may
   come (skin only, cut in front of the ears with the eye and mouth holes, ~1,200 vertices,
