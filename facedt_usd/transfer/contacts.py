@@ -93,7 +93,8 @@ class Margins:
     upper_arc, lower_arc : (a,) loop vertices of each margin from the low corner to the high
     one; band : {"upper" | "lower": (ids (b,), tau (b,), eta (b,), zeta (b,))} skin vertices of
     the lids (lips) beyond each margin with their width fraction, height beyond the margin /
-    size and depth in front of the margin / size.
+    size (negative for the skin on the opening's side: the lid's back, a rim hanging in front
+    of the loop) and depth in front of the margin / size.
     """
 
     upper: np.ndarray
@@ -302,7 +303,9 @@ def _with_band(skin: FaceMesh, mg: Margins, visible, extent: float,
         zeta = (dep - fronts[side]) / mg.size
         # the back is chosen by its distance along the skin: it may hang below the rim's line
         sel = np.flatnonzero(inside & ((seen & (eta > 0) & (eta <= extent)) | back[side]))
-        band[side] = (sel.astype(np.int64), t[sel], np.maximum(eta[sel], 0.0), zeta[sel])
+        # eta < 0: skin on the opening's side of the margin (the lid's back, a rim hanging in
+        # front of the loop), by that much of the width
+        band[side] = (sel.astype(np.int64), t[sel], eta[sel], zeta[sel])
     return Margins(mg.upper, mg.upper_w, mg.lower, mg.lower_w, mg.tau, mg.rest_gap, mg.width,
                    mg.height, mg.depth, mg.size, mg.loop, mg.centre, mg.upper_arc,
                    mg.lower_arc, band)
@@ -386,6 +389,13 @@ def _opposite(m: Margins, side: str, tau: np.ndarray):
             np.c_[w[i] * (1.0 - a)[:, None], w[i + 1] * a[:, None]])
 
 
+def _into_opening(m: Margins, tau: np.ndarray, eta: np.ndarray) -> np.ndarray:
+    """(b,) band heights for matching: beyond the margin as they are (/ width), on the
+    opening's side (eta < 0) as the fraction of the pair gap at their width fraction."""
+    gap = np.maximum(np.interp(tau, m.tau, m.rest_gap), 1e-12 * m.size)
+    return np.where(eta < 0, eta * m.size / gap, eta)
+
+
 def _band_rows(s: Margins, t: Margins, alpha, m_w, ns, nt, weight, k=4):
     """Rows holding every target band vertex, relative to the facing margin at its width
     fraction, at the mapped relative motion of the source's band at the same (width fraction,
@@ -396,13 +406,19 @@ def _band_rows(s: Margins, t: Margins, alpha, m_w, ns, nt, weight, k=4):
 
     tops, sops, maps = [], [], []
     for side in ("upper", "lower"):
-        tid, tt, te, tz = t.band[side]
+        tid, tt, te_signed, tz = t.band[side]
         sid, st, se, sz = s.band[side]
         if len(tid) == 0 or len(sid) < k:
             continue
+        te = np.maximum(te_signed, 0.0)
         # the same place in 3-D: lashes and tear shells welded to the lid share the lid skin's
-        # (width, height) but sit in front of / behind it and move otherwise
-        d, j = cKDTree(np.c_[st, se, sz]).query(np.c_[tt, te, tz], k=k)
+        # (width, height) but sit in front of / behind it and move otherwise. Skin on the
+        # opening's side of the margin is placed by the fraction of the gap it reaches into
+        # the opening, so a rim hanging in front of the loop follows the source's rim there
+        # (an anime eye 2.5x the source's opening: matched by the width its rim vertices
+        # moved as the margin and folded under the other lid)
+        d, j = cKDTree(np.c_[st, _into_opening(s, st, se), sz]).query(
+            np.c_[tt, _into_opening(t, tt, te_signed), tz], k=k)
         wj = 1.0 / np.maximum(d, 1e-9)
         wj /= wj.sum(1, keepdims=True)
         extent = max(float(te.max()), 1e-12)

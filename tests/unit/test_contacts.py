@@ -353,3 +353,19 @@ def test_absolute_rows_are_off_for_an_eye_of_the_source_s_proportions_or_smaller
     # the other way round: the target's eye opens half as wide as the source's
     half = contact_rows(t_mg, s_mg, tgt.n_points, src.n_points, absolute_weight=1.0)
     assert len(half) == len(contact_rows(t_mg, s_mg, tgt.n_points, src.n_points))
+
+
+def test_opening_side_band_skin_is_matched_by_its_fraction_of_the_gap(eyes):
+    """Skin between the margins (a rim hanging in front of the loop) is placed by how far into
+    the opening it reaches, as a fraction of the local gap, so half-way into a target opening
+    twice as tall meets half-way into the source's; skin beyond the margin keeps its height
+    over the width."""
+    from facedt_usd.transfer.contacts import _into_opening
+
+    _, _, s_mg, t_mg, _ = eyes
+    s, t = s_mg["eye_right"], t_mg["eye_right"]
+    tau = np.array([0.5, 0.5])
+    for m in (s, t):
+        gap = np.interp(0.5, m.tau, m.rest_gap)
+        np.testing.assert_allclose(_into_opening(m, tau, np.array([-0.5 * gap / m.size, 0.2])),
+                                   [-0.5, 0.2])
