@@ -142,6 +142,23 @@ class LandmarkConfig:
         than this fraction of the seeds' eye distance from its seed, in the image, keeps their
         shape and is moved onto the seed, then lifted again (kind ``"seeded"``; default 0.05;
         0 = never). The seed is the TD's word on the eye's centre.
+    detect_max_triangles : int
+        A face with more triangles than this is detected on a decimated copy (vertex
+        clustering, facedt_usd/landmarks/proxy.py): the view search, the detection renders,
+        the piece orientation and the view check run on the copy; the ring search, the lift
+        and the eye/mouth correction on the full mesh in windows round the detected points
+        (docs/landmarks.md "Dense faces"; default 300000, 0 = never: every face in full).
+    detect_cell : float
+        The copy's cell side, in pixels of the render (the face's largest extent spans
+        ``render.resolution`` pixels; default 4.0).
+    detect_window : int
+        Dense faces: the full-resolution render of the chosen view covers this many pixels
+        round each detected point (default 1; a point whose ring search needs more gets a
+        second window of ``max_ring``).
+    correction_window : float
+        Dense faces: the eye and mouth windows, where the correction renders the skin and
+        looks for loops, are each feature's detected box grown by this many of its widths on
+        every side (default 0.35).
     """
 
     detector: str = "sdm"
@@ -170,6 +187,10 @@ class LandmarkConfig:
     lip_edge_radius: float = 0.15
     lip_edge_depth: float = 0.2
     seed_eye_max_offset: float = 0.05
+    detect_max_triangles: int = 300_000
+    detect_cell: float = 4.0
+    detect_window: int = 1
+    correction_window: float = 0.35
 
 
 @dataclass(frozen=True)
@@ -528,7 +549,10 @@ class Config:
         _non_negative("landmarks", lm, ("correction_fit_weight", "skin_snap", "region_max_move",
                                           "frontal_turn_min_deg", "correction_closed_min_facing",
                                           "lip_edge_radius", "lip_edge_depth",
-                                          "seed_eye_max_offset"))
+                                          "seed_eye_max_offset", "detect_max_triangles",
+                                          "detect_window", "correction_window"))
+        if not lm.detect_cell > 0:
+            raise UsageError(f"landmarks.detect_cell must be > 0, got {lm.detect_cell}")
         if self.correspondence.hold_markers not in ("authored", "all", "none"):
             raise UsageError("correspondence.hold_markers must be authored, all or none, got "
                              f"{self.correspondence.hold_markers!r}")

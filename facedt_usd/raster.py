@@ -153,6 +153,7 @@ def render(
     cull_backfaces: bool = True,
     bounds=None,
     shade: bool = True,
+    frame=None,
 ) -> Raster:
     """Rasterize a triangle mesh orthographically along -Z.
 
@@ -178,6 +179,10 @@ def render(
     shade : bool
         Fill ``image`` (default); False leaves it black (a visibility render needs only the
         face ids, barycentrics and depths, and skips the vertex normals of every vertex).
+    frame : (scale, (2,) offset), optional
+        The pixel mapping itself (overrides ``bounds`` and ``margin``): a second render in the
+        frame of an earlier one (``(raster.scale, raster.offset)``) maps every point to the
+        same pixel position bit for bit.
 
     Returns
     -------
@@ -192,7 +197,10 @@ def render(
         raise MeshError(f"render resolution must be >= 1, got {resolution}")
     if len(tris) and (tris.min() < 0 or tris.max() >= len(pts)):
         raise MeshError(f"triangles index outside the {len(pts)} points")
-    scale, offset = _frame(pts, tris, res, margin, bounds)
+    if frame is None:
+        scale, offset = _frame(pts, tris, res, margin, bounds)
+    else:
+        scale, offset = float(frame[0]), np.asarray(frame[1], dtype=np.float64)
 
     face_id = np.full((res, res), -1, np.int32)
     depth = np.full(res * res, -np.inf)

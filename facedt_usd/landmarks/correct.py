@@ -158,8 +158,41 @@ def loop_axes(loop_points: np.ndarray):
     return mu, e1, h
 
 
-def _loop_candidates(mesh, points, visible, skin=None, closed_min_facing: float = 0.5):
+def _local_edges(mesh, near):
+    """Boundary-edge finder for the triangles round the vertices ``near`` (n,) bool.
+
+    Returns (star (s,) triangle ids touching a ``near`` vertex, ``edges(sel)``: the directed
+    boundary edges (e, 2) of the star triangles ``sel`` (s,) bool whose two ends are both
+    ``near``). Every triangle holding such an edge is in the star, so those edges are the
+    ones :meth:`FaceMesh.subset_boundary_edges` finds, in the same (corner, triangle) order;
+    no edge of the whole mesh is keyed.
+    """
+    star = np.flatnonzero(near[mesh.triangles[:, 0]] | near[mesh.triangles[:, 1]]
+                          | near[mesh.triangles[:, 2]])
+    t = mesh.triangles[star]
+    a = np.concatenate([t[:, 0], t[:, 1], t[:, 2]])
+    b = np.concatenate([t[:, 1], t[:, 2], t[:, 0]])
+    _, inv = np.unique(np.minimum(a, b) * mesh.n_points + np.maximum(a, b),
+                       return_inverse=True)
+    inv = inv.reshape(-1)
+    both = near[a] & near[b]
+
+    def edges(sel):
+        pos = np.flatnonzero(np.tile(np.asarray(sel, dtype=bool), 3))
+        cnt = np.bincount(inv[pos], minlength=int(inv.max(initial=-1)) + 1)
+        pos = pos[(cnt[inv[pos]] == 1) & both[pos]]
+        return np.stack([a[pos], b[pos]], axis=1)
+
+    return star, edges
+
+
+def _loop_candidates(mesh, points, visible, skin=None, closed_min_facing: float = 0.5,
+                     near=None):
     """List of (loop ids, source) from true holes, then from the visible surface.
+
+    near : (n,) bool, optional: only loops whose vertices are all ``near`` (the eyes' and
+    the mouth's windows of a dense face, docs/landmarks.md "Dense faces"), found from the
+    triangles round them alone; None = every loop of the mesh.
 
     skin : (n,) bool, optional: the vertices of the surface ``visible`` was judged against.
     Given, a visible-surface loop on a *closed* piece (no boundary edge of its own) outside the
@@ -169,7 +202,15 @@ def _loop_candidates(mesh, points, visible, skin=None, closed_min_facing: float 
     line on the eyeball's front cap; a ball stuck on in front of the skin shows itself down to
     where it enters the skin, near its own outline, where its surface turns away.
     """
-    cands = [(loop, "boundary") for loop in mesh.boundary_loops]
+    if near is None:
+        star, tris, tcomp = None, mesh.triangles, mesh.triangle_components
+        holes = mesh.boundary_edges
+        cands = [(loop, "boundary") for loop in mesh.boundary_loops]
+    else:
+        star, local = _local_edges(mesh, np.asarray(near, dtype=bool))
+        tris, tcomp = mesh.triangles[star], mesh.triangle_components[star]
+        holes = local(np.ones(len(star), dtype=bool))
+        cands = [(loop, "boundary") for loop in loops_of_edges(holes)]
     closed = None
     if skin is not None:
         sk = np.asarray(skin, dtype=bool)
@@ -178,7 +219,7 @@ def _loop_candidates(mesh, points, visible, skin=None, closed_min_facing: float 
                             prim=mesh.name)
         n_pieces = int(mesh.components.max()) + 1
         open_piece = np.zeros(n_pieces, dtype=bool)
-        open_piece[mesh.components[mesh.boundary_edges[:, 0]]] = True
+        open_piece[mesh.components[holes[:, 0]]] = True
         skin_piece = np.zeros(n_pieces, dtype=bool)
         skin_piece[mesh.components[sk]] = True
         closed = ~open_piece & ~skin_piece
@@ -187,17 +228,17 @@ def _loop_candidates(mesh, points, visible, skin=None, closed_min_facing: float 
         if vis.shape != (mesh.n_points,):
             raise MeshError(f"visible must be ({mesh.n_points},) bool, got {vis.shape}",
                             prim=mesh.name)
-        tv = vis[mesh.triangles].all(axis=1)
+        tv = vis[tris].all(axis=1)
         if tv.any() and not tv.all():
-            area2 = np.linalg.norm(triangle_normals(points, mesh.triangles[tv],
+            area2 = np.linalg.norm(triangle_normals(points, tris[tv],
                                                     normalize=False), axis=1)
             if (area2 > 0).any():  # else every visible triangle is degenerate: no loops
-                edges = mesh.subset_boundary_edges(tv)
+                edges = mesh.subset_boundary_edges(tv) if near is None else local(tv)
                 loops = loops_of_edges(edges)
                 facing = None
                 if closed is not None and closed.any():
-                    on_closed = closed[mesh.triangle_components]
-                    facing = np.abs(vertex_normals(points, mesh.triangles[on_closed])[:, 2])
+                    on_closed = closed[tcomp]
+                    facing = np.abs(vertex_normals(points, tris[on_closed])[:, 2])
                 for loop in loops:
                     if facing is not None and closed[mesh.components[loop[0]]] and \
                             not float(facing[loop].mean()) >= closed_min_facing:
@@ -363,7 +404,8 @@ def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
                        detected: np.ndarray | None = None, to_image=None,
                        blend: float = 0.0, fit_weight: float = 2.0,
                        skin: np.ndarray | None = None,
-                       closed_min_facing: float = 0.5) -> Correction:
+                       closed_min_facing: float = 0.5,
+                       near: np.ndarray | None = None) -> Correction:
     """Correct eye and inner-lip vertex ids onto their loops.
 
     Parameters
@@ -394,6 +436,10 @@ def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
     closed_min_facing : float
         That facing, mean |normal . Z| of the loop's vertices
         (``LandmarkConfig.correction_closed_min_facing``; used when ``skin`` is given).
+    near : (n,) bool, optional
+        Only loops whose vertices all lie here are candidates, found from the triangles
+        round them alone (a dense face: the windows round the eyes and the mouth,
+        docs/landmarks.md "Dense faces"); default every loop of the mesh.
 
     Raises MeshError (bad arrays), LandmarkIdsError (malformed ``vertex_ids``).
     """
@@ -414,7 +460,10 @@ def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
                                          "vertex ids to correct").ids)
     out = ids.copy()
     reasons, loops = {}, {}
-    cands = _loop_candidates(mesh, p, visible, skin, float(closed_min_facing))
+    if near is not None and np.shape(near) != (mesh.n_points,):
+        raise MeshError(f"near must be ({mesh.n_points},) bool, got {np.shape(near)}",
+                        prim=mesh.name)
+    cands = _loop_candidates(mesh, p, visible, skin, float(closed_min_facing), near)
     for name in regions:
         region = REGIONS[name]
         contour = None

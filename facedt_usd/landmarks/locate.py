@@ -28,10 +28,20 @@ from scipy.spatial import cKDTree
 from facedt_usd.errors import LandmarkError, MeshError
 from facedt_usd.frame import rotation_to_canonical
 from facedt_usd.landmarks.correct import correct_eyes_mouth, vertex_visibility
+from facedt_usd.landmarks.dense import (
+    copy_raster,
+    drawing,
+    in_boxes,
+    lift_mask,
+    region_boxes,
+    view_boxes,
+    window_render,
+)
 from facedt_usd.landmarks.facing import ViewCheck, check_view, outward_triangles
 from facedt_usd.landmarks.ibug import N_LANDMARKS
 from facedt_usd.landmarks.ibug import mask as subset_mask
 from facedt_usd.landmarks.ids import LandmarkIds
+from facedt_usd.landmarks.proxy import box_mask
 from facedt_usd.landmarks.refine import lift_to_vertices, occluding_edge_snap, ring_search
 from facedt_usd.landmarks.seeds import SEED_LANDMARK, Seeds, seed_error, seed_view
 from facedt_usd.mesh import triangle_normals
@@ -161,17 +171,25 @@ def _skin_triangles(mesh, normals=None) -> np.ndarray:
     return comp == int(np.argmax(np.bincount(comp, weights=area)))
 
 
-def _onto_skin(ids, points, skin_vertices, tolerance):
+def _onto_skin(ids, points, skin_vertices, tolerance, local: bool = False):
     """(68,) ids with off-skin points moved to the nearest skin vertex within ``tolerance``.
 
-    ids : (68,) int64 (-1 = none); points : (n, 3); skin_vertices : (n,) bool.
+    ids : (68,) int64 (-1 = none); points : (n, 3); skin_vertices : (n,) bool. ``local``: the
+    search tree holds only the skin vertices within ``tolerance`` (a box) of the points moved
+    (the same nearest vertex but for ties; a dense face's 500k-point tree costs 0.06 s).
     Returns (new ids, (68,) bool moved).
     """
     out = ids.copy()
     off = (ids >= 0) & ~skin_vertices[np.maximum(ids, 0)]
     moved = np.zeros(len(ids), dtype=bool)
+    if not off.any():
+        return out, moved
+    if local:
+        q = points[ids[off]]
+        lo, hi = q.min(axis=0) - tolerance, q.max(axis=0) + tolerance
+        skin_vertices = skin_vertices & ((points >= lo) & (points <= hi)).all(axis=1)
     sk = np.flatnonzero(skin_vertices)
-    if not off.any() or len(sk) == 0:
+    if len(sk) == 0:
         return out, moved
     d, j = cKDTree(points[sk]).query(points[ids[off]])
     near = d <= tolerance
@@ -281,7 +299,7 @@ def _authored(mesh, pts, override_ids, draw, used_subset) -> LandmarkResult:
 
 
 def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
-               oriented, eye_seeds=None):
+               oriented, eye_seeds=None, dense=None):
     """Detected pixels -> vertex ids: ring search, lift, eye/mouth correction, onto the skin.
 
     view_pts : (n, 3) points in the view; raster : its render of ``tris`` (t, 3); detected
@@ -290,45 +308,126 @@ def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vm
     eye_seeds : {"eye_right" / "eye_left": (2,) seed pixel, "loose": names of eye seeds whose
     position snapped farther than ``landmarks.seed_eye_max_offset``}, optional
     (:func:`_recentre_eyes`).
+    dense : a :class:`dense.Drawing` when ``raster`` is its copy's render: the ring search,
+    the lift and the lip-edge rule then read the full mesh rendered in windows round the
+    detected points, the correction renders the skin and finds its loops in windows round
+    the eyes and the mouth (:func:`_dense_lift`, docs/landmarks.md "Dense faces").
     Returns a dict of the
     :class:`LandmarkResult` fields it decides (refined, moved, vertex_ids, corrected,
     correction, moved_onto_skin, not_found) and ``recentred`` ((68,) bool, eye points placed on
     their seed).
     """
-    refined, moved, found = ring_search(raster.face_id, detected, config.max_ring)
+    if dense is None:
+        lift_raster = raster
+        refined, moved, found = ring_search(raster.face_id, detected, config.max_ring)
+    else:
+        boxes = view_boxes(mesh, view_pts, raster)
+        lift_raster, refined, moved, found = _dense_lift(view_pts, tris, raster, detected,
+                                                         config, boxes, dense.rows)
     reasons = {}
-    edge = _lip_edge(raster, refined, found, detected, config)
+    edge = _lip_edge(lift_raster, refined, found, detected, config)
     if edge.any():
         moved = moved | edge
         reasons["lip_edge"] = (f"corrected ({', '.join(map(str, np.flatnonzero(edge)))} were past "
                                "the lip's occluding edge: moved onto its front side)")
-    local = lift_to_vertices(raster, tris, refined)
+    local = lift_to_vertices(lift_raster, tris, refined)
     corrected = np.zeros(N_LANDMARKS, bool)
     ids = local
-    skin_v = np.zeros(mesh.n_points, dtype=bool)
-    skin_v[mesh.triangles[vmask].ravel()] = True
+    if dense is not None and dense.skin_mask is vmask:  # the skin piece's vertices
+        skin_v = mesh.components == dense.skin_piece
+    else:
+        skin_v = np.zeros(mesh.n_points, dtype=bool)
+        skin_v[mesh.triangles[vmask].ravel()] = True
     if config.correct_eyes_mouth:
-        vis_raster = render(view_pts, oriented[vmask],
-                            resolution=render_config.resolution, margin=render_config.margin,
-                            bounds=_raster_bounds(raster), shade=False)
-        vis = vertex_visibility(vis_raster, view_pts)
+        near = None
+        if dense is None:
+            vis_raster = render(view_pts, oriented[vmask],
+                                resolution=render_config.resolution,
+                                margin=render_config.margin,
+                                bounds=_raster_bounds(raster), shade=False)
+            vis = vertex_visibility(vis_raster, view_pts)
+        else:
+            vis, near = _dense_visibility(view_pts, oriented, vmask, raster, detected, config,
+                                          boxes)
+            # a loop is taken only on a piece holding one of its region's points
+            pieces = np.zeros(int(mesh.components.max()) + 1, dtype=bool)
+            pieces[mesh.components[local[36:68][local[36:68] >= 0]]] = True
+            near &= pieces[mesh.components]
         corr = correct_eyes_mouth(mesh, view_pts, local, visible=vis, detected=detected,
                                   to_image=raster.project, blend=config.correction_blend,
                                   fit_weight=config.correction_fit_weight, skin=skin_v,
-                                  closed_min_facing=config.correction_closed_min_facing)
+                                  closed_min_facing=config.correction_closed_min_facing,
+                                  near=near)
         ids, corrected = corr.vertex_ids, corr.corrected
         reasons = {**corr.reasons, **reasons}
     corrected = corrected | edge
     ids, recentred = _recentre_eyes(ids, view_pts, raster, skin_v, eye_seeds, config, reasons)
     used_pts = view_pts[mesh.used_vertices]
     size = float(np.linalg.norm(used_pts.max(0) - used_pts.min(0)))  # face size, view units
-    ids, to_skin = _onto_skin(ids, view_pts, skin_v, config.skin_snap * size)
+    ids, to_skin = _onto_skin(ids, view_pts, skin_v, config.skin_snap * size,
+                              local=dense is not None)
     return dict(refined=refined, moved=moved, vertex_ids=ids, corrected=corrected,
                 correction=reasons, moved_onto_skin=np.flatnonzero(to_skin),
                 not_found=np.flatnonzero(~found), recentred=recentred)
 
 
 _EYES = {"eye_right": tuple(range(36, 42)), "eye_left": tuple(range(42, 48))}
+
+
+def _dense_lift(view_pts, tris, raster, detected, config, boxes, rows):
+    """Ring search of a dense face on the full mesh, rendered in windows (dense.py).
+
+    view_pts : (n, 3); tris : (D, 3) the mesh's drawn triangles; raster : the copy's render
+    (its frame is kept); detected : (68, 2); boxes, rows: as for :func:`dense.window_render`.
+    Each point's window spans
+    ``landmarks.detect_window`` pixels, a point whose ring search reaches farther gets a
+    second window of ``max_ring`` (so the result is that of the full render). Returns
+    (windowed Raster, refined, moved, found) as :func:`ring_search`.
+    """
+    eye_px = float(np.linalg.norm(detected[36] - detected[45]))
+    lip = config.lip_edge_radius * eye_px if np.isfinite(eye_px) else 0.0
+    radius = int(config.detect_window)
+    need = lift_mask(raster.shape, detected, radius, lip)
+    lifted = window_render(view_pts, tris, raster, need, boxes, rows)
+    refined, moved, found = ring_search(lifted.face_id, detected, config.max_ring)
+    ok = np.isfinite(detected).all(axis=1)
+    ring = np.abs(refined - np.rint(np.where(ok[:, None], detected, 0))).max(axis=1)
+    far = ok & (~found | (ring > radius))
+    if far.any():
+        wide = lift_mask(raster.shape, np.where(far[:, None], detected, np.nan),
+                         int(config.max_ring))
+        lifted = window_render(view_pts, tris, raster, need | wide, boxes, rows)
+        refined, moved, found = ring_search(lifted.face_id, detected, config.max_ring)
+    return lifted, refined, moved, found
+
+
+def _dense_visibility(view_pts, oriented, vmask, raster, detected, config, boxes):
+    """A dense face's skin visibility in the eyes' and the mouth's windows.
+
+    Returns ((n,) bool visible vertices, judged where the windows (grown by
+    ``landmarks.correction_window`` widths, and 4 pixels) are rendered; (n,) bool ``near``:
+    the vertices inside the windows, where the correction looks for loops).
+    """
+    inner = region_boxes(detected, config.correction_window)
+    outer = region_boxes(detected, config.correction_window, pad=4.0)
+    vis_raster = window_render(view_pts, oriented, raster, box_mask(raster.shape, outer),
+                               boxes, subset=vmask)
+    pix = raster.project(view_pts)
+    vis = np.zeros(len(view_pts), dtype=bool)
+    idx = np.flatnonzero(in_boxes(pix, outer))
+    vis[idx] = vertex_visibility(vis_raster, view_pts[idx])
+    # near: in a window and no deeper than its width behind the skin it shows (the loops sit
+    # on the lid and lip lines; the back of the head projects into the windows too)
+    near = np.zeros(len(view_pts), dtype=bool)
+    shown = box_mask(raster.shape, [])
+    for box in inner:
+        win = box_mask(raster.shape, [box]) & vis_raster.valid
+        if not win.any():
+            continue
+        floor = float(vis_raster.depth[win].min()) - (box[2] - box[0]) / raster.scale
+        near |= in_boxes(pix, [box]) & (view_pts[:, 2] >= floor)
+        shown |= win
+    return vis, near
 
 
 def _recentre_eyes(ids, view_pts, raster, skin_v, eye_seeds, config, reasons):
@@ -474,7 +573,10 @@ def _drawn_triangles(mesh, pts, triangle_mask, config, normals):
 
 
 def _checker(pts, tris, inward, config):
-    """``check(raster, detection, rot) -> ViewCheck or None`` (None: ``config.check_views`` off)."""
+    """``check(raster, detection, rot) -> ViewCheck or None`` (None: ``config.check_views`` off).
+
+    pts, tris, inward: what the detection renders draw (a dense face's copy: dense.py).
+    """
 
     def check(raster, det, rot):
         if not config.check_views:
@@ -567,27 +669,38 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     if pts.shape != (mesh.n_points, 3) or not np.isfinite(pts).all():
         raise MeshError(f"canonical points must be finite ({mesh.n_points}, 3), got "
                         f"{pts.shape}", prim=name)
-    # unnormalized triangle normals, shared by the piece orientation and the skin's area
-    normals = triangle_normals(pts, mesh.triangles, normalize=False)
-    tris, oriented, inward = _drawn_triangles(mesh, pts, triangle_mask, config, normals)
+    if triangle_mask is not None and np.shape(triangle_mask) != (len(mesh.triangles),):
+        raise MeshError(f"triangle_mask must be ({len(mesh.triangles)},) bool", prim=name)
+    dense = None
+    if 0 < config.detect_max_triangles < len(mesh.triangles):
+        # detection on a decimated copy, the lift on the full mesh in windows (dense.py)
+        dense = drawing(mesh, pts, triangle_mask, config, render_config)
+        normals, tris, oriented = None, dense.full_tris, dense.oriented
+        draw_pts, draw_tris, inward = dense.points, dense.tris, dense.inward
+    else:
+        # unnormalized triangle normals, shared by the piece orientation and the skin's area
+        normals = triangle_normals(pts, mesh.triangles, normalize=False)
+        tris, oriented, inward = _drawn_triangles(mesh, pts, triangle_mask, config, normals)
+        draw_pts, draw_tris = pts, tris
     rotated = {}  # the points in the last view drawn (a 500k-point product costs ~0.1 s)
 
-    def in_view(rot):
-        key = np.asarray(rot, dtype=np.float64).tobytes()
+    def in_view(rot, points=draw_pts):
+        key = (id(points), np.asarray(rot, dtype=np.float64).tobytes())
         if key not in rotated:
             rotated.clear()
-            rotated[key] = pts @ rot
+            rotated[key] = points @ rot
         return rotated[key]
 
     def draw(rot):
-        return render(in_view(rot), tris, resolution=render_config.resolution,
+        return render(in_view(rot), draw_tris, resolution=render_config.resolution,
                       margin=render_config.margin)
 
     used_subset = subset_mask(config.subset)
     if override_ids is not None:
-        return _authored(mesh, pts, override_ids, draw, used_subset)
+        return _authored(mesh, pts, override_ids, draw if dense is None else
+                         (lambda rot: copy_raster(draw(rot), dense.origin)), used_subset)
 
-    checker = _checker(pts, tris, inward, config)
+    checker = _checker(draw_pts, draw_tris, inward, config)
     if seeds is not None:
         best, tried = _seeded_view(draw, detector, seeds, pts, config, name, checker)
     else:
@@ -599,11 +712,18 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     log.info("%s: landmarks from view %s, confidence %.3f", name, view, conf)
 
     detected = np.asarray(det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
-    view_pts = in_view(rot)
+    if dense is not None and np.array_equal(rot, np.eye(3)):
+        view_pts = pts  # pts @ I but for the sign of zeros: 10-20 ms on 500k points
+    else:
+        view_pts = in_view(rot, pts)
     rotated.clear()
-    same = pts is mesh.points or np.array_equal(pts, mesh.points)
-    vmask = (_skin_triangles(mesh, normals if same else None) if visibility_mask is None
-             else np.asarray(visibility_mask, dtype=bool))
+    if visibility_mask is not None:
+        vmask = np.asarray(visibility_mask, dtype=bool)
+    elif dense is not None:
+        vmask = dense.skin_mask
+    else:
+        same = pts is mesh.points or np.array_equal(pts, mesh.points)
+        vmask = _skin_triangles(mesh, normals if same else None)
     eye_seeds = None
     if seeds is not None:
         pos = seeds.positions(pts)
@@ -612,7 +732,7 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
         eye_seeds["loose"] = {k for k in _EYES
                               if seeds.snap.get(k, 0.0) > config.seed_eye_max_offset}
     lifted = _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
-                        oriented, eye_seeds)
+                        oriented, eye_seeds, dense)
     recentred = lifted.pop("recentred")
     ids = lifted["vertex_ids"]
     kind = np.where(lifted["corrected"], "corrected", "detected").astype("<U9")
@@ -640,6 +760,8 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
                     name, np.flatnonzero(used_subset & ~on_mesh).tolist(), config.max_ring)
     vpix = np.full((N_LANDMARKS, 2), np.nan)
     vpix[on_mesh] = raster.project(view_pts[ids[on_mesh]])
+    if dense is not None:  # the copy's render, its face ids naming the mesh's triangles
+        raster = copy_raster(raster, dense.origin)
     return LandmarkResult(
         detected=detected, used=used, confidence=conf, view=view, raster=raster,
         source="detector", view_rotation=np.asarray(rot, dtype=np.float64), vertex_pixels=vpix,

@@ -1,0 +1,192 @@
+"""The landmark step of a dense face: detection on a decimated copy, the lift in windows.
+
+Used by :func:`facedt_usd.landmarks.locate.locate_landmarks` above
+``LandmarkConfig.detect_max_triangles`` triangles (docs/landmarks.md "Dense faces"):
+
+* :func:`drawing` builds the copy (:func:`proxy.decimate`), orients its pieces by the full
+  mesh's pieces (:func:`facing.outward_triangles` on the copy's triangles, each labelled with
+  the piece of the mesh triangle it came from) and picks the skin (the piece of largest copy
+  area);
+* :func:`window_render` renders the full mesh in the frame of the copy's render, only on the
+  tiles that windows round the detected points touch: on those pixels it is the full render,
+  elsewhere empty;
+* :func:`lift_mask`, :func:`region_boxes` give those windows.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from facedt_usd.landmarks.facing import piece_orientation
+from facedt_usd.landmarks.proxy import Proxy, box_mask, decimate, triangle_boxes, window_triangles
+from facedt_usd.mesh import triangle_normals
+from facedt_usd.raster import Raster, render
+
+__all__ = ["Drawing", "drawing", "window_render", "view_boxes", "lift_mask", "region_boxes",
+           "in_boxes", "copy_raster"]
+
+log = logging.getLogger(__name__)
+
+_REGION_POINTS = {"eye_right": tuple(range(36, 42)), "eye_left": tuple(range(42, 48)),
+                  "mouth": tuple(range(48, 68))}
+
+
+@dataclass(frozen=True, eq=False)
+class Drawing:
+    """What the detection renders draw, and the full mesh's counterpart.
+
+    points : (m, 3) the copy's points (canonical); tris : (d, 3) the copy's drawn triangles,
+    inward pieces reversed; inward : (d,) bool their piece, as drawn, is wound inwards;
+    origin : (d,) int64 the mesh triangle each drawn copy triangle came from;
+    oriented : (T, 3) the mesh's triangles, inward pieces reversed; full_tris : (D, 3) the
+    mesh's drawn triangles (``oriented`` where ``triangle_mask``); skin_piece : int the
+    mesh piece of largest (copy) area, skin_mask (T,) bool its triangles; rows : (D,) int64
+    the mesh triangle of each row of ``full_tris``; proxy : the :class:`Proxy`.
+    """
+
+    points: np.ndarray
+    tris: np.ndarray
+    inward: np.ndarray
+    origin: np.ndarray
+    oriented: np.ndarray
+    full_tris: np.ndarray
+    skin_piece: int
+    skin_mask: np.ndarray
+    rows: np.ndarray
+    proxy: Proxy
+
+
+def drawing(mesh, pts, triangle_mask, config, render_config) -> Drawing:
+    """The :class:`Drawing` of ``mesh`` at canonical ``pts`` (n, 3); ``triangle_mask`` (T,)
+    bool or None as for :func:`locate_landmarks`."""
+    used = mesh.used_vertices
+    q = pts[used]
+    extent = float((q.max(axis=0) - q.min(axis=0)).max())
+    cell = max(extent, 1e-300) * float(config.detect_cell) / float(render_config.resolution)
+    prox = decimate(pts, mesh.triangles, mesh.components, used, cell)
+    tc = mesh.triangle_components
+    piece = tc[prox.origin]
+    normals = triangle_normals(prox.points, prox.triangles, normalize=False)
+    n_pieces = int(tc.max()) + 1
+    scores = np.zeros(n_pieces)
+    if len(piece):
+        s = piece_orientation(prox.points, prox.triangles, piece, normals)
+        scores[:len(s)] = s
+    thr = config.inward_orientation if config.redraw_inward else np.inf
+    flip_piece = scores < -float(thr)
+    flipped = flip_piece[piece]
+    ptris = prox.triangles.copy()
+    ptris[flipped] = ptris[flipped][:, ::-1]
+    inward_t = (scores[piece] * np.where(flipped, -1.0, 1.0)) < -config.inward_orientation
+    if flip_piece.any():
+        full_flip = flip_piece[tc]
+        oriented = mesh.triangles.copy()
+        oriented[full_flip] = oriented[full_flip][:, ::-1]
+        log.info("%s: %d triangles on pieces wound inwards are drawn reversed (their outside)",
+                 mesh.name, int(full_flip.sum()))
+    else:
+        oriented = mesh.triangles
+    area = np.bincount(piece, weights=np.linalg.norm(normals, axis=1), minlength=n_pieces)
+    skin = int(np.argmax(area))
+    if triangle_mask is not None:
+        tm = np.asarray(triangle_mask, dtype=bool)
+        keep = tm[prox.origin]
+        full_tris = oriented[tm]
+        rows = np.flatnonzero(tm)
+        origin = (np.cumsum(tm) - 1)[prox.origin[keep]]  # rows of full_tris
+    else:
+        keep = np.ones(len(piece), dtype=bool)
+        full_tris = oriented
+        rows = np.arange(len(oriented))
+        origin = prox.origin
+    log.info("%s: detected on a decimated copy (%d of %d triangles, cell %.3g)", mesh.name,
+             len(ptris), len(mesh.triangles), cell)
+    return Drawing(points=prox.points, tris=ptris[keep], inward=inward_t[keep], origin=origin,
+                   oriented=oriented, full_tris=full_tris, skin_piece=skin,
+                   skin_mask=tc == skin,
+                   rows=rows, proxy=prox)
+
+
+def copy_raster(raster: Raster, origin: np.ndarray) -> Raster:
+    """The copy's render with its ``face_id`` naming the drawn mesh triangle each copy
+    triangle came from (``origin`` (d,)): what the result and the review carry."""
+    fid = np.where(raster.face_id >= 0, origin[np.maximum(raster.face_id, 0)], -1)
+    return Raster(face_id=fid.astype(np.int32), bary=raster.bary, depth=raster.depth,
+                  normal=raster.normal, image=raster.image, scale=raster.scale,
+                  offset=raster.offset)
+
+
+def window_render(view_pts, tris, like: Raster, need: np.ndarray, boxes: np.ndarray,
+                  rows=None, subset=None) -> Raster:
+    """The render of ``tris`` (D, 3) at ``view_pts`` (n, 3) in the frame of ``like``, on the
+    pixels ``need`` (H, W) bool only; empty elsewhere (no shading).
+
+    boxes : (4, T) the pixel boxes of the mesh's triangles in this view
+    (:func:`proxy.triangle_boxes`); rows : (D,) int64 the mesh triangle of each row of
+    ``tris`` (None: row i is triangle i); subset : (D,) bool, optional: only these rows are
+    drawn (``face_id`` still indexes ``tris``). On the ``need`` pixels every figure equals
+    that of the whole render (the triangles left out cover no pixel centre there).
+    """
+    res = like.face_id.shape[0]
+    b = boxes if rows is None else boxes[:, rows]
+    sel = window_triangles(b, need)
+    if subset is not None:
+        sel = sel[np.asarray(subset, dtype=bool)[sel]]
+    r = render(view_pts, tris[sel], resolution=res, frame=(like.scale, like.offset),
+               shade=False)
+    show = need & (r.face_id >= 0)
+    fid = np.full((res, res), -1, dtype=np.int32)
+    fid[show] = sel[r.face_id[show]].astype(np.int32)
+    bary = np.zeros((res, res, 3), np.float32)
+    normal = np.zeros((res, res, 3), np.float32)
+    bary[show] = r.bary[show]
+    normal[show] = r.normal[show]
+    return Raster(face_id=fid, bary=bary, depth=np.where(show, r.depth, 0.0).astype(np.float32),
+                  normal=normal, image=np.zeros((res, res), np.uint8), scale=r.scale,
+                  offset=r.offset)
+
+
+def view_boxes(mesh, view_pts, like: Raster) -> np.ndarray:
+    """(4, T) pixel boxes of ``mesh.triangles`` at ``view_pts`` in the frame of ``like``."""
+    return triangle_boxes(like.project(view_pts), mesh.triangles, like.shape)
+
+
+def lift_mask(shape, detected, radius: int, lip_radius: float = 0.0) -> np.ndarray:
+    """(H, W) bool: the pixels the ring search and the lip-edge rule read: ``radius`` (+1)
+    pixels round each finite point of ``detected`` (k, 2), and ``lip_radius`` (+2) round
+    each outer-lip point (48-59) when given."""
+    d = np.asarray(detected, dtype=np.float64)
+    ok = np.isfinite(d).all(axis=1)
+    boxes = [(x - radius - 1.0, y - radius - 1.0, x + radius + 1.0, y + radius + 1.0)
+             for x, y in d[ok]]
+    if lip_radius > 0 and len(d) >= 60:
+        g = float(lip_radius) + 2.0
+        boxes += [(x - g, y - g, x + g, y + g) for x, y in d[48:60][ok[48:60]]]
+    return box_mask(shape, boxes)
+
+
+def region_boxes(detected, grow: float, pad: float = 0.0) -> list:
+    """(x0, y0, x1, y1) pixel box of each eye's and the mouth's detected points grown by
+    ``grow`` x its width (plus ``pad`` pixels) on every side; regions with a non-finite point
+    are left out."""
+    d = np.asarray(detected, dtype=np.float64)
+    out = []
+    for members in _REGION_POINTS.values():
+        q = d[list(members)]
+        if not np.isfinite(q).all():
+            continue
+        (x0, y0), (x1, y1) = q.min(axis=0), q.max(axis=0)
+        g = float(grow) * float(x1 - x0) + float(pad)
+        out.append((x0 - g, y0 - g, x1 + g, y1 + g))
+    return out
+
+
+def in_boxes(pix: np.ndarray, boxes) -> np.ndarray:
+    """(n,) bool: pixel positions ``pix`` (n, 2) inside any of ``boxes``."""
+    inside = np.zeros(len(pix), dtype=bool)
+    for x0, y0, x1, y1 in boxes:
+        inside |= (pix[:, 0] >= x0) & (pix[:, 0] <= x1) & (pix[:, 1] >= y0) & (pix[:, 1] <= y1)
+    return inside

@@ -1,0 +1,169 @@
+"""A decimated copy of a dense face for the landmark step's detection (issue 15, item 2).
+
+A 512-pixel render needs at most a few triangles per pixel: a 540k-vertex head has about four
+triangles per covered pixel, so rendering, orienting and checking every one of them is work
+the detector never sees. Above ``LandmarkConfig.detect_max_triangles`` triangles, the view
+search, the detection image, the piece orientation (:func:`facing.outward_triangles`) and the
+view check run on a vertex-clustering copy of the face (:func:`decimate`): the points fall in
+cubic cells of ``LandmarkConfig.detect_cell`` pixels of the render (the face's largest
+extent is ``RenderConfig.resolution`` pixels), each cell's vertices of one connected piece
+become one vertex at their mean, and the triangles whose three corners land in three cells
+are kept once each. Cells never mix pieces, so an eyeball stays apart from the lids and every
+copy triangle names the mesh triangle it came from (its piece, its inclusion in a
+``triangle_mask``).
+
+What must be exact stays on the full mesh (docs/landmarks.md "Dense faces"): the ring search,
+the lift (inverse Z-buffer) and the lip-edge rule read a full-resolution render of the chosen
+view, restricted to windows round the detected points (:func:`window_triangles`); the eye /
+mouth correction renders the skin and finds its loops in windows round the eyes and the mouth
+only. The returned vertex ids are the full mesh's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Proxy", "decimate", "window_triangles", "triangle_boxes", "box_mask",
+           "touching"]
+
+@dataclass(frozen=True, eq=False)
+class Proxy:
+    """The decimated copy.
+
+    points : (m, 3) float64 the cells' mean points
+    triangles : (p, 3) int64 into ``points``, the winding of the triangle they came from
+    origin : (p,) int64 the full mesh's triangle each one came from (the lowest index of those
+        landing on the same three cells in the same turn)
+    cluster : (n,) int64 the copy vertex of every full vertex (-1: unused vertex)
+    """
+
+    points: np.ndarray
+    triangles: np.ndarray
+    origin: np.ndarray
+    cluster: np.ndarray
+
+
+def _rank(keys: np.ndarray, size: int) -> np.ndarray:
+    """Dense rank of non-negative int ``keys`` (< ``size``) among the distinct keys:
+    ``np.unique(keys, return_inverse=True)[1]``, with no sort (a table of ``size``)."""
+    seen = np.zeros(size, dtype=bool)
+    seen[keys] = True
+    rank = np.cumsum(seen, dtype=np.int64) - 1
+    return rank[keys]
+
+
+def decimate(points: np.ndarray, triangles: np.ndarray, components: np.ndarray,
+             used: np.ndarray, cell: float) -> Proxy:
+    """Vertex clustering of ``points`` (n, 3) / ``triangles`` (t, 3) in cubes of side ``cell``.
+
+    components : (n,) int64 piece of every vertex (cells never mix pieces); used : (n,) bool
+    vertices some triangle references. Deterministic: cells are numbered in the order of their
+    (x, y, z, piece) key, the kept triangles in the order of the triangle they came from.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    n = len(p)
+    idx = np.flatnonzero(used)
+    q = p[idx]
+    lo = q.min(axis=0)
+    g = np.floor((q - lo) / float(cell)).astype(np.int64)
+    span = g.max(axis=0) + 1
+    flat = (g[:, 0] * span[1] + g[:, 1]) * span[2] + g[:, 2]
+    n_cells = int(span[0] * span[1] * span[2])
+    if n_cells <= 1 << 26:  # a table of the cells (64 MB at most), then of (cell, piece)
+        occ = _rank(flat, n_cells)
+        pieces = int(components.max()) + 1
+        if (int(occ.max()) + 1) * pieces <= 1 << 26:
+            inv = _rank(occ * pieces + components[idx], (int(occ.max()) + 1) * pieces)
+        else:
+            inv = np.unique(occ * pieces + components[idx], return_inverse=True)[1]
+    else:  # a very fine cell: sort the keys
+        inv = np.unique(flat * (int(components.max()) + 1) + components[idx],
+                        return_inverse=True)[1]
+    inv = inv.reshape(-1)
+    m = int(inv.max()) + 1
+    cluster = np.full(n, -1, dtype=np.int64)
+    cluster[idx] = inv
+    cnt = np.bincount(inv, minlength=m).astype(np.float64)
+    cp = np.stack([np.bincount(inv, weights=q[:, d], minlength=m) for d in range(3)],
+                  axis=1) / cnt[:, None]
+    t0, t1, t2 = (np.ascontiguousarray(tri[:, k]) for k in range(3))
+    a, b, c = cluster[t0], cluster[t1], cluster[t2]
+    ab, bc, ca = a != b, b != c, c != a
+    keep = np.flatnonzero(ab & bc & ca)
+    a, b, c = a[keep], b[keep], c[keep]
+    # the same three cells in the same turn are one triangle: rotate the smallest first
+    first = np.where((a < b) & (a < c), 0, np.where(b < c, 1, 2))
+    r0 = np.choose(first, (a, b, c))
+    r1 = np.choose(first, (b, c, a))
+    r2 = np.choose(first, (c, a, b))
+    if m < 2 ** 21:
+        _, at = np.unique((r0 * m + r1) * m + r2, return_index=True)
+    else:  # cells too many for one int64 key
+        _, at = np.unique(np.stack([r0, r1, r2], axis=1), axis=0, return_index=True)
+    at = np.sort(at)
+    out = np.stack([a[at], b[at], c[at]], axis=1)
+    return Proxy(points=cp, triangles=out, origin=keep[at], cluster=cluster)
+
+
+def box_mask(shape, boxes) -> np.ndarray:
+    """(H, W) bool: the pixels of any of ``boxes``, each (x0, y0, x1, y1) in pixels
+    (inclusive; parts outside the image are left out)."""
+    h, w = shape
+    mask = np.zeros((h, w), dtype=bool)
+    for x0, y0, x1, y1 in boxes:
+        c0, c1 = max(int(np.ceil(x0)), 0), min(int(np.floor(x1)), w - 1)
+        r0, r1 = max(int(np.ceil(y0)), 0), min(int(np.floor(y1)), h - 1)
+        if c1 >= c0 and r1 >= r0:
+            mask[r0:r1 + 1, c0:c1 + 1] = True
+    return mask
+
+
+def triangle_boxes(pix: np.ndarray, triangles: np.ndarray, shape) -> np.ndarray:
+    """(4, t) int32 pixel-centre box of every triangle: first and last column, first and last
+    row, clipped to the image (first > last: covers no pixel centre of the image).
+
+    pix : (n, 2) pixel positions of the points; triangles : (t, 3); shape : (H, W). The box
+    of a triangle is ``[min ceil, max floor]`` of its corners, clipped; the corners' rounded
+    and clipped positions are taken once per point (int32), then gathered per triangle.
+    """
+    h, w = shape
+    tri = np.asarray(triangles, dtype=np.int64)
+    cols = [np.ascontiguousarray(tri[:, k]) for k in range(3)]
+    out = np.empty((4, len(tri)), dtype=np.int32)
+    for axis, size, row in ((0, w, 0), (1, h, 2)):
+        v = pix[:, axis]
+        lo = np.clip(np.ceil(v), 0, size).astype(np.int32)
+        hi = np.clip(np.floor(v), -1, size - 1).astype(np.int32)
+        np.minimum(np.minimum(lo[cols[0]], lo[cols[1]]), lo[cols[2]], out=out[row])
+        np.maximum(np.maximum(hi[cols[0]], hi[cols[1]]), hi[cols[2]], out=out[row + 1])
+    return out
+
+
+def window_triangles(boxes: np.ndarray, need: np.ndarray) -> np.ndarray:
+    """(k,) int64 triangles whose pixel-centre box (:func:`triangle_boxes`) holds a pixel of
+    ``need`` (H, W) bool: every triangle that can cover one of those pixels, so a render of
+    these alone equals the render of all of them on those pixels."""
+    c0, c1, r0, r1 = boxes
+    ok = (c1 >= c0) & (r1 >= r0)
+    cum = np.zeros((need.shape[0] + 1, need.shape[1] + 1), dtype=np.int32)
+    cum[1:, 1:] = np.cumsum(np.cumsum(need, axis=0, dtype=np.int32), axis=1)
+    flat = cum.reshape(-1)
+    w1 = np.int32(need.shape[1] + 1)
+    a = r0 * w1
+    b = (np.maximum(r1, r0 - 1) + 1) * w1
+    c = np.maximum(c1, c0 - 1) + 1
+    hits = flat[b + c] - flat[a + c] - flat[b + c0] + flat[a + c0]
+    return np.flatnonzero(ok & (hits > 0))
+
+
+def touching(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(t,) bool: triangles (t, 3) with a corner among ``vertices`` (n,) bool (three gathers,
+    ~3x faster than ``vertices[triangles].any(axis=1)``)."""
+    tri = np.asarray(triangles)
+    hit = vertices[tri[:, 0]]
+    hit |= vertices[tri[:, 1]]
+    hit |= vertices[tri[:, 2]]
+    return hit
