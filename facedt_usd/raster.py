@@ -23,7 +23,7 @@ import numpy as np
 from facedt_usd.errors import MeshError
 from facedt_usd.geometry import cross3, row_norms, take_rows, vertex_normals
 
-__all__ = ["Raster", "render", "DEFAULT_LIGHT"]
+__all__ = ["Raster", "render", "frame_of_box", "DEFAULT_LIGHT"]
 
 log = logging.getLogger(__name__)
 
@@ -119,6 +119,15 @@ def _frame(points, triangles, resolution, margin, bounds):
         ]
     )
     return scale, offset
+
+
+def frame_of_box(lo, hi, resolution: int = 512, margin: float = 0.05):
+    """(scale, (2,) offset) of :func:`render`'s default framing of points whose bounding box
+    is ``lo`` .. ``hi`` (3,) (or (2,)): the same numbers as framing the points themselves
+    (min and max are exact), for a render of a copy of a mesh in the frame of the mesh."""
+    box = np.array([np.asarray(lo, dtype=np.float64)[:2], np.asarray(hi, dtype=np.float64)[:2]])
+    box = np.concatenate([box, np.zeros((2, 1))], axis=1)
+    return _frame(box, np.zeros((0, 3), np.int64), int(resolution), margin, None)
 
 
 def _edge_coefficients(p2):

@@ -21,12 +21,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from facedt_usd.landmarks.facing import piece_orientation
-from facedt_usd.landmarks.proxy import Proxy, box_mask, decimate, triangle_boxes, window_triangles
+from facedt_usd.landmarks.proxy import Proxy, bounds, box_mask, decimate, triangle_boxes
 from facedt_usd.mesh import triangle_normals
-from facedt_usd.raster import Raster, render
+from facedt_usd.raster import Raster, frame_of_box, render
 
-__all__ = ["Drawing", "drawing", "window_render", "view_boxes", "lift_mask", "region_boxes",
-           "in_boxes", "copy_raster"]
+__all__ = ["Drawing", "drawing", "window_render", "view_boxes", "view_frame", "lift_mask",
+           "region_boxes", "in_boxes", "copy_raster"]
 
 log = logging.getLogger(__name__)
 
@@ -43,8 +43,10 @@ class Drawing:
     origin : (d,) int64 the mesh triangle each drawn copy triangle came from;
     oriented : (T, 3) the mesh's triangles, inward pieces reversed; full_tris : (D, 3) the
     mesh's drawn triangles (``oriented`` where ``triangle_mask``); skin_piece : int the
-    mesh piece of largest (copy) area, skin_mask (T,) bool its triangles; rows : (D,) int64
-    the mesh triangle of each row of ``full_tris``; proxy : the :class:`Proxy`.
+    mesh piece of largest (copy) area, skin_mask (T,) bool its triangles; row_of : (T,) int64
+    the row of ``full_tris`` of each mesh triangle (-1: not drawn), None when every triangle
+    is drawn in order; box : ((3,), (3,)) the bounding box of the drawn mesh vertices
+    (canonical: :func:`view_frame`); proxy : the :class:`Proxy`.
     """
 
     points: np.ndarray
@@ -55,7 +57,8 @@ class Drawing:
     full_tris: np.ndarray
     skin_piece: int
     skin_mask: np.ndarray
-    rows: np.ndarray
+    row_of: np.ndarray | None
+    box: tuple
     proxy: Proxy
 
 
@@ -63,8 +66,14 @@ def drawing(mesh, pts, triangle_mask, config, render_config) -> Drawing:
     """The :class:`Drawing` of ``mesh`` at canonical ``pts`` (n, 3); ``triangle_mask`` (T,)
     bool or None as for :func:`locate_landmarks`."""
     used = mesh.used_vertices
-    q = pts[used]
-    extent = float((q.max(axis=0) - q.min(axis=0)).max())
+    lo, hi = bounds(pts if used.all() else pts[used])
+    extent = float((hi - lo).max())
+    if triangle_mask is None:
+        box = (lo, hi)
+    else:  # the drawn triangles' corners frame the detection render
+        drawn = np.zeros(mesh.n_points, dtype=bool)
+        drawn[mesh.triangles[np.asarray(triangle_mask, dtype=bool)].ravel()] = True
+        box = bounds(pts[drawn]) if drawn.any() else (lo, hi)
     cell = max(extent, 1e-300) * float(config.detect_cell) / float(render_config.resolution)
     prox = decimate(pts, mesh.triangles, mesh.components, used, cell)
     tc = mesh.triangle_components
@@ -95,19 +104,34 @@ def drawing(mesh, pts, triangle_mask, config, render_config) -> Drawing:
         tm = np.asarray(triangle_mask, dtype=bool)
         keep = tm[prox.origin]
         full_tris = oriented[tm]
-        rows = np.flatnonzero(tm)
-        origin = (np.cumsum(tm) - 1)[prox.origin[keep]]  # rows of full_tris
+        row_of = np.where(tm, np.cumsum(tm) - 1, -1)
+        origin = row_of[prox.origin[keep]]  # rows of full_tris
     else:
         keep = np.ones(len(piece), dtype=bool)
         full_tris = oriented
-        rows = np.arange(len(oriented))
+        row_of = None
         origin = prox.origin
     log.info("%s: detected on a decimated copy (%d of %d triangles, cell %.3g)", mesh.name,
              len(ptris), len(mesh.triangles), cell)
     return Drawing(points=prox.points, tris=ptris[keep], inward=inward_t[keep], origin=origin,
                    oriented=oriented, full_tris=full_tris, skin_piece=skin,
                    skin_mask=tc == skin,
-                   rows=rows, proxy=prox)
+                   row_of=row_of, box=box, proxy=prox)
+
+
+def view_frame(drawing_: Drawing, rot, resolution: int, margin: float):
+    """The frame (scale, offset) the full mesh's render would have in the view ``rot`` (3, 3),
+    when the view turns the axes onto the axes (the axis views: the box is the canonical
+    box's, permuted and mirrored); None for other views (the copy frames itself)."""
+    r = np.asarray(rot, dtype=np.float64)
+    if not (np.isin(r, (-1.0, 0.0, 1.0)).all() and (np.abs(r).sum(axis=0) == 1).all()):
+        return None
+    lo, hi = (np.asarray(x, dtype=np.float64) for x in drawing_.box)
+    vlo, vhi = np.empty(3), np.empty(3)
+    for j in range(3):
+        i = int(np.flatnonzero(r[:, j])[0])
+        vlo[j], vhi[j] = (lo[i], hi[i]) if r[i, j] > 0 else (-hi[i], -lo[i])
+    return frame_of_box(vlo, vhi, resolution, margin)
 
 
 def copy_raster(raster: Raster, origin: np.ndarray) -> Raster:
@@ -119,20 +143,17 @@ def copy_raster(raster: Raster, origin: np.ndarray) -> Raster:
                   offset=raster.offset)
 
 
-def window_render(view_pts, tris, like: Raster, need: np.ndarray, boxes: np.ndarray,
-                  rows=None, subset=None) -> Raster:
+def window_render(view_pts, tris, like: Raster, need: np.ndarray, sel: np.ndarray,
+                  subset=None) -> Raster:
     """The render of ``tris`` (D, 3) at ``view_pts`` (n, 3) in the frame of ``like``, on the
     pixels ``need`` (H, W) bool only; empty elsewhere (no shading).
 
-    boxes : (4, T) the pixel boxes of the mesh's triangles in this view
-    (:func:`proxy.triangle_boxes`); rows : (D,) int64 the mesh triangle of each row of
-    ``tris`` (None: row i is triangle i); subset : (D,) bool, optional: only these rows are
+    sel : (k,) int64 rows of ``tris`` that may cover a pixel of ``need``
+    (:func:`proxy.window_triangles`); subset : (D,) bool, optional: only these rows are
     drawn (``face_id`` still indexes ``tris``). On the ``need`` pixels every figure equals
     that of the whole render (the triangles left out cover no pixel centre there).
     """
     res = like.face_id.shape[0]
-    b = boxes if rows is None else boxes[:, rows]
-    sel = window_triangles(b, need)
     if subset is not None:
         sel = sel[np.asarray(subset, dtype=bool)[sel]]
     r = render(view_pts, tris[sel], resolution=res, frame=(like.scale, like.offset),

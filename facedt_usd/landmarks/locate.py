@@ -35,13 +35,14 @@ from facedt_usd.landmarks.dense import (
     lift_mask,
     region_boxes,
     view_boxes,
+    view_frame,
     window_render,
 )
 from facedt_usd.landmarks.facing import ViewCheck, check_view, outward_triangles
 from facedt_usd.landmarks.ibug import N_LANDMARKS
 from facedt_usd.landmarks.ibug import mask as subset_mask
 from facedt_usd.landmarks.ids import LandmarkIds
-from facedt_usd.landmarks.proxy import box_mask
+from facedt_usd.landmarks.proxy import bounds, box_mask, window_triangles
 from facedt_usd.landmarks.refine import lift_to_vertices, occluding_edge_snap, ring_search
 from facedt_usd.landmarks.seeds import SEED_LANDMARK, Seeds, seed_error, seed_view
 from facedt_usd.mesh import triangle_normals
@@ -318,19 +319,17 @@ def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vm
     their seed).
     """
     if dense is None:
-        lift_raster = raster
         refined, moved, found = ring_search(raster.face_id, detected, config.max_ring)
+        edge = _lip_edge(raster, refined, found, detected, config)
+        local = lift_to_vertices(raster, tris, refined)
     else:
-        boxes = view_boxes(mesh, view_pts, raster)
-        lift_raster, refined, moved, found = _dense_lift(view_pts, tris, raster, detected,
-                                                         config, boxes, dense.rows)
+        windows = _DenseWindows(mesh, view_pts, raster, detected, config, dense)
+        refined, moved, found, edge, local = windows.lift(tris)
     reasons = {}
-    edge = _lip_edge(lift_raster, refined, found, detected, config)
     if edge.any():
         moved = moved | edge
         reasons["lip_edge"] = (f"corrected ({', '.join(map(str, np.flatnonzero(edge)))} were past "
                                "the lip's occluding edge: moved onto its front side)")
-    local = lift_to_vertices(lift_raster, tris, refined)
     corrected = np.zeros(N_LANDMARKS, bool)
     ids = local
     if dense is not None and dense.skin_mask is vmask:  # the skin piece's vertices
@@ -347,12 +346,7 @@ def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vm
                                 bounds=_raster_bounds(raster), shade=False)
             vis = vertex_visibility(vis_raster, view_pts)
         else:
-            vis, near = _dense_visibility(view_pts, oriented, vmask, raster, detected, config,
-                                          boxes)
-            # a loop is taken only on a piece holding one of its region's points
-            pieces = np.zeros(int(mesh.components.max()) + 1, dtype=bool)
-            pieces[mesh.components[local[36:68][local[36:68] >= 0]]] = True
-            near &= pieces[mesh.components]
+            vis, near = windows.visibility(oriented, vmask, local)
         corr = correct_eyes_mouth(mesh, view_pts, local, visible=vis, detected=detected,
                                   to_image=raster.project, blend=config.correction_blend,
                                   fit_weight=config.correction_fit_weight, skin=skin_v,
@@ -362,8 +356,9 @@ def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vm
         reasons = {**corr.reasons, **reasons}
     corrected = corrected | edge
     ids, recentred = _recentre_eyes(ids, view_pts, raster, skin_v, eye_seeds, config, reasons)
-    used_pts = view_pts[mesh.used_vertices]
-    size = float(np.linalg.norm(used_pts.max(0) - used_pts.min(0)))  # face size, view units
+    lo, hi = bounds(view_pts if dense is not None and mesh.used_vertices.all()
+                    else view_pts[mesh.used_vertices])
+    size = float(np.linalg.norm(hi - lo))  # face size, view units
     ids, to_skin = _onto_skin(ids, view_pts, skin_v, config.skin_snap * size,
                               local=dense is not None)
     return dict(refined=refined, moved=moved, vertex_ids=ids, corrected=corrected,
@@ -374,60 +369,95 @@ def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vm
 _EYES = {"eye_right": tuple(range(36, 42)), "eye_left": tuple(range(42, 48))}
 
 
-def _dense_lift(view_pts, tris, raster, detected, config, boxes, rows):
-    """Ring search of a dense face on the full mesh, rendered in windows (dense.py).
+class _DenseWindows:
+    """A dense face's full-resolution renders, in windows, in the frame of its copy's render.
 
-    view_pts : (n, 3); tris : (D, 3) the mesh's drawn triangles; raster : the copy's render
-    (its frame is kept); detected : (68, 2); boxes, rows: as for :func:`dense.window_render`.
-    Each point's window spans
-    ``landmarks.detect_window`` pixels, a point whose ring search reaches farther gets a
-    second window of ``max_ring`` (so the result is that of the full render). Returns
-    (windowed Raster, refined, moved, found) as :func:`ring_search`.
+    The ring search and the lift read the full mesh's drawn triangles rendered
+    ``landmarks.detect_window`` pixels round each detected point (a point whose ring search
+    reaches farther gets a window of ``max_ring``: the result is that of the whole render);
+    the lip-edge rule reads the copy's render (its cliffs are the lip's), a point it moves
+    is lifted from the full render at its new pixel (left where it was if that pixel is
+    empty there). The correction's visibility renders the skin in the eyes' and the mouth's
+    windows (their detected boxes grown by ``landmarks.correction_window`` widths).
+    Which triangles can cover a window's pixels comes from their pixel boxes, found once.
     """
-    eye_px = float(np.linalg.norm(detected[36] - detected[45]))
-    lip = config.lip_edge_radius * eye_px if np.isfinite(eye_px) else 0.0
-    radius = int(config.detect_window)
-    need = lift_mask(raster.shape, detected, radius, lip)
-    lifted = window_render(view_pts, tris, raster, need, boxes, rows)
-    refined, moved, found = ring_search(lifted.face_id, detected, config.max_ring)
-    ok = np.isfinite(detected).all(axis=1)
-    ring = np.abs(refined - np.rint(np.where(ok[:, None], detected, 0))).max(axis=1)
-    far = ok & (~found | (ring > radius))
-    if far.any():
-        wide = lift_mask(raster.shape, np.where(far[:, None], detected, np.nan),
-                         int(config.max_ring))
-        lifted = window_render(view_pts, tris, raster, need | wide, boxes, rows)
-        refined, moved, found = ring_search(lifted.face_id, detected, config.max_ring)
-    return lifted, refined, moved, found
 
+    def __init__(self, mesh, view_pts, raster, detected, config, dense):
+        self.mesh, self.pts, self.raster, self.det = mesh, view_pts, raster, detected
+        self.config, self.dense = config, dense
+        self.boxes = view_boxes(mesh, view_pts, raster)
+        self.need = lift_mask(raster.shape, detected, int(config.detect_window))
+        self.outer = region_boxes(detected, config.correction_window, pad=8.0)
+        self.vis_need = box_mask(raster.shape, self.outer)
+        self.lift_sel, self.vis_sel = window_triangles(self.boxes, self.need, self.vis_need)
 
-def _dense_visibility(view_pts, oriented, vmask, raster, detected, config, boxes):
-    """A dense face's skin visibility in the eyes' and the mouth's windows.
+    def _rows(self, sel):
+        """Mesh triangles -> rows of the drawn triangles (``Drawing.row_of``)."""
+        if self.dense.row_of is None:
+            return sel
+        r = self.dense.row_of[sel]
+        return r[r >= 0]
 
-    Returns ((n,) bool visible vertices, judged where the windows (grown by
-    ``landmarks.correction_window`` widths, and 4 pixels) are rendered; (n,) bool ``near``:
-    the vertices inside the windows, where the correction looks for loops).
-    """
-    inner = region_boxes(detected, config.correction_window)
-    outer = region_boxes(detected, config.correction_window, pad=4.0)
-    vis_raster = window_render(view_pts, oriented, raster, box_mask(raster.shape, outer),
-                               boxes, subset=vmask)
-    pix = raster.project(view_pts)
-    vis = np.zeros(len(view_pts), dtype=bool)
-    idx = np.flatnonzero(in_boxes(pix, outer))
-    vis[idx] = vertex_visibility(vis_raster, view_pts[idx])
-    # near: in a window and no deeper than its width behind the skin it shows (the loops sit
-    # on the lid and lip lines; the back of the head projects into the windows too)
-    near = np.zeros(len(view_pts), dtype=bool)
-    shown = box_mask(raster.shape, [])
-    for box in inner:
-        win = box_mask(raster.shape, [box]) & vis_raster.valid
-        if not win.any():
-            continue
-        floor = float(vis_raster.depth[win].min()) - (box[2] - box[0]) / raster.scale
-        near |= in_boxes(pix, [box]) & (view_pts[:, 2] >= floor)
-        shown |= win
-    return vis, near
+    def _render(self, tris, need, sel=None):
+        sel = window_triangles(self.boxes, need)[0] if sel is None else sel
+        return window_render(self.pts, tris, self.raster, need, self._rows(sel))
+
+    def lift(self, tris):
+        """(refined, moved, found, lip edge (68,) bool, lifted ids (68,)) on ``tris``."""
+        config, det = self.config, self.det
+        lifted = self._render(tris, self.need, self.lift_sel)
+        refined, moved, found = ring_search(lifted.face_id, det, config.max_ring)
+        ok = np.isfinite(det).all(axis=1)
+        ring = np.abs(refined - np.rint(np.where(ok[:, None], det, 0))).max(axis=1)
+        far = ok & (~found | (ring > int(config.detect_window)))
+        if far.any():
+            self.need = self.need | lift_mask(self.raster.shape,
+                                              np.where(far[:, None], det, np.nan),
+                                              int(config.max_ring))
+            lifted = self._render(tris, self.need)
+            refined, moved, found = ring_search(lifted.face_id, det, config.max_ring)
+        before = refined.copy()
+        edge = _lip_edge(self.raster, refined, found, det, config)
+        if edge.any():
+            c, r = refined[edge, 0], refined[edge, 1]
+            if not self.need[r, c].all():
+                self.need = self.need.copy()
+                self.need[r, c] = True
+                lifted = self._render(tris, self.need)
+            empty = np.flatnonzero(edge)[lifted.face_id[r, c] < 0]
+            refined[empty] = before[empty]
+            edge[empty] = False
+        return refined, moved, found, edge, lift_to_vertices(lifted, tris, refined)
+
+    def visibility(self, oriented, vmask, local):
+        """((n,) bool skin-visible vertices, (n,) bool ``near``: where loops are looked for).
+
+        Both are judged only for vertices in the eye / mouth windows, on a piece holding one
+        of the lifted eye or mouth points ``local`` (a loop is taken only on such a piece),
+        and no deeper than the window's width behind the skin it shows (the back of the head
+        projects into the windows too).
+        """
+        mesh, pts, raster = self.mesh, self.pts, self.raster
+        vr = window_render(pts, oriented, raster, self.vis_need, self.vis_sel, subset=vmask)
+        pieces = np.zeros(int(mesh.components.max()) + 1, dtype=bool)
+        pieces[mesh.components[local[36:68][local[36:68] >= 0]]] = True
+        on = pieces[mesh.components]
+        pix = raster.project(pts)
+        inner = region_boxes(self.det, self.config.correction_window)
+        cand = np.zeros(len(pts), dtype=bool)
+        near = np.zeros(len(pts), dtype=bool)
+        for box, big in zip(inner, self.outer):
+            win = box_mask(raster.shape, [big]) & vr.valid
+            if not win.any():
+                continue
+            floor = float(vr.depth[win].min()) - (big[2] - big[0]) / raster.scale
+            deep = on & (pts[:, 2] >= floor)
+            cand |= deep & in_boxes(pix, [big])
+            near |= deep & in_boxes(pix, [box])
+        vis = np.zeros(len(pts), dtype=bool)
+        idx = np.flatnonzero(cand)
+        vis[idx] = vertex_visibility(vr, pts[idx])
+        return vis, near
 
 
 def _recentre_eyes(ids, view_pts, raster, skin_v, eye_seeds, config, reasons):
@@ -692,8 +722,11 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
         return rotated[key]
 
     def draw(rot):
+        # a dense face's copy is framed as the mesh would be, in the axis views
+        frame = None if dense is None else view_frame(dense, rot, render_config.resolution,
+                                                      render_config.margin)
         return render(in_view(rot), draw_tris, resolution=render_config.resolution,
-                      margin=render_config.margin)
+                      margin=render_config.margin, frame=frame)
 
     used_subset = subset_mask(config.subset)
     if override_ids is not None:

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Proxy", "decimate", "window_triangles", "triangle_boxes", "box_mask",
-           "touching"]
+           "touching", "bounds"]
 
 @dataclass(frozen=True, eq=False)
 class Proxy:
@@ -50,8 +50,16 @@ def _rank(keys: np.ndarray, size: int) -> np.ndarray:
     ``np.unique(keys, return_inverse=True)[1]``, with no sort (a table of ``size``)."""
     seen = np.zeros(size, dtype=bool)
     seen[keys] = True
-    rank = np.cumsum(seen, dtype=np.int64) - 1
-    return rank[keys]
+    rank = np.cumsum(seen, dtype=np.int32 if size < 2 ** 31 else np.int64)
+    return rank[keys].astype(np.int64) - 1
+
+
+def bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """((3,) min, (3,) max) of ``points`` (n, 3), column by column (a reduction over the
+    first axis of an (n, 3) array takes ~8x longer; min and max are exact either way)."""
+    p = np.asarray(points)
+    return (np.array([p[:, d].min() for d in range(3)]),
+            np.array([p[:, d].max() for d in range(3)]))
 
 
 def decimate(points: np.ndarray, triangles: np.ndarray, components: np.ndarray,
@@ -65,23 +73,24 @@ def decimate(points: np.ndarray, triangles: np.ndarray, components: np.ndarray,
     p = np.asarray(points, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
     n = len(p)
-    idx = np.flatnonzero(used)
-    q = p[idx]
-    lo = q.min(axis=0)
-    g = np.floor((q - lo) / float(cell)).astype(np.int64)
-    span = g.max(axis=0) + 1
-    flat = (g[:, 0] * span[1] + g[:, 1]) * span[2] + g[:, 2]
-    n_cells = int(span[0] * span[1] * span[2])
+    every = bool(used.all())
+    idx = np.arange(n) if every else np.flatnonzero(used)
+    q = p if every else p[idx]
+    lo, _ = bounds(q)
+    g = [np.floor((q[:, d] - lo[d]) / float(cell)).astype(np.int64) for d in range(3)]
+    span = [int(x.max()) + 1 for x in g]
+    flat = (g[0] * span[1] + g[1]) * span[2] + g[2]
+    n_cells = span[0] * span[1] * span[2]
+    comp = components if every else components[idx]
+    pieces = int(comp.max()) + 1
     if n_cells <= 1 << 26:  # a table of the cells (64 MB at most), then of (cell, piece)
         occ = _rank(flat, n_cells)
-        pieces = int(components.max()) + 1
         if (int(occ.max()) + 1) * pieces <= 1 << 26:
-            inv = _rank(occ * pieces + components[idx], (int(occ.max()) + 1) * pieces)
+            inv = _rank(occ * pieces + comp, (int(occ.max()) + 1) * pieces)
         else:
-            inv = np.unique(occ * pieces + components[idx], return_inverse=True)[1]
+            inv = np.unique(occ * pieces + comp, return_inverse=True)[1]
     else:  # a very fine cell: sort the keys
-        inv = np.unique(flat * (int(components.max()) + 1) + components[idx],
-                        return_inverse=True)[1]
+        inv = np.unique(flat * pieces + comp, return_inverse=True)[1]
     inv = inv.reshape(-1)
     m = int(inv.max()) + 1
     cluster = np.full(n, -1, dtype=np.int64)
@@ -142,21 +151,31 @@ def triangle_boxes(pix: np.ndarray, triangles: np.ndarray, shape) -> np.ndarray:
     return out
 
 
-def window_triangles(boxes: np.ndarray, need: np.ndarray) -> np.ndarray:
-    """(k,) int64 triangles whose pixel-centre box (:func:`triangle_boxes`) holds a pixel of
-    ``need`` (H, W) bool: every triangle that can cover one of those pixels, so a render of
-    these alone equals the render of all of them on those pixels."""
-    c0, c1, r0, r1 = boxes
+def window_triangles(boxes: np.ndarray, *needs: np.ndarray) -> list:
+    """For each ``need`` (H, W) bool, the (k,) int64 triangles whose pixel-centre box
+    (:func:`triangle_boxes`) holds one of its pixels: every triangle that can cover one of
+    those pixels, so a render of these alone equals the render of all of them there.
+
+    The boxes are looked up once in a summed-area table holding every mask's counts, 16
+    bits a mask in one int64 (1 to 3 masks); a box of 65536 pixels or more (whose count
+    could overflow its field) is taken for every mask.
+    """
+    if not 1 <= len(needs) <= 3:
+        raise ValueError("window_triangles takes 1 to 3 masks")
+    h, w = needs[0].shape
+    cum = np.zeros((h + 1, w + 1), dtype=np.int64)
+    for k, need in enumerate(needs):
+        cum[1:, 1:] += np.cumsum(np.cumsum(need, axis=0, dtype=np.int64), axis=1) << (16 * k)
+    c0, c1, r0, r1 = (x.astype(np.int64) for x in boxes)
     ok = (c1 >= c0) & (r1 >= r0)
-    cum = np.zeros((need.shape[0] + 1, need.shape[1] + 1), dtype=np.int32)
-    cum[1:, 1:] = np.cumsum(np.cumsum(need, axis=0, dtype=np.int32), axis=1)
     flat = cum.reshape(-1)
-    w1 = np.int32(need.shape[1] + 1)
-    a = r0 * w1
-    b = (np.maximum(r1, r0 - 1) + 1) * w1
+    a = r0 * (w + 1)
+    b = (np.maximum(r1, r0 - 1) + 1) * (w + 1)
     c = np.maximum(c1, c0 - 1) + 1
     hits = flat[b + c] - flat[a + c] - flat[b + c0] + flat[a + c0]
-    return np.flatnonzero(ok & (hits > 0))
+    big = ok & ((c1 - c0 + 1) * (r1 - r0 + 1) >= 1 << 16)
+    return [np.flatnonzero(ok & ((((hits >> (16 * k)) & 0xFFFF) > 0) | big))
+            for k in range(len(needs))]
 
 
 def touching(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
