@@ -656,6 +656,57 @@ def _refuse(name, best, top, tried, config):
     raise err
 
 
+def _drawing(mesh, pts, triangle_mask, config, render_config):
+    """What the detection renders draw: (dense :class:`dense.Drawing` or None, normals (T, 3)
+    unnormalized or None, tris (D, 3) the mesh's drawn triangles, oriented (T, 3), the drawn
+    points and triangles, inward (d,) bool per drawn triangle)."""
+    if 0 < config.detect_max_triangles < len(mesh.triangles):
+        # detection on a decimated copy, the lift on the full mesh in windows (dense.py)
+        d = drawing(mesh, pts, triangle_mask, config, render_config)
+        return d, None, d.full_tris, d.oriented, d.points, d.tris, d.inward
+    # unnormalized triangle normals, shared by the piece orientation and the skin's area
+    normals = triangle_normals(pts, mesh.triangles, normalize=False)
+    tris, oriented, inward = _drawn_triangles(mesh, pts, triangle_mask, config, normals)
+    return None, normals, tris, oriented, pts, tris, inward
+
+
+def _eye_seed_pixels(seeds: Seeds, pts, raster, rot, config) -> dict:
+    """The eye seeds' pixels in the view (:func:`_onto_mesh`'s ``eye_seeds``)."""
+    pos = seeds.positions(pts)
+    eye_seeds = {k: raster.project(pos[k] @ rot)[0] for k in _EYES if k in pos}
+    # an eye seed given as a position its vertex is far from said only "about here"
+    eye_seeds["loose"] = {k for k in _EYES if seeds.snap.get(k, 0.0) > config.seed_eye_max_offset}
+    return eye_seeds
+
+
+def _seeded_kinds(seeds: Seeds, det, ids, kind, recentred) -> None:
+    """The seeds' own vertices into ``ids`` (68,), and the points they placed marked
+    ``"seeded"`` in ``kind`` (68,), in place."""
+    if det.details.get("seed_fallback"):
+        kind[:] = "seeded"
+    kind[recentred] = "seeded"
+    for sname, v in seeds.ids.items():
+        if SEED_LANDMARK[sname] is not None:
+            ids[SEED_LANDMARK[sname]] = v
+            kind[SEED_LANDMARK[sname]] = "seeded"
+
+
+def _check_found(name, used, used_subset, config, review) -> None:
+    """Raise the LandmarkError of too few of the subset's landmarks on the mesh (carrying
+    ``review`` for the failure image); log those not found."""
+    n_sub = int(used_subset.sum())
+    if used.sum() < config.min_found_fraction * n_sub:
+        err = LandmarkError(
+            f"only {int(used.sum())} of the {n_sub} landmarks used landed on the mesh in view "
+            f"{review['view']}; look at the review image, then author primvars:facedt:landmarks "
+            "or pass a landmarks JSON", prim=name)
+        err.review = review
+        raise err
+    if (used_subset & ~used).any():
+        log.warning("%s: landmarks %s found no covered pixel within %d rings and are not used",
+                    name, np.flatnonzero(used_subset & ~used).tolist(), config.max_ring)
+
+
 def locate_landmarks(mesh, canonical_points, detector, config, render_config,
                      override_ids=None, try_orientations: bool = False,
                      triangle_mask=None, visibility_mask=None,
@@ -701,17 +752,8 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
                         f"{pts.shape}", prim=name)
     if triangle_mask is not None and np.shape(triangle_mask) != (len(mesh.triangles),):
         raise MeshError(f"triangle_mask must be ({len(mesh.triangles)},) bool", prim=name)
-    dense = None
-    if 0 < config.detect_max_triangles < len(mesh.triangles):
-        # detection on a decimated copy, the lift on the full mesh in windows (dense.py)
-        dense = drawing(mesh, pts, triangle_mask, config, render_config)
-        normals, tris, oriented = None, dense.full_tris, dense.oriented
-        draw_pts, draw_tris, inward = dense.points, dense.tris, dense.inward
-    else:
-        # unnormalized triangle normals, shared by the piece orientation and the skin's area
-        normals = triangle_normals(pts, mesh.triangles, normalize=False)
-        tris, oriented, inward = _drawn_triangles(mesh, pts, triangle_mask, config, normals)
-        draw_pts, draw_tris = pts, tris
+    dense, normals, tris, oriented, draw_pts, draw_tris, inward = _drawing(
+        mesh, pts, triangle_mask, config, render_config)
     rotated = {}  # the points in the last view drawn (a 500k-point product costs ~0.1 s)
 
     def in_view(rot, points=draw_pts):
@@ -757,40 +799,19 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     else:
         same = pts is mesh.points or np.array_equal(pts, mesh.points)
         vmask = _skin_triangles(mesh, normals if same else None)
-    eye_seeds = None
-    if seeds is not None:
-        pos = seeds.positions(pts)
-        eye_seeds = {k: raster.project(pos[k] @ rot)[0] for k in _EYES if k in pos}
-        # an eye seed given as a position its vertex is far from said only "about here"
-        eye_seeds["loose"] = {k for k in _EYES
-                              if seeds.snap.get(k, 0.0) > config.seed_eye_max_offset}
+    eye_seeds = None if seeds is None else _eye_seed_pixels(seeds, pts, raster, rot, config)
     lifted = _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
                         oriented, eye_seeds, dense)
     recentred = lifted.pop("recentred")
     ids = lifted["vertex_ids"]
     kind = np.where(lifted["corrected"], "corrected", "detected").astype("<U9")
     if seeds is not None:
-        if det.details.get("seed_fallback"):
-            kind[:] = "seeded"
-        kind[recentred] = "seeded"
-        for sname, v in seeds.ids.items():
-            if SEED_LANDMARK[sname] is not None:
-                ids[SEED_LANDMARK[sname]] = v
-                kind[SEED_LANDMARK[sname]] = "seeded"
+        _seeded_kinds(seeds, det, ids, kind, recentred)
     on_mesh = ids >= 0
     used = used_subset & on_mesh
-    n_sub = int(used_subset.sum())
-    if used.sum() < config.min_found_fraction * n_sub:
-        err = LandmarkError(
-            f"only {int(used.sum())} of the {n_sub} landmarks used landed on the mesh in view "
-            f"{view}; look at the review image, then author primvars:facedt:landmarks or pass a "
-            "landmarks JSON", prim=name)
-        err.review = {"raster": raster, "confidence": conf, "view": view, "views_tried": tried,
-                      "points": detected}
-        raise err
-    if (used_subset & ~on_mesh).any():
-        log.warning("%s: landmarks %s found no covered pixel within %d rings and are not used",
-                    name, np.flatnonzero(used_subset & ~on_mesh).tolist(), config.max_ring)
+    _check_found(name, used, used_subset, config, {
+        "raster": raster, "confidence": conf, "view": view, "views_tried": tried,
+        "points": detected})
     vpix = np.full((N_LANDMARKS, 2), np.nan)
     vpix[on_mesh] = raster.project(view_pts[ids[on_mesh]])
     if dense is not None:  # the copy's render, its face ids naming the mesh's triangles

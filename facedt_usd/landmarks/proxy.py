@@ -166,16 +166,34 @@ def window_triangles(boxes: np.ndarray, *needs: np.ndarray) -> list:
     cum = np.zeros((h + 1, w + 1), dtype=np.int64)
     for k, need in enumerate(needs):
         cum[1:, 1:] += np.cumsum(np.cumsum(need, axis=0, dtype=np.int64), axis=1) << (16 * k)
-    c0, c1, r0, r1 = (x.astype(np.int64) for x in boxes)
+    # first the boxes whose first pixel lies within the widest box of a wanted pixel (one
+    # gather per triangle), then the table on those alone
+    c0, c1, r0, r1 = boxes
     ok = (c1 >= c0) & (r1 >= r0)
+    span = int(max((c1 - c0).max(initial=0), (r1 - r0).max(initial=0), 0))
+    if span < max(h, w):
+        ys, xs = np.nonzero(np.logical_or.reduce(needs))
+        # the box origins that can reach a wanted pixel (y, x): rows y - span .. y, columns
+        # x - span .. x (a difference table, summed)
+        near = np.zeros((h + 1, w + 1), dtype=np.int64)
+        np.add.at(near, (np.clip(ys - span, 0, h), np.clip(xs - span, 0, w)), 1)
+        np.add.at(near, (np.clip(ys - span, 0, h), xs + 1), -1)
+        np.add.at(near, (ys + 1, np.clip(xs - span, 0, w)), -1)
+        np.add.at(near, (ys + 1, xs + 1), 1)
+        reach = np.cumsum(np.cumsum(near, axis=0), axis=1)[:h, :w] > 0
+        first = np.flatnonzero(ok)
+        first = first[reach[np.minimum(r0[first], h - 1), np.minimum(c0[first], w - 1)]]
+    else:
+        first = np.flatnonzero(ok)
+    c0, c1, r0, r1 = (x[first].astype(np.int64) for x in boxes)
+    ok = np.ones(len(first), dtype=bool)
     flat = cum.reshape(-1)
     a = r0 * (w + 1)
     b = (np.maximum(r1, r0 - 1) + 1) * (w + 1)
     c = np.maximum(c1, c0 - 1) + 1
     hits = flat[b + c] - flat[a + c] - flat[b + c0] + flat[a + c0]
-    big = ok & ((c1 - c0 + 1) * (r1 - r0 + 1) >= 1 << 16)
-    return [np.flatnonzero(ok & ((((hits >> (16 * k)) & 0xFFFF) > 0) | big))
-            for k in range(len(needs))]
+    big = (c1 - c0 + 1) * (r1 - r0 + 1) >= 1 << 16
+    return [first[(((hits >> (16 * k)) & 0xFFFF) > 0) | big] for k in range(len(needs))]
 
 
 def touching(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
