@@ -16,7 +16,9 @@ Every (code tree, face) pair runs in its own process (``--worker``), ``--repeat`
 table gives the median CPU seconds (``time.process_time``: the process's user + system time,
 the steadier figure on a shared machine) and wall seconds per call, the child's peak RSS
 (``resource.getrusage`` of that child), and whether the 68 vertex ids, the view and the
-confidence are the same in both trees. ``--before PATH`` is another checkout of the product
+confidence are the same in both trees, and where they differ how far apart the two trees'
+vertices lie (mm, the stage's metersPerUnit; used points, then eyes / mouth / nose / brows /
+jaw). ``--before PATH`` is another checkout of the product
 (e.g. ``git archive <commit> | tar -x -C PATH``); ``uptime`` is printed before and after.
 A tree whose runs hold BLAS to one thread (``api._run``, docs/performance.md §5) is timed under
 the same limit, as its pipeline runs it.
@@ -90,8 +92,13 @@ def worker(args) -> dict:
     lm = runs[-1].pop("lm")
     for r in runs[:-1]:
         r.pop("lm")
+    mpu = float(getattr(welded, "meters_per_unit", None) or 1.0)
+    ok = lm.vertex_ids >= 0
+    where = np.full((len(lm.vertex_ids), 3), np.nan)
+    where[ok] = np.asarray(face.points, dtype=np.float64)[lm.vertex_ids[ok]] * 1000.0 * mpu
     return {"vertices": int(local.n_points), "triangles": int(len(local.triangles)),
             "runs": runs, "ids": lm.vertex_ids.tolist(), "view": lm.view,
+            "mm": where.tolist(), "used": lm.used.tolist(),
             "confidence": float(lm.confidence),
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
@@ -119,6 +126,24 @@ def _run(root: Path, stage: Path, face: str, source: str | None, target: str | N
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+_GROUPS = {"eyes": range(36, 48), "mouth": range(48, 68), "nose": range(27, 36),
+           "brows": range(17, 27), "jaw": range(0, 17)}
+
+
+def _shift(a, b) -> str:
+    """Where the after tree's landmark vertices lie from the before tree's, in mm (the
+    stage's metersPerUnit): the mean over the used points, then eyes / mouth / nose / brows /
+    jaw means, the largest, and the two confidences; "" when the ids are the same."""
+    if a is None or b is None or a["ids"] == b["ids"]:
+        return ""
+    d = np.linalg.norm(np.asarray(a["mm"]) - np.asarray(b["mm"]), axis=1)
+    used = np.asarray(a["used"], bool) & np.isfinite(d)
+    groups = " / ".join(f"{np.nanmean(d[list(g)]):.2f}" for g in _GROUPS.values())
+    return (f"{np.mean(d[used]):.2f} used; {groups} (eyes / mouth / nose / brows / jaw); "
+            f"max {np.nanmax(d):.2f}; conf {a['confidence']:.3f} / {b['confidence']:.3f}, "
+            f"view {a['view']} / {b['view']}")
+
+
 def main(argv=None) -> int:
     sys.path.insert(0, str(ROOT))
     from tests.bench.speed import uptime
@@ -143,8 +168,8 @@ def main(argv=None) -> int:
     print(f"load before: {uptime()}")
     head = " | ".join(f"{lbl} CPU s | {lbl} wall s | {lbl} peak MB" for lbl, _ in trees)
     print(f"\nlocate_landmarks per face, default settings, median of {args.repeat} calls\n")
-    print(f"| face | vertices | triangles | {head} | same ids/view |")
-    print("|---|---|---|" + "---|---|---|" * len(trees) + "---|")
+    print(f"| face | vertices | triangles | {head} | same ids/view | shift mm |")
+    print("|---|---|---|" + "---|---|---|" * len(trees) + "---|---|")
     for name in [s for s in args.sizes.split(",") if s]:
         stage, faces = _case_stage(name, cache)
         src, tgt = (None, None) if name == "demo" else ("/World/Source/Head",
@@ -166,7 +191,7 @@ def main(argv=None) -> int:
             same = "" if b is None or a is None else (
                 "yes" if (a["ids"], a["view"], a["confidence"]) == (b["ids"], b["view"],
                                                                    b["confidence"]) else "NO")
-            print("| " + " | ".join(cells + [same]) + " |", flush=True)
+            print("| " + " | ".join(cells + [same, _shift(a, b)]) + " |", flush=True)
     print(f"\nload after: {uptime()}")
     return 0
 

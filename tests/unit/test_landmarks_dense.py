@@ -215,3 +215,29 @@ def test_the_drawing_s_skin_is_the_largest_piece():
     assert np.array_equal(d.skin_mask, mesh.triangle_components == d.skin_piece)
     assert len(d.tris) < len(mesh.triangles) / 4 and not d.inward.any()
     assert d.row_of is None and d.full_tris is d.oriented
+
+
+class _Fixed:
+    """Returns the given detection whatever the image."""
+
+    def __init__(self, points, confidence):
+        self.points, self.confidence = points, confidence
+
+    def detect(self, image, valid):
+        from facedt_usd.landmarks.detection import Detection
+
+        return Detection(points=self.points.copy(), confidence=self.confidence, details={})
+
+
+def test_given_the_same_detection_the_windows_lift_what_the_whole_render_lifts():
+    """The dense path differs from the full one only by what the detector sees: fed the dense
+    path's detected points, the full path's ring search, lift, lip rule and correction give
+    the same ids (an axis view frames the copy as the mesh)."""
+    mesh = _with_shell(_dense_face(), 0.004)
+    dense = locate_landmarks(mesh, mesh.points, BoxDetector(), DENSE, RC)
+    full = locate_landmarks(mesh, mesh.points, _Fixed(dense.detected, dense.confidence), FULL,
+                            RC)
+    assert np.array_equal(full.refined, dense.refined)
+    assert np.array_equal(full.vertex_ids, dense.vertex_ids)
+    assert full.correction == dense.correction
+    assert np.array_equal(full.moved_onto_skin, dense.moved_onto_skin)
