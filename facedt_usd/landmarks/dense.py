@@ -4,12 +4,13 @@ Used by :func:`facedt_usd.landmarks.locate.locate_landmarks` above
 ``LandmarkConfig.detect_max_triangles`` triangles (docs/landmarks.md "Dense faces"):
 
 * :func:`drawing` builds the copy (:func:`proxy.decimate`), orients its pieces by the full
-  mesh's pieces (:func:`facing.outward_triangles` on the copy's triangles, each labelled with
+  mesh's pieces (:func:`facing.piece_orientation` on the copy's triangles, each labelled with
   the piece of the mesh triangle it came from) and picks the skin (the piece of largest copy
-  area);
-* :func:`window_render` renders the full mesh in the frame of the copy's render, only on the
-  tiles that windows round the detected points touch: on those pixels it is the full render,
-  elsewhere empty;
+  area); :func:`view_frame` frames the copy's render as the mesh's would be in the axis
+  views (the same pixel for every point);
+* :func:`window_render` renders the full mesh in the frame of the copy's render on the
+  pixels of a mask only (the triangles whose pixel box holds one of them:
+  :func:`proxy.window_triangles`): on those pixels it is the full render, elsewhere empty;
 * :func:`lift_mask`, :func:`region_boxes` give those windows.
 """
 

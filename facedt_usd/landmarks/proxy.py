@@ -1,22 +1,23 @@
 """A decimated copy of a dense face for the landmark step's detection (issue 15, item 2).
 
-A 512-pixel render needs at most a few triangles per pixel: a 540k-vertex head has about four
-triangles per covered pixel, so rendering, orienting and checking every one of them is work
-the detector never sees. Above ``LandmarkConfig.detect_max_triangles`` triangles, the view
-search, the detection image, the piece orientation (:func:`facing.outward_triangles`) and the
-view check run on a vertex-clustering copy of the face (:func:`decimate`): the points fall in
-cubic cells of ``LandmarkConfig.detect_cell`` pixels of the render (the face's largest
-extent is ``RenderConfig.resolution`` pixels), each cell's vertices of one connected piece
-become one vertex at their mean, and the triangles whose three corners land in three cells
-are kept once each. Cells never mix pieces, so an eyeball stays apart from the lids and every
-copy triangle names the mesh triangle it came from (its piece, its inclusion in a
-``triangle_mask``).
+A 512-pixel render shows a few hundred thousand pixels: the 548k bench head has about four
+triangles per covered pixel, twenty round the eyes and the mouth, so rendering, orienting and
+checking every one of them is work the detector never sees. Above
+``LandmarkConfig.detect_max_triangles`` triangles, the view search, the detection image, the
+piece orientation (:func:`facing.piece_orientation`) and the view check run on a
+vertex-clustering copy of the face (:func:`decimate`): the points fall in cubic cells of
+``LandmarkConfig.detect_cell`` pixels of the render (the face's largest extent taken as
+``RenderConfig.resolution`` pixels), each cell's vertices of one connected piece become one
+vertex at their mean, and the triangles whose three corners land in three cells are kept once
+each. Cells never mix pieces, so an eyeball stays apart from the lids and every copy triangle
+names the mesh triangle it came from (its piece, its inclusion in a ``triangle_mask``).
 
-What must be exact stays on the full mesh (docs/landmarks.md "Dense faces"): the ring search,
-the lift (inverse Z-buffer) and the lip-edge rule read a full-resolution render of the chosen
-view, restricted to windows round the detected points (:func:`window_triangles`); the eye /
-mouth correction renders the skin and finds its loops in windows round the eyes and the mouth
-only. The returned vertex ids are the full mesh's.
+What must be exact stays on the full mesh (docs/landmarks.md "Dense faces"): the ring search
+and the lift (inverse Z-buffer) read a full-resolution render of the chosen view restricted to
+windows round the detected points (:func:`window_triangles` picks the triangles that can
+cover them from their pixel boxes, :func:`triangle_boxes`); the eye / mouth correction renders
+the skin and finds its loops in windows round the eyes and the mouth only. The returned vertex
+ids are the full mesh's.
 """
 
 from __future__ import annotations
