@@ -186,6 +186,17 @@ def _local_edges(mesh, near):
     return star, edges
 
 
+def _local_facing(points, triangles, n) -> np.ndarray:
+    """(n,) |Z| of the vertex normals of ``triangles`` (k, 3) (0 off them), computed on their
+    own vertices: the same additions in the same order as :func:`vertex_normals` over all
+    ``n`` points, without its (n, 3) arrays."""
+    vid, inv = np.unique(triangles, return_inverse=True)
+    out = np.zeros(n)
+    if len(vid):
+        out[vid] = np.abs(vertex_normals(points[vid], inv.reshape(-1, 3))[:, 2])
+    return out
+
+
 def _loop_candidates(mesh, points, visible, skin=None, closed_min_facing: float = 0.5,
                      near=None):
     """List of (loop ids, source) from true holes, then from the visible surface.
@@ -238,7 +249,10 @@ def _loop_candidates(mesh, points, visible, skin=None, closed_min_facing: float 
                 facing = None
                 if closed is not None and closed.any():
                     on_closed = closed[tcomp]
-                    facing = np.abs(vertex_normals(points, tris[on_closed])[:, 2])
+                    if near is None:
+                        facing = np.abs(vertex_normals(points, tris[on_closed])[:, 2])
+                    else:  # the same sums, for the vertices of those triangles only
+                        facing = _local_facing(points, tris[on_closed], mesh.n_points)
                 for loop in loops:
                     if facing is not None and closed[mesh.components[loop[0]]] and \
                             not float(facing[loop].mean()) >= closed_min_facing:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from facedt_usd.landmarks.facing import piece_orientation
-from facedt_usd.landmarks.proxy import Proxy, bounds, box_mask, decimate, triangle_boxes
+from facedt_usd.landmarks.proxy import Proxy, bounds, box_mask, columns, decimate, triangle_boxes
 from facedt_usd.mesh import triangle_normals
 from facedt_usd.raster import Raster, frame_of_box, render
 
@@ -47,7 +47,8 @@ class Drawing:
     mesh piece of largest (copy) area, skin_mask (T,) bool its triangles; row_of : (T,) int64
     the row of ``full_tris`` of each mesh triangle (-1: not drawn), None when every triangle
     is drawn in order; box : ((3,), (3,)) the bounding box of the drawn mesh vertices
-    (canonical: :func:`view_frame`); proxy : the :class:`Proxy`.
+    (canonical: :func:`view_frame`); cols : the mesh triangles' corner columns
+    (:func:`proxy.columns`); proxy : the :class:`Proxy`.
     """
 
     points: np.ndarray
@@ -60,6 +61,7 @@ class Drawing:
     skin_mask: np.ndarray
     row_of: np.ndarray | None
     box: tuple
+    cols: tuple
     proxy: Proxy
 
 
@@ -76,7 +78,8 @@ def drawing(mesh, pts, triangle_mask, config, render_config) -> Drawing:
         drawn[mesh.triangles[np.asarray(triangle_mask, dtype=bool)].ravel()] = True
         box = bounds(pts[drawn]) if drawn.any() else (lo, hi)
     cell = max(extent, 1e-300) * float(config.detect_cell) / float(render_config.resolution)
-    prox = decimate(pts, mesh.triangles, mesh.components, used, cell)
+    cols = columns(mesh.triangles)
+    prox = decimate(pts, mesh.triangles, mesh.components, used, cell, cols)
     tc = mesh.triangle_components
     piece = tc[prox.origin]
     normals = triangle_normals(prox.points, prox.triangles, normalize=False)
@@ -117,7 +120,7 @@ def drawing(mesh, pts, triangle_mask, config, render_config) -> Drawing:
     return Drawing(points=prox.points, tris=ptris[keep], inward=inward_t[keep], origin=origin,
                    oriented=oriented, full_tris=full_tris, skin_piece=skin,
                    skin_mask=tc == skin,
-                   row_of=row_of, box=box, proxy=prox)
+                   row_of=row_of, box=box, cols=cols, proxy=prox)
 
 
 def view_frame(drawing_: Drawing, rot, resolution: int, margin: float):
@@ -171,9 +174,10 @@ def window_render(view_pts, tris, like: Raster, need: np.ndarray, sel: np.ndarra
                   offset=r.offset)
 
 
-def view_boxes(mesh, view_pts, like: Raster) -> np.ndarray:
-    """(4, T) pixel boxes of ``mesh.triangles`` at ``view_pts`` in the frame of ``like``."""
-    return triangle_boxes(like.project(view_pts), mesh.triangles, like.shape)
+def view_boxes(mesh, view_pts, like: Raster, cols: tuple | None = None) -> np.ndarray:
+    """(4, T) pixel boxes of ``mesh.triangles`` at ``view_pts`` in the frame of ``like``
+    (``cols``: :func:`proxy.columns` of them, if the caller has them)."""
+    return triangle_boxes(like.project(view_pts), mesh.triangles, like.shape, cols)
 
 
 def lift_mask(shape, detected, radius: int, lip_radius: float = 0.0) -> np.ndarray:

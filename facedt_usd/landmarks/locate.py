@@ -385,7 +385,7 @@ class _DenseWindows:
     def __init__(self, mesh, view_pts, raster, detected, config, dense):
         self.mesh, self.pts, self.raster, self.det = mesh, view_pts, raster, detected
         self.config, self.dense = config, dense
-        self.boxes = view_boxes(mesh, view_pts, raster)
+        self.boxes = view_boxes(mesh, view_pts, raster, dense.cols)
         self.need = lift_mask(raster.shape, detected, int(config.detect_window))
         self.outer = region_boxes(detected, config.correction_window, pad=8.0)
         self.vis_need = box_mask(raster.shape, self.outer)

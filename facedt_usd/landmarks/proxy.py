@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Proxy", "decimate", "window_triangles", "triangle_boxes", "box_mask",
-           "touching", "bounds"]
+           "touching", "bounds", "columns"]
 
 @dataclass(frozen=True, eq=False)
 class Proxy:
@@ -63,13 +63,21 @@ def bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             np.array([p[:, d].max() for d in range(3)]))
 
 
+def columns(triangles: np.ndarray) -> tuple:
+    """The three corner columns of ``triangles`` (t, 3), each contiguous (t,) int64 (a
+    gather through a contiguous index array is ~2x faster than through a strided one)."""
+    tri = np.asarray(triangles, dtype=np.int64)
+    return tuple(np.ascontiguousarray(tri[:, k]) for k in range(3))
+
+
 def decimate(points: np.ndarray, triangles: np.ndarray, components: np.ndarray,
-             used: np.ndarray, cell: float) -> Proxy:
+             used: np.ndarray, cell: float, cols: tuple | None = None) -> Proxy:
     """Vertex clustering of ``points`` (n, 3) / ``triangles`` (t, 3) in cubes of side ``cell``.
 
     components : (n,) int64 piece of every vertex (cells never mix pieces); used : (n,) bool
-    vertices some triangle references. Deterministic: cells are numbered in the order of their
-    (x, y, z, piece) key, the kept triangles in the order of the triangle they came from.
+    vertices some triangle references; cols : :func:`columns` of ``triangles``, if the caller
+    has them. Deterministic: cells are numbered in the order of their (x, y, z, piece) key,
+    the kept triangles in the order of the triangle they came from.
     """
     p = np.asarray(points, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
@@ -99,7 +107,7 @@ def decimate(points: np.ndarray, triangles: np.ndarray, components: np.ndarray,
     cnt = np.bincount(inv, minlength=m).astype(np.float64)
     cp = np.stack([np.bincount(inv, weights=q[:, d], minlength=m) for d in range(3)],
                   axis=1) / cnt[:, None]
-    t0, t1, t2 = (np.ascontiguousarray(tri[:, k]) for k in range(3))
+    t0, t1, t2 = columns(tri) if cols is None else cols
     a, b, c = cluster[t0], cluster[t1], cluster[t2]
     ab, bc, ca = a != b, b != c, c != a
     keep = np.flatnonzero(ab & bc & ca)
@@ -131,18 +139,19 @@ def box_mask(shape, boxes) -> np.ndarray:
     return mask
 
 
-def triangle_boxes(pix: np.ndarray, triangles: np.ndarray, shape) -> np.ndarray:
+def triangle_boxes(pix: np.ndarray, triangles: np.ndarray, shape,
+                   cols: tuple | None = None) -> np.ndarray:
     """(4, t) int32 pixel-centre box of every triangle: first and last column, first and last
     row, clipped to the image (first > last: covers no pixel centre of the image).
 
-    pix : (n, 2) pixel positions of the points; triangles : (t, 3); shape : (H, W). The box
-    of a triangle is ``[min ceil, max floor]`` of its corners, clipped; the corners' rounded
-    and clipped positions are taken once per point (int32), then gathered per triangle.
+    pix : (n, 2) pixel positions of the points; triangles : (t, 3); shape : (H, W); cols :
+    :func:`columns` of ``triangles``, if the caller has them. The box of a triangle is
+    ``[min ceil, max floor]`` of its corners, clipped; the corners' rounded and clipped
+    positions are taken once per point (int32), then gathered per triangle.
     """
     h, w = shape
-    tri = np.asarray(triangles, dtype=np.int64)
-    cols = [np.ascontiguousarray(tri[:, k]) for k in range(3)]
-    out = np.empty((4, len(tri)), dtype=np.int32)
+    cols = columns(triangles) if cols is None else cols
+    out = np.empty((4, len(cols[0])), dtype=np.int32)
     for axis, size, row in ((0, w, 0), (1, h, 2)):
         v = pix[:, axis]
         lo = np.clip(np.ceil(v), 0, size).astype(np.int32)
