@@ -108,10 +108,10 @@ def decimate(points: np.ndarray, triangles: np.ndarray, components: np.ndarray,
     cp = np.stack([np.bincount(inv, weights=q[:, d], minlength=m) for d in range(3)],
                   axis=1) / cnt[:, None]
     t0, t1, t2 = columns(tri) if cols is None else cols
-    a, b, c = cluster[t0], cluster[t1], cluster[t2]
-    ab, bc, ca = a != b, b != c, c != a
-    keep = np.flatnonzero(ab & bc & ca)
-    a, b, c = a[keep], b[keep], c[keep]
+    c32 = cluster.astype(np.int32)  # the corners' cells gathered as int32 (half the bytes)
+    a, b, c = c32[t0], c32[t1], c32[t2]
+    keep = np.flatnonzero((a != b) & (b != c) & (c != a))
+    a, b, c = (x[keep].astype(np.int64) for x in (a, b, c))
     # the same three cells in the same turn are one triangle: rotate the smallest first
     first = np.where((a < b) & (a < c), 0, np.where(b < c, 1, 2))
     r0 = np.choose(first, (a, b, c))
