@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Proxy", "decimate", "window_triangles", "triangle_boxes", "box_mask",
-           "touching", "bounds", "columns"]
+           "bounds", "columns"]
 
 @dataclass(frozen=True, eq=False)
 class Proxy:
@@ -109,7 +109,7 @@ def decimate(points: np.ndarray, triangles: np.ndarray, components: np.ndarray,
                   axis=1) / cnt[:, None]
     t0, t1, t2 = columns(tri) if cols is None else cols
     c32 = cluster.astype(np.int32)  # the corners' cells gathered as int32 (half the bytes)
-    a, b, c = c32[t0], c32[t1], c32[t2]
+    a, b, c = c32.take(t0), c32.take(t1), c32.take(t2)
     keep = np.flatnonzero((a != b) & (b != c) & (c != a))
     a, b, c = (x[keep].astype(np.int64) for x in (a, b, c))
     # the same three cells in the same turn are one triangle: rotate the smallest first
@@ -154,10 +154,13 @@ def triangle_boxes(pix: np.ndarray, triangles: np.ndarray, shape,
     out = np.empty((4, len(cols[0])), dtype=np.int32)
     for axis, size, row in ((0, w, 0), (1, h, 2)):
         v = pix[:, axis]
-        lo = np.clip(np.ceil(v), 0, size).astype(np.int32)
-        hi = np.clip(np.floor(v), -1, size - 1).astype(np.int32)
-        np.minimum(np.minimum(lo[cols[0]], lo[cols[1]]), lo[cols[2]], out=out[row])
-        np.maximum(np.maximum(hi[cols[0]], hi[cols[1]]), hi[cols[2]], out=out[row + 1])
+        lo = np.clip(np.ceil(v), 0, size).astype(np.int16 if size < 2 ** 15 else np.int32)
+        hi = np.clip(np.floor(v), -1, size - 1).astype(lo.dtype)
+        # ``take`` gathers ~1.4x faster than fancy indexing (the same values)
+        np.minimum(np.minimum(lo.take(cols[0]), lo.take(cols[1])), lo.take(cols[2]),
+                   out=out[row], casting="unsafe")
+        np.maximum(np.maximum(hi.take(cols[0]), hi.take(cols[1])), hi.take(cols[2]),
+                   out=out[row + 1], casting="unsafe")
     return out
 
 
@@ -204,13 +207,3 @@ def window_triangles(boxes: np.ndarray, *needs: np.ndarray) -> list:
     hits = flat[b + c] - flat[a + c] - flat[b + c0] + flat[a + c0]
     big = (c1 - c0 + 1) * (r1 - r0 + 1) >= 1 << 16
     return [first[(((hits >> (16 * k)) & 0xFFFF) > 0) | big] for k in range(len(needs))]
-
-
-def touching(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """(t,) bool: triangles (t, 3) with a corner among ``vertices`` (n,) bool (three gathers,
-    ~3x faster than ``vertices[triangles].any(axis=1)``)."""
-    tri = np.asarray(triangles)
-    hit = vertices[tri[:, 0]]
-    hit |= vertices[tri[:, 1]]
-    hit |= vertices[tri[:, 2]]
-    return hit
