@@ -23,7 +23,7 @@ import numpy as np
 from facedt_usd.errors import MeshError
 from facedt_usd.geometry import cross3, row_norms, take_rows, vertex_normals
 
-__all__ = ["Raster", "render", "DEFAULT_LIGHT"]
+__all__ = ["Raster", "render", "frame_of_box", "DEFAULT_LIGHT"]
 
 log = logging.getLogger(__name__)
 
@@ -121,6 +121,15 @@ def _frame(points, triangles, resolution, margin, bounds):
     return scale, offset
 
 
+def frame_of_box(lo, hi, resolution: int = 512, margin: float = 0.05):
+    """(scale, (2,) offset) of :func:`render`'s default framing of points whose bounding box
+    is ``lo`` .. ``hi`` (3,) (or (2,)): the same numbers as framing the points themselves
+    (min and max are exact), for a render of a copy of a mesh in the frame of the mesh."""
+    box = np.array([np.asarray(lo, dtype=np.float64)[:2], np.asarray(hi, dtype=np.float64)[:2]])
+    box = np.concatenate([box, np.zeros((2, 1))], axis=1)
+    return _frame(box, np.zeros((0, 3), np.int64), int(resolution), margin, None)
+
+
 def _edge_coefficients(p2):
     """Per-triangle affine barycentric functions in pixel space.
 
@@ -153,6 +162,7 @@ def render(
     cull_backfaces: bool = True,
     bounds=None,
     shade: bool = True,
+    frame=None,
 ) -> Raster:
     """Rasterize a triangle mesh orthographically along -Z.
 
@@ -178,6 +188,10 @@ def render(
     shade : bool
         Fill ``image`` (default); False leaves it black (a visibility render needs only the
         face ids, barycentrics and depths, and skips the vertex normals of every vertex).
+    frame : (scale, (2,) offset), optional
+        The pixel mapping itself (overrides ``bounds`` and ``margin``): a second render in the
+        frame of an earlier one (``(raster.scale, raster.offset)``) maps every point to the
+        same pixel position bit for bit.
 
     Returns
     -------
@@ -192,7 +206,10 @@ def render(
         raise MeshError(f"render resolution must be >= 1, got {resolution}")
     if len(tris) and (tris.min() < 0 or tris.max() >= len(pts)):
         raise MeshError(f"triangles index outside the {len(pts)} points")
-    scale, offset = _frame(pts, tris, res, margin, bounds)
+    if frame is None:
+        scale, offset = _frame(pts, tris, res, margin, bounds)
+    else:
+        scale, offset = float(frame[0]), np.asarray(frame[1], dtype=np.float64)
 
     face_id = np.full((res, res), -1, np.int32)
     depth = np.full(res * res, -np.inf)

@@ -28,10 +28,21 @@ from scipy.spatial import cKDTree
 from facedt_usd.errors import LandmarkError, MeshError
 from facedt_usd.frame import rotation_to_canonical
 from facedt_usd.landmarks.correct import correct_eyes_mouth, vertex_visibility
+from facedt_usd.landmarks.dense import (
+    copy_raster,
+    drawing,
+    in_boxes,
+    lift_mask,
+    region_boxes,
+    view_boxes,
+    view_frame,
+    window_render,
+)
 from facedt_usd.landmarks.facing import ViewCheck, check_view, outward_triangles
 from facedt_usd.landmarks.ibug import N_LANDMARKS
 from facedt_usd.landmarks.ibug import mask as subset_mask
 from facedt_usd.landmarks.ids import LandmarkIds
+from facedt_usd.landmarks.proxy import bounds, box_mask, window_triangles
 from facedt_usd.landmarks.refine import lift_to_vertices, occluding_edge_snap, ring_search
 from facedt_usd.landmarks.seeds import SEED_LANDMARK, Seeds, seed_error, seed_view
 from facedt_usd.mesh import triangle_normals
@@ -161,17 +172,25 @@ def _skin_triangles(mesh, normals=None) -> np.ndarray:
     return comp == int(np.argmax(np.bincount(comp, weights=area)))
 
 
-def _onto_skin(ids, points, skin_vertices, tolerance):
+def _onto_skin(ids, points, skin_vertices, tolerance, local: bool = False):
     """(68,) ids with off-skin points moved to the nearest skin vertex within ``tolerance``.
 
-    ids : (68,) int64 (-1 = none); points : (n, 3); skin_vertices : (n,) bool.
+    ids : (68,) int64 (-1 = none); points : (n, 3); skin_vertices : (n,) bool. ``local``: the
+    search tree holds only the skin vertices within ``tolerance`` (a box) of the points moved
+    (the same nearest vertex but for ties; a dense face's 500k-point tree costs 0.06 s).
     Returns (new ids, (68,) bool moved).
     """
     out = ids.copy()
     off = (ids >= 0) & ~skin_vertices[np.maximum(ids, 0)]
     moved = np.zeros(len(ids), dtype=bool)
+    if not off.any():
+        return out, moved
+    if local:
+        q = points[ids[off]]
+        lo, hi = q.min(axis=0) - tolerance, q.max(axis=0) + tolerance
+        skin_vertices = skin_vertices & ((points >= lo) & (points <= hi)).all(axis=1)
     sk = np.flatnonzero(skin_vertices)
-    if not off.any() or len(sk) == 0:
+    if len(sk) == 0:
         return out, moved
     d, j = cKDTree(points[sk]).query(points[ids[off]])
     near = d <= tolerance
@@ -281,7 +300,7 @@ def _authored(mesh, pts, override_ids, draw, used_subset) -> LandmarkResult:
 
 
 def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
-               oriented, eye_seeds=None):
+               oriented, eye_seeds=None, dense=None):
     """Detected pixels -> vertex ids: ring search, lift, eye/mouth correction, onto the skin.
 
     view_pts : (n, 3) points in the view; raster : its render of ``tris`` (t, 3); detected
@@ -290,45 +309,155 @@ def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vm
     eye_seeds : {"eye_right" / "eye_left": (2,) seed pixel, "loose": names of eye seeds whose
     position snapped farther than ``landmarks.seed_eye_max_offset``}, optional
     (:func:`_recentre_eyes`).
+    dense : a :class:`dense.Drawing` when ``raster`` is its copy's render: the ring search,
+    the lift and the lip-edge rule then read the full mesh rendered in windows round the
+    detected points, the correction renders the skin and finds its loops in windows round
+    the eyes and the mouth (:func:`_dense_lift`, docs/landmarks.md "Dense faces").
     Returns a dict of the
     :class:`LandmarkResult` fields it decides (refined, moved, vertex_ids, corrected,
     correction, moved_onto_skin, not_found) and ``recentred`` ((68,) bool, eye points placed on
     their seed).
     """
-    refined, moved, found = ring_search(raster.face_id, detected, config.max_ring)
+    if dense is None:
+        refined, moved, found = ring_search(raster.face_id, detected, config.max_ring)
+        edge = _lip_edge(raster, refined, found, detected, config)
+        local = lift_to_vertices(raster, tris, refined)
+    else:
+        windows = _DenseWindows(mesh, view_pts, raster, detected, config, dense)
+        refined, moved, found, edge, local = windows.lift(tris)
     reasons = {}
-    edge = _lip_edge(raster, refined, found, detected, config)
     if edge.any():
         moved = moved | edge
         reasons["lip_edge"] = (f"corrected ({', '.join(map(str, np.flatnonzero(edge)))} were past "
                                "the lip's occluding edge: moved onto its front side)")
-    local = lift_to_vertices(raster, tris, refined)
     corrected = np.zeros(N_LANDMARKS, bool)
     ids = local
-    skin_v = np.zeros(mesh.n_points, dtype=bool)
-    skin_v[mesh.triangles[vmask].ravel()] = True
+    if dense is not None and dense.skin_mask is vmask:  # the skin piece's vertices
+        skin_v = mesh.components == dense.skin_piece
+    else:
+        skin_v = np.zeros(mesh.n_points, dtype=bool)
+        skin_v[mesh.triangles[vmask].ravel()] = True
     if config.correct_eyes_mouth:
-        vis_raster = render(view_pts, oriented[vmask],
-                            resolution=render_config.resolution, margin=render_config.margin,
-                            bounds=_raster_bounds(raster), shade=False)
-        vis = vertex_visibility(vis_raster, view_pts)
+        near = None
+        if dense is None:
+            vis_raster = render(view_pts, oriented[vmask],
+                                resolution=render_config.resolution,
+                                margin=render_config.margin,
+                                bounds=_raster_bounds(raster), shade=False)
+            vis = vertex_visibility(vis_raster, view_pts)
+        else:
+            vis, near = windows.visibility(oriented, vmask, local)
         corr = correct_eyes_mouth(mesh, view_pts, local, visible=vis, detected=detected,
                                   to_image=raster.project, blend=config.correction_blend,
                                   fit_weight=config.correction_fit_weight, skin=skin_v,
-                                  closed_min_facing=config.correction_closed_min_facing)
+                                  closed_min_facing=config.correction_closed_min_facing,
+                                  near=near)
         ids, corrected = corr.vertex_ids, corr.corrected
         reasons = {**corr.reasons, **reasons}
     corrected = corrected | edge
     ids, recentred = _recentre_eyes(ids, view_pts, raster, skin_v, eye_seeds, config, reasons)
-    used_pts = view_pts[mesh.used_vertices]
-    size = float(np.linalg.norm(used_pts.max(0) - used_pts.min(0)))  # face size, view units
-    ids, to_skin = _onto_skin(ids, view_pts, skin_v, config.skin_snap * size)
+    lo, hi = bounds(view_pts if dense is not None and mesh.used_vertices.all()
+                    else view_pts[mesh.used_vertices])
+    size = float(np.linalg.norm(hi - lo))  # face size, view units
+    ids, to_skin = _onto_skin(ids, view_pts, skin_v, config.skin_snap * size,
+                              local=dense is not None)
     return dict(refined=refined, moved=moved, vertex_ids=ids, corrected=corrected,
                 correction=reasons, moved_onto_skin=np.flatnonzero(to_skin),
                 not_found=np.flatnonzero(~found), recentred=recentred)
 
 
 _EYES = {"eye_right": tuple(range(36, 42)), "eye_left": tuple(range(42, 48))}
+
+
+class _DenseWindows:
+    """A dense face's full-resolution renders, in windows, in the frame of its copy's render.
+
+    The ring search and the lift read the full mesh's drawn triangles rendered
+    ``landmarks.detect_window`` pixels round each detected point (a point whose ring search
+    reaches farther gets a window of ``max_ring``: the result is that of the whole render);
+    the lip-edge rule reads the copy's render (its cliffs are the lip's), a point it moves
+    is lifted from the full render at its new pixel (left where it was if that pixel is
+    empty there). The correction's visibility renders the skin in the eyes' and the mouth's
+    windows (their detected boxes grown by ``landmarks.correction_window`` widths).
+    Which triangles can cover a window's pixels comes from their pixel boxes, found once.
+    """
+
+    def __init__(self, mesh, view_pts, raster, detected, config, dense):
+        self.mesh, self.pts, self.raster, self.det = mesh, view_pts, raster, detected
+        self.config, self.dense = config, dense
+        self.boxes = view_boxes(mesh, view_pts, raster, dense.cols)
+        self.need = lift_mask(raster.shape, detected, int(config.detect_window))
+        self.outer = region_boxes(detected, config.correction_window, pad=8.0)
+        self.vis_need = box_mask(raster.shape, self.outer)
+        self.lift_sel, self.vis_sel = window_triangles(self.boxes, self.need, self.vis_need)
+
+    def _rows(self, sel):
+        """Mesh triangles -> rows of the drawn triangles (``Drawing.row_of``)."""
+        if self.dense.row_of is None:
+            return sel
+        r = self.dense.row_of[sel]
+        return r[r >= 0]
+
+    def _render(self, tris, need, sel=None):
+        sel = window_triangles(self.boxes, need)[0] if sel is None else sel
+        return window_render(self.pts, tris, self.raster, need, self._rows(sel))
+
+    def lift(self, tris):
+        """(refined, moved, found, lip edge (68,) bool, lifted ids (68,)) on ``tris``."""
+        config, det = self.config, self.det
+        lifted = self._render(tris, self.need, self.lift_sel)
+        refined, moved, found = ring_search(lifted.face_id, det, config.max_ring)
+        ok = np.isfinite(det).all(axis=1)
+        ring = np.abs(refined - np.rint(np.where(ok[:, None], det, 0))).max(axis=1)
+        far = ok & (~found | (ring > int(config.detect_window)))
+        if far.any():
+            self.need = self.need | lift_mask(self.raster.shape,
+                                              np.where(far[:, None], det, np.nan),
+                                              int(config.max_ring))
+            lifted = self._render(tris, self.need)
+            refined, moved, found = ring_search(lifted.face_id, det, config.max_ring)
+        before = refined.copy()
+        edge = _lip_edge(self.raster, refined, found, det, config)
+        if edge.any():
+            c, r = refined[edge, 0], refined[edge, 1]
+            if not self.need[r, c].all():
+                self.need = self.need.copy()
+                self.need[r, c] = True
+                lifted = self._render(tris, self.need)
+            empty = np.flatnonzero(edge)[lifted.face_id[r, c] < 0]
+            refined[empty] = before[empty]
+            edge[empty] = False
+        return refined, moved, found, edge, lift_to_vertices(lifted, tris, refined)
+
+    def visibility(self, oriented, vmask, local):
+        """((n,) bool skin-visible vertices, (n,) bool ``near``: where loops are looked for).
+
+        Both are judged only for vertices in the eye / mouth windows, on a piece holding one
+        of the lifted eye or mouth points ``local`` (a loop is taken only on such a piece),
+        and no deeper than the window's width behind the skin it shows (the back of the head
+        projects into the windows too).
+        """
+        mesh, pts, raster = self.mesh, self.pts, self.raster
+        vr = window_render(pts, oriented, raster, self.vis_need, self.vis_sel, subset=vmask)
+        pieces = np.zeros(int(mesh.components.max()) + 1, dtype=bool)
+        pieces[mesh.components[local[36:68][local[36:68] >= 0]]] = True
+        on = pieces[mesh.components]
+        pix = raster.project(pts)
+        inner = region_boxes(self.det, self.config.correction_window)
+        cand = np.zeros(len(pts), dtype=bool)
+        near = np.zeros(len(pts), dtype=bool)
+        for box, big in zip(inner, self.outer):
+            win = box_mask(raster.shape, [big]) & vr.valid
+            if not win.any():
+                continue
+            floor = float(vr.depth[win].min()) - (big[2] - big[0]) / raster.scale
+            deep = on & (pts[:, 2] >= floor)
+            cand |= deep & in_boxes(pix, [big])
+            near |= deep & in_boxes(pix, [box])
+        vis = np.zeros(len(pts), dtype=bool)
+        idx = np.flatnonzero(cand)
+        vis[idx] = vertex_visibility(vr, pts[idx])
+        return vis, near
 
 
 def _recentre_eyes(ids, view_pts, raster, skin_v, eye_seeds, config, reasons):
@@ -474,7 +603,10 @@ def _drawn_triangles(mesh, pts, triangle_mask, config, normals):
 
 
 def _checker(pts, tris, inward, config):
-    """``check(raster, detection, rot) -> ViewCheck or None`` (None: ``config.check_views`` off)."""
+    """``check(raster, detection, rot) -> ViewCheck or None`` (None: ``config.check_views`` off).
+
+    pts, tris, inward: what the detection renders draw (a dense face's copy: dense.py).
+    """
 
     def check(raster, det, rot):
         if not config.check_views:
@@ -524,6 +656,57 @@ def _refuse(name, best, top, tried, config):
     raise err
 
 
+def _drawing(mesh, pts, triangle_mask, config, render_config):
+    """What the detection renders draw: (dense :class:`dense.Drawing` or None, normals (T, 3)
+    unnormalized or None, tris (D, 3) the mesh's drawn triangles, oriented (T, 3), the drawn
+    points and triangles, inward (d,) bool per drawn triangle)."""
+    if 0 < config.detect_max_triangles < len(mesh.triangles):
+        # detection on a decimated copy, the lift on the full mesh in windows (dense.py)
+        d = drawing(mesh, pts, triangle_mask, config, render_config)
+        return d, None, d.full_tris, d.oriented, d.points, d.tris, d.inward
+    # unnormalized triangle normals, shared by the piece orientation and the skin's area
+    normals = triangle_normals(pts, mesh.triangles, normalize=False)
+    tris, oriented, inward = _drawn_triangles(mesh, pts, triangle_mask, config, normals)
+    return None, normals, tris, oriented, pts, tris, inward
+
+
+def _eye_seed_pixels(seeds: Seeds, pts, raster, rot, config) -> dict:
+    """The eye seeds' pixels in the view (:func:`_onto_mesh`'s ``eye_seeds``)."""
+    pos = seeds.positions(pts)
+    eye_seeds = {k: raster.project(pos[k] @ rot)[0] for k in _EYES if k in pos}
+    # an eye seed given as a position its vertex is far from said only "about here"
+    eye_seeds["loose"] = {k for k in _EYES if seeds.snap.get(k, 0.0) > config.seed_eye_max_offset}
+    return eye_seeds
+
+
+def _seeded_kinds(seeds: Seeds, det, ids, kind, recentred) -> None:
+    """The seeds' own vertices into ``ids`` (68,), and the points they placed marked
+    ``"seeded"`` in ``kind`` (68,), in place."""
+    if det.details.get("seed_fallback"):
+        kind[:] = "seeded"
+    kind[recentred] = "seeded"
+    for sname, v in seeds.ids.items():
+        if SEED_LANDMARK[sname] is not None:
+            ids[SEED_LANDMARK[sname]] = v
+            kind[SEED_LANDMARK[sname]] = "seeded"
+
+
+def _check_found(name, used, used_subset, config, review) -> None:
+    """Raise the LandmarkError of too few of the subset's landmarks on the mesh (carrying
+    ``review`` for the failure image); log those not found."""
+    n_sub = int(used_subset.sum())
+    if used.sum() < config.min_found_fraction * n_sub:
+        err = LandmarkError(
+            f"only {int(used.sum())} of the {n_sub} landmarks used landed on the mesh in view "
+            f"{review['view']}; look at the review image, then author primvars:facedt:landmarks "
+            "or pass a landmarks JSON", prim=name)
+        err.review = review
+        raise err
+    if (used_subset & ~used).any():
+        log.warning("%s: landmarks %s found no covered pixel within %d rings and are not used",
+                    name, np.flatnonzero(used_subset & ~used).tolist(), config.max_ring)
+
+
 def locate_landmarks(mesh, canonical_points, detector, config, render_config,
                      override_ids=None, try_orientations: bool = False,
                      triangle_mask=None, visibility_mask=None,
@@ -567,27 +750,32 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     if pts.shape != (mesh.n_points, 3) or not np.isfinite(pts).all():
         raise MeshError(f"canonical points must be finite ({mesh.n_points}, 3), got "
                         f"{pts.shape}", prim=name)
-    # unnormalized triangle normals, shared by the piece orientation and the skin's area
-    normals = triangle_normals(pts, mesh.triangles, normalize=False)
-    tris, oriented, inward = _drawn_triangles(mesh, pts, triangle_mask, config, normals)
+    if triangle_mask is not None and np.shape(triangle_mask) != (len(mesh.triangles),):
+        raise MeshError(f"triangle_mask must be ({len(mesh.triangles)},) bool", prim=name)
+    dense, normals, tris, oriented, draw_pts, draw_tris, inward = _drawing(
+        mesh, pts, triangle_mask, config, render_config)
     rotated = {}  # the points in the last view drawn (a 500k-point product costs ~0.1 s)
 
-    def in_view(rot):
-        key = np.asarray(rot, dtype=np.float64).tobytes()
+    def in_view(rot, points=draw_pts):
+        key = (id(points), np.asarray(rot, dtype=np.float64).tobytes())
         if key not in rotated:
             rotated.clear()
-            rotated[key] = pts @ rot
+            rotated[key] = points @ rot
         return rotated[key]
 
     def draw(rot):
-        return render(in_view(rot), tris, resolution=render_config.resolution,
-                      margin=render_config.margin)
+        # a dense face's copy is framed as the mesh would be, in the axis views
+        frame = None if dense is None else view_frame(dense, rot, render_config.resolution,
+                                                      render_config.margin)
+        return render(in_view(rot), draw_tris, resolution=render_config.resolution,
+                      margin=render_config.margin, frame=frame)
 
     used_subset = subset_mask(config.subset)
     if override_ids is not None:
-        return _authored(mesh, pts, override_ids, draw, used_subset)
+        return _authored(mesh, pts, override_ids, draw if dense is None else
+                         (lambda rot: copy_raster(draw(rot), dense.origin)), used_subset)
 
-    checker = _checker(pts, tris, inward, config)
+    checker = _checker(draw_pts, draw_tris, inward, config)
     if seeds is not None:
         best, tried = _seeded_view(draw, detector, seeds, pts, config, name, checker)
     else:
@@ -599,47 +787,35 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     log.info("%s: landmarks from view %s, confidence %.3f", name, view, conf)
 
     detected = np.asarray(det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
-    view_pts = in_view(rot)
+    if dense is not None and np.array_equal(rot, np.eye(3)):
+        view_pts = pts  # pts @ I but for the sign of zeros: 10-20 ms on 500k points
+    else:
+        view_pts = in_view(rot, pts)
     rotated.clear()
-    same = pts is mesh.points or np.array_equal(pts, mesh.points)
-    vmask = (_skin_triangles(mesh, normals if same else None) if visibility_mask is None
-             else np.asarray(visibility_mask, dtype=bool))
-    eye_seeds = None
-    if seeds is not None:
-        pos = seeds.positions(pts)
-        eye_seeds = {k: raster.project(pos[k] @ rot)[0] for k in _EYES if k in pos}
-        # an eye seed given as a position its vertex is far from said only "about here"
-        eye_seeds["loose"] = {k for k in _EYES
-                              if seeds.snap.get(k, 0.0) > config.seed_eye_max_offset}
+    if visibility_mask is not None:
+        vmask = np.asarray(visibility_mask, dtype=bool)
+    elif dense is not None:
+        vmask = dense.skin_mask
+    else:
+        same = pts is mesh.points or np.array_equal(pts, mesh.points)
+        vmask = _skin_triangles(mesh, normals if same else None)
+    eye_seeds = None if seeds is None else _eye_seed_pixels(seeds, pts, raster, rot, config)
     lifted = _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
-                        oriented, eye_seeds)
+                        oriented, eye_seeds, dense)
     recentred = lifted.pop("recentred")
     ids = lifted["vertex_ids"]
     kind = np.where(lifted["corrected"], "corrected", "detected").astype("<U9")
     if seeds is not None:
-        if det.details.get("seed_fallback"):
-            kind[:] = "seeded"
-        kind[recentred] = "seeded"
-        for sname, v in seeds.ids.items():
-            if SEED_LANDMARK[sname] is not None:
-                ids[SEED_LANDMARK[sname]] = v
-                kind[SEED_LANDMARK[sname]] = "seeded"
+        _seeded_kinds(seeds, det, ids, kind, recentred)
     on_mesh = ids >= 0
     used = used_subset & on_mesh
-    n_sub = int(used_subset.sum())
-    if used.sum() < config.min_found_fraction * n_sub:
-        err = LandmarkError(
-            f"only {int(used.sum())} of the {n_sub} landmarks used landed on the mesh in view "
-            f"{view}; look at the review image, then author primvars:facedt:landmarks or pass a "
-            "landmarks JSON", prim=name)
-        err.review = {"raster": raster, "confidence": conf, "view": view, "views_tried": tried,
-                      "points": detected}
-        raise err
-    if (used_subset & ~on_mesh).any():
-        log.warning("%s: landmarks %s found no covered pixel within %d rings and are not used",
-                    name, np.flatnonzero(used_subset & ~on_mesh).tolist(), config.max_ring)
+    _check_found(name, used, used_subset, config, {
+        "raster": raster, "confidence": conf, "view": view, "views_tried": tried,
+        "points": detected})
     vpix = np.full((N_LANDMARKS, 2), np.nan)
     vpix[on_mesh] = raster.project(view_pts[ids[on_mesh]])
+    if dense is not None:  # the copy's render, its face ids naming the mesh's triangles
+        raster = copy_raster(raster, dense.origin)
     return LandmarkResult(
         detected=detected, used=used, confidence=conf, view=view, raster=raster,
         source="detector", view_rotation=np.asarray(rot, dtype=np.float64), vertex_pixels=vpix,
