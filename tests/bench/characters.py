@@ -10,6 +10,8 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
   (the eye regions scaled about the eye centres), ``mouth1.3`` / ``mouth0.75`` (the mouth
   widened / narrowed),
   ``long`` / ``short`` (the face below the eyes stretched ×1.25 / ×0.8 in height);
+* ``mh-denseN``: MakeHuman with its skin midpoint-subdivided N times (:func:`dense_variant`:
+  the same surface, rig and pairs at 4^N the density; ``mh-dense3`` is 545k triangles);
 * ``mask``: a coarse face mask of MakeHuman / the ICT head, as another studio's face rig may
   come (skin only, cut in front of the ears with the eye and mouth holes, ~1,200 vertices,
   metres, Z up, turned 20°), its rig sampled on the new vertices and its pairs found again
@@ -220,6 +222,54 @@ def variant(ch, kind, k, folder):
     np.savez(os.path.join(folder, "shapes.npz"), names=np.array(ch["names"]), offsets=offs,
              points=new, skin_mask=ch["skin_mask"], meters_per_unit=ch["mpu"])
     json.dump(_contacts(ch, new, offs), open(os.path.join(folder, "contacts.json"), "w"))
+    return folder
+
+
+def dense_variant(folder, levels):
+    """MakeHuman with its Skin mesh midpoint-subdivided ``levels`` times (every triangle into
+    four; the new vertices appended, their rig offsets the mean of their edge's ends), as a
+    char_case folder: the same surface, rig and contact pairs (the original vertices keep
+    their ids) at 4^levels the density, as a scanned or subdivided head may come."""
+    import shutil
+
+    from pxr import Usd, UsdGeom, Vt
+
+    from tests.bench.scale import subdivide
+
+    os.makedirs(folder, exist_ok=True)
+    Usd.Stage.Open(str(MH / "neutral.usda")).Flatten().Export(os.path.join(folder, "neutral.usda"))
+    stage = Usd.Stage.Open(os.path.join(folder, "neutral.usda"))
+    skin = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh) and p.GetName() == "Skin")
+    mesh = UsdGeom.Mesh(skin)
+    pts = np.array(mesh.GetPointsAttr().Get(), np.float64)
+    counts = np.array(mesh.GetFaceVertexCountsAttr().Get())
+    idx = np.array(mesh.GetFaceVertexIndicesAttr().Get())
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    tris = np.array([(idx[o], idx[o + k], idx[o + k + 1]) for o, c in zip(starts, counts)
+                     for k in range(1, c - 1)], np.int64)
+    z = np.load(MH / "shapes.npz", allow_pickle=True)
+    mask = z["skin_mask"]
+    offs = z["offsets"].astype(np.float64)
+    skin_offs = offs[:, mask]
+    for _ in range(levels):
+        edges = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), 1)
+        uniq = np.unique(edges, axis=0)
+        pts, tris = subdivide(pts, tris)
+        skin_offs = np.concatenate([skin_offs, skin_offs[:, uniq].mean(axis=2)], axis=1)
+    for attr in skin.GetAttributes():  # face-varying primvars no longer match
+        if attr.GetName().startswith("primvars:") or attr.GetName() == "normals":
+            skin.RemoveProperty(attr.GetName())
+    mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(np.full(len(tris), 3, np.int32)))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(tris.ravel().astype(np.int32)))
+    stage.GetRootLayer().Save()
+    n_old = int(mask.sum())
+    np.savez(os.path.join(folder, "shapes.npz"), names=z["names"],
+             offsets=np.concatenate([offs, skin_offs[:, n_old:]], axis=1),
+             points=np.vstack([z["points"], pts[n_old:]]),
+             skin_mask=np.r_[mask, np.ones(len(pts) - n_old, bool)],
+             meters_per_unit=z["meters_per_unit"])
+    shutil.copy(MH / "contacts.json", os.path.join(folder, "contacts.json"))
     return folder
 
 
@@ -485,7 +535,7 @@ def timing():
 def main():
     ap = argparse.ArgumentParser()
     cases = ["makehuman"] + [f"mh-{k}" for k in WARPS] + [f"ict-{k}" for k in WARPS] + \
-        ["mh-mask", "ict-mask"]
+        ["mh-mask", "ict-mask", "mh-dense3"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")
@@ -516,6 +566,8 @@ def main():
                 chars[base] = load_mh() if base == "mh" else load_ict()
             if warp == "mask":
                 folder = mask_variant(chars[base], os.path.join(out, case, "char"))
+            elif warp.startswith("dense") and base == "mh":
+                folder = dense_variant(os.path.join(out, case, "char"), int(warp[5:] or 1))
             else:
                 kind, k = WARPS[warp]
                 folder = variant(chars[base], kind, k, os.path.join(out, case, "char"))
