@@ -388,6 +388,10 @@ class TransferConfig:
         Self-check (:mod:`facedt_usd.transfer.folds`): a shape warns when the turned-over share
         of the skin area it moves exceeds ``ratio`` × the source's share + ``slack`` (2.0 and
         0.001) and at least 10 triangles turn over.
+    check_dense_band : float
+        Self-check: a lid warning on a target whose lid band holds more than this many times
+        the source band's vertices (a scan, a subdivided head) adds that the band rows crumple
+        so dense a lid and names the work-around (4.0; docs/transfer.md, dense targets).
     threads : int
         Threads of the transfer's nearest-neighbour searches (k-d tree queries) and of its
         right-hand-side builders (1..16; default 2, at most the machine's cores). The results
@@ -421,6 +425,7 @@ class TransferConfig:
     check_max_crossing_mm: float = 0.3
     check_fold_ratio: float = 2.0
     check_fold_slack: float = 0.001
+    check_dense_band: float = 4.0
     threads: int = 2
     contact_absolute: float = 1.0
     contact_absolute_from: float = 1.25
@@ -439,7 +444,7 @@ class TransferConfig:
             "contact_band", "contact_band_weight", "contact_band_hidden", "contact_absolute",
             "contact_gap_floor_eyes",
             "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm",
-            "check_fold_ratio", "check_fold_slack",
+            "check_fold_ratio", "check_fold_slack", "check_dense_band",
             "seal_weight", "seal_band", "seal_opening",
             "seal_residual"))
         if self.seal_mode not in ("rest", "source"):

@@ -540,9 +540,18 @@ def region_closure(margins: Margins, offsets: np.ndarray, floor: float):
     return closure, cross
 
 
+def _band_density(s: Margins, t: Margins) -> float:
+    """How many times the source's lid band vertices the target's lid band holds."""
+    if not s.band or not t.band:
+        return 0.0
+    ns = sum(len(v[0]) for v in s.band.values())
+    return sum(len(v[0]) for v in t.band.values()) / max(ns, 1)
+
+
 def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
                    target_offsets: np.ndarray, to_mm: float, floors=(0.02, 0.2),
-                   tolerance: float = 0.15, max_crossing_mm: float = 0.3) -> list:
+                   tolerance: float = 0.15, max_crossing_mm: float = 0.3,
+                   dense_band: float = 4.0) -> list:
     """Per shape, the self-check of every region (None where a region does not apply).
 
     source_offsets : (c, ns, 3), target_offsets : (c, nt, 3) skin offsets (canonical);
@@ -552,7 +561,9 @@ def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
     the source does not: for the lids, beyond the source's own overlap mapped pair by pair by
     the ratio of the gaps (both rigs' blinks overlap their margins by design: ICT's 4-50 % of
     the gap, MakeHuman's 0-69 %); for the lips, where the source's crossing (scaled by the
-    widths) stays below it (ICT's mouthClose alone crosses the lips by design).
+    widths) stays below it (ICT's mouthClose alone crosses the lips by design). A lid
+    warning on a target whose lid band holds more than ``dense_band`` × the source band's
+    vertices says so and names the work-around (docs/transfer.md, dense targets).
 
     Returns a list (one per shape) of ``{"eye_left": {...} | None, "eye_right": ..., "lips":
     ..., "status": "ok" | "warning", "warnings": [str]}`` with ``{"closure", "source_closure",
@@ -585,6 +596,11 @@ def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
         else:  # the lids' overlap beyond the source's, mapped pair by pair as the rows map it
             alpha = _gap_ratio(s, t, fl)
             excess = (_overlap(t, target_offsets) - alpha * _overlap(s, source_offsets)).max(1)
+        dense = _band_density(s, t) if name != "lips" else 0.0
+        hint = ("" if dense <= dense_band else
+                f"; the target's lid band holds {dense:.0f}x the source's vertices: on a mesh "
+                "this dense the band rows crumple the lid, try transfer.contact_band_weight=0 "
+                "(docs/transfer.md, dense targets)")
         for i in range(c):
             cl = None if np.isnan(ft[i]) else round(float(ft[i]), 4)
             sc = None if np.isnan(fs[i]) else round(float(fs[i]), 4)
@@ -593,12 +609,14 @@ def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
             label = "lids" if name.startswith("eye") else "lips"
             if sc is not None and cl is not None and sc > 0.5 and abs(cl - sc) > tolerance:
                 per[i]["warnings"].append(
-                    f"{name}: the {label} close {cl:.2f} of their gap, the source's {sc:.2f}")
+                    f"{name}: the {label} close {cl:.2f} of their gap, the source's {sc:.2f}"
+                    + hint)
             if cross > max_crossing_mm and excess[i] * to_mm > max_crossing_mm:
                 per[i]["warnings"].append(
                     f"{name}: the {label} cross by {cross:.2f} mm" + (
                         "" if name == "lips" else
-                        f" ({excess[i] * to_mm:.2f} mm beyond the source's, in proportion)"))
+                        f" ({excess[i] * to_mm:.2f} mm beyond the source's, in proportion)"
+                        + hint))
     for p in per:
         p["status"] = "warning" if p["warnings"] else "ok"
     return per

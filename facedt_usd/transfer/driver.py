@@ -363,7 +363,8 @@ def _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress, hold_ma
     checks = seals = None
     if landmarks is not None:
         checks = closure_checks(s_mg, t_mg, skin_offs, skin_t, mm_per_unit, floors,
-                                tcfg.check_tolerance, tcfg.check_max_crossing_mm)
+                                tcfg.check_tolerance, tcfg.check_max_crossing_mm,
+                                tcfg.check_dense_band)
         seals = seal_checks(s_mg["lips"], t_mg["lips"], seal_pairs, skin_offs, skin_t,
                             mm_per_unit, tcfg.check_max_crossing_mm,
                             tcfg.seal_mode) if seal_pairs else []

@@ -177,6 +177,10 @@ def test_self_check_warns_on_a_crossing_the_source_does_not_make(eyes):
     s_push[0, np.unique(s_mg["eye_right"].upper), 1] = -0.1
     same = closure_checks(s_mg, t_mg, offs + s_push, over, to_mm=10.0)[0]
     assert not any("cross" in w for w in same["warnings"])
+    # a target whose lid band is much denser than the source's hears of the work-around
+    assert not any("contact_band_weight" in w for w in got["warnings"])
+    dense = closure_checks(s_mg, t_mg, offs, over, to_mm=10.0, dense_band=0.0)[0]
+    assert any("cross" in w and "contact_band_weight=0" in w for w in dense["warnings"])
 
 
 def test_band_follows_the_source_lid_not_a_layer_in_front_of_it(eyes):
