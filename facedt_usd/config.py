@@ -338,9 +338,9 @@ class TransferConfig:
         instead of 0.92-0.94; 0.1 and 0.3 traded one for the other; docs/transfer.md).
     contact_absolute, contact_absolute_from, contact_absolute_full : float
         Where a target eye opens much more than the source's (the median gap ratio ``α`` of
-        its margin pairs beyond ``from``×), each margin point also follows
-        the source's margin point at the same width fraction mapped through the pair's map
-        (the height scaled by ``α``), not only relative to the facing margin: the source's
+        its margin pairs beyond ``from``×), each margin point also follows the source's
+        margin point at the same width fraction mapped through the pair's map (the height
+        scaled by ``α``), not only relative to the facing margin: the source's
         split of a blink between the upper and the lower lid, and a smooth meeting line, where
         the gradients alone leave the extra travel to the lids' stiffness (an anime eye 2.5×
         the source's opening closed along a jagged line). Weight ``contact_absolute`` (1.0,
