@@ -24,7 +24,7 @@ __all__ = [
     "triangle_frames", "inverse_frames", "fourth_vertices", "deformation_gradients",
     "barycentric", "closest_on_triangles", "closest_points_on_mesh", "first_unique_pairs",
     "spread_subset", "centroid_radii", "take_rows", "row_norms",
-    "cross3", "dot3", "turn_rows", "search_threads", "knn",
+    "cross3", "dot3", "turn_rows", "search_threads", "knn", "usable_threads",
 ]
 
 _DEGENERATE = 1e-14  # frame area below this × (longest edge)² = degenerate triangle
@@ -38,12 +38,17 @@ _BLOCK = 32768  # queries per block of the closest-point search (bounds its temp
 _SEARCH_THREADS = contextvars.ContextVar("facedt_search_threads", default=1)
 
 
+def usable_threads(n: int) -> int:
+    """``n`` threads asked for, at least 1 and at most the machine's cores."""
+    return max(1, min(int(n), os.cpu_count() or 1))
+
+
 @contextlib.contextmanager
 def search_threads(n: int):
     """Within the block, :func:`knn` (and every search of this module) queries its k-d tree
     on ``n`` threads, at most the machine's cores (scipy's ``workers``; the answers are the
     same whatever ``n``). Scoped to the calling thread's context: other threads keep 1."""
-    token = _SEARCH_THREADS.set(max(1, min(int(n), os.cpu_count() or 1)))
+    token = _SEARCH_THREADS.set(usable_threads(n))
     try:
         yield
     finally:

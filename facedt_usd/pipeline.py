@@ -144,7 +144,7 @@ def _face_seeds(ctx: RunContext, face: FaceInput) -> Seeds | None:
     return face_seeds(face, {})
 
 
-def _squared_up(report, face, local, frame, mesh, lm, lcfg):
+def _squared_up(report, face, frame, mesh, lm, lcfg):
     """(frame, mesh) turned about the up axis so the face looks along +Z, when its landmarks
     say it is turned by more than ``frontal_turn_min_deg`` (:func:`frontal_turn`)."""
     ids = np.where(np.asarray(lm.used, dtype=bool), lm.vertex_ids, -1)
@@ -155,7 +155,8 @@ def _squared_up(report, face, local, frame, mesh, lm, lcfg):
     report.add("info", face.prim_path, f"the face is turned {turn[0]:+.1f} deg about the up "
                "axis (eye line against the camera's); the transfer squares it up (the "
                "landmarks and the review images keep the view it was found in)", "landmarks")
-    return frame, local.with_points(frame.to_canonical(face.points))
+    # from ``mesh``: the pieces, edges and loops the landmark step found on it go along
+    return frame, mesh.with_points(frame.to_canonical(face.points))
 
 
 def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
@@ -196,11 +197,11 @@ def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
         if not np.allclose(rot, np.eye(3)):
             # the face was found in another view: make that view the canonical front
             frame = turned(frame, rot)
-            mesh = local.with_points(frame.to_canonical(face.points))
+            mesh = mesh.with_points(frame.to_canonical(face.points))  # its topology's caches
             report.add("info", face.prim_path,
                        f"face found in view {lm.view}; that view is used as the front",
                        "landmarks")
-        frame, mesh = _squared_up(report, face, local, frame, mesh, lm, cfg.landmarks)
+        frame, mesh = _squared_up(report, face, frame, mesh, lm, cfg.landmarks)
         for region, reason in lm.correction.items():
             if not str(reason).startswith("corrected"):
                 report.add("warning", face.prim_path, f"{region} landmarks {reason}",

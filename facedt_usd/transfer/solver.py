@@ -22,7 +22,6 @@ mean displacement instead of an arbitrary pin.
 from __future__ import annotations
 
 import logging
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -31,7 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from facedt_usd.errors import TransferError
-from facedt_usd.geometry import deformation_gradients, inverse_frames
+from facedt_usd.geometry import deformation_gradients, inverse_frames, usable_threads
 from facedt_usd.mesh import FaceMesh, put_rows
 from facedt_usd.transfer.sparse import factorize, vertex_gradient_operator
 
@@ -121,7 +120,7 @@ class TransferSolver:
                  operator: "TargetOperator | None" = None, threads: int = 2):
         t0 = time.perf_counter()
         self.source, self.target = source, target
-        self.threads = max(1, min(int(threads), os.cpu_count() or 1))
+        self.threads = usable_threads(threads)
         names = f"{source.name} -> {target.name}"
         pairs = np.asarray(triangle_pairs)
         if pairs.ndim != 2 or pairs.shape[1] != 2 or not np.issubdtype(pairs.dtype, np.integer):
