@@ -336,6 +336,14 @@ class TransferConfig:
         visible skin only). It then moves with the lid instead of dragging it (MakeHuman's
         blink closes 0.76 of its rig's instead of 0.74, ICT's eyes 1.5× larger 0.97-0.99
         instead of 0.92-0.94; 0.1 and 0.3 traded one for the other; docs/transfer.md).
+    dense_from, dense_to : float; dense_min_vertices : int
+        A target skin of more than ``dense_from`` × the source skin's vertices (and more than
+        ``dense_min_vertices``) is solved on a decimated copy of about ``dense_to`` × the source
+        skin's vertices and the result carried to every vertex (facedt_usd/transfer/dense.py:
+        a source shape has no motion finer than the source's skin; on the dense mesh the lid
+        band rows crumpled the lids, MakeHuman subdivided to 545k triangles closed its blink
+        0.62 of its rig's, on the copy 0.80 / 0.73; a 542k-vertex head's transfer 23 -> 13 s).
+        8, 2 and 50,000; ``dense_from = 0``: every target solved at its own resolution.
     contact_absolute, contact_absolute_from, contact_absolute_full : float
         Where a target eye opens much more than the source's (the median gap ratio ``α`` of
         its margin pairs beyond ``from``×), each margin point also follows the source's
@@ -430,6 +438,9 @@ class TransferConfig:
     contact_absolute: float = 1.0
     contact_absolute_from: float = 1.25
     contact_absolute_full: float = 2.0
+    dense_from: float = 8.0
+    dense_to: float = 2.0
+    dense_min_vertices: int = 50000
 
     def __post_init__(self):
         if not 1.0 <= self.contact_absolute_from <= self.contact_absolute_full:
@@ -446,7 +457,10 @@ class TransferConfig:
             "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm",
             "check_fold_ratio", "check_fold_slack", "check_dense_band",
             "seal_weight", "seal_band", "seal_opening",
-            "seal_residual"))
+            "seal_residual", "dense_from"))
+        if self.dense_to <= 0 or self.dense_min_vertices < 0:
+            raise UsageError("transfer.dense_to must be > 0 and transfer.dense_min_vertices >= 0, "
+                             f"got {self.dense_to} and {self.dense_min_vertices}")
         if self.seal_mode not in ("rest", "source"):
             raise UsageError(f"transfer.seal_mode must be rest or source, got "
                              f"{self.seal_mode!r}")

@@ -69,7 +69,7 @@ def take_rows(values: np.ndarray, rows: np.ndarray) -> np.ndarray:
     layout (not C-contiguous, no rows) goes to plain indexing.
     """
     a = np.asarray(values)
-    if a.ndim < 2 or not a.flags.c_contiguous or a.size == 0:
+    if a.ndim < 2 or not a.flags.c_contiguous or a.size == 0 or np.size(rows) == 0:
         return a[rows]
     item = np.dtype((np.void, a.dtype.itemsize * int(np.prod(a.shape[1:]))))
     out = a.reshape(len(a), -1).view(item).reshape(len(a))[np.asarray(rows)]

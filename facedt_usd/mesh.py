@@ -319,7 +319,7 @@ def put_rows(target: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
     """``target[rows] = values`` for an (n, ...) array, each row moved as one block of bytes
     (:func:`take_rows`); the same bytes. ``values`` : (len(rows), ...) of target's dtype."""
     v = np.asarray(values)
-    if (target.ndim < 2 or not target.flags.c_contiguous or target.size == 0
+    if (target.ndim < 2 or not target.flags.c_contiguous or target.size == 0 or v.size == 0
             or v.dtype != target.dtype or v.shape[1:] != target.shape[1:]):
         target[rows] = values
         return

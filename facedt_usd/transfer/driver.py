@@ -37,6 +37,7 @@ from facedt_usd.transfer.contacts import (
     skin_visibility,
 )
 from facedt_usd.transfer.correspondence import Correspondence, build_correspondence
+from facedt_usd.transfer.dense import coarse_target
 from facedt_usd.transfer.folds import fold_checks
 from facedt_usd.transfer.pieces import (
     Pieces,
@@ -314,9 +315,19 @@ def transfer_shapes(
         raise CorrespondenceError(f"{sm.size} source markers but {tm.size} target markers",
                                   prim=f"{source.name} -> {target.name}")
     with search_threads(tcfg.threads):
-        return _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress,
-                                 hold_markers, source_labels, target_labels, landmarks,
-                                 mm_per_unit, shapes)
+        dense = None
+        if tcfg.dense_from > 0 and target.n_points > tcfg.dense_min_vertices:
+            n_src = split_pieces(source, sm, tcfg.weld_tolerance).skin.n_points
+            dense = coarse_target(target, tm, n_src, tcfg)
+        if dense is None:
+            return _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress,
+                                     hold_markers, source_labels, target_labels, landmarks,
+                                     mm_per_unit, shapes)
+        lms = None if landmarks is None else (landmarks[0], dense.ids(landmarks[1]))
+        out = _transfer_checked(source, dense.mesh, sm, dense.ids(tm), offs, cfg, tcfg,
+                                progress, hold_markers, source_labels,
+                                dense.labels(target_labels), lms, mm_per_unit, shapes)
+        return dense.fine_output(out)
 
 
 def _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress, hold_markers,

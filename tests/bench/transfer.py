@@ -106,6 +106,14 @@ def _decimate(points, t0, target):
     return cp, np.asarray(f0, dtype=np.int64), tt, w
 
 
+def _sampling(ids, w, n):
+    """(n', n) csr of a sampling given as (n', k) vertex ids and weights."""
+    import scipy.sparse as sp
+
+    r = np.repeat(np.arange(len(ids)), ids.shape[1])
+    return sp.csr_matrix((w.ravel(), (r, ids.ravel())), shape=(len(ids), n))
+
+
 def remesh(points, triangles, comp0_vertices, mode, pieces=()):
     """Re-mesh ICT component 0 (skin) and the vertex sets ``pieces`` ((k,) ids each, decimated
     to 40 % of their vertices); other pieces keep their topology.
@@ -117,6 +125,23 @@ def remesh(points, triangles, comp0_vertices, mode, pieces=()):
     in0[comp0_vertices] = True
     t0 = triangles[in0[triangles[:, 0]]]
     rest_t = triangles[~in0[triangles[:, 0]]]
+    if mode == "200k":  # two levels of midpoint subdivision (16x the skin's triangles)
+        p1, t1, i1, w1 = remesh(points, triangles, comp0_vertices, "50k")
+        n1 = len(p1)
+        s1 = _sampling(i1, w1, len(points))
+        in1 = np.zeros(n1, dtype=bool)
+        in1[comp0_vertices] = True
+        in1[len(points):] = True  # the first level's midpoints are skin too
+        p2, t2, i2, w2 = remesh(p1, t1, np.flatnonzero(in1), "50k")
+        s2 = _sampling(i2, w2, n1) @ s1  # (n2, n0): composed linear maps
+        s2 = s2.tocsr()
+        width = int(np.diff(s2.indptr).max())
+        ids = np.zeros((len(p2), width), dtype=np.int64)
+        w = np.zeros((len(p2), width))
+        for r in range(len(p2)):
+            a, b = s2.indptr[r], s2.indptr[r + 1]
+            ids[r, :b - a], w[r, :b - a] = s2.indices[a:b], s2.data[a:b]
+        return p2, t2, ids, w
     if mode == "50k":  # midpoint subdivision: new vertices lie on B's surface exactly
         e = np.sort(np.concatenate([t0[:, [0, 1]], t0[:, [1, 2]], t0[:, [2, 0]]]), axis=1)
         ue, inv = np.unique(e, axis=0, return_inverse=True)
@@ -292,8 +317,24 @@ def piece_errors(d, ids, w, names, to_mm, gt_mm):
     return out
 
 
+def _transfer_options(items) -> dict:
+    """["dense_from=8", ...] -> TransferConfig keyword arguments of the fields' types."""
+    import dataclasses
+
+    types = {f.name: f.type for f in dataclasses.fields(TransferConfig)}
+    out = {}
+    for kv in items:
+        k, _, v = kv.partition("=")
+        k = k.strip().removeprefix("transfer.")
+        if k not in types:
+            raise SystemExit(f"--options: TransferConfig has no field {k!r}")
+        kind = {"int": int, "float": float, "bool": lambda x: x.lower() in ("1", "true")}
+        out[k] = kind.get(str(types[k]), str)(v)
+    return out
+
+
 def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
-        detected=False, blender=False):
+        detected=False, blender=False, options=None):
     """One target; ``blender``: the teeth and gums/tongue pieces decimated too (40 %) and the
     target given in metres, Z-up, turned 30° about its up axis (a Blender export)."""
     d = load_ict()
@@ -362,7 +403,8 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
     # as the pipeline does (correspondence.hold_markers = "authored"): ground-truth ids are held
     # through the fit, detected ones released after the first fit
     out = transfer_shapes(src, tgt, np.where(use, s_lm, -1), np.where(use, t_lm, -1), offs,
-                          CorrespondenceConfig(), TransferConfig(solver=solver),
+                          CorrespondenceConfig(),
+                          TransferConfig(solver=solver, **(options or {})),
                           hold_markers=np.full(len(use), not detected),
                           landmarks=(s_lm, t_lm))  # the lid contacts, as the pipeline does
     wall = time.perf_counter() - t0
@@ -497,7 +539,11 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--res", default="full,10k,50k")
+    ap.add_argument("--res", default="full,10k,50k",
+                    help="full, 10k, 3k (quadric-decimated skin), 50k, 200k (one or two levels "
+                         "of midpoint subdivision)")
+    ap.add_argument("--options", nargs="*", default=[],
+                    help="TransferConfig fields for the transfer (e.g. dense_from=8)")
     ap.add_argument("--baseline", type=int, default=6, help="shapes for the scratch baseline")
     ap.add_argument("--solver", default="auto")
     ap.add_argument("--per-shape", action="store_true", help="print every shape's row")
@@ -511,8 +557,9 @@ def main(argv=None):
                     help="also decimate the teeth and gums/tongue pieces and give the target "
                          "in metres, Z-up, turned 30 degrees (as a Blender re-mesh exports it)")
     args = ap.parse_args(argv)
-    results = [run(r, solver=args.solver, baseline=args.baseline, blender=args.blender)
-               for r in args.res.split(",")]
+    opts = _transfer_options(args.options)
+    results = [run(r, solver=args.solver, baseline=args.baseline, blender=args.blender,
+                   options=opts) for r in args.res.split(",")]
     if args.jitter:
         for r in results:
             j = run(r["res"], landmarks=jittered_landmarks(args.jitter), solver=args.solver,

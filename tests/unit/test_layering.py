@@ -1,6 +1,7 @@
 """The layering of DESIGN.md: pxr only in facedt_usd/usd/, OpenImageIO only in
 facedt_usd/review/, pyblish (an optional extra) only in facedt_usd/publish/, threadpoolctl
-only in the upper layer (api.py: one BLAS thread per run), the core (everything else) on
+only in the upper layer (api.py: one BLAS thread per run), fast-simplification only in
+transfer/dense.py, the core (everything else) on
 numpy/scipy/OpenCV and the standard library."""
 
 import ast
@@ -11,6 +12,8 @@ CORE_ALLOWED = {"numpy", "scipy", "cv2", "facedt_usd", "cholespy"}
 UPPER = {"api.py", "cli.py", "__main__.py", "batch.py", "farm.py"}  # may import every layer
 FARM = {"outline", "opencue"}  # OpenCue's libraries (the [farm] extra): only in farm.py
 RUN = {"threadpoolctl"}  # the run's one BLAS thread (api._run): the upper layer only
+# the quadric decimation of a dense target's skin (arrays in, arrays out): its one module
+DECIMATE = {"fast_simplification": "transfer/dense.py"}
 
 
 def _imports(path: Path):
@@ -42,6 +45,8 @@ def test_third_party_imports_respect_the_layers():
             if mod in FARM and str(rel) == "farm.py":
                 continue
             if mod in RUN and str(rel) in UPPER:
+                continue
+            if DECIMATE.get(mod) == rel.as_posix():
                 continue
             if mod in CORE_ALLOWED:
                 continue
