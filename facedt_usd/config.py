@@ -336,14 +336,16 @@ class TransferConfig:
         visible skin only). It then moves with the lid instead of dragging it (MakeHuman's
         blink closes 0.76 of its rig's instead of 0.74, ICT's eyes 1.5× larger 0.97-0.99
         instead of 0.92-0.94; 0.1 and 0.3 traded one for the other; docs/transfer.md).
-    dense_from, dense_to : float; dense_min_vertices : int
+    dense_from, dense_to : float; dense_min_vertices, dense_relax : int
         A target skin of more than ``dense_from`` × the source skin's vertices (and more than
         ``dense_min_vertices``) is solved on a decimated copy of about ``dense_to`` × the source
         skin's vertices and the result carried to every vertex (facedt_usd/transfer/dense.py:
         a source shape has no motion finer than the source's skin; on the dense mesh the lid
         band rows crumpled the lids, MakeHuman subdivided to 545k triangles closed its blink
         0.62 of its rig's, on the copy 0.80 / 0.73; a 542k-vertex head's transfer 23 -> 13 s).
-        8, 2 and 50,000; ``dense_from = 0``: every target solved at its own resolution.
+        8, 2 and 50,000; ``dense_from = 0``: every target solved at its own resolution. The
+        copy's vertices are relaxed ``dense_relax`` (5) times along the fine surface: the
+        collapses leave slivers where the skin is flat, and the solve crumpled the lids on them.
     contact_absolute, contact_absolute_from, contact_absolute_full : float
         Where a target eye opens much more than the source's (the median gap ratio ``α`` of
         its margin pairs beyond ``from``×), each margin point also follows the source's
@@ -441,6 +443,7 @@ class TransferConfig:
     dense_from: float = 8.0
     dense_to: float = 2.0
     dense_min_vertices: int = 50000
+    dense_relax: int = 5
 
     def __post_init__(self):
         if not 1.0 <= self.contact_absolute_from <= self.contact_absolute_full:
@@ -458,9 +461,10 @@ class TransferConfig:
             "check_fold_ratio", "check_fold_slack", "check_dense_band",
             "seal_weight", "seal_band", "seal_opening",
             "seal_residual", "dense_from"))
-        if self.dense_to <= 0 or self.dense_min_vertices < 0:
-            raise UsageError("transfer.dense_to must be > 0 and transfer.dense_min_vertices >= 0, "
-                             f"got {self.dense_to} and {self.dense_min_vertices}")
+        if self.dense_to <= 0 or self.dense_min_vertices < 0 or self.dense_relax < 0:
+            raise UsageError("transfer.dense_to must be > 0, transfer.dense_min_vertices and "
+                             f"dense_relax >= 0, got {self.dense_to}, "
+                             f"{self.dense_min_vertices} and {self.dense_relax}")
         if self.seal_mode not in ("rest", "source"):
             raise UsageError(f"transfer.seal_mode must be rest or source, got "
                              f"{self.seal_mode!r}")

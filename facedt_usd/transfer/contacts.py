@@ -599,7 +599,8 @@ def closure_checks(source: dict, target: dict, source_offsets: np.ndarray,
         dense = _band_density(s, t) if name != "lips" else 0.0
         hint = ("" if dense <= dense_band else
                 f"; the target's lid band holds {dense:.0f}x the source's vertices: on a mesh "
-                "this dense the band rows crumple the lid, try transfer.contact_band_weight=0 "
+                "this dense the band rows crumple the lid, try transfer.dense_from=4 (the skin "
+                "solved on a decimated copy) or transfer.contact_band_weight=0 "
                 "(docs/transfer.md, dense targets)")
         for i in range(c):
             cl = None if np.isnan(ft[i]) else round(float(ft[i]), 4)

@@ -175,6 +175,43 @@ def _decimate(skin: FaceMesh, count: int, weld: float):
     return pts[used], remap[tris], rep
 
 
+def _relax(cp: np.ndarray, ct: np.ndarray, skin: FaceMesh, rounds: int,
+           step: float = 0.5) -> np.ndarray:
+    """(m, 3) the copy's vertices moved ``rounds`` times half way to their neighbours' mean
+    along the surface (the normal part of the move dropped) and put back on the fine skin
+    (its closest point facing the same way): the collapses leave slivers and fans where the
+    fine skin is flat (a subdivided head is flat within each of its first triangles), and a
+    solve on those crumpled the lids; open-border vertices stay."""
+    from facedt_usd.geometry import closest_points_on_mesh, vertex_normals
+
+    if rounds <= 0:
+        return cp
+    n = len(cp)
+    e = np.concatenate([ct[:, [0, 1]], ct[:, [1, 2]], ct[:, [2, 0]]])
+    adj = sp.csr_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                        shape=(n, n))
+    adj.data[:] = 1.0
+    deg = np.asarray(adj.sum(axis=1)).ravel()
+    und = np.sort(e, axis=1)
+    u, cnt = np.unique(und, axis=0, return_counts=True)
+    fixed = np.zeros(n, dtype=bool)
+    fixed[u[cnt == 1].ravel()] = True
+    ftri = skin.triangles
+    tn = triangle_normals(skin.points, ftri)
+    tree = cKDTree(skin.points[ftri].mean(axis=1))
+    p = cp.copy()
+    for _ in range(rounds):
+        nrm = vertex_normals(p, ct)
+        d = (adj @ p) / np.maximum(deg, 1)[:, None] - p
+        d -= (d * nrm).sum(1, keepdims=True) * nrm
+        q = p + step * d
+        q[fixed] = p[fixed]
+        on, tri, _ = closest_points_on_mesh(q, nrm, skin.points, ftri, tn, np.inf, 0.5, tree)
+        ok = (tri >= 0) & ~fixed
+        p[ok] = on[ok]
+    return p
+
+
 def _nearest_among(points, rows, rep, cand_of, cp, ct, best_d, best_t, best_p):
     """For ``points[rows]``, the closest point on the triangles of ``cand_of[rep[rows]]`` (a
     csr row of candidate triangles per coarse vertex), written into best_d / best_t / best_p
@@ -235,7 +272,8 @@ def coarse_target(target: FaceMesh, markers: np.ndarray, source_skin_vertices: i
     """The coarse face of a dense target, or None when its skin is not dense (module
     docstring). target : FaceMesh (canonical); markers : (k,) its landmark ids (they tell the
     skin, as in the transfer); source_skin_vertices : the source skin's vertex count; tcfg :
-    TransferConfig (``dense_from``, ``dense_to``, ``dense_min_vertices``, ``weld_tolerance``).
+    TransferConfig (``dense_from``, ``dense_to``, ``dense_min_vertices``, ``dense_relax``,
+    ``weld_tolerance``).
     """
     if tcfg.dense_from <= 0:
         return None
@@ -246,6 +284,7 @@ def coarse_target(target: FaceMesh, markers: np.ndarray, source_skin_vertices: i
         return None
     count = int(max(tcfg.dense_to * source_skin_vertices, 1000))
     cp, ct, rep = _decimate(skin, count, tcfg.weld_tolerance)
+    cp = _relax(cp, ct, skin, tcfg.dense_relax)
     nc = len(cp)
     piece_fine = (np.concatenate(pieces.others) if pieces.others
                   else np.zeros(0, dtype=np.int64)).astype(np.int64)

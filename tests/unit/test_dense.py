@@ -74,6 +74,10 @@ def test_the_copy_carries_an_affine_motion_exactly_and_is_the_same_every_run():
     np.testing.assert_array_equal(one.mesh.points, two.mesh.points)
     np.testing.assert_array_equal(one.mesh.triangles, two.mesh.triangles)
     assert (one.carry != two.carry).nnz == 0
+    # the copy's relaxed vertices lie on the fine skin (the grid's height field, to its facets)
+    cpts = one.mesh.points[:one.skin_vertices]
+    h = 0.3 * np.exp(-1.5 * (cpts[:, 0] ** 2 + cpts[:, 1] ** 2))
+    assert np.abs(cpts[:, 2] - h).max() < 2e-3
     a = np.array([[0.1, 0.02, -0.03], [0.0, 0.05, 0.01], [0.02, 0.0, 0.04]])
     coarse = (one.mesh.points @ a + [0.01, -0.02, 0.03])[None]
     fine = one.fine_offsets(coarse)[0]
