@@ -182,7 +182,7 @@ def _relax(cp: np.ndarray, ct: np.ndarray, skin: FaceMesh, rounds: int,
     (its closest point facing the same way): the collapses leave slivers and fans where the
     fine skin is flat (a subdivided head is flat within each of its first triangles), and a
     solve on those crumpled the lids; open-border vertices stay."""
-    from facedt_usd.geometry import closest_points_on_mesh, vertex_normals
+    from facedt_usd.geometry import centroid_radii, closest_points_on_mesh, vertex_normals
 
     if rounds <= 0:
         return cp
@@ -199,6 +199,7 @@ def _relax(cp: np.ndarray, ct: np.ndarray, skin: FaceMesh, rounds: int,
     ftri = skin.triangles
     tn = triangle_normals(skin.points, ftri)
     tree = cKDTree(skin.points[ftri].mean(axis=1))
+    radii = centroid_radii(skin.points, ftri, tree.data)  # prunes the candidates of each round
     p = cp.copy()
     for _ in range(rounds):
         nrm = vertex_normals(p, ct)
@@ -206,7 +207,8 @@ def _relax(cp: np.ndarray, ct: np.ndarray, skin: FaceMesh, rounds: int,
         d -= (d * nrm).sum(1, keepdims=True) * nrm
         q = p + step * d
         q[fixed] = p[fixed]
-        on, tri, _ = closest_points_on_mesh(q, nrm, skin.points, ftri, tn, np.inf, 0.5, tree)
+        on, tri, _ = closest_points_on_mesh(q, nrm, skin.points, ftri, tn, np.inf, 0.5, tree,
+                                            radii)
         ok = (tri >= 0) & ~fixed
         p[ok] = on[ok]
     return p
