@@ -210,8 +210,27 @@ def _relax(cp: np.ndarray, ct: np.ndarray, skin: FaceMesh, rounds: int,
         on, tri, _ = closest_points_on_mesh(q, nrm, skin.points, ftri, tn, np.inf, 0.5, tree,
                                             radii)
         ok = (tri >= 0) & ~fixed
-        p[ok] = on[ok]
+        new = p.copy()
+        new[ok] = on[ok]
+        p = _keep_shape(p, new, ct)
     return p
+
+
+def _keep_shape(old: np.ndarray, new: np.ndarray, ct: np.ndarray) -> np.ndarray:
+    """``new`` (m, 3) with the corners of every triangle that a move turned over or shrank
+    below a tenth of its area put back where they were in ``old`` (until none does)."""
+    a0 = triangle_normals(old, ct, normalize=False)
+    area0 = np.linalg.norm(a0, axis=1)
+    p = new.copy()
+    for _ in range(20):
+        a1 = triangle_normals(p, ct, normalize=False)
+        bad = ((a1 * a0).sum(1) <= 0.1 * area0 * area0) | (np.linalg.norm(a1, axis=1)
+                                                             < 0.1 * area0)
+        if not bad.any():
+            return p
+        back = np.unique(ct[bad])
+        p[back] = old[back]
+    return old
 
 
 def _nearest_among(points, rows, rep, cand_of, cp, ct, best_d, best_t, best_p):
