@@ -129,3 +129,17 @@ def test_dense_settings_are_checked():
         TransferConfig(dense_to=0.0)
     with pytest.raises(UsageError, match="dense_from"):
         TransferConfig(dense_from=-1.0)
+
+
+def test_a_relaxation_move_that_would_turn_a_triangle_over_is_undone():
+    from facedt_usd.transfer.dense import _keep_shape
+
+    old = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]])
+    tris = np.array([[0, 1, 2], [1, 3, 2]])
+    fine = old + [[0.05, 0.02, 0], [0, 0, 0], [0, 0, 0], [-0.05, 0, 0]]
+    np.testing.assert_array_equal(_keep_shape(old, fine, tris), fine)
+    flip = fine.copy()
+    flip[3] = [0.2, 0.2, 0.0]  # past the shared edge: the second triangle turns over
+    kept = _keep_shape(old, flip, tris)
+    np.testing.assert_array_equal(kept[[1, 2, 3]], old[[1, 2, 3]])
+    np.testing.assert_array_equal(kept[0], flip[0])  # the other triangle's own move stays
