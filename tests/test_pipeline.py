@@ -59,14 +59,15 @@ def write_mesh(stage, path, pts, counts, idx, landmarks=None):
 SHAPES = {"bulgeL": (0.4, 0.2, 0.8), "bulgeR": (-0.4, 0.2, 0.8), "chin": (0.0, -0.7, 0.6)}
 
 
-def make_shot(folder: Path, target_same_as_source: bool = False, z_up_target=False) -> Path:
+def make_shot(folder: Path, target_same_as_source: bool = False, z_up_target=False,
+              target_res=(37, 23)) -> Path:
     """A source ellipsoid with 3 sparse shapes (one with an inbetween) and a target of another
     tessellation and scale; landmark ids authored on both."""
     src_pts, src_c, src_i = ellipsoid(28, 20)
     if target_same_as_source:
         tgt_pts, tgt_c, tgt_i = src_pts.copy(), src_c, src_i
     else:
-        tgt_pts, tgt_c, tgt_i = ellipsoid(37, 23, radii=(1.1, 1.25, 0.95))
+        tgt_pts, tgt_c, tgt_i = ellipsoid(*target_res, radii=(1.1, 1.25, 0.95))
     stage = Usd.Stage.CreateNew(str(folder / "shot.usda"))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, 0.01)
@@ -159,6 +160,29 @@ def test_face_onto_itself_returns_its_own_shapes(tmp_path):
         want = bump(src_pts, c, 0.15)
         err = np.abs(got[name][0] - want).max()
         assert err < 1e-6 * size, (name, err)  # offsets are stored as float32
+
+
+def test_a_dense_target_is_solved_on_a_copy_through_the_whole_pipeline(tmp_path):
+    # 6,000 target vertices against the source's 560: the skin is solved on a decimated copy
+    # (transfer/dense.py) and the authored shapes are the carried result
+    shot = make_shot(tmp_path, target_res=(100, 60))
+    report = api.process(str(shot), str(tmp_path / "out"),
+                         options={"transfer.dense_min_vertices": 0})
+    assert report.exit_code == 0
+    skin = report.targets["/World/Tgt/Face"]["pieces"][0]
+    assert skin["coarse_solve"]["fine_vertices"] > 5800  # the welded skin (the poles are one)
+    assert skin["coarse_solve"]["coarse_vertices"] <= 1200
+    shapes = read_offsets(report.path("wrapper"), "/World/Tgt/Face")
+    stage = Usd.Stage.Open(report.path("wrapper"))
+    pts = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath("/World/Tgt/Face")).GetPointsAttr().Get())
+    for name, (cx, cy, _) in SHAPES.items():
+        off, _ = shapes[name]
+        mag = np.linalg.norm(off, axis=1)
+        assert mag.max() > 0.02 and (mag == 0).sum() > 1000  # a bump: most of the face still
+        peak = pts[np.argmax(mag)]
+        assert (np.sign(peak[0]) == np.sign(cx) or cx == 0) and np.sign(peak[1]) == np.sign(cy)
+    assert report.outputs["verify"]["/World/Tgt/Face"]["max_error"] < 1e-4
+    assert (tmp_path / "out" / "review" / "index.html").exists()
 
 
 def test_outputs_are_byte_identical_on_rerun(tmp_path):

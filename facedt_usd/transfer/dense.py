@@ -304,6 +304,8 @@ def coarse_target(target: FaceMesh, markers: np.ndarray, source_skin_vertices: i
     if n_skin <= max(tcfg.dense_min_vertices, tcfg.dense_from * source_skin_vertices):
         return None
     count = int(max(tcfg.dense_to * source_skin_vertices, 1000))
+    if count > 0.5 * n_skin:  # a copy not much smaller than the skin saves nothing
+        return None
     cp, ct, rep = _decimate(skin, count, tcfg.weld_tolerance)
     cp = _relax(cp, ct, skin, tcfg.dense_relax)
     nc = len(cp)
