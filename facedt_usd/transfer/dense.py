@@ -306,7 +306,12 @@ def coarse_target(target: FaceMesh, markers: np.ndarray, source_skin_vertices: i
     count = int(max(tcfg.dense_to * source_skin_vertices, 1000))
     if count > 0.5 * n_skin:  # a copy not much smaller than the skin saves nothing
         return None
-    cp, ct, rep = _decimate(skin, count, tcfg.weld_tolerance)
+    try:
+        cp, ct, rep = _decimate(skin, count, tcfg.weld_tolerance)
+    except (ValueError, RuntimeError, MemoryError) as exc:  # the full solve is always there
+        log.warning("%s: the skin (%d vertices) could not be decimated (%s); it is solved at "
+                    "its own resolution", target.name, n_skin, exc)
+        return None
     cp = _relax(cp, ct, skin, tcfg.dense_relax)
     nc = len(cp)
     piece_fine = (np.concatenate(pieces.others) if pieces.others

@@ -143,3 +143,16 @@ def test_a_relaxation_move_that_would_turn_a_triangle_over_is_undone():
     kept = _keep_shape(old, flip, tris)
     np.testing.assert_array_equal(kept[[1, 2, 3]], old[[1, 2, 3]])
     np.testing.assert_array_equal(kept[0], flip[0])  # the other triangle's own move stays
+
+
+def test_a_skin_that_cannot_be_decimated_is_solved_at_its_own_resolution(monkeypatch, caplog):
+    import facedt_usd.transfer.dense as dense
+
+    def broken(*a, **k):
+        raise RuntimeError("no collapse possible")
+
+    monkeypatch.setattr(dense, "_decimate", broken)
+    _, ss, tgt, ts = _pair()
+    with caplog.at_level("WARNING"):
+        assert coarse_target(tgt, markers(tgt, ts[1]), ss[1], TransferConfig(**DENSE)) is None
+    assert "solved at its own resolution" in caplog.text
