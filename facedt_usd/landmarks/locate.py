@@ -42,7 +42,7 @@ from facedt_usd.landmarks.facing import ViewCheck, check_view, outward_triangles
 from facedt_usd.landmarks.ibug import N_LANDMARKS
 from facedt_usd.landmarks.ibug import mask as subset_mask
 from facedt_usd.landmarks.ids import LandmarkIds
-from facedt_usd.landmarks.proxy import bounds, box_mask, window_triangles
+from facedt_usd.landmarks.proxy import bounds, box_mask, triangle_boxes, window_triangles
 from facedt_usd.landmarks.refine import lift_to_vertices, occluding_edge_snap, ring_search
 from facedt_usd.landmarks.seeds import SEED_LANDMARK, Seeds, seed_error, seed_view
 from facedt_usd.mesh import triangle_normals
@@ -299,8 +299,41 @@ def _authored(mesh, pts, override_ids, draw, used_subset) -> LandmarkResult:
         kind=np.where(ok, "authored", "unused").astype("<U9"))
 
 
+def _skin_raster(view_pts, oriented, vmask, raster, drawn_index, render_config) -> Raster:
+    """The skin alone in the detection render's frame: what the correction's visibility reads
+    (depth and coverage; no shading).
+
+    Where the detection render shows a skin triangle, that triangle is also the front-most of
+    the skin (the skin is part of what was drawn), so only the pixels showing another piece
+    (eyeballs, teeth, lashes) are rendered anew, with the skin triangles that can cover them:
+    the same depths and coverage as a render of the whole skin, at a fraction of its cost.
+    ``drawn_index`` (D,): the mesh triangle of each drawn row (None: every triangle, in order);
+    a skin that was not all drawn is rendered whole.
+    """
+    drawn_skin = vmask if drawn_index is None else vmask[drawn_index]
+    if drawn_index is not None and int(drawn_skin.sum()) != int(vmask.sum()):
+        return render(view_pts, oriented[vmask], resolution=render_config.resolution,
+                      margin=render_config.margin, bounds=_raster_bounds(raster), shade=False)
+    fid = raster.face_id
+    covered = fid >= 0
+    other = np.zeros_like(covered)
+    other[covered] = ~drawn_skin[fid[covered]]
+    depth = np.where(covered & ~other, raster.depth, 0.0).astype(raster.depth.dtype)
+    face = np.where(covered & ~other, 0, -1).astype(fid.dtype)
+    if other.any():
+        skin_tris = oriented[vmask]
+        sel = window_triangles(triangle_boxes(raster.project(view_pts), skin_tris, fid.shape),
+                               other)[0]
+        behind = window_render(view_pts, skin_tris, raster, other, sel)
+        hit = behind.face_id >= 0
+        depth[hit] = behind.depth[hit]
+        face[hit] = 0
+    return Raster(face_id=face, bary=raster.bary, depth=depth, normal=raster.normal,
+                  image=raster.image, scale=raster.scale, offset=raster.offset)
+
+
 def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
-               oriented, eye_seeds=None, dense=None):
+               oriented, eye_seeds=None, dense=None, drawn_index=None):
     """Detected pixels -> vertex ids: ring search, lift, eye/mouth correction, onto the skin.
 
     view_pts : (n, 3) points in the view; raster : its render of ``tris`` (t, 3); detected
@@ -309,6 +342,8 @@ def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vm
     eye_seeds : {"eye_right" / "eye_left": (2,) seed pixel, "loose": names of eye seeds whose
     position snapped farther than ``landmarks.seed_eye_max_offset``}, optional
     (:func:`_recentre_eyes`).
+    drawn_index : (D,) the mesh triangle of each drawn row, or None (every triangle, in
+    order): which pixels of ``raster`` show the skin (:func:`_skin_raster`).
     dense : a :class:`dense.Drawing` when ``raster`` is its copy's render: the ring search,
     the lift and the lip-edge rule then read the full mesh rendered in windows round the
     detected points, the correction renders the skin and finds its loops in windows round
@@ -340,11 +375,8 @@ def _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vm
     if config.correct_eyes_mouth:
         near = None
         if dense is None:
-            vis_raster = render(view_pts, oriented[vmask],
-                                resolution=render_config.resolution,
-                                margin=render_config.margin,
-                                bounds=_raster_bounds(raster), shade=False)
-            vis = vertex_visibility(vis_raster, view_pts)
+            vis = vertex_visibility(_skin_raster(view_pts, oriented, vmask, raster,
+                                                 drawn_index, render_config), view_pts)
         else:
             vis, near = windows.visibility(oriented, vmask, local)
         corr = correct_eyes_mouth(mesh, view_pts, local, visible=vis, detected=detected,
@@ -801,7 +833,8 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
         vmask = _skin_triangles(mesh, normals if same else None)
     eye_seeds = None if seeds is None else _eye_seed_pixels(seeds, pts, raster, rot, config)
     lifted = _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
-                        oriented, eye_seeds, dense)
+                        oriented, eye_seeds, dense,
+                        None if triangle_mask is None else np.flatnonzero(triangle_mask))
     recentred = lifted.pop("recentred")
     ids = lifted["vertex_ids"]
     kind = np.where(lifted["corrected"], "corrected", "detected").astype("<U9")

@@ -246,3 +246,35 @@ def test_too_few_landmarks_on_the_mesh_follows_min_found_fraction():
     res = locate_landmarks(mesh, mesh.points, Outside(),
                            LandmarkConfig(min_found_fraction=0.3, **plain), RC)
     assert 0.3 * 46 <= res.used.sum() < 0.6 * 46 and len(res.not_found) == 34
+
+
+def test_the_skin_raster_is_a_render_of_the_skin_alone():
+    # a skin with a ball in front of it and one behind: where the detection render shows the
+    # ball, the correction's visibility must see the skin behind it, as a skin-only render does
+    from facedt_usd.landmarks.correct import vertex_visibility
+    from facedt_usd.landmarks.locate import _raster_bounds, _skin_raster
+    from facedt_usd.raster import render
+    from tests.unit.test_pieces import grid, octa_sphere
+
+    g, gt = grid(41)
+    e, et = octa_sphere(3)
+    parts = [(g, gt), (0.25 * e + [0.3, 0.2, 0.8], et), (0.2 * e + [-0.4, -0.3, -0.5], et)]
+    pts = np.vstack([p for p, _ in parts])
+    offs = np.cumsum([0] + [len(p) for p, _ in parts])
+    tris = np.vstack([t + o for (_, t), o in zip(parts, offs)])
+    skin = np.zeros(len(tris), dtype=bool)
+    skin[:len(gt)] = True
+    rc = RenderConfig()
+    drawn = render(pts, tris, resolution=rc.resolution, margin=rc.margin)
+    got = _skin_raster(pts, tris, skin, drawn, None, rc)
+    want = render(pts, tris[skin], resolution=rc.resolution, margin=rc.margin,
+                  bounds=_raster_bounds(drawn), shade=False)
+    np.testing.assert_array_equal(got.face_id >= 0, want.face_id >= 0)
+    np.testing.assert_array_equal(np.where(want.face_id >= 0, got.depth, 0),
+                                  np.where(want.face_id >= 0, want.depth, 0))
+    np.testing.assert_array_equal(vertex_visibility(got, pts), vertex_visibility(want, pts))
+    # the ball in front hides skin vertices in the detection render, not in the skin's
+    assert (vertex_visibility(got, pts)[:len(g)] & ~vertex_visibility(drawn, pts)[:len(g)]).any()
+    # a skin not all drawn is rendered whole
+    part = _skin_raster(pts, tris, skin, drawn, np.arange(10, len(tris)), rc)
+    np.testing.assert_array_equal(part.face_id >= 0, want.face_id >= 0)
