@@ -286,7 +286,7 @@ def _soft_markers(fac, base, free, sm, b_base, x_fixed, tpts, ttri, tnormals, tt
     displacement of every marker (k,).
     """
     m_mf = base[sm][:, free]  # (k, nf) sparse: its products stay sparse x dense
-    g = fac.solve(m_mf.T.toarray())  # (nf, k)
+    g = fac.solve(m_mf.T.toarray(order="C"))  # (nf, k), laid out as the solver reads it
     s_mat = base[sm][:, sm].toarray() - m_mf @ g
     s_mat = 0.5 * (s_mat + s_mat.T)
     y_f = fac.solve(np.ascontiguousarray(b_base[free]))
