@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 
 from facedt_usd.geometry import barycentric, triangle_normals
 from facedt_usd.mesh import FaceMesh, put_rows
-from facedt_usd.transfer.pieces import split_pieces
+from facedt_usd.transfer.pieces import split_pieces, weld_representatives
 
 __all__ = ["CoarseTarget", "coarse_target"]
 
@@ -110,10 +110,9 @@ class CoarseTarget:
         pieces = []
         for entry in out.pieces:
             e = dict(entry)
-            for key in ("piece",):
-                name = str(e.get(key, ""))
-                if name.startswith("component@"):
-                    e[key] = f"component@{int(to_fine[int(name.split('@', 1)[1])])}"
+            name = str(e.get("piece", ""))
+            if name.startswith("component@"):  # a piece is named by its first vertex: the fine one
+                e["piece"] = f"component@{int(to_fine[int(name.split('@', 1)[1])])}"
             if e.get("piece") == "skin":
                 e["target_vertices"] = int(len(self.skin_rows))
                 e["coarse_solve"] = info
@@ -150,19 +149,8 @@ def _decimate(skin: FaceMesh, count: int, weld: float):
     pts = np.asarray(pts, dtype=np.float64)
     tris = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
     rep = np.asarray(rep, dtype=np.int64)
-    merge = np.arange(len(pts))
-    pairs = cKDTree(pts).query_pairs(weld * skin.face_size, output_type="ndarray")
-    if len(pairs):
-        from scipy.sparse.csgraph import connected_components
-
-        g = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
-                          shape=(len(pts),) * 2)
-        _, lab = connected_components(g, directed=False)
-        first = np.full(lab.max() + 1, len(pts))
-        np.minimum.at(first, lab, np.arange(len(pts)))
-        merge = first[lab]
-        tris = merge[tris]
-    tris = _proper(tris)
+    merge = weld_representatives(pts, weld * skin.face_size)
+    tris = _proper(merge[tris])
     area = np.linalg.norm(triangle_normals(pts, tris, normalize=False), axis=1)
     tris = np.unique(tris[area > 0], axis=0)
     used = np.unique(tris)
@@ -186,16 +174,11 @@ def _relax(cp: np.ndarray, ct: np.ndarray, skin: FaceMesh, rounds: int,
 
     if rounds <= 0:
         return cp
-    n = len(cp)
-    e = np.concatenate([ct[:, [0, 1]], ct[:, [1, 2]], ct[:, [2, 0]]])
-    adj = sp.csr_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-                        shape=(n, n))
-    adj.data[:] = 1.0
+    copy = FaceMesh.from_triangles(cp, ct)
+    adj = copy.adjacency
     deg = np.asarray(adj.sum(axis=1)).ravel()
-    und = np.sort(e, axis=1)
-    u, cnt = np.unique(und, axis=0, return_counts=True)
-    fixed = np.zeros(n, dtype=bool)
-    fixed[u[cnt == 1].ravel()] = True
+    fixed = np.zeros(len(cp), dtype=bool)
+    fixed[copy.boundary_edges.ravel()] = True
     ftri = skin.triangles
     tn = triangle_normals(skin.points, ftri)
     tree = cKDTree(skin.points[ftri].mean(axis=1))

@@ -86,6 +86,23 @@ class Pieces:
     others: list = field(default_factory=list)
 
 
+def weld_representatives(points: np.ndarray, tol: float) -> np.ndarray:
+    """(n,) int64: for every point (n, 3), the lowest id of the points joined to it by chains
+    of pairs closer than ``tol`` (itself when none is)."""
+    n = len(points)
+    pairs = cKDTree(points).query_pairs(tol, output_type="ndarray")
+    if not len(pairs):
+        return np.arange(n)
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    g = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, lab = connected_components(g, directed=False)
+    first = np.full(lab.max() + 1, n)
+    np.minimum.at(first, lab, np.arange(n))
+    return first[lab]
+
+
 def split_pieces(mesh: FaceMesh, markers: np.ndarray, weld: float = 1e-6) -> Pieces:
     """Split ``mesh`` into its skin (the components carrying the markers) and other pieces.
 
@@ -105,19 +122,8 @@ def split_pieces(mesh: FaceMesh, markers: np.ndarray, weld: float = 1e-6) -> Pie
     if not skin_c.any():
         skin_c[np.argmax(counts)] = True
     # weld duplicates: each used vertex -> lowest-id vertex at the same position
-    tol = weld * mesh.face_size
-    rep = np.arange(mesh.n_points)
-    pairs = cKDTree(mesh.points).query_pairs(tol, output_type="ndarray")
-    if len(pairs):
-        import scipy.sparse as sp
-        from scipy.sparse.csgraph import connected_components
-
-        g = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
-                          shape=(mesh.n_points,) * 2)
-        _, lab = connected_components(g, directed=False)
-        first = np.full(lab.max() + 1, mesh.n_points)
-        np.minimum.at(first, lab, np.arange(mesh.n_points))
-        rep = first[lab]
+    rep = weld_representatives(mesh.points, weld * mesh.face_size)
+    if (rep != np.arange(mesh.n_points)).any():
         # components welded to the skin join it
         changed = True
         while changed:

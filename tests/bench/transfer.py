@@ -15,6 +15,7 @@ gt_ids) -> ids``); the default maps ICT's ground-truth landmark ids to the neare
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import resource
 import sys
@@ -27,7 +28,7 @@ from scipy.spatial import cKDTree
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from facedt_usd.config import CorrespondenceConfig, LandmarkConfig, TransferConfig  # noqa: E402
+from facedt_usd.config import Config, CorrespondenceConfig, LandmarkConfig  # noqa: E402
 from facedt_usd.frame import canonical_frame, frontal_turn  # noqa: E402
 from facedt_usd.mesh import FaceMesh  # noqa: E402
 from facedt_usd.transfer import (  # noqa: E402
@@ -318,18 +319,13 @@ def piece_errors(d, ids, w, names, to_mm, gt_mm):
 
 
 def _transfer_options(items) -> dict:
-    """["dense_from=8", ...] -> TransferConfig keyword arguments of the fields' types."""
-    import dataclasses
-
-    types = {f.name: f.type for f in dataclasses.fields(TransferConfig)}
+    """["dense_from=8", ...] -> {"transfer.dense_from": "8", ...} for ``Config.from_dict``
+    (which checks and types them as ``--set`` does)."""
     out = {}
     for kv in items:
         k, _, v = kv.partition("=")
-        k = k.strip().removeprefix("transfer.")
-        if k not in types:
-            raise SystemExit(f"--options: TransferConfig has no field {k!r}")
-        kind = {"int": int, "float": float, "bool": lambda x: x.lower() in ("1", "true")}
-        out[k] = kind.get(str(types[k]), str)(v)
+        k = k.strip()
+        out[k if k.startswith("transfer.") else f"transfer.{k}"] = v.strip()
     return out
 
 
@@ -404,7 +400,7 @@ def run(res, landmarks=gt_landmarks, solver="auto", baseline=6, seeds=(1, 2),
     # through the fit, detected ones released after the first fit
     out = transfer_shapes(src, tgt, np.where(use, s_lm, -1), np.where(use, t_lm, -1), offs,
                           CorrespondenceConfig(),
-                          TransferConfig(solver=solver, **(options or {})),
+                          dataclasses.replace(Config.from_dict(options).transfer, solver=solver),
                           hold_markers=np.full(len(use), not detected),
                           landmarks=(s_lm, t_lm))  # the lid contacts, as the pipeline does
     wall = time.perf_counter() - t0
@@ -543,7 +539,7 @@ def main(argv=None):
                     help="full, 10k, 3k (quadric-decimated skin), 50k, 200k (one or two levels "
                          "of midpoint subdivision)")
     ap.add_argument("--options", nargs="*", default=[],
-                    help="TransferConfig fields for the transfer (e.g. dense_from=8)")
+                    help="transfer settings, as --set takes them (e.g. dense_from=8)")
     ap.add_argument("--baseline", type=int, default=6, help="shapes for the scratch baseline")
     ap.add_argument("--solver", default="auto")
     ap.add_argument("--per-shape", action="store_true", help="print every shape's row")
