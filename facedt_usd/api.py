@@ -44,13 +44,14 @@ import tempfile
 import time
 from contextlib import ExitStack, nullcontext
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 import facedt_usd.usd  # noqa: F401  (registers the USD schema before any stage is opened)
 from facedt_usd import __version__
-from facedt_usd.checks import raise_for
+from facedt_usd.checks import Problem, raise_for
 from facedt_usd.checks.job import JOB_RULES, RunInputs, face_seeds
 from facedt_usd.config import Config
 from facedt_usd.errors import (
@@ -453,6 +454,8 @@ def _run_body(command: str, stage, outdir: str | None, stages, *, source=None, t
         })
         if given_seeds:
             report.inputs["seeds"] = _plain_seeds(given_seeds)
+        if command in ("process", "validate"):
+            _existing_shapes(job, cfg, report)
         _strict_inputs(report, cfg)
         if out is not None:
             _make_folder(out)
@@ -489,6 +492,43 @@ def _run_body(command: str, stage, outdir: str | None, stages, *, source=None, t
         held.close()
         for tmp in scratch:
             tmp.cleanup()
+
+
+def _existing_shapes(job: Job, cfg: Config, report: Report) -> None:
+    """The ``existing-shapes`` check, before any work: a target mesh whose binding (or whose
+    skeleton's animation) already has names of the source's shapes is refused under
+    ``output.existing_shapes = error`` (AuthoringError, exit 9; every such mesh listed), else
+    the names it replaces or keeps are reported."""
+    names = {b.name for b in job.source.blend_shapes}
+    mode = cfg.output.existing_shapes
+    problems = []
+    for target in job.targets:
+        for mesh, have in target.existing_shapes:
+            clash = [n for n in have if n in names]
+            if not clash:
+                continue
+            listed = ", ".join(clash[:6]) + (f" and {len(clash) - 6} more" if len(clash) > 6
+                                             else "")
+            if mode == "error":
+                msg = (f"already has {len(clash)} blend shape(s) named as the source's "
+                       f"({listed}): pass --set output.existing_shapes=replace to author the "
+                       "transferred shapes in their place, or =keep to keep its own and "
+                       "transfer only the others, or give the target without its shapes")
+                problems.append(Problem("existing-shapes", "error", mesh, msg, AuthoringError))
+            elif mode == "replace":
+                problems.append(Problem(
+                    "existing-shapes", "info", mesh,
+                    f"its own shapes {listed} are replaced by the transferred ones "
+                    "(output.existing_shapes = replace; its BlendShape prims stay in its "
+                    "layer, unbound; its animation keeps those channels)"))
+            else:
+                problems.append(Problem(
+                    "existing-shapes", "info", mesh,
+                    f"keeps its own shapes {listed}; the source's of those names are not "
+                    "authored on it (output.existing_shapes = keep)"))
+    for p in problems:
+        report.add(p.severity, p.prim, p.message, p.rule)
+    raise_for(problems)
 
 
 def _plain_seeds(seeds: dict) -> dict:
@@ -583,15 +623,40 @@ def _process_stages(job: Job, ctx: RunContext, out: OutputFolder) -> None:
     # faces made of several prims: one result per part mesh, in its own local space
     results = [r for res, tgt in zip(results, job.targets)
                for r in (split_result(res, tgt) if tgt.parts else [res])]
+    results = _onto_existing_shapes(results, job, cfg, report)
     ctx.step("author", 0, 1, "")
     with held_layers(job.stage_path):  # the input parsed once for the author and the checks
         with report.timed("author"):
-            paths = _staged_layers(write_outputs, job, cfg, out, report, results)
+            paths = _staged_layers(partial(write_outputs,
+                                           existing_shapes=cfg.output.existing_shapes),
+                                   job, cfg, out, report, results)
         ctx.step("author", 1, 1, report.outputs["wrapper"])
         _check_layers(paths, results, faces, ctx, out)
     if cfg.output.review:
         with report.timed("review"):
             _write_reviews(faces, ctx, out, solved)  # the review draws the welded faces
+
+
+def _onto_existing_shapes(results: list, job: Job, cfg: Config, report: Report) -> list:
+    """``output.existing_shapes`` on the per-mesh results to author: under ``keep`` a mesh's
+    shapes named as one it already has are dropped (its own stay bound and are not checked as
+    ours); under either mode those shapes are marked in the report (``existing``: ``kept`` /
+    ``replaced``). The ``error`` mode refused such targets before any work."""
+    keep = cfg.output.existing_shapes == "keep"
+    have = {mesh: set(names) for t in job.targets for mesh, names in t.existing_shapes}
+    face_of = {p[0]: t.prim_path for t in job.targets for p in t.parts}
+    out = []
+    for r in results:
+        names = have.get(r.prim_path, set())
+        hit = [s.name for s in r.shapes if s.name in names]
+        entry = report.targets.get(face_of.get(r.prim_path, r.prim_path), {}).get("shapes", {})
+        for n in hit:
+            if n in entry:
+                entry[n]["existing"] = "kept" if keep else "replaced"
+        if keep and hit:
+            r = replace(r, shapes=tuple(s for s in r.shapes if s.name not in names))
+        out.append(r)
+    return out
 
 
 def _welded(job: Job) -> tuple[Job, list]:

@@ -14,8 +14,10 @@ from facedt_usd.errors import UsageError
 
 __all__ = [
     "RenderConfig", "LandmarkConfig", "CorrespondenceConfig", "TransferConfig",
-    "OutputConfig", "Config",
+    "OutputConfig", "Config", "EXISTING_SHAPES",
 ]
+
+EXISTING_SHAPES = ("error", "replace", "keep")  # OutputConfig.existing_shapes
 
 
 def _non_negative(section: str, options, keys) -> None:
@@ -512,6 +514,13 @@ class OutputConfig:
         absolute path: a publish may move the output folder alone), ``"identifier"`` (the input
         as given, e.g. an asset-resolver identifier; it must resolve from the output folder).
         See docs/publish.md.
+    existing_shapes : str
+        What to do when a target mesh already has blend shapes (bound, or channels its
+        animation drives) named as the source's: ``"error"`` (default: refused before any work,
+        exit 9), ``"replace"`` (the transferred shapes take those names in the binding; the
+        target's own BlendShape prims stay in its layer, unbound, and its animation keeps its
+        channels), ``"keep"`` (the target's own shapes of those names stay bound; only the
+        others are authored). See docs/usd.md "Targets that already have shapes".
     """
 
     review: bool = True
@@ -522,6 +531,7 @@ class OutputConfig:
     verify: bool = True
     verify_tolerance: float = 1e-5
     input_path: str = "relative"
+    existing_shapes: str = "error"
 
 
 @dataclass(frozen=True)
@@ -608,6 +618,9 @@ class Config:
         if self.output.input_path not in ("relative", "absolute", "identifier"):
             raise UsageError("output.input_path must be relative, absolute or identifier, got "
                              f"{self.output.input_path!r}")
+        if self.output.existing_shapes not in EXISTING_SHAPES:
+            raise UsageError("output.existing_shapes must be error, replace or keep, got "
+                             f"{self.output.existing_shapes!r}")
         if not 64 <= self.output.review_tile <= 512:
             raise UsageError(f"output.review_tile must be within 64..512, got "
                              f"{self.output.review_tile}")

@@ -76,6 +76,9 @@ class FaceInput:
         Set when the face is several Mesh prims under ``prim_path`` (see
         :mod:`facedt_usd.parts`): vertices ``start:start+count`` are that part's, in this
         (the root's) space; ``part_to_root`` maps its local points here (row vectors).
+    existing_shapes : tuple of (mesh prim path str, names tuple of str)
+        Per Mesh prim of the face that already has blend shapes: the names its binding lists
+        and the channels its skeleton's animation drives (``output.existing_shapes``).
     """
 
     prim_path: str
@@ -89,6 +92,7 @@ class FaceInput:
     parts: tuple = ()
     seeds: np.ndarray | None = None
     meters_per_unit: float | None = None
+    existing_shapes: tuple = ()
 
     @property
     def name(self) -> str:

@@ -116,7 +116,8 @@ def merge_parts(parts: list[FaceInput], root_path: str, root_to_world: np.ndarra
                      face_vertex_counts=np.concatenate(counts),
                      face_vertex_indices=np.concatenate(indices), local_to_world=r2w,
                      blend_shapes=shapes, landmarks=landmarks, seeds=seeds,
-                     time_samples=time_samples, parts=tuple(records))
+                     time_samples=time_samples, parts=tuple(records),
+                     existing_shapes=tuple(e for p in parts for e in p.existing_shapes))
 
 
 class _PartNormals:

@@ -99,6 +99,10 @@ function card(t, s){
   head.appendChild(el('span', 'badge ' + st, st === 'none' ? 'no checks' : st)); c.appendChild(head);
   c.appendChild(el('div', 'checks', 'max ' + num(s.max_displacement_mm, 2) + ' mm \u00b7 ' +
     (s.moving_points ?? '-') + ' moving points'));
+  if (s.existing === 'kept') c.appendChild(el('div', 'warn', 'not authored: the target keeps its own ' +
+    s.name + ' (output.existing_shapes = keep); the image shows the transfer'));
+  if (s.existing === 'replaced') c.appendChild(el('div', 'checks', 'replaces the target\'s own ' +
+    s.name + ' (output.existing_shapes = replace)'));
   const ch = checksOf(s);
   if (ch) { const line = el('div', 'checks'); REGIONS.forEach(r => { const g = ch[r];
       if (!g || typeof g !== 'object') return;
@@ -211,7 +215,7 @@ def render_page(data: dict) -> str:
             "faces": [{"prim", "role", "image", "image_plain", "facts": [(k, v)]}],
             "findings": [finding dicts], "targets": [{"prim", "facts": [(k, v)],
             "shapes": [{"name", "order", "image", "max_displacement_mm", "moving_points",
-            "checks"}]}]}
+            "checks", "existing"}]}]}
     """
     run = "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in data["run"])
     err = f'<div class="err">{_e(data["error"])}</div>' if data.get("error") else ""

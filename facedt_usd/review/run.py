@@ -133,7 +133,7 @@ def page_data(report: dict, shape_images: dict, failed: dict | None = None,
                            "image": imgs.get(name, {}).get("image"),
                            "max_displacement_mm": s.get("max_displacement_mm"),
                            "moving_points": s.get("moving_points"),
-                           "checks": s.get("checks")})
+                           "checks": s.get("checks"), "existing": s.get("existing")})
         facts = [("source", t.get("source")), ("landmark pairs", t.get("landmark_pairs")),
                  ("shapes", len(shapes))]
         status = [(s.get("checks") or {}).get("status") if isinstance(s.get("checks"), dict)

@@ -89,6 +89,7 @@ class _Session:
         self.root.subLayerPaths = [self.delta.identifier, self.input_layer.identifier]
         self.stage = Usd.Stage.Open(self.root, Usd.Stage.LoadAll)
         self.stage.SetEditTarget(Usd.EditTarget(self.delta))
+        self.channels: dict = {}  # SkelAnimation path -> the channel names this run added
 
     def prim(self, path: str):
         p = self.stage.GetPrimAtPath(path)
@@ -220,11 +221,14 @@ def _source_animation(sess: _Session, src_paths: list[str]):
     return names, default, samples
 
 
-def _bind_skeleton(sess: _Session, mesh_prim, names: list[str], src_anim, face_root=None):
+def _bind_skeleton(sess: _Session, mesh_prim, names: list[str], src_anim, face_root=None,
+                   reuse_channels: bool = False):
     """Bind ``mesh_prim`` to a Skeleton whose animation drives ``names``.
 
     Reuses the target's existing skeleton (and animation, extended with our channels) when it has
     one; else defines a joint-less Skeleton + SkelAnimation under the SkelRoot.
+    ``reuse_channels`` (``output.existing_shapes = replace``): a name the animation already
+    drives keeps its channel and its weights instead of being refused.
     """
     root = _skel_root_for(sess, mesh_prim, face_root)
     p = mesh_prim.GetParent()
@@ -251,16 +255,19 @@ def _bind_skeleton(sess: _Session, mesh_prim, names: list[str], src_anim, face_r
         anim = UsdSkel.Animation.Define(sess.stage, skel.GetPath().AppendChild(ANIM_NAME))
         skel_binding.CreateAnimationSourceRel().SetTargets([anim.GetPath()])
     old_names = [str(n) for n in (anim.GetBlendShapesAttr().Get() or [])]
-    ours_already = anim.GetPrim().GetName() == ANIM_NAME and \
-        sess.delta.GetPrimAtPath(anim.GetPath()) is not None
-    if ours_already:  # a sibling target shares this animation: same source weights
-        names = [nm for nm in names if nm not in old_names]
+    ours = sess.channels.setdefault(anim.GetPath(), set())
+    # a channel this run added for a sibling mesh (the same source weights), or a replaced
+    # name's channel (its weights kept), is driven already
+    driven = {nm for nm in names if nm in old_names and (nm in ours or reuse_channels)}
+    names = [nm for nm in names if nm not in driven]
     clash = sorted(set(old_names) & set(names))
     if clash and anim_prim:
         raise AuthoringError(f"the target's animation already drives channels {clash}: "
-                             "rename the target's shapes or remove its animation",
+                             "set output.existing_shapes = replace (the new shapes take those "
+                             "channels) or keep, or rename the target's shapes",
                              prim=str(mesh_prim.GetPath()))
     all_names = old_names + names
+    ours.update(names)
     anim.CreateBlendShapesAttr(Vt.TokenArray(all_names))
     wattr = anim.CreateBlendShapeWeightsAttr()
     old_default = wattr.Get(Usd.TimeCode.Default())
@@ -311,9 +318,10 @@ def _author_shape(sess: _Session, mesh_prim, shape, n_points: int):
     sparse = idx.size * (4 + 12 * m) < n_points * 12 * m  # bytes: indices + values vs dense
     name = Tf.MakeValidIdentifier(shape.name)
     path = mesh_prim.GetPath().AppendChild(name)
-    existing = sess.stage.GetPrimAtPath(path)
-    if existing and not existing.IsA(UsdSkel.BlendShape):
-        path = mesh_prim.GetPath().AppendChild(name + "_facedt")
+    k = 0
+    while sess.stage.GetPrimAtPath(path):  # never an over on a prim already there (the
+        k += 1  # target's own BlendShape of that name: its pointIndices would stay)
+        path = mesh_prim.GetPath().AppendChild(f"{name}_facedt" + (f"{k}" if k > 1 else ""))
     bs = UsdSkel.BlendShape.Define(sess.stage, path)
 
     def pick(a):
@@ -337,7 +345,8 @@ def _author_shape(sess: _Session, mesh_prim, shape, n_points: int):
     return bs
 
 
-def _author_target(sess: _Session, job: Job, res: TargetResult, src_anim, face_root=None):
+def _author_target(sess: _Session, job: Job, res: TargetResult, src_anim, face_root=None,
+                   existing_shapes: str = "error"):
     prim = sess.prim(res.prim_path)
     if not prim.IsA(UsdGeom.Mesh):
         raise AuthoringError("target is not a Mesh", prim=res.prim_path)
@@ -359,14 +368,25 @@ def _author_target(sess: _Session, job: Job, res: TargetResult, src_anim, face_r
     old_names = [str(x) for x in (binding.GetBlendShapesAttr().Get() or [])] \
         if prim.HasAPI(UsdSkel.BindingAPI) else []
     old_targets = list(binding.GetBlendShapeTargetsRel().GetTargets()) if old_names else []
-    if set(old_names) & set(names):
-        raise AuthoringError(f"the target already has shapes named "
-                             f"{sorted(set(old_names) & set(names))}", prim=res.prim_path)
-    paths = [_author_shape(sess, prim, s, n).GetPath() for s in res.shapes]
+    replace = existing_shapes == "replace"
+    clash = set(old_names) & set(names)
+    if clash and not replace:
+        raise AuthoringError(f"the target already has shapes named {sorted(clash)}: set "
+                             "output.existing_shapes = replace or keep", prim=res.prim_path)
+    if clash and len(old_targets) != len(old_names):
+        raise AuthoringError(f"its blendShapes ({len(old_names)}) and blendShapeTargets "
+                             f"({len(old_targets)}) differ in length, so the shapes "
+                             f"{sorted(clash)} cannot be replaced: fix its binding",
+                             prim=res.prim_path)
+    paths = {s.name: _author_shape(sess, prim, s, n).GetPath() for s in res.shapes}
+    added = [nm for nm in names if nm not in clash]
+    # a replaced name keeps its place in the binding and points at the new prim
+    kept = [paths[nm] if nm in clash else t for nm, t in zip(old_names, old_targets)] \
+        if clash else old_targets
     binding = UsdSkel.BindingAPI.Apply(prim)
-    binding.CreateBlendShapesAttr(Vt.TokenArray(old_names + names))
-    binding.CreateBlendShapeTargetsRel().SetTargets(old_targets + paths)
-    _bind_skeleton(sess, prim, names, src_anim, face_root)
+    binding.CreateBlendShapesAttr(Vt.TokenArray(old_names + added))
+    binding.CreateBlendShapeTargetsRel().SetTargets(kept + [paths[nm] for nm in added])
+    _bind_skeleton(sess, prim, names, src_anim, face_root, reuse_channels=replace)
 
 
 def _save_layer(layer, path: str) -> None:
@@ -477,7 +497,8 @@ def verification_layer(staged_wrapper: str, final_wrapper: str, staged: dict):
 
 
 def write_outputs(job: Job, results: list[TargetResult], outdir: str, provenance: dict, *,
-                  input_path: str | None = None, stem: str | None = None) -> dict:
+                  input_path: str | None = None, stem: str | None = None,
+                  existing_shapes: str = "error") -> dict:
     """Author every TargetResult into a delta layer and write the wrapper.
 
     Parameters
@@ -489,6 +510,9 @@ def write_outputs(job: Job, results: list[TargetResult], outdir: str, provenance
     input_path : the asset path the wrapper sublayers the input by (:func:`input_asset_path`;
         default: relative to ``outdir``)
     stem : output file stem (default: the input file's)
+    existing_shapes : ``output.existing_shapes``: ``"replace"`` lets a result's shape take the
+        place of the target's own of that name in its binding (a new prim beside the old one);
+        otherwise such a name is an AuthoringError (``keep`` drops them from the results first)
 
     Returns
     -------
@@ -510,7 +534,8 @@ def write_outputs(job: Job, results: list[TargetResult], outdir: str, provenance
     src_anim = _source_animation(sess, [p[0] for p in src.parts] or [src.prim_path])
     face_root = {p[0]: t.prim_path for t in job.targets for p in t.parts}
     for res in sorted(results, key=lambda r: r.prim_path):
-        _author_target(sess, job, res, src_anim, face_root.get(res.prim_path))
+        _author_target(sess, job, res, src_anim, face_root.get(res.prim_path),
+                       existing_shapes)
     return _finish(sess, job, outdir, provenance, input_path, stem)
 
 

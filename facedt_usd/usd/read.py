@@ -362,9 +362,27 @@ def _read_mesh(stage, prim, path, with_shapes, expressions, cache, require_shape
     if with_shapes and len(points) >= 3:  # fewer: the mesh-points rule refuses the mesh
         shapes = _source_shapes(stage, prim, path, points, expressions, time_samples,
                                 require_shapes)
+    names = existing_shape_names(prim)
     return FaceInput(prim_path=path, points=points, face_vertex_counts=counts,
                      face_vertex_indices=indices, local_to_world=l2w, blend_shapes=shapes,
-                     landmarks=landmarks, time_samples=time_samples, seeds=seeds)
+                     landmarks=landmarks, time_samples=time_samples, seeds=seeds,
+                     existing_shapes=((path, names),) if names else ())
+
+
+def existing_shape_names(prim) -> tuple:
+    """The blend-shape names a Mesh prim already has: those its binding lists, then the
+    channels of its skeleton's animation it does not list (a name an authored shape would
+    clash with), in order, each once."""
+    names = []
+    if prim.HasAPI(UsdSkel.BindingAPI):
+        binding = UsdSkel.BindingAPI(prim)
+        names = [str(n) for n in (binding.GetBlendShapesAttr().Get() or [])]
+    skel = UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
+    if skel and skel.GetPrim().HasAPI(UsdSkel.BindingAPI):
+        anim = UsdSkel.BindingAPI(skel.GetPrim()).GetInheritedAnimationSource()
+        if anim and anim.IsA(UsdSkel.Animation):
+            names += [str(n) for n in (UsdSkel.Animation(anim).GetBlendShapesAttr().Get() or [])]
+    return tuple(dict.fromkeys(names))
 
 
 def _source_shapes(stage, prim, path, points, expressions, time_samples, require_shapes):

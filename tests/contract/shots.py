@@ -202,6 +202,17 @@ def _move_target_to_root(stage):
             m.GetPrim().GetAttribute(name).Get())
 
 
+def _target_shape_like_source(stage):
+    """The target binds a BlendShape of its own named as one of the source's (``chin``)."""
+    m = _mesh(stage)
+    bs = UsdSkel.BlendShape.Define(stage, TGT + "/chin")
+    bs.CreateOffsetsAttr(Vt.Vec3fArray([Gf.Vec3f(0, 0.01, 0)]))
+    bs.CreatePointIndicesAttr(Vt.IntArray([0]))
+    b = UsdSkel.BindingAPI.Apply(m.GetPrim())
+    b.CreateBlendShapesAttr(Vt.TokenArray(["chin"]))
+    b.CreateBlendShapeTargetsRel().SetTargets([bs.GetPath()])
+
+
 def _ids(n=68, start=0):
     return Vt.IntArray(list(range(start, start + n)))
 
@@ -432,6 +443,9 @@ CASES = [
          args=("--source", SRC, "--target", "/Loose")),
     Case("target-at-stage-root-process", _edit(_move_target_to_root), 9, ("/Loose",),
          command="process", args=OUT + ("--source", SRC, "--target", "/Loose")),
+    Case("target-has-source-shape-names", _edit(_target_shape_like_source), 9,
+         (TGT, "chin", "existing_shapes=replace"), command="process",
+         args=OUT + ("--source", SRC, "--target", TGT)),
     Case("outdir-is-a-file", _outdir("file"), 9, ("out", "choose another"), command="process",
          args=OUT, same_in_validate=False),
     Case("outdir-review-is-a-file", _outdir("review-file"), 9, ("review", "taken by a file"),
