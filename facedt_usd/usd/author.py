@@ -24,6 +24,7 @@ from facedt_usd.job import Job, TargetResult
 from facedt_usd.outputs import replacing
 from facedt_usd.parts import split_ids
 from facedt_usd.usd.schema import CORRESPONDENCE_API, SCHEMA_VERSION, register
+from facedt_usd.usd.values import points_at_default
 
 __all__ = ["write_outputs", "write_landmarks_only", "output_paths", "file_sha256",
            "skel_root_problem", "input_asset_path", "verification_layer", "INPUT_PATH_MODES"]
@@ -350,8 +351,8 @@ def _author_target(sess: _Session, job: Job, res: TargetResult, src_anim, face_r
     prim = sess.prim(res.prim_path)
     if not prim.IsA(UsdGeom.Mesh):
         raise AuthoringError("target is not a Mesh", prim=res.prim_path)
-    n = len(UsdGeom.Mesh(prim).GetPointsAttr().Get(Usd.TimeCode.Default()) or
-            UsdGeom.Mesh(prim).GetPointsAttr().Get(Usd.TimeCode.EarliestTime()) or [])
+    rest = points_at_default(UsdGeom.Mesh(prim).GetPointsAttr())
+    n = 0 if rest is None else len(rest)
     _apply_correspondence(prim, res.landmarks, res.source_prim, res.closest_source_vertex,
                           res.correspondence_distance)
     if res.time_samples is not None:

@@ -22,6 +22,7 @@ from facedt_usd.errors import AuthoringError
 from facedt_usd.job import BlendShapeData, TargetResult
 from facedt_usd.usd.evaluate import evaluate_points
 from facedt_usd.usd.schema import register
+from facedt_usd.usd.values import points_at_default
 
 __all__ = ["verify_outputs", "OUTPUT_RULES", "UsdValidationRule", "held_layers"]
 
@@ -68,8 +69,10 @@ def _anim_of(stage, res: TargetResult):
 
 
 def _rest(stage, path):
-    attr = UsdGeom.Mesh(stage.GetPrimAtPath(path)).GetPointsAttr()
-    return np.asarray(attr.Get(Usd.TimeCode.Default()), np.float64).reshape(-1, 3)
+    pts = points_at_default(UsdGeom.Mesh(stage.GetPrimAtPath(path)).GetPointsAttr())
+    if pts is None:
+        raise AuthoringError("the output mesh has no points", prim=path)
+    return pts
 
 
 def _bake(stage, times):
@@ -155,6 +158,20 @@ def _check_animation(wrapper_path, results, tol, report) -> None:
     if not jobs:
         return
     all_times = sorted({t for j in jobs for t in j[2]})
+    ours: dict = {}  # animation path -> (animation, the channels of our shapes)
+    for res, anim, _t, _r in jobs:
+        ours.setdefault(anim.GetPath(), (anim, set()))[1].update(s.name for s in res.shapes)
+    for anim, names_ours in ours.values():
+        # the target's own channels (a rigged, animated target) held at 0 in the session
+        # layer: the bake then shows our shapes alone, as the source's weights drive them
+        names = [str(n) for n in anim.GetBlendShapesAttr().Get()]
+        off = np.array([n not in names_ours for n in names])
+        attr = anim.GetBlendShapeWeightsAttr()
+        if off.any():
+            values = {t: np.array(attr.Get(t), np.float32) for t in attr.GetTimeSamples()}
+            for t, w in values.items():
+                w[off] = 0.0
+                attr.Set(Vt.FloatArray.FromNumpy(w), Usd.TimeCode(t))
     expected = {}
     for res, anim, times, rest in jobs:
         names = [str(n) for n in anim.GetBlendShapesAttr().Get()]

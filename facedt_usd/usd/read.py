@@ -56,6 +56,7 @@ from facedt_usd.usd.rules import (
     face_meshes,
 )
 from facedt_usd.usd.schema import FRONT_TOKENS, JOB_TYPE, register
+from facedt_usd.usd.values import points_at_default
 
 __all__ = ["open_stage", "read_job", "inspect_job", "plan_job", "read_face", "mesh_prims",
            "find_jobs", "part_meshes"]
@@ -105,15 +106,6 @@ def find_jobs(stage: Usd.Stage) -> list:
 def _np(value, dtype, shape=None) -> np.ndarray:
     arr = np.asarray(value if value is not None else [], dtype=dtype)
     return arr.reshape(shape) if shape is not None else arr
-
-
-def _points_at_default(attr) -> np.ndarray | None:
-    value = attr.Get(Usd.TimeCode.Default())
-    if value is None:
-        samples = attr.GetTimeSamples()
-        if samples:
-            value = attr.Get(samples[0])
-    return None if value is None else _np(value, np.float64, (-1, 3))
 
 
 def _has_skel_shapes(prim) -> bool:
@@ -180,7 +172,7 @@ def _expression_shapes(group, neutral_prim, neutral_points) -> tuple:
     for child in group.GetFilteredChildren(_PRED):
         if not child.IsA(UsdGeom.Mesh) or child == neutral_prim or _topology(child) != topo:
             continue
-        pts = _points_at_default(UsdGeom.Mesh(child).GetPointsAttr())
+        pts = points_at_default(UsdGeom.Mesh(child).GetPointsAttr())
         out.append(BlendShapeData(name=child.GetName(), prim_path=str(child.GetPath()),
                                   offsets=pts - neutral_points))
     if not out:
@@ -328,7 +320,7 @@ def _read_mesh(stage, prim, path, with_shapes, expressions, cache, require_shape
     ``require_shapes``: a lone source must bring shapes)."""
     mesh = UsdGeom.Mesh(prim)
     pattr = mesh.GetPointsAttr()
-    points = _points_at_default(pattr)
+    points = points_at_default(pattr)
     points = np.zeros((0, 3)) if points is None else points
     counts = _np(mesh.GetFaceVertexCountsAttr().Get(), np.int64)
     indices = _np(mesh.GetFaceVertexIndicesAttr().Get(), np.int64)

@@ -121,6 +121,8 @@ class LayersRule(Rule):
         seen = set()
         for layer in s.stage.GetUsedLayers():
             for asset in layer.GetCompositionAssetDependencies():
+                if not asset:  # an internal reference or payload (</Prim>): no file to find
+                    continue
                 resolved = Sdf.ComputeAssetPathRelativeToLayer(layer, asset)
                 key = (layer.identifier, asset)
                 if key in seen:

@@ -213,6 +213,15 @@ def _target_shape_like_source(stage):
     b.CreateBlendShapeTargetsRel().SetTargets([bs.GetPath()])
 
 
+def _points_at_frame_one_only(stage):
+    """The target's points as one time sample (frame 1) and no default value, as some DCC
+    exports write them."""
+    attr = _mesh(stage).GetPointsAttr()
+    value = attr.Get()
+    attr.Clear()
+    attr.Set(value, 1.0)
+
+
 def _ids(n=68, start=0):
     return Vt.IntArray(list(range(start, start + n)))
 
@@ -479,6 +488,11 @@ CASES = [
          command="process", args=OUT, warn_rule="mesh-degenerate-triangles"),
     Case("one-flipped-polygon", _set_topology(indices=lambda c, i: _flip_first(c, i)), 0, (),
          warn_rule="mesh-winding"),
+    Case("target-by-internal-reference", _edit(lambda st: st.DefinePrim("/World/Tgt2")
+                                               .GetReferences().AddInternalReference("/World/Tgt")),
+         0, (), command="process", args=OUT + ("--source", SRC, "--target", "/World/Tgt2/Face")),
+    Case("target-points-at-frame-one-only", _edit(_points_at_frame_one_only), 0, (),
+         command="process", args=OUT),
 ]
 
 

@@ -192,3 +192,54 @@ def test_landmarks_only(fixtures, tmp_path):
     job2 = read_job(out["wrapper"], source="/World/Src/Face", targets=["/World/Tgt/Face"])
     assert job2.targets[0].landmarks[30] == 7
     check_valid(out)
+
+
+def test_a_rigged_target_of_several_meshes_gets_each_new_channel_once(fixtures, tmp_path):
+    """A target whose meshes share its own Skeleton and SkelAnimation (a rigged character of
+    several prims): the first mesh authored adds our channels to that animation; the next
+    meshes find them there as this run's own, not as a clash."""
+    import shutil
+
+    shot = tmp_path / "multipart.usda"
+    shutil.copy(fixtures / "multipart.usda", shot)
+    stage = Usd.Stage.Open(str(shot))
+    stage.DefinePrim("/World/Src2").GetReferences().AddInternalReference("/World/Src")
+    stage.GetRootLayer().Save()
+    job = read_job(shot, source="/World/Src", targets=["/World/Src2"])
+    res = [TargetResult(r.prim_path, tuple(ShapeResult("new_" + s.name, s.offsets, s.inbetweens)
+                                           for s in r.shapes), r.landmarks, r.source_landmarks,
+                        r.source_prim)
+           for r in split_all(job, fake_results(job))]
+    assert len(res) > 1
+    out = write_outputs(job, res, str(tmp_path / "out"), PROV)
+    stage = Usd.Stage.Open(out["wrapper"])
+    anim = UsdSkel.Animation(stage.GetPrimAtPath("/World/Src2/Skel/Anim"))
+    channels = [str(n) for n in anim.GetBlendShapesAttr().Get()]
+    assert len(channels) == len(set(channels))
+    assert {"new_" + s.name for s in job.source.blend_shapes} <= set(channels)
+    verify_outputs(out["wrapper"], res, 1e-5)
+
+
+def split_all(job, results):
+    from facedt_usd.parts import split_result
+
+    return [r for res, t in zip(results, job.targets)
+            for r in (split_result(res, t) if t.parts else [res])]
+
+
+def test_shape_names_that_make_the_same_prim_name_get_prims_of_their_own(fixtures, tmp_path):
+    """``mouth-left``, ``mouth_left`` and ``mouth.left`` are three shapes whose prim names
+    (``Tf.MakeValidIdentifier``) are the same: each gets its own BlendShape prim."""
+    job = read_job(fixtures / "skel_basic.usda")
+    names = ["mouth-left", "mouth_left", "mouth.left"]
+    res = [TargetResult(r.prim_path, tuple(ShapeResult(n, s.offsets, s.inbetweens)
+                                           for n, s in zip(names, r.shapes)),
+                        r.landmarks, r.source_landmarks, r.source_prim)
+           for r in fake_results(job)]
+    assert all(len(r.shapes) == 3 for r in res)
+    out = write_outputs(job, res, str(tmp_path), PROV)
+    stage = Usd.Stage.Open(out["wrapper"])
+    b = UsdSkel.BindingAPI(stage.GetPrimAtPath(res[0].prim_path))
+    assert list(b.GetBlendShapesAttr().Get()) == names
+    assert len(set(b.GetBlendShapeTargetsRel().GetTargets())) == 3
+    verify_outputs(out["wrapper"], res, 1e-5)
