@@ -128,18 +128,31 @@ class Correction:
 def vertex_visibility(raster, points: np.ndarray, tolerance_px: float = 3.0) -> np.ndarray:
     """(n,) bool: vertex seen by the raster's camera (depth test against the Z-buffer).
 
+    The test is made at the pixel centre nearest the vertex's projection. Where the raster
+    shows nothing there (the vertex lies on a rim or a silhouette: the pixel centre fell in the
+    hole or past the edge), the four pixel centres round the projection are tried as well, and
+    the vertex is seen if one of them shows a surface not in front of it. One pixel alone
+    marked about half of such vertices hidden, at random: on a coarse mesh the visible loop
+    round an eye then detoured a ring outward (docs/landmarks.md, "Visibility").
     raster : Raster of the same canonical ``points`` (n, 3); ``tolerance_px`` is the depth slack
     in pixels (converted with ``raster.scale``).
     """
     p = np.asarray(points, dtype=np.float64)
     h, w = raster.face_id.shape
-    ij = np.rint(raster.project(p)).astype(np.int64)
-    inside = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
-    vis = np.zeros(len(p), dtype=bool)
-    c, r = ij[inside, 0], ij[inside, 1]
-    cov = raster.face_id[r, c] >= 0
+    xy = raster.project(p)
     tol = float(tolerance_px) / float(raster.scale)
-    vis[np.flatnonzero(inside)[cov]] = p[inside][cov, 2] >= raster.depth[r[cov], c[cov]] - tol
+    vis = np.zeros(len(p), dtype=bool)
+    edge = np.zeros(len(p), dtype=bool)  # nothing drawn at the nearest pixel centre
+    for k, (fx, fy) in enumerate(((np.rint, np.rint), (np.floor, np.floor), (np.floor, np.ceil),
+                                  (np.ceil, np.floor), (np.ceil, np.ceil))):
+        c, r = fx(xy[:, 0]).astype(np.int64), fy(xy[:, 1]).astype(np.int64)
+        ok = (c >= 0) & (c < w) & (r >= 0) & (r < h) & ~vis
+        at = np.flatnonzero(ok if k == 0 else ok & edge)
+        cov = raster.face_id[r[at], c[at]] >= 0
+        if k == 0:
+            edge[at[~cov]] = True
+        at = at[cov]
+        vis[at] = p[at, 2] >= raster.depth[r[at], c[at]] - tol
     return vis
 
 

@@ -21,7 +21,9 @@ only from ``synth.TRAIN_STREAM`` (and the 2D bench tests/bench/detector.py uses 
 < 10_000), so these identities were never seen. The full 17-piece head (shells opaque, as the
 pipeline renders a USD of it) frontal, at +-10/20/30 deg yaw (sign alternates), at 2 sigma, with
 expressions (jawOpen 0.1-0.8 plus 1-3 random other shapes at 0.2-1.0), and the Face component
-alone (a mask: no head, neck, eyeballs or mouth interior). The MediaPipe canonical face (468
+alone (a mask: no head, neck, eyeballs or mouth interior), also quadric-decimated to ~1,200
+vertices, frontal and at +-20 deg (another studio's coarse face rig; ground truth: the
+decimated vertex nearest each ICT landmark). The MediaPipe canonical face (468
 vertices, pseudo ground truth ``landmarks68.txt``) and the Blender export of the ICT neutral (read
 with pxr, world transform and Z up applied by ``canonical_frame``; ground truth = ICT
 ``landmarks68``), frontal and at +-10/20 deg yaw.
@@ -279,13 +281,22 @@ class ICTSets:
             pts = pts + np.tensordot(e, self.ict["expression_modes"], axes=1)
         return pts
 
-    def face(self, seed_index, sigma=1.0, expression=False, mask=False, yaw=0.0):
-        """-> (local FaceMesh in cm, posed canonical points, gt ids)."""
+    def face(self, seed_index, sigma=1.0, expression=False, mask=False, yaw=0.0, lowpoly=0):
+        """-> (local FaceMesh in cm, posed canonical points, gt ids). ``lowpoly``: the mask
+        quadric-decimated to about that many vertices (another studio's coarse face rig), its
+        ground truth the decimated vertex nearest each ICT landmark (a pseudo ground truth, as
+        MediaPipe's)."""
         pts = self.head(seed_index, sigma, expression)
         if mask:
             m, gt = self.mask.with_points(pts[self.mask_ids]), self.mask_lm
         else:
             m, gt = self.full.with_points(pts), self.lm
+        if lowpoly:
+            from scipy.spatial import cKDTree
+
+            p, t = ictdata.decimate(m.points, m.triangles, lowpoly)
+            gt = cKDTree(p).query(m.points[gt])[1].astype(np.int64)
+            m = FaceMesh.from_triangles(p, t, name="/ICT/LowPolyMask")
         fr = canonical_frame(m.points, mask=m.used_vertices, name=m.name)
         return m, fr.to_canonical(m.points) @ yaw_matrix(yaw), gt
 
@@ -494,6 +505,9 @@ def main(argv=None):
         "ICT held-out, 2σ identities": dict(sigma=2.0),
         "ICT held-out, expressions (jawOpen + 1-3)": dict(expression=True),
         "ICT held-out, Face-only mask (no eyeballs)": dict(mask=True),
+        "ICT held-out, low-poly mask (~1,200 vertices), frontal": dict(mask=True, lowpoly=1200),
+        "ICT held-out, low-poly mask (~1,200 vertices), yaw ±20°": dict(mask=True, lowpoly=1200,
+                                                                       yaw=20.0),
         "diagnostic: ICT held-out, frontal, transparent shells not drawn": dict(shells=False),
     }
     results, oracle = {}, {}

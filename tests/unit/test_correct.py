@@ -421,3 +421,23 @@ def test_an_eyeball_seen_through_the_lid_opening_still_offers_its_edge():
                               detected=detected, to_image=to_image, blend=0.7, skin=skin,
                               closed_min_facing=1.01)
     assert none.reasons["eye_right"].startswith("left alone"), none.reasons
+
+
+def test_rim_vertices_are_seen_and_covered_ones_are_not():
+    """Every vertex of a coarse mesh with holes is seen, its rims too (the pixel centre nearest
+    a rim vertex can fall in the hole); vertices behind a plate in front are not."""
+    from facedt_usd.raster import render
+
+    mesh = face_mesh(n=13)  # coarse: a few vertices across each hole
+    p = mesh.points.copy()
+    rim = np.unique(mesh.boundary_edges)
+    vis = vertex_visibility(render(p, mesh.triangles, 512), p)
+    assert vis[np.unique(mesh.triangles)].all()
+    # a plate in front of the left half hides it
+    plate = np.array([[-1.2, -1.2, 0.6], [0.0, -1.2, 0.6], [0.0, 1.2, 0.6], [-1.2, 1.2, 0.6]])
+    pts = np.vstack([p, plate])
+    tri = np.vstack([mesh.triangles, len(p) + np.array([[0, 1, 2], [0, 2, 3]])])
+    vis = vertex_visibility(render(pts, tri, 512), pts)[:len(p)]
+    behind = p[:, 0] < -0.05
+    assert not vis[behind].any()
+    assert vis[rim[p[rim, 0] > 0.05]].all() and vis[p[:, 0] > 0.05].all()
