@@ -161,6 +161,20 @@ class LandmarkConfig:
         Dense faces: the eye and mouth windows, where the correction renders the skin and
         looks for loops, are each feature's detected box grown by this many of its widths on
         every side (default 0.35).
+    head_windows : tuple of float
+        A mesh refused in every view of the search (a whole character modelled as one mesh,
+        its face a few pixels across) is looked at again through square windows at the top of
+        its front view, their sides these fractions of its height (default 0.4, 0.25, 0.15;
+        empty = off); the best window that passes ``min_confidence`` and the view check is
+        kept (docs/landmarks.md, "Whole characters").
+    frame_below : float
+        A face whose eyes lie less than this fraction of the image apart (small in the frame:
+        a bust, a whole character) is detected again through a square window of
+        ``face_window`` eye distances round it, and seeds that close together frame the
+        seeded view alike (default 0.1; 0 = never; docs/landmarks.md, "Whole characters").
+    face_window : float
+        That square's side in eye distances (default 5; a head render shows its eyes about
+        0.2 of the image apart).
     """
 
     detector: str = "sdm"
@@ -193,6 +207,9 @@ class LandmarkConfig:
     detect_cell: float = 4.0
     detect_window: int = 1
     correction_window: float = 0.35
+    head_windows: tuple = (0.4, 0.25, 0.15)
+    frame_below: float = 0.1
+    face_window: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -576,7 +593,8 @@ class Config:
                         "1", "true", "yes", "on")
                 elif isinstance(cur, tuple):
                     value = tuple(float(x) for x in (
-                        value.split(",") if isinstance(value, str) else value))
+                        [v for v in value.split(",") if v.strip()] if isinstance(value, str)
+                        else value))
                 else:
                     value = type(cur)(value)
             except (TypeError, ValueError):
@@ -609,7 +627,12 @@ class Config:
                                           "frontal_turn_min_deg", "correction_closed_min_facing",
                                           "lip_edge_radius", "lip_edge_depth",
                                           "seed_eye_max_offset", "detect_max_triangles",
-                                          "detect_window", "correction_window"))
+                                          "detect_window", "correction_window", "frame_below"))
+        if not all(0.0 < f <= 1.0 for f in lm.head_windows):
+            raise UsageError("landmarks.head_windows must be fractions in (0, 1], got "
+                             f"{lm.head_windows}")
+        if not lm.face_window > 0:
+            raise UsageError(f"landmarks.face_window must be > 0, got {lm.face_window}")
         if not lm.detect_cell > 0:
             raise UsageError(f"landmarks.detect_cell must be > 0, got {lm.detect_cell}")
         if self.correspondence.hold_markers not in ("authored", "all", "none"):

@@ -20,7 +20,9 @@ the mouth:
 
 5. when the detector's image points are given (``detected`` and ``to_image``), each corrected
    point is the loop vertex, on its own arc (corners: anywhere on the loop), whose image
-   position is nearest ``blend · detected + (1 - blend) · image position of the PCA vertex``.
+   position is nearest ``blend · detected + (1 - blend) · image position of the PCA point``
+   (a corner's loop vertex; a lid or lip point's place at its fraction of the arc, between
+   the arc's vertices, so a coarse loop does not move the prior by half an edge).
    ``blend = 0`` is the paper's pure PCA placement; ``blend = 1`` snaps the detected point onto
    its arc. The PCA rule fixes *which arc* and roughly *where*; the detector knows where this
    character's lid or lip points sit along it, which the loop's shape alone does not (rigs
@@ -390,6 +392,7 @@ def _place(region, loop, points, detected=None, to_image=None, blend=0.0):
     arc1, arc2 = np.array(arc1), np.array(arc2)
     upper, lower = (arc1, arc2) if hh[arc1].mean() >= hh[arc2].mean() else (arc2, arc1)
     out = {region.corners[0]: int(loop[lo]), region.corners[1]: int(loop[hi])}
+    exact = {}
     for arc, names in ((upper, region.upper), (lower, region.lower)):
         # the arc from the low-X corner to the high-X corner, corners included
         path = np.concatenate([[lo], arc, [hi]]) if s[arc[0]] <= s[arc[-1]] else \
@@ -405,10 +408,16 @@ def _place(region, loop, points, detected=None, to_image=None, blend=0.0):
         for lm, f in zip(names, region.fractions):
             j = inner[np.argmin(np.abs(cum[inner] - f * cum[-1]))]
             out[lm] = int(loop[path[j]])
+            # the PCA point itself, between the arc's vertices (the pull's prior)
+            t = float(np.clip(f * cum[-1], 0.0, cum[-1]))
+            k = int(np.clip(np.searchsorted(cum, t, side="right") - 1, 0, len(path) - 2))
+            a = (t - cum[k]) / seg[k] if seg[k] > 0 else 0.0
+            exact[lm] = (1.0 - a) * q[path[k]] + a * q[path[k + 1]]
     if detected is None or to_image is None or not blend > 0:
         return out
     det = np.asarray(detected, dtype=np.float64)
     img = np.asarray(to_image(q), dtype=np.float64)
+    prior = dict(zip(exact, np.asarray(to_image(np.array(list(exact.values()))), np.float64)))
     pos = {int(v): k for k, v in enumerate(loop)}
     allowed = {region.corners[0]: np.arange(m), region.corners[1]: np.arange(m)}
     allowed.update({lm: upper for lm in region.upper})
@@ -418,7 +427,7 @@ def _place(region, loop, points, detected=None, to_image=None, blend=0.0):
         if not np.isfinite(det[lm]).all():
             pulled[lm] = v
             continue
-        goal = blend * det[lm] + (1.0 - blend) * img[pos[v]]
+        goal = blend * det[lm] + (1.0 - blend) * (prior[lm] if lm in prior else img[pos[v]])
         cand = allowed[lm]
         d = np.linalg.norm(img[cand] - goal, axis=1)
         pulled[lm] = int(loop[cand[int(np.argmin(d))]])

@@ -162,14 +162,25 @@ def candidate_views():
             for name, front, up in _AXIS_VIEWS]
 
 
-def _skin_triangles(mesh, normals=None) -> np.ndarray:
+def _skin_triangles(mesh, normals=None, inside=None) -> np.ndarray:
     """(t,) bool: triangles of the connected piece with the largest area (``normals``: the
-    unnormalized triangle normals of ``mesh.points``, if the caller has them)."""
+    unnormalized triangle normals of ``mesh.points``, if the caller has them; ``inside`` (t,)
+    bool: count only these triangles' area, those in a window's view)."""
     if normals is None:
         normals = triangle_normals(mesh.points, mesh.triangles, normalize=False)
     area = np.linalg.norm(normals, axis=1)
+    if inside is not None:
+        area = np.where(inside, area, 0.0)
     comp = mesh.triangle_components
     return comp == int(np.argmax(np.bincount(comp, weights=area)))
+
+
+def _in_window(points, triangles, raster) -> np.ndarray:
+    """(t,) bool: triangles whose corners all lie in the raster's window (view points)."""
+    (x0, y0), (x1, y1) = _raster_bounds(raster)
+    xy = points[:, :2]
+    ok = (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)
+    return ok[triangles].all(axis=1)
 
 
 def _onto_skin(ids, points, skin_vertices, tolerance, local: bool = False):
@@ -217,44 +228,92 @@ class _View:
     raster: Raster
     det: object  # Detection or None
     check: ViewCheck | None = None
+    framed: bool = False  # a window of the view, not the whole mesh
 
     @property
     def valid(self) -> bool:
         return self.det is not None and (self.check is None or self.check.ok)
 
 
+def _attempt(draw, detector, config, name, checker, tried, view, rot, bounds=None) -> _View:
+    """Render one view (``bounds``: a canonical window of it, default the whole mesh), detect,
+    check; the entry goes to ``tried``."""
+    raster = draw(rot) if bounds is None else draw(rot, bounds)
+    try:
+        det = detector.detect(raster.image, raster.valid)
+        conf = float(det.confidence)
+    except LandmarkError as exc:
+        det, conf = None, 0.0
+        log.debug("%s: view %s: %s", name, view, exc)
+    if det is not None and not np.isfinite(np.asarray(det.points, float)).all():
+        det, conf = None, 0.0
+    entry = {"view": view, "confidence": conf}
+    chk = None
+    if det is not None and conf >= config.min_confidence:
+        chk = checker(raster, det, rot)
+        if chk is not None and not chk.ok:
+            entry["refused"] = chk.reason
+            log.info("%s: view %s (confidence %.2f) refused: %s", name, view, conf, chk.reason)
+    tried.append(entry)
+    return _View(conf, view, rot, raster, det, chk, framed=bounds is not None)
+
+
+def _better(cand: _View, cur) -> bool:
+    return cand.valid and (cur is None or cand.conf > cur.conf)
+
+
+def _head_windows(draw, detector, config, name, checker, tried, points, tris):
+    """The best valid view through square windows at the top of the front (+Z) view, their
+    sides ``config.head_windows`` x the drawn mesh's height, each centred across on the part
+    of the mesh in its height (a whole character's head is the top of it). points (n, 3) and
+    tris (d, 3): what the detection renders draw. Returns a _View or None."""
+    if not len(config.head_windows) or not len(tris):
+        return None
+    if any("refused" in t for t in tried):
+        # a view the detector was sure of failed the view check: the mesh shows the inside or
+        # the back of a face, which no window of it cures
+        return None
+    q = points[np.unique(tris)]
+    top, height = float(q[:, 1].max()), float(np.ptp(q[:, 1]))
+    best = None
+    for f in config.head_windows:
+        side = f * height
+        band = q[q[:, 1] >= top - side, 0]
+        cx = 0.5 * (float(band.min()) + float(band.max()))
+        hi = top + 0.05 * side
+        bounds = ((cx - 0.55 * side, hi - 1.1 * side), (cx + 0.55 * side, hi))
+        cand = _attempt(draw, detector, config, name, checker, tried,
+                        f"+Z top {f:g}", np.eye(3), bounds)
+        if cand.det is not None and not _inside_frame(cand.det.points, cand.raster):
+            tried[-1]["refused"] = "the face it shows is cut by the window"
+            continue
+        best = cand if _better(cand, best) else best
+    return best
+
+
+def _inside_frame(points, raster, margin: float = 0.02) -> bool:
+    """The detected points (68, 2) all lie inside the image, ``margin`` of it from each edge
+    (a face the window cuts is a part of a face, not a head seen whole)."""
+    h, w = raster.face_id.shape
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    lo, hi = margin * np.array([w, h]), (1.0 - margin) * np.array([w, h])
+    return bool(np.isfinite(p).all() and (p >= lo).all() and (p <= hi).all())
+
+
 def _view_search(draw, detector, config, try_orientations: bool, name: str, checker):
     """Render and detect in +Z, then (if needed) in every candidate view.
 
-    draw : rotation (3, 3) -> Raster; checker : (Raster, Detection, rot) -> ViewCheck or None
-    (None: not checked). A view whose check fails never wins. Returns (best valid _View or
-    None, best _View by confidence, tried: list of {"view", "confidence"[, "refused"]}).
+    draw : rotation (3, 3)[, bounds] -> Raster; checker : (Raster, Detection, rot) -> ViewCheck
+    or None (None: not checked). A view whose check fails never wins. Returns (best valid
+    _View or None, best _View by confidence, tried: list of {"view", "confidence"[,
+    "refused"]}).
     """
     tried = []
 
     def attempt(view, rot):
-        raster = draw(rot)
-        try:
-            det = detector.detect(raster.image, raster.valid)
-            conf = float(det.confidence)
-        except LandmarkError as exc:
-            det, conf = None, 0.0
-            log.debug("%s: view %s: %s", name, view, exc)
-        if det is not None and not np.isfinite(np.asarray(det.points, float)).all():
-            det, conf = None, 0.0
-        entry = {"view": view, "confidence": conf}
-        chk = None
-        if det is not None and conf >= config.min_confidence:
-            chk = checker(raster, det, rot)
-            if chk is not None and not chk.ok:
-                entry["refused"] = chk.reason
-                log.info("%s: view %s (confidence %.2f) refused: %s", name, view, conf,
-                         chk.reason)
-        tried.append(entry)
-        return _View(conf, view, rot, raster, det, chk)
+        return _attempt(draw, detector, config, name, checker, tried, view, rot)
 
-    def better(cand, cur):
-        return cand.valid and (cur is None or cand.conf > cur.conf)
+    better = _better
 
     first = attempt("+Z", np.eye(3))
     top = first
@@ -576,6 +635,10 @@ def _seeded_view(draw, detector, seeds: Seeds, pts, config, name, checker):
     view = "seeds" if rot is not None else "+Z seeded"
     rot = np.eye(3) if rot is None else rot
     raster = draw(rot)
+    bounds = _seed_window(pos, rot, raster, config)
+    if bounds is not None:  # a face small in the frame (a whole character): framed on it
+        raster = draw(rot, bounds)
+        view += " framed"
     s2d = {k: raster.project(v @ rot)[0] for k, v in pos.items()}
     check_seeds = ("check the seeds (eye_right is the subject's right eye, on the left seen from "
                    "the front; mouth_right likewise) and the mesh's normals, or author "
@@ -601,7 +664,71 @@ def _seeded_view(draw, detector, seeds: Seeds, pts, config, name, checker):
         raise LandmarkError(
             f"the view the seeds ask for is not the outside of a face: {chk.reason}; "
             + check_seeds, prim=name)
-    return _View(float(det.confidence), view, rot, raster, det, chk), tried
+    return _View(float(det.confidence), view, rot, raster, det, chk,
+                 framed=bounds is not None), tried
+
+
+def _found_view(draw, detector, config, try_orientations, name, checker, points, tris):
+    """(the view the landmarks come from, tried) without seeds: the view search, then the
+    head windows for a mesh refused in every view, then the face framed when it is small in
+    the frame. Raises LandmarkError (:func:`_refuse`) when no view passes."""
+    best, top, tried = _view_search(draw, detector, config, try_orientations, name, checker)
+    if best is None or best.conf < config.min_confidence:
+        win = _head_windows(draw, detector, config, name, checker, tried, points, tris)
+        if win is not None and win.conf >= config.min_confidence:
+            log.info("%s: no face in the whole views; found in the window %s", name, win.name)
+            best = win
+        elif win is not None and win.conf > top.conf:
+            top = win
+    if best is None or best.conf < config.min_confidence:
+        _refuse(name, best, top, tried, config)
+    return _framed_on_face(best, draw, detector, config, name, checker, tried), tried
+
+
+def _framed_on_face(best: _View, draw, detector, config, name, checker, tried) -> _View:
+    """The view kept, detected again through a window framed on its face when that face is
+    small in the frame (its eye centres less than ``config.frame_below`` of the image apart: a
+    bust, a whole character): a square of ``config.face_window`` eye distances round the
+    detected points. The framed view is kept if it passes ``min_confidence`` and the view
+    check; else the first."""
+    pts = np.asarray(best.det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
+    if not config.frame_below > 0 or not np.isfinite(pts).all():
+        return best
+    eyes = [pts[list(m)].mean(axis=0) for m in _EYES.values()]
+    eye = float(np.linalg.norm(eyes[1] - eyes[0]))  # pixels
+    if not 0 < eye < config.frame_below * best.raster.face_id.shape[1]:
+        return best
+    c = best.raster.unproject(pts.mean(axis=0)[None])[0]
+    half = 0.5 * config.face_window * eye / float(best.raster.scale)
+    bounds = ((c[0] - half, c[1] - half), (c[0] + half, c[1] + half))
+    cand = _attempt(draw, detector, config, name, checker, tried, f"{best.name} framed",
+                    best.rot, bounds)
+    if cand.valid and cand.conf >= config.min_confidence:
+        log.info("%s: face %.0f px across its eyes in view %s: detected again framed on it "
+                 "(confidence %.3f)", name, eye, best.name, cand.conf)
+        return cand
+    return best
+
+
+def _seed_window(pos: dict, rot, raster, config):
+    """The canonical window ((xmin, ymin), (xmax, ymax)) a seeded view is framed on, or None:
+    when the seeds' eyes lie less than ``config.frame_below`` of the image apart, a square of
+    ``config.face_window`` x their distance centred on the seeds (without both eye seeds, the
+    seeds' largest distance stands for it)."""
+    if not config.frame_below > 0 or len(pos) < 2:
+        return None
+    xy = {k: (np.asarray(v, dtype=np.float64) @ rot)[:2] for k, v in pos.items()}
+    if "eye_right" in xy and "eye_left" in xy:
+        eye = float(np.linalg.norm(xy["eye_left"] - xy["eye_right"]))
+    else:
+        q = np.array(list(xy.values()))
+        eye = float(np.max(np.linalg.norm(q[:, None] - q[None], axis=2)))
+    width = raster.face_id.shape[1] / float(raster.scale)  # the frame's side, canonical units
+    if not 0 < eye < config.frame_below * width:
+        return None
+    c = np.mean(list(xy.values()), axis=0)
+    half = 0.5 * config.face_window * eye
+    return ((c[0] - half, c[1] - half), (c[0] + half, c[1] + half))
 
 
 def _drawn_triangles(mesh, pts, triangle_mask, config, normals):
@@ -795,12 +922,13 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
             rotated[key] = points @ rot
         return rotated[key]
 
-    def draw(rot):
-        # a dense face's copy is framed as the mesh would be, in the axis views
-        frame = None if dense is None else view_frame(dense, rot, render_config.resolution,
-                                                      render_config.margin)
+    def draw(rot, bounds=None):
+        # a dense face's copy is framed as the mesh would be, in the axis views; a window
+        # (bounds) frames itself
+        frame = None if dense is None or bounds is not None else view_frame(
+            dense, rot, render_config.resolution, render_config.margin)
         return render(in_view(rot), draw_tris, resolution=render_config.resolution,
-                      margin=render_config.margin, frame=frame)
+                      margin=render_config.margin, frame=frame, bounds=bounds)
 
     used_subset = subset_mask(config.subset)
     if override_ids is not None:
@@ -811,10 +939,8 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     if seeds is not None:
         best, tried = _seeded_view(draw, detector, seeds, pts, config, name, checker)
     else:
-        best, top, tried = _view_search(draw, detector, config, try_orientations, name,
-                                        checker)
-        if best is None or best.conf < config.min_confidence:
-            _refuse(name, best, top, tried, config)
+        best, tried = _found_view(draw, detector, config, try_orientations, name, checker,
+                                  draw_pts, draw_tris)
     conf, view, rot, raster, det = best.conf, best.name, best.rot, best.raster, best.det
     log.info("%s: landmarks from view %s, confidence %.3f", name, view, conf)
 
@@ -830,7 +956,11 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
         vmask = dense.skin_mask
     else:
         same = pts is mesh.points or np.array_equal(pts, mesh.points)
-        vmask = _skin_triangles(mesh, normals if same else None)
+        # through a window, the skin is the largest piece of what the window shows (a whole
+        # character's head may be a piece of its own beside a larger body)
+        vmask = _skin_triangles(mesh, normals if same else None,
+                                _in_window(view_pts, mesh.triangles, raster)
+                                if best.framed else None)
     eye_seeds = None if seeds is None else _eye_seed_pixels(seeds, pts, raster, rot, config)
     lifted = _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
                         oriented, eye_seeds, dense,

@@ -1,5 +1,7 @@
 """One face's landmark step on a synthetic face, with fake detectors that read the render."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -142,7 +144,7 @@ def test_low_confidence_everywhere_raises():
         locate_landmarks(mesh, mesh.points, det, LandmarkConfig(min_confidence=0.5), RC)
     msg = str(err.value)
     assert "/Synth/Face" in msg and "primvars:facedt:landmarks" in msg and "review image" in msg
-    assert det.calls == 22  # +Z, 15 other axis views, 6 yaw/pitch steps
+    assert det.calls == 25  # +Z, 15 other axis views, 6 yaw/pitch steps, 3 head windows
 
 
 def test_wrong_front_finds_the_face():
@@ -278,3 +280,103 @@ def test_the_skin_raster_is_a_render_of_the_skin_alone():
     # a skin not all drawn is rendered whole
     part = _skin_raster(pts, tris, skin, drawn, np.arange(10, len(tris)), rc)
     np.testing.assert_array_equal(part.face_id >= 0, want.face_id >= 0)
+
+
+class SquareFaceDetector(BoxDetector):
+    """The box detector, sure of a face only when what it sees is about as tall as wide (the
+    synthetic face is square; a whole character is not) and not cut by the frame."""
+
+    def detect(self, image, valid):
+        det = super().detect(image, valid)
+        rows, cols = np.nonzero(valid)
+        tall = (rows.max() - rows.min() + 1) / (cols.max() - cols.min() + 1)
+        h, w = valid.shape
+        cut = sum(int(x) for x in (rows.min() == 0, cols.min() == 0, rows.max() == h - 1,
+                                   cols.max() == w - 1))
+        conf = det.confidence * (1.0 if tall < 1.3 and cut < 2 else 0.1)
+        return Detection(points=det.points, confidence=conf, details=det.details)
+
+
+def _face_on_a_body():
+    """The synthetic face with a body (a separate, larger slab) below it: one mesh, the face a
+    small part of its front view."""
+    from facedt_usd.mesh import FaceMesh
+
+    face = face_mesh()
+    body = np.array([[-2.0, -9.0, 0.0], [2.0, -9.0, 0.0], [2.0, -2.0, 0.0], [-2.0, -2.0, 0.0]])
+    pts = np.vstack([face.points, body])
+    n = len(face.points)
+    tris = np.vstack([face.triangles, n + np.array([[0, 1, 2], [0, 2, 3]])])
+    return FaceMesh.from_triangles(pts, tris, name="/Synth/Character"), n
+
+
+def test_a_face_on_top_of_a_whole_character_is_found_through_a_head_window():
+    mesh, n_face = _face_on_a_body()
+    with pytest.raises(LandmarkError):
+        locate_landmarks(mesh, mesh.points, SquareFaceDetector(),
+                         LandmarkConfig(head_windows=()), RC)
+    res = locate_landmarks(mesh, mesh.points, SquareFaceDetector(), LandmarkConfig(), RC)
+    assert res.view.startswith("+Z top") and res.confidence > 0.5
+    assert any(v["view"].startswith("+Z top") for v in res.views_tried)
+    assert (res.vertex_ids[36:48] < n_face).all()  # the eyes on the face, not on the body
+    p = mesh.points
+    for base, (cx, cy) in ((36, EYES[0]), (42, EYES[1])):
+        eye = p[res.vertex_ids[base:base + 6]]
+        assert np.linalg.norm(eye.mean(0)[:2] - (cx, cy)) < 0.1
+    assert res.correction["eye_right"].startswith("corrected")  # the face is the skin there
+
+
+def test_seeds_on_a_small_face_frame_the_seeded_view_on_it():
+    from facedt_usd.landmarks.seeds import Seeds
+
+    mesh, n_face = _face_on_a_body()
+    p = mesh.points
+    near = lambda x, y: int(np.argmin(np.linalg.norm(p[:n_face, :2] - (x, y), axis=1)))  # noqa: E731
+    given = {"eye_right": [*EYES[0], 0.3], "eye_left": [*EYES[1], 0.3],
+             "nose_tip": near(0.0, -0.05), "mouth_right": near(MOUTH[0] - MOUTH[2], MOUTH[1]),
+             "mouth_left": near(MOUTH[0] + MOUTH[2], MOUTH[1])}
+    seeds = Seeds.parse(given, p, mesh.name)
+    # the box detector spreads its layout over what it sees: a window as wide as the face
+    cfg = LandmarkConfig(face_window=2.5)
+    res = locate_landmarks(mesh, p, BoxDetector(), cfg, RC, seeds=seeds)
+    assert res.view.endswith("framed")
+    assert res.raster.valid.mean() > 0.5  # the face fills the render
+    assert (res.vertex_ids[36:48] < n_face).all()
+    with pytest.raises(LandmarkError, match="does not follow the seeds"):  # the whole frame
+        locate_landmarks(mesh, p, BoxDetector(), replace(cfg, frame_below=0.0), RC, seeds=seeds)
+
+
+class TopBlobDetector(BoxDetector):
+    """The layout in the box of the topmost run of covered rows (a face above a gap above a
+    body), always confident."""
+
+    def detect(self, image, valid):
+        self.calls += 1
+        rows = np.flatnonzero(valid.any(axis=1))
+        if not len(rows):
+            raise LandmarkError("empty render")
+        gap = np.flatnonzero(np.diff(rows) > 1)
+        last = rows[gap[0]] if len(gap) else rows[-1]
+        top = valid.copy()
+        top[last + 1:] = False
+        r, c = np.nonzero(top)
+        x0, x1, y0, y1 = c.min(), c.max(), r.min(), r.max()
+        lay = layout()
+        pts = np.stack([x0 + (lay[:, 0] + 1) / 2 * (x1 - x0),
+                        y0 + (1 - lay[:, 1]) / 2 * (y1 - y0)], 1)
+        return Detection(points=pts, confidence=0.9, details={})
+
+
+def test_a_face_small_in_the_frame_is_detected_again_framed_on_it():
+    mesh, n_face = _face_on_a_body()
+    res = locate_landmarks(mesh, mesh.points, TopBlobDetector(), LandmarkConfig(), RC)
+    assert res.view == "+Z framed"
+    assert [v["view"] for v in res.views_tried] == ["+Z", "+Z framed"]
+    assert (res.vertex_ids[36:48] < n_face).all()
+    off = locate_landmarks(mesh, mesh.points, TopBlobDetector(), LandmarkConfig(frame_below=0),
+                           RC)
+    assert off.view == "+Z"
+    assert res.raster.scale > 2 * off.raster.scale  # the face drawn over twice as large
+    whole = locate_landmarks(face_mesh(), face_mesh().points, TopBlobDetector(),
+                             LandmarkConfig(), RC)
+    assert whole.view == "+Z"  # a face that fills the frame is not framed again
