@@ -58,8 +58,10 @@ def test_replace_puts_the_transferred_shape_in_the_place_of_the_targets_own(tmp_
     own = _rig_target(shot)
     plain = api.process(str(make_shot(tmp_path / "plain")), str(tmp_path / "plain_out"),
                         options=OPTS)
+    before = _digest(tmp_path)
     rep = api.process(str(shot), str(tmp_path / "out"),
                       options={**OPTS, "output.existing_shapes": "replace"}, **JOB)
+    assert _digest(tmp_path) == before  # the target's own shapes are not touched in its file
     wrapper = str(tmp_path / "out" / rep.outputs["wrapper"])
     stage = Usd.Stage.Open(wrapper)
     b = UsdSkel.BindingAPI(stage.GetPrimAtPath(TGT))
