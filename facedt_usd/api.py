@@ -725,6 +725,8 @@ def _validate_stages(job: Job, ctx: RunContext, out=None) -> None:
             "components": int(m.components.max() + 1),
             "boundary_loops": len(m.boundary_loops),
             "blend_shapes": [b.name for b in face.blend_shapes],
+            "existing_shapes": list(dict.fromkeys(n for _, names in face.existing_shapes
+                                                  for n in names)),
             "landmark_override": face.landmarks is not None,
             "seeded": _seed_names(ctx, face),
         }

@@ -217,8 +217,10 @@ def _summary(report, args) -> None:
         print(f"{review}report in {Path(args.outdir) / 'report.json'}")
     else:
         for prim, info in report.faces.items():
-            print(f"{prim}: {info['points']} points, {info['triangles']} triangles, "
-                  f"{len(info['blend_shapes'])} blend shapes")
+            own = info.get("existing_shapes") or []
+            shapes = (f"{len(own)} blend shapes of its own" if own and not info["blend_shapes"]
+                      else f"{len(info['blend_shapes'])} blend shapes")
+            print(f"{prim}: {info['points']} points, {info['triangles']} triangles, {shapes}")
 
 
 def _list_rules() -> None:

@@ -51,6 +51,9 @@ def test_a_target_with_the_source_shape_names_is_refused_before_any_work(tmp_pat
     assert _digest(tmp_path) == before
     with pytest.raises(AuthoringError, match="existing_shapes"):  # validate says the same
         api.validate(str(shot), **JOB)
+    rep = api.validate(str(shot), options={"output.existing_shapes": "keep"}, **JOB)
+    assert rep.faces[TGT]["existing_shapes"] == ["chin", "smirk"]
+    assert [f.stage for f in rep.findings] == ["existing-shapes"]
 
 
 def test_replace_puts_the_transferred_shape_in_the_place_of_the_targets_own(tmp_path):
