@@ -624,18 +624,19 @@ def _lip_edge(raster, refined, found, detected, config) -> np.ndarray:
     return edge
 
 
-def _seeded_view(draw, detector, seeds: Seeds, pts, config, name, checker):
+def _seeded_view(draw, detector, seeds: Seeds, pts, config, name, checker, frame=True):
     """The view and detection the seeds ask for (module docstring of :mod:`seeds`).
 
     Returns (_View, tried). Raises LandmarkError when the detection does not follow the seeds
-    or the view check refuses the seeded view.
+    or the view check refuses the seeded view. ``frame`` False: never framed on the seeds (a
+    dense face's detection copy is decimated for the whole frame).
     """
     pos = seeds.positions(pts)
     rot = seed_view(pos)
     view = "seeds" if rot is not None else "+Z seeded"
     rot = np.eye(3) if rot is None else rot
     raster = draw(rot)
-    bounds = _seed_window(pos, rot, raster, config)
+    bounds = _seed_window(pos, rot, raster, config) if frame else None
     if bounds is not None:  # a face small in the frame (a whole character): framed on it
         raster = draw(rot, bounds)
         view += " framed"
@@ -668,11 +669,17 @@ def _seeded_view(draw, detector, seeds: Seeds, pts, config, name, checker):
                  framed=bounds is not None), tried
 
 
-def _found_view(draw, detector, config, try_orientations, name, checker, points, tris):
+def _found_view(draw, detector, config, try_orientations, name, checker, points, tris,
+                windows: bool = True):
     """(the view the landmarks come from, tried) without seeds: the view search, then the
     head windows for a mesh refused in every view, then the face framed when it is small in
-    the frame. Raises LandmarkError (:func:`_refuse`) when no view passes."""
+    the frame (``windows`` False: neither, for a dense face whose detection copy is decimated
+    for the whole frame). Raises LandmarkError (:func:`_refuse`) when no view passes."""
     best, top, tried = _view_search(draw, detector, config, try_orientations, name, checker)
+    if not windows:
+        if best is None or best.conf < config.min_confidence:
+            _refuse(name, best, top, tried, config)
+        return best, tried
     if best is None or best.conf < config.min_confidence:
         win = _head_windows(draw, detector, config, name, checker, tried, points, tris)
         if win is not None and win.conf >= config.min_confidence:
@@ -937,10 +944,11 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
 
     checker = _checker(draw_pts, draw_tris, inward, config)
     if seeds is not None:
-        best, tried = _seeded_view(draw, detector, seeds, pts, config, name, checker)
+        best, tried = _seeded_view(draw, detector, seeds, pts, config, name, checker,
+                                   frame=dense is None)
     else:
         best, tried = _found_view(draw, detector, config, try_orientations, name, checker,
-                                  draw_pts, draw_tris)
+                                  draw_pts, draw_tris, windows=dense is None)
     conf, view, rot, raster, det = best.conf, best.name, best.rot, best.raster, best.det
     log.info("%s: landmarks from view %s, confidence %.3f", name, view, conf)
 

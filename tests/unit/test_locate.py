@@ -380,3 +380,16 @@ def test_a_face_small_in_the_frame_is_detected_again_framed_on_it():
     whole = locate_landmarks(face_mesh(), face_mesh().points, TopBlobDetector(),
                              LandmarkConfig(), RC)
     assert whole.view == "+Z"  # a face that fills the frame is not framed again
+
+
+def test_a_dense_face_is_not_framed_on_its_decimated_copy():
+    """Above detect_max_triangles the detection renders draw a copy decimated for the whole
+    frame: no window is tried on it and no view is framed (docs/landmarks.md, "Whole
+    characters")."""
+    mesh, _ = _face_on_a_body()
+    cfg = LandmarkConfig(detect_max_triangles=1000)
+    assert len(mesh.triangles) > 1000
+    res = locate_landmarks(mesh, mesh.points, TopBlobDetector(), cfg, RC)
+    assert res.view == "+Z" and [v["view"] for v in res.views_tried] == ["+Z"]
+    with pytest.raises(LandmarkError):  # refused in every view: no head window either
+        locate_landmarks(mesh, mesh.points, SquareFaceDetector(), cfg, RC)
