@@ -108,3 +108,16 @@ def test_a_bad_existing_shapes_value_is_a_usage_error():
 
     with pytest.raises(UsageError, match="existing_shapes"):
         Config.from_dict({"output.existing_shapes": "merge"})
+
+
+def test_a_target_binding_without_its_api_keeps_its_names(tmp_path):
+    """skel:blendShapes authored without SkelBindingAPI (older exporters) is a binding all the
+    same: the target's own names stay listed beside ours, not overwritten."""
+    shot = make_shot(tmp_path)
+    _rig_target(shot, names=("smirk",))
+    layer = pxr.Sdf.Layer.FindOrOpen(str(shot))
+    layer.GetPrimAtPath(TGT).ClearInfo("apiSchemas")
+    layer.Save()
+    rep = api.process(str(shot), str(tmp_path / "out"), options=OPTS, **JOB)
+    got = read_offsets(str(tmp_path / "out" / rep.outputs["wrapper"]), TGT)
+    assert list(got) == ["smirk", "bulgeL", "bulgeR", "chin"]

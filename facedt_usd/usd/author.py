@@ -366,8 +366,9 @@ def _author_target(sess: _Session, job: Job, res: TargetResult, src_anim, face_r
     if len(set(names)) != len(names):
         raise AuthoringError("duplicate shape names", prim=res.prim_path)
     binding = UsdSkel.BindingAPI(prim)
-    old_names = [str(x) for x in (binding.GetBlendShapesAttr().Get() or [])] \
-        if prim.HasAPI(UsdSkel.BindingAPI) else []
+    # the names a binding lists count whether or not its API is applied (older exporters):
+    # authoring over them would drop the target's own shapes from skel:blendShapes
+    old_names = [str(x) for x in (binding.GetBlendShapesAttr().Get() or [])]
     old_targets = list(binding.GetBlendShapeTargetsRel().GetTargets()) if old_names else []
     replace = existing_shapes == "replace"
     clash = set(old_names) & set(names)

@@ -54,6 +54,7 @@ from facedt_usd.usd.rules import (
     authored_as_attribute,
     drawn_meshes,
     face_meshes,
+    skel_shape_names,
 )
 from facedt_usd.usd.schema import FRONT_TOKENS, JOB_TYPE, register
 from facedt_usd.usd.values import points_at_default
@@ -109,10 +110,7 @@ def _np(value, dtype, shape=None) -> np.ndarray:
 
 
 def _has_skel_shapes(prim) -> bool:
-    if not prim.HasAPI(UsdSkel.BindingAPI):
-        return False
-    names = UsdSkel.BindingAPI(prim).GetBlendShapesAttr().Get()
-    return bool(names)
+    return bool(skel_shape_names(prim))
 
 
 def _is_point_cache(prim) -> bool:
@@ -365,10 +363,7 @@ def existing_shape_names(prim) -> tuple:
     """The blend-shape names a Mesh prim already has: those its binding lists, then the
     channels of its skeleton's animation it does not list (a name an authored shape would
     clash with), in order, each once."""
-    names = []
-    if prim.HasAPI(UsdSkel.BindingAPI):
-        binding = UsdSkel.BindingAPI(prim)
-        names = [str(n) for n in (binding.GetBlendShapesAttr().Get() or [])]
+    names = skel_shape_names(prim)
     skel = UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
     if skel and skel.GetPrim().HasAPI(UsdSkel.BindingAPI):
         anim = UsdSkel.BindingAPI(skel.GetPrim()).GetInheritedAnimationSource()

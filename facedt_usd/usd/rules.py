@@ -22,7 +22,7 @@ from facedt_usd.errors import AuthoringError, InputError, JobError
 from facedt_usd.usd.schema import FRONT_TOKENS, check_schema_version
 
 __all__ = ["JobPlan", "StageSubject", "STAGE_RULES", "face_meshes", "drawn_meshes",
-           "authored_as_attribute"]
+           "authored_as_attribute", "skel_shape_names"]
 
 log = logging.getLogger(__name__)
 
@@ -302,8 +302,15 @@ class BlendShapesRule(Rule):
         _, _, meshes = next(_faces(s))
         for m in meshes:
             n = _n_points(m)
-            if m.HasAPI(UsdSkel.BindingAPI) and n:  # no points: the mesh-points rule says so
-                yield from self._binding(m, n)
+            if not skel_shape_names(m) or not n:  # no points: the mesh-points rule says so
+                continue
+            if not m.HasAPI(UsdSkel.BindingAPI):
+                yield self.warn(str(m.GetPath()), "skel:blendShapes is authored but "
+                                "SkelBindingAPI is not applied, so Pixar's UsdSkel and DCCs "
+                                "ignore these shapes; they are read and transferred all the "
+                                "same: apply the API (prepend apiSchemas = "
+                                "[\"SkelBindingAPI\"]) so the source evaluates as read")
+            yield from self._binding(m, n)
 
     def _binding(self, mesh, n):
         binding = UsdSkel.BindingAPI(mesh)
@@ -367,8 +374,15 @@ class BlendShapesRule(Rule):
                                 f"{k}); fix the shape or remove it from skel:blendShapes")
 
 
+def skel_shape_names(prim) -> list:
+    """The names ``skel:blendShapes`` lists on a prim, whether or not ``SkelBindingAPI`` is
+    applied (older exporters author the binding without it; Pixar's UsdSkel then ignores the
+    shapes, the ``blend-shapes`` rule warns, and they are read all the same)."""
+    return [str(n) for n in (UsdSkel.BindingAPI(prim).GetBlendShapesAttr().Get() or [])]
+
+
 def _has_shapes(prim) -> bool:
-    if prim.HasAPI(UsdSkel.BindingAPI) and UsdSkel.BindingAPI(prim).GetBlendShapesAttr().Get():
+    if skel_shape_names(prim):
         return True
     return UsdGeom.Mesh(prim).GetPointsAttr().GetNumTimeSamples() > 1
 

@@ -493,6 +493,9 @@ CASES = [
          0, (), command="process", args=OUT + ("--source", SRC, "--target", "/World/Tgt2/Face")),
     Case("target-points-at-frame-one-only", _edit(_points_at_frame_one_only), 0, (),
          command="process", args=OUT),
+    Case("source-binding-without-its-api", _edit(lambda st: st.GetRootLayer().GetPrimAtPath(SRC)
+                                                 .ClearInfo("apiSchemas")),
+         0, (), command="process", args=OUT, warn_rule="blend-shapes"),
 ]
 
 
