@@ -386,8 +386,12 @@ def _source_shapes(stage, prim, path, points, expressions, time_samples, require
         if group is not None:
             shapes = _expression_shapes(group, prim, points)
     if not shapes and time_samples is None and require_shapes:
+        loose = [c.GetName() for c in prim.GetChildren() if c.IsA(UsdSkel.BlendShape)]
+        hint = (f"; it has {len(loose)} BlendShape prim(s) ({', '.join(loose[:4])}"
+                f"{', ...' if len(loose) > 4 else ''}) that skel:blendShapes does not list: "
+                "bind them (skel:blendShapes and skel:blendShapeTargets)") if loose else ""
         raise JobError("the source has no blend shapes, no expression meshes and no "
-                       "point cache: nothing to transfer", prim=path)
+                       "point cache: nothing to transfer" + hint, prim=path)
     return shapes
 
 

@@ -222,6 +222,15 @@ def _points_at_frame_one_only(stage):
     attr.Set(value, 1.0)
 
 
+def _unbind_source(stage):
+    """The source's BlendShape prims stay, its skel:blendShapes / blendShapeTargets go."""
+    spec = stage.GetRootLayer().GetPrimAtPath(SRC)
+    for name in ("skel:blendShapes", "skel:blendShapeTargets"):
+        prop = spec.properties.get(name)
+        if prop:
+            spec.RemoveProperty(prop)
+
+
 def _ids(n=68, start=0):
     return Vt.IntArray(list(range(start, start + n)))
 
@@ -491,6 +500,9 @@ CASES = [
     Case("target-by-internal-reference", _edit(lambda st: st.DefinePrim("/World/Tgt2")
                                                .GetReferences().AddInternalReference("/World/Tgt")),
          0, (), command="process", args=OUT + ("--source", SRC, "--target", "/World/Tgt2/Face")),
+    Case("source-blend-shapes-unbound", _edit(_unbind_source), 4,
+         (SRC, "skel:blendShapes does not list", "bind them"),
+         args=("--source", SRC, "--target", TGT)),
     Case("target-points-at-frame-one-only", _edit(_points_at_frame_one_only), 0, (),
          command="process", args=OUT),
     Case("source-binding-without-its-api", _edit(lambda st: st.GetRootLayer().GetPrimAtPath(SRC)
