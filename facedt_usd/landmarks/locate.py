@@ -699,15 +699,14 @@ def _framed_on_face(best: _View, draw, detector, config, name, checker, tried) -
     detected points. The framed view is kept if it passes ``min_confidence`` and the view
     check; else the first."""
     pts = np.asarray(best.det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
-    if not config.frame_below > 0 or not np.isfinite(pts).all():
+    if not np.isfinite(pts).all():
         return best
     eyes = [pts[list(m)].mean(axis=0) for m in _EYES.values()]
     eye = float(np.linalg.norm(eyes[1] - eyes[0]))  # pixels
-    if not 0 < eye < config.frame_below * best.raster.face_id.shape[1]:
+    bounds = _face_square(best.raster.unproject(pts.mean(axis=0)[None])[0], eye,
+                          best.raster.face_id.shape[1], config, float(best.raster.scale))
+    if bounds is None:
         return best
-    c = best.raster.unproject(pts.mean(axis=0)[None])[0]
-    half = 0.5 * config.face_window * eye / float(best.raster.scale)
-    bounds = ((c[0] - half, c[1] - half), (c[0] + half, c[1] + half))
     cand = _attempt(draw, detector, config, name, checker, tried, f"{best.name} framed",
                     best.rot, bounds)
     if cand.valid and cand.conf >= config.min_confidence:
@@ -722,7 +721,7 @@ def _seed_window(pos: dict, rot, raster, config):
     when the seeds' eyes lie less than ``config.frame_below`` of the image apart, a square of
     ``config.face_window`` x their distance centred on the seeds (without both eye seeds, the
     seeds' largest distance stands for it)."""
-    if not config.frame_below > 0 or len(pos) < 2:
+    if len(pos) < 2:
         return None
     xy = {k: (np.asarray(v, dtype=np.float64) @ rot)[:2] for k, v in pos.items()}
     if "eye_right" in xy and "eye_left" in xy:
@@ -731,11 +730,18 @@ def _seed_window(pos: dict, rot, raster, config):
         q = np.array(list(xy.values()))
         eye = float(np.max(np.linalg.norm(q[:, None] - q[None], axis=2)))
     width = raster.face_id.shape[1] / float(raster.scale)  # the frame's side, canonical units
-    if not 0 < eye < config.frame_below * width:
+    return _face_square(np.mean(list(xy.values()), axis=0), eye, width, config)
+
+
+def _face_square(centre, eye: float, width: float, config, scale: float = 1.0):
+    """The canonical window ((xmin, ymin), (xmax, ymax)) a face small in its frame is framed
+    on, or None: when its eyes lie ``eye`` apart, less than ``config.frame_below`` x the
+    frame's ``width`` (both in one unit, ``scale`` of them per canonical unit), a square of
+    ``config.face_window`` eye distances round ``centre`` (canonical (2,))."""
+    if not config.frame_below > 0 or not 0 < eye < config.frame_below * width:
         return None
-    c = np.mean(list(xy.values()), axis=0)
-    half = 0.5 * config.face_window * eye
-    return ((c[0] - half, c[1] - half), (c[0] + half, c[1] + half))
+    half = 0.5 * config.face_window * eye / scale
+    return ((centre[0] - half, centre[1] - half), (centre[0] + half, centre[1] + half))
 
 
 def _drawn_triangles(mesh, pts, triangle_mask, config, normals):

@@ -29,7 +29,14 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from facedt_usd.geometry import barycentric, triangle_normals
+from facedt_usd.geometry import (
+    barycentric,
+    centroid_radii,
+    closest_on_triangles,
+    closest_points_on_mesh,
+    triangle_normals,
+    vertex_normals,
+)
 from facedt_usd.mesh import FaceMesh, put_rows
 from facedt_usd.transfer.pieces import split_pieces, weld_representatives
 
@@ -170,8 +177,6 @@ def _relax(cp: np.ndarray, ct: np.ndarray, skin: FaceMesh, rounds: int,
     (its closest point facing the same way): the collapses leave slivers and fans where the
     fine skin is flat (a subdivided head is flat within each of its first triangles), and a
     solve on those crumpled the lids; open-border vertices stay."""
-    from facedt_usd.geometry import centroid_radii, closest_points_on_mesh, vertex_normals
-
     if rounds <= 0:
         return cp
     copy = FaceMesh.from_triangles(cp, ct)
@@ -220,8 +225,6 @@ def _nearest_among(points, rows, rep, cand_of, cp, ct, best_d, best_t, best_p):
     """For ``points[rows]``, the closest point on the triangles of ``cand_of[rep[rows]]`` (a
     csr row of candidate triangles per coarse vertex), written into best_d / best_t / best_p
     where nearer."""
-    from facedt_usd.geometry import closest_on_triangles
-
     for lo in range(0, len(rows), 100_000):  # (point, candidate) pairs in bounded batches
         r = rows[lo:lo + 100_000]
         sub = cand_of[rep[r]]
@@ -246,8 +249,6 @@ def _carry_weights(points: np.ndarray, rep: np.ndarray, cp: np.ndarray, ct: np.n
     that vertex or its neighbours: the same sheet of skin, never the other lip across a closed
     mouth), and the largest distance. The closest triangle of the whole copy is taken where it
     is one of those (nearly every point); the others are searched among them alone."""
-    from facedt_usd.geometry import closest_points_on_mesh
-
     nc, nt = len(cp), len(ct)
     inc = sp.csr_matrix((np.ones(3 * nt), (ct.ravel(), np.repeat(np.arange(nt), 3))),
                         shape=(nc, nt))

@@ -24,7 +24,7 @@ from facedt_usd.job import Job, TargetResult
 from facedt_usd.outputs import replacing
 from facedt_usd.parts import split_ids
 from facedt_usd.usd.schema import CORRESPONDENCE_API, SCHEMA_VERSION, register
-from facedt_usd.usd.values import points_at_default
+from facedt_usd.usd.values import inherited_animation, points_at_default
 
 __all__ = ["write_outputs", "write_landmarks_only", "output_paths", "file_sha256",
            "skel_root_problem", "input_asset_path", "verification_layer", "INPUT_PATH_MODES"]
@@ -175,12 +175,7 @@ def _skel_root_for(sess: _Session, mesh_prim, face_root: str | None = None):
 def _anim_of(prim):
     if not prim or not prim.HasAPI(UsdSkel.BindingAPI):
         return None
-    skel = UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
-    if not skel:
-        return None
-    anim_prim = UsdSkel.BindingAPI(skel.GetPrim()).GetInheritedAnimationSource()
-    anim = UsdSkel.Animation(anim_prim) if anim_prim else None
-    return anim or None
+    return inherited_animation(prim)
 
 
 def _source_animation(sess: _Session, src_paths: list[str]):

@@ -22,7 +22,7 @@ from facedt_usd.errors import AuthoringError
 from facedt_usd.job import BlendShapeData, TargetResult
 from facedt_usd.usd.evaluate import evaluate_points
 from facedt_usd.usd.schema import register
-from facedt_usd.usd.values import points_at_default
+from facedt_usd.usd.values import inherited_animation, points_at_default
 
 __all__ = ["verify_outputs", "OUTPUT_RULES", "UsdValidationRule", "held_layers"]
 
@@ -61,11 +61,10 @@ def _anim_of(stage, res: TargetResult):
     prim = stage.GetPrimAtPath(res.prim_path)
     if not prim or not prim.HasAPI(UsdSkel.BindingAPI):
         raise AuthoringError("the output has no skel binding on the target", prim=res.prim_path)
-    skel = UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
-    anim_prim = UsdSkel.BindingAPI(skel.GetPrim()).GetInheritedAnimationSource() if skel else None
-    if not anim_prim:
+    anim = inherited_animation(prim)
+    if anim is None:
         raise AuthoringError("the target's skeleton has no SkelAnimation", prim=res.prim_path)
-    return prim, UsdSkel.Animation(anim_prim)
+    return prim, anim
 
 
 def _rest(stage, path):

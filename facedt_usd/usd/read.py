@@ -54,10 +54,11 @@ from facedt_usd.usd.rules import (
     authored_as_attribute,
     drawn_meshes,
     face_meshes,
+    has_shapes,
     skel_shape_names,
 )
 from facedt_usd.usd.schema import FRONT_TOKENS, JOB_TYPE, register
-from facedt_usd.usd.values import points_at_default
+from facedt_usd.usd.values import inherited_animation, points_at_default
 
 __all__ = ["open_stage", "read_job", "inspect_job", "plan_job", "read_face", "mesh_prims",
            "find_jobs", "part_meshes"]
@@ -107,14 +108,6 @@ def find_jobs(stage: Usd.Stage) -> list:
 def _np(value, dtype, shape=None) -> np.ndarray:
     arr = np.asarray(value if value is not None else [], dtype=dtype)
     return arr.reshape(shape) if shape is not None else arr
-
-
-def _has_skel_shapes(prim) -> bool:
-    return bool(skel_shape_names(prim))
-
-
-def _is_point_cache(prim) -> bool:
-    return UsdGeom.Mesh(prim).GetPointsAttr().GetNumTimeSamples() > 1
 
 
 def _topology(prim) -> tuple:
@@ -364,11 +357,9 @@ def existing_shape_names(prim) -> tuple:
     channels of its skeleton's animation it does not list (a name an authored shape would
     clash with), in order, each once."""
     names = skel_shape_names(prim)
-    skel = UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
-    if skel and skel.GetPrim().HasAPI(UsdSkel.BindingAPI):
-        anim = UsdSkel.BindingAPI(skel.GetPrim()).GetInheritedAnimationSource()
-        if anim and anim.IsA(UsdSkel.Animation):
-            names += [str(n) for n in (UsdSkel.Animation(anim).GetBlendShapesAttr().Get() or [])]
+    anim = inherited_animation(prim)
+    if anim is not None:
+        names += [str(n) for n in (anim.GetBlendShapesAttr().Get() or [])]
     return tuple(dict.fromkeys(names))
 
 
@@ -379,7 +370,7 @@ def _source_shapes(stage, prim, path, points, expressions, time_samples, require
     shapes = ()
     if group is not None and (require_shapes or _matches_group(group, prim)):
         shapes = _expression_shapes(group, prim, points)
-    elif _has_skel_shapes(prim):
+    elif skel_shape_names(prim):
         shapes = _skel_shapes(prim, points.shape[0])
     elif time_samples is None and require_shapes:
         group = _find_expression_group(prim)
@@ -412,7 +403,7 @@ def _skel_root_of(prim):
 
 def _auto_job(stage) -> tuple[str, list[str]]:
     meshes = mesh_prims(stage)
-    sources = [m for m in meshes if _has_skel_shapes(m) or _is_point_cache(m)]
+    sources = [m for m in meshes if has_shapes(m)]
     if len(sources) != 1:
         listing = ", ".join(str(m.GetPath()) for m in sources) or "none"
         raise JobError(
@@ -569,7 +560,7 @@ def _auto_targets_for(stage, source: str) -> list[str]:
     topo = _topology(prim) if prim.IsA(UsdGeom.Mesh) else None
     out = []
     for m in drawn_meshes(mesh_prims(stage)):
-        if m == prim or _has_skel_shapes(m) or _is_point_cache(m):
+        if m == prim or has_shapes(m):
             continue
         if root is not None and m.GetPath().HasPrefix(root.GetPath()):
             continue

@@ -22,7 +22,7 @@ from facedt_usd.errors import AuthoringError, InputError, JobError
 from facedt_usd.usd.schema import FRONT_TOKENS, check_schema_version
 
 __all__ = ["JobPlan", "StageSubject", "STAGE_RULES", "face_meshes", "drawn_meshes",
-           "authored_as_attribute", "skel_shape_names"]
+           "authored_as_attribute", "skel_shape_names", "has_shapes"]
 
 log = logging.getLogger(__name__)
 
@@ -381,7 +381,9 @@ def skel_shape_names(prim) -> list:
     return [str(n) for n in (UsdSkel.BindingAPI(prim).GetBlendShapesAttr().Get() or [])]
 
 
-def _has_shapes(prim) -> bool:
+def has_shapes(prim) -> bool:
+    """The mesh prim brings shapes to transfer: a ``skel:blendShapes`` binding or a point
+    cache (points with more than one time sample)."""
     if skel_shape_names(prim):
         return True
     return UsdGeom.Mesh(prim).GetPointsAttr().GetNumTimeSamples() > 1
@@ -396,9 +398,9 @@ class RolesRule(Rule):
     def check(self, s: StageSubject):
         faces = list(_faces(s))
         _, src, src_meshes = faces[0]
-        if not src_meshes or any(_has_shapes(m) for m in src_meshes) or s.plan.expressions:
+        if not src_meshes or any(has_shapes(m) for m in src_meshes) or s.plan.expressions:
             return
-        shaped = [p for _, p, meshes in faces[1:] if any(_has_shapes(m) for m in meshes)]
+        shaped = [p for _, p, meshes in faces[1:] if any(has_shapes(m) for m in meshes)]
         if shaped:
             yield self.fail(src, "the source has no blend shapes but the target "
                             f"{shaped[0]} has: the roles look swapped; pass --source "
