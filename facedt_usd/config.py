@@ -355,6 +355,12 @@ class TransferConfig:
         visible skin only). It then moves with the lid instead of dragging it (MakeHuman's
         blink closes 0.76 of its rig's instead of 0.74, ICT's eyes 1.5× larger 0.97-0.99
         instead of 0.92-0.94; 0.1 and 0.3 traded one for the other; docs/transfer.md).
+    contact_lid_paths : bool
+        An eye whose lids have no opening in the mesh (a scan with the eyeballs fused to the
+        lids; the landmark correction finds no loop there) takes as its margins the skin's edge
+        path through its six lid landmarks, so a blink is held and checked there too (true;
+        false: such an eye gets no rows and its blinks warn; docs/transfer.md "Lids without an
+        opening").
     dense_from, dense_to : float; dense_min_vertices, dense_relax : int
         A target skin of more than ``dense_from`` × the source skin's vertices (and more than
         ``dense_min_vertices``) is solved on a decimated copy of about ``dense_to`` × the source
@@ -441,6 +447,7 @@ class TransferConfig:
     contact_band: float = 0.5
     contact_band_weight: float = 1.0
     contact_band_hidden: float = 0.2
+    contact_lid_paths: bool = True
     contact_regions: str = "eye_left,eye_right"
     contact_gap_floor_eyes: float = 0.02
     contact_gap_floor_lips: float = 0.2

@@ -293,6 +293,20 @@ def _drop_duplicate_pairs(use: np.ndarray, s_ids: np.ndarray, t_ids: np.ndarray,
     return use
 
 
+def _report_lid_paths(report: Report, prim: str, pieces: list) -> None:
+    """A warning per eye whose margins are the skin's path through its landmarks (lids with
+    no opening in the mesh: docs/transfer.md "Lids without an opening")."""
+    margins = next((p.get("margins") or {} for p in pieces if p.get("piece") == "skin"), {})
+    for name, kind in sorted(margins.items()):
+        if kind == "landmarks":
+            report.add("warning", prim, f"{name}: the mesh has no lid opening there (the lids "
+                       "are joined to the eye's surface, as on a raw scan): its blinks close "
+                       "the lids along the path through the eye's landmarks and squeeze the "
+                       "surface between them; cut the lid openings in the mesh for a clean "
+                       "blink (or set transfer.contact_lid_paths=false to leave these lids "
+                       "to the deformation gradients alone)", "transfer")
+
+
 def _name_pieces(pieces: list, source: FaceInput, target: FaceInput) -> list:
     """Add the prim each piece comes from (faces made of several prims) to the piece report."""
 
@@ -434,6 +448,7 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
         "frames": 0 if frames is None else int(len(frames)),
     }
     _report_seals(report, tgt.input.prim_path, out.seals)
+    _report_lid_paths(report, tgt.input.prim_path, out.pieces)
     t_lm = tgt.landmarks.vertex_ids.copy()
     s_lm = src.landmarks.vertex_ids.copy()
     t_lm[~tgt.landmarks.used] = -1

@@ -64,15 +64,15 @@ that closes the source's lids or lips warns when the target's margins were not f
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
 
 from facedt_usd.mesh import FaceMesh
 
-__all__ = ["REGIONS", "Margins", "ContactRows", "find_margins", "skin_visibility", "contact_rows",
-           "closure_checks", "region_closure"]
+__all__ = ["REGIONS", "Margins", "ContactRows", "find_margins", "lid_path", "skin_visibility",
+           "contact_rows", "closure_checks", "region_closure"]
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +94,9 @@ class Margins:
     one; band : {"upper" | "lower": (ids (b,), tau (b,), eta (b,), zeta (b,))} skin vertices of
     the lids (lips) beyond each margin with their width fraction, height beyond the margin /
     size (negative for the skin on the opening's side: the lid's back, a rim hanging in front
-    of the loop) and depth in front of the margin / size.
+    of the loop) and depth in front of the margin / size; kind : ``"loop"`` (a boundary or
+    visible-rim loop of the correction) or ``"landmarks"`` (lids without an opening: the skin's
+    edge path through the six lid landmarks, :func:`lid_path`).
     """
 
     upper: np.ndarray
@@ -112,6 +114,7 @@ class Margins:
     upper_arc: np.ndarray = None
     lower_arc: np.ndarray = None
     band: dict = None
+    kind: str = "loop"
 
     def relative(self, offsets: np.ndarray) -> np.ndarray:
         """(..., k, 3) motion of the upper points minus the lower ones for offsets (..., n, 3)."""
@@ -306,14 +309,72 @@ def _with_band(skin: FaceMesh, mg: Margins, visible, extent: float,
         # eta < 0: skin on the opening's side of the margin (the lid's back, a rim hanging in
         # front of the loop), by that much of the width
         band[side] = (sel.astype(np.int64), t[sel], eta[sel], zeta[sel])
-    return Margins(mg.upper, mg.upper_w, mg.lower, mg.lower_w, mg.tau, mg.rest_gap, mg.width,
-                   mg.height, mg.depth, mg.size, mg.loop, mg.centre, mg.upper_arc,
-                   mg.lower_arc, band)
+    return replace(mg, band=band)
+
+
+def _without_spurs(cycle: list) -> list:
+    """The closed vertex path ``cycle`` without its spurs (``x, y, x``: a corner landmark
+    lifted a vertex beyond where the upper and lower paths part)."""
+    out = []
+    for v in cycle:
+        if len(out) >= 2 and out[-2] == v:
+            out.pop()
+        else:
+            out.append(v)
+    while len(out) >= 3:
+        if out[0] == out[-1]:
+            out.pop()
+        elif out[1] == out[-1]:
+            out = out[1:-1]
+        else:
+            break
+    return out
+
+
+def lid_path(skin: FaceMesh, ids: np.ndarray, graph: sp.csr_matrix | None = None):
+    """(m,) int64 closed vertex path through a lid's six landmarks (``ids`` (6,) skin vertex
+    ids in iBUG order: corner, upper, upper, corner, lower, lower) along the skin's shortest
+    edge paths (spurs trimmed), or None: a landmark missing or repeated, a path that meets
+    itself or touches the skin's boundary (a mesh with an opening there has a loop of its
+    own), or landmarks not connected within twice the corner-to-corner distance.
+
+    The margins of lids that have no opening (a scan whose eyeballs are fused to the lids):
+    the upper and lower lid meet the eye's surface along the detected lid lines.
+    """
+    from scipy.sparse.csgraph import dijkstra
+
+    ids = np.asarray(ids, dtype=np.int64)
+    if ids.shape != (6,) or (ids < 0).any() or len(np.unique(ids)) < 6:
+        return None
+    graph = _edge_graph(skin) if graph is None else graph
+    reach = 2.0 * float(np.linalg.norm(skin.points[ids[0]] - skin.points[ids[3]]))
+    if not reach > 0:
+        return None
+    _, pred = dijkstra(graph, directed=False, indices=ids, return_predecessors=True,
+                       limit=reach)
+    loop = []
+    for k in range(6):
+        a, b = int(ids[k]), int(ids[(k + 1) % 6])
+        path = [b]
+        while path[-1] != a:
+            nxt = int(pred[k, path[-1]])
+            if nxt < 0:
+                return None
+            path.append(nxt)
+        loop.extend(path[::-1][:-1])
+    loop = np.asarray(_without_spurs(loop), dtype=np.int64)
+    if len(np.unique(loop)) != len(loop) or len(loop) < 6:
+        return None
+    rim = np.zeros(skin.n_points, dtype=bool)
+    rim[skin.boundary_edges.ravel()] = True
+    if rim[loop].any():
+        return None
+    return loop
 
 
 def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
                  inset: float = 0.1, visible: np.ndarray | None = None,
-                 band: float = 0.3, hidden: float = 0.0) -> dict:
+                 band: float = 0.3, hidden: float = 0.0, lid_paths: bool = True) -> dict:
     """Region name (``eye_left``, ``eye_right``, ``lips``) -> :class:`Margins`, for the regions
     whose loop the face's landmarks find.
 
@@ -323,7 +384,9 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
     candidate loops besides the true holes; band : extent of the lid bands beyond each
     margin (× the region's width); hidden : the lid bands (eyes only) also take the hidden
     skin (the lids' back, behind the eyeball) within this distance of the margin along the
-    skin (× the width; 0: visible vertices only).
+    skin (× the width; 0: visible vertices only); lid_paths : an eye with no loop (lids
+    without an opening) takes the edge path through its six landmarks (:func:`lid_path`,
+    ``kind == "landmarks"``).
     """
     ids = np.asarray(landmarks, dtype=np.int64)
     if ids.shape != (68,):
@@ -331,15 +394,27 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
     loops = _loops(skin, ids, visible)
     graph = _edge_graph(skin) if hidden > 0 and visible is not None else None
     out = {}
-    for name, (region, _) in REGIONS.items():
-        loop = loops.get(region)
+    for name, (region, marks) in REGIONS.items():
+        loop, adjacency, kind = loops.get(region), skin.adjacency, "loop"
+        if loop is None and lid_paths and name != "lips":
+            graph = _edge_graph(skin) if graph is None else graph
+            loop = lid_path(skin, ids[list(marks)], graph)
+            # a path on the surface has skin on both sides: its arcs' own heights tell the
+            # upper margin from the lower
+            adjacency, kind = None, "landmarks"
         if loop is None:
             continue
         mg = _margins(skin.points, np.asarray(loop, dtype=np.int64), n_pairs, inset,
-                      skin.adjacency, visible)
-        if mg is not None:
-            out[name] = _with_band(skin, mg, visible, band, 0.0 if name == "lips" else hidden,
-                                   graph)
+                      adjacency, visible)
+        if mg is None:
+            continue
+        if kind != "loop":
+            mg = replace(mg, kind=kind)
+            log.info("%s: %s has no lid opening: its margins are the skin's path through its "
+                     "landmarks", skin.name, name)
+        # a path's opening side is the eye's own surface, not a lid's back: no hidden band
+        out[name] = _with_band(skin, mg, visible, band,
+                               0.0 if name == "lips" or kind != "loop" else hidden, graph)
     return out
 
 

@@ -158,7 +158,8 @@ def _skin_margins(mesh: FaceMesh, pieces: Pieces, landmarks, tcfg: TransferConfi
             draw[comp == c] = False
     vis = skin_visibility(mesh, pieces.skin_vertices, draw)
     return find_margins(pieces.skin, skin_ids, tcfg.contact_pairs, visible=vis,
-                        band=tcfg.contact_band, hidden=tcfg.contact_band_hidden)
+                        band=tcfg.contact_band, hidden=tcfg.contact_band_hidden,
+                        lid_paths=tcfg.contact_lid_paths)
 
 
 def _skin_solver(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_offs,
@@ -393,7 +394,8 @@ def _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress, hold_ma
                "source_vertices": int((sp_.skin_index >= 0).sum()),
                "anchors": int(len(anchors)), "guided": int(len(guides[0])),
                "contacts": int(ts.stats["contacts"]),
-               "contact_regions": sorted(rows.regions) if rows is not None else []}]
+               "contact_regions": sorted(rows.regions) if rows is not None else [],
+               "margins": {k: m.kind for k, m in sorted(t_mg.items())}}]
     pieces, match = _transfer_pieces(source, target, sp_, tp_, corr, offs, skin_t, out, tcfg,
                                      source_labels, target_labels)
     report += pieces

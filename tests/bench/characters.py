@@ -15,7 +15,13 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
 * ``mask``: a coarse face mask of MakeHuman / the ICT head, as another studio's face rig may
   come (skin only, cut in front of the ears with the eye and mouth holes, ~1,200 vertices,
   metres, Z up, turned 20°), its rig sampled on the new vertices and its pairs found again
-  from its own blink and jawOpen + mouthClose (:func:`mask_variant`).
+  from its own blink and jawOpen + mouthClose (:func:`mask_variant`);
+* ``scan``: a raw front scan of MakeHuman / the ICT head (:func:`scan_variant`): what a
+  structured-light or single-view photogrammetry scanner gives: one sheet of the surfaces the
+  camera sees (skin, eyeballs and teeth fused: no lid or lip opening), a regular grid of
+  ~50k vertices with 0.03 mm of depth noise, cut where the depth jumps, millimetres, Z up,
+  turned 25°; its rig sampled at the scan points, its pairs found again from its own blink
+  (lids) and jawOpen + mouthClose (lips).
 
 Every case is scored by ``/work/shared/tools/char_case.py`` (blink closure at the rig's lid pairs,
 1 = as closed as the rig's own blink; lid gap excess over the rig's closed gap; lip gap after
@@ -301,7 +307,6 @@ def mask_variant(ch, folder, vertices=1200, turn=20.0):
     ``turn`` degrees about the up axis; its rig sampled at the new vertices (barycentric on
     the original skin), its lid and lip pairs found again from its own blink and
     jawOpen + mouthClose (as the ICT head's are)."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
     from examples.ictdata import closest_on_surface, decimate, sample
 
@@ -353,31 +358,13 @@ def mask_variant(ch, folder, vertices=1200, turn=20.0):
     scale = ch["mpu"]
     P = (new @ rot.T) * scale
     offs_m = (o_new @ rot.T) * scale
-    os.makedirs(folder, exist_ok=True)
-    path = os.path.join(folder, "neutral.usda")
-    layer = Sdf.Layer.CreateNew(path)
-    stage = Usd.Stage.Open(layer)
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    face = UsdGeom.Xform.Define(stage, "/Face")
-    stage.SetDefaultPrim(face.GetPrim())
-    m = UsdGeom.Mesh.Define(stage, "/Face/Skin")
-    m.GetPointsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, v)) for v in P]))
-    m.GetFaceVertexCountsAttr().Set(Vt.IntArray([3] * len(faces)))
-    m.GetFaceVertexIndicesAttr().Set(Vt.IntArray([int(x) for x in faces.ravel()]))
-    stage.GetRootLayer().Save()
+    _write_skin(folder, P, faces, 1.0)
     names = ch["names"]
     idx = {n.lower(): i for i, n in enumerate(names)}
     near, far = 1.0 / mm_unit, 3.0 / mm_unit  # 1 mm and 3 mm in the character's units
     skin = np.ones(len(new), bool)
-    con = {}
-    for eye, side in (("eye_left", "left"), ("eye_right", "right")):
-        k = next(i for n, i in idx.items() if n.startswith("eyeblink") and (
-            n.endswith(side) or n.endswith("_" + side[0])))
-        o = o_new[k]
-        # a coarse lid has few vertices that its blink brings within 1 mm of the other lid's
-        pr = _pairs(new, new + o, np.linalg.norm(o, axis=1) > 2 * near, far, 2 * near, skin)
-        con[eye] = {"pairs_upper_lower": pr}
+    # a coarse lid has few vertices that its blink brings within 1 mm of the other lid's
+    con = _lid_pairs(names, new, o_new, 2 * near, far, 2 * near)
     o = o_new[idx["jawopen"]] + o_new[idx["mouthclose"]]
     open_ = new + o_new[idx["jawopen"]]
     # coarse lips 2 mm apart at rest (MakeHuman's) have no vertex within 1 mm of the other lip
@@ -390,6 +377,126 @@ def mask_variant(ch, folder, vertices=1200, turn=20.0):
     np.savez(os.path.join(folder, "shapes.npz"), names=np.array(names), offsets=offs_m,
              points=P, skin_mask=chm["skin_mask"], meters_per_unit=1.0)
     json.dump(_contacts(chm, P, offs_m), open(os.path.join(folder, "contacts.json"), "w"))
+    return folder
+
+
+def _write_skin(folder, points, tris, meters_per_unit):
+    """``folder``/neutral.usda: one Mesh /Face/Skin (the default prim's), Z up."""
+    from pxr import Sdf, Usd, UsdGeom, Vt
+
+    os.makedirs(folder, exist_ok=True)
+    stage = Usd.Stage.Open(Sdf.Layer.CreateNew(os.path.join(folder, "neutral.usda")))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/Face").GetPrim())
+    m = UsdGeom.Mesh.Define(stage, "/Face/Skin")
+    m.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(np.asarray(points, np.float32)))
+    m.GetFaceVertexCountsAttr().Set(Vt.IntArray([3] * len(tris)))
+    m.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(
+        np.asarray(tris).ravel().astype(np.int32)))
+    stage.GetRootLayer().Save()
+
+
+def _lid_pairs(names, rest, offs, moving, far, near, upper_axis=1):
+    """{"eye_left" | "eye_right": {"pairs_upper_lower": ...}} from each eye's own blink
+    (``offs`` (s, n, 3) in the order of ``names``): :func:`_pairs` of the vertices it moves
+    more than ``moving``."""
+    idx = {n.lower(): i for i, n in enumerate(names)}
+    con = {}
+    for eye, side in (("eye_left", "left"), ("eye_right", "right")):
+        k = next(i for n, i in idx.items() if n.startswith("eyeblink") and (
+            n.endswith(side) or n.endswith("_" + side[0])))
+        o = offs[k]
+        con[eye] = {"pairs_upper_lower": _pairs(
+            rest, rest + o, np.linalg.norm(o, axis=1) > moving, far, near,
+            np.ones(len(rest), bool), upper_axis)}
+    return con
+
+
+def _all_triangles(ch):
+    """(t, 3) triangles of every piece of a character, in its point numbering."""
+    from pxr import Usd, UsdGeom
+
+    from facedt_usd.mesh import FaceMesh
+
+    if ch["stage"] is None:
+        return FaceMesh(ch["points"], *ch["topology"]).triangles
+    tris, base = [], 0
+    stage = Usd.Stage.Open(ch["stage"])
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Mesh):
+            m = UsdGeom.Mesh(prim)
+            n = len(m.GetPointsAttr().Get())
+            fm = FaceMesh(ch["points"][base:base + n],
+                          np.array(m.GetFaceVertexCountsAttr().Get()),
+                          np.array(m.GetFaceVertexIndicesAttr().Get()))
+            tris.append(fm.triangles + base)
+            base += n
+    return np.concatenate(tris)
+
+
+def scan_variant(ch, folder, resolution=400, turn=25.0, noise_mm=0.03, jump=50.0, seed=0):
+    """A raw front scan of the character (see the module docstring): the front render's
+    pixels at ``resolution`` become the vertices (depth + ``noise_mm`` of noise), 2x2 pixel
+    blocks the triangles unless their depth spans ``jump`` pixels, the largest piece kept; its
+    rig sampled at the pixels (barycentric on the piece each sees), in millimetres, Z up,
+    turned ``turn`` degrees; lid pairs from its own blink (vertices it brings within 1 mm
+    from > 3 mm), lip pairs from jawOpen + mouthClose (within 2.5 mm, > 10 mm apart in
+    jawOpen: fused lips show no inner lip line)."""
+    from scipy.spatial import cKDTree
+
+    from facedt_usd.mesh import FaceMesh
+    from facedt_usd.raster import render
+
+    P, T = ch["points"], _all_triangles(ch)
+    r = render(P, T, resolution=resolution, shade=False, margin=0.02)
+    ok = r.face_id >= 0
+    rows, cols = np.nonzero(ok)
+    grid = -np.ones(ok.shape, np.int64)
+    grid[ok] = np.arange(ok.sum())
+    pts = np.column_stack([r.unproject(np.c_[cols, rows].astype(float)), r.depth[ok]])
+    corners, bary = T[r.face_id[ok]], r.bary[ok].astype(np.float64)
+    offs = np.einsum("snkd,nk->snd", ch["offsets"][:, corners], bary)
+    mm = ch["mpu"] * 1000.0
+    pts[:, 2] += np.random.default_rng(seed).normal(0.0, noise_mm / mm, len(pts))
+    a, b, c, d = grid[:-1, :-1], grid[:-1, 1:], grid[1:, :-1], grid[1:, 1:]
+    tris = []
+    for t in ((a, c, b), (b, c, d)):  # counter-clockwise seen from +Z (rows go down)
+        t = np.stack([x.ravel() for x in t], 1)
+        t = t[(t >= 0).all(1)]
+        z = pts[t, 2]
+        tris.append(t[np.ptp(z, axis=1) < jump / r.scale])
+    tris = np.concatenate(tris)
+    comp = FaceMesh.from_triangles(pts, tris).components
+    used = np.unique(tris)
+    tris = tris[(comp[tris] == np.bincount(comp[used]).argmax()).all(1)]
+    used = np.unique(tris)
+    remap = -np.ones(len(pts), np.int64)
+    remap[used] = np.arange(len(used))
+    pts, offs, tris = pts[used], offs[:, used], remap[tris]
+    al = np.radians(turn)
+    rot = np.array([[np.cos(al), -np.sin(al), 0], [np.sin(al), np.cos(al), 0], [0, 0, 1]]) @ \
+        np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+    Pm, Om = (pts @ rot.T) * mm, (offs @ rot.T) * mm
+    _write_skin(folder, Pm, tris, 0.001)
+    idx = {n.lower(): i for i, n in enumerate(ch["names"])}
+    skin = np.ones(len(Pm), bool)
+    con = _lid_pairs(ch["names"], Pm, Om, 2.0, 3.0, 1.0, upper_axis=2)
+    jaw = Om[idx["jawopen"]]
+    closed, open_ = Pm + jaw + Om[idx["mouthclose"]], Pm + jaw
+    ids = np.flatnonzero(np.linalg.norm(jaw, axis=1) > 3.0)
+    dd, jj = cKDTree(closed).query(closed[ids], k=64)
+    lips = set()
+    for i, ds, js in zip(ids, dd, jj):
+        for dist, j in zip(ds, js):
+            if dist < 2.5 and np.linalg.norm(open_[j] - open_[i]) > 10.0:
+                lips.add((int(i), int(j)) if Pm[i, 2] > Pm[j, 2] else (int(j), int(i)))
+                break
+    con["lips"] = {"pairs_upper_lower": sorted(lips)}
+    chm = dict(ch, points=Pm, offsets=Om, skin_mask=skin, mpu=0.001, contacts=con)
+    np.savez(os.path.join(folder, "shapes.npz"), names=np.array(ch["names"]), offsets=Om,
+             points=Pm, skin_mask=skin, meters_per_unit=0.001)
+    json.dump(_contacts(chm, Pm, Om), open(os.path.join(folder, "contacts.json"), "w"))
     return folder
 
 
@@ -535,7 +642,7 @@ def timing():
 def main():
     ap = argparse.ArgumentParser()
     cases = ["makehuman"] + [f"mh-{k}" for k in WARPS] + [f"ict-{k}" for k in WARPS] + \
-        ["mh-mask", "ict-mask", "mh-dense3"]
+        ["mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")
@@ -566,6 +673,8 @@ def main():
                 chars[base] = load_mh() if base == "mh" else load_ict()
             if warp == "mask":
                 folder = mask_variant(chars[base], os.path.join(out, case, "char"))
+            elif warp == "scan":
+                folder = scan_variant(chars[base], os.path.join(out, case, "char"))
             elif warp.startswith("dense") and base == "mh":
                 folder = dense_variant(os.path.join(out, case, "char"), int(warp[5:] or 1))
             else:

@@ -12,14 +12,17 @@ from facedt_usd.transfer.contacts import (
     closure_checks,
     contact_rows,
     find_margins,
+    lid_path,
     region_closure,
 )
 from facedt_usd.transfer.pieces import static_anchors
 
 
-def eye_mesh(n, seed, half_height, name):
+def eye_mesh(n, seed, half_height, name, opening=True):
     """A bumpy square facing +Z with an elliptic opening (semi-axes 0.7 × ``half_height``), its
-    rim on the ellipse; different ``n``/``seed`` give another tessellation of the surface."""
+    rim on the ellipse; different ``n``/``seed`` give another tessellation of the surface.
+    Without the ``opening`` the square is whole (lids joined to the eye's surface, as on a
+    raw scan) and the rim returned is empty."""
     rng = np.random.default_rng(seed)
     x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
     p = np.c_[x.ravel(), y.ravel(), np.zeros(n * n)]
@@ -33,6 +36,9 @@ def eye_mesh(n, seed, half_height, name):
             tris += [[a, a + 1, a + n + 1], [a, a + n + 1, a + n]]
     tris = np.array(tris)
     c = p[tris].mean(1)
+    if not opening:
+        p[:, 2] = 0.3 * np.cos(1.2 * p[:, 0]) * np.cos(1.2 * p[:, 1])
+        return FaceMesh.from_triangles(p, tris, name=name), np.zeros(0, np.int64)
     tris = tris[(c[:, 0] / 0.7) ** 2 + (c[:, 1] / half_height) ** 2 >= 1]
     be = np.unique(FaceMesh.from_triangles(p.copy(), tris).boundary_edges)
     rim = be[(np.abs(p[be, 0]) < 0.95) & (np.abs(p[be, 1]) < 0.95)]
@@ -114,6 +120,61 @@ def test_a_source_blink_closes_a_target_eye_twice_as_open(eyes):
     ye = 0.4 * np.sqrt(np.clip(1 - (p[:, 0] / 0.7) ** 2, 0, None))
     lid = (np.abs(p[:, 0]) < 0.3) & (p[:, 1] > ye + 0.05) & (p[:, 1] < ye + 0.15)
     assert (-held[0, lid, 1]).mean() > 1.3 * (-plain[0, lid, 1]).mean()
+
+
+def _ellipse_landmarks(mesh, half_height):
+    """(68,) ids with the right-eye points (36-41) at the vertices nearest the ellipse's
+    corners and its arcs at x = -/+0.23 (the lifted detection on a face with no opening)."""
+    y = half_height * np.sqrt(1 - (0.23 / 0.7) ** 2)
+    want = [(-0.7, 0.0), (-0.23, y), (0.23, y), (0.7, 0.0), (0.23, -y), (-0.23, -y)]
+    ids = np.full(68, -1)
+    for k, (x, yy) in enumerate(want):
+        ids[36 + k] = int(np.argmin(np.linalg.norm(mesh.points[:, :2] - [x, yy], axis=1)))
+    return ids
+
+
+def test_lids_without_an_opening_close_along_the_path_through_their_landmarks(eyes):
+    """A target whose eye has no hole (the lids joined to the eye's surface): no loop, so the
+    margins are the skin's path through its six lid landmarks; the source's blink closes them
+    as it closes the source's loop (it left them open without rows), and the switch turns the
+    fallback off."""
+    src, _, s_mg, _, _ = eyes
+    tgt, _ = eye_mesh(18, 2, 0.4, "fused", opening=False)
+    ids = _ellipse_landmarks(tgt, 0.4)
+    assert find_margins(tgt, ids, lid_paths=False) == {}
+    t_mg = find_margins(tgt, ids)
+    m = t_mg["eye_right"]
+    assert m.kind == "landmarks" and s_mg["eye_right"].kind == "loop"
+    np.testing.assert_allclose(m.height, [0, 1, 0], atol=0.2)  # a path of grid edges
+    mid = (m.tau > 0.2) & (m.tau < 0.8)
+    x = -0.7 + m.tau[mid] * 1.4
+    assert np.abs(m.rest_gap[mid] - 0.8 * np.sqrt(1 - (x / 0.7) ** 2)).max() < 0.15
+    path = lid_path(tgt, ids[36:42])
+    assert len(np.unique(path)) == len(path) and set(ids[36:42]) <= set(path.tolist())
+    pairs = triangle_map(src.points, src.triangles, tgt.points, tgt.triangles, 0.02)
+    offs = blink(src, 0.2)[None]
+    closed = []
+    for mg in ({}, t_mg):
+        anchors = static_anchors(src, tgt, pairs, offs, 1e-6)
+        rows = contact_rows(s_mg, mg, src.n_points, tgt.n_points, band_weight=1.0)
+        out = TransferSolver(src, tgt, pairs, anchors, contacts=rows,
+                             contact_weight=10.0).solve_offsets(offs)
+        closed.append(region_closure(m, out, 0.02)[0][0])
+    assert closed[0] < 0.7 and closed[1] > 0.9, closed
+
+
+def test_a_lid_path_is_refused_where_the_mesh_has_an_opening(eyes):
+    """Lids with a hole of their own take its loop: a path that touches a boundary, misses a
+    landmark or repeats one is no margin."""
+    _, tgt, _, t_mg, _ = eyes
+    assert t_mg["eye_right"].kind == "loop"
+    hole_ids = _ellipse_landmarks(tgt, 0.4)[36:42]
+    assert lid_path(tgt, hole_ids) is None  # its landmarks sit on the opening's rim
+    fused, _ = eye_mesh(18, 2, 0.4, "fused", opening=False)
+    ids = _ellipse_landmarks(fused, 0.4)[36:42]
+    assert lid_path(fused, np.r_[ids[:5], -1]) is None
+    assert lid_path(fused, np.r_[ids[:5], ids[0]]) is None
+    assert lid_path(fused, ids) is not None
 
 
 def test_rows_hold_for_sums_of_shapes(eyes):
