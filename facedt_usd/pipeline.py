@@ -293,14 +293,19 @@ def _drop_duplicate_pairs(use: np.ndarray, s_ids: np.ndarray, t_ids: np.ndarray,
     return use
 
 
-def _report_lid_paths(report: Report, prim: str, pieces: list) -> None:
+def _report_lid_paths(report: Report, prim: str, pieces: list, checks: list) -> None:
     """A warning per eye whose margins are the skin's path through its landmarks (lids with
-    no opening in the mesh: docs/transfer.md "Lids without an opening")."""
+    no opening in the mesh: docs/transfer.md "Lids without an opening") when a shape closes
+    the source's lids there (``checks``: (shape name, its transfer check) pairs); an eye no
+    shape closes needs no warning."""
     margins = next((p.get("margins") or {} for p in pieces if p.get("piece") == "skin"), {})
     for name, kind in sorted(margins.items()):
-        if kind == "landmarks":
+        closing = [n for n, c in checks
+                   if (c.get(name) or {}).get("source_closure", 0.0) > 0.5]
+        if kind == "landmarks" and closing:
             report.add("warning", prim, f"{name}: the mesh has no lid opening there (the lids "
-                       "are joined to the eye's surface, as on a raw scan): its blinks close "
+                       "are joined to the eye's surface, as on a raw scan): "
+                       f"{', '.join(closing[:4])}{' ...' if len(closing) > 4 else ''} close "
                        "the lids along the path through the eye's landmarks and squeeze the "
                        "surface between them; cut the lid openings in the mesh for a clean "
                        "blink (or set transfer.contact_lid_paths=false to leave these lids "
@@ -448,7 +453,9 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
         "frames": 0 if frames is None else int(len(frames)),
     }
     _report_seals(report, tgt.input.prim_path, out.seals)
-    _report_lid_paths(report, tgt.input.prim_path, out.pieces)
+    _report_lid_paths(report, tgt.input.prim_path, out.pieces,
+                      [(e["shape"].name, out.checks[e["row"]]) for e in layout]
+                      if out.checks is not None else [])
     t_lm = tgt.landmarks.vertex_ids.copy()
     s_lm = src.landmarks.vertex_ids.copy()
     t_lm[~tgt.landmarks.used] = -1
