@@ -299,10 +299,11 @@ def _report_lid_paths(report: Report, prim: str, pieces: list, checks: list) -> 
     the source's lids there (``checks``: (shape name, its transfer check) pairs); an eye no
     shape closes needs no warning."""
     margins = next((p.get("margins") or {} for p in pieces if p.get("piece") == "skin"), {})
-    for name, kind in sorted(margins.items()):
-        closing = [n for n, c in checks
-                   if (c.get(name) or {}).get("source_closure", 0.0) > 0.5]
-        if kind == "landmarks" and closing:
+    for name in sorted(r for r, kind in margins.items() if kind == "landmarks"):
+        # a closure is None where the region's gap is nil or a shape does not move it
+        closing = [shape for shape, c in checks
+                   if ((c.get(name) or {}).get("source_closure") or 0.0) > 0.5]
+        if closing:
             report.add("warning", prim, f"{name}: the mesh has no lid opening there (the lids "
                        "are joined to the eye's surface, as on a raw scan): "
                        f"{', '.join(closing[:4])}{' ...' if len(closing) > 4 else ''} close "

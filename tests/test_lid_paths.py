@@ -113,3 +113,23 @@ def test_without_lid_paths_such_lids_are_neither_held_nor_checked(runs):
     assert not _warnings(rep, "no lid opening")
     assert runs["paths"]["targets"]["/World/Tgt/Face"]["pieces"][0]["contact_regions"] == [
         "eye_left", "eye_right"]
+
+
+def test_the_lid_path_warning_reads_shapes_that_do_not_move_a_region():
+    """Checks of shapes that leave a region alone carry no closure (None): they neither warn
+    nor stop the report (a source whose lip checks are None for its brow shapes)."""
+    from facedt_usd.pipeline import _report_lid_paths
+    from facedt_usd.report import Report
+
+    pieces = [{"piece": "skin", "margins": {"eye_left": "landmarks", "eye_right": "loop",
+                                            "lips": "loop"}}]
+    quiet = {"eye_left": {"closure": None, "source_closure": None}, "lips": None}
+    closes = {"eye_left": {"closure": 1.1, "source_closure": 1.17},
+              "lips": {"closure": None, "source_closure": None}}
+    report = Report()
+    _report_lid_paths(report, "/T", pieces, [("browDown_L", quiet), ("eyeBlink_L", closes)])
+    assert [f.message.split(":")[0] for f in report.findings] == ["eye_left"]
+    assert "eyeBlink_L close" in report.findings[0].message
+    report = Report()
+    _report_lid_paths(report, "/T", pieces, [("browDown_L", quiet)])
+    assert report.findings == []
