@@ -293,6 +293,14 @@ def _drop_duplicate_pairs(use: np.ndarray, s_ids: np.ndarray, t_ids: np.ndarray,
     return use
 
 
+def _report_contacts(report: Report, prim: str, out, layout) -> None:
+    """The seals and the lid paths of a target's transfer ``out`` into the report."""
+    _report_seals(report, prim, out.seals)
+    _report_lid_paths(report, prim, out.pieces,
+                      [(e["shape"].name, out.checks[e["row"]]) for e in layout]
+                      if out.checks is not None else [])
+
+
 def _report_lid_paths(report: Report, prim: str, pieces: list, checks: list) -> None:
     """A warning per eye whose margins are the skin's path through its landmarks (lids with
     no opening in the mesh: docs/transfer.md "Lids without an opening") when a shape closes
@@ -453,10 +461,7 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
         "shapes": per_shape,
         "frames": 0 if frames is None else int(len(frames)),
     }
-    _report_seals(report, tgt.input.prim_path, out.seals)
-    _report_lid_paths(report, tgt.input.prim_path, out.pieces,
-                      [(e["shape"].name, out.checks[e["row"]]) for e in layout]
-                      if out.checks is not None else [])
+    _report_contacts(report, tgt.input.prim_path, out, layout)
     t_lm = tgt.landmarks.vertex_ids.copy()
     s_lm = src.landmarks.vertex_ids.copy()
     t_lm[~tgt.landmarks.used] = -1

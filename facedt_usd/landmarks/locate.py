@@ -909,6 +909,10 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
         detector; the view search and ``config.min_confidence`` are skipped (the seeds vouch
         for the face), the view check is not.
 
+    A dense mesh (above ``config.detect_max_triangles``) that no view of its decimated copy
+    shows is tried again cropped to the top of its front view (:func:`_dense_head_crops`:
+    a whole character in one dense mesh, whose head the copy draws a few cells across).
+
     Raises
     ------
     LandmarkError
@@ -917,6 +921,90 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     LandmarkIdsError
         Malformed ``override_ids`` (:meth:`LandmarkIds.parse`).
     """
+    dense = override_ids is None and seeds is None and \
+        0 < config.detect_max_triangles < len(mesh.triangles) and len(config.head_windows) > 0
+    try:
+        return _locate(mesh, canonical_points, detector, config, render_config, override_ids,
+                       try_orientations, triangle_mask, visibility_mask, seeds)
+    except LandmarkError as err:
+        tried = (getattr(err, "review", None) or {}).get("views_tried") or []
+        if not dense or any("refused" in t for t in tried):
+            raise  # a face seen from behind or inside: no crop of it cures that
+        found = _dense_head_crops(mesh, canonical_points, detector, config, render_config,
+                                  try_orientations, triangle_mask, visibility_mask)
+        if found is None:
+            raise
+        return found
+
+
+def _dense_head_crops(mesh, canonical_points, detector, config, render_config,
+                      try_orientations, triangle_mask, visibility_mask):
+    """The landmarks of a dense mesh found on a crop of it, or None.
+
+    Crops: the triangles whose corners all lie in a square at the top of the front (+Z) view,
+    sides ``config.head_windows`` x the drawn mesh's height (each centred across on the part
+    of the mesh in its height, as :func:`_head_windows` frames them), at every depth. Each crop
+    is a mesh of its own: its detection copy is decimated for the crop, and its own view search
+    frames it. The crop found with the highest confidence gives the result (as the windows of
+    :func:`_head_windows` compete), its vertex and face ids turned back into the mesh's.
+    mesh, canonical_points (n, 3), the rest as for :func:`locate_landmarks`.
+    """
+    from dataclasses import replace
+
+    from facedt_usd.mesh import FaceMesh
+
+    pts = np.asarray(canonical_points, dtype=np.float64)
+    drawn = np.ones(len(mesh.triangles), dtype=bool) if triangle_mask is None else \
+        np.asarray(triangle_mask, dtype=bool)
+    q = pts[np.unique(mesh.triangles[drawn])]
+    top, height = float(q[:, 1].max()), float(np.ptp(q[:, 1]))
+    inner = replace(config, head_windows=())
+    best = None
+    for f in config.head_windows:
+        side = f * height
+        band = q[q[:, 1] >= top - side, 0]
+        cx = 0.5 * (float(band.min()) + float(band.max()))
+        c = pts[mesh.triangles]
+        inside = ((np.abs(c[..., 0] - cx) <= 0.55 * side) &
+                  (c[..., 1] >= top - 1.05 * side)).all(axis=1)
+        sel = np.flatnonzero(inside & drawn)
+        if len(sel) < 100 or len(sel) == int(drawn.sum()):
+            continue
+        used, tris = np.unique(mesh.triangles[sel], return_inverse=True)
+        crop = FaceMesh.from_triangles(mesh.points[used], tris.reshape(-1, 3), name=mesh.name)
+        log.info("%s: no view of the decimated copy shows a face; trying the top %g of it "
+                 "(%d of %d triangles)", mesh.name, f, len(sel), len(mesh.triangles))
+        try:
+            res = _locate(crop, pts[used], detector, inner, render_config, None,
+                          try_orientations, None,
+                          None if visibility_mask is None else
+                          np.asarray(visibility_mask, dtype=bool)[sel], None)
+        except LandmarkError:
+            continue
+        if best is None or res.confidence > best.confidence:
+            best = _uncropped(res, used, sel, drawn, f)
+    return best
+
+
+def _uncropped(res: LandmarkResult, used, sel, drawn, fraction) -> LandmarkResult:
+    """A crop's :class:`LandmarkResult` in the mesh's numbering: ``used`` (k,) the mesh
+    vertex of each crop vertex, ``sel`` (c,) the mesh triangle of each crop triangle,
+    ``drawn`` (T,) bool the mesh's drawn triangles (what the raster's face ids index)."""
+    from dataclasses import replace
+
+    ids = np.where(res.vertex_ids >= 0, used[np.maximum(res.vertex_ids, 0)], -1)
+    row_of = np.cumsum(drawn) - 1  # mesh triangle -> its row among the drawn ones
+    fid = res.raster.face_id
+    face = np.where(fid >= 0, row_of[sel[np.maximum(fid, 0)]], -1).astype(np.int32)
+    tag = f" (top {fraction:g} of the mesh)"
+    return replace(res, vertex_ids=ids.astype(np.int64), raster=replace(res.raster, face_id=face),
+                   view=res.view + tag,
+                   views_tried=[dict(t, view=t["view"] + tag) for t in res.views_tried])
+
+
+def _locate(mesh, canonical_points, detector, config, render_config, override_ids,
+            try_orientations, triangle_mask, visibility_mask, seeds) -> LandmarkResult:
+    """:func:`locate_landmarks` on the mesh as it is."""
     name = mesh.name
     pts = np.asarray(canonical_points, dtype=np.float64)
     if pts.shape != (mesh.n_points, 3) or not np.isfinite(pts).all():

@@ -1,6 +1,7 @@
 """A face that is the top of a whole character modelled as one mesh (not collected by pytest).
 
     python tests/bench/whole_character.py [--out DIR] [--body 6] [--width 1.5]
+        [--options key=value ...]
 
 The shot: the demo's source face and, as the target, one Mesh holding the demo's target head
 (``examples/demo/target_head.usdc``) and a body: a box ``--body`` head heights tall below the
@@ -8,7 +9,9 @@ chin, ``--width`` x the head's width and depth, as a character exported in one p
 runs through ``facedt_usd.api.landmarks`` (the landmark step alone, review images on): the
 head alone, the head on the body without help (docs/landmarks.md "Whole characters"), and the
 head on the body with five seeds (the head alone's eye centroids, nose tip and mouth
-corners). Each row gives the exit, the view kept, its confidence, how many of the 68 vertex ids
+corners). ``--options`` are settings for every run (``landmarks.detect_max_triangles=5000``:
+the same meshes through the dense path, a decimated copy for detection). Each row gives the
+exit, the view kept, its confidence, how many of the 68 vertex ids
 (and of the 12 eye and 20 mouth ids) are those of the head alone, and how far (mm) its eye,
 mouth and inner-46 points lie from the head alone's.
 """
@@ -89,10 +92,10 @@ def write_shot(folder: Path, body: float | None, width: float = 1.5) -> Path:
     return shot
 
 
-def run(shot: Path, out: Path, seeds=None):
+def run(shot: Path, out: Path, seeds=None, options=None):
     try:
         rep = api.landmarks(str(shot), str(out), source="/Shot/Source/Face",
-                            targets=["/Shot/Character/Body"], seeds=seeds)
+                            targets=["/Shot/Character/Body"], seeds=seeds, options=options)
     except FaceDTError as exc:
         return {"exit": exc.exit_code, "view": "-", "confidence": float("nan"), "ids": None}
     face = rep.faces["/Shot/Character/Body"]
@@ -105,10 +108,12 @@ def main(argv=None):
     ap.add_argument("--out", default="")
     ap.add_argument("--body", type=float, default=6.0, help="body height in head heights")
     ap.add_argument("--width", type=float, default=1.5, help="body width and depth in the head's")
+    ap.add_argument("--options", nargs="*", default=[], help="key=value settings")
     a = ap.parse_args(argv)
+    opts = dict(kv.split("=", 1) for kv in a.options) or None
     tmp = tempfile.TemporaryDirectory(prefix="facedt-whole-")
     root = Path(a.out) if a.out else Path(tmp.name)
-    head = run(write_shot(root / "head", None), root / "head" / "out")
+    head = run(write_shot(root / "head", None), root / "head" / "out", options=opts)
     if head["ids"] is None:
         print("the head alone was refused")
         return 1
@@ -118,8 +123,9 @@ def main(argv=None):
         "eye_right": p[ids[36:42]].mean(0).tolist(), "eye_left": p[ids[42:48]].mean(0).tolist(),
         "nose_tip": int(ids[30]), "mouth_right": int(ids[48]), "mouth_left": int(ids[54])}}
     body = write_shot(root / "body", a.body, a.width)
-    rows = [("head alone", head), ("head on a body", run(body, root / "body" / "out")),
-            ("head on a body, 5 seeds", run(body, root / "body" / "out_seeds", seeds))]
+    rows = [("head alone", head),
+            ("head on a body", run(body, root / "body" / "out", options=opts)),
+            ("head on a body, 5 seeds", run(body, root / "body" / "out_seeds", seeds, opts))]
     mm = head_arrays()[4] * 1000.0
     print(f"| case (body {a.body:g} head heights tall, {a.width:g} wide) | exit | view | "
           "confidence | ids as the head alone's: all / eyes / mouth | mm from the head "

@@ -391,5 +391,24 @@ def test_a_dense_face_is_not_framed_on_its_decimated_copy():
     assert len(mesh.triangles) > 1000
     res = locate_landmarks(mesh, mesh.points, TopBlobDetector(), cfg, RC)
     assert res.view == "+Z" and [v["view"] for v in res.views_tried] == ["+Z"]
-    with pytest.raises(LandmarkError):  # refused in every view: no head window either
-        locate_landmarks(mesh, mesh.points, SquareFaceDetector(), cfg, RC)
+
+
+def test_a_dense_whole_character_is_found_on_a_crop_of_its_top():
+    """A dense mesh no view of whose copy shows a face is cropped to the top of its front view
+    (the head windows' squares) and found there, in the mesh's own vertex and face ids."""
+    mesh, n_face = _face_on_a_body()
+    n_face_tris = len(face_mesh().triangles)
+    cfg = LandmarkConfig(detect_max_triangles=1000)
+    with pytest.raises(LandmarkError):  # without the crops: refused in every view
+        locate_landmarks(mesh, mesh.points, SquareFaceDetector(), replace(cfg, head_windows=()),
+                         RC)
+    res = locate_landmarks(mesh, mesh.points, SquareFaceDetector(), cfg, RC)
+    assert res.view.endswith("of the mesh)") and res.confidence > 0.5
+    assert all(v["view"].endswith("of the mesh)") for v in res.views_tried)
+    assert ((res.vertex_ids[36:48] >= 0) & (res.vertex_ids[36:48] < n_face)).all()
+    p = mesh.points
+    for base, (cx, cy) in ((36, EYES[0]), (42, EYES[1])):
+        eye = p[res.vertex_ids[base:base + 6]]
+        assert np.linalg.norm(eye.mean(0)[:2] - (cx, cy)) < 0.1
+    fid = res.raster.face_id[res.raster.face_id >= 0]
+    assert len(fid) and fid.max() < n_face_tris  # the face's own triangles, mesh numbering
