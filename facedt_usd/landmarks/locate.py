@@ -19,7 +19,7 @@ shell a piece of the skin of its own). Points farther from the skin stay where t
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -921,8 +921,17 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     LandmarkIdsError
         Malformed ``override_ids`` (:meth:`LandmarkIds.parse`).
     """
-    dense = override_ids is None and seeds is None and \
-        0 < config.detect_max_triangles < len(mesh.triangles) and len(config.head_windows) > 0
+    big = override_ids is None and 0 < config.detect_max_triangles < len(mesh.triangles)
+    if big and seeds is not None:
+        crop = _seed_crop(mesh, canonical_points, seeds, config, triangle_mask)
+        if crop is not None:  # a small face of a dense mesh: found on a mesh of its own
+            sub, used, sel, drawn, sub_seeds = crop
+            res = _locate(sub, np.asarray(canonical_points, np.float64)[used], detector,
+                          config, render_config, None, try_orientations, None,
+                          None if visibility_mask is None else
+                          np.asarray(visibility_mask, dtype=bool)[sel], sub_seeds)
+            return _uncropped(res, used, sel, drawn, " (round the seeds)")
+    dense = big and seeds is None and len(config.head_windows) > 0
     try:
         return _locate(mesh, canonical_points, detector, config, render_config, override_ids,
                        try_orientations, triangle_mask, visibility_mask, seeds)
@@ -949,10 +958,6 @@ def _dense_head_crops(mesh, canonical_points, detector, config, render_config,
     :func:`_head_windows` compete), its vertex and face ids turned back into the mesh's.
     mesh, canonical_points (n, 3), the rest as for :func:`locate_landmarks`.
     """
-    from dataclasses import replace
-
-    from facedt_usd.mesh import FaceMesh
-
     pts = np.asarray(canonical_points, dtype=np.float64)
     drawn = np.ones(len(mesh.triangles), dtype=bool) if triangle_mask is None else \
         np.asarray(triangle_mask, dtype=bool)
@@ -967,11 +972,10 @@ def _dense_head_crops(mesh, canonical_points, detector, config, render_config,
         c = pts[mesh.triangles]
         inside = ((np.abs(c[..., 0] - cx) <= 0.55 * side) &
                   (c[..., 1] >= top - 1.05 * side)).all(axis=1)
-        sel = np.flatnonzero(inside & drawn)
-        if len(sel) < 100 or len(sel) == int(drawn.sum()):
+        got = _crop(mesh, inside & drawn, drawn)
+        if got is None:
             continue
-        used, tris = np.unique(mesh.triangles[sel], return_inverse=True)
-        crop = FaceMesh.from_triangles(mesh.points[used], tris.reshape(-1, 3), name=mesh.name)
+        crop, used, sel = got
         log.info("%s: no view of the decimated copy shows a face; trying the top %g of it "
                  "(%d of %d triangles)", mesh.name, f, len(sel), len(mesh.triangles))
         try:
@@ -982,21 +986,68 @@ def _dense_head_crops(mesh, canonical_points, detector, config, render_config,
         except LandmarkError:
             continue
         if best is None or res.confidence > best.confidence:
-            best = _uncropped(res, used, sel, drawn, f)
+            best = _uncropped(res, used, sel, drawn, f" (top {f:g} of the mesh)")
     return best
 
 
-def _uncropped(res: LandmarkResult, used, sel, drawn, fraction) -> LandmarkResult:
+def _crop(mesh, keep, drawn, extra=()):
+    """(crop FaceMesh, used (k,) its vertices' mesh ids, sel (c,) its triangles' mesh rows) of
+    the triangles ``keep`` (T,) bool and the vertices ``extra`` (seeds: a vertex no triangle
+    uses, in an eye hole, is a valid seed), or None: fewer than 100 triangles, or every one of
+    the ``drawn`` (T,) bool."""
+    from facedt_usd.mesh import FaceMesh
+
+    sel = np.flatnonzero(keep)
+    if len(sel) < 100 or len(sel) == int(np.count_nonzero(drawn)):
+        return None
+    corners = mesh.triangles[sel]
+    used = np.union1d(corners.ravel(), np.asarray(extra, dtype=np.int64))
+    tris = np.searchsorted(used, corners)
+    return FaceMesh.from_triangles(mesh.points[used], tris, name=mesh.name), used, sel
+
+
+def _seed_crop(mesh, canonical_points, seeds: Seeds, config, triangle_mask):
+    """A dense mesh's crop round its seeds when they mark a face small in it (their eyes less
+    than ``config.frame_below`` x the mesh's width apart): the triangles whose corners all lie
+    in a square of ``config.face_window`` eye distances centred on the seeds (front view, every
+    depth). Returns (crop, used, sel, drawn, the seeds in the crop's numbering) or None (no
+    two eye seeds, a face not small, a seed outside the square)."""
+    pts = np.asarray(canonical_points, dtype=np.float64)
+    pos = seeds.positions(pts)
+    if not {"eye_right", "eye_left"} <= set(pos) or not config.frame_below > 0:
+        return None
+    drawn = np.ones(len(mesh.triangles), dtype=bool) if triangle_mask is None else \
+        np.asarray(triangle_mask, dtype=bool)
+    q = pts[np.unique(mesh.triangles[drawn])]
+    eye = float(np.linalg.norm((pos["eye_right"] - pos["eye_left"])[:2]))
+    if not 0 < eye < config.frame_below * float(np.ptp(q[:, :2], axis=0).max()):
+        return None
+    centre = np.mean(list(pos.values()), axis=0)[:2]
+    half = 0.5 * config.face_window * eye
+    inside = (np.abs(pts[mesh.triangles][..., :2] - centre) <= half).all(axis=(1, 2))
+    ids = np.array([int(v) for v in seeds.ids.values()], dtype=np.int64)
+    if not (np.abs(pts[ids, :2] - centre) <= half).all():
+        return None
+    got = _crop(mesh, inside & drawn, drawn, ids)
+    if got is None:
+        return None
+    crop, used, sel = got
+    where = {int(v): k for k, v in enumerate(used)}
+    log.info("%s: the seeds mark a face small in a dense mesh; it is found on the %d "
+             "triangles round them", mesh.name, len(sel))
+    return crop, used, sel, drawn, replace(seeds, ids={k: where[int(v)]
+                                                       for k, v in seeds.ids.items()})
+
+
+def _uncropped(res: LandmarkResult, used, sel, drawn, tag: str) -> LandmarkResult:
     """A crop's :class:`LandmarkResult` in the mesh's numbering: ``used`` (k,) the mesh
     vertex of each crop vertex, ``sel`` (c,) the mesh triangle of each crop triangle,
-    ``drawn`` (T,) bool the mesh's drawn triangles (what the raster's face ids index)."""
-    from dataclasses import replace
-
+    ``drawn`` (T,) bool the mesh's drawn triangles (what the raster's face ids index); ``tag``
+    is added to the view names."""
     ids = np.where(res.vertex_ids >= 0, used[np.maximum(res.vertex_ids, 0)], -1)
     row_of = np.cumsum(drawn) - 1  # mesh triangle -> its row among the drawn ones
     fid = res.raster.face_id
     face = np.where(fid >= 0, row_of[sel[np.maximum(fid, 0)]], -1).astype(np.int32)
-    tag = f" (top {fraction:g} of the mesh)"
     return replace(res, vertex_ids=ids.astype(np.int64), raster=replace(res.raster, face_id=face),
                    view=res.view + tag,
                    views_tried=[dict(t, view=t["view"] + tag) for t in res.views_tried])

@@ -412,3 +412,26 @@ def test_a_dense_whole_character_is_found_on_a_crop_of_its_top():
         assert np.linalg.norm(eye.mean(0)[:2] - (cx, cy)) < 0.1
     fid = res.raster.face_id[res.raster.face_id >= 0]
     assert len(fid) and fid.max() < n_face_tris  # the face's own triangles, mesh numbering
+
+
+def test_seeds_on_a_small_face_of_a_dense_mesh_find_it_on_a_crop_round_them():
+    """Seeds that mark a face small in a dense mesh: the face is found on the triangles round
+    them, a mesh of its own (its copy decimated for it), in the mesh's numbering."""
+    from facedt_usd.landmarks.seeds import Seeds
+
+    mesh, n_face = _face_on_a_body()
+    p = mesh.points
+    near = lambda x, y: int(np.argmin(np.linalg.norm(p[:n_face, :2] - (x, y), axis=1)))  # noqa: E731
+    given = {"eye_right": near(*EYES[0]), "eye_left": near(*EYES[1]),
+             "nose_tip": near(0.0, -0.05), "mouth_right": near(MOUTH[0] - MOUTH[2], MOUTH[1]),
+             "mouth_left": near(MOUTH[0] + MOUTH[2], MOUTH[1])}
+    seeds = Seeds.parse(given, p, mesh.name)
+    cfg = LandmarkConfig(face_window=2.5, detect_max_triangles=1000)
+    res = locate_landmarks(mesh, p, BoxDetector(), cfg, RC, seeds=seeds)
+    assert res.view.endswith("(round the seeds)")
+    assert ((res.vertex_ids[36:48] >= 0) & (res.vertex_ids[36:48] < n_face)).all()
+    assert res.vertex_ids[30] == given["nose_tip"]  # a seed keeps its own vertex
+    fid = res.raster.face_id[res.raster.face_id >= 0]
+    assert len(fid) and fid.max() < len(face_mesh().triangles)
+    with pytest.raises(LandmarkError, match="does not follow the seeds"):  # no crop: the copy
+        locate_landmarks(mesh, p, BoxDetector(), replace(cfg, frame_below=0.0), RC, seeds=seeds)
