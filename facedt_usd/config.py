@@ -361,6 +361,12 @@ class TransferConfig:
         path through its six lid landmarks, so a blink is held and checked there too (true;
         false: such an eye gets no rows and its blinks warn; docs/transfer.md "Lids without an
         opening").
+    contact_lid_crease : float
+        How much such a path prefers the skin's concave edges, the crease where a lid meets
+        the eye's surface: an edge costs its length / (1 + ``contact_lid_crease`` x its concave
+        bend, 1 at 90°) (16; 0 = the shortest path by length, which follows the detected points
+        and not the lid line: MakeHuman's scan closed 0.649 / 0.636 of its rig's blink against
+        0.665 / 0.673, the ICT head's 0.787 / 0.819 against 0.847 / 0.879; docs/transfer.md).
     dense_from, dense_to : float; dense_min_vertices, dense_relax : int
         A target skin of more than ``dense_from`` × the source skin's vertices (and more than
         ``dense_min_vertices``) is solved on a decimated copy of about ``dense_to`` × the source
@@ -448,6 +454,7 @@ class TransferConfig:
     contact_band_weight: float = 1.0
     contact_band_hidden: float = 0.2
     contact_lid_paths: bool = True
+    contact_lid_crease: float = 16.0
     contact_regions: str = "eye_left,eye_right"
     contact_gap_floor_eyes: float = 0.02
     contact_gap_floor_lips: float = 0.2
@@ -482,6 +489,7 @@ class TransferConfig:
             "regularization", "on_vertex", "static_snap", "guide_limit", "guide_weight",
             "rigid_tolerance", "weld_tolerance", "sparse_tolerance", "contact_weight",
             "contact_band", "contact_band_weight", "contact_band_hidden", "contact_absolute",
+            "contact_lid_crease",
             "contact_gap_floor_eyes",
             "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm",
             "check_fold_ratio", "check_fold_slack", "check_dense_band",

@@ -312,6 +312,40 @@ def _with_band(skin: FaceMesh, mg: Margins, visible, extent: float,
     return replace(mg, band=band)
 
 
+def _crease_graph(skin: FaceMesh, pull: float) -> sp.csr_matrix:
+    """(n, n) csr: the skin's edges weighted by their length / (1 + ``pull`` x valley), valley
+    in [0, 1] the edge's concave bend (1 at 90° or more, 0 where flat or convex): shortest
+    paths follow the creases, where lids meet the eye's surface."""
+    from facedt_usd.mesh import triangle_normals
+
+    tri = skin.triangles
+    e = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
+    owner = np.tile(np.arange(len(tri)), 3)
+    opposite = np.concatenate([tri[:, 2], tri[:, 0], tri[:, 1]])
+    key = e[:, 0] * skin.n_points + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    k, o, opp, ee = key[order], owner[order], opposite[order], e[order]
+    pair = np.flatnonzero(k[1:] == k[:-1])  # edges with two triangles (the first two)
+    pair = pair[np.r_[True, k[pair[1:]] != k[pair[:-1]]]] if len(pair) else pair
+    a, b = pair, pair + 1
+    nrm = triangle_normals(skin.points, tri)
+    cos = np.clip((nrm[o[a]] * nrm[o[b]]).sum(1), -1.0, 1.0)
+    # concave: the second triangle's far corner lies in front of the first one's plane
+    side = ((skin.points[opp[b]] - skin.points[ee[a, 0]]) * nrm[o[a]]).sum(1)
+    valley = np.where(side > 0, np.clip(1.0 - cos, 0.0, 1.0), 0.0)
+    length = np.linalg.norm(skin.points[ee[a, 0]] - skin.points[ee[a, 1]], axis=1)
+    w = np.maximum(length / (1.0 + pull * valley), 1e-300)
+    g = sp.csr_matrix((w, (ee[a, 0], ee[a, 1])), shape=(skin.n_points, skin.n_points))
+    return _merge_min(_edge_graph(skin), g + g.T)
+
+
+def _merge_min(base: sp.csr_matrix, crease: sp.csr_matrix) -> sp.csr_matrix:
+    """Edgewise: ``crease`` where it has a weight, else ``base`` (boundary edges)."""
+    has = crease.copy()
+    has.data[:] = 1.0
+    return crease + base - base.multiply(has)
+
+
 def _without_spurs(cycle: list) -> list:
     """The closed vertex path ``cycle`` without its spurs (``x, y, x``: a corner landmark
     lifted a vertex beyond where the upper and lower paths part)."""
@@ -374,7 +408,8 @@ def lid_path(skin: FaceMesh, ids: np.ndarray, graph: sp.csr_matrix | None = None
 
 def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
                  inset: float = 0.1, visible: np.ndarray | None = None,
-                 band: float = 0.3, hidden: float = 0.0, lid_paths: bool = True) -> dict:
+                 band: float = 0.3, hidden: float = 0.0, lid_paths: bool = True,
+                 crease: float = 0.0) -> dict:
     """Region name (``eye_left``, ``eye_right``, ``lips``) -> :class:`Margins`, for the regions
     whose loop the face's landmarks find.
 
@@ -386,19 +421,22 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
     skin (the lids' back, behind the eyeball) within this distance of the margin along the
     skin (× the width; 0: visible vertices only); lid_paths : an eye with no loop (lids
     without an opening) takes the edge path through its six landmarks (:func:`lid_path`,
-    ``kind == "landmarks"``).
+    ``kind == "landmarks"``); crease : how much the path prefers concave edges (the crease
+    where a lid meets the eye's surface; :func:`_crease_graph`, 0 = edge lengths alone).
     """
     ids = np.asarray(landmarks, dtype=np.int64)
     if ids.shape != (68,):
         return {}
     loops = _loops(skin, ids, visible)
     graph = _edge_graph(skin) if hidden > 0 and visible is not None else None
+    paths = None
     out = {}
     for name, (region, marks) in REGIONS.items():
         loop, adjacency, kind = loops.get(region), skin.adjacency, "loop"
         if loop is None and lid_paths and name != "lips":
-            graph = _edge_graph(skin) if graph is None else graph
-            loop = lid_path(skin, ids[list(marks)], graph)
+            if paths is None:
+                paths = _crease_graph(skin, crease) if crease > 0 else _edge_graph(skin)
+            loop = lid_path(skin, ids[list(marks)], paths)
             # a path on the surface has skin on both sides: its arcs' own heights tell the
             # upper margin from the lower
             adjacency, kind = None, "landmarks"

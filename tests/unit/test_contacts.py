@@ -177,6 +177,26 @@ def test_a_lid_path_is_refused_where_the_mesh_has_an_opening(eyes):
     assert lid_path(fused, ids) is not None
 
 
+def test_a_lid_path_follows_the_crease_between_its_landmarks():
+    """Between its landmarks a lid path takes the skin's concave edges (the crease where a lid
+    meets the eye's surface) over the shortest way: on a face with a groove along the eye's
+    outline it keeps nearer the groove than the path by edge lengths, through the same six
+    landmarks."""
+    from facedt_usd.transfer.contacts import _crease_graph
+
+    tgt, _ = eye_mesh(40, 3, 0.4, "grooved", opening=False)
+    p = tgt.points.copy()
+    r = np.sqrt((p[:, 0] / 0.7) ** 2 + (p[:, 1] / 0.4) ** 2)
+    p[:, 2] -= 0.08 * np.exp(-((r - 1.0) / 0.06) ** 2)
+    grooved = FaceMesh.from_triangles(p, tgt.triangles, name="grooved")
+    ids = _ellipse_landmarks(grooved, 0.4)[36:42]
+    plain = lid_path(grooved, ids)
+    crease = lid_path(grooved, ids, _crease_graph(grooved, 16.0))
+    assert set(ids) <= set(plain.tolist()) and set(ids) <= set(crease.tolist())
+    off = lambda path: np.abs(r[path] - 1.0).mean()  # noqa: E731
+    assert off(crease) < 0.7 * off(plain), (off(crease), off(plain))
+
+
 def test_rows_hold_for_sums_of_shapes(eyes):
     """Two half blinks summed at run time close the target's eye as one full blink does (the
     rows are linear in the shape; the gradient part nearly so)."""
