@@ -273,22 +273,30 @@ def _head_windows(draw, detector, config, name, checker, tried, points, tris):
         # a view the detector was sure of failed the view check: the mesh shows the inside or
         # the back of a face, which no window of it cures
         return None
-    q = points[np.unique(tris)]
-    top, height = float(q[:, 1].max()), float(np.ptp(q[:, 1]))
     best = None
-    for f in config.head_windows:
-        side = f * height
-        band = q[q[:, 1] >= top - side, 0]
-        cx = 0.5 * (float(band.min()) + float(band.max()))
-        hi = top + 0.05 * side
-        bounds = ((cx - 0.55 * side, hi - 1.1 * side), (cx + 0.55 * side, hi))
+    for f, square in _head_squares(points[np.unique(tris)], config.head_windows):
         cand = _attempt(draw, detector, config, name, checker, tried,
-                        f"+Z top {f:g}", np.eye(3), bounds)
+                        f"+Z top {f:g}", np.eye(3), square)
         if cand.det is not None and not _inside_frame(cand.det.points, cand.raster):
             tried[-1]["refused"] = "the face it shows is cut by the window"
             continue
         best = cand if _better(cand, best) else best
     return best
+
+
+def _head_squares(points, fractions) -> list:
+    """[(fraction, ((x0, y0), (x1, y1)))]: the squares at the top of the front view of
+    ``points`` (n, 3) (canonical), sides ``fraction`` x their height, each centred across on
+    the points in its height (a whole character's head is the top of it)."""
+    top, height = float(points[:, 1].max()), float(np.ptp(points[:, 1]))
+    out = []
+    for f in fractions:
+        side = f * height
+        band = points[points[:, 1] >= top - side, 0]
+        cx = 0.5 * (float(band.min()) + float(band.max()))
+        hi = top + 0.05 * side
+        out.append((f, ((cx - 0.55 * side, hi - 1.1 * side), (cx + 0.55 * side, hi))))
+    return out
 
 
 def _inside_frame(points, raster, margin: float = 0.02) -> bool:
@@ -925,12 +933,8 @@ def locate_landmarks(mesh, canonical_points, detector, config, render_config,
     if big and seeds is not None:
         crop = _seed_crop(mesh, canonical_points, seeds, config, triangle_mask)
         if crop is not None:  # a small face of a dense mesh: found on a mesh of its own
-            sub, used, sel, drawn, sub_seeds = crop
-            res = _locate(sub, np.asarray(canonical_points, np.float64)[used], detector,
-                          config, render_config, None, try_orientations, None,
-                          None if visibility_mask is None else
-                          np.asarray(visibility_mask, dtype=bool)[sel], sub_seeds)
-            return _uncropped(res, used, sel, drawn, " (round the seeds)")
+            return _on_crop(crop, canonical_points, detector, config, render_config,
+                            try_orientations, visibility_mask, " (round the seeds)")
     dense = big and seeds is None and len(config.head_windows) > 0
     try:
         return _locate(mesh, canonical_points, detector, config, render_config, override_ids,
@@ -959,35 +963,45 @@ def _dense_head_crops(mesh, canonical_points, detector, config, render_config,
     mesh, canonical_points (n, 3), the rest as for :func:`locate_landmarks`.
     """
     pts = np.asarray(canonical_points, dtype=np.float64)
-    drawn = np.ones(len(mesh.triangles), dtype=bool) if triangle_mask is None else \
-        np.asarray(triangle_mask, dtype=bool)
-    q = pts[np.unique(mesh.triangles[drawn])]
-    top, height = float(q[:, 1].max()), float(np.ptp(q[:, 1]))
+    drawn = _drawn_mask(mesh, triangle_mask)
+    corners = pts[mesh.triangles][..., :2]
     inner = replace(config, head_windows=())
     best = None
-    for f in config.head_windows:
-        side = f * height
-        band = q[q[:, 1] >= top - side, 0]
-        cx = 0.5 * (float(band.min()) + float(band.max()))
-        c = pts[mesh.triangles]
-        inside = ((np.abs(c[..., 0] - cx) <= 0.55 * side) &
-                  (c[..., 1] >= top - 1.05 * side)).all(axis=1)
-        got = _crop(mesh, inside & drawn, drawn)
-        if got is None:
+    for f, (lo, hi) in _head_squares(pts[np.unique(mesh.triangles[drawn])],
+                                     config.head_windows):
+        inside = ((corners >= lo) & (corners <= hi)).all(axis=(1, 2))
+        crop = _crop(mesh, inside & drawn, drawn)
+        if crop is None:
             continue
-        crop, used, sel = got
         log.info("%s: no view of the decimated copy shows a face; trying the top %g of it "
-                 "(%d of %d triangles)", mesh.name, f, len(sel), len(mesh.triangles))
+                 "(%d of %d triangles)", mesh.name, f, len(crop[2]), len(mesh.triangles))
         try:
-            res = _locate(crop, pts[used], detector, inner, render_config, None,
-                          try_orientations, None,
-                          None if visibility_mask is None else
-                          np.asarray(visibility_mask, dtype=bool)[sel], None)
+            res = _on_crop(crop + (drawn, None), pts, detector, inner, render_config,
+                           try_orientations, visibility_mask, f" (top {f:g} of the mesh)")
         except LandmarkError:
             continue
         if best is None or res.confidence > best.confidence:
-            best = _uncropped(res, used, sel, drawn, f" (top {f:g} of the mesh)")
+            best = res
     return best
+
+
+def _drawn_mask(mesh, triangle_mask) -> np.ndarray:
+    """(T,) bool: the drawn triangles (``triangle_mask``, None = all)."""
+    return np.ones(len(mesh.triangles), dtype=bool) if triangle_mask is None else \
+        np.asarray(triangle_mask, dtype=bool)
+
+
+def _on_crop(crop, canonical_points, detector, config, render_config, try_orientations,
+             visibility_mask, tag: str) -> LandmarkResult:
+    """:func:`_locate` on ``crop`` ((mesh, used, sel, drawn, seeds or None): :func:`_crop` and
+    the mesh's drawn triangles) and the result in the mesh's numbering
+    (:func:`_uncropped`, ``tag`` added to its views)."""
+    sub, used, sel, drawn, seeds = crop
+    res = _locate(sub, np.asarray(canonical_points, dtype=np.float64)[used], detector, config,
+                  render_config, None, try_orientations, None,
+                  None if visibility_mask is None else
+                  np.asarray(visibility_mask, dtype=bool)[sel], seeds)
+    return _uncropped(res, used, sel, drawn, tag)
 
 
 def _crop(mesh, keep, drawn, extra=()):
@@ -1016,27 +1030,25 @@ def _seed_crop(mesh, canonical_points, seeds: Seeds, config, triangle_mask):
     pos = seeds.positions(pts)
     if not {"eye_right", "eye_left"} <= set(pos) or not config.frame_below > 0:
         return None
-    drawn = np.ones(len(mesh.triangles), dtype=bool) if triangle_mask is None else \
-        np.asarray(triangle_mask, dtype=bool)
+    drawn = _drawn_mask(mesh, triangle_mask)
     q = pts[np.unique(mesh.triangles[drawn])]
     eye = float(np.linalg.norm((pos["eye_right"] - pos["eye_left"])[:2]))
     if not 0 < eye < config.frame_below * float(np.ptp(q[:, :2], axis=0).max()):
         return None
     centre = np.mean(list(pos.values()), axis=0)[:2]
     half = 0.5 * config.face_window * eye
-    inside = (np.abs(pts[mesh.triangles][..., :2] - centre) <= half).all(axis=(1, 2))
     ids = np.array([int(v) for v in seeds.ids.values()], dtype=np.int64)
     if not (np.abs(pts[ids, :2] - centre) <= half).all():
         return None
+    inside = (np.abs(pts[mesh.triangles][..., :2] - centre) <= half).all(axis=(1, 2))
     got = _crop(mesh, inside & drawn, drawn, ids)
     if got is None:
         return None
     crop, used, sel = got
-    where = {int(v): k for k, v in enumerate(used)}
     log.info("%s: the seeds mark a face small in a dense mesh; it is found on the %d "
              "triangles round them", mesh.name, len(sel))
-    return crop, used, sel, drawn, replace(seeds, ids={k: where[int(v)]
-                                                       for k, v in seeds.ids.items()})
+    renumbered = dict(zip(seeds.ids, np.searchsorted(used, ids).tolist()))  # used is sorted
+    return crop, used, sel, drawn, replace(seeds, ids=renumbered)
 
 
 def _uncropped(res: LandmarkResult, used, sel, drawn, tag: str) -> LandmarkResult:

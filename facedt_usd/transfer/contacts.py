@@ -314,36 +314,35 @@ def _with_band(skin: FaceMesh, mg: Margins, visible, extent: float,
 
 def _crease_graph(skin: FaceMesh, pull: float) -> sp.csr_matrix:
     """(n, n) csr: the skin's edges weighted by their length / (1 + ``pull`` x valley), valley
-    in [0, 1] the edge's concave bend (1 at 90° or more, 0 where flat or convex): shortest
-    paths follow the creases, where lids meet the eye's surface."""
+    in [0, 1] the edge's concave bend (1 at 90° or more, 0 where flat or convex; the first
+    two triangles of an edge decide it): shortest paths follow the creases, where lids meet
+    the eye's surface."""
     from facedt_usd.mesh import triangle_normals
 
-    tri = skin.triangles
-    e = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
+    tri, p = skin.triangles, skin.points
+    # the directed triangle edges in FaceMesh.edge_ids order, their owner and far corner
+    a = np.concatenate([tri[:, 0], tri[:, 1], tri[:, 2]])
+    b = np.concatenate([tri[:, 1], tri[:, 2], tri[:, 0]])
+    far = np.concatenate([tri[:, 2], tri[:, 0], tri[:, 1]])
     owner = np.tile(np.arange(len(tri)), 3)
-    opposite = np.concatenate([tri[:, 2], tri[:, 0], tri[:, 1]])
-    key = e[:, 0] * skin.n_points + e[:, 1]
-    order = np.argsort(key, kind="stable")
-    k, o, opp, ee = key[order], owner[order], opposite[order], e[order]
-    pair = np.flatnonzero(k[1:] == k[:-1])  # edges with two triangles (the first two)
-    pair = pair[np.r_[True, k[pair[1:]] != k[pair[:-1]]]] if len(pair) else pair
-    a, b = pair, pair + 1
-    nrm = triangle_normals(skin.points, tri)
-    cos = np.clip((nrm[o[a]] * nrm[o[b]]).sum(1), -1.0, 1.0)
+    eid = skin.edge_ids
+    order = np.argsort(eid, kind="stable")
+    ordered = eid[order]
+    first = order[np.r_[True, ordered[1:] != ordered[:-1]]]  # one directed edge per edge
+    pair = np.flatnonzero(ordered[1:] == ordered[:-1])
+    pair = pair[np.r_[True, ordered[pair[1:]] != ordered[pair[:-1]]]] if len(pair) else pair
+    i, j = order[pair], order[pair + 1]  # an edge's first two triangles
+    nrm = triangle_normals(p, tri)
+    cos = np.clip((nrm[owner[i]] * nrm[owner[j]]).sum(1), -1.0, 1.0)
     # concave: the second triangle's far corner lies in front of the first one's plane
-    side = ((skin.points[opp[b]] - skin.points[ee[a, 0]]) * nrm[o[a]]).sum(1)
-    valley = np.where(side > 0, np.clip(1.0 - cos, 0.0, 1.0), 0.0)
-    length = np.linalg.norm(skin.points[ee[a, 0]] - skin.points[ee[a, 1]], axis=1)
-    w = np.maximum(length / (1.0 + pull * valley), 1e-300)
-    g = sp.csr_matrix((w, (ee[a, 0], ee[a, 1])), shape=(skin.n_points, skin.n_points))
-    return _merge_min(_edge_graph(skin), g + g.T)
-
-
-def _merge_min(base: sp.csr_matrix, crease: sp.csr_matrix) -> sp.csr_matrix:
-    """Edgewise: ``crease`` where it has a weight, else ``base`` (boundary edges)."""
-    has = crease.copy()
-    has.data[:] = 1.0
-    return crease + base - base.multiply(has)
+    side = ((p[far[j]] - p[a[i]]) * nrm[owner[i]]).sum(1)
+    valley = np.zeros(int(eid.max()) + 1 if len(eid) else 0)
+    valley[eid[i]] = np.where(side > 0, np.clip(1.0 - cos, 0.0, 1.0), 0.0)
+    u, v = a[first], b[first]
+    w = np.maximum(np.linalg.norm(p[u] - p[v], axis=1) / (1.0 + pull * valley[eid[first]]),
+                   1e-300)
+    return sp.csr_matrix((np.r_[w, w], (np.r_[u, v], np.r_[v, u])),
+                         shape=(skin.n_points, skin.n_points))
 
 
 def _without_spurs(cycle: list) -> list:
