@@ -206,6 +206,8 @@ def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
             if not str(reason).startswith("corrected"):
                 report.add("warning", face.prim_path, f"{region} landmarks {reason}",
                            "landmarks")
+        if lm.worn.size:
+            _report_worn(report, face, mesh, lm.worn)
         report.faces[face.prim_path] = {
             "role": "source" if i == 0 else "target",
             "points": mesh.n_points,
@@ -224,6 +226,7 @@ def prepare_faces(job: Job, ctx: RunContext) -> list[PreparedFace]:
             "correction": lm.correction,
             "views_tried": lm.views_tried,
             "moved_onto_skin": lm.moved_onto_skin,
+            "worn_points": int(lm.worn.size),
             "meters_per_unit": face.meters_per_unit,
             # the detector's own figures (timings stay in "timings")
             "detector": ({"name": getattr(detector, "name", type(detector).__name__),
@@ -343,6 +346,19 @@ def _name_pieces(pieces: list, source: FaceInput, target: FaceInput) -> list:
     return out
 
 
+def _report_worn(report, face: FaceInput, mesh, worn) -> None:
+    """An info line naming the pieces worn on ``face`` (``worn`` (k,) their vertex ids)."""
+    labels = _part_labels(face)
+    pieces = len(np.unique(mesh.components[worn]))
+    names = sorted({str(n) for n in labels[worn]}) if labels is not None else []
+    report.add("info", face.prim_path,
+               f"{pieces} piece(s) of {len(worn)} points touch nothing of the face"
+               f"{' (' + ', '.join(names) + ')' if names else ''}: taken as worn (glasses, a "
+               "visor): landmarks are lifted through them, the lid margins are looked for "
+               "behind them, and they stay still in every shape (landmarks.worn_gap)",
+               "landmarks")
+
+
 def _part_labels(face: FaceInput):
     """(n,) object: leaf name of the prim each vertex came from; None for a one-prim face."""
     if not face.parts:
@@ -407,6 +423,7 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
             cfg.correspondence, cfg.transfer, progress=relay, hold_markers=hold,
             source_labels=_part_labels(job.source), target_labels=_part_labels(tgt.input),
             landmarks=(s_ids, t_ids), mm_per_unit=mm_canonical,
+            worn=(src.landmarks.worn, tgt.landmarks.worn),
             shapes=_row_names(layout, len(batch)))
     inv = np.linalg.inv(tgt.frame.matrix[:3, :3])
     # the same relative tolerance the transfer applied in canonical space, in local units

@@ -47,6 +47,7 @@ from facedt_usd.landmarks.refine import lift_to_vertices, occluding_edge_snap, r
 from facedt_usd.landmarks.seeds import SEED_LANDMARK, Seeds, seed_error, seed_view
 from facedt_usd.mesh import triangle_normals
 from facedt_usd.raster import Raster, render
+from facedt_usd.worn import eye_distance, worn_pieces
 
 __all__ = ["LandmarkResult", "locate_landmarks", "candidate_views"]
 
@@ -123,6 +124,10 @@ class LandmarkResult:
         an eye's points placed on its seed, or every point when the detector could not follow
         the seeds and the mean shape placed on them was used),
         ``"authored"`` (given ids); ``"unused"`` for authored -1.
+    worn : (k,) int64
+        Vertex ids of the pieces worn on the face (:func:`facedt_usd.worn.worn_pieces`: a
+        lens, a rim), which the lift looked through; empty when there are none (or the face
+        was found on a dense mesh's copy, where pieces are not told apart).
     """
 
     detected: np.ndarray
@@ -143,6 +148,7 @@ class LandmarkResult:
     not_found: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     detector_figures: dict = field(default_factory=dict)
     kind: np.ndarray = field(default_factory=lambda: np.full(N_LANDMARKS, "detected", "<U9"))
+    worn: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
 def _small_rotation(kind: str, degrees: float) -> np.ndarray:
@@ -345,7 +351,7 @@ def _view_search(draw, detector, config, try_orientations: bool, name: str, chec
     return best, top, tried
 
 
-def _authored(mesh, pts, override_ids, draw, used_subset) -> LandmarkResult:
+def _authored(mesh, pts, override_ids, draw, used_subset, config) -> LandmarkResult:
     """The result for authored vertex ids: no detection, no correction."""
     if isinstance(override_ids, LandmarkIds):
         ids = np.array(override_ids.ids, dtype=np.int64)
@@ -363,7 +369,45 @@ def _authored(mesh, pts, override_ids, draw, used_subset) -> LandmarkResult:
         vertex_ids=ids, corrected=np.zeros(N_LANDMARKS, bool), used=used_subset & ok,
         confidence=1.0, view="override", raster=raster, source="override",
         view_rotation=np.eye(3), vertex_pixels=detected.copy(),
-        kind=np.where(ok, "authored", "unused").astype("<U9"))
+        kind=np.where(ok, "authored", "unused").astype("<U9"),
+        worn=_worn_vertices(mesh, pts, _skin_triangles(mesh), np.where(
+            ok[:, None], pts[np.maximum(ids, 0)], np.nan), config))
+
+
+def _worn_vertices(mesh, points, vmask, eyes, config) -> np.ndarray:
+    """(k,) int64 vertex ids of the pieces worn on the face (facedt_usd/worn.py; empty: none).
+    points (n, 3) any frame; vmask (T,) bool the skin's
+    triangles; eyes (68, d) the landmarks (rows 36-47 the eyes) in units of ``points``."""
+    none = np.zeros(0, np.int64)
+    eye = eye_distance(eyes[36:42], eyes[42:48])
+    if not config.worn_gap > 0 or not eye > 0:
+        return none
+    comp = mesh.components
+    skin = np.zeros(int(comp.max()) + 1, dtype=bool)
+    skin[np.unique(mesh.triangle_components[vmask])] = True
+    worn = worn_pieces(points, mesh.triangles, comp, skin, config.worn_gap * eye)
+    if not worn.any():
+        return none
+    log.info("%s: %d pieces touch nothing of the face (worn: glasses?)", mesh.name,
+             int(worn.sum()))
+    return np.flatnonzero(worn[comp])
+
+
+def _lift_drawing(view_pts, raster, tris, triangle_mask, worn, render_config):
+    """(raster, triangles, drawn index) the lift reads: the detection render's, or, with worn
+    pieces drawn (``worn`` (k,) their vertex ids), a render of the same frame without them
+    (``drawn index`` (D,) the mesh triangle of each row, None = every triangle in order)."""
+    index = None if triangle_mask is None else np.flatnonzero(triangle_mask)
+    if not worn.size:
+        return raster, tris, index
+    keep = ~np.isin(tris[:, 0], worn)
+    if keep.all():
+        return raster, tris, index
+    rows = np.flatnonzero(keep)
+    index = rows if index is None else index[rows]
+    lift = render(view_pts, tris[rows], resolution=render_config.resolution,
+                  margin=render_config.margin, bounds=_raster_bounds(raster))
+    return lift, tris[rows], index
 
 
 def _skin_raster(view_pts, oriented, vmask, raster, drawn_index, render_config) -> Raster:
@@ -1061,6 +1105,7 @@ def _uncropped(res: LandmarkResult, used, sel, drawn, tag: str) -> LandmarkResul
     fid = res.raster.face_id
     face = np.where(fid >= 0, row_of[sel[np.maximum(fid, 0)]], -1).astype(np.int32)
     return replace(res, vertex_ids=ids.astype(np.int64), raster=replace(res.raster, face_id=face),
+                   worn=used[res.worn],
                    view=res.view + tag,
                    views_tried=[dict(t, view=t["view"] + tag) for t in res.views_tried])
 
@@ -1097,7 +1142,8 @@ def _locate(mesh, canonical_points, detector, config, render_config, override_id
     used_subset = subset_mask(config.subset)
     if override_ids is not None:
         return _authored(mesh, pts, override_ids, draw if dense is None else
-                         (lambda rot: copy_raster(draw(rot), dense.origin)), used_subset)
+                         (lambda rot: copy_raster(draw(rot), dense.origin)), used_subset,
+                         config)
 
     checker = _checker(draw_pts, draw_tris, inward, config)
     if seeds is not None:
@@ -1127,9 +1173,22 @@ def _locate(mesh, canonical_points, detector, config, render_config, override_id
                                 _in_window(view_pts, mesh.triangles, raster)
                                 if best.framed else None)
     eye_seeds = None if seeds is None else _eye_seed_pixels(seeds, pts, raster, rot, config)
-    lifted = _onto_mesh(mesh, view_pts, raster, tris, detected, config, render_config, vmask,
-                        oriented, eye_seeds, dense,
-                        None if triangle_mask is None else np.flatnonzero(triangle_mask))
+    worn = np.zeros(0, np.int64) if dense is not None else _worn_vertices(
+        mesh, view_pts, vmask, detected / raster.scale, config)
+    lift_raster, lift_tris, lift_index = _lift_drawing(view_pts, raster, tris,
+                                                       triangle_mask, worn, render_config)
+    if lift_raster is not raster and seeds is None:
+        rows = np.flatnonzero(~np.isin(tris[:, 0], worn))
+        again = _attempt(lambda _rot: lift_raster, detector, config, name,
+                         _checker(draw_pts, tris[rows], inward[rows], config), tried,
+                         view + " (worn pieces left out)", rot)
+        if again.valid and again.conf >= config.min_confidence and again.conf > conf:
+            # the face without its glasses: what the detector was trained on
+            conf, view, raster, det = again.conf, again.name, lift_raster, again.det
+            detected = np.asarray(det.points, dtype=np.float64).reshape(N_LANDMARKS, 2)
+            log.info("%s: detected again without the worn pieces, confidence %.3f", name, conf)
+    lifted = _onto_mesh(mesh, view_pts, lift_raster, lift_tris, detected, config,
+                        render_config, vmask, oriented, eye_seeds, dense, lift_index)
     recentred = lifted.pop("recentred")
     ids = lifted["vertex_ids"]
     kind = np.where(lifted["corrected"], "corrected", "detected").astype("<U9")
@@ -1147,4 +1206,4 @@ def _locate(mesh, canonical_points, detector, config, render_config, override_id
     return LandmarkResult(
         detected=detected, used=used, confidence=conf, view=view, raster=raster,
         source="detector", view_rotation=np.asarray(rot, dtype=np.float64), vertex_pixels=vpix,
-        views_tried=tried, detector_figures=dict(det.details), kind=kind, **lifted)
+        views_tried=tried, detector_figures=dict(det.details), kind=kind, worn=worn, **lifted)

@@ -139,8 +139,18 @@ def _skin_markers(source, target, sm, tm, sp_: Pieces, tp_: Pieces, hold_markers
     return _SkinMarkers(ssk[keep], tsk[keep], hm[keep], int(dup.sum()))
 
 
-def _skin_margins(mesh: FaceMesh, pieces: Pieces, landmarks, tcfg: TransferConfig):
-    """Margins of a skin from the face's (68,) landmark ids (face numbering), or {}."""
+def _worn_pieces(mesh: FaceMesh, pieces: Pieces, worn) -> list[bool]:
+    """Per piece of ``pieces.others``: worn (one of its vertices among ``worn`` (k,) ids)."""
+    ids = np.asarray(worn, dtype=np.int64).ravel()
+    ids = ids[(ids >= 0) & (ids < mesh.n_points)]
+    flag = np.zeros(mesh.n_points, dtype=bool)
+    flag[ids] = True
+    return [bool(flag[o].any()) for o in pieces.others]
+
+
+def _skin_margins(mesh: FaceMesh, pieces: Pieces, landmarks, tcfg: TransferConfig, worn):
+    """Margins of a skin from the face's (68,) landmark ids (face numbering), or {}; ``worn``
+    per piece of ``pieces.others`` (:func:`_worn_pieces`): such a piece hides no margin."""
     if landmarks is None:
         return {}
     ids = np.asarray(landmarks, dtype=np.int64).ravel()
@@ -152,9 +162,9 @@ def _skin_margins(mesh: FaceMesh, pieces: Pieces, landmarks, tcfg: TransferConfi
     comp = mesh.triangle_components
     closed = np.ones(int(mesh.components.max()) + 1, dtype=bool)
     closed[mesh.components[mesh.boundary_edges.ravel()]] = False
-    for other in pieces.others:
+    for other, off in zip(pieces.others, worn):
         c = mesh.components[other[0]]
-        if not closed[c]:
+        if off or not closed[c]:
             draw[comp == c] = False
     vis = skin_visibility(mesh, pieces.skin_vertices, draw)
     return find_margins(pieces.skin, skin_ids, tcfg.contact_pairs, visible=vis,
@@ -227,11 +237,13 @@ class _PieceTriangles:
 
 
 def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_t, out,
-                     tcfg: TransferConfig, source_labels, target_labels):
-    """Step 4: every other target piece, rigidly with its matched source piece or following
-    the skin; fills ``out`` (s, nt, 3) and returns the piece reports and the matches."""
+                     tcfg: TransferConfig, source_labels, target_labels, worn):
+    """Step 4: every other target piece, rigidly with its matched source piece, following
+    the skin, or still (a worn piece: ``worn`` = (source, target) flags per piece); fills
+    ``out`` (s, nt, 3) and returns the piece reports and the matches."""
     report = []
-    match, how = match_pieces(source, sp_, target, tp_, corr, source_labels, target_labels)
+    match, how = match_pieces(source, sp_, target, tp_, corr, source_labels, target_labels,
+                              exclude=worn)
 
     def to_target(p):
         return carry(p, sp_.skin.points, corr.deformed_source)
@@ -243,7 +255,10 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
         entry = {"piece": f"component@{int(ids[0])}", "target_vertices": int(len(ids)),
                  "source_piece": None if j < 0 else f"component@{int(sp_.others[j][0])}",
                  "matched_by": how[i] or None}
-        if j >= 0:
+        if worn[1][i]:
+            rule, moved = "still", np.zeros((len(out), len(ids), 3))
+            entry["worn"] = True
+        elif j >= 0:
             sids = sp_.others[j]
             moved, rule, rel = move_piece(source.points[sids], offs[:, sids],
                                           target.points[ids], tcfg.rigid_tolerance, to_target,
@@ -277,7 +292,7 @@ def transfer_shapes(
     source_offsets: np.ndarray, config: CorrespondenceConfig | None = None,
     transfer_config: TransferConfig | None = None, progress=None,
     hold_markers: np.ndarray | None = None, source_labels=None, target_labels=None,
-    landmarks=None, mm_per_unit: float = 1.0, shapes=None,
+    landmarks=None, mm_per_unit: float = 1.0, shapes=None, worn=None,
 ) -> TransferOutput:
     """The whole transfer of a shape set onto one target face.
 
@@ -302,6 +317,10 @@ def transfer_shapes(
         Per offsets row: the blend shape's name and weight (1 = the shape, else an inbetween's
         weight; name None = a point-cache frame); default every row a shape named ``#row``.
         The seal pairs (:mod:`~facedt_usd.transfer.seal`) pair full shapes.
+    worn : ((k,) int, (k,) int), optional
+        The source's and the target's vertex ids of pieces worn on the face
+        (:attr:`LandmarkResult.worn`: a lens, a rim): they hide no lid margin, are matched to
+        no piece, and a target's stays still in every shape (rule ``"still"``).
     """
     cfg = config or CorrespondenceConfig()
     tcfg = transfer_config or TransferConfig()
@@ -323,17 +342,18 @@ def transfer_shapes(
         if dense is None:
             return _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress,
                                      hold_markers, source_labels, target_labels, landmarks,
-                                     mm_per_unit, shapes)
+                                     mm_per_unit, shapes, worn)
         lms = None if landmarks is None else (landmarks[0], dense.ids(landmarks[1]))
+        wrn = None if worn is None else (worn[0], dense.ids(worn[1]))
         out = _transfer_checked(source, dense.mesh, sm, dense.ids(tm), offs, cfg, tcfg,
                                 progress, hold_markers, source_labels,
-                                dense.labels(target_labels), lms, mm_per_unit, shapes)
+                                dense.labels(target_labels), lms, mm_per_unit, shapes, wrn)
         return dense.fine_output(out)
 
 
 def _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress, hold_markers,
                       source_labels, target_labels, landmarks, mm_per_unit,
-                      shapes) -> TransferOutput:
+                      shapes, worn=None) -> TransferOutput:
     """:func:`transfer_shapes` on checked inputs (sm, tm (k,) int64; offs (s, ns, 3))."""
     timings: dict = {}
     t0 = time.perf_counter()
@@ -347,8 +367,10 @@ def _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress, hold_ma
     skin_offs = offs[:, sp_.skin_vertices]
     t1 = time.perf_counter()
     s_lm, t_lm = landmarks if landmarks is not None else (None, None)
-    s_mg = _skin_margins(source, sp_, s_lm, tcfg)
-    t_mg = _skin_margins(target, tp_, t_lm, tcfg) if s_mg else {}
+    s_worn, t_worn = (_worn_pieces(source, sp_, worn[0]), _worn_pieces(target, tp_, worn[1])) \
+        if worn is not None else ([False] * len(sp_.others), [False] * len(tp_.others))
+    s_mg = _skin_margins(source, sp_, s_lm, tcfg, s_worn)
+    t_mg = _skin_margins(target, tp_, t_lm, tcfg, t_worn) if s_mg else {}
     floors = (tcfg.contact_gap_floor_eyes, tcfg.contact_gap_floor_lips)
     rows = contact_rows(s_mg, t_mg, sp_.skin.n_points, tp_.skin.n_points, floors,
                         tcfg.contact_band_weight,
@@ -397,7 +419,7 @@ def _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress, hold_ma
                "contact_regions": sorted(rows.regions) if rows is not None else [],
                "margins": {k: m.kind for k, m in sorted(t_mg.items())}}]
     pieces, match = _transfer_pieces(source, target, sp_, tp_, corr, offs, skin_t, out, tcfg,
-                                     source_labels, target_labels)
+                                     source_labels, target_labels, (s_worn, t_worn))
     report += pieces
     timings["pieces_s"] = time.perf_counter() - t3
     for k in range(len(out)):  # one shape at a time: no (s, nt) temporaries

@@ -195,14 +195,15 @@ def _piece_names(pieces: Pieces, labels):
 
 def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
                  target_pieces: Pieces, corr: Correspondence, source_labels=None,
-                 target_labels=None) -> tuple[list[int], list[str]]:
+                 target_labels=None, exclude=None) -> tuple[list[int], list[str]]:
     """Source piece matched to every target piece (index into ``source_pieces.others``, -1).
 
     source_labels, target_labels : optional (n,) per-vertex names (the prim a vertex came from
     in a face made of several prims). A piece named on both sides ("LeftEye" and "lefteye")
     is matched only among the other side's pieces of that name; pieces whose name has no
-    namesake (or no name) are matched among the rest by position. Returns (matches, how) with
-    ``how[i]`` ``"name"``, ``"position"`` or ``""`` (unmatched).
+    namesake (or no name) are matched among the rest by position. ``exclude``: optional
+    (source flags, target flags) per piece of ``others``: pieces left unmatched (worn ones).
+    Returns (matches, how) with ``how[i]`` ``"name"``, ``"position"`` or ``""`` (unmatched).
     """
     so, to = source_pieces.others, target_pieces.others
     sn, tn = _piece_names(source_pieces, source_labels), _piece_names(target_pieces,
@@ -231,6 +232,9 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
                 same = a == b
                 by_name[i, j] = same
                 ok[i, j] = same
+    if exclude is not None:
+        ok[np.asarray(exclude[1], dtype=bool)] = False
+        ok[:, np.asarray(exclude[0], dtype=bool)] = False
     cost = np.where(ok, cost, 1e6)
     r, c = linear_sum_assignment(cost)
     out, how = [-1] * len(to), [""] * len(to)
