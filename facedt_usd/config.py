@@ -175,13 +175,15 @@ class LandmarkConfig:
     face_window : float
         That square's side in eye distances (default 5; a head render shows its eyes about
         0.2 of the image apart).
-    worn_gap : float
-        A piece of the face that touches neither the skin nor a piece attached to it within
-        this many eye distances is *worn* (glasses' lenses and rims): landmarks are lifted
+    worn_touch, worn_lying : float
+        A piece of the face is *worn* (glasses' lenses and rims) when none of its vertices
+        lies within ``worn_touch`` eye distances of the skin or of a piece attached to it, and
+        less than half of its area within ``worn_lying`` eye distances: landmarks are lifted
         through it onto the face, the contacts do not let it hide the lid margins, and it
         stays still in every shape (facedt_usd/worn.py; docs/landmarks.md "Worn pieces";
-        default 0.06, ~4 mm on a human: the stylized brows and ears made here lie 2-3 mm off
-        the skin, a lens 8 mm or more; 0 = off).
+        defaults 0.03 and 0.1, ~2 and ~6 mm on a human: a tongue touches its mouth, the
+        stylized brows and ears made here lie 2-3 mm off the skin over their whole area, a
+        lens comes within 4 mm of a brow at its edge but lies 10-15 mm off; 0 = off).
     """
 
     detector: str = "sdm"
@@ -217,7 +219,8 @@ class LandmarkConfig:
     head_windows: tuple = (0.4, 0.25, 0.15)
     frame_below: float = 0.1
     face_window: float = 5.0
-    worn_gap: float = 0.06
+    worn_touch: float = 0.03
+    worn_lying: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -651,7 +654,7 @@ class Config:
                                           "lip_edge_radius", "lip_edge_depth",
                                           "seed_eye_max_offset", "detect_max_triangles",
                                           "detect_window", "correction_window", "frame_below",
-                                          "worn_gap"))
+                                          "worn_touch", "worn_lying"))
         if not all(0.0 < f <= 1.0 for f in lm.head_windows):
             raise UsageError("landmarks.head_windows must be fractions in (0, 1], got "
                              f"{lm.head_windows}")

@@ -355,7 +355,7 @@ def _report_worn(report, face: FaceInput, mesh, worn) -> None:
                f"{pieces} piece(s) of {len(worn)} points touch nothing of the face"
                f"{' (' + ', '.join(names) + ')' if names else ''}: taken as worn (glasses, a "
                "visor): landmarks are lifted through them, the lid margins are looked for "
-               "behind them, and they stay still in every shape (landmarks.worn_gap)",
+               "behind them, and they stay still in every shape (landmarks.worn_touch, worn_lying)",
                "landmarks")
 
 

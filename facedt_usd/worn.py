@@ -19,17 +19,19 @@ __all__ = ["worn_pieces", "eye_distance"]
 
 
 def worn_pieces(points: np.ndarray, triangles: np.ndarray, components: np.ndarray,
-                skin: np.ndarray, gap: float, on_share: float = 0.5) -> np.ndarray:
+                skin: np.ndarray, touch: float, lying: float) -> np.ndarray:
     """(c,) bool per component: worn, i.e. drawn but attached to nothing of the face.
 
     points (n, 3); triangles (t, 3); components (n,) int64 the component of every vertex (c
-    components); skin (c,) bool the skin's components; gap: the largest distance (points'
-    units) at which two surfaces still touch. A piece is attached when one of its vertices
-    touches the skin (a tooth, an eyeball in its socket, a brow strip), or when it lies *on*
-    an attached piece: at least ``on_share`` of its area within ``gap`` of it (a pupil on a
-    cartoon eyeball, a highlight on an iris). The pieces left are worn: a lens touches its rim
-    only along its edge, a rim the arm that rests on an ear only at a joint. Components
-    without triangles (loose points) are never worn.
+    components); skin (c,) bool the skin's components; ``touch`` and ``lying``: distances in
+    the points' units. A piece is attached when one of its vertices lies within ``touch`` of
+    the skin (a tongue, an eyeball in its socket), or when at least half of its area lies
+    within ``lying`` of the skin or of a piece attached to it (a pupil on a cartoon eyeball,
+    teeth in their gums, a brow strip or an ear modelled a few millimetres off the skin, a
+    highlight in front of an iris). The pieces left are worn: a lens held in front of an eye
+    lies a lens' distance from the face over most of its area; its rim touches only the arm
+    that rests on an ear, at a hinge. Components without triangles (loose points) are never
+    worn.
     """
     comp = np.asarray(components, dtype=np.int64)
     n_comp = int(comp.max()) + 1 if len(comp) else 0
@@ -39,25 +41,25 @@ def worn_pieces(points: np.ndarray, triangles: np.ndarray, components: np.ndarra
     attached = np.zeros(n_comp, dtype=bool)
     attached[np.asarray(skin, dtype=bool)] = True
     left = drawn & ~attached
-    if not attached.any() or not gap > 0 or not left.any():
+    if not attached.any() or not (touch > 0 and lying > 0) or not left.any():
         return np.zeros(n_comp, dtype=bool)
+    # touching the skin itself (not a chain: a rim touches the arm that rests on an ear)
     query = np.flatnonzero(left[comp])
-    touching = np.unique(comp[query[np.isfinite(_distance(points, tris[attached[tri_comp]],
-                                                           points[query], gap))]])
-    attached[touching] = True
-    left[touching] = False
+    near = np.isfinite(_distance(points, tris[attached[tri_comp]], points[query], touch))
+    attached[comp[query[near]]] = True
+    left &= ~attached
     area = np.linalg.norm(triangle_normals(points, tris, normalize=False), axis=1)
-    while left.any():
+    while left.any():  # lying on the skin or on a piece attached to it
         rows = np.flatnonzero(left[tri_comp])
-        centres = points[tris[rows]].mean(axis=1)
-        near = np.isfinite(_distance(points, tris[attached[tri_comp]], centres, gap))
-        on = np.bincount(tri_comp[rows], weights=area[rows] * near, minlength=n_comp)
+        close = np.isfinite(_distance(points, tris[attached[tri_comp]],
+                                      points[tris[rows]].mean(axis=1), lying))
+        on = np.bincount(tri_comp[rows], weights=area[rows] * close, minlength=n_comp)
         whole = np.bincount(tri_comp[rows], weights=area[rows], minlength=n_comp)
-        lying = left & (on >= on_share * np.maximum(whole, 1e-300))
-        if not lying.any():
+        new = left & (on >= 0.5 * np.maximum(whole, 1e-300))
+        if not new.any():
             break
-        attached |= lying
-        left &= ~lying
+        attached |= new
+        left &= ~new
     return left
 
 

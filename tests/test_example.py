@@ -118,3 +118,80 @@ def test_a_mirrored_target_closes_its_lids_and_is_drawn_front_side_out(tmp_path)
     for shape, eye in (("eyeBlink_L", "eye_left"), ("eyeBlink_R", "eye_right")):
         got = checks[shape]["checks"][eye]
         assert got is not None and abs(got["closure"] - got["source_closure"]) < 0.15, got
+
+
+def _lens(centre, normal, across, radius, half, n=32):
+    """A closed thin disc (a spectacle lens) at ``centre`` facing ``normal``."""
+    up = np.cross(normal, across)
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = radius * (np.cos(a)[:, None] * across + np.sin(a)[:, None] * up)
+    pts = np.vstack([centre + ring + half * normal, centre + ring - half * normal,
+                     [centre + half * normal, centre - half * normal]])
+    faces = [[2 * n, j, (j + 1) % n] for j in range(n)]
+    faces += [[2 * n + 1, n + (j + 1) % n, n + j] for j in range(n)]
+    faces += [[j, n + j, n + (j + 1) % n, (j + 1) % n] for j in range(n)]
+    return pts, faces
+
+
+def test_glasses_on_the_target_are_looked_through_and_stay_still(demo, tmp_path):
+    """The demo's target wearing glasses: two closed lenses 0.4 eye distances in
+    front of its eyes, a prim of their own under the target. They touch nothing of the face,
+    so they are worn: the landmarks are lifted through them onto the lids (not onto the
+    lenses), the lid margins are found behind them, and the lenses stay still in every
+    shape."""
+    from pxr import Sdf, Vt
+
+    report, _ = demo
+    ids = np.asarray(report.faces["/Shot/Target/Head"]["vertex_ids"])
+    text = Sdf.Layer.FindOrOpen(str(SHOT)).ExportToString()
+    shot = tmp_path / "shot.usda"
+    shot.write_text(text.replace("@./", f"@{SHOT.parent.as_posix()}/"))
+    stage = Usd.Stage.Open(str(shot))
+    head = stage.GetPrimAtPath("/Shot/Target/Head")
+    cache = UsdGeom.XformCache()
+    to_world = np.asarray(cache.GetLocalToWorldTransform(head))
+    pts = np.asarray(UsdGeom.Mesh(head).GetPointsAttr().Get(), np.float64)
+    world = pts @ to_world[:3, :3] + to_world[3, :3]
+    right, left = world[ids[36:42]].mean(0), world[ids[42:48]].mean(0)
+    mouth = world[ids[48:60]].mean(0)
+    eye = float(np.linalg.norm(left - right))
+    across = (left - right) / eye
+    normal = np.cross(across, (right + left) / 2 - mouth)
+    normal /= np.linalg.norm(normal)
+    if np.dot(normal, (right + left) / 2 - world.mean(0)) < 0:
+        normal = -normal
+    points, faces = [], []
+    for c in (right, left):
+        p, f = _lens(c + 0.4 * eye * normal, normal, across, 0.3 * eye, 0.01 * eye)
+        faces += [[len(points and np.vstack(points)) + k for k in face] for face in f]
+        points.append(p)
+    points = np.vstack(points)
+    target = np.asarray(cache.GetLocalToWorldTransform(stage.GetPrimAtPath("/Shot/Target")))
+    local = (points - target[3, :3]) @ np.linalg.inv(target[:3, :3])
+    glasses = UsdGeom.Mesh.Define(stage, "/Shot/Target/Glasses")
+    glasses.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(local.astype(np.float32)))
+    glasses.CreateFaceVertexCountsAttr([len(f) for f in faces])
+    glasses.CreateFaceVertexIndicesAttr([int(k) for f in faces for k in f])
+    stage.GetRootLayer().Save()
+    out = api.process(str(shot), str(tmp_path / "out"), source="/Shot/Source/Face",
+                      targets=["/Shot/Target"], options={"output.review": False})
+    assert out.exit_code == 0
+    face = out.faces["/Shot/Target"]
+    assert face["worn_points"] == len(points)
+    # the target's prims are read sorted by path: the Glasses' points come before the Head's
+    got = np.asarray(face["vertex_ids"])[36:48] - len(points)
+    assert (got >= 0).all()  # on the head, not on a lens
+    moved = np.linalg.norm(world[got] - world[ids[36:48]], axis=1)
+    assert moved.mean() < 0.05 * eye, moved  # where the bare head has them
+    assert all(face["correction"][e].startswith("corrected") for e in ("eye_left", "eye_right"))
+    tgt = out.targets["/Shot/Target"]
+    assert tgt["pieces"][0]["margins"]["eye_left"] == "loop"
+    lens_rules = {p["rule"] for p in tgt["pieces"] if p.get("prim") == "/Shot/Target/Glasses"}
+    assert lens_rules == {"still"}
+    from pxr import UsdSkel
+
+    wrapper = Usd.Stage.Open(out.path("wrapper"))
+    authored = wrapper.GetPrimAtPath("/Shot/Target/Glasses")
+    if UsdSkel.BindingAPI(authored).GetBlendShapesAttr().Get():  # shapes that move nothing
+        for dense, _ in read_offsets(out.path("wrapper"), "/Shot/Target/Glasses").values():
+            assert not dense.any()

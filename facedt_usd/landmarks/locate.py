@@ -351,7 +351,7 @@ def _view_search(draw, detector, config, try_orientations: bool, name: str, chec
     return best, top, tried
 
 
-def _authored(mesh, pts, override_ids, draw, used_subset, config) -> LandmarkResult:
+def _authored(mesh, pts, override_ids, draw, used_subset) -> LandmarkResult:
     """The result for authored vertex ids: no detection, no correction."""
     if isinstance(override_ids, LandmarkIds):
         ids = np.array(override_ids.ids, dtype=np.int64)
@@ -369,23 +369,32 @@ def _authored(mesh, pts, override_ids, draw, used_subset, config) -> LandmarkRes
         vertex_ids=ids, corrected=np.zeros(N_LANDMARKS, bool), used=used_subset & ok,
         confidence=1.0, view="override", raster=raster, source="override",
         view_rotation=np.eye(3), vertex_pixels=detected.copy(),
-        kind=np.where(ok, "authored", "unused").astype("<U9"),
-        worn=_worn_vertices(mesh, pts, _skin_triangles(mesh), np.where(
-            ok[:, None], pts[np.maximum(ids, 0)], np.nan), config))
+        kind=np.where(ok, "authored", "unused").astype("<U9"))
 
 
-def _worn_vertices(mesh, points, vmask, eyes, config) -> np.ndarray:
-    """(k,) int64 vertex ids of the pieces worn on the face (facedt_usd/worn.py; empty: none).
-    points (n, 3) any frame; vmask (T,) bool the skin's
-    triangles; eyes (68, d) the landmarks (rows 36-47 the eyes) in units of ``points``."""
+def _worn_vertices(mesh, points, vmask, raster, pixels, index, config) -> np.ndarray:
+    """(k,) int64 vertex ids of the pieces worn on the face (facedt_usd/worn.py) that cover
+    it in ``raster`` (drawn within the box of the landmark ``pixels`` (68, 2): a lens, not a
+    body below the head); empty: none. points (n, 3) the view's; vmask (T,) bool the skin's
+    triangles; index (D,) the mesh triangle of each drawn row (None: every one, in order)."""
     none = np.zeros(0, np.int64)
-    eye = eye_distance(eyes[36:42], eyes[42:48])
-    if not config.worn_gap > 0 or not eye > 0:
+    px = pixels[np.isfinite(pixels).all(axis=1)]
+    eye = eye_distance(pixels[36:42], pixels[42:48]) / raster.scale
+    if not (config.worn_touch > 0 and config.worn_lying > 0) or not eye > 0:
         return none
     comp = mesh.components
     skin = np.zeros(int(comp.max()) + 1, dtype=bool)
     skin[np.unique(mesh.triangle_components[vmask])] = True
-    worn = worn_pieces(points, mesh.triangles, comp, skin, config.worn_gap * eye)
+    worn = worn_pieces(points, mesh.triangles, comp, skin, config.worn_touch * eye,
+                       config.worn_lying * eye)
+    if not worn.any():
+        return none
+    (x0, y0), (x1, y1) = np.floor(px.min(axis=0)).astype(int), np.ceil(px.max(axis=0)).astype(int)
+    box = raster.face_id[max(y0, 0):max(y1 + 1, 0), max(x0, 0):max(x1 + 1, 0)]
+    rows = np.unique(box[box >= 0])
+    covering = np.zeros_like(worn)
+    covering[mesh.triangle_components[rows if index is None else index[rows]]] = True
+    worn &= covering
     if not worn.any():
         return none
     log.info("%s: %d pieces touch nothing of the face (worn: glasses?)", mesh.name,
@@ -1141,9 +1150,13 @@ def _locate(mesh, canonical_points, detector, config, render_config, override_id
 
     used_subset = subset_mask(config.subset)
     if override_ids is not None:
-        return _authored(mesh, pts, override_ids, draw if dense is None else
-                         (lambda rot: copy_raster(draw(rot), dense.origin)), used_subset,
-                         config)
+        if dense is not None:
+            return _authored(mesh, pts, override_ids,
+                             lambda rot: copy_raster(draw(rot), dense.origin), used_subset)
+        res = _authored(mesh, pts, override_ids, draw, used_subset)
+        return replace(res, worn=_worn_vertices(
+            mesh, pts, _skin_triangles(mesh), res.raster, res.detected,
+            None if triangle_mask is None else np.flatnonzero(triangle_mask), config))
 
     checker = _checker(draw_pts, draw_tris, inward, config)
     if seeds is not None:
@@ -1174,7 +1187,8 @@ def _locate(mesh, canonical_points, detector, config, render_config, override_id
                                 if best.framed else None)
     eye_seeds = None if seeds is None else _eye_seed_pixels(seeds, pts, raster, rot, config)
     worn = np.zeros(0, np.int64) if dense is not None else _worn_vertices(
-        mesh, view_pts, vmask, detected / raster.scale, config)
+        mesh, view_pts, vmask, raster, detected,
+        None if triangle_mask is None else np.flatnonzero(triangle_mask), config)
     lift_raster, lift_tris, lift_index = _lift_drawing(view_pts, raster, tris,
                                                        triangle_mask, worn, render_config)
     if lift_raster is not raster and seeds is None:

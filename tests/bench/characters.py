@@ -21,7 +21,9 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
   camera sees (skin, eyeballs and teeth fused: no lid or lip opening), a regular grid of
   ~50k vertices with 0.03 mm of depth noise, cut where the depth jumps, millimetres, Z up,
   turned 25°; its rig sampled at the scan points, its pairs found again from its own blink
-  (lids) and jawOpen + mouthClose (lips).
+  (lids) and jawOpen + mouthClose (lips);
+* ``mh-glasses`` / ``mh-rims``: MakeHuman wearing glasses (:func:`glasses_variant`: closed
+  lenses in rims, or the rims alone, a prim of their own touching nothing of the face).
 
 Every case is scored by ``/work/shared/tools/char_case.py`` (blink closure at the rig's lid pairs,
 1 = as closed as the rig's own blink; lid gap excess over the rig's closed gap; lip gap after
@@ -276,6 +278,73 @@ def dense_variant(folder, levels):
              skin_mask=np.r_[mask, np.ones(len(pts) - n_old, bool)],
              meters_per_unit=z["meters_per_unit"])
     shutil.copy(MH / "contacts.json", os.path.join(folder, "contacts.json"))
+    return folder
+
+
+def _ring(centre, axis_a, axis_b, radius, tube, n=48, m=10, squash=0.75):
+    """A closed torus (a spectacle rim) round ``centre`` in the plane of the unit axes ``a``,
+    ``b``: (points (n m, 3), quads (n m, 4))."""
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, n, endpoint=False),
+                       np.linspace(0, 2 * np.pi, m, endpoint=False), indexing="ij")
+    normal = np.cross(axis_a, axis_b)
+    p = (centre + ((radius + tube * np.cos(v)) * np.cos(u))[..., None] * axis_a
+         + ((squash * radius + tube * np.cos(v)) * np.sin(u))[..., None] * axis_b
+         + (tube * np.sin(v))[..., None] * normal).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
+    q = np.stack([i * m + j, (i + 1) % n * m + j, (i + 1) % n * m + (j + 1) % m,
+                  i * m + (j + 1) % m], -1).reshape(-1, 4)
+    return p, q
+
+
+def _lens_disc(centre, axis_a, axis_b, radius, half, n=48, squash=0.75):
+    """A closed thin disc (a lens): (points (2n + 2, 3), faces (list of vertex lists))."""
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    normal = np.cross(axis_a, axis_b)
+    ring = radius * (np.cos(a)[:, None] * axis_a + squash * np.sin(a)[:, None] * axis_b)
+    p = np.vstack([centre + ring + half * normal, centre + ring - half * normal,
+                   [centre + half * normal, centre - half * normal]])
+    f = [[2 * n, j, (j + 1) % n] for j in range(n)]
+    f += [[2 * n + 1, n + (j + 1) % n, n + j] for j in range(n)]
+    return p, f + [[j, n + j, n + (j + 1) % n, (j + 1) % n] for j in range(n)]
+
+
+def glasses_variant(folder, lenses=True):
+    """MakeHuman wearing glasses: a ``Glasses`` prim beside its Skin (two rims and, with
+    ``lenses``, two closed lenses 2.2 eyeball radii in front of the eyeballs' centres,
+    touching nothing of the face), its rig and pairs its own (the skin is unchanged)."""
+    import shutil
+
+    from pxr import Usd, UsdGeom, Vt
+
+    os.makedirs(folder, exist_ok=True)
+    Usd.Stage.Open(str(MH / "neutral.usda")).Flatten().Export(os.path.join(folder, "neutral.usda"))
+    stage = Usd.Stage.Open(os.path.join(folder, "neutral.usda"))
+    eyes = {p.GetName(): np.array(UsdGeom.Mesh(p).GetPointsAttr().Get(), np.float64)
+            for p in stage.Traverse() if p.GetName() in ("EyeLeft", "EyeRight")}
+    c_l, c_r = eyes["EyeLeft"].mean(0), eyes["EyeRight"].mean(0)
+    r_eye = float(np.ptp(eyes["EyeLeft"][:, 0]) / 2)
+    across, up = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    parts = []
+    for c in (c_l, c_r):
+        front = c + [0.0, 0.0, 2.2 * r_eye]
+        parts.append(_ring(front, across, up, 1.45 * r_eye, 0.11 * r_eye))
+        if lenses:
+            parts.append(_lens_disc(front, across, up, 1.45 * r_eye, 0.05 * r_eye))
+    pts, counts, idx = [], [], []
+    off = 0
+    for p, f in parts:
+        pts.append(p)
+        for face in f:
+            counts.append(len(face))
+            idx.extend(int(k) + off for k in face)
+        off += len(p)
+    mesh = UsdGeom.Mesh.Define(stage, "/Face/Glasses")
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.vstack(pts).astype(np.float32)))
+    mesh.CreateFaceVertexCountsAttr(counts)
+    mesh.CreateFaceVertexIndicesAttr(idx)
+    stage.GetRootLayer().Save()
+    for f in ("shapes.npz", "contacts.json"):
+        shutil.copy(MH / f, os.path.join(folder, f))
     return folder
 
 
@@ -642,7 +711,7 @@ def timing():
 def main():
     ap = argparse.ArgumentParser()
     cases = ["makehuman"] + [f"mh-{k}" for k in WARPS] + [f"ict-{k}" for k in WARPS] + \
-        ["mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3"]
+        ["mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3", "mh-glasses", "mh-rims"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")
@@ -675,6 +744,8 @@ def main():
                 folder = mask_variant(chars[base], os.path.join(out, case, "char"))
             elif warp == "scan":
                 folder = scan_variant(chars[base], os.path.join(out, case, "char"))
+            elif warp in ("glasses", "rims") and base == "mh":
+                folder = glasses_variant(os.path.join(out, case, "char"), warp == "glasses")
             elif warp.startswith("dense") and base == "mh":
                 folder = dense_variant(os.path.join(out, case, "char"), int(warp[5:] or 1))
             else:

@@ -216,9 +216,10 @@ def test_points_lifted_onto_a_thin_shell_move_onto_the_skin():
     d = np.linalg.norm(base.points[res.vertex_ids[nose]] - base.points[plain.vertex_ids[nose]],
                        axis=1)
     assert d.max() < 0.06  # within about a grid step of where the bare face puts them
-    # a piece well in front of the skin (a mask, a prop) is not the skin's: points stay on it
+    # a piece well in front of the skin is not the skin's, and snapping does not take its
+    # points: with the worn rule off (below, the rule), they stay on it
     far = _with_shell(base, 0.2)
-    res = locate_landmarks(far, far.points, BoxDetector(), LandmarkConfig(), RC)
+    res = locate_landmarks(far, far.points, BoxDetector(), LandmarkConfig(worn_touch=0.0), RC)
     assert (res.vertex_ids[nose] >= base.n_points).any() and not len(res.moved_onto_skin)
     # skin_snap is the config key: snapping off, the thin shell keeps its points too
     off = locate_landmarks(thin, thin.points, BoxDetector(), LandmarkConfig(skin_snap=0.0), RC)
@@ -435,3 +436,28 @@ def test_seeds_on_a_small_face_of_a_dense_mesh_find_it_on_a_crop_round_them():
     assert len(fid) and fid.max() < len(face_mesh().triangles)
     with pytest.raises(LandmarkError, match="does not follow the seeds"):  # no crop: the copy
         locate_landmarks(mesh, p, BoxDetector(), replace(cfg, frame_below=0.0), RC, seeds=seeds)
+
+
+def test_a_piece_touching_nothing_of_the_face_is_looked_through():
+    """A patch floating in front of the nose (a lens held off the face) touches neither the
+    skin nor a piece on it: it is worn, the lift looks through it onto the skin, the
+    detection is tried again without it, and the result names its vertices."""
+    base = face_mesh()
+    far = _with_shell(base, 0.2)
+    plain = locate_landmarks(base, base.points, BoxDetector(), LandmarkConfig(), RC)
+    res = locate_landmarks(far, far.points, BoxDetector(), LandmarkConfig(), RC)
+    nose = np.arange(27, 36)
+    assert (res.vertex_ids < base.n_points).all()  # every point on the face, none on the patch
+    assert np.array_equal(res.worn, np.arange(base.n_points, far.n_points))
+    d = np.linalg.norm(base.points[res.vertex_ids[nose]] - base.points[plain.vertex_ids[nose]],
+                       axis=1)
+    assert d.max() < 0.06
+    assert [v["view"] for v in res.views_tried] == ["+Z", "+Z (worn pieces left out)"]
+    # the same patch lying on the skin (0.004 in front: within worn_touch) is not worn
+    thin = _with_shell(base, 0.004)
+    assert not locate_landmarks(thin, thin.points, BoxDetector(), LandmarkConfig(), RC).worn.size
+    # authored ids: the worn pieces are told from the ids' eyes alike
+    ids = plain.vertex_ids
+    auth = locate_landmarks(far, far.points, BoxDetector(), LandmarkConfig(), RC,
+                            override_ids=ids)
+    assert np.array_equal(auth.worn, res.worn)
