@@ -21,6 +21,14 @@ Variants (``kind``):
   share of such scenes) or asked for by ``kind``; the decision comes from its own RNG
   ``default_rng([stream, index, 1])`` and the style from ``default_rng([stream, index, 2])``, so
   with ``stylized=0`` every scene is bitwise what it was before the stylized kinds existed.
+* ``scan`` - what a structured-light or single-view photogrammetry scanner gives: the head (no
+  shells, no lashes) seen from a scanner at a near-frontal direction of its own, kept as the one
+  sheet of triangles visible from there (eyeballs and teeth fused to the skin: no lid or lip
+  opening), cut where the depth jumps (cracks along the nose, the lids and the lips, ragged
+  sides), sometimes without its grazing triangles or below the chin, then posed and rendered as
+  any scene (the pipeline's shading). Drawn only with ``scans > 0`` (its share of the non-stylized
+  scenes, decided by ``default_rng([stream, index, 4])``, the sheet by
+  ``default_rng([stream, index, 5])``), so with ``scans=0`` every scene is as before.
 """
 
 from __future__ import annotations
@@ -31,15 +39,17 @@ from pathlib import Path
 import numpy as np
 
 from facedt_train.stylize import STYLE_KINDS, style_parts, toon_quantize, warp_proportions
+from facedt_usd.landmarks.correct import vertex_visibility
 from facedt_usd.mesh import triangulate
 from facedt_usd.raster import render
 
 __all__ = ["ICTModel", "Scene", "make_scene", "rotation", "TRAIN_STREAM", "HELDOUT_STREAM", "KINDS",
-           "STYLE_KINDS"]
+           "STYLE_KINDS", "SCAN_KIND"]
 
 TRAIN_STREAM = 20190
 HELDOUT_STREAM = 777001
 KINDS = ("default", "styled", "mask", "parts", "lowpoly")
+SCAN_KIND = "scan"
 _KIND_P = np.array([0.5, 0.14, 0.16, 0.1, 0.1])
 _SHELLS = ("LacrimalFluid", "EyeBlend", "EyeOcclusion")
 _INTERIOR = ("MouthSocket", "GumsAndTongue", "Teeth")
@@ -120,17 +130,20 @@ def make_scene(model: ICTModel, stream: int, index: int, resolution: int = 288,
                kind: str | None = None, yaw: float | None = None,
                identity_sigma: float | None = None,
                expressions: bool | None = None, stylized: float = 0.0,
-               accessories: bool = False) -> Scene:
+               accessories: bool = False, scans: float = 0.0) -> Scene:
     """Render scene ``index`` of RNG stream ``stream`` (optionally forcing some factors).
 
     Without ``yaw`` the yaw is drawn uniformly in +/-32 degrees. ``stylized`` in [0, 1]: the share
     of scenes (drawn without ``kind``) that become one of :data:`STYLE_KINDS`. ``accessories``:
     stylized heads may wear ears, hair and hats (:func:`stylize.add_accessories`, drawn from
-    ``default_rng([stream, index, 3])``; the rest of the scene is bitwise as without).
+    ``default_rng([stream, index, 3])``; the rest of the scene is bitwise as without). ``scans``
+    in [0, 1]: the share of the other scenes drawn without ``kind`` that become ``scan``.
     """
     rng = np.random.default_rng([stream, index])
     if kind is None:
         kind = str(rng.choice(KINDS, p=_KIND_P))
+        if scans > 0 and np.random.default_rng([stream, index, 4]).random() < scans:
+            kind = SCAN_KIND
         if stylized > 0:
             pick = np.random.default_rng([stream, index, 1])
             if pick.random() < stylized:
@@ -162,6 +175,9 @@ def make_scene(model: ICTModel, stream: int, index: int, resolution: int = 288,
                                       else None))
     centre = pts[model.landmarks].mean(axis=0)
     rot = rotation(yw, pitch, roll)
+    if kind == SCAN_KIND:
+        return _scan_scene(model, pts - centre, rot, np.random.default_rng([stream, index, 5]),
+                           resolution, params)
     pts = (pts - centre) @ rot.T
 
     tris = model.triangles
@@ -209,6 +225,31 @@ def make_scene(model: ICTModel, stream: int, index: int, resolution: int = 288,
         image = _paint_eyes(model, ras, pts, t_use, tri_sel, rot, rng)
     truth = ras.project(pts[model.landmarks])
     return Scene(image=image, valid=ras.valid, truth=truth, kind=kind, params=params)
+
+
+def _scan_scene(model, pts, rot, rng, resolution, params):
+    """A ``scan`` scene of the (n, 3) head ``pts`` (centred on its landmarks, head frame): the
+    sheet a scanner at a near-frontal direction sees, cut where its depth jumps, rendered at
+    the scene's pose ``rot`` (3, 3)."""
+    tris = model.triangles[~model.comp_mask(_SHELLS + ("Eyelashes",))]
+    scanner = rotation(rng.uniform(-15, 15), rng.uniform(-10, 10), 0.0)
+    seen = pts @ scanner.T
+    ras = render(seen, tris, resolution=512, margin=0.05, shade=False)
+    sheet = tris[vertex_visibility(ras, seen, tolerance_px=1.5)[tris].all(axis=1)]
+    # facing the scanner: a vertex test alone keeps back faces whose corners are all seen
+    sn = np.cross(seen[sheet[:, 1]] - seen[sheet[:, 0]], seen[sheet[:, 2]] - seen[sheet[:, 0]])
+    sheet, sn = sheet[sn[:, 2] > 0], sn[sn[:, 2] > 0]
+    seen_sheet = seen[sheet]
+    # cracks where the surface turns away from the scanner (an occluding lid, the nose's
+    # sides, the lips' corners) and ragged sides: triangles steeper than the scanner resolves
+    keep = sn[:, 2] > rng.uniform(0.1, 0.35) * np.linalg.norm(sn, axis=1)
+    if rng.random() < 0.5:  # cut below the chin
+        chin = seen[model.landmarks[8], 1]
+        keep &= (seen_sheet[..., 1] > chin - rng.uniform(0.0, 3.0)).all(axis=1)
+    posed = pts @ rot.T
+    out = render(posed, sheet[keep], resolution=resolution, margin=rng.uniform(0.01, 0.12))
+    truth = out.project(posed[model.landmarks])
+    return Scene(image=out.image, valid=out.valid, truth=truth, kind=SCAN_KIND, params=params)
 
 
 def _styled_scene(model, pts, kind, rot_angles, rng, resolution, params, acc_rng=None):

@@ -62,7 +62,8 @@ def _render_one(i):
     from facedt_train.synth import TRAIN_STREAM, make_scene
 
     s = make_scene(SHARED["ict"], TRAIN_STREAM, i, resolution=SHARED["resolution"],
-                   stylized=SHARED["stylized"], accessories=SHARED["accessories"])
+                   stylized=SHARED["stylized"], accessories=SHARED["accessories"],
+                   scans=SHARED["scans"])
     return s.image, s.valid, s.truth
 
 
@@ -188,10 +189,10 @@ def _perturb(unit, truth, rng, scale_sd, shift, rot_sd):
 
 
 def render_scenes(data: str, renders: int, resolution: int, workers: int = 1,
-                  stylized: float = 0.0, accessories: bool = False):
+                  stylized: float = 0.0, accessories: bool = False, scans: float = 0.0):
     """Training scenes 0..renders-1 of TRAIN_STREAM (a share ``stylized`` of them of the
-    stylized kinds, with ``accessories`` ears, hair and hats, :func:`synth.make_scene`), each
-    also mirrored.
+    stylized kinds, with ``accessories`` ears, hair and hats, a share ``scans`` of the others
+    raw scans, :func:`synth.make_scene`), each also mirrored.
 
     Returns (images list of (H, W) uint8, valids list of (H, W) bool, truths list of (68, 2)):
     image ``2 i`` is scene i, ``2 i + 1`` its mirror.
@@ -199,7 +200,7 @@ def render_scenes(data: str, renders: int, resolution: int, workers: int = 1,
     from facedt_train.synth import ICTModel
 
     with shared(ict=ICTModel(data), resolution=resolution, stylized=stylized,
-                accessories=accessories):
+                accessories=accessories, scans=scans):
         scenes = pmap(_render_one, range(renders), workers)
     images, valids, truths = [], [], []
     for image, valid, truth in scenes:
@@ -273,11 +274,11 @@ def train(data: str, renders: int, resolution: int, seed: int, coarse_stages: in
           patches, ridge_factor, rank: int, n_hyp: int, fine_starts: int = 3,
           frame: int = 160, mean_extent: float = 105.0, workers: int = 1,
           ridge_coarse=None, stylized: float = 0.0, accessories: bool = False,
-          hyp_rows: int = 1) -> SDMModel:
+          hyp_rows: int = 1, scans: float = 0.0) -> SDMModel:
     """Render the training scenes and fit the whole cascade (see the module docstring)."""
     t0 = time.perf_counter()
     images, valids, truths = render_scenes(data, renders, resolution, workers, stylized,
-                                           accessories)
+                                           accessories, scans)
     log.info("rendered %d scenes in %.1f s", len(images) // 2, time.perf_counter() - t0)
     rng = np.random.default_rng(seed)
     mean_shape = _mean_shape(truths, frame, mean_extent)
@@ -342,6 +343,9 @@ def main(argv=None) -> int:
                          "so the command still writes its bytes)")
     ap.add_argument("--accessories", action="store_true",
                     help="stylized heads may wear ears, hair and hats (stylize.add_accessories)")
+    ap.add_argument("--scans", type=float, default=0.0,
+                    help="share of the other scenes made raw scans (synth.SCAN_KIND); 0 "
+                         "(default) leaves the key out of the model's config")
     ap.add_argument("--rank", type=int, default=DEFAULTS["rank"],
                     help="rank of each fine stage's stored matrix (SVD)")
     ap.add_argument("--hyp-rows", type=int, default=1,
@@ -358,6 +362,8 @@ def main(argv=None) -> int:
         cfg["stylized"] = a.stylized
     if a.accessories:
         cfg["accessories"] = True
+    if a.scans > 0:
+        cfg["scans"] = a.scans
     if a.hyp_rows != 1:
         cfg["hyp_rows"] = a.hyp_rows
     t0 = time.perf_counter()
@@ -366,7 +372,7 @@ def main(argv=None) -> int:
                   cfg["hypotheses"], cfg["fine_starts"], cfg["frame"], cfg["mean_extent"],
                   workers=a.workers, ridge_coarse=cfg["ridge_coarse"],
                   stylized=cfg.get("stylized", 0.0), accessories=cfg.get("accessories", False),
-                  hyp_rows=cfg.get("hyp_rows", 1))
+                  hyp_rows=cfg.get("hyp_rows", 1), scans=cfg.get("scans", 0.0))
     from facedt_train.synth import HELDOUT_STREAM, TRAIN_STREAM
 
     model.config = dict(cfg, **RECORDED, train_stream=TRAIN_STREAM,

@@ -65,7 +65,7 @@ def _render_detect(i):
     rng = np.random.default_rng([d["seed"], 0, i])
     res = int(rng.integers(d["res_min"], d["res_max"] + 1))
     s = make_scene(d["ict"], TRAIN_STREAM, d["first_index"] + i, resolution=res,
-                   stylized=d["stylized"])
+                   stylized=d["stylized"], scans=d["scans"])
     det = d["detector"].detect(s.image, s.valid)
     return s.image, s.truth, det.points
 
@@ -172,7 +172,8 @@ def render_detect(data: str, model, cfg: dict, workers: int = 2):
     t0 = time.perf_counter()
     with shared(ict=ICTModel(data), detector=detector, seed=cfg["seed"],
                 res_min=cfg["res_min"], res_max=cfg["res_max"],
-                first_index=cfg["first_index"], stylized=cfg.get("stylized", 0.0)):
+                first_index=cfg["first_index"], stylized=cfg.get("stylized", 0.0),
+                scans=cfg.get("scans", 0.0)):
         scenes = pmap(_render_detect, range(cfg["scenes"]), workers)
     log.info("%d scenes rendered and detected in %.0f s", len(scenes), time.perf_counter() - t0)
     return scenes
@@ -222,6 +223,9 @@ def main(argv=None) -> int:
     ap.add_argument("--stylized", type=float, default=0.0,
                     help="share of stylized scenes (synth.STYLE_KINDS); 0 (default) = the scenes "
                          "of the shipped model (key then left out of the stored config)")
+    ap.add_argument("--scans", type=float, default=0.0,
+                    help="share of the other scenes made raw scans (synth.SCAN_KIND); 0 "
+                         "(default) leaves the key out of the stored config")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
@@ -231,6 +235,8 @@ def main(argv=None) -> int:
                patches_fine=list(args.patches), stages=len(args.patches))
     if args.stylized > 0:
         cfg["stylized"] = args.stylized
+    if args.scans > 0:
+        cfg["scans"] = args.scans
     t0 = time.perf_counter()
     model = train_regions(args.data, args.base, cfg, workers=args.workers)
     model.save(args.out)
