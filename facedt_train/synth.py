@@ -26,9 +26,9 @@ Variants (``kind``):
   sheet of triangles visible from there (eyeballs and teeth fused to the skin: no lid or lip
   opening), cut where the depth jumps (cracks along the nose, the lids and the lips, ragged
   sides), sometimes without its grazing triangles or below the chin, then posed and rendered as
-  any scene (the pipeline's shading). Drawn only with ``scans > 0`` (its share of the non-stylized
-  scenes, decided by ``default_rng([stream, index, 4])``, the sheet by
-  ``default_rng([stream, index, 5])``), so with ``scans=0`` every scene is as before.
+  any scene (the pipeline's shading). Drawn only when asked for by ``kind`` (the trainers add
+  such scenes at indices from :data:`SCAN_FIRST` on, so the other scenes are as they were); the
+  sheet is drawn from ``default_rng([stream, index, 5])``.
 """
 
 from __future__ import annotations
@@ -44,12 +44,13 @@ from facedt_usd.mesh import triangulate
 from facedt_usd.raster import render
 
 __all__ = ["ICTModel", "Scene", "make_scene", "rotation", "TRAIN_STREAM", "HELDOUT_STREAM", "KINDS",
-           "STYLE_KINDS", "SCAN_KIND"]
+           "STYLE_KINDS", "SCAN_KIND", "SCAN_FIRST"]
 
 TRAIN_STREAM = 20190
 HELDOUT_STREAM = 777001
 KINDS = ("default", "styled", "mask", "parts", "lowpoly")
 SCAN_KIND = "scan"
+SCAN_FIRST = 300_000  # index of the first extra scan scene of a training stream
 _KIND_P = np.array([0.5, 0.14, 0.16, 0.1, 0.1])
 _SHELLS = ("LacrimalFluid", "EyeBlend", "EyeOcclusion")
 _INTERIOR = ("MouthSocket", "GumsAndTongue", "Teeth")
@@ -130,20 +131,17 @@ def make_scene(model: ICTModel, stream: int, index: int, resolution: int = 288,
                kind: str | None = None, yaw: float | None = None,
                identity_sigma: float | None = None,
                expressions: bool | None = None, stylized: float = 0.0,
-               accessories: bool = False, scans: float = 0.0) -> Scene:
+               accessories: bool = False) -> Scene:
     """Render scene ``index`` of RNG stream ``stream`` (optionally forcing some factors).
 
     Without ``yaw`` the yaw is drawn uniformly in +/-32 degrees. ``stylized`` in [0, 1]: the share
     of scenes (drawn without ``kind``) that become one of :data:`STYLE_KINDS`. ``accessories``:
     stylized heads may wear ears, hair and hats (:func:`stylize.add_accessories`, drawn from
-    ``default_rng([stream, index, 3])``; the rest of the scene is bitwise as without). ``scans``
-    in [0, 1]: the share of the other scenes drawn without ``kind`` that become ``scan``.
+    ``default_rng([stream, index, 3])``; the rest of the scene is bitwise as without).
     """
     rng = np.random.default_rng([stream, index])
     if kind is None:
         kind = str(rng.choice(KINDS, p=_KIND_P))
-        if scans > 0 and np.random.default_rng([stream, index, 4]).random() < scans:
-            kind = SCAN_KIND
         if stylized > 0:
             pick = np.random.default_rng([stream, index, 1])
             if pick.random() < stylized:

@@ -59,11 +59,14 @@ RECORDED = {"large_every": 0, "large_factor": 1.75, "prefilter": False, "pose_sp
 
 # ----------------------------------------------------------------------------- worker functions
 def _render_one(i):
-    from facedt_train.synth import TRAIN_STREAM, make_scene
+    from facedt_train.synth import SCAN_FIRST, SCAN_KIND, TRAIN_STREAM, make_scene
 
+    if i >= SHARED["renders"]:  # the extra raw-scan scenes
+        s = make_scene(SHARED["ict"], TRAIN_STREAM, SCAN_FIRST + i - SHARED["renders"],
+                       resolution=SHARED["resolution"], kind=SCAN_KIND)
+        return s.image, s.valid, s.truth
     s = make_scene(SHARED["ict"], TRAIN_STREAM, i, resolution=SHARED["resolution"],
-                   stylized=SHARED["stylized"], accessories=SHARED["accessories"],
-                   scans=SHARED["scans"])
+                   stylized=SHARED["stylized"], accessories=SHARED["accessories"])
     return s.image, s.valid, s.truth
 
 
@@ -189,10 +192,10 @@ def _perturb(unit, truth, rng, scale_sd, shift, rot_sd):
 
 
 def render_scenes(data: str, renders: int, resolution: int, workers: int = 1,
-                  stylized: float = 0.0, accessories: bool = False, scans: float = 0.0):
+                  stylized: float = 0.0, accessories: bool = False, scans: int = 0):
     """Training scenes 0..renders-1 of TRAIN_STREAM (a share ``stylized`` of them of the
-    stylized kinds, with ``accessories`` ears, hair and hats, a share ``scans`` of the others
-    raw scans, :func:`synth.make_scene`), each also mirrored.
+    stylized kinds, with ``accessories`` ears, hair and hats, :func:`synth.make_scene`) and
+    ``scans`` raw-scan scenes (indices ``synth.SCAN_FIRST`` on), each also mirrored.
 
     Returns (images list of (H, W) uint8, valids list of (H, W) bool, truths list of (68, 2)):
     image ``2 i`` is scene i, ``2 i + 1`` its mirror.
@@ -200,8 +203,8 @@ def render_scenes(data: str, renders: int, resolution: int, workers: int = 1,
     from facedt_train.synth import ICTModel
 
     with shared(ict=ICTModel(data), resolution=resolution, stylized=stylized,
-                accessories=accessories, scans=scans):
-        scenes = pmap(_render_one, range(renders), workers)
+                accessories=accessories, renders=renders):
+        scenes = pmap(_render_one, range(renders + scans), workers)
     images, valids, truths = [], [], []
     for image, valid, truth in scenes:
         w = image.shape[1]
@@ -274,7 +277,7 @@ def train(data: str, renders: int, resolution: int, seed: int, coarse_stages: in
           patches, ridge_factor, rank: int, n_hyp: int, fine_starts: int = 3,
           frame: int = 160, mean_extent: float = 105.0, workers: int = 1,
           ridge_coarse=None, stylized: float = 0.0, accessories: bool = False,
-          hyp_rows: int = 1, scans: float = 0.0) -> SDMModel:
+          hyp_rows: int = 1, scans: int = 0) -> SDMModel:
     """Render the training scenes and fit the whole cascade (see the module docstring)."""
     t0 = time.perf_counter()
     images, valids, truths = render_scenes(data, renders, resolution, workers, stylized,
@@ -343,9 +346,9 @@ def main(argv=None) -> int:
                          "so the command still writes its bytes)")
     ap.add_argument("--accessories", action="store_true",
                     help="stylized heads may wear ears, hair and hats (stylize.add_accessories)")
-    ap.add_argument("--scans", type=float, default=0.0,
-                    help="share of the other scenes made raw scans (synth.SCAN_KIND); 0 "
-                         "(default) leaves the key out of the model's config")
+    ap.add_argument("--scans", type=int, default=0,
+                    help="raw-scan scenes added to the others (synth.SCAN_KIND); 0 (default) "
+                         "leaves the key out of the model's config")
     ap.add_argument("--rank", type=int, default=DEFAULTS["rank"],
                     help="rank of each fine stage's stored matrix (SVD)")
     ap.add_argument("--hyp-rows", type=int, default=1,
@@ -372,7 +375,7 @@ def main(argv=None) -> int:
                   cfg["hypotheses"], cfg["fine_starts"], cfg["frame"], cfg["mean_extent"],
                   workers=a.workers, ridge_coarse=cfg["ridge_coarse"],
                   stylized=cfg.get("stylized", 0.0), accessories=cfg.get("accessories", False),
-                  hyp_rows=cfg.get("hyp_rows", 1), scans=cfg.get("scans", 0.0))
+                  hyp_rows=cfg.get("hyp_rows", 1), scans=cfg.get("scans", 0))
     from facedt_train.synth import HELDOUT_STREAM, TRAIN_STREAM
 
     model.config = dict(cfg, **RECORDED, train_stream=TRAIN_STREAM,

@@ -59,13 +59,17 @@ DEFAULTS = {"scenes": 4000, "first_index": 100_000, "res_min": 384, "res_max": 6
 
 def _render_detect(i):
     """Scene ``first_index + i``: (image, truth (68, 2), base detection (68, 2))."""
-    from facedt_train.synth import TRAIN_STREAM, make_scene
+    from facedt_train.synth import SCAN_FIRST, SCAN_KIND, TRAIN_STREAM, make_scene
 
     d = SHARED
     rng = np.random.default_rng([d["seed"], 0, i])
     res = int(rng.integers(d["res_min"], d["res_max"] + 1))
-    s = make_scene(d["ict"], TRAIN_STREAM, d["first_index"] + i, resolution=res,
-                   stylized=d["stylized"], scans=d["scans"])
+    if i >= d["scenes"]:  # the extra raw-scan scenes, after the cascade's
+        s = make_scene(d["ict"], TRAIN_STREAM, SCAN_FIRST + d["first_index"] + i - d["scenes"],
+                       resolution=res, kind=SCAN_KIND)
+    else:
+        s = make_scene(d["ict"], TRAIN_STREAM, d["first_index"] + i, resolution=res,
+                       stylized=d["stylized"])
     det = d["detector"].detect(s.image, s.valid)
     return s.image, s.truth, det.points
 
@@ -173,8 +177,8 @@ def render_detect(data: str, model, cfg: dict, workers: int = 2):
     with shared(ict=ICTModel(data), detector=detector, seed=cfg["seed"],
                 res_min=cfg["res_min"], res_max=cfg["res_max"],
                 first_index=cfg["first_index"], stylized=cfg.get("stylized", 0.0),
-                scans=cfg.get("scans", 0.0)):
-        scenes = pmap(_render_detect, range(cfg["scenes"]), workers)
+                scenes=cfg["scenes"]):
+        scenes = pmap(_render_detect, range(cfg["scenes"] + cfg.get("scans", 0)), workers)
     log.info("%d scenes rendered and detected in %.0f s", len(scenes), time.perf_counter() - t0)
     return scenes
 
@@ -223,9 +227,9 @@ def main(argv=None) -> int:
     ap.add_argument("--stylized", type=float, default=0.0,
                     help="share of stylized scenes (synth.STYLE_KINDS); 0 (default) = the scenes "
                          "of the shipped model (key then left out of the stored config)")
-    ap.add_argument("--scans", type=float, default=0.0,
-                    help="share of the other scenes made raw scans (synth.SCAN_KIND); 0 "
-                         "(default) leaves the key out of the stored config")
+    ap.add_argument("--scans", type=int, default=0,
+                    help="raw-scan scenes added to the others (synth.SCAN_KIND); 0 (default) "
+                         "leaves the key out of the stored config")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)

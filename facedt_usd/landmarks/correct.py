@@ -106,6 +106,10 @@ REGIONS = {
 _MIN_RATIO, _MAX_RATIO = 0.5, 2.0
 _MAX_CENTRE = 0.5  # loop centroid within this fraction of the landmark width
 _MAX_TILT_DEG = 30.0  # width axis, seen in the front view, within this angle of X
+#: an open feature (detected height >= _OPEN x its width) takes no loop enclosing less than
+#: _MIN_AREA x the detected outline's area (in the image): such a loop runs round a crack along
+#: the lids or lips (both sides of a thin gap, as a cut scan has), not round the opening
+_OPEN, _MIN_AREA = 0.2, 0.35
 #: detected points round each region, in order (the closed contour a loop must follow)
 _CONTOURS = {"eye_right": tuple(range(36, 42)), "eye_left": tuple(range(42, 48)),
              "mouth": tuple(range(60, 68))}
@@ -318,8 +322,22 @@ def _choose(region, name, ids, mesh, points, cands, contour=None, to_image=None,
 
         def fit(loop):
             return _contour_fit(np.asarray(to_image(points[loop]), dtype=np.float64), contour)
+
+        def flat(q):
+            return np.asarray(to_image(q), dtype=np.float64)
+        outline = contour
     else:
         comp = {int(vals[np.argmax(counts)])}
+
+        def flat(q):
+            return q[:, :2]
+        own = ids[list(_CONTOURS[name])]
+        outline = points[own][:, :2] if (own >= 0).all() else None
+    low = None
+    if outline is not None and float(np.ptp(outline[:, 1])) >= _OPEN * float(
+            np.ptp(outline[:, 0])) and _area(outline) > 0:
+        def low(loop):
+            return _area(flat(points[loop])) / _area(outline)
     centre = points[vid].mean(axis=0)
     a, b = ids[list(region.width_pair)]
     if a >= 0 and b >= 0 and a != b:
@@ -329,17 +347,27 @@ def _choose(region, name, ids, mesh, points, cands, contour=None, to_image=None,
         width = float(np.max(np.linalg.norm(q[:, None] - q[None], axis=2)))
     if not width > 0:
         return None, "left alone: its points collapse onto one vertex"
-    best, why = _best_loop(cands, mesh, points, comp, centre, width, fit, fit_weight)
+    best, why = _best_loop(cands, mesh, points, comp, centre, width, fit, fit_weight, low)
     if best is not None:
         return best, None
     return None, "left alone: " + (why or "no boundary loop on its surface (closed lids "
                                    "or a sealed mouth?)")
 
 
-def _best_loop(cands, mesh, points, comp, centre, width, fit=None, fit_weight: float = 2.0):
+def _area(poly: np.ndarray) -> float:
+    """Area enclosed by the closed polygon ``poly`` (m, 2) (shoelace; a loop that runs out and
+    back along both sides of a thin gap encloses about none)."""
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def _best_loop(cands, mesh, points, comp, centre, width, fit=None, fit_weight: float = 2.0,
+               low=None):
     """((loop, source) or None, why) on a piece of ``comp`` (set of piece ids), nearest the
     landmarks' centre and width; ``fit(loop) -> float`` (contour misfit / width), if given, is
-    added to the score with weight ``fit_weight``."""
+    added to the score with weight ``fit_weight``; ``low(loop) -> float`` (the area the loop
+    encloses in the image / the detected outline's), if given, refuses loops below
+    ``_MIN_AREA``."""
     best, best_score, why = None, np.inf, None
     tan_tilt = np.tan(np.radians(_MAX_TILT_DEG))
     for loop, source in cands:
@@ -364,6 +392,10 @@ def _best_loop(cands, mesh, points, comp, centre, width, fit=None, fit_weight: f
         hh = (q - mu) @ h
         if float(hh.max() - hh.min()) > lw:
             why = "loop is taller than wide"
+            continue
+        if low is not None and low(loop) < _MIN_AREA:
+            why = (f"loop encloses {low(loop):.2f} x the detected opening's area (a crack "
+                   "along the lids or lips, as a cut scan has?)")
             continue
         score = dist / width + abs(np.log(ratio))
         if fit is not None:

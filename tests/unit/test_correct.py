@@ -441,3 +441,29 @@ def test_rim_vertices_are_seen_and_covered_ones_are_not():
     behind = p[:, 0] < -0.05
     assert not vis[behind].any()
     assert vis[rim[p[rim, 0] > 0.05]].all() and vis[p[:, 0] > 0.05].all()
+
+
+def test_a_crack_along_the_lid_is_not_taken_for_the_eye_opening():
+    """A cut scan's crack: a thin slit along the upper lid of an open eye. It is as wide as
+    the eye and near it, but encloses a sliver of the opening the landmarks outline, so the
+    eye is left alone (its lid margins are not the slit's two sides); the eye's real hole is
+    still taken, from the detected contour or from the landmarks' own vertices."""
+    cx, cy, rx, ry = HOLES["eye_right"]
+    slit = {"eye_right": (cx, cy + ry * 0.8, rx, 0.012)}
+    for holes, taken in ((slit, False), ({"eye_right": HOLES["eye_right"]}, True)):
+        mesh = face_mesh(n=161, holes=holes)
+        ids = truth_ids(face_mesh(n=161))  # where the open eye's landmarks lie
+        ids = np.where(np.isin(np.arange(68), REGIONS["eye_right"].centre_from), ids, -1)
+        ids[mesh.used_vertices[np.maximum(ids, 0)] == 0] = -1
+        for lm in np.flatnonzero(ids >= 0):  # onto the mesh's nearest used vertex
+            ids[lm] = _nearest(mesh, face_mesh(n=161).points[ids[lm], :2])
+        res = correct_eyes_mouth(mesh, mesh.points, ids, regions=("eye_right",))
+        assert res.reasons["eye_right"].startswith("corrected") == taken, res.reasons
+        if not taken:
+            assert "crack" in res.reasons["eye_right"]
+        to_image = (lambda q: q[:, :2] * [100.0, -100.0])  # noqa: E731
+        det = np.full((68, 2), np.nan)
+        det[ids >= 0] = to_image(mesh.points[ids[ids >= 0]])
+        res = correct_eyes_mouth(mesh, mesh.points, ids, regions=("eye_right",), detected=det,
+                                 to_image=to_image)
+        assert res.reasons["eye_right"].startswith("corrected") == taken, res.reasons

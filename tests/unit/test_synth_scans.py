@@ -1,6 +1,6 @@
 """Raw-scan training scenes (facedt_train.synth kind ``scan``): one sheet of what a scanner
 sees, cracked where the surface turns away, posed as any scene; deterministic, truth carried,
-and a scan share leaves the other scenes bitwise as they were."""
+and added after the other training scenes, which stay as they were."""
 
 from __future__ import annotations
 
@@ -48,16 +48,15 @@ def test_scan_scenes_are_one_cracked_sheet_with_their_truth_on_it(ict):
 
 
 @pytest.mark.slow
-def test_a_scan_share_leaves_the_other_scenes_bitwise_as_they_were(ict):
-    from facedt_train.synth import SCAN_KIND, TRAIN_STREAM, make_scene
+def test_scan_scenes_are_added_after_the_training_scenes(shared):
+    from facedt_train.synth import SCAN_FIRST, SCAN_KIND, ICTModel, TRAIN_STREAM, make_scene
+    from facedt_train.train import render_scenes
 
-    kinds = []
-    for i in range(12):
-        s = make_scene(ict, TRAIN_STREAM, i, resolution=96, scans=0.3)
-        kinds.append(s.kind)
-        if s.kind == SCAN_KIND:
-            continue
-        old = make_scene(ict, TRAIN_STREAM, i, resolution=96)
-        np.testing.assert_array_equal(s.image, old.image)
-        np.testing.assert_array_equal(s.truth, old.truth)
-    assert SCAN_KIND in kinds and len(set(kinds)) > 1
+    data = str(shared / "ict-facekit" / "ict_facekit.npz")
+    plain = render_scenes(data, renders=2, resolution=64)
+    more = render_scenes(data, renders=2, resolution=64, scans=1)
+    assert len(more[0]) == len(plain[0]) + 2  # one more scene, and its mirror
+    for a, b in zip(plain[0], more[0]):  # the scenes before it are untouched
+        np.testing.assert_array_equal(a, b)
+    scan = make_scene(ICTModel(data), TRAIN_STREAM, SCAN_FIRST, resolution=64, kind=SCAN_KIND)
+    np.testing.assert_array_equal(more[0][4], scan.image)
