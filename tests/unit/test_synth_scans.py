@@ -49,7 +49,7 @@ def test_scan_scenes_are_one_cracked_sheet_with_their_truth_on_it(ict):
 
 @pytest.mark.slow
 def test_scan_scenes_are_added_after_the_training_scenes(shared):
-    from facedt_train.synth import SCAN_FIRST, SCAN_KIND, ICTModel, TRAIN_STREAM, make_scene
+    from facedt_train.synth import SCAN_FIRST, SCAN_KIND, TRAIN_STREAM, ICTModel, make_scene
     from facedt_train.train import render_scenes
 
     data = str(shared / "ict-facekit" / "ict_facekit.npz")
