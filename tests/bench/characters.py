@@ -22,6 +22,8 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
   ~50k vertices with 0.03 mm of depth noise, cut where the depth jumps, millimetres, Z up,
   turned 25°; its rig sampled at the scan points, its pairs found again from its own blink
   (lids) and jawOpen + mouthClose (lips);
+* ``mh-cutN`` / ``ict-cutN``: the scan cut wherever its depth jumps by 2.5 pixels (cracks along
+  the nose, the lids and the lips, ragged sides, as scanners leave them), turned N degrees;
 * ``mh-glasses`` / ``mh-rims``: MakeHuman wearing glasses (:func:`glasses_variant`: closed
   lenses in rims, or the rims alone, a prim of their own touching nothing of the face).
 
@@ -744,6 +746,9 @@ def main():
                 folder = mask_variant(chars[base], os.path.join(out, case, "char"))
             elif warp == "scan":
                 folder = scan_variant(chars[base], os.path.join(out, case, "char"))
+            elif warp.startswith("cut"):  # cut0, cut10, cut25: cracked scans, turned
+                folder = scan_variant(chars[base], os.path.join(out, case, "char"),
+                                      turn=float(warp[3:] or 0), jump=2.5)
             elif warp in ("glasses", "rims") and base == "mh":
                 folder = glasses_variant(os.path.join(out, case, "char"), warp == "glasses")
             elif warp.startswith("dense") and base == "mh":
