@@ -25,7 +25,7 @@ Variants (``kind``):
   shells, no lashes) seen from a scanner at a near-frontal direction of its own, kept as the one
   sheet of triangles visible from there (eyeballs and teeth fused to the skin: no lid or lip
   opening), cut where the depth jumps (cracks along the nose, the lids and the lips, ragged
-  sides), sometimes without its grazing triangles or below the chin, then posed and rendered as
+  sides), half of them cut below the chin, then posed and rendered as
   any scene (the pipeline's shading). Drawn only when asked for by ``kind`` (the trainers add
   such scenes at indices from :data:`SCAN_FIRST` on, so the other scenes are as they were); the
   sheet is drawn from ``default_rng([stream, index, 5])``.
@@ -237,13 +237,12 @@ def _scan_scene(model, pts, rot, rng, resolution, params):
     # facing the scanner: a vertex test alone keeps back faces whose corners are all seen
     sn = np.cross(seen[sheet[:, 1]] - seen[sheet[:, 0]], seen[sheet[:, 2]] - seen[sheet[:, 0]])
     sheet, sn = sheet[sn[:, 2] > 0], sn[sn[:, 2] > 0]
-    seen_sheet = seen[sheet]
     # cracks where the surface turns away from the scanner (an occluding lid, the nose's
     # sides, the lips' corners) and ragged sides: triangles steeper than the scanner resolves
     keep = sn[:, 2] > rng.uniform(0.1, 0.35) * np.linalg.norm(sn, axis=1)
     if rng.random() < 0.5:  # cut below the chin
         chin = seen[model.landmarks[8], 1]
-        keep &= (seen_sheet[..., 1] > chin - rng.uniform(0.0, 3.0)).all(axis=1)
+        keep &= (seen[sheet][..., 1] > chin - rng.uniform(0.0, 3.0)).all(axis=1)
     posed = pts @ rot.T
     out = render(posed, sheet[keep], resolution=resolution, margin=rng.uniform(0.01, 0.12))
     truth = out.project(posed[model.landmarks])

@@ -393,8 +393,9 @@ def _best_loop(cands, mesh, points, comp, centre, width, fit=None, fit_weight: f
         if float(hh.max() - hh.min()) > lw:
             why = "loop is taller than wide"
             continue
-        if low is not None and low(loop) < _MIN_AREA:
-            why = (f"loop encloses {low(loop):.2f} x the detected opening's area (a crack "
+        enclosed = None if low is None else low(loop)
+        if enclosed is not None and enclosed < _MIN_AREA:
+            why = (f"loop encloses {enclosed:.2f} x the detected opening's area (a crack "
                    "along the lids or lips, as a cut scan has?)")
             continue
         score = dist / width + abs(np.log(ratio))

@@ -378,23 +378,23 @@ def _worn_vertices(mesh, points, vmask, raster, pixels, index, config) -> np.nda
     body below the head); empty: none. points (n, 3) the view's; vmask (T,) bool the skin's
     triangles; index (D,) the mesh triangle of each drawn row (None: every one, in order)."""
     none = np.zeros(0, np.int64)
-    px = pixels[np.isfinite(pixels).all(axis=1)]
     eye = eye_distance(pixels[36:42], pixels[42:48]) / raster.scale
     if not (config.worn_touch > 0 and config.worn_lying > 0) or not eye > 0:
         return none
     comp = mesh.components
     skin = np.zeros(int(comp.max()) + 1, dtype=bool)
     skin[np.unique(mesh.triangle_components[vmask])] = True
-    worn = worn_pieces(points, mesh.triangles, comp, skin, config.worn_touch * eye,
-                       config.worn_lying * eye)
-    if not worn.any():
-        return none
+    # only a piece drawn over the face can be worn on it: that test is cheap, the contacts not
+    px = pixels[np.isfinite(pixels).all(axis=1)]
     (x0, y0), (x1, y1) = np.floor(px.min(axis=0)).astype(int), np.ceil(px.max(axis=0)).astype(int)
     box = raster.face_id[max(y0, 0):max(y1 + 1, 0), max(x0, 0):max(x1 + 1, 0)]
     rows = np.unique(box[box >= 0])
-    covering = np.zeros_like(worn)
+    covering = np.zeros_like(skin)
     covering[mesh.triangle_components[rows if index is None else index[rows]]] = True
-    worn &= covering
+    if not (covering & ~skin).any():
+        return none
+    worn = covering & worn_pieces(points, mesh.triangles, comp, skin, config.worn_touch * eye,
+                                  config.worn_lying * eye)
     if not worn.any():
         return none
     log.info("%s: %d pieces touch nothing of the face (worn: glasses?)", mesh.name,
@@ -403,20 +403,20 @@ def _worn_vertices(mesh, points, vmask, raster, pixels, index, config) -> np.nda
 
 
 def _lift_drawing(view_pts, raster, tris, triangle_mask, worn, render_config):
-    """(raster, triangles, drawn index) the lift reads: the detection render's, or, with worn
-    pieces drawn (``worn`` (k,) their vertex ids), a render of the same frame without them
-    (``drawn index`` (D,) the mesh triangle of each row, None = every triangle in order)."""
+    """(raster, rows, drawn index) the lift reads: the detection render's, or, with worn
+    pieces drawn (``worn`` (k,) their vertex ids), a render of the same frame without them;
+    ``rows`` (d,) the rows of ``tris`` drawn there (None: all), ``drawn index`` (d,) the mesh
+    triangle of each (None = every triangle in order)."""
     index = None if triangle_mask is None else np.flatnonzero(triangle_mask)
     if not worn.size:
-        return raster, tris, index
+        return raster, None, index
     keep = ~np.isin(tris[:, 0], worn)
     if keep.all():
-        return raster, tris, index
+        return raster, None, index
     rows = np.flatnonzero(keep)
-    index = rows if index is None else index[rows]
     lift = render(view_pts, tris[rows], resolution=render_config.resolution,
                   margin=render_config.margin, bounds=_raster_bounds(raster))
-    return lift, tris[rows], index
+    return lift, rows, rows if index is None else index[rows]
 
 
 def _skin_raster(view_pts, oriented, vmask, raster, drawn_index, render_config) -> Raster:
@@ -1189,12 +1189,12 @@ def _locate(mesh, canonical_points, detector, config, render_config, override_id
     worn = np.zeros(0, np.int64) if dense is not None else _worn_vertices(
         mesh, view_pts, vmask, raster, detected,
         None if triangle_mask is None else np.flatnonzero(triangle_mask), config)
-    lift_raster, lift_tris, lift_index = _lift_drawing(view_pts, raster, tris,
-                                                       triangle_mask, worn, render_config)
-    if lift_raster is not raster and seeds is None:
-        rows = np.flatnonzero(~np.isin(tris[:, 0], worn))
+    lift_raster, rows, lift_index = _lift_drawing(view_pts, raster, tris, triangle_mask, worn,
+                                                  render_config)
+    lift_tris = tris if rows is None else tris[rows]
+    if rows is not None and seeds is None:
         again = _attempt(lambda _rot: lift_raster, detector, config, name,
-                         _checker(draw_pts, tris[rows], inward[rows], config), tried,
+                         _checker(draw_pts, lift_tris, inward[rows], config), tried,
                          view + " (worn pieces left out)", rot)
         if again.valid and again.conf >= config.min_confidence and again.conf > conf:
             # the face without its glasses: what the detector was trained on

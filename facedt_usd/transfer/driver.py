@@ -140,7 +140,8 @@ def _skin_markers(source, target, sm, tm, sp_: Pieces, tp_: Pieces, hold_markers
 
 
 def _worn_pieces(mesh: FaceMesh, pieces: Pieces, worn) -> list[bool]:
-    """Per piece of ``pieces.others``: worn (one of its vertices among ``worn`` (k,) ids)."""
+    """Per piece of ``pieces.others``: worn (one of its vertices among ``worn`` (k,) ids;
+    ``()`` = none)."""
     ids = np.asarray(worn, dtype=np.int64).ravel()
     ids = ids[(ids >= 0) & (ids < mesh.n_points)]
     flag = np.zeros(mesh.n_points, dtype=bool)
@@ -367,8 +368,8 @@ def _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress, hold_ma
     skin_offs = offs[:, sp_.skin_vertices]
     t1 = time.perf_counter()
     s_lm, t_lm = landmarks if landmarks is not None else (None, None)
-    s_worn, t_worn = (_worn_pieces(source, sp_, worn[0]), _worn_pieces(target, tp_, worn[1])) \
-        if worn is not None else ([False] * len(sp_.others), [False] * len(tp_.others))
+    s_ids, t_ids = worn if worn is not None else ((), ())
+    s_worn, t_worn = _worn_pieces(source, sp_, s_ids), _worn_pieces(target, tp_, t_ids)
     s_mg = _skin_margins(source, sp_, s_lm, tcfg, s_worn)
     t_mg = _skin_margins(target, tp_, t_lm, tcfg, t_worn) if s_mg else {}
     floors = (tcfg.contact_gap_floor_eyes, tcfg.contact_gap_floor_lips)
