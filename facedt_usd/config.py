@@ -343,6 +343,12 @@ class TransferConfig:
     rigid_tolerance : float
         A matched rigid piece whose source piece's best-fit residual exceeds this fraction of
         its size in some shape also gets that non-rigid residual (0.02).
+    piece_group_gap : float
+        Source pieces closer than this (× source face size) may form a co-moving group that
+        one target piece stands for (one mesh per jaw against one per tooth; 0.02).
+    piece_group_tolerance : float
+        ... when their union's best-fit rigid residual stays within this fraction of its size
+        in every shape (0.005; facedt_usd/transfer/pieces.py, "Co-moving groups").
     weld_tolerance : float
         Skin vertices closer than this (× face size) are welded into one unknown (1e-6).
     contact_weight : float
@@ -458,6 +464,8 @@ class TransferConfig:
     guide_limit: float = 2e-3
     guide_weight: float = 1.0
     rigid_tolerance: float = 0.02
+    piece_group_gap: float = 0.02
+    piece_group_tolerance: float = 0.005
     weld_tolerance: float = 1e-6
     contact_weight: float = 10.0
     contact_pairs: int = 16
@@ -498,7 +506,8 @@ class TransferConfig:
             raise UsageError(f"transfer.threads must be within 1..16, got {self.threads}")
         _non_negative("transfer", self, (
             "regularization", "on_vertex", "static_snap", "guide_limit", "guide_weight",
-            "rigid_tolerance", "weld_tolerance", "sparse_tolerance", "contact_weight",
+            "rigid_tolerance", "piece_group_gap", "piece_group_tolerance", "weld_tolerance",
+            "sparse_tolerance", "contact_weight",
             "contact_band", "contact_band_weight", "contact_band_hidden", "contact_absolute",
             "contact_lid_crease",
             "contact_gap_floor_eyes",

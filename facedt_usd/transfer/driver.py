@@ -42,6 +42,7 @@ from facedt_usd.transfer.folds import fold_checks
 from facedt_usd.transfer.pieces import (
     Pieces,
     carry,
+    comoving_groups,
     follow_skin,
     low_motion_guides,
     match_pieces,
@@ -243,8 +244,10 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
     the skin, or still (a worn piece: ``worn`` = (source, target) flags per piece); fills
     ``out`` (s, nt, 3) and returns the piece reports and the matches."""
     report = []
+    groups = comoving_groups(source.points, sp_.others, offs,
+                             tcfg.piece_group_gap * source.face_size, tcfg.piece_group_tolerance)
     match, how = match_pieces(source, sp_, target, tp_, corr, source_labels, target_labels,
-                              exclude=worn)
+                              exclude=worn, groups=groups)
 
     def to_target(p):
         return carry(p, sp_.skin.points, corr.deformed_source)
@@ -252,15 +255,17 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
     s_tris, t_tris = _PieceTriangles(source), _PieceTriangles(target)
     skin_tree = None  # one tree of the target skin for every piece that follows it
     for i, ids in enumerate(tp_.others):
-        j = match[i]
+        js = match[i]
         entry = {"piece": f"component@{int(ids[0])}", "target_vertices": int(len(ids)),
-                 "source_piece": None if j < 0 else f"component@{int(sp_.others[j][0])}",
+                 "source_piece": f"component@{int(sp_.others[js[0]][0])}" if js else None,
                  "matched_by": how[i] or None}
+        if len(js) > 1:
+            entry["source_group"] = [f"component@{int(sp_.others[j][0])}" for j in js]
         if worn[1][i]:
             rule, moved = "still", np.zeros((len(out), len(ids), 3))
             entry["worn"] = True
-        elif j >= 0:
-            sids = sp_.others[j]
+        elif js:
+            sids = np.concatenate([sp_.others[j] for j in js])
             moved, rule, rel = move_piece(source.points[sids], offs[:, sids],
                                           target.points[ids], tcfg.rigid_tolerance, to_target,
                                           s_tris.of(sids), t_tris.of(ids))
@@ -427,7 +432,7 @@ def _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress, hold_ma
         out[k][row_norms(out[k]) < tcfg.sparse_tolerance * target.face_size] = 0.0
     stats = {"correspondence": corr.stats, "transfer": ts.stats,
              "dropped_duplicate_markers": mk.dropped,
-             "matched_pieces": int(sum(m >= 0 for m in match)),
+             "matched_pieces": int(sum(len(m) > 0 for m in match)),
              "target_pieces": len(tp_.others), "source_pieces": len(sp_.others)}
     timings["total_s"] = time.perf_counter() - t0
     closest, dist = _closest_on_skins(corr, sp_, tp_)

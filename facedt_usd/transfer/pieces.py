@@ -57,7 +57,7 @@ from facedt_usd.transfer.correspondence import Correspondence
 __all__ = [
     "Pieces", "split_pieces", "match_pieces", "kabsch", "move_piece", "piece_triangles",
     "follow_skin", "static_anchors", "nearest_source_vertex", "source_under",
-    "low_motion_guides", "carry", "pivots",
+    "low_motion_guides", "carry", "pivots", "comoving_groups",
 ]
 
 log = logging.getLogger(__name__)
@@ -193,29 +193,52 @@ def _piece_names(pieces: Pieces, labels):
     return out
 
 
-def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
-                 target_pieces: Pieces, corr: Correspondence, source_labels=None,
-                 target_labels=None, exclude=None) -> tuple[list[int], list[str]]:
-    """Source piece matched to every target piece (index into ``source_pieces.others``, -1).
+def comoving_groups(points: np.ndarray, others: list, offsets: np.ndarray, gap: float,
+                    tolerance: float) -> list[list[int]]:
+    """Groups of pieces that move as one rigid body in every shape.
 
-    source_labels, target_labels : optional (n,) per-vertex names (the prim a vertex came from
-    in a face made of several prims). A piece named on both sides ("LeftEye" and "lefteye")
-    is matched only among the other side's pieces of that name; pieces whose name has no
-    namesake (or no name) are matched among the rest by position. ``exclude``: optional
-    (source flags, target flags) per piece of ``others``: pieces left unmatched (worn ones).
-    Returns (matches, how) with ``how[i]`` ``"name"``, ``"position"`` or ``""`` (unmatched).
+    points : (n, 3) rest positions, others : list of (p_i,) vertex ids (the pieces), offsets :
+    (s, n, 3) the shapes. Two pieces are linked when some vertex of one lies within ``gap``
+    (absolute) of the other and their union's best-fit residual (:func:`kabsch`) stays within
+    ``tolerance`` × the union's size in every shape; groups are the linked chains of two pieces
+    or more. Returns lists of indices into ``others`` (each sorted, the groups by first member).
     """
-    so, to = source_pieces.others, target_pieces.others
-    sn, tn = _piece_names(source_pieces, source_labels), _piece_names(target_pieces,
-                                                                      target_labels)
-    if not so or not to:
-        return [-1] * len(to), [""] * len(to)
-    sc = carry(np.array([source.points[o].mean(0) for o in so]), source_pieces.skin.points,
-               corr.deformed_source)
-    ss = np.array([_size(source.points[o]) for o in so])
-    tc = np.array([target.points[o].mean(0) for o in to])
-    tsz = np.array([_size(target.points[o]) for o in to])
-    fs = target.face_size
+    if len(offsets) == 0 or len(others) < 2:
+        return []
+    parent = list(range(len(others)))
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    cen = np.array([points[o].mean(0) for o in others])
+    rad = np.array([np.linalg.norm(points[o] - c, axis=1).max() for o, c in zip(others, cen)])
+    trees = [cKDTree(points[o]) for o in others]
+    for i in range(len(others)):
+        for j in range(i + 1, len(others)):
+            if np.linalg.norm(cen[i] - cen[j]) > rad[i] + rad[j] + gap:
+                continue
+            a, b = (i, j) if len(others[i]) <= len(others[j]) else (j, i)
+            if not np.isfinite(trees[b].query(points[others[a]], k=1,
+                                              distance_upper_bound=gap)[0]).any():
+                continue
+            ids = np.concatenate([others[i], others[j]])
+            res = kabsch(points[ids], points[ids] + offsets[:, ids])[2]
+            if float(res.max()) <= tolerance * max(_size(points[ids]), 1e-12):
+                parent[root(j)] = root(i)
+    groups: dict[int, list[int]] = {}
+    for i in range(len(others)):
+        groups.setdefault(root(i), []).append(i)
+    return sorted((g for g in groups.values() if len(g) > 1), key=lambda g: g[0])
+
+
+def _assign(tc, tsz, tn, sc, ss, sn, fs, forbid_t, forbid_s):
+    """One-to-one assignment of target candidates (centres tc (a, 3), sizes tsz (a,), names tn)
+    to source candidates (sc (b, 3), ss (b,), sn): the position, size and name rules of
+    :func:`match_pieces`. Returns (a,) index into the source candidates (-1) and (a,) bool
+    matched by name."""
     dist = np.linalg.norm(tc[:, None] - sc[None], axis=2)
     ratio = np.log(np.maximum(tsz[:, None], 1e-12) / np.maximum(ss[None], 1e-12))
     cost = dist / fs + 0.25 * np.abs(ratio)
@@ -232,16 +255,73 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
                 same = a == b
                 by_name[i, j] = same
                 ok[i, j] = same
-    if exclude is not None:
-        ok[np.asarray(exclude[1], dtype=bool)] = False
-        ok[:, np.asarray(exclude[0], dtype=bool)] = False
+    ok[np.asarray(forbid_t, dtype=bool)] = False
+    ok[:, np.asarray(forbid_s, dtype=bool)] = False
     cost = np.where(ok, cost, 1e6)
     r, c = linear_sum_assignment(cost)
-    out, how = [-1] * len(to), [""] * len(to)
+    out = np.full(len(tc), -1, dtype=np.int64)
+    named = np.zeros(len(tc), dtype=bool)
     for i, j in zip(r, c):
         if ok[i, j]:
-            out[i] = int(j)
-            how[i] = "name" if by_name[i, j] else "position"
+            out[i] = j
+            named[i] = by_name[i, j]
+    return out, named
+
+
+def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
+                 target_pieces: Pieces, corr: Correspondence, source_labels=None,
+                 target_labels=None, exclude=None,
+                 groups=None) -> tuple[list[tuple[int, ...]], list[str]]:
+    """Source pieces matched to every target piece.
+
+    source_labels, target_labels : optional (n,) per-vertex names (the prim a vertex came from
+    in a face made of several prims). A piece named on both sides ("LeftEye" and "lefteye")
+    is matched only among the other side's pieces of that name; pieces whose name has no
+    namesake (or no name) are matched among the rest by position. ``exclude``: optional
+    (source flags, target flags) per piece of ``others``: pieces left unmatched (worn ones).
+    ``groups``: optional co-moving groups of source pieces (:func:`comoving_groups`): a target
+    piece left unmatched is then matched to a group whose members all are, by the same rules
+    on the union's centre and size (a group's name: its members' when they share one).
+    Returns (matches, how): ``matches[i]`` the indices into ``source_pieces.others`` moving
+    target piece i (``()`` unmatched, one piece, or a group's members), ``how[i]``
+    ``"name"``, ``"position"``, ``"group"`` or ``""`` (unmatched).
+    """
+    so, to = source_pieces.others, target_pieces.others
+    sn, tn = _piece_names(source_pieces, source_labels), _piece_names(target_pieces,
+                                                                      target_labels)
+    if not so or not to:
+        return [()] * len(to), [""] * len(to)
+    sc = carry(np.array([source.points[o].mean(0) for o in so]), source_pieces.skin.points,
+               corr.deformed_source)
+    ss = np.array([_size(source.points[o]) for o in so])
+    tc = np.array([target.points[o].mean(0) for o in to])
+    tsz = np.array([_size(target.points[o]) for o in to])
+    fs = target.face_size
+    ex_s = np.zeros(len(so), dtype=bool) if exclude is None else np.asarray(exclude[0], bool)
+    ex_t = np.zeros(len(to), dtype=bool) if exclude is None else np.asarray(exclude[1], bool)
+    first, named = _assign(tc, tsz, tn, sc, ss, sn, fs, ex_t, ex_s)
+    out = [(int(j),) if j >= 0 else () for j in first]
+    how = [("name" if named[i] else "position") if j >= 0 else "" for i, j in enumerate(first)]
+    used = np.zeros(len(so), dtype=bool)
+    used[first[first >= 0]] = True
+    free = [g for g in (groups or ()) if not (used[g] | ex_s[g]).any()]
+    left = [i for i in range(len(to)) if first[i] < 0 and not ex_t[i]]
+    if not free or not left:
+        return out, how
+    gc, gs, gn = [], [], []
+    for g in free:
+        ids = np.concatenate([so[j] for j in g])
+        gc.append(source.points[ids].mean(0))
+        gs.append(_size(source.points[ids]))
+        names = {sn[j] for j in g}
+        gn.append(names.pop() if len(names) == 1 else None)
+    gc = carry(np.array(gc), source_pieces.skin.points, corr.deformed_source)
+    second, _ = _assign(tc[left], tsz[left], [tn[i] for i in left], gc, np.array(gs), gn, fs,
+                        np.zeros(len(left), dtype=bool), np.zeros(len(free), dtype=bool))
+    for i, k in zip(left, second):
+        if k >= 0:
+            out[i] = tuple(free[k])
+            how[i] = "group"
     return out, how
 
 

@@ -33,12 +33,16 @@ jawOpen + mouthClose over the rig's; median cosine of the displacement fields ag
 shapes) plus, from the same output, the deepest crossing (upper margin below the lower one along
 the rest direction of the rig's pairs) in eyeBlink and in jawOpen + mouthClose (and the rig's own
 blink measured alike: real lids overlap when they close), the worst self-check of the
-report and the seal pairs it reports (``targets/.../seals``: detected pair, mode, status).
+report and the seal pairs it reports (``targets/.../seals``: detected pair, mode, status),
+and for characters with upper and lower teeth pieces (MakeHuman and its variants) how those
+move (:func:`teeth`: the upper teeth's largest motion, the jaws' largest Kabsch residual, the
+lower teeth's jawOpen travel against the rig's).
 The ICT head's contact pairs are found from its own rig (vertices its
 blink / jawOpen + mouthClose bring within 1 mm of a vertex that was > 3 mm away).
 
 usage: python tests/bench/characters.py [--cases makehuman,mh-eyes1.5,...] [--out DIR]
-       [--options key=value ...] [--timing]
+       [--options key=value ...] [--facedt COMMAND] [--timing]
+``--facedt``: the facedt-usd command to score (another checkout's, for a before / after).
 ``--timing`` runs the MakeHuman case twice in-process (``transfer.contact_weight`` 0 and the
 default) and prints the transfer stage's cost with and without the contact rows.
 """
@@ -81,7 +85,8 @@ def load_mh():
     con = json.load(open(MH / "contacts.json"))
     return dict(stage=str(MH / "neutral.usda"), names=[str(n) for n in z["names"]],
                 points=z["points"].astype(np.float64), offsets=z["offsets"].astype(np.float64),
-                skin_mask=z["skin_mask"], mpu=float(z["meters_per_unit"]), contacts=con)
+                skin_mask=z["skin_mask"], mpu=float(z["meters_per_unit"]), contacts=con,
+                pieces={k: z[k] for k in ("piece_names", "piece_start")})
 
 
 def _pairs(rest, closed, moving, far, near, allowed, upper_axis=1):
@@ -230,7 +235,8 @@ def variant(ch, kind, k, folder):
         m.GetFaceVertexIndicesAttr().Set(Vt.IntArray([int(x) for x in ch["topology"][1]]))
         stage.GetRootLayer().Save()
     np.savez(os.path.join(folder, "shapes.npz"), names=np.array(ch["names"]), offsets=offs,
-             points=new, skin_mask=ch["skin_mask"], meters_per_unit=ch["mpu"])
+             points=new, skin_mask=ch["skin_mask"], meters_per_unit=ch["mpu"],
+             **ch.get("pieces", {}))
     json.dump(_contacts(ch, new, offs), open(os.path.join(folder, "contacts.json"), "w"))
     return folder
 
@@ -654,6 +660,59 @@ def crossings(folder, run):
             "transfer_s": round(t.get("total_s", 0.0), 1)}
 
 
+def teeth(folder, run):
+    """For a character with upper and lower teeth pieces (names holding "teeth" / "upper",
+    "lower"): the upper teeth's largest mean motion over our shapes (the skull's teeth: the
+    rig keeps them still), the largest Kabsch residual (RMS, mm) of either jaw in our shapes
+    (0 = the teeth stay rigid), and the lower teeth's mean travel in jawOpen, ours and the
+    rig's. Empty for characters without such pieces (ICT's teeth are one mesh with its head)."""
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    from facedt_usd.transfer.pieces import kabsch
+
+    z = np.load(os.path.join(folder, "shapes.npz"), allow_pickle=True)
+    if "piece_names" not in z:
+        return {}
+    names = [str(n) for n in z["piece_names"]]
+    start = list(z["piece_start"]) + [len(z["points"])]
+    find = {w: next((i for i, n in enumerate(names) if "teeth" in n.lower() and w in n.lower()),
+                    None) for w in ("upper", "lower")}
+    if None in find.values():
+        return {}
+    mm = float(z["meters_per_unit"]) * 1000.0
+    st = Usd.Stage.Open(sorted(glob.glob(os.path.join(run, "*.facedt.usda")))[0])
+    out, bend = {}, 0.0
+    for w, k in find.items():
+        prim = st.GetPrimAtPath(f"/Shot/Target/{names[k]}")
+        rest = np.array(UsdGeom.Mesh(prim).GetPointsAttr().Get(), np.float64)
+        ours = {}
+        for t in UsdSkel.BindingAPI(prim).GetBlendShapeTargetsRel().GetTargets():
+            bs = UsdSkel.BlendShape(st.GetPrimAtPath(t))
+            full = np.zeros_like(rest)
+            idx = bs.GetPointIndicesAttr().Get()
+            o = np.array(bs.GetOffsetsAttr().Get(), np.float64)
+            if idx is not None and len(idx):
+                full[np.array(idx)] = o
+            else:
+                full[:] = o
+            ours[t.name.lower()] = full
+        for o in ours.values():
+            bend = max(bend, float(kabsch(rest, rest + o)[2]) * mm)
+        if w == "upper":
+            out["upper_teeth_mm"] = round(max((float(np.linalg.norm(o, axis=1).mean()) * mm
+                                               for o in ours.values()), default=0.0), 2)
+        else:
+            rig = [i for i, n in enumerate(z["names"]) if str(n).lower() == "jawopen"]
+            a, b = start[k], start[k + 1]
+            travel = float(np.linalg.norm(ours.get("jawopen", np.zeros((1, 3))),
+                                          axis=1).mean()) * mm
+            rig_travel = float(np.linalg.norm(z["offsets"][rig[0]][a:b], axis=1).mean()) * mm \
+                if rig else float("nan")
+            out["jaw_travel"] = f"{travel:.1f} ({rig_travel:.1f})"
+    out["teeth_bend_mm"] = round(bend, 2)
+    return out
+
+
 def score(folder, out, facedt=FACEDT):
     r = subprocess.run([sys.executable, str(TOOL), facedt, folder, out], capture_output=True,
                        text=True)
@@ -662,6 +721,7 @@ def score(folder, out, facedt=FACEDT):
     if r.returncode != 0 and not figs:
         return {"error": (r.stderr or r.stdout).strip()[-200:]}
     figs.update(crossings(folder, os.path.join(out, "run")))
+    figs.update(teeth(folder, os.path.join(out, "run")))
     return figs
 
 
@@ -669,7 +729,8 @@ COLUMNS = [("eye_left_closure", "blink L"), ("eye_right_closure", "blink R"),
            ("lid_gap_excess_mm", "lid excess mm"), ("lips_excess_mm", "lips excess mm"),
            ("cosine_median", "cos med"), ("cross_blink_mm", "cross blink"),
            ("rig_cross_blink_mm", "rig's cross blink"), ("cross_lips_mm", "cross jO+mC"),
-           ("warned_shapes", "warned"),
+           ("warned_shapes", "warned"), ("upper_teeth_mm", "upper teeth mm"),
+           ("teeth_bend_mm", "teeth bend mm"), ("jaw_travel", "jawOpen teeth mm (rig)"),
            ("seal", "seal pair (report)"), ("contacts_s", "contacts s"), ("seal_s", "seal s"),
            ("transfer_s", "transfer s")]
 
@@ -717,6 +778,7 @@ def main():
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")
+    ap.add_argument("--facedt", default=FACEDT, help="the facedt-usd command to score")
     ap.add_argument("--options", nargs="*", default=[],
                     help="key=value settings passed to every run (facedt-usd --set)")
     a = ap.parse_args()
@@ -724,13 +786,13 @@ def main():
         timing()
         return 0
     out = a.out or tempfile.mkdtemp(prefix="facedt-chars-")
-    facedt = FACEDT
+    facedt = a.facedt
     if a.options:  # char_case.py runs one command: a wrapper that adds the settings
         os.makedirs(out, exist_ok=True)
         facedt = os.path.join(out, "facedt-usd-with-options")
         sets = " ".join(f"--set {shlex.quote(kv)}" for kv in a.options)
         with open(facedt, "w") as fh:
-            fh.write(f'#!/bin/sh\nexec {shlex.quote(str(FACEDT))} "$@" {sets}\n')
+            fh.write(f'#!/bin/sh\nexec {shlex.quote(str(a.facedt))} "$@" {sets}\n')
         os.chmod(facedt, 0o755)
     rows = []
     chars = {}

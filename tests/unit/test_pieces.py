@@ -293,3 +293,68 @@ def test_piece_triangles_by_component_are_the_whole_scan():
         want = piece_triangles(mesh.triangles, ids)
         got = by.of(ids)
         assert len(want) and np.array_equal(got, want)
+
+
+def _jaw_rows(per_tooth, e, et):
+    """Upper and lower tooth rows behind the grid face: six small spheres each (``per_tooth``)
+    or one ellipsoid per row; (parts, (upper rows' start, lower rows' start) in parts)."""
+    if per_tooth:
+        up = [(0.05 * e + [x, -0.45, -0.25], et) for x in np.linspace(-0.25, 0.25, 6)]
+        lo = [(0.05 * e + [x, -0.6, -0.25], et) for x in np.linspace(-0.25, 0.25, 6)]
+        return up + lo
+    return [(e * [0.3, 0.05, 0.05] + [0.0, -0.45, -0.25], et),
+            (e * [0.3, 0.05, 0.05] + [0.0, -0.6, -0.25], et)]
+
+
+def test_one_piece_per_jaw_moves_with_the_source_teeth_that_move_as_one():
+    """The source has a mesh per tooth (ICT), the target one per jaw (MakeHuman): each target
+    jaw is matched to the source teeth that move as one rigid body (upper: still, lower:
+    turning about a hinge behind them) and moves rigidly with them, instead of following
+    the skin."""
+    from scipy.spatial.transform import Rotation
+
+    e, et = octa_sphere(1)
+    g = grid(13)
+    src, ss = assemble([g] + _jaw_rows(True, e, et), "src")
+    tgt, ts = assemble([grid(15, 14)] + _jaw_rows(False, e, et), "tgt")
+    hinge = np.array([0.0, -0.3, -1.2])
+    rot = Rotation.from_euler("x", 15.0, degrees=True).as_matrix()
+    offs = np.zeros((2, src.n_points, 3))
+    lower = np.arange(ss[7], src.n_points)
+    p = src.points[lower]
+    offs[0, lower] = (p - hinge) @ rot.T + hinge - p  # the jaw turns
+    skin = src.points[: ss[1]]  # and the skin above it bulges in the other shape
+    offs[1, : ss[1], 2] = 0.05 * np.exp(-4 * (skin[:, 0] ** 2 + skin[:, 1] ** 2))
+    sm, tm = markers(src, ss[1]), markers(tgt, ts[1])
+    tcfg = TransferConfig(sparse_tolerance=1e-7)
+    out = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(), tcfg)
+    rules = {q["piece"]: q for q in out.pieces}
+    up, lo = rules[f"component@{ts[1]}"], rules[f"component@{ts[2]}"]
+    assert up["matched_by"] == lo["matched_by"] == "group" and up["rule"] == lo["rule"] == "rigid"
+    assert up["source_group"] == [f"component@{s}" for s in ss[1:7]]
+    assert lo["source_group"] == [f"component@{s}" for s in ss[7:]]
+    ids_u, ids_l = np.arange(ts[1], ts[2]), np.arange(ts[2], tgt.n_points)
+    assert np.abs(out.target_offsets[:, ids_u]).max() == 0.0  # the upper jaw stays still
+    assert np.abs(out.target_offsets[1, ids_l]).max() == 0.0  # in the skin-only shape too
+    r, t, res = kabsch(tgt.points[ids_l], tgt.points[ids_l] + out.target_offsets[0, ids_l])
+    np.testing.assert_allclose(r, rot.T, atol=1e-9)  # row-vector convention of kabsch
+    assert res < 1e-9
+    # pieces farther apart than the group gap are not grouped: the jaws follow the skin
+    apart = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(),
+                            TransferConfig(sparse_tolerance=1e-7, piece_group_gap=0.0))
+    assert {q["rule"] for q in apart.pieces[1:]} == {"follow_skin"}
+
+
+def test_comoving_groups_split_pieces_that_part_in_some_shape():
+    from facedt_usd.transfer.pieces import comoving_groups
+
+    e, et = octa_sphere(1)
+    parts = [(0.05 * e + [x, 0.0, 0.0], et) for x in (0.0, 0.1, 0.2, 0.3)]
+    mesh, starts = assemble(parts, "row")
+    others = [np.arange(s, s + len(e)) for s in starts]
+    offs = np.zeros((2, mesh.n_points, 3))
+    offs[0, others[2]] = [0.0, 0.01, 0.0]  # the third leaves the row in one shape
+    offs[0, others[3]] = [0.0, 0.01, 0.0]  # with the fourth
+    assert comoving_groups(mesh.points, others, offs, 0.02, 0.005) == [[0, 1], [2, 3]]
+    assert comoving_groups(mesh.points, others, offs[:0], 0.02, 0.005) == []  # no evidence
+    assert comoving_groups(mesh.points, others, offs, 0.0, 0.005) == []
