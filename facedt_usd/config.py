@@ -349,6 +349,11 @@ class TransferConfig:
     piece_group_tolerance : float
         ... when their union's best-fit rigid residual stays within this fraction of its size
         in every shape (0.005; facedt_usd/transfer/pieces.py, "Co-moving groups").
+    piece_part_share : float
+        A target piece matched to a deforming source piece of which less than this share lies
+        near it (within a tenth of its size) stands for a part of it (a tongue for a
+        gums-and-tongue piece) and moves with that part's dominant rigid motion (rule
+        ``part``; 0.8; 0 turns the rule off).
     weld_tolerance : float
         Skin vertices closer than this (× face size) are welded into one unknown (1e-6).
     contact_weight : float
@@ -466,6 +471,7 @@ class TransferConfig:
     rigid_tolerance: float = 0.02
     piece_group_gap: float = 0.02
     piece_group_tolerance: float = 0.005
+    piece_part_share: float = 0.8
     weld_tolerance: float = 1e-6
     contact_weight: float = 10.0
     contact_pairs: int = 16
@@ -506,7 +512,8 @@ class TransferConfig:
             raise UsageError(f"transfer.threads must be within 1..16, got {self.threads}")
         _non_negative("transfer", self, (
             "regularization", "on_vertex", "static_snap", "guide_limit", "guide_weight",
-            "rigid_tolerance", "piece_group_gap", "piece_group_tolerance", "weld_tolerance",
+            "rigid_tolerance", "piece_group_gap", "piece_group_tolerance", "piece_part_share",
+            "weld_tolerance",
             "sparse_tolerance", "contact_weight",
             "contact_band", "contact_band_weight", "contact_band_hidden", "contact_absolute",
             "contact_lid_crease",

@@ -244,8 +244,11 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
     the skin, or still (a worn piece: ``worn`` = (source, target) flags per piece); fills
     ``out`` (s, nt, 3) and returns the piece reports and the matches."""
     report = []
-    groups = comoving_groups(source.points, sp_.others, offs,
-                             tcfg.piece_group_gap * source.face_size, tcfg.piece_group_tolerance)
+    def groups():
+        return comoving_groups(source.points, sp_.others, offs,
+                               tcfg.piece_group_gap * source.face_size,
+                               tcfg.piece_group_tolerance)
+
     match, how = match_pieces(source, sp_, target, tp_, corr, source_labels, target_labels,
                               exclude=worn, groups=groups)
 
@@ -268,7 +271,8 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
             sids = np.concatenate([sp_.others[j] for j in js])
             moved, rule, rel = move_piece(source.points[sids], offs[:, sids],
                                           target.points[ids], tcfg.rigid_tolerance, to_target,
-                                          s_tris.of(sids), t_tris.of(ids))
+                                          s_tris.of(sids), t_tris.of(ids),
+                                          tcfg.piece_part_share)
             entry["rigid_residual"] = rel
         else:
             rule = "follow_skin"

@@ -20,6 +20,13 @@ Rules
   both sides is paired only with its namesakes, whatever the distance and size; the position
   rule still decides among several pieces of one name (a Teeth prim holding both jaws). The
   report says ``matched_by: name | position`` per piece.
+  **Co-moving groups second**: a target piece left unmatched may stand for several source
+  pieces that move as one rigid body (one mesh per jaw on the target, a mesh per tooth on the
+  source, as ICT has). Source pieces within ``piece_group_gap`` × the face size of each other,
+  each rigid and their motions agreeing within ``piece_group_tolerance`` × their joint size in
+  every shape, are chained into groups (:func:`comoving_groups`); a group none of whose
+  members is matched is one more candidate, by the same position, size and name rules on the
+  union (``matched_by: group``), and moves the target piece by the union's rigid motion.
 * **rigid**: a matched piece moves, in each shape, by the source piece's best-fit rotation
   (Kabsch) about the source's pivot carried to the target (the point of the rotation axis
   nearest the source piece's centre: an eye's centre, placed at the same spot of the target
@@ -27,6 +34,13 @@ Rules
 * **rigid+residual**: when the source piece also deforms (Kabsch residual above 2 % of its
   size in some shape: a pupil dilating, a tongue), its non-rigid residual is added, copied from
   the nearest source piece vertex in the piece's own frame (centres matched, sizes normalized).
+* **part**: a deforming source piece of which less than ``piece_part_share`` lies near the
+  target piece (:func:`part_share`): the target stands for a part of it (MakeHuman's tongue
+  for ICT's gums-and-tongue piece, whose upper gums stay still while the rest turns with the
+  jaw). The part is the source vertices nearest to the target's (the source piece carried by
+  the correspondence); per shape, its dominant rigid motion (fitted again without the points
+  that do not follow it) turns the target piece about the part's pivot carried over, plus the
+  residual of the nearest point that follows (:func:`move_part`).
 * **follow_skin**: every unmatched piece takes the transferred displacement of the target skin,
   interpolated from its 4 nearest skin vertices (inverse-distance weights).
 """
@@ -57,7 +71,7 @@ from facedt_usd.transfer.correspondence import Correspondence
 __all__ = [
     "Pieces", "split_pieces", "match_pieces", "kabsch", "move_piece", "piece_triangles",
     "follow_skin", "static_anchors", "nearest_source_vertex", "source_under",
-    "low_motion_guides", "carry", "pivots", "comoving_groups",
+    "low_motion_guides", "carry", "pivots", "comoving_groups", "part_share", "move_part",
 ]
 
 log = logging.getLogger(__name__)
@@ -198,10 +212,12 @@ def comoving_groups(points: np.ndarray, others: list, offsets: np.ndarray, gap: 
     """Groups of pieces that move as one rigid body in every shape.
 
     points : (n, 3) rest positions, others : list of (p_i,) vertex ids (the pieces), offsets :
-    (s, n, 3) the shapes. Two pieces are linked when some vertex of one lies within ``gap``
-    (absolute) of the other and their union's best-fit residual (:func:`kabsch`) stays within
-    ``tolerance`` × the union's size in every shape; groups are the linked chains of two pieces
-    or more. Returns lists of indices into ``others`` (each sorted, the groups by first member).
+    (s, n, 3) the shapes. Two pieces are linked when both are rigid (their best-fit residual,
+    :func:`kabsch`, within ``tolerance`` × their size in every shape), some vertex of one lies
+    within ``gap`` (absolute) of the other, and their rigid motions agree: at the corners of
+    their joint bounding box the two motions differ by at most ``tolerance`` × its diagonal in
+    every shape. Groups are the linked chains of two pieces or more. Returns lists of indices
+    into ``others`` (each sorted, the groups by their first member).
     """
     if len(offsets) == 0 or len(others) < 2:
         return []
@@ -213,20 +229,32 @@ def comoving_groups(points: np.ndarray, others: list, offsets: np.ndarray, gap: 
             i = parent[i]
         return i
 
+    fits = [kabsch(points[o], points[o] + offsets[:, o]) for o in others]
+    rigid = [float(f[2].max()) <= tolerance * max(_size(points[o]), 1e-12)
+             for f, o in zip(fits, others)]
+    lo = np.array([points[o].min(0) for o in others])
+    hi = np.array([points[o].max(0) for o in others])
     cen = np.array([points[o].mean(0) for o in others])
     rad = np.array([np.linalg.norm(points[o] - c, axis=1).max() for o, c in zip(others, cen)])
-    trees = [cKDTree(points[o]) for o in others]
+    trees = {}
+    bits = np.array([[(k >> d) & 1 for d in range(3)] for k in range(8)], dtype=bool)
     for i in range(len(others)):
         for j in range(i + 1, len(others)):
-            if np.linalg.norm(cen[i] - cen[j]) > rad[i] + rad[j] + gap:
+            if not (rigid[i] and rigid[j]) or \
+                    np.linalg.norm(cen[i] - cen[j]) > rad[i] + rad[j] + gap:
+                continue
+            box_lo, box_hi = np.minimum(lo[i], lo[j]), np.maximum(hi[i], hi[j])
+            corners = np.where(bits, box_hi, box_lo)  # (8, 3)
+            moved = [np.einsum("ki,sij->skj", corners - cen[k], fits[k][0]) + cen[k]
+                     + fits[k][1][:, None] for k in (i, j)]
+            if float(np.abs(moved[0] - moved[1]).max()) > tolerance * float(
+                    np.linalg.norm(box_hi - box_lo)):
                 continue
             a, b = (i, j) if len(others[i]) <= len(others[j]) else (j, i)
-            if not np.isfinite(trees[b].query(points[others[a]], k=1,
-                                              distance_upper_bound=gap)[0]).any():
-                continue
-            ids = np.concatenate([others[i], others[j]])
-            res = kabsch(points[ids], points[ids] + offsets[:, ids])[2]
-            if float(res.max()) <= tolerance * max(_size(points[ids]), 1e-12):
+            if b not in trees:
+                trees[b] = cKDTree(points[others[b]])
+            if np.isfinite(trees[b].query(points[others[a]], k=1,
+                                          distance_upper_bound=gap)[0]).any():
                 parent[root(j)] = root(i)
     groups: dict[int, list[int]] = {}
     for i in range(len(others)):
@@ -279,9 +307,10 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     is matched only among the other side's pieces of that name; pieces whose name has no
     namesake (or no name) are matched among the rest by position. ``exclude``: optional
     (source flags, target flags) per piece of ``others``: pieces left unmatched (worn ones).
-    ``groups``: optional co-moving groups of source pieces (:func:`comoving_groups`): a target
-    piece left unmatched is then matched to a group whose members all are, by the same rules
-    on the union's centre and size (a group's name: its members' when they share one).
+    ``groups``: optional co-moving groups of source pieces (:func:`comoving_groups`), or a
+    callable returning them (called only when a target piece is left unmatched): such a piece
+    is then matched to a group whose members all are, by the same rules on the union's centre
+    and size (a group's name: its members' when they share one).
     Returns (matches, how): ``matches[i]`` the indices into ``source_pieces.others`` moving
     target piece i (``()`` unmatched, one piece, or a group's members), ``how[i]``
     ``"name"``, ``"position"``, ``"group"`` or ``""`` (unmatched).
@@ -304,9 +333,11 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     how = [("name" if named[i] else "position") if j >= 0 else "" for i, j in enumerate(first)]
     used = np.zeros(len(so), dtype=bool)
     used[first[first >= 0]] = True
-    free = [g for g in (groups or ()) if not (used[g] | ex_s[g]).any()]
     left = [i for i in range(len(to)) if first[i] < 0 and not ex_t[i]]
-    if not free or not left:
+    if callable(groups) and left:
+        groups = groups()
+    free = [g for g in (groups if left and groups else ()) if not (used[g] | ex_s[g]).any()]
+    if not free:
         return out, how
     gc, gs, gn = [], [], []
     for g in free:
@@ -525,9 +556,75 @@ def _residual_at(placed: np.ndarray, resid: np.ndarray, target_rest: np.ndarray,
     return out
 
 
+def part_share(placed: np.ndarray, target_rest: np.ndarray, target_triangles=None) -> float:
+    """Share of a source piece (``placed`` (q, 3): carried into the target) lying within a
+    tenth of the target piece's size (target_rest (p, 3), its triangles (t, 3) optional) of
+    the target piece's surface: ~1 when the target piece is the whole counterpart (an eye for
+    an eye), lower when it stands for a part (a tongue for a gums-and-tongue piece)."""
+    near = 0.1 * _size(target_rest)
+    if target_triangles is not None and len(target_triangles):
+        tn = triangle_normals(target_rest, target_triangles)
+        d = closest_points_on_mesh(placed, None, target_rest, target_triangles, tn, np.inf)[2]
+    else:
+        d = cKDTree(target_rest).query(placed)[0]
+    return float(np.mean(d <= near)) if len(d) else 1.0
+
+
+def _trimmed_fit(rest: np.ndarray, moved: np.ndarray, rounds: int = 3):
+    """Kabsch of ``rest`` (q, 3) onto ``moved`` (q, 3) on the points that follow its dominant
+    rigid motion: refitted ``rounds`` times on the points within 3 × the median distance of
+    the last fit. Returns (R, t, inlier mask (q,))."""
+    keep = np.ones(len(rest), dtype=bool)
+    for _ in range(rounds):
+        r, t, _ = kabsch(rest[keep], moved[keep])
+        c = rest[keep].mean(0)
+        err = np.linalg.norm((rest - c) @ r + c + t - moved, axis=1)
+        new = err <= max(3.0 * float(np.median(err[keep])), 1e-9 * max(_size(rest), 1e-12))
+        if new.sum() < 3 or np.array_equal(new, keep):
+            break
+        keep = new
+    r, t, _ = kabsch(rest[keep], moved[keep])
+    return r, t + rest[keep].mean(0) - rest.mean(0) - (rest[keep].mean(0) - rest.mean(0)) @ r, keep
+
+
+def move_part(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest: np.ndarray,
+              placed: np.ndarray, carry_to_target) -> np.ndarray:
+    """(s, p, 3) offsets of a target piece standing for a part of a deforming source piece
+    (a tongue for ICT's gums-and-tongue piece, whose upper gums stay while the rest turns with
+    the jaw).
+
+    source_rest : (q, 3), source_offsets : (s, q, 3), target_rest : (p, 3); ``placed`` (q, 3)
+    the source piece carried into the target by the correspondence, ``carry_to_target`` the
+    carry itself. The part is the source vertices nearest to the target piece's vertices
+    (placed); per shape its dominant rigid motion (:func:`_trimmed_fit`: the points that do
+    not follow it, the upper gums in jawOpen, are left out of the fit) turns the target piece
+    about the part's pivot carried over, plus the residual of the nearest point that follows.
+    """
+    nearest = cKDTree(placed).query(target_rest)[1]
+    part = np.unique(nearest)
+    rest, pl = source_rest[part], placed[part]
+    local = np.searchsorted(part, nearest)
+    out = np.empty((len(source_offsets), len(target_rest), 3))
+    for k in range(len(source_offsets)):
+        moved = rest + source_offsets[k, part]
+        r, t, keep = _trimmed_fit(rest, moved)
+        piv, turned = pivots(rest, r[None], t[None])
+        c = rest.mean(0)
+        tau = (piv[0] - c) @ r + c + t - piv[0]
+        piv_t = carry_to_target(piv[:1])[0] if turned[0] else pl.mean(0)
+        if not turned[0]:
+            tau = t
+        fit = (rest - c) @ r + c + t
+        resid = moved - fit
+        inl = np.flatnonzero(keep)
+        src = local if keep.all() else inl[cKDTree(pl[inl]).query(pl[local])[1]]
+        out[k] = (target_rest - piv_t) @ r + piv_t + tau - target_rest + resid[src]
+    return out
+
+
 def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest: np.ndarray,
                rigid_tolerance: float, carry_to_target=None, source_triangles=None,
-               target_triangles=None):
+               target_triangles=None, part_below: float = 0.0):
     """Offsets of a target piece matched to a source piece: the rigid rules.
 
     source_rest : (q, 3) the source piece, source_offsets : (s, q, 3) its offsets in the
@@ -537,7 +634,12 @@ def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest:
     carry_to_target : callable (k, 3) source positions -> (k, 3) target positions (the
     correspondence, :func:`carry`), optional.
 
-    Returns (offsets (s, p, 3), rule ``"rigid"`` or ``"rigid+residual"``, relative residual).
+    part_below : a deforming source piece of which less than this share lies near the target
+    piece (:func:`part_share`) moves it as a part (:func:`move_part`, rule ``"part"``; needs
+    ``carry_to_target``; 0 = never).
+
+    Returns (offsets (s, p, 3), rule ``"rigid"``, ``"rigid+residual"`` or ``"part"``, relative
+    residual).
     **rigid**: per shape the source piece's best-fit rotation (Kabsch) about its pivot carried
     to the target, plus the pivot's own motion. The pivot (:func:`pivots`) is the point of the
     rotation axis nearest the source piece's centre: inside the piece (an eye turning about its
@@ -564,6 +666,10 @@ def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest:
         piv_t[far] = carry_to_target(piv_s[far])
     moved = turn_rows(pt[None] - piv_t[:, None], r) + (piv_t + tau)[:, None]
     rule = "rigid"
+    if rel > rigid_tolerance and carry_to_target is not None and part_below > 0:
+        placed = carry_to_target(rest)
+        if part_share(placed, pt, target_triangles) < part_below:
+            return move_part(rest, source_offsets, pt, placed, carry_to_target), "part", rel
     if rel > rigid_tolerance:
         # the source piece also deforms (a pupil dilating, a tongue): add its non-rigid
         # residual, copied from the nearest source piece vertex in the piece's own frame

@@ -36,7 +36,7 @@ blink measured alike: real lids overlap when they close), the worst self-check o
 report and the seal pairs it reports (``targets/.../seals``: detected pair, mode, status),
 and for characters with upper and lower teeth pieces (MakeHuman and its variants) how those
 move (:func:`teeth`: the upper teeth's largest motion, the jaws' largest Kabsch residual, the
-lower teeth's jawOpen travel against the rig's).
+lower teeth's jawOpen travel against the rig's, how far the tongue turns in jawOpen).
 The ICT head's contact pairs are found from its own rig (vertices its
 blink / jawOpen + mouthClose bring within 1 mm of a vertex that was > 3 mm away).
 
@@ -679,6 +679,9 @@ def teeth(folder, run):
                     None) for w in ("upper", "lower")}
     if None in find.values():
         return {}
+    tongue = next((i for i, n in enumerate(names) if "tongue" in n.lower()), None)
+    if tongue is not None:
+        find["tongue"] = tongue
     mm = float(z["meters_per_unit"]) * 1000.0
     st = Usd.Stage.Open(sorted(glob.glob(os.path.join(run, "*.facedt.usda")))[0])
     out, bend = {}, 0.0
@@ -696,6 +699,18 @@ def teeth(folder, run):
             else:
                 full[:] = o
             ours[t.name.lower()] = full
+        if w == "tongue":  # jawOpen: how far it turns (the rig's tongue turns with its jaw)
+            a, b = start[k], start[k + 1]
+            rig = [i for i, n in enumerate(z["names"]) if str(n).lower() == "jawopen"]
+
+            def turn(o):
+                r = kabsch(rest, rest + o)[0]
+                return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1))))
+
+            mine = turn(ours.get("jawopen", np.zeros_like(rest)))
+            theirs = turn(z["offsets"][rig[0]][a:b].astype(np.float64)) if rig else float("nan")
+            out["tongue_turn"] = f"{mine:.1f} ({theirs:.1f})"
+            continue
         for o in ours.values():
             bend = max(bend, float(kabsch(rest, rest + o)[2]) * mm)
         if w == "upper":
@@ -731,6 +746,7 @@ COLUMNS = [("eye_left_closure", "blink L"), ("eye_right_closure", "blink R"),
            ("rig_cross_blink_mm", "rig's cross blink"), ("cross_lips_mm", "cross jO+mC"),
            ("warned_shapes", "warned"), ("upper_teeth_mm", "upper teeth mm"),
            ("teeth_bend_mm", "teeth bend mm"), ("jaw_travel", "jawOpen teeth mm (rig)"),
+           ("tongue_turn", "jawOpen tongue deg (rig)"),
            ("seal", "seal pair (report)"), ("contacts_s", "contacts s"), ("seal_s", "seal s"),
            ("transfer_s", "transfer s")]
 

@@ -358,3 +358,34 @@ def test_comoving_groups_split_pieces_that_part_in_some_shape():
     assert comoving_groups(mesh.points, others, offs, 0.02, 0.005) == [[0, 1], [2, 3]]
     assert comoving_groups(mesh.points, others, offs[:0], 0.02, 0.005) == []  # no evidence
     assert comoving_groups(mesh.points, others, offs, 0.0, 0.005) == []
+
+
+def test_a_target_piece_standing_for_part_of_a_deforming_source_piece_moves_with_that_part():
+    """ICT's gums and tongue are one piece: the upper gums stay still while the rest turns
+    with the jaw. A target tongue alone (a part of it, sampled differently) turns with the
+    jaw about the hinge carried over, not with the best fit of the whole piece."""
+    from scipy.spatial.transform import Rotation
+
+    from facedt_usd.transfer.pieces import move_piece, part_share
+
+    rng = np.random.default_rng(7)
+    gums = rng.uniform(-1, 1, size=(600, 3)) * [0.5, 0.03, 0.3] + [0.0, -0.1, 0.3]
+    tongue = rng.uniform(-1, 1, size=(600, 3)) * [0.3, 0.05, 0.4] + [0.0, -0.7, 0.2]
+    piece = np.vstack([gums, tongue])
+    hinge = np.array([0.0, -0.3, -1.5])
+    rot = Rotation.from_euler("x", [[0.0], [20.0]], degrees=True).as_matrix()
+    offs = np.zeros((2, len(piece), 3))
+    offs[:, 600:] = np.einsum("pi,sji->spj", tongue - hinge, rot) + hinge - tongue
+    target = tongue[::3]
+    assert part_share(piece, target) < 0.8
+    got, rule, rel = move_piece(piece, offs, target, 0.02, lambda p: p, part_below=0.8)
+    want = np.einsum("pi,sji->spj", target - hinge, rot) + hinge - target
+    assert rule == "part" and rel > 0.02
+    assert np.abs(got - want).max() < 1e-9
+    # the whole piece's best fit (the rule before) turns the tongue by a fraction of the jaw
+    whole, rule, _ = move_piece(piece, offs, target, 0.02, lambda p: p, part_below=0.0)
+    assert rule == "rigid+residual" and np.abs(whole - want).max() > 0.05
+    # a target that is the whole piece stays with the whole rule
+    assert part_share(piece, piece[::2]) > 0.95
+    _, rule, _ = move_piece(piece, offs, piece[::2], 0.02, lambda p: p, part_below=0.8)
+    assert rule == "rigid+residual"
