@@ -302,12 +302,14 @@ def _contour_fit(loop_img: np.ndarray, contour: np.ndarray) -> float:
 
 
 def _choose(region, name, ids, mesh, points, cands, contour=None, to_image=None,
-            fit_weight: float = 2.0):
+            fit_weight: float = 2.0, skin_pieces=frozenset()):
     """Best plausible loop for a region, or (None, reason).
 
     Without the detected ``contour`` ((k, 2) image points round the feature) the loop must lie
     on the piece holding most of the region's points; with it (and ``to_image``), any piece
-    holding one of them is a candidate and the loop's fit to the contour joins the score.
+    holding one of them is a candidate and the loop's fit to the contour joins the score; a
+    loop of the ``skin_pieces`` round a candidate loop of another piece replaces it (the
+    opening is the skin's even when every detected point lifts onto the eyeball behind it).
     """
     mem = np.array(region.centre_from)
     vid = ids[mem]
@@ -347,7 +349,8 @@ def _choose(region, name, ids, mesh, points, cands, contour=None, to_image=None,
         width = float(np.max(np.linalg.norm(q[:, None] - q[None], axis=2)))
     if not width > 0:
         return None, "left alone: its points collapse onto one vertex"
-    best, why = _best_loop(cands, mesh, points, comp, centre, width, fit, fit_weight, low)
+    best, why = _best_loop(cands, mesh, points, comp, centre, width, fit, fit_weight, low,
+                           flat, skin_pieces)
     if best is not None:
         return best, None
     return None, "left alone: " + (why or "no boundary loop on its surface (closed lids "
@@ -361,14 +364,35 @@ def _area(poly: np.ndarray) -> float:
     return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
 
 
-def _best_loop(cands, mesh, points, comp, centre, width, fit=None, fit_weight: float = 2.0,
-               low=None):
-    """((loop, source) or None, why) on a piece of ``comp`` (set of piece ids), nearest the
+def _inside(poly: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(m,) bool: points q (m, 2) inside the closed polygon ``poly`` (k, 2) (even-odd rule)."""
+    x, y = poly[:, 0], poly[:, 1]
+    x2, y2 = np.roll(x, -1), np.roll(y, -1)
+    qx, qy = q[:, :1], q[:, 1:2]
+    cross = (y > qy) != (y2 > qy)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        at = x + (qy - y) * (x2 - x) / (y2 - y)
+    return ((cross & (qx < at)).sum(axis=1) % 2) == 1
+
+
+def _best_loop(cands, mesh, points, comp_given, centre, width, fit=None,
+               fit_weight: float = 2.0, low=None, flat=None, skin_pieces=frozenset()):
+    """((loop, source) or None, why) on a piece of ``comp_given`` (set of piece ids), nearest the
     landmarks' centre and width; ``fit(loop) -> float`` (contour misfit / width), if given, is
     added to the score with weight ``fit_weight``; ``low(loop) -> float`` (the area the loop
     encloses in the image / the detected outline's), if given, refuses loops below
-    ``_MIN_AREA``."""
+    ``_MIN_AREA``. With ``flat`` ((k, 3) points -> (k, 2) front view) and ``skin_pieces``
+    none of which holds a landmark of the region (every point lifted onto an eyeball behind
+    the lids): when the best loop is the visible edge of a closed piece (an eyeball) lying
+    inside a plausible loop of the skin, it is that opening seen on what lies behind it,
+    sampled at the piece's vertices, and the skin's loop is taken instead (a skin loop is
+    taken only so then)."""
     best, best_score, why = None, np.inf, None
+    kept = []
+    # no landmark on the skin: its loops may stand for what is seen through them
+    through = flat is not None and bool(skin_pieces) and not set(skin_pieces) & set(comp_given)
+    comp = set(comp_given) | (set(skin_pieces) if through else set())
+    extra = set(skin_pieces) if through else set()
     tan_tilt = np.tan(np.radians(_MAX_TILT_DEG))
     for loop, source in cands:
         pieces = mesh.components[loop]
@@ -401,8 +425,28 @@ def _best_loop(cands, mesh, points, comp, centre, width, fit=None, fit_weight: f
         score = dist / width + abs(np.log(ratio))
         if fit is not None:
             score += fit_weight * fit(loop)
-        if score < best_score - 1e-12:
+        kept.append((score, loop, source, int(pieces[0])))
+    for score, loop, source, piece in kept:
+        if piece not in extra and score < best_score - 1e-12:
             best, best_score = (loop, source), score
+    if through and best is not None and best[1] == "visible":
+        # an eyeball's edge won: the skin's loop round it (90 % of its points within the skin
+        # loop grown by 10 % about its centre: a coarse polygon's chords cut off the edge of
+        # what is seen through it) is the opening it was seen through
+        piece = int(mesh.components[best[0][0]])
+        open_pieces = set(np.unique(mesh.components[mesh.boundary_edges[:, 0]]).tolist()) \
+            if len(mesh.boundary_edges) else set()
+        if piece not in open_pieces and piece not in skin_pieces:
+            seen = flat(points[best[0]])
+            round_it = []
+            for score, loop, source, on in kept:
+                if on in skin_pieces:
+                    q = flat(points[loop])
+                    if _inside(1.1 * (q - q.mean(0)) + q.mean(0), seen).mean() >= 0.9:
+                        round_it.append((score, loop, source))
+            if round_it:
+                _, loop, source = min(round_it, key=lambda k: k[0])
+                best = (loop, source)
     return best, why
 
 
@@ -533,13 +577,15 @@ def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
         raise MeshError(f"near must be ({mesh.n_points},) bool, got {np.shape(near)}",
                         prim=mesh.name)
     cands = _loop_candidates(mesh, p, visible, skin, float(closed_min_facing), near)
+    skin_pieces = frozenset() if skin is None else frozenset(
+        int(c) for c in np.unique(mesh.components[np.asarray(skin, dtype=bool)]))
     for name in regions:
         region = REGIONS[name]
         contour = None
         if detected is not None and to_image is not None:
             contour = np.asarray(detected, dtype=np.float64)[list(_CONTOURS[name])]
         best, why = _choose(region, name, ids, mesh, p, cands, contour, to_image,
-                            float(fit_weight))
+                            float(fit_weight), skin_pieces)
         if best is None:
             reasons[name] = why
             log.info("%s: %s %s", mesh.name, name, why)

@@ -382,11 +382,14 @@ def test_a_closed_eyeball_stuck_on_a_closed_skin_offers_no_loop():
         correct_eyes_mouth(mesh, p, ids, skin=skin[:-1], **kw)
 
 
-def test_an_eyeball_seen_through_the_lid_opening_still_offers_its_edge():
+def test_an_eyeball_seen_through_the_lid_opening_offers_its_edge_but_the_opening_wins():
     """The human case: an eyeball behind the skin's eye hole. Its visible part is the front cap
     framed by the opening, facing the camera, so the edge of it (the lid line on the eyeball) is
-    still a candidate loop with the skin given; with every eye point lifted onto the eyeball,
-    the eye is corrected on it rather than left alone."""
+    a candidate loop with the skin given. But with every eye point lifted onto the eyeball (a
+    detection too small for big eyes), the eye is corrected on the skin's own opening round
+    it, not on the eyeball's edge, which is that opening sampled at the eyeball's vertices."""
+    from facedt_usd.landmarks.correct import _loop_candidates
+
     cx, cy, rx, ry = HOLES["eye_right"]
     face = face_mesh()
     skin_z = 0.3 * (1 - 0.5 * cx**2 - 0.5 * cy**2)
@@ -410,17 +413,23 @@ def test_an_eyeball_seen_through_the_lid_opening_still_offers_its_edge():
     for lm in range(36, 42):  # every eye point lifted onto the cap, a little inside the lid
         goal = 0.85 * p[truth[lm], :2] + 0.15 * np.array([cx, cy])
         ids[lm] = cap[np.argmin(np.linalg.norm(p[cap, :2] - goal, axis=1))]
+    ball = mesh.components[n_skin]
+    on_ball = [loop for loop, src in _loop_candidates(mesh, p, visible, skin)
+               if src == "visible" and (mesh.components[loop] == ball).all()]
+    assert on_ball  # the eyeball's edge is offered...
     res = correct_eyes_mouth(mesh, p, ids, visible=visible, regions=("eye_right",),
                              detected=detected, to_image=to_image, blend=0.7, skin=skin)
     assert res.reasons["eye_right"].startswith("corrected"), res.reasons
     loop = res.loops["eye_right"]
-    assert (mesh.components[loop] == mesh.components[n_skin]).all()
+    assert (mesh.components[loop] == mesh.components[0]).all()  # ... the skin's opening wins
     assert np.linalg.norm(p[loop, :2].mean(0) - [cx, cy]) < 0.02
-    # with no closed part's loop allowed (facing above 1) the eye has no loop left
-    none = correct_eyes_mouth(mesh, p, ids, visible=visible, regions=("eye_right",),
-                              detected=detected, to_image=to_image, blend=0.7, skin=skin,
-                              closed_min_facing=1.01)
-    assert none.reasons["eye_right"].startswith("left alone"), none.reasons
+    # with no closed part's loop allowed (facing above 1) the eyeball offers none
+    assert not [loop for loop, src in _loop_candidates(mesh, p, visible, skin, 1.01)
+                if src == "visible" and (mesh.components[loop] == ball).all()]
+    # without the skin named, the eye is corrected on the piece its points lie on, as before
+    alone = correct_eyes_mouth(mesh, p, ids, visible=visible, regions=("eye_right",),
+                               detected=detected, to_image=to_image, blend=0.7)
+    assert (mesh.components[alone.loops["eye_right"]] == ball).all()
 
 
 def test_rim_vertices_are_seen_and_covered_ones_are_not():
