@@ -49,6 +49,7 @@ from facedt_usd.transfer.pieces import (
     move_piece,
     nearest_source_vertex,
     piece_triangles,
+    rigid_pieces,
     source_under,
     split_pieces,
     static_anchors,
@@ -249,8 +250,11 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
                                tcfg.piece_group_gap * source.face_size,
                                tcfg.piece_group_tolerance)
 
+    def rigid():
+        return rigid_pieces(source.points, sp_.others, offs, tcfg.rigid_tolerance)
+
     match, how = match_pieces(source, sp_, target, tp_, corr, source_labels, target_labels,
-                              exclude=worn, groups=groups)
+                              exclude=worn, groups=groups, rigid=rigid)
 
     def to_target(p):
         return carry(p, sp_.skin.points, corr.deformed_source)
@@ -272,7 +276,7 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
             moved, rule, rel = move_piece(source.points[sids], offs[:, sids],
                                           target.points[ids], tcfg.rigid_tolerance, to_target,
                                           s_tris.of(sids), t_tris.of(ids),
-                                          tcfg.piece_part_share)
+                                          tcfg.piece_part_share, how[i] == "inside")
             entry["rigid_residual"] = rel
         else:
             rule = "follow_skin"

@@ -27,6 +27,10 @@ Rules
   every shape, are chained into groups (:func:`comoving_groups`); a group none of whose
   members is matched is one more candidate, by the same position, size and name rules on the
   union (``matched_by: group``), and moves the target piece by the union's rigid motion.
+  **Inside a rigid source piece third**: a target piece still unmatched whose vertices lie
+  mostly (70 %) nearest to one rigid source piece (carried by the correspondence), within 5 %
+  of the face size, moves as part of it (``matched_by: inside``; a mesh per tooth on the
+  target, one per jaw on the source): its pivots are always carried.
 * **rigid**: a matched piece moves, in each shape, by the source piece's best-fit rotation
   (Kabsch) about the source's pivot carried to the target (the point of the rotation axis
   nearest the source piece's centre: an eye's centre, placed at the same spot of the target
@@ -72,6 +76,7 @@ __all__ = [
     "Pieces", "split_pieces", "match_pieces", "kabsch", "move_piece", "piece_triangles",
     "follow_skin", "static_anchors", "nearest_source_vertex", "source_under",
     "low_motion_guides", "carry", "pivots", "comoving_groups", "part_share", "move_part",
+    "rigid_pieces",
 ]
 
 log = logging.getLogger(__name__)
@@ -296,10 +301,46 @@ def _assign(tc, tsz, tn, sc, ss, sn, fs, forbid_t, forbid_s):
     return out, named
 
 
+def rigid_pieces(points: np.ndarray, others: list, offsets: np.ndarray,
+                 tolerance: float) -> np.ndarray:
+    """(k,) bool per piece of ``others``: its best-fit residual (:func:`kabsch`) stays within
+    ``tolerance`` × its size in every shape of ``offsets`` (s, n, 3) (what :func:`move_piece`
+    calls ``"rigid"``)."""
+    return np.array([float(kabsch(points[o], points[o] + offsets[:, o])[2].max())
+                     <= tolerance * max(_size(points[o]), 1e-12) if len(offsets) else True
+                     for o in others], dtype=bool)
+
+
+def _inside_rigid(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
+                  target_pieces: Pieces, corr: Correspondence, left: list, rigid,
+                  allowed) -> dict:
+    """{target piece index: source piece index} for target pieces lying inside a rigid source
+    piece: of the rigid source pieces (``rigid`` (k,) bool; carried into the target by the
+    correspondence), 70 % of their vertices nearest to that one, within 5 % of the face size of
+    it (median). ``allowed(i, k)``: the name rule of :func:`match_pieces`."""
+    so = source_pieces.others
+    keep = [j for j in range(len(so)) if rigid[j]]
+    if not keep or not left:
+        return {}
+    ids = np.concatenate([so[j] for j in keep])
+    label = np.concatenate([np.full(len(so[j]), j) for j in keep])
+    tree = cKDTree(carry(source.points[ids], source_pieces.skin.points, corr.deformed_source))
+    out = {}
+    for i in left:
+        d, j = tree.query(target.points[target_pieces.others[i]])
+        near = label[j]
+        vals, counts = np.unique(near, return_counts=True)
+        k = int(vals[np.argmax(counts)])
+        if counts.max() >= 0.7 * len(near) and allowed(i, k) and \
+                float(np.median(d[near == k])) <= 0.05 * target.face_size:
+            out[i] = k
+    return out
+
+
 def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
                  target_pieces: Pieces, corr: Correspondence, source_labels=None,
                  target_labels=None, exclude=None,
-                 groups=None) -> tuple[list[tuple[int, ...]], list[str]]:
+                 groups=None, rigid=None) -> tuple[list[tuple[int, ...]], list[str]]:
     """Source pieces matched to every target piece.
 
     source_labels, target_labels : optional (n,) per-vertex names (the prim a vertex came from
@@ -311,9 +352,13 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     callable returning them (called only when a target piece is left unmatched): such a piece
     is then matched to a group whose members all are, by the same rules on the union's centre
     and size (a group's name: its members' when they share one).
+    ``rigid``: optional callable returning (k,) bool per source piece (rigid in every shape):
+    a target piece still unmatched that lies inside a rigid source piece (a tooth of the
+    target in the source's one mesh per jaw, an eye's second layer; :func:`_inside_rigid`)
+    moves as part of it (``"inside"``; several target pieces may lie in one source piece).
     Returns (matches, how): ``matches[i]`` the indices into ``source_pieces.others`` moving
     target piece i (``()`` unmatched, one piece, or a group's members), ``how[i]``
-    ``"name"``, ``"position"``, ``"group"`` or ``""`` (unmatched).
+    ``"name"``, ``"position"``, ``"group"``, ``"inside"`` or ``""`` (unmatched).
     """
     so, to = source_pieces.others, target_pieces.others
     sn, tn = _piece_names(source_pieces, source_labels), _piece_names(target_pieces,
@@ -337,8 +382,26 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     if callable(groups) and left:
         groups = groups()
     free = [g for g in (groups if left and groups else ()) if not (used[g] | ex_s[g]).any()]
-    if not free:
-        return out, how
+    if free:
+        _match_groups(source, source_pieces, corr, so, sn, tc, tsz, tn, fs, free, left, out,
+                      how)
+    left = [i for i in left if not out[i]]
+    if left and rigid is not None:
+        flags = np.asarray(rigid(), dtype=bool) & ~ex_s
+        shared = {n for n in sn if n is not None} & {n for n in tn if n is not None}
+
+        def allowed(i, k):  # a name both faces use pairs only with its namesakes
+            return sn[k] == tn[i] or (sn[k] not in shared and tn[i] not in shared)
+
+        for i, k in _inside_rigid(source, source_pieces, target, target_pieces, corr, left,
+                                  flags, allowed).items():
+            out[i], how[i] = (k,), "inside"
+    return out, how
+
+
+def _match_groups(source, source_pieces, corr, so, sn, tc, tsz, tn, fs, free, left, out, how):
+    """The co-moving groups ``free`` as candidates for the target pieces ``left`` (fills
+    ``out`` and ``how`` of :func:`match_pieces`)."""
     gc, gs, gn = [], [], []
     for g in free:
         ids = np.concatenate([so[j] for j in g])
@@ -353,7 +416,6 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
         if k >= 0:
             out[i] = tuple(free[k])
             how[i] = "group"
-    return out, how
 
 
 def carry(points: np.ndarray, skin_rest: np.ndarray, fitted: np.ndarray, k: int = 8):
@@ -624,7 +686,7 @@ def move_part(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest: 
 
 def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest: np.ndarray,
                rigid_tolerance: float, carry_to_target=None, source_triangles=None,
-               target_triangles=None, part_below: float = 0.0):
+               target_triangles=None, part_below: float = 0.0, inside: bool = False):
     """Offsets of a target piece matched to a source piece: the rigid rules.
 
     source_rest : (q, 3) the source piece, source_offsets : (s, q, 3) its offsets in the
@@ -634,6 +696,8 @@ def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest:
     carry_to_target : callable (k, 3) source positions -> (k, 3) target positions (the
     correspondence, :func:`carry`), optional.
 
+    inside : the target piece lies inside the source piece (``match_pieces`` ``"inside"``):
+    every pivot is carried by the correspondence, none placed by the centres.
     part_below : a deforming source piece of which less than this share lies near the target
     piece (:func:`part_share`) moves it as a part (:func:`move_part`, rule ``"part"``; needs
     ``carry_to_target``; 0 = never).
@@ -662,6 +726,8 @@ def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest:
     tau = np.einsum("si,sij->sj", piv_s - cs, r) + cs + t - piv_s
     piv_t = ct + (piv_s - cs) * ratio
     far = turned & (np.linalg.norm(piv_s - cs, axis=1) > 0.5 * _size(rest))
+    if inside:  # the target piece is a part of the source piece: its pivot is carried
+        far = turned
     if far.any() and carry_to_target is not None:
         piv_t[far] = carry_to_target(piv_s[far])
     moved = turn_rows(pt[None] - piv_t[:, None], r) + (piv_t + tau)[:, None]

@@ -206,6 +206,9 @@ class Factor:
             solver = "superlu"
         self.solver = solver
         t0 = time.perf_counter()
+        if self.n == 0:  # nothing to solve (every unknown anchored: no shape moves the skin)
+            self.factor_seconds = 0.0
+            return
         if solver == "cholmod":
             import cholespy
 
@@ -222,6 +225,8 @@ class Factor:
     def solve(self, b: np.ndarray) -> np.ndarray:
         """b : (n,) or (n, k) float -> x of the same shape with ``M x = b``."""
         b = np.ascontiguousarray(b, dtype=np.float64)
+        if self.n == 0:
+            return np.zeros_like(b)
         if self.solver == "cholmod":
             x = np.zeros_like(b)
             self._chol.solve(b, x)

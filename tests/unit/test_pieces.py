@@ -389,3 +389,52 @@ def test_a_target_piece_standing_for_part_of_a_deforming_source_piece_moves_with
     assert part_share(piece, piece[::2]) > 0.95
     _, rule, _ = move_piece(piece, offs, piece[::2], 0.02, lambda p: p, part_below=0.8)
     assert rule == "rigid+residual"
+
+
+def test_a_mesh_per_tooth_moves_with_the_source_jaw_it_lies_in():
+    """The other way round: the source has one mesh per jaw (MakeHuman), the target one per
+    tooth (ICT). Each target tooth lies inside one source jaw and moves rigidly with it, about
+    the jaw's hinge carried over (several target pieces on one source piece)."""
+    from scipy.spatial.transform import Rotation
+
+    e, et = octa_sphere(1)
+    src, ss = assemble([grid(13)] + _jaw_rows(False, e, et), "src")
+    tgt, ts = assemble([grid(15, 14)] + _jaw_rows(True, e, et), "tgt")
+    hinge = np.array([0.0, -0.3, -1.2])
+    rot = Rotation.from_euler("x", 15.0, degrees=True).as_matrix()
+    offs = np.zeros((1, src.n_points, 3))
+    lower = np.arange(ss[2], src.n_points)
+    p = src.points[lower]
+    offs[0, lower] = (p - hinge) @ rot.T + hinge - p
+    out = transfer_shapes(src, tgt, markers(src, ss[1]), markers(tgt, ts[1]), offs,
+                          CorrespondenceConfig(), TransferConfig(sparse_tolerance=1e-7))
+    rules = {q["piece"]: q for q in out.pieces}
+    for k in range(1, 13):
+        tooth = rules[f"component@{ts[k]}"]
+        assert tooth["matched_by"] == "inside" and tooth["rule"] == "rigid"
+        assert tooth["source_piece"] == f"component@{ss[1] if k <= 6 else ss[2]}"
+    upper = np.arange(ts[1], ts[7])
+    assert np.abs(out.target_offsets[0, upper]).max() == 0.0
+    low = np.arange(ts[7], tgt.n_points)
+    q = tgt.points[low]
+    r, _, res = kabsch(q, q + out.target_offsets[0, low])
+    np.testing.assert_allclose(r, rot.T, atol=1e-9)  # the jaw's turn, as one body
+    assert res < 1e-9
+    want = (q - hinge) @ rot.T + hinge - q  # about the hinge carried by the fit
+    assert np.abs(out.target_offsets[0, low] - want).max() < 0.06 * np.abs(want).max()
+
+
+def test_shapes_that_never_move_the_skin_transfer():
+    """A source whose shapes move only its pieces (the jaw, not the skin): every target skin
+    vertex is held still, nothing is left to solve, and the skin gets exact zeros (the solver
+    used to fail on the empty system)."""
+    e, et = octa_sphere(1)
+    src, ss = assemble([grid(13)] + _jaw_rows(True, e, et), "src")
+    tgt, ts = assemble([grid(15, 14)] + _jaw_rows(False, e, et), "tgt")
+    offs = np.zeros((1, src.n_points, 3))
+    offs[0, ss[7]:, 1] = -0.05  # the lower teeth drop
+    out = transfer_shapes(src, tgt, markers(src, ss[1]), markers(tgt, ts[1]), offs,
+                          CorrespondenceConfig(), TransferConfig(sparse_tolerance=1e-7))
+    assert np.abs(out.target_offsets[0, : ts[1]]).max() == 0.0
+    np.testing.assert_allclose(out.target_offsets[0, ts[2]:], [[0.0, -0.05, 0.0]] * (
+        tgt.n_points - ts[2]), atol=1e-12)
