@@ -27,10 +27,11 @@ Rules
   every shape, are chained into groups (:func:`comoving_groups`); a group none of whose
   members is matched is one more candidate, by the same position, size and name rules on the
   union (``matched_by: group``), and moves the target piece by the union's rigid motion.
-  **Inside a rigid source piece third**: a target piece still unmatched whose vertices lie
-  mostly (70 %) nearest to one rigid source piece (carried by the correspondence), within 5 %
-  of the face size, moves as part of it (``matched_by: inside``; a mesh per tooth on the
-  target, one per jaw on the source): its pivots are always carried.
+  **Inside a rigid source piece third**: a target piece still unmatched, at most half the size
+  of a rigid source piece, whose vertices lie nearest to it (40 % or more; at most 60 % nearest
+  to the source skin) within 5 % of the face size (the source carried by the correspondence),
+  moves as part of it (``matched_by: inside``; a mesh per tooth on the target, one per jaw on
+  the source): its pivots are always carried.
 * **rigid**: a matched piece moves, in each shape, by the source piece's best-fit rotation
   (Kabsch) about the source's pivot carried to the target (the point of the rotation axis
   nearest the source piece's centre: an eye's centre, placed at the same spot of the target
@@ -315,25 +316,56 @@ def _inside_rigid(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
                   target_pieces: Pieces, corr: Correspondence, left: list, rigid,
                   allowed) -> dict:
     """{target piece index: source piece index} for target pieces lying inside a rigid source
-    piece: of the rigid source pieces (``rigid`` (k,) bool; carried into the target by the
-    correspondence), 70 % of their vertices nearest to that one, within 5 % of the face size of
-    it (median). ``allowed(i, k)``: the name rule of :func:`match_pieces`."""
+    piece (``rigid`` (k,) bool): with the source skin and rigid pieces carried into the target
+    by the correspondence, at least 40 % of the target piece's vertices are nearest to that
+    piece and at most 60 % to the skin (a piece the source's skin holds, as lashes on a lid,
+    follows the skin), or at least 20 % and it touches (within 2 % of the face size) a target
+    piece found inside the same source piece; within 5 % of the face size of it (median), and
+    the target piece at most half its size (a part of it). ``allowed(i, k)``: the name rule of
+    :func:`match_pieces`."""
     so = source_pieces.others
     keep = [j for j in range(len(so)) if rigid[j]]
     if not keep or not left:
         return {}
     ids = np.concatenate([so[j] for j in keep])
-    label = np.concatenate([np.full(len(so[j]), j) for j in keep])
-    tree = cKDTree(carry(source.points[ids], source_pieces.skin.points, corr.deformed_source))
-    out = {}
+    pts = np.vstack([corr.deformed_source,
+                     carry(source.points[ids], source_pieces.skin.points, corr.deformed_source)])
+    label = np.concatenate([np.full(len(corr.deformed_source), -1)]
+                           + [np.full(len(so[j]), j) for j in keep])
+    tree = cKDTree(pts)
+    sizes = {j: _size(source.points[so[j]]) for j in keep}
+    out, held = {}, {}
     for i in left:
-        d, j = tree.query(target.points[target_pieces.others[i]])
+        q = target.points[target_pieces.others[i]]
+        d, j = tree.query(q)
         near = label[j]
-        vals, counts = np.unique(near, return_counts=True)
+        vals, counts = np.unique(near[near >= 0], return_counts=True)
+        if not len(vals):
+            continue
         k = int(vals[np.argmax(counts)])
-        if counts.max() >= 0.7 * len(near) and allowed(i, k) and \
-                float(np.median(d[near == k])) <= 0.05 * target.face_size:
-            out[i] = k
+        if counts.max() >= 0.2 * len(near) and allowed(i, k) and _size(q) <= 0.5 * sizes[k] \
+                and float(np.median(d[near == k])) <= 0.05 * target.face_size:
+            if counts.max() >= 0.4 * len(near) and (near < 0).mean() <= 0.6:
+                out[i] = k
+            else:
+                held[i] = k
+    # a piece the skin holds too (a front incisor behind the lips) that touches a piece found
+    # inside the same source piece (its neighbour tooth) is inside it as well
+    gap = 0.02 * target.face_size
+    trees = {}
+    changed = True
+    while changed and held:
+        changed = False
+        for i, k in list(held.items()):
+            for m in [m for m, km in out.items() if km == k]:
+                if m not in trees:
+                    trees[m] = cKDTree(target.points[target_pieces.others[m]])
+                d = trees[m].query(target.points[target_pieces.others[i]], k=1,
+                                   distance_upper_bound=gap)[0]
+                if np.isfinite(d).any():
+                    out[i] = held.pop(i)
+                    changed = True
+                    break
     return out
 
 
