@@ -349,6 +349,12 @@ class TransferConfig:
     piece_group_tolerance : float
         ... when their union's best-fit rigid residual stays within this fraction of its size
         in every shape (0.005; facedt_usd/transfer/pieces.py, "Co-moving groups").
+    skin_hair_names : str
+        Comma-separated name parts (case-insensitive) of pieces that grow on the skin: a
+        piece whose prim name holds one (``EyeLashes``, ``Brow_L``, ``Beard``) and has no
+        namesake on the source follows the skin (its lid, its brow) instead of being matched
+        to a source piece by position ("lash,brow,beard,moustache,mustache,hair,fur";
+        empty = none).
     piece_part_share : float
         A target piece matched to a deforming source piece of which less than this share lies
         near it (within a tenth of its size) stands for a part of it (a tongue for a
@@ -472,6 +478,7 @@ class TransferConfig:
     piece_group_gap: float = 0.02
     piece_group_tolerance: float = 0.005
     piece_part_share: float = 0.8
+    skin_hair_names: str = "lash,brow,beard,moustache,mustache,hair,fur"
     weld_tolerance: float = 1e-6
     contact_weight: float = 10.0
     contact_pairs: int = 16

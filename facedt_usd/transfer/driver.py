@@ -254,7 +254,9 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
         return rigid_pieces(source.points, sp_.others, offs, tcfg.rigid_tolerance)
 
     match, how = match_pieces(source, sp_, target, tp_, corr, source_labels, target_labels,
-                              exclude=worn, groups=groups, rigid=rigid)
+                              exclude=worn, groups=groups, rigid=rigid,
+                              hair=tuple(h.strip().lower() for h in
+                                         tcfg.skin_hair_names.split(",") if h.strip()))
 
     def to_target(p):
         return carry(p, sp_.skin.points, corr.deformed_source)

@@ -20,6 +20,8 @@ Rules
   both sides is paired only with its namesakes, whatever the distance and size; the position
   rule still decides among several pieces of one name (a Teeth prim holding both jaws). The
   report says ``matched_by: name | position`` per piece.
+  **Hair first out**: a piece whose name holds one of ``skin_hair_names`` (lashes, brows,
+  beards...) and has no namesake on the source is matched to nothing and follows the skin.
   **Co-moving groups second**: a target piece left unmatched may stand for several source
   pieces that move as one rigid body (one mesh per jaw on the target, a mesh per tooth on the
   source, as ICT has). Source pieces within ``piece_group_gap`` × the face size of each other,
@@ -372,7 +374,8 @@ def _inside_rigid(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
 def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
                  target_pieces: Pieces, corr: Correspondence, source_labels=None,
                  target_labels=None, exclude=None,
-                 groups=None, rigid=None) -> tuple[list[tuple[int, ...]], list[str]]:
+                 groups=None, rigid=None,
+                 hair=()) -> tuple[list[tuple[int, ...]], list[str]]:
     """Source pieces matched to every target piece.
 
     source_labels, target_labels : optional (n,) per-vertex names (the prim a vertex came from
@@ -388,9 +391,12 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     a target piece still unmatched that lies inside a rigid source piece (a tooth of the
     target in the source's one mesh per jaw, an eye's second layer; :func:`_inside_rigid`)
     moves as part of it (``"inside"``; several target pieces may lie in one source piece).
+    ``hair``: name parts of pieces that grow on the skin (``TransferConfig.skin_hair_names``):
+    a target piece whose name holds one and has no namesake on the source is matched to
+    nothing (``how`` ``"hair"``: it follows the skin, as lashes their lid).
     Returns (matches, how): ``matches[i]`` the indices into ``source_pieces.others`` moving
     target piece i (``()`` unmatched, one piece, or a group's members), ``how[i]``
-    ``"name"``, ``"position"``, ``"group"``, ``"inside"`` or ``""`` (unmatched).
+    ``"name"``, ``"position"``, ``"group"``, ``"inside"``, ``"hair"`` or ``""`` (unmatched).
     """
     so, to = source_pieces.others, target_pieces.others
     sn, tn = _piece_names(source_pieces, source_labels), _piece_names(target_pieces,
@@ -405,9 +411,18 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     fs = target.face_size
     ex_s = np.zeros(len(so), dtype=bool) if exclude is None else np.asarray(exclude[0], bool)
     ex_t = np.zeros(len(to), dtype=bool) if exclude is None else np.asarray(exclude[1], bool)
+    names_s = {n for n in sn if n is not None}
+    # a prim of its own: a piece of the skin's own mesh ("HairyHead") is not told by its name
+    skin_names = set() if target_labels is None else {
+        str(x).strip().lower() for x in np.asarray(target_labels, dtype=object)[
+            target_pieces.skin_vertices] if x is not None}
+    grows = np.array([n is not None and n not in names_s and n not in skin_names
+                      and any(h in n for h in hair) for n in tn], dtype=bool)
+    ex_t = ex_t | grows
     first, named = _assign(tc, tsz, tn, sc, ss, sn, fs, ex_t, ex_s)
     out = [(int(j),) if j >= 0 else () for j in first]
-    how = [("name" if named[i] else "position") if j >= 0 else "" for i, j in enumerate(first)]
+    how = [("name" if named[i] else "position") if j >= 0 else ("hair" if grows[i] else "")
+           for i, j in enumerate(first)]
     used = np.zeros(len(so), dtype=bool)
     used[first[first >= 0]] = True
     left = [i for i in range(len(to)) if first[i] < 0 and not ex_t[i]]

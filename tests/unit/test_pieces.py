@@ -438,3 +438,29 @@ def test_shapes_that_never_move_the_skin_transfer():
     assert np.abs(out.target_offsets[0, : ts[1]]).max() == 0.0
     np.testing.assert_allclose(out.target_offsets[0, ts[2]:], [[0.0, -0.05, 0.0]] * (
         tgt.n_points - ts[2]), atol=1e-12)
+
+
+def test_a_lash_mesh_follows_its_lid_rather_than_a_piece_near_it():
+    """A separate eyelash mesh (named so) lies where a source piece lies (ICT's lacrimal strip,
+    or its eyeball): matched by position it stood still while the lid closed over it; it grows
+    on the skin, so it follows the skin (``matched_by: hair``) unless the source has a
+    namesake or the name parts are turned off."""
+    src, ss = face((13,), 2, name="src")
+    tgt, ts = face((13,), 1, name="tgt")
+    offs = source_shapes(src, ss)
+    t_lab = np.full(tgt.n_points, None, dtype=object)
+    t_lab[ts[1]:ts[2]] = "EyeLashes_L"  # where the source's eye is
+    sm, tm = markers(src, ss[1]), markers(tgt, ts[1])
+    out = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(),
+                          TransferConfig(sparse_tolerance=1e-7), target_labels=t_lab)
+    lash = {q["piece"]: q for q in out.pieces}[f"component@{ts[1]}"]
+    assert lash["matched_by"] == "hair" and lash["rule"] == "follow_skin"
+    off = TransferConfig(sparse_tolerance=1e-7, skin_hair_names="")
+    out = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(), off, target_labels=t_lab)
+    lash = {q["piece"]: q for q in out.pieces}[f"component@{ts[1]}"]
+    assert lash["matched_by"] == "position" and lash["source_piece"] == f"component@{ss[1]}"
+    # a piece of the skin's own prim is not told by the prim's name
+    same = np.full(tgt.n_points, "HairyHead", dtype=object)
+    out = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(),
+                          TransferConfig(sparse_tolerance=1e-7), target_labels=same)
+    assert {q["piece"]: q for q in out.pieces}[f"component@{ts[1]}"]["matched_by"] == "position"
