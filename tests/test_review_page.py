@@ -167,3 +167,21 @@ def test_page_shows_the_seal_pairs_of_a_target():
     assert ("seal jawOpen + mouthClose (rest): lips 0.00 mm from rest, crossing 0.00 mm "
             "(source -0.95 mm, 1.13 mm), ok") in html
     assert "seal a + b (-): lips - from rest, crossing - (source -, -), warning" in html
+
+
+def test_page_says_how_each_piece_moves():
+    pieces = [{"piece": "skin", "prim": "/T", "rule": "transfer", "matched_by": None},
+              {"piece": "component@0", "prim": "/T/TeethUpper", "rule": "rigid",
+               "matched_by": "group", "source_group": ["component@1"] * 16},
+              {"piece": "component@9", "prim": "/T/Lashes", "rule": "follow_skin",
+               "matched_by": "hair"},
+              {"piece": "component@20", "prim": "/T/Head", "rule": "rigid",
+               "matched_by": "inside"},
+              {"piece": "component@40", "prim": "/T/Head", "rule": "rigid",
+               "matched_by": "inside"}]
+    report = {"command": "process", "inputs": {"stage": "s.usda", "targets": ["/T"]},
+              "exit_code": 0, "faces": {}, "findings": [],
+              "targets": {"/T": {"source": "/S", "shapes": {}, "pieces": pieces}}}
+    html = render_page(page_data(report, {}))
+    assert ("pieces skin: transfer, TeethUpper: rigid (group of 16), Lashes: follow_skin "
+            "(hair), Head: rigid (inside) \u00d72") in html

@@ -93,6 +93,25 @@ def _seal_text(seal: dict) -> str:
             f"{seal.get('status', '-')}")
 
 
+def _pieces_text(pieces: list) -> str:
+    """One line for how a target's pieces move (``targets[t]["pieces"]``): per prim and rule,
+    with how each was matched (``rigid (group of 16)``, ``follow_skin (hair)``) and a count
+    where one prim holds several alike."""
+    seen: dict = {}
+    for p in pieces or []:
+        group = p.get("source_group") or []
+        leaf = "skin" if p.get("piece") == "skin" else str(p.get("prim") or "?").rsplit("/", 1)[-1]
+        key = (leaf, p.get("rule"), p.get("matched_by"), len(group))
+        seen[key] = seen.get(key, 0) + 1
+    out = []
+    for (prim, rule, how, group), n in seen.items():
+        text = f"{prim}: {rule}"
+        if how:
+            text += f" ({how}{f' of {group}' if group else ''})"
+        out.append(text + (f" \u00d7{n}" if n > 1 else ""))
+    return ", ".join(out)
+
+
 def page_data(report: dict, shape_images: dict, failed: dict | None = None,
               folder=None) -> dict:
     """The page's data (see :func:`facedt_usd.review.page.render_page`) from a report dict;
@@ -143,6 +162,8 @@ def page_data(report: dict, shape_images: dict, failed: dict | None = None,
                                          f"{status.count('ok')} ok"))
         for seal in t.get("seals") or []:
             facts.append(("seal", _seal_text(seal)))
+        if t.get("pieces"):
+            facts.append(("pieces", _pieces_text(t["pieces"])))
         targets.append({"prim": prim, "facts": facts, "shapes": shapes})
     return {"title": f"facedt-usd review: {Path(str(inputs.get('stage') or '')).name}",
             "run": run, "error": err_text, "faces": faces,
