@@ -604,6 +604,18 @@ def _contacts(ch, rest, offs):
 # --------------------------------------------------------------------------- scoring
 
 
+def _dense_offsets(bs, n):
+    """(n, 3) offsets of a UsdSkel.BlendShape (sparse point indices filled in)."""
+    full = np.zeros((n, 3))
+    idx = bs.GetPointIndicesAttr().Get()
+    o = np.array(bs.GetOffsetsAttr().Get(), np.float64)
+    if idx is not None and len(idx):
+        full[np.array(idx)] = o
+    else:
+        full[:] = o
+    return full
+
+
 def crossings(folder, run):
     """Deepest crossing (mm) at the rig's pairs in eyeBlink_L/_R and jawOpen + mouthClose, and
     the worst self-check of the report."""
@@ -615,18 +627,8 @@ def crossings(folder, run):
     st = Usd.Stage.Open(sorted(glob.glob(os.path.join(run, "*.facedt.usda")))[0])
     skin = st.GetPrimAtPath("/Shot/Target/Skin")
     p = np.array(UsdGeom.Mesh(skin).GetPointsAttr().Get(), np.float64)
-    ours = {}
-    for c in skin.GetChildren():
-        if c.IsA(UsdSkel.BlendShape):
-            bs = UsdSkel.BlendShape(c)
-            full = np.zeros_like(p)
-            idx = bs.GetPointIndicesAttr().Get()
-            o = np.array(bs.GetOffsetsAttr().Get(), np.float64)
-            if idx is not None and len(idx):
-                full[np.array(idx)] = o
-            else:
-                full[:] = o
-            ours[c.GetName()] = full
+    ours = {c.GetName(): _dense_offsets(UsdSkel.BlendShape(c), len(p))
+            for c in skin.GetChildren() if c.IsA(UsdSkel.BlendShape)}
 
     def depth(off, pairs):
         pr = np.array(pairs)
@@ -688,17 +690,9 @@ def teeth(folder, run):
     for w, k in find.items():
         prim = st.GetPrimAtPath(f"/Shot/Target/{names[k]}")
         rest = np.array(UsdGeom.Mesh(prim).GetPointsAttr().Get(), np.float64)
-        ours = {}
-        for t in UsdSkel.BindingAPI(prim).GetBlendShapeTargetsRel().GetTargets():
-            bs = UsdSkel.BlendShape(st.GetPrimAtPath(t))
-            full = np.zeros_like(rest)
-            idx = bs.GetPointIndicesAttr().Get()
-            o = np.array(bs.GetOffsetsAttr().Get(), np.float64)
-            if idx is not None and len(idx):
-                full[np.array(idx)] = o
-            else:
-                full[:] = o
-            ours[t.name.lower()] = full
+        ours = {t.name.lower(): _dense_offsets(UsdSkel.BlendShape(st.GetPrimAtPath(t)),
+                                               len(rest))
+                for t in UsdSkel.BindingAPI(prim).GetBlendShapeTargetsRel().GetTargets()}
         if w == "tongue":  # jawOpen: how far it turns (the rig's tongue turns with its jaw)
             a, b = start[k], start[k + 1]
             rig = [i for i, n in enumerate(z["names"]) if str(n).lower() == "jawopen"]

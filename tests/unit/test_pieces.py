@@ -306,23 +306,31 @@ def _jaw_rows(per_tooth, e, et):
             (e * [0.3, 0.05, 0.05] + [0.0, -0.6, -0.25], et)]
 
 
+JAW_HINGE = np.array([0.0, -0.3, -1.2])
+
+
+def _jaw_pair(source_per_tooth, n_shapes):
+    """(src, ss, tgt, ts, rotation, offsets (n_shapes, n, 3)): the grid faces with their tooth
+    rows, the source's lower row (its last pieces) turning 15° about JAW_HINGE in shape 0."""
+    from scipy.spatial.transform import Rotation
+
+    e, et = octa_sphere(1)
+    src, ss = assemble([grid(13)] + _jaw_rows(source_per_tooth, e, et), "src")
+    tgt, ts = assemble([grid(15, 14)] + _jaw_rows(not source_per_tooth, e, et), "tgt")
+    rot = Rotation.from_euler("x", 15.0, degrees=True).as_matrix()
+    offs = np.zeros((n_shapes, src.n_points, 3))
+    lower = np.arange(ss[7] if source_per_tooth else ss[2], src.n_points)
+    p = src.points[lower]
+    offs[0, lower] = (p - JAW_HINGE) @ rot.T + JAW_HINGE - p
+    return src, ss, tgt, ts, rot, offs
+
+
 def test_one_piece_per_jaw_moves_with_the_source_teeth_that_move_as_one():
     """The source has a mesh per tooth (ICT), the target one per jaw (MakeHuman): each target
     jaw is matched to the source teeth that move as one rigid body (upper: still, lower:
     turning about a hinge behind them) and moves rigidly with them, instead of following
     the skin."""
-    from scipy.spatial.transform import Rotation
-
-    e, et = octa_sphere(1)
-    g = grid(13)
-    src, ss = assemble([g] + _jaw_rows(True, e, et), "src")
-    tgt, ts = assemble([grid(15, 14)] + _jaw_rows(False, e, et), "tgt")
-    hinge = np.array([0.0, -0.3, -1.2])
-    rot = Rotation.from_euler("x", 15.0, degrees=True).as_matrix()
-    offs = np.zeros((2, src.n_points, 3))
-    lower = np.arange(ss[7], src.n_points)
-    p = src.points[lower]
-    offs[0, lower] = (p - hinge) @ rot.T + hinge - p  # the jaw turns
+    src, ss, tgt, ts, rot, offs = _jaw_pair(True, 2)  # the jaw turns in shape 0
     skin = src.points[: ss[1]]  # and the skin above it bulges in the other shape
     offs[1, : ss[1], 2] = 0.05 * np.exp(-4 * (skin[:, 0] ** 2 + skin[:, 1] ** 2))
     sm, tm = markers(src, ss[1]), markers(tgt, ts[1])
@@ -395,17 +403,8 @@ def test_a_mesh_per_tooth_moves_with_the_source_jaw_it_lies_in():
     """The other way round: the source has one mesh per jaw (MakeHuman), the target one per
     tooth (ICT). Each target tooth lies inside one source jaw and moves rigidly with it, about
     the jaw's hinge carried over (several target pieces on one source piece)."""
-    from scipy.spatial.transform import Rotation
-
-    e, et = octa_sphere(1)
-    src, ss = assemble([grid(13)] + _jaw_rows(False, e, et), "src")
-    tgt, ts = assemble([grid(15, 14)] + _jaw_rows(True, e, et), "tgt")
-    hinge = np.array([0.0, -0.3, -1.2])
-    rot = Rotation.from_euler("x", 15.0, degrees=True).as_matrix()
-    offs = np.zeros((1, src.n_points, 3))
-    lower = np.arange(ss[2], src.n_points)
-    p = src.points[lower]
-    offs[0, lower] = (p - hinge) @ rot.T + hinge - p
+    src, ss, tgt, ts, rot, offs = _jaw_pair(False, 1)
+    hinge = JAW_HINGE
     out = transfer_shapes(src, tgt, markers(src, ss[1]), markers(tgt, ts[1]), offs,
                           CorrespondenceConfig(), TransferConfig(sparse_tolerance=1e-7))
     rules = {q["piece"]: q for q in out.pieces}
