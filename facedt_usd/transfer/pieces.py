@@ -34,6 +34,9 @@ Rules
   to the source skin) within 5 % of the face size (the source carried by the correspondence),
   moves as part of it (``matched_by: inside``; a mesh per tooth on the target, one per jaw on
   the source): its pivots are always carried.
+  **Layers last**: a target piece still unmatched whose centre and size are those of a piece
+  matched by name or position (within 10 % of the size, 1.5×; an eye's cornea round its
+  eyeball, where the source has one piece) takes that match (``matched_by: layer``).
 * **rigid**: a matched piece moves, in each shape, by the source piece's best-fit rotation
   (Kabsch) about the source's pivot carried to the target (the point of the rotation axis
   nearest the source piece's centre: an eye's centre, placed at the same spot of the target
@@ -396,7 +399,9 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     nothing (``how`` ``"hair"``: it follows the skin, as lashes their lid).
     Returns (matches, how): ``matches[i]`` the indices into ``source_pieces.others`` moving
     target piece i (``()`` unmatched, one piece, or a group's members), ``how[i]``
-    ``"name"``, ``"position"``, ``"group"``, ``"inside"``, ``"hair"`` or ``""`` (unmatched).
+    ``"name"``, ``"position"``, ``"group"``, ``"inside"``, ``"layer"`` (a target piece
+    still unmatched sharing the centre and size of a piece matched by name or position, within
+    10 % and 1.5×, takes that piece's match: an eye's second layer), ``"hair"`` or ``""``.
     """
     so, to = source_pieces.others, target_pieces.others
     sn, tn = _piece_names(source_pieces, source_labels), _piece_names(target_pieces,
@@ -443,6 +448,15 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
         for i, k in _inside_rigid(source, source_pieces, target, target_pieces, corr, left,
                                   flags, allowed).items():
             out[i], how[i] = (k,), "inside"
+    # a layer of a matched piece (an eye's cornea round its eyeball: one centre, one size)
+    # moves with it when the source has one piece where the target has two
+    for i in [i for i in left if not out[i]]:
+        for m in range(len(to)):
+            if out[m] and how[m] in ("name", "position") and tn[m] == tn[i] and \
+                    np.linalg.norm(tc[i] - tc[m]) <= 0.1 * max(tsz[i], tsz[m]) and \
+                    abs(np.log(max(tsz[i], 1e-12) / max(tsz[m], 1e-12))) <= np.log(1.5):
+                out[i], how[i] = out[m], "layer"
+                break
     return out, how
 
 

@@ -463,3 +463,25 @@ def test_a_lash_mesh_follows_its_lid_rather_than_a_piece_near_it():
     out = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(),
                           TransferConfig(sparse_tolerance=1e-7), target_labels=same)
     assert {q["piece"]: q for q in out.pieces}[f"component@{ts[1]}"]["matched_by"] == "position"
+
+
+def test_an_eyes_second_layer_turns_with_the_eye():
+    """The target's eye has two layers (an eyeball and a cornea round it: one centre, nearly
+    one size), the source one: the one-to-one match gives the source eye to one layer, and
+    the other layer takes the same match instead of following the lids."""
+    src, ss = face((13,), 2, name="src")
+    e, et = octa_sphere(1)
+    g = grid(13)
+    tgt, ts = assemble([g, (0.15 * e + EYE, et), (0.1 * e + TOOTH, et),
+                        (0.16 * e + EYE, et)], "tgt")
+    offs = source_shapes(src, ss)
+    out = transfer_shapes(src, tgt, markers(src, ss[1]), markers(tgt, ts[1]), offs,
+                          CorrespondenceConfig(), TransferConfig(sparse_tolerance=1e-7))
+    rules = {q["piece"]: q for q in out.pieces}
+    eye, cornea = rules[f"component@{ts[1]}"], rules[f"component@{ts[3]}"]
+    assert eye["source_piece"] == cornea["source_piece"] == f"component@{ss[1]}"
+    assert cornea["matched_by"] == "layer" and cornea["rule"] == "rigid"
+    ids = np.arange(ts[3], tgt.n_points)
+    r, t, res = kabsch(tgt.points[ids], tgt.points[ids] + out.target_offsets[0, ids])
+    np.testing.assert_allclose(r, rot_y(20), atol=1e-9)  # the eye's turn, about its centre
+    assert np.linalg.norm(t) < 1e-9 and res < 1e-9
