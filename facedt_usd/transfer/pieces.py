@@ -723,8 +723,11 @@ def move_part(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest: 
     not follow it, the upper gums in jawOpen, are left out of the fit) turns the target piece
     about the part's pivot carried over, plus the residual of the nearest point that follows.
     """
-    nearest = cKDTree(placed).query(target_rest)[1]
+    tree = cKDTree(placed)
+    nearest = tree.query(target_rest)[1]
     part = np.unique(nearest)
+    if len(part) < 4:  # a tiny target piece: its 4 nearest each, enough for a fit
+        part = np.unique(tree.query(target_rest, k=min(4, len(placed)))[1])
     rest, pl = source_rest[part], placed[part]
     local = np.searchsorted(part, nearest)
     out = np.empty((len(source_offsets), len(target_rest), 3))

@@ -485,3 +485,17 @@ def test_an_eyes_second_layer_turns_with_the_eye():
     r, t, res = kabsch(tgt.points[ids], tgt.points[ids] + out.target_offsets[0, ids])
     np.testing.assert_allclose(r, rot_y(20), atol=1e-9)  # the eye's turn, about its centre
     assert np.linalg.norm(t) < 1e-9 and res < 1e-9
+
+
+def test_a_tiny_part_still_gets_a_rigid_fit():
+    """A two-vertex target piece standing for part of a deforming source piece: its part is
+    widened to enough source points for a fit, and it moves with them."""
+    from facedt_usd.transfer.pieces import move_part
+
+    rng = np.random.default_rng(3)
+    piece = rng.uniform(-1, 1, size=(300, 3))
+    offs = np.zeros((1, 300, 3))
+    offs[0, piece[:, 1] < 0] = [0.0, -0.1, 0.0]  # the lower half drops, the upper stays
+    target = np.array([[0.0, -0.6, 0.0], [0.05, -0.6, 0.0]])
+    got = move_part(piece, offs, target, piece, lambda p: p)
+    np.testing.assert_allclose(got[0], [[0.0, -0.1, 0.0]] * 2, atol=1e-9)
