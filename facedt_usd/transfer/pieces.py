@@ -696,7 +696,8 @@ def part_share(placed: np.ndarray, target_rest: np.ndarray, target_triangles=Non
 def _trimmed_fit(rest: np.ndarray, moved: np.ndarray, rounds: int = 3):
     """Kabsch of ``rest`` (q, 3) onto ``moved`` (q, 3) on the points that follow its dominant
     rigid motion: refitted ``rounds`` times on the points within 3 × the median distance of
-    the last fit. Returns (R, t, inlier mask (q,))."""
+    the last fit. Returns (R (3, 3), t (3,), inliers (q,) bool), in :func:`kabsch`'s form about
+    the centre of all of ``rest``: ``moved ≈ (rest - c) @ R + c + t`` on the inliers."""
     keep = np.ones(len(rest), dtype=bool)
     for _ in range(rounds):
         r, t, _ = kabsch(rest[keep], moved[keep])
