@@ -24,6 +24,9 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
   (lids) and jawOpen + mouthClose (lips);
 * ``mh-cutN`` / ``ict-cutN``: the scan cut wherever its depth jumps by 2.5 pixels (cracks along
   the nose, the lids and the lips, ragged sides, as scanners leave them), turned N degrees;
+* ``mh-lashes``: MakeHuman with an eyelash strip on each upper lid, a prim each
+  (:func:`lashes_variant`; the column "lashes / lid": how far they move in the blink against
+  the lid, 1 = with it);
 * ``mh-glasses`` / ``mh-rims``: MakeHuman wearing glasses (:func:`glasses_variant`: closed
   lenses in rims, or the rims alone, a prim of their own touching nothing of the face).
 
@@ -354,6 +357,67 @@ def glasses_variant(folder, lenses=True):
     for f in ("shapes.npz", "contacts.json"):
         shutil.copy(MH / f, os.path.join(folder, f))
     return folder
+
+
+def lashes_variant(folder, gap_mm=0.3):
+    """MakeHuman with an eyelash strip on each upper lid: a prim of its own per eye
+    (``EyeLeftLashes`` / ``EyeRightLashes``), rooted ``gap_mm`` in front of the rig's upper lid
+    pair vertices and reaching 2 mm up and 2.5 mm forward; its rig and pairs its own (the
+    strips are not in the rig: :func:`lashes` measures how they follow the lids)."""
+    import shutil
+
+    from pxr import Usd, UsdGeom, Vt
+
+    os.makedirs(folder, exist_ok=True)
+    Usd.Stage.Open(str(MH / "neutral.usda")).Flatten().Export(os.path.join(folder, "neutral.usda"))
+    stage = Usd.Stage.Open(os.path.join(folder, "neutral.usda"))
+    skin = np.array(UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Skin")).GetPointsAttr().Get(),
+                    np.float64)
+    con = json.load(open(MH / "contacts.json"))
+    mm = 1e-3 / float(UsdGeom.GetStageMetersPerUnit(stage))  # stage units per millimetre
+    for side, name in (("eye_left", "EyeLeftLashes"), ("eye_right", "EyeRightLashes")):
+        up = skin[np.array(con[side]["pairs_upper_lower"])[:, 0]]
+        root = up[np.argsort(up[:, 0])] + [0.0, 0.0, gap_mm * mm]
+        tip = root + [0.0, 2.0 * mm, 2.5 * mm]
+        n = len(root)
+        mesh = UsdGeom.Mesh.Define(stage, f"/Face/{name}")
+        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.vstack([root, tip]).astype(np.float32)))
+        mesh.CreateFaceVertexCountsAttr([4] * (n - 1))
+        mesh.CreateFaceVertexIndicesAttr([int(k) for i in range(n - 1)
+                                          for k in (i, i + 1, n + i + 1, n + i)])
+    stage.GetRootLayer().Save()
+    for f in ("shapes.npz", "contacts.json"):
+        shutil.copy(MH / f, os.path.join(folder, f))
+    return folder
+
+
+def lashes(folder, run):
+    """How far the lash strips (:func:`lashes_variant`) move in our eyeBlink_L / _R against
+    the rig's upper lid pair vertices in ours (1 = with the lid, 0 = still); empty without
+    them."""
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    st = Usd.Stage.Open(sorted(glob.glob(os.path.join(run, "*.facedt.usda")))[0])
+    con = json.load(open(os.path.join(folder, "contacts.json")))
+    out = []
+    for side, prim, shape in (("eye_left", "EyeLeftLashes", "eyeBlink_L"),
+                              ("eye_right", "EyeRightLashes", "eyeBlink_R")):
+        moved = {}
+        for piece in ("Skin", prim):
+            p = st.GetPrimAtPath(f"/Shot/Target/{piece}")
+            if not p:
+                return {}
+            n = len(UsdGeom.Mesh(p).GetPointsAttr().Get())
+            api = UsdSkel.BindingAPI(p)
+            moved[piece] = np.zeros((n, 3))
+            for name, t in zip(api.GetBlendShapesAttr().Get() or [],
+                               api.GetBlendShapeTargetsRel().GetTargets()):
+                if str(name) == shape:
+                    moved[piece] = _dense_offsets(UsdSkel.BlendShape(st.GetPrimAtPath(t)), n)
+        up = np.array(con[side]["pairs_upper_lower"])[:, 0]
+        lid = float(np.linalg.norm(moved["Skin"][up], axis=1).mean())
+        out.append(float(np.linalg.norm(moved[prim], axis=1).mean()) / max(lid, 1e-12))
+    return {"lashes_follow": " / ".join(f"{v:.2f}" for v in out)}
 
 
 def _skin_topology(ch):
@@ -731,6 +795,7 @@ def score(folder, out, facedt=FACEDT):
         return {"error": (r.stderr or r.stdout).strip()[-200:]}
     figs.update(crossings(folder, os.path.join(out, "run")))
     figs.update(teeth(folder, os.path.join(out, "run")))
+    figs.update(lashes(folder, os.path.join(out, "run")))
     return figs
 
 
@@ -740,7 +805,7 @@ COLUMNS = [("eye_left_closure", "blink L"), ("eye_right_closure", "blink R"),
            ("rig_cross_blink_mm", "rig's cross blink"), ("cross_lips_mm", "cross jO+mC"),
            ("warned_shapes", "warned"), ("upper_teeth_mm", "upper teeth mm"),
            ("teeth_bend_mm", "teeth bend mm"), ("jaw_travel", "jawOpen teeth mm (rig)"),
-           ("tongue_turn", "jawOpen tongue deg (rig)"),
+           ("tongue_turn", "jawOpen tongue deg (rig)"), ("lashes_follow", "lashes / lid L / R"),
            ("seal", "seal pair (report)"), ("contacts_s", "contacts s"), ("seal_s", "seal s"),
            ("transfer_s", "transfer s")]
 
@@ -784,7 +849,8 @@ def timing():
 def main():
     ap = argparse.ArgumentParser()
     cases = ["makehuman"] + [f"mh-{k}" for k in WARPS] + [f"ict-{k}" for k in WARPS] + \
-        ["mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3", "mh-glasses", "mh-rims"]
+        ["mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3", "mh-glasses", "mh-rims",
+         "mh-lashes"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")
@@ -821,6 +887,8 @@ def main():
             elif warp.startswith("cut"):  # cut0, cut10, cut25: cracked scans, turned
                 folder = scan_variant(chars[base], os.path.join(out, case, "char"),
                                       turn=float(warp[3:] or 0), jump=2.5)
+            elif warp == "lashes" and base == "mh":
+                folder = lashes_variant(os.path.join(out, case, "char"))
             elif warp in ("glasses", "rims") and base == "mh":
                 folder = glasses_variant(os.path.join(out, case, "char"), warp == "glasses")
             elif warp.startswith("dense") and base == "mh":
