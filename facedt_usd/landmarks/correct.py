@@ -56,6 +56,7 @@ alone, with a reason, when it has fewer than 3 points, no candidate loop, or onl
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field
 
@@ -216,6 +217,17 @@ def _local_facing(points, triangles, n) -> np.ndarray:
     return out
 
 
+def _closed_pieces(mesh, holes: np.ndarray, skin: np.ndarray) -> np.ndarray:
+    """(pieces,) bool: the pieces outside the ``skin`` (n,) bool vertices with no edge among
+    ``holes`` (e, 2) boundary edges: closed parts (an eyeball, a ball nose)."""
+    n_pieces = int(mesh.components.max()) + 1
+    open_piece = np.zeros(n_pieces, dtype=bool)
+    open_piece[mesh.components[holes[:, 0]]] = True
+    skin_piece = np.zeros(n_pieces, dtype=bool)
+    skin_piece[mesh.components[skin]] = True
+    return ~open_piece & ~skin_piece
+
+
 def _loop_candidates(mesh, points, visible, skin=None, closed_min_facing: float = 0.5,
                      near=None):
     """List of (loop ids, source) from true holes, then from the visible surface.
@@ -247,12 +259,7 @@ def _loop_candidates(mesh, points, visible, skin=None, closed_min_facing: float 
         if sk.shape != (mesh.n_points,):
             raise MeshError(f"skin must be ({mesh.n_points},) bool, got {sk.shape}",
                             prim=mesh.name)
-        n_pieces = int(mesh.components.max()) + 1
-        open_piece = np.zeros(n_pieces, dtype=bool)
-        open_piece[mesh.components[holes[:, 0]]] = True
-        skin_piece = np.zeros(n_pieces, dtype=bool)
-        skin_piece[mesh.components[sk]] = True
-        closed = ~open_piece & ~skin_piece
+        closed = _closed_pieces(mesh, holes, sk)
     if visible is not None:
         vis = np.asarray(visible, dtype=bool)
         if vis.shape != (mesh.n_points,):
@@ -302,7 +309,7 @@ def _contour_fit(loop_img: np.ndarray, contour: np.ndarray) -> float:
 
 
 def _choose(region, name, ids, mesh, points, cands, contour=None, to_image=None,
-            fit_weight: float = 2.0, skin_pieces=frozenset()):
+            fit_weight: float = 2.0, skin_pieces=frozenset(), closed_pieces=frozenset):
     """Best plausible loop for a region, or (None, reason).
 
     Without the detected ``contour`` ((k, 2) image points round the feature) the loop must lie
@@ -350,7 +357,7 @@ def _choose(region, name, ids, mesh, points, cands, contour=None, to_image=None,
     if not width > 0:
         return None, "left alone: its points collapse onto one vertex"
     best, why = _best_loop(cands, mesh, points, comp, centre, width, fit, fit_weight, low,
-                           flat, skin_pieces)
+                           flat, skin_pieces, closed_pieces)
     if best is not None:
         return best, None
     return None, "left alone: " + (why or "no boundary loop on its surface (closed lids "
@@ -376,23 +383,23 @@ def _inside(poly: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 def _best_loop(cands, mesh, points, comp_given, centre, width, fit=None,
-               fit_weight: float = 2.0, low=None, flat=None, skin_pieces=frozenset()):
+               fit_weight: float = 2.0, low=None, flat=None, skin_pieces=frozenset(),
+               closed_pieces=frozenset):
     """((loop, source) or None, why) on a piece of ``comp_given`` (set of piece ids), nearest the
     landmarks' centre and width; ``fit(loop) -> float`` (contour misfit / width), if given, is
     added to the score with weight ``fit_weight``; ``low(loop) -> float`` (the area the loop
     encloses in the image / the detected outline's), if given, refuses loops below
     ``_MIN_AREA``. With ``flat`` ((k, 3) points -> (k, 2) front view) and ``skin_pieces``
     none of which holds a landmark of the region (every point lifted onto an eyeball behind
-    the lids): when the best loop is the visible edge of a closed piece (an eyeball) lying
-    inside a plausible loop of the skin, it is that opening seen on what lies behind it,
-    sampled at the piece's vertices, and the skin's loop is taken instead (a skin loop is
-    taken only so then)."""
+    the lids): when the best loop is the visible edge of one of ``closed_pieces()`` (a
+    callable returning the closed pieces' ids) lying inside a plausible loop of the skin, it
+    is that opening seen on what lies behind it, sampled at the piece's vertices, and the
+    skin's loop is taken instead (a skin loop is taken only so then)."""
     best, best_score, why = None, np.inf, None
     kept = []
     # no landmark on the skin: its loops may stand for what is seen through them
     through = flat is not None and bool(skin_pieces) and not set(skin_pieces) & set(comp_given)
     comp = set(comp_given) | (set(skin_pieces) if through else set())
-    extra = set(skin_pieces) if through else set()
     tan_tilt = np.tan(np.radians(_MAX_TILT_DEG))
     for loop, source in cands:
         pieces = mesh.components[loop]
@@ -426,17 +433,14 @@ def _best_loop(cands, mesh, points, comp_given, centre, width, fit=None,
         if fit is not None:
             score += fit_weight * fit(loop)
         kept.append((score, loop, source, int(pieces[0])))
-    for score, loop, source, piece in kept:
-        if piece not in extra and score < best_score - 1e-12:
+    for score, loop, source, piece in kept:  # a skin loop only stands in (below) then
+        if not (through and piece in skin_pieces) and score < best_score - 1e-12:
             best, best_score = (loop, source), score
     if through and best is not None and best[1] == "visible":
         # an eyeball's edge won: the skin's loop round it (90 % of its points within the skin
         # loop grown by 10 % about its centre: a coarse polygon's chords cut off the edge of
         # what is seen through it) is the opening it was seen through
-        piece = int(mesh.components[best[0][0]])
-        open_pieces = set(np.unique(mesh.components[mesh.boundary_edges[:, 0]]).tolist()) \
-            if len(mesh.boundary_edges) else set()
-        if piece not in open_pieces and piece not in skin_pieces:
+        if int(mesh.components[best[0][0]]) in closed_pieces():
             seen = flat(points[best[0]])
             round_it = []
             for score, loop, source, on in kept:
@@ -577,15 +581,23 @@ def correct_eyes_mouth(mesh, points: np.ndarray, vertex_ids: np.ndarray,
         raise MeshError(f"near must be ({mesh.n_points},) bool, got {np.shape(near)}",
                         prim=mesh.name)
     cands = _loop_candidates(mesh, p, visible, skin, float(closed_min_facing), near)
-    skin_pieces = frozenset() if skin is None else frozenset(
-        int(c) for c in np.unique(mesh.components[np.asarray(skin, dtype=bool)]))
+    skin_pieces = frozenset()
+    closed_pieces = frozenset
+    if skin is not None:
+        sk = np.asarray(skin, dtype=bool)
+        skin_pieces = frozenset(np.unique(mesh.components[sk]).tolist())
+
+        @functools.cache
+        def closed_pieces():  # only when an eyeball's edge wins (a dense face's mesh-wide
+            return frozenset(np.flatnonzero(  # boundary is found only then)
+                _closed_pieces(mesh, mesh.boundary_edges, sk)).tolist())
     for name in regions:
         region = REGIONS[name]
         contour = None
         if detected is not None and to_image is not None:
             contour = np.asarray(detected, dtype=np.float64)[list(_CONTOURS[name])]
         best, why = _choose(region, name, ids, mesh, p, cands, contour, to_image,
-                            float(fit_weight), skin_pieces)
+                            float(fit_weight), skin_pieces, closed_pieces)
         if best is None:
             reasons[name] = why
             log.info("%s: %s %s", mesh.name, name, why)

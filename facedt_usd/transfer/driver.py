@@ -19,6 +19,7 @@ shape gets a self-check (closure of each eye and of the lips against the source'
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from dataclasses import dataclass
@@ -48,6 +49,7 @@ from facedt_usd.transfer.pieces import (
     match_pieces,
     move_piece,
     nearest_source_vertex,
+    piece_fits,
     piece_triangles,
     rigid_pieces,
     source_under,
@@ -245,13 +247,18 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
     the skin, or still (a worn piece: ``worn`` = (source, target) flags per piece); fills
     ``out`` (s, nt, 3) and returns the piece reports and the matches."""
     report = []
+
+    @functools.cache
+    def fits():  # every source piece's best fit, once, only when a rule needs it
+        return piece_fits(source.points, sp_.others, offs)
+
     def groups():
         return comoving_groups(source.points, sp_.others, offs,
                                tcfg.piece_group_gap * source.face_size,
-                               tcfg.piece_group_tolerance)
+                               tcfg.piece_group_tolerance, fits())
 
     def rigid():
-        return rigid_pieces(source.points, sp_.others, offs, tcfg.rigid_tolerance)
+        return rigid_pieces(source.points, sp_.others, offs, tcfg.rigid_tolerance, fits())
 
     match, how = match_pieces(source, sp_, target, tp_, corr, source_labels, target_labels,
                               exclude=worn, groups=groups, rigid=rigid,

@@ -82,7 +82,7 @@ __all__ = [
     "Pieces", "split_pieces", "match_pieces", "kabsch", "move_piece", "piece_triangles",
     "follow_skin", "static_anchors", "nearest_source_vertex", "source_under",
     "low_motion_guides", "carry", "pivots", "comoving_groups", "part_share", "move_part",
-    "rigid_pieces",
+    "rigid_pieces", "piece_fits",
 ]
 
 log = logging.getLogger(__name__)
@@ -218,8 +218,14 @@ def _piece_names(pieces: Pieces, labels):
     return out
 
 
+def piece_fits(points: np.ndarray, others: list, offsets: np.ndarray) -> list:
+    """:func:`kabsch` of every piece of ``others`` ((p_i,) vertex ids) through the shapes
+    ``offsets`` (s, n, 3): a list of (R (s, 3, 3), t (s, 3), residual (s,))."""
+    return [kabsch(points[o], points[o] + offsets[:, o]) for o in others]
+
+
 def comoving_groups(points: np.ndarray, others: list, offsets: np.ndarray, gap: float,
-                    tolerance: float) -> list[list[int]]:
+                    tolerance: float, fits=None) -> list[list[int]]:
     """Groups of pieces that move as one rigid body in every shape.
 
     points : (n, 3) rest positions, others : list of (p_i,) vertex ids (the pieces), offsets :
@@ -227,8 +233,9 @@ def comoving_groups(points: np.ndarray, others: list, offsets: np.ndarray, gap: 
     :func:`kabsch`, within ``tolerance`` × their size in every shape), some vertex of one lies
     within ``gap`` (absolute) of the other, and their rigid motions agree: at the corners of
     their joint bounding box the two motions differ by at most ``tolerance`` × its diagonal in
-    every shape. Groups are the linked chains of two pieces or more. Returns lists of indices
-    into ``others`` (each sorted, the groups by their first member).
+    every shape. Groups are the linked chains of two pieces or more. ``fits``: the pieces'
+    :func:`piece_fits`, when the caller has them. Returns lists of indices into ``others``
+    (each sorted, the groups by their first member).
     """
     if len(offsets) == 0 or len(others) < 2:
         return []
@@ -240,9 +247,8 @@ def comoving_groups(points: np.ndarray, others: list, offsets: np.ndarray, gap: 
             i = parent[i]
         return i
 
-    fits = [kabsch(points[o], points[o] + offsets[:, o]) for o in others]
-    rigid = [float(f[2].max()) <= tolerance * max(_size(points[o]), 1e-12)
-             for f, o in zip(fits, others)]
+    fits = piece_fits(points, others, offsets) if fits is None else fits
+    rigid = rigid_pieces(points, others, offsets, tolerance, fits)
     lo = np.array([points[o].min(0) for o in others])
     hi = np.array([points[o].max(0) for o in others])
     cen = np.array([points[o].mean(0) for o in others])
@@ -308,13 +314,15 @@ def _assign(tc, tsz, tn, sc, ss, sn, fs, forbid_t, forbid_s):
 
 
 def rigid_pieces(points: np.ndarray, others: list, offsets: np.ndarray,
-                 tolerance: float) -> np.ndarray:
+                 tolerance: float, fits=None) -> np.ndarray:
     """(k,) bool per piece of ``others``: its best-fit residual (:func:`kabsch`) stays within
     ``tolerance`` × its size in every shape of ``offsets`` (s, n, 3) (what :func:`move_piece`
-    calls ``"rigid"``)."""
-    return np.array([float(kabsch(points[o], points[o] + offsets[:, o])[2].max())
-                     <= tolerance * max(_size(points[o]), 1e-12) if len(offsets) else True
-                     for o in others], dtype=bool)
+    calls ``"rigid"``); ``fits``: the pieces' :func:`piece_fits`, when the caller has them."""
+    if len(offsets) == 0:
+        return np.ones(len(others), dtype=bool)
+    fits = piece_fits(points, others, offsets) if fits is None else fits
+    return np.array([float(f[2].max()) <= tolerance * max(_size(points[o]), 1e-12)
+                     for f, o in zip(fits, others)], dtype=bool)
 
 
 def _inside_rigid(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
@@ -419,8 +427,8 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     names_s = {n for n in sn if n is not None}
     # a prim of its own: a piece of the skin's own mesh ("HairyHead") is not told by its name
     skin_names = set() if target_labels is None else {
-        str(x).strip().lower() for x in np.asarray(target_labels, dtype=object)[
-            target_pieces.skin_vertices] if x is not None}
+        str(x).strip().lower() for x in set(np.asarray(target_labels, dtype=object)[
+            target_pieces.skin_vertices].tolist()) if x is not None}
     grows = np.array([n is not None and n not in names_s and n not in skin_names
                       and any(h in n for h in hair) for n in tn], dtype=bool)
     ex_t = ex_t | grows
@@ -708,7 +716,8 @@ def _trimmed_fit(rest: np.ndarray, moved: np.ndarray, rounds: int = 3):
             break
         keep = new
     r, t, _ = kabsch(rest[keep], moved[keep])
-    return r, t + rest[keep].mean(0) - rest.mean(0) - (rest[keep].mean(0) - rest.mean(0)) @ r, keep
+    shift = rest[keep].mean(0) - rest.mean(0)  # kabsch's t is about the inliers' centre
+    return r, t + shift - shift @ r, keep
 
 
 def move_part(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest: np.ndarray,
@@ -731,18 +740,17 @@ def move_part(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest: 
         part = np.unique(tree.query(target_rest, k=min(4, len(placed)))[1])
     rest, pl = source_rest[part], placed[part]
     local = np.searchsorted(part, nearest)
+    c, c_t = rest.mean(0), pl.mean(0)
     out = np.empty((len(source_offsets), len(target_rest), 3))
     for k in range(len(source_offsets)):
         moved = rest + source_offsets[k, part]
         r, t, keep = _trimmed_fit(rest, moved)
         piv, turned = pivots(rest, r[None], t[None])
-        c = rest.mean(0)
-        tau = (piv[0] - c) @ r + c + t - piv[0]
-        piv_t = carry_to_target(piv[:1])[0] if turned[0] else pl.mean(0)
-        if not turned[0]:
-            tau = t
-        fit = (rest - c) @ r + c + t
-        resid = moved - fit
+        if turned[0]:  # about the part's pivot carried over, plus the pivot's own motion
+            piv_t, tau = carry_to_target(piv)[0], (piv[0] - c) @ r + c + t - piv[0]
+        else:  # a translation: the part's centre's
+            piv_t, tau = c_t, t
+        resid = moved - ((rest - c) @ r + c + t)
         inl = np.flatnonzero(keep)
         src = local if keep.all() else inl[cKDTree(pl[inl]).query(pl[local])[1]]
         out[k] = (target_rest - piv_t) @ r + piv_t + tau - target_rest + resid[src]
@@ -784,6 +792,10 @@ def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest:
     r, t, res = kabsch(rest, rest + source_offsets)
     rel = float(res.max()) / max(_size(rest), 1e-12) if len(source_offsets) else 0.0
     pt = target_rest
+    if rel > rigid_tolerance and carry_to_target is not None and part_below > 0:
+        placed = carry_to_target(rest)
+        if part_share(placed, pt, target_triangles) < part_below:
+            return move_part(rest, source_offsets, pt, placed, carry_to_target), "part", rel
     ct, cs = pt.mean(0), rest.mean(0)
     ratio = _size(pt) / max(_size(rest), 1e-12)
     piv_s, turned = pivots(rest, r, t)
@@ -797,10 +809,6 @@ def move_piece(source_rest: np.ndarray, source_offsets: np.ndarray, target_rest:
         piv_t[far] = carry_to_target(piv_s[far])
     moved = turn_rows(pt[None] - piv_t[:, None], r) + (piv_t + tau)[:, None]
     rule = "rigid"
-    if rel > rigid_tolerance and carry_to_target is not None and part_below > 0:
-        placed = carry_to_target(rest)
-        if part_share(placed, pt, target_triangles) < part_below:
-            return move_part(rest, source_offsets, pt, placed, carry_to_target), "part", rel
     if rel > rigid_tolerance:
         # the source piece also deforms (a pupil dilating, a tongue): add its non-rigid
         # residual, copied from the nearest source piece vertex in the piece's own frame
