@@ -161,6 +161,12 @@ class LandmarkConfig:
         Dense faces: the eye and mouth windows, where the correction renders the skin and
         looks for loops, are each feature's detected box grown by this many of its widths on
         every side (default 0.35).
+    facing_min : float
+        A mesh refused in every axis view whose surface faces one way (a front scan, a face
+        mask: the length of its area-weighted mean normal at least this fraction of its area)
+        is looked at along that direction, and the small turns are tried around that view
+        instead of around the least unlikely axis view (default 0.3; 0 = off; docs/landmarks.md,
+        "Open sheets").
     head_windows : tuple of float
         A mesh refused in every view of the search (a whole character modelled as one mesh,
         its face a few pixels across) is looked at again through square windows at the top of
@@ -216,6 +222,7 @@ class LandmarkConfig:
     detect_cell: float = 4.0
     detect_window: int = 1
     correction_window: float = 0.35
+    facing_min: float = 0.3
     head_windows: tuple = (0.4, 0.25, 0.15)
     frame_below: float = 0.1
     face_window: float = 5.0
@@ -677,7 +684,7 @@ class Config:
                                           "lip_edge_radius", "lip_edge_depth",
                                           "seed_eye_max_offset", "detect_max_triangles",
                                           "detect_window", "correction_window", "frame_below",
-                                          "worn_touch", "worn_lying"))
+                                          "worn_touch", "worn_lying", "facing_min"))
         if not all(0.0 < f <= 1.0 for f in lm.head_windows):
             raise UsageError("landmarks.head_windows must be fractions in (0, 1], got "
                              f"{lm.head_windows}")

@@ -62,13 +62,18 @@ def Xform "Shot"
 
 
 # ----------------------------------------------------------------------------- base faces
-def ict_base(index: int):
-    """Held-out ICT identity: dict(points (n, 3) cm, tris (t, 3), mouth interior (pts, tris),
-    eye_r/eye_l/mouth/nose (3,) centres, truth ids, ids68)."""
+def ict_base(index: int | None):
+    """Held-out ICT identity (``None``: the model's mean face, the shared ICT head's): dict(points
+    (n, 3) cm, tris (t, 3), mouth interior (pts, tris),
+    eye_r/eye_l/mouth/nose (3,) centres, truth ids, ids68, ict_ids: the model's vertex of each
+    point)."""
     ict = ictdata.load_ict()
-    rng = np.random.default_rng([HELDOUT_STREAM, index])
-    w = rng.normal(0.0, 1.0, ict["identity_modes"].shape[0])
-    pts = ictdata.identity(ict, w)
+    if index is None:
+        pts = ict["neutral"].astype(np.float64)
+    else:
+        rng = np.random.default_rng([HELDOUT_STREAM, index])
+        w = rng.normal(0.0, 1.0, ict["identity_modes"].shape[0])
+        pts = ictdata.identity(ict, w)
     lm = ict["landmarks68"].astype(np.int64)
     keep = ictdata.vertex_mask(ict, ictdata.SKIN)
     ids, counts, idx = ictdata.polygons_subset(ict, keep)
@@ -82,7 +87,7 @@ def ict_base(index: int):
                 eye_r=p[pos[RIGHT_EYE]].mean(0), eye_l=p[pos[LEFT_EYE]].mean(0),
                 mouth=p[pos[48:68]].mean(0), nose=p[pos[30]], chin=p[pos[8]],
                 truth=dict(eye_right=pos[RIGHT_EYE], eye_left=pos[LEFT_EYE],
-                           mouth=pos[48:68]), ids68=pos, mpu=0.01)
+                           mouth=pos[48:68]), ids68=pos, mpu=0.01, ict_ids=ids)
 
 
 def mh_base():
@@ -295,13 +300,29 @@ def _warp(base, eyes, nose, nose_z, mouth, chin, head, bridge=False, muzzle=0.0)
     return c + (p - c) * (1.0 + (head - 1.0) * w)[:, None]
 
 
+#: each style's warp (:func:`_warp`'s parameters): eyes (x, y, z), nose, nose depth, mouth
+#: width, chin height, cranium, nose bridge flattened, muzzle pushed forward
+STYLES = {"anime": dict(eyes=(1.6, 2.1, 1.2), nose=0.35, nose_z=0.2, mouth=0.7, chin=0.65,
+                        head=1.15),
+          "animal": dict(eyes=(1.5, 1.9, 1.2), nose=0.5, nose_z=0.3, mouth=1.6, chin=0.7,
+                         head=1.2, bridge=True, muzzle=0.25)}
+
+
+def warp_points(base, style: str, points=None):
+    """The style's smooth warp of ``points`` (n, 3) (default: the base face's own points), set
+    by the base face's rest landmarks: ``warp_points(base, s, rest + offsets) - warp_points(base,
+    s)`` is a rig shape of the warped character (lids that meet still meet)."""
+    b = base if points is None else dict(base, points=np.asarray(points, np.float64))
+    return _warp(b, **STYLES[style])
+
+
 def _centres(p, truth):
     return p[truth["eye_right"]].mean(0), p[truth["eye_left"]].mean(0), p[truth["mouth"]].mean(0)
 
 
 def anime(base):
     """-> (skin points, skin tris, {part name: (points, tris)})."""
-    p = _warp(base, (1.6, 2.1, 1.2), 0.35, 0.2, 0.7, 0.65, 1.15)
+    p = warp_points(base, "anime")
     er, el, _ = _centres(p, base["truth"])
     eye = float(np.linalg.norm(er - el))
     tris = base["tris"]
@@ -354,7 +375,7 @@ def anime(base):
 
 
 def animal(base):
-    p = _warp(base, (1.5, 1.9, 1.2), 0.5, 0.3, 1.6, 0.7, 1.2, bridge=True, muzzle=0.25)
+    p = warp_points(base, "animal")
     er, el, mo = _centres(p, base["truth"])
     eye = float(np.linalg.norm(er - el))
     tris = base["tris"]
@@ -404,17 +425,18 @@ def build(name: str):
     return skin_p, skin_t, parts, truth, base["mpu"]
 
 
-def write(outdir: Path, name: str) -> Path:
+def write_face(path: Path, skin_p, skin_t, parts, mpu: float) -> list:
+    """``path``: a Y-up stage whose default prim ``Xform "Face"`` holds ``Mesh "Skin"`` (every
+    point kept, so its ids stay the truth's) and then the ``parts`` in name order (each with
+    its used points only). Returns [(prim name, points (k, 3) as written)] in that order."""
     from pxr import Gf, Usd, UsdGeom, Vt
 
-    skin_p, skin_t, parts, truth, mpu = build(name)
-    outdir.mkdir(parents=True, exist_ok=True)
-    path = outdir / f"{name}.usda"
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, mpu)
     root = UsdGeom.Xform.Define(stage, "/Face")
     stage.SetDefaultPrim(root.GetPrim())
+    written = []
     for pname, (pp, tt) in [("Skin", (skin_p, skin_t))] + sorted(parts.items()):
         used = np.unique(tt)
         remap = -np.ones(len(pp), np.int64)
@@ -429,7 +451,16 @@ def write(outdir: Path, name: str) -> Path:
         mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*q.min(0).tolist()),
                                              Gf.Vec3f(*q.max(0).tolist())]))
+        written.append((pname, q))
     stage.GetRootLayer().Export(str(path))
+    return written
+
+
+def write(outdir: Path, name: str) -> Path:
+    skin_p, skin_t, parts, truth, mpu = build(name)
+    outdir.mkdir(parents=True, exist_ok=True)
+    path = outdir / f"{name}.usda"
+    write_face(path, skin_p, skin_t, parts, mpu)
     (outdir / f"{name}.shot.usda").write_text(SHOT.format(
         source=(REPO / "examples" / "demo" / "source_head.usdc").resolve(), target=path.resolve()))
     (outdir / f"{name}.truth.json").write_text(json.dumps(

@@ -73,6 +73,24 @@ def piece_orientation(points: np.ndarray, triangles: np.ndarray,
     return np.where(tot > 0, np.clip(score, -1.0, 1.0), 0.0)
 
 
+def surface_facing(points: np.ndarray, triangles: np.ndarray, min_ratio: float):
+    """(3,) unit direction the surface faces, or None: the area-weighted mean of the winding
+    normals of ``triangles`` (t, 3) over ``points`` (n, 3), when its length is at least
+    ``min_ratio`` of the total area. An open sheet faces one way (a front scan or a face mask:
+    0.5-0.8; a hemisphere 0.5); a closed head faces every way (about 0) and gets None."""
+    tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    if not len(tri) or min_ratio <= 0:
+        return None
+    p = np.asarray(points, dtype=np.float64)
+    n = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])  # 2 × area × normal
+    total = float(np.linalg.norm(n, axis=1).sum())
+    mean = n.sum(axis=0)
+    length = float(np.linalg.norm(mean))
+    if total <= 0 or length < min_ratio * total:
+        return None
+    return mean / length
+
+
 def outward_triangles(points: np.ndarray, triangles: np.ndarray, pieces: np.ndarray,
                       threshold: float, normals: np.ndarray | None = None):
     """Triangles with the winding of inward pieces reversed.

@@ -38,7 +38,7 @@ from facedt_usd.landmarks.dense import (
     view_frame,
     window_render,
 )
-from facedt_usd.landmarks.facing import ViewCheck, check_view, outward_triangles
+from facedt_usd.landmarks.facing import ViewCheck, check_view, outward_triangles, surface_facing
 from facedt_usd.landmarks.ibug import N_LANDMARKS
 from facedt_usd.landmarks.ibug import mask as subset_mask
 from facedt_usd.landmarks.ids import LandmarkIds
@@ -75,6 +75,12 @@ _AXIS_VIEWS = (
 )
 _STEPS = (("yaw", 10.0), ("yaw", -10.0), ("yaw", 20.0), ("yaw", -20.0),
           ("pitch", 10.0), ("pitch", -10.0))
+#: the turns tried round a view along the way an open sheet faces: its area-weighted normal is
+#: off the face's front mostly up or down (a scan holds more forehead than chin, or the other
+#: way; left and right are alike): MakeHuman's scan turned 25° reads 0.75-0.83 pitched 20°
+#: down from it at every yaw of ±20°, 0.0-0.6 square on
+_FACING_STEPS = (("pitch", 10.0), ("pitch", -10.0), ("pitch", 20.0), ("pitch", -20.0),
+                 ("yaw", 10.0), ("yaw", -10.0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -314,13 +320,43 @@ def _inside_frame(points, raster, margin: float = 0.02) -> bool:
     return bool(np.isfinite(p).all() and (p >= lo).all() and (p <= hi).all())
 
 
-def _view_search(draw, detector, config, try_orientations: bool, name: str, checker):
+def _look_along(facing: np.ndarray, up: np.ndarray):
+    """Row-vector rotation (3, 3) of the view looking straight at a surface facing ``facing``
+    (3,) with ``up`` (3,) upright in the image (``points @ rot``: ``facing`` onto +Z, ``up``
+    into the +Y half of the image plane), or None when ``up`` is along ``facing``."""
+    z = np.asarray(facing, dtype=np.float64)
+    z = z / max(float(np.linalg.norm(z)), 1e-12)
+    y = np.asarray(up, dtype=np.float64) - (np.asarray(up, dtype=np.float64) @ z) * z
+    if np.linalg.norm(y) < 1e-6:
+        return None
+    y = y / np.linalg.norm(y)
+    return np.stack([np.cross(y, z), y, z], axis=1)
+
+
+def _facing_views(axis_views: list, facing: np.ndarray) -> list:
+    """[(name, rotation)] looking straight at a surface that faces ``facing`` (3,): for each
+    axis view (of ``axis_views``, the _Views tried) whose camera is nearest that direction
+    (they differ in their up), the view along it with that view's up kept upright (a scan
+    turned about the up axis and tilted is seen square on and unrolled)."""
+    align = np.array([float((facing @ v.rot)[2]) for v in axis_views])
+    out = []
+    for v, a in zip(axis_views, align):
+        rot = _look_along(facing, np.asarray(v.rot)[:, 1]) if a >= align.max() - 1e-6 else None
+        if rot is not None:
+            out.append((f"{v.name} facing", rot))
+    return out
+
+
+def _view_search(draw, detector, config, try_orientations: bool, name: str, checker,
+                 facing=None):
     """Render and detect in +Z, then (if needed) in every candidate view.
 
     draw : rotation (3, 3)[, bounds] -> Raster; checker : (Raster, Detection, rot) -> ViewCheck
-    or None (None: not checked). A view whose check fails never wins. Returns (best valid
-    _View or None, best _View by confidence, tried: list of {"view", "confidence"[,
-    "refused"]}).
+    or None (None: not checked). A view whose check fails never wins. ``facing``: (3,) the
+    direction the drawn surface faces (:func:`facing.surface_facing`) or None: when no axis
+    view passes, the view straight along it is tried and the small turns go round it. Returns
+    (best valid _View or None, best _View by confidence, tried: list of {"view",
+    "confidence"[, "refused"]}).
     """
     tried = []
 
@@ -333,8 +369,10 @@ def _view_search(draw, detector, config, try_orientations: bool, name: str, chec
     top = first
     best = first if first.valid else None
     if try_orientations or best is None or best.conf < config.min_confidence:
+        axis_views = [first]
         for view, rot in candidate_views()[1:]:
             cand = attempt(view, rot)
+            axis_views.append(cand)
             best = cand if better(cand, best) else best
             top = cand if cand.conf > top.conf else top
         if not try_orientations and best is not None and best.conf >= config.min_confidence:
@@ -343,11 +381,26 @@ def _view_search(draw, detector, config, try_orientations: bool, name: str, chec
             # that scored a hair higher (a MakeHuman head facing +X in a Z-up asset took
             # "pitch-10" at 0.839 over its axis view's 0.825, and 32 other vertex ids)
             return best, top, tried
-        base = best if best is not None else top
-        for kind, deg in _STEPS:
-            cand = attempt(f"{base.name} {kind}{deg:+.0f}", base.rot @ _small_rotation(kind, deg))
-            best = cand if better(cand, best) else best
-            top = cand if cand.conf > top.conf else top
+        bases = [best if best is not None else top]
+        if facing is not None and (best is None or best.conf < config.min_confidence):
+            # an open sheet (a scan taken from one side, a mask) that no axis view shows well
+            # enough: look along the way it faces, and turn round that, not round the axis
+            # view whose noise scored highest (a scan turned 25°: 0.01 from edge on). Each up
+            # the axis views have along it is tried (which way is up is not known), and the
+            # turns round each (_FACING_STEPS)
+            bases = [attempt(view, rot) for view, rot in _facing_views(axis_views, facing)]
+            steps = _FACING_STEPS
+            for cand in bases:
+                best = cand if better(cand, best) else best
+                top = cand if cand.conf > top.conf else top
+        else:
+            steps = _STEPS
+        for base in bases:
+            for kind, deg in steps:
+                cand = attempt(f"{base.name} {kind}{deg:+.0f}",
+                               base.rot @ _small_rotation(kind, deg))
+                best = cand if better(cand, best) else best
+                top = cand if cand.conf > top.conf else top
     return best, top, tried
 
 
@@ -736,7 +789,9 @@ def _found_view(draw, detector, config, try_orientations, name, checker, points,
     head windows for a mesh refused in every view, then the face framed when it is small in
     the frame (``windows`` False: neither, for a dense face whose detection copy is decimated
     for the whole frame). Raises LandmarkError (:func:`_refuse`) when no view passes."""
-    best, top, tried = _view_search(draw, detector, config, try_orientations, name, checker)
+    facing = surface_facing(points, tris, config.facing_min)
+    best, top, tried = _view_search(draw, detector, config, try_orientations, name, checker,
+                                    facing)
     if not windows:
         if best is None or best.conf < config.min_confidence:
             _refuse(name, best, top, tried, config)

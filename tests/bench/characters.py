@@ -28,7 +28,14 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
   (:func:`lashes_variant`; the column "lashes / lid": how far they move in the blink against
   the lid, 1 = with it);
 * ``mh-glasses`` / ``mh-rims``: MakeHuman wearing glasses (:func:`glasses_variant`: closed
-  lenses in rims, or the rims alone, a prim of their own touching nothing of the face).
+  lenses in rims, or the rims alone, a prim of their own touching nothing of the face);
+* ``mh-anime``: the VRoid-like anime head of ``examples/stylized/make_stylized.py`` made from
+  MakeHuman *with its rig* (:func:`stylized_variant`: eyes x1.6 wide and x2.1 tall, nose x0.35,
+  mouth x0.7, short chin, skin open at the back, eye-white shells, irises, highlights, lash
+  lines and brows as meshes of their own); ``ict-anime`` (not in the default list) the same
+  from the ICT model's mean face: its Face piece's eye holes are the sockets' rims behind the
+  lids, and its warped blink leaves them a slit apart mid-lid, so its rig's lid pairs lie at
+  the corners only.
 
 Every case is scored by ``/work/shared/tools/char_case.py`` (blink closure at the rig's lid pairs,
 1 = as closed as the rig's own blink; lid gap excess over the rig's closed gap; lip gap after
@@ -521,6 +528,69 @@ def mask_variant(ch, folder, vertices=1200, turn=20.0):
     return folder
 
 
+def stylized_variant(base, style, folder):
+    """The ``style`` ("anime") head of ``examples/stylized/make_stylized.py`` made from
+    MakeHuman (``base`` "mh") or the ICT model's mean face (``"ict"``, the shared head's
+    identity) *with its rig*, as a char_case folder: the style's warp applied to every shape of
+    the base face's rig (MakeHuman's 52, the model's 57 expressions), so its blink still closes;
+    the lips' truth is the warped sum jawOpen + mouthClose (the warp is not linear). The parts
+    (eye whites, irises, highlights, lash lines, brows) hold still in the rig; only the Skin is
+    scored. Pairs: MakeHuman's own; the ICT face's found from its own blink and warped sum (as
+    :func:`load_ict`)."""
+    sys.path.insert(0, str(REPO / "examples" / "stylized"))
+    import make_stylized as ms
+
+    from examples import ictdata
+
+    if base == "mh":
+        b = ms.mh_base()
+        ch = load_mh()
+        rest = ch["points"][ch["skin_mask"]]
+        assert np.allclose(rest, b["points"], atol=1e-5), "MakeHuman's skin is not the npz's"
+        names, offs = ch["names"], ch["offsets"][:, ch["skin_mask"]]
+        con = {k: v for k, v in ch["contacts"].items() if k in ("eye_left", "eye_right", "lips")}
+    else:
+        b = ms.ict_base(None)  # the mean face: the source's own blink closes on it
+        ict = ictdata.load_ict()
+        names = [str(n) for n in ict["expression_names"]]
+        offs = ict["expression_modes"][:, b["ict_ids"]].astype(np.float64)
+        rest = b["points"]
+        con = None
+    skin_p, skin_t, parts = getattr(ms, style)(b)
+    offs_w = np.array([ms.warp_points(b, style, rest + o) - skin_p for o in offs])
+    idx = {n.lower(): i for i, n in enumerate(names)}
+    # the warp is not linear: the warped jawOpen plus the warped mouthClose is not the warped
+    # sum, and only the warped sum still seals; the lips' truth is that
+    sealed = ms.warp_points(b, style, rest + offs[idx["jawopen"]] + offs[idx["mouthclose"]])
+    if con is None:  # ICT: pairs from its own blink and jawOpen + mouthClose
+        skin = np.ones(len(skin_p), bool)
+        con = {}
+        for eye, shape in (("eye_left", "eyeblink_l"), ("eye_right", "eyeblink_r")):
+            o = offs_w[idx[shape]]
+            con[eye] = {"pairs_upper_lower": _pairs(
+                skin_p, skin_p + o, np.linalg.norm(o, axis=1) > 0.2, 0.3, 0.1, skin)}
+        opened = skin_p + offs_w[idx["jawopen"]]
+        cand = _pairs(skin_p, sealed, np.linalg.norm(offs_w[idx["jawopen"]], axis=1) > 0.3,
+                      -1.0, 0.1, skin)
+        con["lips"] = {"pairs_upper_lower": [
+            (u, lo) for u, lo in cand if np.linalg.norm(opened[u] - opened[lo]) > 1.0]}
+    os.makedirs(folder, exist_ok=True)
+    written = ms.write_face(Path(folder) / "neutral.usda", skin_p, skin_t, parts, b["mpu"])
+    pts = np.concatenate([q for _, q in written])
+    n_parts = len(pts) - len(skin_p)
+    offs_all = np.concatenate([offs_w, np.zeros((len(offs_w), n_parts, 3))], axis=1)
+    mask = np.r_[np.ones(len(skin_p), bool), np.zeros(n_parts, bool)]
+    chs = dict(names=names, skin_mask=mask, mpu=b["mpu"], contacts=con)
+    np.savez(os.path.join(folder, "shapes.npz"), names=np.array(names), offsets=offs_all,
+             points=pts, skin_mask=mask, meters_per_unit=b["mpu"])
+    contacts = _contacts(chs, pts, offs_all)
+    lp = np.array(contacts["lips"]["pairs_upper_lower"])
+    contacts["lips"]["gap_closed_mm_mean"] = float(np.linalg.norm(
+        sealed[lp[:, 0]] - sealed[lp[:, 1]], axis=1).mean() * b["mpu"] * 1000.0)
+    json.dump(contacts, open(os.path.join(folder, "contacts.json"), "w"))
+    return folder
+
+
 def _write_skin(folder, points, tris, meters_per_unit):
     """``folder``/neutral.usda: one Mesh /Face/Skin (the default prim's), Z up."""
     from pxr import Sdf, Usd, UsdGeom, Vt
@@ -850,7 +920,7 @@ def main():
     ap = argparse.ArgumentParser()
     cases = ["makehuman"] + [f"mh-{k}" for k in WARPS] + [f"ict-{k}" for k in WARPS] + \
         ["mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3", "mh-glasses", "mh-rims",
-         "mh-lashes"]
+         "mh-lashes", "mh-anime"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")
@@ -878,7 +948,7 @@ def main():
         if base == "makehuman" and not warp:
             folder = str(MH)
         else:
-            if base not in chars:
+            if base not in chars and warp != "anime":
                 chars[base] = load_mh() if base == "mh" else load_ict()
             if warp == "mask":
                 folder = mask_variant(chars[base], os.path.join(out, case, "char"))
@@ -887,6 +957,8 @@ def main():
             elif warp.startswith("cut"):  # cut0, cut10, cut25: cracked scans, turned
                 folder = scan_variant(chars[base], os.path.join(out, case, "char"),
                                       turn=float(warp[3:] or 0), jump=2.5)
+            elif warp == "anime":
+                folder = stylized_variant(base, warp, os.path.join(out, case, "char"))
             elif warp == "lashes" and base == "mh":
                 folder = lashes_variant(os.path.join(out, case, "char"))
             elif warp in ("glasses", "rims") and base == "mh":

@@ -144,7 +144,14 @@ def test_low_confidence_everywhere_raises():
         locate_landmarks(mesh, mesh.points, det, LandmarkConfig(min_confidence=0.5), RC)
     msg = str(err.value)
     assert "/Synth/Face" in msg and "primvars:facedt:landmarks" in msg and "review image" in msg
-    assert det.calls == 25  # +Z, 15 other axis views, 6 yaw/pitch steps, 3 head windows
+    # +Z, 15 other axis views, the view along the way the sheet faces with either up of the
+    # axis views looking that way (+Z up+Y, +Z up-Y) and 6 yaw/pitch steps round each, 3 head
+    # windows
+    assert det.calls == 33
+    det = BoxDetector(scale=0.1)
+    with pytest.raises(LandmarkError):
+        locate_landmarks(mesh, mesh.points, det, LandmarkConfig(facing_min=0.0), RC)
+    assert det.calls == 25  # no facing view
 
 
 def test_wrong_front_finds_the_face():
@@ -177,6 +184,67 @@ def test_a_z_up_face_looking_along_x_read_as_y_up_is_found():
     mats = np.array(list(views.values()))
     assert np.allclose(np.linalg.det(mats), 1.0)
     assert len({tuple(np.round(m, 6).ravel()) for m in mats}) == 16
+
+
+class UprightSquareDetector(BoxDetector):
+    """Sure only of a frontal, upright view of the domed square: its outline fills its
+    bounding box (a turned square is a parallelogram), the box is square (a square turned about
+    one axis is a rectangle) and more of its holes lie in the upper half (two eyes) than in the
+    lower (the mouth)."""
+
+    def detect(self, image, valid):
+        det = super().detect(image, valid)
+        rows, cols = np.nonzero(valid)
+        box = valid[rows.min():rows.max() + 1, cols.min():cols.max() + 1]
+        h = box.shape[0] // 2
+        holes_up, holes_down = (~box[:h]).sum(), (~box[h:]).sum()
+        fill = float(box.mean())
+        square = 1.0 - abs(np.log(box.shape[1] / box.shape[0])) / 0.05
+        conf = float(np.clip((fill - 0.8) / 0.15, 0.0, 1.0) * np.clip(square, 0.0, 1.0)) \
+            if holes_up > holes_down else 0.0
+        return Detection(points=det.points, confidence=conf, details={"fill": fill})
+
+
+def _turned(yaw_deg, pitch_deg):
+    """Row-vector rotation: pitch about +X, then yaw about the up axis +Y (a scan taken from
+    above and from the side, upright)."""
+    a, b = np.radians(yaw_deg), np.radians(pitch_deg)
+    yaw = np.array([[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]])
+    pitch = np.array([[1, 0, 0], [0, np.cos(b), np.sin(b)], [0, -np.sin(b), np.cos(b)]])
+    return pitch @ yaw
+
+
+def test_an_open_sheet_turned_off_every_axis_view_is_looked_at_the_way_it_faces():
+    """A front scan taken from the side (a sheet facing 40° / 35° off any axis): no axis view
+    nor a small turn round one shows it square on; the view along its area-weighted normal
+    does (landmarks.facing_min)."""
+    mesh = face_mesh()
+    pts = mesh.points @ _turned(40.0, 35.0)
+    with pytest.raises(LandmarkError):
+        locate_landmarks(mesh, pts, UprightSquareDetector(), LandmarkConfig(facing_min=0.0), RC)
+    res = locate_landmarks(mesh, pts, UprightSquareDetector(), LandmarkConfig(), RC)
+    assert "facing" in res.view and res.confidence > 0.5, res.views_tried
+    # the view shows the sheet as it was modelled: facing +Z, upright
+    back = pts @ np.asarray(res.view_rotation)
+    n = np.cross(back[mesh.triangles[:, 1]] - back[mesh.triangles[:, 0]],
+                 back[mesh.triangles[:, 2]] - back[mesh.triangles[:, 0]]).sum(0)
+    assert n[2] / np.linalg.norm(n) > 0.999
+    p = mesh.points
+    assert abs(p[res.vertex_ids[36], 0] - (EYES[0][0] - RX)) < 0.06
+    assert p[res.vertex_ids[37], 1] > MOUTH[1] + 0.5  # an eye point, not the mouth's
+
+
+def test_a_closed_surface_faces_no_way():
+    from facedt_usd.landmarks.facing import surface_facing
+
+    mesh = face_mesh()
+    f = surface_facing(mesh.points, mesh.triangles, 0.3)
+    assert f is not None and f[2] > 0.99
+    # the same sheet and its mirror image, back to back: closed, no direction
+    both = np.vstack([mesh.triangles, mesh.triangles[:, ::-1] + mesh.n_points])
+    pts = np.vstack([mesh.points, mesh.points * [1, 1, -1]])
+    assert surface_facing(pts, both, 0.3) is None
+    assert surface_facing(mesh.points, mesh.triangles, 0.0) is None  # off
 
 
 def test_try_orientations_keeps_best():
