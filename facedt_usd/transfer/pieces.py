@@ -14,7 +14,10 @@ Rules
   skin vertices); target and source pieces are then paired by a one-to-one assignment
   (Hungarian) on ``distance / target face size + 0.25 |log(size ratio)|``, accepted when the
   distance is below half the larger piece size (plus 1 % of the face size) and the sizes are
-  within a factor of 2.
+  within a factor of 2. A target piece so matched to one of several concentric source pieces
+  (centres within 10 % of the larger size, sizes within 1.5×: an eye's sclera and the iris
+  layer inside it) takes the outermost one no other target piece took: one surface stands for
+  the outside of the layers (:func:`_outer_layers`).
   **By name first**: when the caller gives per-vertex part names (a face made of several prims:
   the pipeline passes each prim's leaf name), a piece whose name (case-insensitive) exists on
   both sides is paired only with its namesakes, whatever the distance and size; the position
@@ -313,6 +316,31 @@ def _assign(tc, tsz, tn, sc, ss, sn, fs, forbid_t, forbid_s):
     return out, named
 
 
+def _outer_layers(first: np.ndarray, named: np.ndarray, sc: np.ndarray, ss: np.ndarray,
+                  forbid_s) -> np.ndarray:
+    """``first`` (a,) (source index per target piece, -1 none) with every target piece matched
+    by position to one of several concentric source pieces (centres within 10 % of the larger
+    size, sizes within 1.5×: an eye's sclera and its iris layer) moved to the outermost of them
+    that no other target piece took: one surface stands for the outside of the layers
+    (MakeHuman's one-mesh eyeball for ICT's eyeball and its dilating iris layer inside it), so
+    it turns with the eye and does not take the inner layer's dilation. sc (b, 3), ss (b,):
+    the source pieces' carried centres and sizes; forbid_s (b,) bool."""
+    out = np.asarray(first, dtype=np.int64).copy()
+    taken = set(out[out >= 0].tolist())
+    for i, j in enumerate(out.tolist()):
+        if j < 0 or named[i]:
+            continue
+        near = np.linalg.norm(sc - sc[j], axis=1) <= 0.1 * np.maximum(ss, ss[j])
+        outer = near & (ss > ss[j]) & (ss <= 1.5 * ss[j]) & ~np.asarray(forbid_s, bool)
+        outer[list(taken)] = False
+        if outer.any():
+            k = int(np.flatnonzero(outer)[np.argmax(ss[outer])])
+            taken.discard(j)
+            taken.add(k)
+            out[i] = k
+    return out
+
+
 def rigid_pieces(points: np.ndarray, others: list, offsets: np.ndarray,
                  tolerance: float, fits=None) -> np.ndarray:
     """(k,) bool per piece of ``others``: its best-fit residual (:func:`kabsch`) stays within
@@ -433,6 +461,7 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
                       and any(h in n for h in hair) for n in tn], dtype=bool)
     ex_t = ex_t | grows
     first, named = _assign(tc, tsz, tn, sc, ss, sn, fs, ex_t, ex_s)
+    first = _outer_layers(first, named, sc, ss, ex_s)
     out = [(int(j),) if j >= 0 else () for j in first]
     how = [("name" if named[i] else "position") if j >= 0 else ("hair" if grows[i] else "")
            for i, j in enumerate(first)]

@@ -487,6 +487,34 @@ def test_an_eyes_second_layer_turns_with_the_eye():
     assert np.linalg.norm(t) < 1e-9 and res < 1e-9
 
 
+def test_one_eyeball_for_the_sources_two_eye_layers_takes_the_outer_one():
+    """The source's eye has two layers (an eyeball and an iris layer inside it that dilates:
+    ICT's), the target one eyeball nearer the inner layer's size (MakeHuman's): it takes the
+    outer layer, so it turns with the eye and does not take the dilation."""
+    e, et = octa_sphere(2)
+    g = grid(13)
+    src, ss = assemble([g, (0.15 * e + EYE, et), (0.1 * e + TOOTH, et),
+                        (0.13 * e + EYE, et)], "src")
+    e1, et1 = octa_sphere(1)
+    tgt, ts = assemble([grid(13), (0.13 * e1 + EYE, et1), (0.1 * e1 + TOOTH, et1)], "tgt")
+    offs = source_shapes(src, ss)  # shape 0 turns the outer layer 20°
+    inner = np.arange(ss[3], src.n_points)
+    pi = src.points[inner]
+    offs[0, inner] = (pi - EYE) @ rot_y(20) + EYE - pi  # the layers turn together
+    dilate = np.zeros((1, src.n_points, 3))
+    front = inner[(pi[:, 2] - EYE[2]) > 0.1]
+    dilate[0, front, :2] = 0.3 * (src.points[front, :2] - EYE[:2])  # the pupil opens
+    offs = np.concatenate([offs, dilate])
+    out = transfer_shapes(src, tgt, markers(src, ss[1]), markers(tgt, ts[1]), offs,
+                          CorrespondenceConfig(), TransferConfig(sparse_tolerance=1e-7))
+    eye = {q["piece"]: q for q in out.pieces}[f"component@{ts[1]}"]
+    assert eye["source_piece"] == f"component@{ss[1]}" and eye["rule"] == "rigid", eye
+    ids = np.arange(ts[1], ts[2])
+    r, t, res = kabsch(tgt.points[ids], tgt.points[ids] + out.target_offsets[0, ids])
+    np.testing.assert_allclose(r, rot_y(20), atol=1e-9)
+    assert np.abs(out.target_offsets[3, ids]).max() < 1e-12  # no dilation on the eyeball
+
+
 def test_a_tiny_part_still_gets_a_rigid_fit():
     """A two-vertex target piece standing for part of a deforming source piece: its part is
     widened to enough source points for a fit, and it moves with them."""
