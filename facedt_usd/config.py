@@ -362,6 +362,12 @@ class TransferConfig:
         namesake on the source follows the skin (its lid, its brow) instead of being matched
         to a source piece by position ("lash,brow,beard,moustache,mustache,hair,fur";
         empty = none).
+    piece_on_skin : float
+        A target piece is not matched by position to a source piece when at least this share
+        of its vertices lies nearest to the source's skin (carried by the correspondence) and
+        at least three times as many as lie nearest to that piece: it grows on the skin (lash
+        lines along a lid, a nose stuck on a muzzle, in one mesh with no names) and follows it
+        (0.6; 0 turns the rule off; facedt_usd/transfer/pieces.py, "On the skin").
     piece_part_share : float
         A target piece matched to a deforming source piece of which less than this share lies
         near it (within a tenth of its size) stands for a part of it (a tongue for a
@@ -485,6 +491,7 @@ class TransferConfig:
     piece_group_gap: float = 0.02
     piece_group_tolerance: float = 0.005
     piece_part_share: float = 0.8
+    piece_on_skin: float = 0.6
     skin_hair_names: str = "lash,brow,beard,moustache,mustache,hair,fur"
     weld_tolerance: float = 1e-6
     contact_weight: float = 10.0
@@ -527,6 +534,7 @@ class TransferConfig:
         _non_negative("transfer", self, (
             "regularization", "on_vertex", "static_snap", "guide_limit", "guide_weight",
             "rigid_tolerance", "piece_group_gap", "piece_group_tolerance", "piece_part_share",
+            "piece_on_skin",
             "weld_tolerance",
             "sparse_tolerance", "contact_weight",
             "contact_band", "contact_band_weight", "contact_band_hidden", "contact_absolute",

@@ -425,33 +425,40 @@ def build(name: str):
     return skin_p, skin_t, parts, truth, base["mpu"]
 
 
-def write_face(path: Path, skin_p, skin_t, parts, mpu: float) -> list:
+def write_face(path: Path, skin_p, skin_t, parts, mpu: float, one_mesh: bool = False) -> list:
     """``path``: a Y-up stage whose default prim ``Xform "Face"`` holds ``Mesh "Skin"`` (every
     point kept, so its ids stay the truth's) and then the ``parts`` in name order (each with
-    its used points only). Returns [(prim name, points (k, 3) as written)] in that order."""
+    its used points only); ``one_mesh``: the parts are pieces of the Skin mesh instead, after
+    its own points, with no names (a face exported as one mesh). Returns [(part name, points
+    (k, 3) as written)] in that order."""
     from pxr import Gf, Usd, UsdGeom, Vt
 
-    stage = Usd.Stage.CreateInMemory()
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, mpu)
-    root = UsdGeom.Xform.Define(stage, "/Face")
-    stage.SetDefaultPrim(root.GetPrim())
-    written = []
+    written, meshes = [], []
     for pname, (pp, tt) in [("Skin", (skin_p, skin_t))] + sorted(parts.items()):
         used = np.unique(tt)
         remap = -np.ones(len(pp), np.int64)
         remap[used] = np.arange(len(used))
         if pname == "Skin":  # keep the Skin's ids (the truth) even where the back was cut
             used, remap = np.arange(len(pp)), np.arange(len(pp))
-        q = pp[used]
+        written.append((pname, pp[used]))
+        meshes.append((pname, pp[used], remap[tt]))
+    if one_mesh:
+        starts = np.cumsum([0] + [len(q) for _, q, _ in meshes[:-1]])
+        meshes = [("Skin", np.vstack([q for _, q, _ in meshes]),
+                   np.vstack([t + s0 for (_, _, t), s0 in zip(meshes, starts)]))]
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, mpu)
+    root = UsdGeom.Xform.Define(stage, "/Face")
+    stage.SetDefaultPrim(root.GetPrim())
+    for pname, q, tt in meshes:
         mesh = UsdGeom.Mesh.Define(stage, f"/Face/{pname}")
         mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(q.astype(np.float32)))
         mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(tt), 3, np.int32)))
-        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(remap[tt].ravel().astype(np.int32)))
+        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(tt.ravel().astype(np.int32)))
         mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*q.min(0).tolist()),
                                              Gf.Vec3f(*q.max(0).tolist())]))
-        written.append((pname, q))
     stage.GetRootLayer().Export(str(path))
     return written
 

@@ -262,6 +262,7 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
 
     match, how = match_pieces(source, sp_, target, tp_, corr, source_labels, target_labels,
                               exclude=worn, groups=groups, rigid=rigid,
+                              on_skin=tcfg.piece_on_skin,
                               hair=tuple(h.strip().lower() for h in
                                          tcfg.skin_hair_names.split(",") if h.strip()))
 

@@ -17,7 +17,11 @@ Rules
   within a factor of 2. A target piece so matched to one of several concentric source pieces
   (centres within 10 % of the larger size, sizes within 1.5×: an eye's sclera and the iris
   layer inside it) takes the outermost one no other target piece took: one surface stands for
-  the outside of the layers (:func:`_outer_layers`).
+  the outside of the layers (:func:`_outer_layers`). **On the skin**: the position rule does
+  not pair a target piece with a source piece when at least ``piece_on_skin`` of the target
+  piece's vertices have their closest point (source carried by the correspondence) on the
+  source's skin and at least three times as many as on that piece (:func:`_on_skin`): it
+  grows on the skin (a lash line of a one-mesh face, a nose stuck on a muzzle) and follows it.
   **By name first**: when the caller gives per-vertex part names (a face made of several prims:
   the pipeline passes each prim's leaf name), a piece whose name (case-insensitive) exists on
   both sides is paired only with its namesakes, whatever the distance and size; the position
@@ -282,16 +286,19 @@ def comoving_groups(points: np.ndarray, others: list, offsets: np.ndarray, gap: 
     return sorted((g for g in groups.values() if len(g) > 1), key=lambda g: g[0])
 
 
-def _assign(tc, tsz, tn, sc, ss, sn, fs, forbid_t, forbid_s):
+def _assign(tc, tsz, tn, sc, ss, sn, fs, forbid_t, forbid_s, forbid_pair=None):
     """One-to-one assignment of target candidates (centres tc (a, 3), sizes tsz (a,), names tn)
     to source candidates (sc (b, 3), ss (b,), sn): the position, size and name rules of
-    :func:`match_pieces`. Returns (a,) index into the source candidates (-1) and (a,) bool
+    :func:`match_pieces`; ``forbid_pair`` (a, b) bool: pairs the position rule may not make
+    (:func:`_on_skin`). Returns (a,) index into the source candidates (-1) and (a,) bool
     matched by name."""
     dist = np.linalg.norm(tc[:, None] - sc[None], axis=2)
     ratio = np.log(np.maximum(tsz[:, None], 1e-12) / np.maximum(ss[None], 1e-12))
     cost = dist / fs + 0.25 * np.abs(ratio)
     near = dist <= 0.5 * np.maximum(tsz[:, None], ss[None]) + 0.01 * fs
     ok = near & (np.abs(ratio) < np.log(2))
+    if forbid_pair is not None:
+        ok &= ~np.asarray(forbid_pair, dtype=bool)
     # names shared by both sides: such pieces pair only with their namesakes (position and size
     # still decide among several pieces of one name, e.g. a Teeth prim with two jaws), and a
     # named pair may be farther apart than the position rule allows
@@ -314,6 +321,58 @@ def _assign(tc, tsz, tn, sc, ss, sn, fs, forbid_t, forbid_s):
             out[i] = j
             named[i] = by_name[i, j]
     return out, named
+
+
+def _nearest_shares(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
+                    target_pieces: Pieces, corr: Correspondence):
+    """(skin (a,), own (a, b)): with the source skin and every source piece carried into the
+    target by the correspondence, the share of each target piece's vertices whose closest
+    surface point (not vertex: a low-poly eyeball in a dense skin is still nearest where it
+    is) lies on the source's skin, and on each source piece."""
+    so, to = source_pieces.others, target_pieces.others
+    ids = np.concatenate(so)
+    n_skin = len(corr.deformed_source)
+    # every piece's vertices after the skin's, its triangles renumbered so, in one pass
+    pos = np.full(source.n_points, -1, dtype=np.int64)
+    pos[ids] = n_skin + np.arange(len(ids))
+    owner = np.full(source.n_points, -1, dtype=np.int64)
+    owner[ids] = np.repeat(np.arange(len(so)), [len(o) for o in so])
+    tri = np.asarray(source.triangles, dtype=np.int64)
+    own_t = owner[tri]
+    keep = (own_t[:, 0] >= 0) & (own_t == own_t[:, :1]).all(axis=1)
+    pts = np.vstack([corr.deformed_source,
+                     carry(source.points[ids], source_pieces.skin.points, corr.deformed_source)])
+    tris = np.vstack([source_pieces.skin.triangles, pos[tri[keep]]])
+    label = np.concatenate([np.full(len(source_pieces.skin.triangles), len(so)),
+                            own_t[keep, 0]])
+    ids = np.concatenate(to)
+    normals = np.zeros((len(tris), 3))  # no normal test (min_cos 0 with unit query normals)
+    _, tri, _ = closest_points_on_mesh(target.points[ids], None, pts, tris, normals, np.inf)
+    near = label[np.maximum(tri, 0)]
+    counts, start = [], 0
+    for o in to:
+        counts.append(np.bincount(near[start:start + len(o)], minlength=len(so) + 1) / len(o))
+        start += len(o)
+    counts = np.array(counts)
+    return counts[:, -1], counts[:, :-1]
+
+
+def _on_skin(shares, share: float, groups=None) -> np.ndarray | None:
+    """(a, b) bool: target piece i lies on the source's skin rather than on source piece j (or
+    on the members of co-moving group j, ``groups`` given): at least ``share`` of its vertices
+    lie nearest to the skin and at least three times as many as lie nearest to j
+    (``shares``: :func:`_nearest_shares`; None: off). Such a piece grows on the skin (lash
+    lines along a lid: 83-92 % of their vertices nearest it, 8-12 % nearest the eyeball the
+    position rule gave them; a nose stuck on a muzzle: 97 % and 0 % nearest an upper tooth),
+    where a piece the source's skin wraps tightly still lies on its own piece too (ICT's
+    eyeballs in MakeHuman's closed sockets: 73 % nearest its skin, 27 % nearest its eyeball;
+    ICT's front teeth: 50-58 % nearest its skin)."""
+    if shares is None or share <= 0:
+        return None
+    skin, own = shares
+    if groups is not None:
+        own = np.stack([own[:, list(g)].sum(axis=1) for g in groups], axis=1)
+    return (skin >= share)[:, None] & (skin[:, None] >= 3.0 * own)
 
 
 def _outer_layers(first: np.ndarray, named: np.ndarray, sc: np.ndarray, ss: np.ndarray,
@@ -414,7 +473,7 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
                  target_pieces: Pieces, corr: Correspondence, source_labels=None,
                  target_labels=None, exclude=None,
                  groups=None, rigid=None,
-                 hair=()) -> tuple[list[tuple[int, ...]], list[str]]:
+                 hair=(), on_skin: float = 0.0) -> tuple[list[tuple[int, ...]], list[str]]:
     """Source pieces matched to every target piece.
 
     source_labels, target_labels : optional (n,) per-vertex names (the prim a vertex came from
@@ -432,7 +491,9 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     moves as part of it (``"inside"``; several target pieces may lie in one source piece).
     ``hair``: name parts of pieces that grow on the skin (``TransferConfig.skin_hair_names``):
     a target piece whose name holds one and has no namesake on the source is matched to
-    nothing (``how`` ``"hair"``: it follows the skin, as lashes their lid).
+    nothing (``how`` ``"hair"``: it follows the skin, as lashes their lid). ``on_skin``
+    (``TransferConfig.piece_on_skin``, 0 = off): the position rule does not pair a target piece
+    with a source piece it lies on the source's skin beside (:func:`_on_skin`).
     Returns (matches, how): ``matches[i]`` the indices into ``source_pieces.others`` moving
     target piece i (``()`` unmatched, one piece, or a group's members), ``how[i]``
     ``"name"``, ``"position"``, ``"group"``, ``"inside"``, ``"layer"`` (a target piece
@@ -460,7 +521,9 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     grows = np.array([n is not None and n not in names_s and n not in skin_names
                       and any(h in n for h in hair) for n in tn], dtype=bool)
     ex_t = ex_t | grows
-    first, named = _assign(tc, tsz, tn, sc, ss, sn, fs, ex_t, ex_s)
+    shares = _nearest_shares(source, source_pieces, target, target_pieces, corr) \
+        if on_skin > 0 else None
+    first, named = _assign(tc, tsz, tn, sc, ss, sn, fs, ex_t, ex_s, _on_skin(shares, on_skin))
     first = _outer_layers(first, named, sc, ss, ex_s)
     out = [(int(j),) if j >= 0 else () for j in first]
     how = [("name" if named[i] else "position") if j >= 0 else ("hair" if grows[i] else "")
@@ -472,8 +535,9 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
         groups = groups()
     free = [g for g in (groups if left and groups else ()) if not (used[g] | ex_s[g]).any()]
     if free:
+        veto = _on_skin(shares, on_skin, free)
         _match_groups(source, source_pieces, corr, so, sn, tc, tsz, tn, fs, free, left, out,
-                      how)
+                      how, None if veto is None else veto[left])
     left = [i for i in left if not out[i]]
     if left and rigid is not None:
         flags = np.asarray(rigid(), dtype=bool) & ~ex_s
@@ -497,9 +561,11 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     return out, how
 
 
-def _match_groups(source, source_pieces, corr, so, sn, tc, tsz, tn, fs, free, left, out, how):
+def _match_groups(source, source_pieces, corr, so, sn, tc, tsz, tn, fs, free, left, out, how,
+                  forbid_pair=None):
     """The co-moving groups ``free`` as candidates for the target pieces ``left`` (fills
-    ``out`` and ``how`` of :func:`match_pieces`)."""
+    ``out`` and ``how`` of :func:`match_pieces`; ``forbid_pair`` (len(left), len(free)) bool:
+    :func:`_on_skin`)."""
     gc, gs, gn = [], [], []
     for g in free:
         ids = np.concatenate([so[j] for j in g])
@@ -509,7 +575,8 @@ def _match_groups(source, source_pieces, corr, so, sn, tc, tsz, tn, fs, free, le
         gn.append(names.pop() if len(names) == 1 else None)
     gc = carry(np.array(gc), source_pieces.skin.points, corr.deformed_source)
     second, _ = _assign(tc[left], tsz[left], [tn[i] for i in left], gc, np.array(gs), gn, fs,
-                        np.zeros(len(left), dtype=bool), np.zeros(len(free), dtype=bool))
+                        np.zeros(len(left), dtype=bool), np.zeros(len(free), dtype=bool),
+                        forbid_pair)
     for i, k in zip(left, second):
         if k >= 0:
             out[i] = tuple(free[k])

@@ -399,17 +399,21 @@ def lashes_variant(folder, gap_mm=0.3):
 
 
 def lashes(folder, run):
-    """How far the lash strips (:func:`lashes_variant`) move in our eyeBlink_L / _R against
-    the rig's upper lid pair vertices in ours (1 = with the lid, 0 = still); empty without
-    them."""
+    """How far the lash strips (:func:`lashes_variant`, or the lash lines of a one-mesh
+    :func:`stylized_variant`) move in our eyeBlink_L / _R against the rig's upper lid pair
+    vertices in ours (1 = with the lid, 0 = still); empty without them."""
     from pxr import Usd, UsdGeom, UsdSkel
 
     st = Usd.Stage.Open(sorted(glob.glob(os.path.join(run, "*.facedt.usda")))[0])
     con = json.load(open(os.path.join(folder, "contacts.json")))
+    z = np.load(os.path.join(folder, "shapes.npz"), allow_pickle=True)
     out = []
     for side, prim, shape in (("eye_left", "EyeLeftLashes", "eyeBlink_L"),
                               ("eye_right", "EyeRightLashes", "eyeBlink_R")):
         moved = {}
+        key = "lash_" + side.split("_")[1]
+        if key in z.files:  # lash lines among the Skin mesh's pieces (one mesh)
+            prim = "Skin"
         for piece in ("Skin", prim):
             p = st.GetPrimAtPath(f"/Shot/Target/{piece}")
             if not p:
@@ -423,7 +427,8 @@ def lashes(folder, run):
                     moved[piece] = _dense_offsets(UsdSkel.BlendShape(st.GetPrimAtPath(t)), n)
         up = np.array(con[side]["pairs_upper_lower"])[:, 0]
         lid = float(np.linalg.norm(moved["Skin"][up], axis=1).mean())
-        out.append(float(np.linalg.norm(moved[prim], axis=1).mean()) / max(lid, 1e-12))
+        strip = moved[prim][z[key]] if key in z.files else moved[prim]
+        out.append(float(np.linalg.norm(strip, axis=1).mean()) / max(lid, 1e-12))
     return {"lashes_follow": " / ".join(f"{v:.2f}" for v in out)}
 
 
@@ -528,7 +533,7 @@ def mask_variant(ch, folder, vertices=1200, turn=20.0):
     return folder
 
 
-def stylized_variant(base, style, folder):
+def stylized_variant(base, style, folder, one_mesh=False):
     """The ``style`` ("anime") head of ``examples/stylized/make_stylized.py`` made from
     MakeHuman (``base`` "mh") or the ICT model's mean face (``"ict"``, the shared head's
     identity) *with its rig*, as a char_case folder: the style's warp applied to every shape of
@@ -536,7 +541,9 @@ def stylized_variant(base, style, folder):
     the lips' truth is the warped sum jawOpen + mouthClose (the warp is not linear). The parts
     (eye whites, irises, highlights, lash lines, brows) hold still in the rig; only the Skin is
     scored. Pairs: MakeHuman's own; the ICT face's found from its own blink and warped sum (as
-    :func:`load_ict`)."""
+    :func:`load_ict`). ``one_mesh``: the parts are pieces of the Skin mesh, unnamed (a face
+    exported as one mesh); the lash lines' vertex ids go to shapes.npz (``lash_left``,
+    ``lash_right``) for :func:`lashes`."""
     sys.path.insert(0, str(REPO / "examples" / "stylized"))
     import make_stylized as ms
 
@@ -575,14 +582,20 @@ def stylized_variant(base, style, folder):
         con["lips"] = {"pairs_upper_lower": [
             (u, lo) for u, lo in cand if np.linalg.norm(opened[u] - opened[lo]) > 1.0]}
     os.makedirs(folder, exist_ok=True)
-    written = ms.write_face(Path(folder) / "neutral.usda", skin_p, skin_t, parts, b["mpu"])
+    written = ms.write_face(Path(folder) / "neutral.usda", skin_p, skin_t, parts, b["mpu"],
+                            one_mesh)
     pts = np.concatenate([q for _, q in written])
     n_parts = len(pts) - len(skin_p)
     offs_all = np.concatenate([offs_w, np.zeros((len(offs_w), n_parts, 3))], axis=1)
-    mask = np.r_[np.ones(len(skin_p), bool), np.zeros(n_parts, bool)]
+    mask = np.r_[np.ones(len(skin_p), bool), np.full(n_parts, one_mesh)]
+    starts = np.cumsum([0] + [len(q) for _, q in written])
+    lash = {f"lash_{side}": np.arange(starts[k], starts[k + 1])
+            for k, (name, _) in enumerate(written) for side, sfx in (("left", "L"),
+                                                                    ("right", "R"))
+            if one_mesh and name == f"Lashes{sfx}"}
     chs = dict(names=names, skin_mask=mask, mpu=b["mpu"], contacts=con)
     np.savez(os.path.join(folder, "shapes.npz"), names=np.array(names), offsets=offs_all,
-             points=pts, skin_mask=mask, meters_per_unit=b["mpu"])
+             points=pts, skin_mask=mask, meters_per_unit=b["mpu"], **lash)
     contacts = _contacts(chs, pts, offs_all)
     lp = np.array(contacts["lips"]["pairs_upper_lower"])
     contacts["lips"]["gap_closed_mm_mean"] = float(np.linalg.norm(
@@ -920,7 +933,7 @@ def main():
     ap = argparse.ArgumentParser()
     cases = ["makehuman"] + [f"mh-{k}" for k in WARPS] + [f"ict-{k}" for k in WARPS] + \
         ["mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3", "mh-glasses", "mh-rims",
-         "mh-lashes", "mh-anime"]
+         "mh-lashes", "mh-anime", "mh-anime1"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")
@@ -948,7 +961,7 @@ def main():
         if base == "makehuman" and not warp:
             folder = str(MH)
         else:
-            if base not in chars and warp != "anime":
+            if base not in chars and warp not in ("anime", "anime1"):
                 chars[base] = load_mh() if base == "mh" else load_ict()
             if warp == "mask":
                 folder = mask_variant(chars[base], os.path.join(out, case, "char"))
@@ -957,8 +970,9 @@ def main():
             elif warp.startswith("cut"):  # cut0, cut10, cut25: cracked scans, turned
                 folder = scan_variant(chars[base], os.path.join(out, case, "char"),
                                       turn=float(warp[3:] or 0), jump=2.5)
-            elif warp == "anime":
-                folder = stylized_variant(base, warp, os.path.join(out, case, "char"))
+            elif warp in ("anime", "anime1"):
+                folder = stylized_variant(base, "anime", os.path.join(out, case, "char"),
+                                          one_mesh=warp == "anime1")
             elif warp == "lashes" and base == "mh":
                 folder = lashes_variant(os.path.join(out, case, "char"))
             elif warp in ("glasses", "rims") and base == "mh":

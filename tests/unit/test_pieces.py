@@ -465,6 +465,44 @@ def test_a_lash_mesh_follows_its_lid_rather_than_a_piece_near_it():
     assert {q["piece"]: q for q in out.pieces}[f"component@{ts[1]}"]["matched_by"] == "position"
 
 
+def _skin_z(x, y):
+    return 0.3 * np.exp(-1.5 * (x ** 2 + y ** 2))  # grid()'s surface
+
+
+def test_a_strip_lying_on_the_skin_follows_it_rather_than_a_piece_under_it():
+    """An unnamed strip lying on the skin (a lash line of a one-mesh anime face, a nose stuck on
+    a muzzle) right over a source piece under the skin (an eyeball, a tooth): the position rule
+    gave it that piece, so it turned with the eye while the skin round it moved otherwise; it
+    lies nearest to the source's skin, so it follows the skin (transfer.piece_on_skin)."""
+    e, et = octa_sphere(2)
+    c = np.array([0.3, 0.2, _skin_z(0.3, 0.2) - 0.17])  # just under the skin
+    # (a skin as fine as the pieces: the shares count nearest vertices)
+    src, ss = assemble([grid(41), (0.15 * e + c, et), (0.1 * e + TOOTH, et)], "src")
+    xs = np.linspace(0.15, 0.45, 9)
+    strip = np.array([[x, 0.2 + d, _skin_z(x, 0.2 + d) + 0.005] for x in xs for d in (0, 0.03)])
+    st = np.array([[2 * k, 2 * k + 1, 2 * k + 3] for k in range(8)]
+                  + [[2 * k, 2 * k + 3, 2 * k + 2] for k in range(8)])
+    tgt, ts = assemble([grid(41), (strip, st), (0.1 * e + TOOTH, et)], "tgt")
+    offs = np.zeros((1, src.n_points, 3))
+    eye = np.arange(ss[1], ss[2])
+    offs[0, eye] = (src.points[eye] - c) @ rot_y(20) + c - src.points[eye]  # the eye turns
+    p = src.points[:ss[1]]
+    offs[0, :ss[1], 1] = 0.05 * np.exp(-((p[:, 0] - 0.3) ** 2 + (p[:, 1] - 0.2) ** 2) / 0.05)
+    sm, tm = markers(src, ss[1]), markers(tgt, ts[1])
+    cfg = TransferConfig(sparse_tolerance=1e-7)
+    off = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(),
+                          TransferConfig(sparse_tolerance=1e-7, piece_on_skin=0.0))
+    before = {q["piece"]: q for q in off.pieces}[f"component@{ts[1]}"]
+    assert before["matched_by"] == "position" and before["rule"] == "rigid"  # the old fault
+    out = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(), cfg)
+    q = {q["piece"]: q for q in out.pieces}[f"component@{ts[1]}"]
+    assert q["matched_by"] is None and q["rule"] == "follow_skin", q
+    ids = np.arange(ts[1], ts[2])
+    # it moves up with the skin under it (the bump), not round the eye's centre
+    assert out.target_offsets[0, ids, 1].mean() > 0.02
+    assert np.abs(out.target_offsets[0, ids, 0]).max() < 0.01
+
+
 def test_an_eyes_second_layer_turns_with_the_eye():
     """The target's eye has two layers (an eyeball and a cornea round it: one centre, nearly
     one size), the source one: the one-to-one match gives the source eye to one layer, and
