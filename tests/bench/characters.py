@@ -20,8 +20,8 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
   structured-light or single-view photogrammetry scanner gives: one sheet of the surfaces the
   camera sees (skin, eyeballs and teeth fused: no lid or lip opening), a regular grid of
   ~50k vertices with 0.03 mm of depth noise, cut where the depth jumps, millimetres, Z up,
-  turned 25°; its rig sampled at the scan points, its pairs found again from its own blink
-  (lids) and jawOpen + mouthClose (lips);
+  turned 25° (``scanN``: N degrees); its rig sampled at the scan points, its pairs found again
+  from its own blink (lids) and jawOpen + mouthClose (lips);
 * ``mh-cutN`` / ``ict-cutN``: the scan cut wherever its depth jumps by 2.5 pixels (cracks along
   the nose, the lids and the lips, ragged sides, as scanners leave them), turned N degrees;
 * ``mh-lashes``: MakeHuman with an eyelash strip on each upper lid, a prim each
@@ -965,8 +965,9 @@ def main():
                 chars[base] = load_mh() if base == "mh" else load_ict()
             if warp == "mask":
                 folder = mask_variant(chars[base], os.path.join(out, case, "char"))
-            elif warp == "scan":
-                folder = scan_variant(chars[base], os.path.join(out, case, "char"))
+            elif warp.startswith("scan"):  # scan (25°), scan45: turned 45°
+                folder = scan_variant(chars[base], os.path.join(out, case, "char"),
+                                      turn=float(warp[4:] or 25))
             elif warp.startswith("cut"):  # cut0, cut10, cut25: cracked scans, turned
                 folder = scan_variant(chars[base], os.path.join(out, case, "char"),
                                       turn=float(warp[3:] or 0), jump=2.5)
