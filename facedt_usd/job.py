@@ -79,6 +79,10 @@ class FaceInput:
     existing_shapes : tuple of (mesh prim path str, names tuple of str)
         Per Mesh prim of the face that already has blend shapes: the names its binding lists
         and the channels its skeleton's animation drives (``output.existing_shapes``).
+    subsets : (n,) object or None
+        Per vertex, the name of the face ``GeomSubset`` its polygons belong to (the
+        ``materialBind`` family when the mesh has one; None where none), for meshes split by
+        two or more: a one-mesh export keeps its parts' names there (``Eyelashes``, ``Brows``).
     """
 
     prim_path: str
@@ -93,6 +97,7 @@ class FaceInput:
     seeds: np.ndarray | None = None
     meters_per_unit: float | None = None
     existing_shapes: tuple = ()
+    subsets: np.ndarray | None = None
 
     @property
     def name(self) -> str:

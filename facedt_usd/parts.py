@@ -112,12 +112,17 @@ def merge_parts(parts: list[FaceInput], root_path: str, root_to_world: np.ndarra
     time_samples = _merge_caches(parts, records, root_path)
     log.debug("merged %d parts under %s: %d points, %d shapes", len(parts), root_path,
               start, len(shapes))
+    subsets = None
+    if any(p.subsets is not None for p in parts):
+        subsets = np.concatenate([p.subsets if p.subsets is not None else
+                                  np.full(len(p.points), None, dtype=object) for p in parts])
     return FaceInput(prim_path=root_path, points=np.concatenate(points),
                      face_vertex_counts=np.concatenate(counts),
                      face_vertex_indices=np.concatenate(indices), local_to_world=r2w,
                      blend_shapes=shapes, landmarks=landmarks, seeds=seeds,
                      time_samples=time_samples, parts=tuple(records),
-                     existing_shapes=tuple(e for p in parts for e in p.existing_shapes))
+                     existing_shapes=tuple(e for p in parts for e in p.existing_shapes),
+                     subsets=subsets)
 
 
 class _PartNormals:

@@ -360,12 +360,17 @@ def _report_worn(report, face: FaceInput, mesh, worn) -> None:
 
 
 def _part_labels(face: FaceInput):
-    """(n,) object: leaf name of the prim each vertex came from; None for a one-prim face."""
+    """(n,) object: the name of the part each vertex belongs to: the face subset it lies in
+    where its mesh is split by two or more (a one-mesh export's parts: ``Eyelashes``), else
+    the leaf name of the prim it came from; None for a one-prim face without subsets."""
     if not face.parts:
-        return None
+        return face.subsets
     lab = np.full(len(face.points), None, dtype=object)
     for path, start, count, _ in face.parts:
         lab[start:start + count] = str(path).rsplit("/", 1)[-1]
+    if face.subsets is not None:
+        named = np.array([x is not None for x in face.subsets], dtype=bool)
+        lab[named] = face.subsets[named]
     return lab
 
 

@@ -425,12 +425,14 @@ def build(name: str):
     return skin_p, skin_t, parts, truth, base["mpu"]
 
 
-def write_face(path: Path, skin_p, skin_t, parts, mpu: float, one_mesh: bool = False) -> list:
+def write_face(path: Path, skin_p, skin_t, parts, mpu: float, one_mesh: bool = False,
+               subsets: bool = False) -> list:
     """``path``: a Y-up stage whose default prim ``Xform "Face"`` holds ``Mesh "Skin"`` (every
     point kept, so its ids stay the truth's) and then the ``parts`` in name order (each with
     its used points only); ``one_mesh``: the parts are pieces of the Skin mesh instead, after
-    its own points, with no names (a face exported as one mesh). Returns [(part name, points
-    (k, 3) as written)] in that order."""
+    its own points, with no names (a face exported as one mesh), or with ``subsets`` named
+    after them in a face GeomSubset each (``materialBind``, as a material per part). Returns
+    [(part name, points (k, 3) as written)] in that order."""
     from pxr import Gf, Usd, UsdGeom, Vt
 
     written, meshes = [], []
@@ -442,8 +444,12 @@ def write_face(path: Path, skin_p, skin_t, parts, mpu: float, one_mesh: bool = F
             used, remap = np.arange(len(pp)), np.arange(len(pp))
         written.append((pname, pp[used]))
         meshes.append((pname, pp[used], remap[tt]))
+    groups = []
     if one_mesh:
         starts = np.cumsum([0] + [len(q) for _, q, _ in meshes[:-1]])
+        face_starts = np.cumsum([0] + [len(t) for _, _, t in meshes])
+        groups = [(name, np.arange(face_starts[k], face_starts[k + 1]))
+                  for k, (name, _, _) in enumerate(meshes)] if subsets else []
         meshes = [("Skin", np.vstack([q for _, q, _ in meshes]),
                    np.vstack([t + s0 for (_, _, t), s0 in zip(meshes, starts)]))]
     stage = Usd.Stage.CreateInMemory()
@@ -459,6 +465,10 @@ def write_face(path: Path, skin_p, skin_t, parts, mpu: float, one_mesh: bool = F
         mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*q.min(0).tolist()),
                                              Gf.Vec3f(*q.max(0).tolist())]))
+        for name, faces in groups:
+            UsdGeom.Subset.CreateGeomSubset(mesh, name, UsdGeom.Tokens.face,
+                                            Vt.IntArray.FromNumpy(faces.astype(np.int32)),
+                                            "materialBind")
     stage.GetRootLayer().Export(str(path))
     return written
 

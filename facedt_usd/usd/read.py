@@ -265,6 +265,33 @@ def read_face(stage: Usd.Stage, path: str, with_shapes: bool = False,
     return _merged(stage, path, parts, cache, with_shapes)
 
 
+def _subset_names(prim, counts: np.ndarray, indices: np.ndarray, n_points: int):
+    """(n,) object or None: per vertex, the name of the face GeomSubset its polygons belong to
+    (the ``materialBind`` family when the mesh has one, else every face subset; subsets in
+    path order, a later one winning a shared vertex), None where none; None for a mesh with
+    fewer than two such subsets (one material for the whole mesh names nothing its prim does
+    not). Out-of-range subset indices are skipped (the subset rules report them)."""
+    subsets = [s for s in UsdGeom.Subset.GetAllGeomSubsets(UsdGeom.Imageable(prim))
+               if s.GetElementTypeAttr().Get() == UsdGeom.Tokens.face]
+    bound = [s for s in subsets if s.GetFamilyNameAttr().Get() == "materialBind"]
+    subsets = bound or subsets
+    if len(subsets) < 2 or not _consistent(counts, indices) or not len(counts):
+        return None
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    names = np.full(n_points, None, dtype=object)
+    for s in sorted(subsets, key=lambda s: str(s.GetPath())):
+        faces = _np(s.GetIndicesAttr().Get(), np.int64)
+        faces = faces[(faces >= 0) & (faces < len(counts))]
+        if not len(faces):
+            continue
+        corner = np.repeat(starts[faces], counts[faces]) + (
+            np.arange(int(counts[faces].sum())) - np.repeat(np.cumsum(counts[faces])
+                                                           - counts[faces], counts[faces]))
+        v = indices[corner]
+        names[v[(v >= 0) & (v < n_points)]] = s.GetPrim().GetName()
+    return names
+
+
 def _consistent(counts: np.ndarray, indices: np.ndarray) -> bool:
     """Whether ``counts`` (f,) and ``indices`` (sum,) describe polygons at all (a topology the
     mesh rules will refuse is left to them, untouched)."""
@@ -316,6 +343,7 @@ def _read_mesh(stage, prim, path, with_shapes, expressions, cache, require_shape
     counts = _np(mesh.GetFaceVertexCountsAttr().Get(), np.int64)
     indices = _np(mesh.GetFaceVertexIndicesAttr().Get(), np.int64)
     l2w = np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4)
+    subsets = _subset_names(prim, counts, indices, len(points))
     holes = mesh.GetHoleIndicesAttr().Get()
     if holes is not None and len(holes):
         counts, indices = _without_holes(counts, indices, _np(holes, np.int64), path)
@@ -349,7 +377,7 @@ def _read_mesh(stage, prim, path, with_shapes, expressions, cache, require_shape
     return FaceInput(prim_path=path, points=points, face_vertex_counts=counts,
                      face_vertex_indices=indices, local_to_world=l2w, blend_shapes=shapes,
                      landmarks=landmarks, time_samples=time_samples, seeds=seeds,
-                     existing_shapes=((path, names),) if names else ())
+                     existing_shapes=((path, names),) if names else (), subsets=subsets)
 
 
 def existing_shape_names(prim) -> tuple:

@@ -35,7 +35,9 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
   lines and brows as meshes of their own); ``ict-anime`` (not in the default list) the same
   from the ICT model's mean face: its Face piece's eye holes are the sockets' rims behind the
   lids, and its warped blink leaves them a slit apart mid-lid, so its rig's lid pairs lie at
-  the corners only.
+  the corners only; ``mh-anime1`` the same head as one mesh, its parts unnamed pieces of the
+  Skin (a face exported as one mesh), ``mh-anime1s`` with a face GeomSubset per part named
+  after it (a material per part);
 
 Every case is scored by ``/work/shared/tools/char_case.py`` (blink closure at the rig's lid pairs,
 1 = as closed as the rig's own blink; lid gap excess over the rig's closed gap; lip gap after
@@ -533,7 +535,7 @@ def mask_variant(ch, folder, vertices=1200, turn=20.0):
     return folder
 
 
-def stylized_variant(base, style, folder, one_mesh=False):
+def stylized_variant(base, style, folder, one_mesh=False, subsets=False):
     """The ``style`` ("anime") head of ``examples/stylized/make_stylized.py`` made from
     MakeHuman (``base`` "mh") or the ICT model's mean face (``"ict"``, the shared head's
     identity) *with its rig*, as a char_case folder: the style's warp applied to every shape of
@@ -542,8 +544,9 @@ def stylized_variant(base, style, folder, one_mesh=False):
     (eye whites, irises, highlights, lash lines, brows) hold still in the rig; only the Skin is
     scored. Pairs: MakeHuman's own; the ICT face's found from its own blink and warped sum (as
     :func:`load_ict`). ``one_mesh``: the parts are pieces of the Skin mesh, unnamed (a face
-    exported as one mesh); the lash lines' vertex ids go to shapes.npz (``lash_left``,
-    ``lash_right``) for :func:`lashes`."""
+    exported as one mesh), or with ``subsets`` a face GeomSubset each named after them; the
+    lash lines' vertex ids go to shapes.npz (``lash_left``, ``lash_right``) for
+    :func:`lashes`."""
     sys.path.insert(0, str(REPO / "examples" / "stylized"))
     import make_stylized as ms
 
@@ -583,7 +586,7 @@ def stylized_variant(base, style, folder, one_mesh=False):
             (u, lo) for u, lo in cand if np.linalg.norm(opened[u] - opened[lo]) > 1.0]}
     os.makedirs(folder, exist_ok=True)
     written = ms.write_face(Path(folder) / "neutral.usda", skin_p, skin_t, parts, b["mpu"],
-                            one_mesh)
+                            one_mesh, subsets)
     pts = np.concatenate([q for _, q in written])
     n_parts = len(pts) - len(skin_p)
     offs_all = np.concatenate([offs_w, np.zeros((len(offs_w), n_parts, 3))], axis=1)
@@ -933,7 +936,7 @@ def main():
     ap = argparse.ArgumentParser()
     cases = ["makehuman"] + [f"mh-{k}" for k in WARPS] + [f"ict-{k}" for k in WARPS] + \
         ["mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3", "mh-glasses", "mh-rims",
-         "mh-lashes", "mh-anime", "mh-anime1"]
+         "mh-lashes", "mh-anime", "mh-anime1", "mh-anime1s"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")
@@ -961,7 +964,7 @@ def main():
         if base == "makehuman" and not warp:
             folder = str(MH)
         else:
-            if base not in chars and warp not in ("anime", "anime1"):
+            if base not in chars and warp not in ("anime", "anime1", "anime1s"):
                 chars[base] = load_mh() if base == "mh" else load_ict()
             if warp == "mask":
                 folder = mask_variant(chars[base], os.path.join(out, case, "char"))
@@ -971,9 +974,9 @@ def main():
             elif warp.startswith("cut"):  # cut0, cut10, cut25: cracked scans, turned
                 folder = scan_variant(chars[base], os.path.join(out, case, "char"),
                                       turn=float(warp[3:] or 0), jump=2.5)
-            elif warp in ("anime", "anime1"):
+            elif warp in ("anime", "anime1", "anime1s"):
                 folder = stylized_variant(base, "anime", os.path.join(out, case, "char"),
-                                          one_mesh=warp == "anime1")
+                                          one_mesh=warp != "anime", subsets=warp == "anime1s")
             elif warp == "lashes" and base == "mh":
                 folder = lashes_variant(os.path.join(out, case, "char"))
             elif warp in ("glasses", "rims") and base == "mh":

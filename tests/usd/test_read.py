@@ -207,6 +207,40 @@ def test_hole_polygons_are_left_out(fixtures, tmp_path):
         read_job(path)
 
 
+def test_face_subsets_name_a_one_mesh_faces_parts(fixtures, tmp_path):
+    """A face exported as one mesh keeps its parts' names in its face GeomSubsets (material
+    bindings): every vertex gets its polygons' subset name (the materialBind family first,
+    a bad face index skipped), and the transfer's piece names are those (pieces.py: hair)."""
+    from pxr import Usd, UsdGeom, Vt
+
+    from facedt_usd.pipeline import _part_labels
+
+    stage = Usd.Stage.Open(Usd.Stage.Open(str(fixtures / "skel_basic.usda")).Flatten())
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Tgt/Face"))
+    counts = np.array(mesh.GetFaceVertexCountsAttr().Get())
+    idx = np.array(mesh.GetFaceVertexIndicesAttr().Get())
+    starts = np.cumsum(counts) - counts
+    lash = [0, 1, 99999]  # out of range: skipped
+    UsdGeom.Subset.CreateGeomSubset(mesh, "Skin", UsdGeom.Tokens.face,
+                                    Vt.IntArray(list(range(2, len(counts)))), "materialBind")
+    UsdGeom.Subset.CreateGeomSubset(mesh, "Eyelashes", UsdGeom.Tokens.face,
+                                    Vt.IntArray(lash), "materialBind")
+    UsdGeom.Subset.CreateGeomSubset(mesh, "Other", UsdGeom.Tokens.face,
+                                    Vt.IntArray(list(range(len(counts)))), "grouping")
+    path = tmp_path / "subsets.usda"
+    stage.GetRootLayer().Export(str(path))
+    face = read_job(path).targets[0]
+    lash_v = np.unique(np.concatenate([idx[starts[k]:starts[k] + counts[k]] for k in (0, 1)]))
+    rest_v = np.unique(np.concatenate([idx[starts[k]:starts[k] + counts[k]]
+                                       for k in range(2, len(counts))]))
+    labels = _part_labels(face)
+    assert set(labels[np.setdiff1d(lash_v, rest_v)]) == {"Eyelashes"}
+    # a vertex both subsets use takes the later one in path order (/World/Tgt/Face/Skin)
+    assert set(labels[rest_v]) == {"Skin"}
+    assert read_job(fixtures / "skel_basic.usda").targets[0].subsets is None
+    assert _part_labels(read_job(fixtures / "skel_basic.usda").targets[0]) is None
+
+
 def test_the_automatic_job_takes_no_proxy_or_hidden_mesh_as_a_target(fixtures, tmp_path):
     """An asset's proxy copy and a hidden helper beside the target are not targets of the
     automatic job (a renderer draws the render meshes or the proxies, never both)."""
