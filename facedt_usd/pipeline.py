@@ -325,7 +325,14 @@ def _report_lid_paths(report: Report, prim: str, pieces: list, checks: list) -> 
 
 
 def _name_pieces(pieces: list, source: FaceInput, target: FaceInput) -> list:
-    """Add the prim each piece comes from (faces made of several prims) to the piece report."""
+    """Add the prim each piece comes from (faces made of several prims) to the piece report,
+    and the face subset it lies in (``subset``, a mesh split by material subsets)."""
+
+    def subset_of(face: FaceInput, label):
+        if face.subsets is None or not str(label).startswith("component@"):
+            return None
+        name = face.subsets[int(str(label).split("@", 1)[1])]
+        return None if name is None else str(name)
 
     def prim_of(face: FaceInput, label):
         if not face.parts or not str(label).startswith("component@"):
@@ -340,6 +347,9 @@ def _name_pieces(pieces: list, source: FaceInput, target: FaceInput) -> list:
     for p in pieces:
         q = dict(p)
         q["prim"] = prim_of(target, p.get("piece"))
+        sub = subset_of(target, p.get("piece"))
+        if sub is not None:
+            q["subset"] = sub
         if "source_piece" in p:
             q["source_prim"] = prim_of(source, p["source_piece"])
         out.append(q)

@@ -468,7 +468,9 @@ def write_face(path: Path, skin_p, skin_t, parts, mpu: float, one_mesh: bool = F
         for name, faces in groups:
             UsdGeom.Subset.CreateGeomSubset(mesh, name, UsdGeom.Tokens.face,
                                             Vt.IntArray.FromNumpy(faces.astype(np.int32)),
-                                            "materialBind")
+                                            "materialBind", UsdGeom.Tokens.partition)
+        if groups:
+            UsdGeom.Subset.SetFamilyType(mesh, "materialBind", UsdGeom.Tokens.partition)
     stage.GetRootLayer().Export(str(path))
     return written
 

@@ -94,13 +94,15 @@ def _seal_text(seal: dict) -> str:
 
 
 def _pieces_text(pieces: list) -> str:
-    """One line for how a target's pieces move (``targets[t]["pieces"]``): per prim and rule,
-    with how each was matched (``rigid (group of 16)``, ``follow_skin (hair)``) and a count
-    where one prim holds several alike."""
+    """One line for how a target's pieces move (``targets[t]["pieces"]``): per prim (or face
+    subset, on a mesh split by material subsets) and rule, with how each was matched
+    (``rigid (group of 16)``, ``follow_skin (hair)``) and a count where one prim holds several
+    alike."""
     seen: dict = {}
     for p in pieces or []:
         group = p.get("source_group") or []
-        leaf = "skin" if p.get("piece") == "skin" else str(p.get("prim") or "?").rsplit("/", 1)[-1]
+        leaf = "skin" if p.get("piece") == "skin" else (
+            p.get("subset") or str(p.get("prim") or "?").rsplit("/", 1)[-1])
         key = (leaf, p.get("rule"), p.get("matched_by"), len(group))
         seen[key] = seen.get(key, 0) + 1
     out = []

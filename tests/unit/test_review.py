@@ -204,3 +204,17 @@ def test_failure_image(tmp_path, result):
     back = cv2.imread(str(tmp_path / "f_failed.png"))[:, :, ::-1]
     assert np.array_equal(back, img) and img.shape[0] == 2 * 128 + 26
     assert (np.abs(img.astype(int) - (255, 160, 40)).max(axis=2) < 3).any()  # candidates
+
+
+def test_the_pieces_line_names_a_one_mesh_faces_parts_by_their_subsets():
+    from facedt_usd.review.run import _pieces_text
+
+    pieces = [{"piece": "skin", "prim": "/Shot/Target", "rule": "transfer"},
+              {"piece": "component@10", "prim": "/Shot/Target/Body", "subset": "LashesL",
+               "rule": "follow_skin", "matched_by": "hair"},
+              {"piece": "component@20", "prim": "/Shot/Target/Body", "subset": "LashesR",
+               "rule": "follow_skin", "matched_by": "hair"},
+              {"piece": "component@30", "prim": "/Shot/Target/Teeth", "rule": "rigid",
+               "matched_by": "group", "source_group": list(range(16))}]
+    assert _pieces_text(pieces) == ("skin: transfer, LashesL: follow_skin (hair), LashesR: "
+                                    "follow_skin (hair), Teeth: rigid (group of 16)")
