@@ -14,6 +14,12 @@ import numpy as np
 __all__ = ["Inbetween", "BlendShapeData", "FaceInput", "Job", "ShapeResult", "TargetResult"]
 
 
+class SubsetName(str):
+    """A part name taken from a face GeomSubset (``FaceInput.subsets``), not from a prim: it
+    tells what grows on the skin (lashes, brows), but two faces sharing one do not pair their
+    pieces by it (material names are often a DCC's defaults: ``Material.001``)."""
+
+
 @dataclass(frozen=True, eq=False)
 class Inbetween:
     """One inbetween of a blend shape.

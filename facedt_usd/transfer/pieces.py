@@ -82,6 +82,7 @@ from facedt_usd.geometry import (
     turn_rows,
     vertex_normals,
 )
+from facedt_usd.job import SubsetName
 from facedt_usd.mesh import FaceMesh, sorted_unique, take_rows
 from facedt_usd.transfer.correspondence import Correspondence
 
@@ -214,14 +215,17 @@ def _size(p):
     return float(np.linalg.norm(p.max(0) - p.min(0))) if len(p) else 0.0
 
 
-def _piece_names(pieces: Pieces, labels):
-    """(p,) normalized name of every other piece (its first vertex's label), None = unnamed."""
+def _piece_names(pieces: Pieces, labels, pairing: bool = False):
+    """(p,) normalized name of every other piece (its first vertex's label), None = unnamed;
+    ``pairing``: the names that pair pieces across faces (a face subset's is not one:
+    :class:`~facedt_usd.job.SubsetName`)."""
     if labels is None:
         return [None] * len(pieces.others)
     out = []
     for o in pieces.others:
         lab = labels[int(o[0])]
-        out.append(None if lab is None or str(lab) == "" else str(lab).strip().lower())
+        skip = lab is None or str(lab) == "" or (pairing and isinstance(lab, SubsetName))
+        out.append(None if skip else str(lab).strip().lower())
     return out
 
 
@@ -501,8 +505,11 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     10 % and 1.5×, takes that piece's match: an eye's second layer), ``"hair"`` or ``""``.
     """
     so, to = source_pieces.others, target_pieces.others
-    sn, tn = _piece_names(source_pieces, source_labels), _piece_names(target_pieces,
-                                                                      target_labels)
+    # every name tells hair; prim names alone pair pieces across the faces
+    sn_all, tn_all = (_piece_names(source_pieces, source_labels),
+                      _piece_names(target_pieces, target_labels))
+    sn, tn = (_piece_names(source_pieces, source_labels, pairing=True),
+              _piece_names(target_pieces, target_labels, pairing=True))
     if not so or not to:
         return [()] * len(to), [""] * len(to)
     sc = carry(np.array([source.points[o].mean(0) for o in so]), source_pieces.skin.points,
@@ -513,13 +520,13 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     fs = target.face_size
     ex_s = np.zeros(len(so), dtype=bool) if exclude is None else np.asarray(exclude[0], bool)
     ex_t = np.zeros(len(to), dtype=bool) if exclude is None else np.asarray(exclude[1], bool)
-    names_s = {n for n in sn if n is not None}
+    names_s = {n for n in sn_all if n is not None}
     # a prim of its own: a piece of the skin's own mesh ("HairyHead") is not told by its name
     skin_names = set() if target_labels is None else {
         str(x).strip().lower() for x in set(np.asarray(target_labels, dtype=object)[
             target_pieces.skin_vertices].tolist()) if x is not None}
     grows = np.array([n is not None and n not in names_s and n not in skin_names
-                      and any(h in n for h in hair) for n in tn], dtype=bool)
+                      and any(h in n for h in hair) for n in tn_all], dtype=bool)
     ex_t = ex_t | grows
     shares = _nearest_shares(source, source_pieces, target, target_pieces, corr) \
         if on_skin > 0 else None

@@ -44,7 +44,7 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel
 from facedt_usd.checks import Problem, errors_of, raise_for
 from facedt_usd.checks.mesh import MESH_RULES
 from facedt_usd.errors import FaceDTError, InputError, JobError, MeshError
-from facedt_usd.job import BlendShapeData, FaceInput, Inbetween, Job
+from facedt_usd.job import BlendShapeData, FaceInput, Inbetween, Job, SubsetName
 from facedt_usd.landmarks.ids import LandmarkIds
 from facedt_usd.parts import merge_parts
 from facedt_usd.usd.rules import (
@@ -288,7 +288,7 @@ def _subset_names(prim, counts: np.ndarray, indices: np.ndarray, n_points: int):
             np.arange(int(counts[faces].sum())) - np.repeat(np.cumsum(counts[faces])
                                                            - counts[faces], counts[faces]))
         v = indices[corner]
-        names[v[(v >= 0) & (v < n_points)]] = s.GetPrim().GetName()
+        names[v[(v >= 0) & (v < n_points)]] = SubsetName(s.GetPrim().GetName())
     return names
 
 

@@ -503,6 +503,32 @@ def test_a_strip_lying_on_the_skin_follows_it_rather_than_a_piece_under_it():
     assert np.abs(out.target_offsets[0, ids, 0]).max() < 0.01
 
 
+def test_face_subset_names_tell_hair_but_do_not_pair_pieces():
+    """Material subsets' names (``Material.001``: often a DCC's defaults) shared by the two
+    faces do not pair their pieces as prim names do: the eye still takes the eye by position,
+    though its subset is named like the source tooth's; a subset holding ``lash`` still tells
+    hair."""
+    from facedt_usd.job import SubsetName
+
+    src, ss = face((13,), 2, name="src")
+    tgt, ts = face((13,), 1, name="tgt")
+    offs = source_shapes(src, ss)
+    s_lab = np.full(src.n_points, None, dtype=object)
+    s_lab[ss[1]:ss[2]], s_lab[ss[2]:] = SubsetName("Material.001"), SubsetName("Material.002")
+    t_lab = np.full(tgt.n_points, None, dtype=object)
+    t_lab[ts[1]:ts[2]], t_lab[ts[2]:] = SubsetName("Material.002"), SubsetName("Material.001")
+    sm, tm = markers(src, ss[1]), markers(tgt, ts[1])
+    cfg = TransferConfig(sparse_tolerance=1e-7)
+    out = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(), cfg,
+                          source_labels=s_lab, target_labels=t_lab)
+    eye = {q["piece"]: q for q in out.pieces}[f"component@{ts[1]}"]
+    assert eye["matched_by"] == "position" and eye["source_piece"] == f"component@{ss[1]}"
+    t_lab[ts[1]:ts[2]] = SubsetName("EyeLashes")
+    out = transfer_shapes(src, tgt, sm, tm, offs, CorrespondenceConfig(), cfg,
+                          source_labels=s_lab, target_labels=t_lab)
+    assert {q["piece"]: q for q in out.pieces}[f"component@{ts[1]}"]["matched_by"] == "hair"
+
+
 def test_an_eyes_second_layer_turns_with_the_eye():
     """The target's eye has two layers (an eyeball and a cornea round it: one centre, nearly
     one size), the source one: the one-to-one match gives the source eye to one layer, and
