@@ -364,10 +364,10 @@ class TransferConfig:
         empty = none).
     piece_on_skin : float
         A target piece is not matched by position to a source piece when at least this share
-        of its vertices lies nearest to the source's skin (carried by the correspondence) and
-        at least three times as many as lie nearest to that piece: it grows on the skin (lash
-        lines along a lid, a nose stuck on a muzzle, in one mesh with no names) and follows it
-        (0.6; 0 turns the rule off; facedt_usd/transfer/pieces.py, "On the skin").
+        of its vertices has its closest point on the source's skin (carried by the
+        correspondence) and at least four times as many as on that piece: it grows on the
+        skin (lash lines along a lid, a nose stuck on a muzzle, in one mesh with no names) and
+        follows it (0.7; 0 turns the rule off; facedt_usd/transfer/pieces.py, "On the skin").
     piece_part_share : float
         A target piece matched to a deforming source piece of which less than this share lies
         near it (within a tenth of its size) stands for a part of it (a tongue for a
@@ -491,7 +491,7 @@ class TransferConfig:
     piece_group_gap: float = 0.02
     piece_group_tolerance: float = 0.005
     piece_part_share: float = 0.8
-    piece_on_skin: float = 0.6
+    piece_on_skin: float = 0.7
     skin_hair_names: str = "lash,brow,beard,moustache,mustache,hair,fur"
     weld_tolerance: float = 1e-6
     contact_weight: float = 10.0

@@ -20,7 +20,7 @@ Rules
   the outside of the layers (:func:`_outer_layers`). **On the skin**: the position rule does
   not pair a target piece with a source piece when at least ``piece_on_skin`` of the target
   piece's vertices have their closest point (source carried by the correspondence) on the
-  source's skin and at least three times as many as on that piece (:func:`_on_skin`): it
+  source's skin and at least four times as many as on that piece (:func:`_on_skin`): it
   grows on the skin (a lash line of a one-mesh face, a nose stuck on a muzzle) and follows it.
   **By name first**: when the caller gives per-vertex part names (a face made of several prims:
   the pipeline passes each prim's leaf name), a piece whose name (case-insensitive) exists on
@@ -364,19 +364,19 @@ def _nearest_shares(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
 def _on_skin(shares, share: float, groups=None) -> np.ndarray | None:
     """(a, b) bool: target piece i lies on the source's skin rather than on source piece j (or
     on the members of co-moving group j, ``groups`` given): at least ``share`` of its vertices
-    lie nearest to the skin and at least three times as many as lie nearest to j
-    (``shares``: :func:`_nearest_shares`; None: off). Such a piece grows on the skin (lash
-    lines along a lid: 83-92 % of their vertices nearest it, 8-12 % nearest the eyeball the
-    position rule gave them; a nose stuck on a muzzle: 97 % and 0 % nearest an upper tooth),
-    where a piece the source's skin wraps tightly still lies on its own piece too (ICT's
-    eyeballs in MakeHuman's closed sockets: 73 % nearest its skin, 27 % nearest its eyeball;
-    ICT's front teeth: 50-58 % nearest its skin)."""
+    have their closest point on the skin and at least four times as many as on j (``shares``:
+    :func:`_nearest_shares`; None: off). Such a piece grows on the skin (lash lines along a
+    lid: 83-96 % on the skin, 4-12 % on the eyeball the position rule gave them; a nose stuck
+    on a muzzle: 96 % and 0-4 % on an upper tooth), where a piece the source's skin wraps
+    tightly still lies on its own piece too (ICT's eyeballs in MakeHuman's closed sockets:
+    68-69 % on its skin, 31-32 % on its eyeball), and so does a piece the correspondence
+    carries less well (an anime iris on a head turned 30°: 64 % and 19 %)."""
     if shares is None or share <= 0:
         return None
     skin, own = shares
     if groups is not None:
         own = np.stack([own[:, list(g)].sum(axis=1) for g in groups], axis=1)
-    return (skin >= share)[:, None] & (skin[:, None] >= 3.0 * own)
+    return (skin >= share)[:, None] & (skin[:, None] >= 4.0 * own)
 
 
 def _outer_layers(first: np.ndarray, named: np.ndarray, sc: np.ndarray, ss: np.ndarray,
