@@ -328,16 +328,19 @@ def _name_pieces(pieces: list, source: FaceInput, target: FaceInput) -> list:
     """Add the prim each piece comes from (faces made of several prims) to the piece report,
     and the face subset it lies in (``subset``, a mesh split by material subsets)."""
 
+    def first_vertex(label):  # "component@<first vertex>", None for the skin
+        text = str(label)
+        return int(text.split("@", 1)[1]) if text.startswith("component@") else None
+
     def subset_of(face: FaceInput, label):
-        if face.subsets is None or not str(label).startswith("component@"):
-            return None
-        name = face.subsets[int(str(label).split("@", 1)[1])]
+        v = first_vertex(label)
+        name = None if face.subsets is None or v is None else face.subsets[v]
         return None if name is None else str(name)
 
     def prim_of(face: FaceInput, label):
-        if not face.parts or not str(label).startswith("component@"):
+        v = first_vertex(label)
+        if not face.parts or v is None:
             return face.prim_path
-        v = int(str(label).split("@", 1)[1])
         for path, start, count, _ in face.parts:
             if start <= v < start + count:
                 return path

@@ -326,7 +326,8 @@ def _look_along(facing: np.ndarray, up: np.ndarray):
     into the +Y half of the image plane), or None when ``up`` is along ``facing``."""
     z = np.asarray(facing, dtype=np.float64)
     z = z / max(float(np.linalg.norm(z)), 1e-12)
-    y = np.asarray(up, dtype=np.float64) - (np.asarray(up, dtype=np.float64) @ z) * z
+    u = np.asarray(up, dtype=np.float64)
+    y = u - (u @ z) * z
     if np.linalg.norm(y) < 1e-6:
         return None
     y = y / np.linalg.norm(y)

@@ -64,6 +64,7 @@ Rules
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field
 
@@ -327,12 +328,20 @@ def _assign(tc, tsz, tn, sc, ss, sn, fs, forbid_t, forbid_s, forbid_pair=None):
     return out, named
 
 
+def _carried_pieces(source: FaceMesh, source_pieces: Pieces, corr: Correspondence):
+    """(m, 3) every source piece's vertices (``source_pieces.others`` concatenated) carried
+    into the target by the correspondence."""
+    return carry(source.points[np.concatenate(source_pieces.others)],
+                 source_pieces.skin.points, corr.deformed_source)
+
+
 def _nearest_shares(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
-                    target_pieces: Pieces, corr: Correspondence):
+                    target_pieces: Pieces, corr: Correspondence, carried: np.ndarray):
     """(skin (a,), own (a, b)): with the source skin and every source piece carried into the
-    target by the correspondence, the share of each target piece's vertices whose closest
-    surface point (not vertex: a low-poly eyeball in a dense skin is still nearest where it
-    is) lies on the source's skin, and on each source piece."""
+    target by the correspondence (``carried``: :func:`_carried_pieces`), the share of each
+    target piece's vertices whose closest surface point (not vertex: a low-poly eyeball in a
+    dense skin is still nearest where it is) lies on the source's skin, and on each source
+    piece."""
     so, to = source_pieces.others, target_pieces.others
     ids = np.concatenate(so)
     n_skin = len(corr.deformed_source)
@@ -344,13 +353,12 @@ def _nearest_shares(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     tri = np.asarray(source.triangles, dtype=np.int64)
     own_t = owner[tri]
     keep = (own_t[:, 0] >= 0) & (own_t == own_t[:, :1]).all(axis=1)
-    pts = np.vstack([corr.deformed_source,
-                     carry(source.points[ids], source_pieces.skin.points, corr.deformed_source)])
+    pts = np.vstack([corr.deformed_source, carried])
     tris = np.vstack([source_pieces.skin.triangles, pos[tri[keep]]])
     label = np.concatenate([np.full(len(source_pieces.skin.triangles), len(so)),
                             own_t[keep, 0]])
     ids = np.concatenate(to)
-    normals = np.zeros((len(tris), 3))  # no normal test (min_cos 0 with unit query normals)
+    normals = np.zeros((len(tris), 3))  # unused: no query normals, no normal test
     _, tri, _ = closest_points_on_mesh(target.points[ids], None, pts, tris, normals, np.inf)
     near = label[np.maximum(tri, 0)]
     counts, start = [], 0
@@ -418,7 +426,7 @@ def rigid_pieces(points: np.ndarray, others: list, offsets: np.ndarray,
 
 def _inside_rigid(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
                   target_pieces: Pieces, corr: Correspondence, left: list, rigid,
-                  allowed) -> dict:
+                  allowed, carried: np.ndarray) -> dict:
     """{target piece index: source piece index} for target pieces lying inside a rigid source
     piece (``rigid`` (k,) bool): with the source skin and rigid pieces carried into the target
     by the correspondence, at least 40 % of the target piece's vertices are nearest to that
@@ -426,14 +434,14 @@ def _inside_rigid(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     follows the skin), or at least 20 % and it touches (within 2 % of the face size) a target
     piece found inside the same source piece; within 5 % of the face size of it (median), and
     the target piece at most half its size (a part of it). ``allowed(i, k)``: the name rule of
-    :func:`match_pieces`."""
+    :func:`match_pieces`; ``carried``: :func:`_carried_pieces`."""
     so = source_pieces.others
     keep = [j for j in range(len(so)) if rigid[j]]
     if not keep or not left:
         return {}
-    ids = np.concatenate([so[j] for j in keep])
-    pts = np.vstack([corr.deformed_source,
-                     carry(source.points[ids], source_pieces.skin.points, corr.deformed_source)])
+    start = np.cumsum([0] + [len(o) for o in so])
+    pts = np.vstack([corr.deformed_source]
+                    + [carried[start[j]:start[j + 1]] for j in keep])
     label = np.concatenate([np.full(len(corr.deformed_source), -1)]
                            + [np.full(len(so[j]), j) for j in keep])
     tree = cKDTree(pts)
@@ -528,7 +536,8 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
     grows = np.array([n is not None and n not in names_s and n not in skin_names
                       and any(h in n for h in hair) for n in tn_all], dtype=bool)
     ex_t = ex_t | grows
-    shares = _nearest_shares(source, source_pieces, target, target_pieces, corr) \
+    carried = functools.cache(lambda: _carried_pieces(source, source_pieces, corr))
+    shares = _nearest_shares(source, source_pieces, target, target_pieces, corr, carried()) \
         if on_skin > 0 else None
     first, named = _assign(tc, tsz, tn, sc, ss, sn, fs, ex_t, ex_s, _on_skin(shares, on_skin))
     first = _outer_layers(first, named, sc, ss, ex_s)
@@ -554,7 +563,7 @@ def match_pieces(source: FaceMesh, source_pieces: Pieces, target: FaceMesh,
             return sn[k] == tn[i] or (sn[k] not in shared and tn[i] not in shared)
 
         for i, k in _inside_rigid(source, source_pieces, target, target_pieces, corr, left,
-                                  flags, allowed).items():
+                                  flags, allowed, carried()).items():
             out[i], how[i] = (k,), "inside"
     # a layer of a matched piece (an eye's cornea round its eyeball: one centre, one size)
     # moves with it when the source has one piece where the target has two

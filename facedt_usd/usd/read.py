@@ -277,17 +277,12 @@ def _subset_names(prim, counts: np.ndarray, indices: np.ndarray, n_points: int):
     subsets = bound or subsets
     if len(subsets) < 2 or not _consistent(counts, indices) or not len(counts):
         return None
-    starts = np.r_[0, np.cumsum(counts)[:-1]]
     names = np.full(n_points, None, dtype=object)
     for s in sorted(subsets, key=lambda s: str(s.GetPath())):
         faces = _np(s.GetIndicesAttr().Get(), np.int64)
-        faces = faces[(faces >= 0) & (faces < len(counts))]
-        if not len(faces):
-            continue
-        corner = np.repeat(starts[faces], counts[faces]) + (
-            np.arange(int(counts[faces].sum())) - np.repeat(np.cumsum(counts[faces])
-                                                           - counts[faces], counts[faces]))
-        v = indices[corner]
+        chosen = np.zeros(len(counts), dtype=bool)
+        chosen[faces[(faces >= 0) & (faces < len(counts))]] = True
+        v = indices[np.repeat(chosen, counts)]  # the corners of its polygons
         names[v[(v >= 0) & (v < n_points)]] = SubsetName(s.GetPrim().GetName())
     return names
 

@@ -416,7 +416,7 @@ def lashes(folder, run):
         key = "lash_" + side.split("_")[1]
         if key in z.files:  # lash lines among the Skin mesh's pieces (one mesh)
             prim = "Skin"
-        for piece in ("Skin", prim):
+        for piece in dict.fromkeys(("Skin", prim)):
             p = st.GetPrimAtPath(f"/Shot/Target/{piece}")
             if not p:
                 return {}
@@ -592,10 +592,11 @@ def stylized_variant(base, style, folder, one_mesh=False, subsets=False):
     offs_all = np.concatenate([offs_w, np.zeros((len(offs_w), n_parts, 3))], axis=1)
     mask = np.r_[np.ones(len(skin_p), bool), np.full(n_parts, one_mesh)]
     starts = np.cumsum([0] + [len(q) for _, q in written])
-    lash = {f"lash_{side}": np.arange(starts[k], starts[k + 1])
-            for k, (name, _) in enumerate(written) for side, sfx in (("left", "L"),
-                                                                    ("right", "R"))
-            if one_mesh and name == f"Lashes{sfx}"}
+    lash = {}
+    for k, (name, _) in enumerate(written):
+        side = {"LashesL": "left", "LashesR": "right"}.get(name)
+        if one_mesh and side:
+            lash[f"lash_{side}"] = np.arange(starts[k], starts[k + 1])
     chs = dict(names=names, skin_mask=mask, mpu=b["mpu"], contacts=con)
     np.savez(os.path.join(folder, "shapes.npz"), names=np.array(names), offsets=offs_all,
              points=pts, skin_mask=mask, meters_per_unit=b["mpu"], **lash)
