@@ -243,13 +243,18 @@ class UsdValidationRule(Rule):
             return
         registry = UsdValidation.ValidationRegistry()
         ctx = UsdValidation.ValidationContext(registry.GetOrLoadAllValidators())
+        found = []
         for err in ctx.Validate(stage):
             if err.HasNoError():
                 continue
             sites = ", ".join(str(s.GetPrim().GetPath()) if s.IsPrim() else str(s.GetLayer())
                               for s in err.GetSites()) if hasattr(err, "GetSites") else ""
             text = f"{err.GetName()}: {err.GetMessage()}" + (f" ({sites})" if sites else "")
-            if err.GetType() == UsdValidation.ValidationErrorType.Error:
+            found.append((err.GetType() == UsdValidation.ValidationErrorType.Error, text))
+        # the validators run in parallel and report in no fixed order: sorted, the report is
+        # the same bytes run after run
+        for is_error, text in sorted(found):
+            if is_error:
                 yield self.warn(path, f"UsdValidation: {text}")
             else:
                 log.warning("validation %s", text)

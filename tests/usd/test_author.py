@@ -243,3 +243,26 @@ def test_shape_names_that_make_the_same_prim_name_get_prims_of_their_own(fixture
     assert list(b.GetBlendShapesAttr().Get()) == names
     assert len(set(b.GetBlendShapeTargetsRel().GetTargets())) == 3
     verify_outputs(out["wrapper"], res, 1e-5)
+
+
+def test_validation_findings_come_in_a_fixed_order(tmp_path):
+    """pxr.UsdValidation runs its validators in parallel and reports in no fixed order; the
+    rule's findings (and so report.json) are sorted, the same run after run."""
+    from pxr import Vt
+
+    from facedt_usd.usd.check import UsdValidationRule
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / "bad.usda"))
+    for k in range(6):  # each: a materialBind family that is not a partition (an Error)
+        mesh = UsdGeom.Mesh.Define(stage, f"/M{k}")
+        mesh.CreatePointsAttr([(0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1, 0)])
+        mesh.CreateFaceVertexCountsAttr([3, 3])
+        mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 1, 3, 2])
+        for j in range(2):
+            UsdGeom.Subset.CreateGeomSubset(mesh, f"S{j}", UsdGeom.Tokens.face, Vt.IntArray([j]),
+                                            "materialBind")
+    stage.GetRootLayer().Save()
+    runs = [[f.message for f in UsdValidationRule().check(str(tmp_path / "bad.usda"))]
+            for _ in range(4)]
+    assert len(runs[0]) >= 6 and runs[0] == sorted(runs[0])
+    assert all(r == runs[0] for r in runs)
