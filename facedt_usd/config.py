@@ -446,8 +446,10 @@ class TransferConfig:
         closing shape is solved with the lip rows so that the pair's sum holds the target's
         lips as at rest (MakeHuman: lip gap 8.06 → 1.95 mm, its rig's 1.95; docs/transfer.md).
     seal_mode : str
-        How a seal pair's sum holds the target's lips: ``"rest"`` (default: the closing shape
-        re-solved, the lips meet as in the target's neutral) or ``"source"`` (the ordinary
+        How a seal pair's sum holds the target's lips: ``"closed"`` (default: the closing shape
+        re-solved, the lips meet as in the target's neutral, and lips that stand apart at rest
+        more than the source's close to the source's closed gap, scaled), ``"rest"`` (re-solved,
+        the lips as in the target's neutral, open or not) or ``"source"`` (the ordinary
         transfer: the target keeps the source's own sealed state, right for a target of the
         source's rig family; ICT onto another ICT identity, whose lips press past each other as
         ICT's do; docs/transfer.md).
@@ -460,6 +462,11 @@ class TransferConfig:
     seal_opening, seal_residual : float
         The ``auto`` thresholds (0.25 and 0.5; ICT's jawOpen opens 0.53, mouthClose cancels it
         to 0.28).
+    seal_open_from, seal_open_full : float
+        ``closed``: the target's lips close their excess gap when their median rest gap stands
+        this many times the source's closed gap (scaled) apart: not at all below
+        ``seal_open_from`` (2: lips that touch at rest read 1.3-1.8 × by how their loop is
+        sampled), fully from ``seal_open_full`` (3), linearly between.
     check_tolerance : float
         Self-check: a shape warns when the source closes a region by more than half its gap
         and the target's closure differs from the source's by more than this (0.15).
@@ -505,11 +512,13 @@ class TransferConfig:
     contact_gap_floor_eyes: float = 0.02
     contact_gap_floor_lips: float = 0.2
     seal_pairs: str = "auto"
-    seal_mode: str = "rest"
+    seal_mode: str = "closed"
     seal_weight: float = 100.0
     seal_band: float = 0.2
     seal_opening: float = 0.25
     seal_residual: float = 0.5
+    seal_open_from: float = 2.0
+    seal_open_full: float = 3.0
     check_tolerance: float = 0.15
     check_max_crossing_mm: float = 0.3
     check_fold_ratio: float = 2.0
@@ -548,8 +557,11 @@ class TransferConfig:
             raise UsageError("transfer.dense_to must be > 0, transfer.dense_min_vertices and "
                              f"dense_relax >= 0, got {self.dense_to}, "
                              f"{self.dense_min_vertices} and {self.dense_relax}")
-        if self.seal_mode not in ("rest", "source"):
-            raise UsageError(f"transfer.seal_mode must be rest or source, got "
+        if not 1.0 <= self.seal_open_from < self.seal_open_full:
+            raise UsageError("transfer.seal_open_from must be >= 1 and below seal_open_full, "
+                             f"got {self.seal_open_from} and {self.seal_open_full}")
+        if self.seal_mode not in ("closed", "rest", "source"):
+            raise UsageError(f"transfer.seal_mode must be closed, rest or source, got "
                              f"{self.seal_mode!r}")
         for item in self.seal_pairs.split(","):
             a, plus, b = item.partition("+")

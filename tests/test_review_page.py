@@ -163,10 +163,16 @@ def test_page_shows_the_seal_pairs_of_a_target():
               "exit_code": 0, "faces": {}, "findings": [],
               "targets": {"/T": {"source": "/S", "shapes": {}, "seals": [
                   seal, {"opening": "a", "closing": "b", "status": "warning"}]}}}
+    closed = {**seal, "mode": "closed", "gap_change_mm": -2.9, "gap_mm": 0.41,
+              "closed_gap_mm": 0.44, "rest_gap_mm": 3.31}
+    report["targets"]["/U"] = {"source": "/S", "shapes": {}, "seals": [closed]}
     html = render_page(page_data(report, {}))
     assert ("seal jawOpen + mouthClose (rest): lips 0.00 mm from rest, crossing 0.00 mm "
             "(source -0.95 mm, 1.13 mm), ok") in html
     assert "seal a + b (-): lips - from rest, crossing - (source -, -), warning" in html
+    # lips apart at rest, closed by the seal: the gap left, the one asked for, the rest gap
+    assert ("seal jawOpen + mouthClose (closed): lips -2.90 mm from rest, 0.41 mm apart "
+            "(closed lips 0.44 mm, rest 3.31 mm), crossing 0.00 mm") in html
 
 
 def test_page_says_how_each_piece_moves():

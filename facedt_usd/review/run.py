@@ -87,9 +87,11 @@ def _seal_text(seal: dict) -> str:
         v = seal.get(key)
         return f"{v:.2f} mm" if isinstance(v, (int, float)) else "-"
 
+    left = f", {mm('gap_mm')} apart (closed lips {mm('closed_gap_mm')}, rest " \
+        f"{mm('rest_gap_mm')})" if "gap_mm" in seal else ""
     return (f"{seal.get('opening', '?')} + {seal.get('closing', '?')} ({seal.get('mode', '-')}"
-            f"): lips {mm('gap_change_mm')} from rest, crossing {mm('crossing_mm')} (source "
-            f"{mm('source_gap_change_mm')}, {mm('source_crossing_mm')}), "
+            f"): lips {mm('gap_change_mm')} from rest{left}, crossing {mm('crossing_mm')} "
+            f"(source {mm('source_gap_change_mm')}, {mm('source_crossing_mm')}), "
             f"{seal.get('status', '-')}")
 
 

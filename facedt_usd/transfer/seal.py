@@ -19,7 +19,8 @@ best cancels it, ``ρ = ‖r_i + r_j‖ / ‖r_i‖`` smallest (ICT's mouthClose
 ``TransferConfig.seal_pairs``: ``"auto"`` (the rule above), ``""`` (off) or explicit
 ``"jawOpen+mouthClose,..."`` names.
 
-**Seal rows** (``TransferConfig.seal_mode = "rest"``). Every shape but the closing ones keeps
+**Seal rows** (``TransferConfig.seal_mode = "closed"`` or ``"rest"``). Every shape but the
+closing ones keeps
 the ordinary transfer (the lip rows stay off there: on MakeHuman they cost the median cosine
 to its rig 0.764 → 0.711). The closing shapes are solved once more, with the lip rows on (a
 second factorization with the static anchors of the closing shapes alone, the lip rows weighted
@@ -31,7 +32,21 @@ wanted relative motion set to
 with ``C`` the target's lip row operator (margin pairs, and the lip band up to
 ``TransferConfig.seal_band`` × the width beyond the margins, relative to the facing margin)
 and ``u_i`` the transferred opening shape: ``u_i + u_j`` holds the target's lips in their rest
-configuration against each other; below the band the chin stays where the gradients put it
+configuration against each other (``"rest"``). ``"closed"`` (the default) also closes what the
+target's lips stand open at rest beyond the source's closed lips:
+
+    C u_j = - C u_i + C g
+
+with ``g = -λ u_i`` (:func:`closing_field`) a part of the transferred opening shape taken back
+on the lips (their margins and bands): at each width fraction the part that closes the margin
+pair's gap along the height from its rest gap ``γ_t`` to the source's closed gap
+(:func:`contact_gap`: the median of the source's rest gaps ``γ_s``, × the ratio of the mouth
+widths), times a share ramping from 0 to 1 as the target's median rest gap goes from
+``seal_open_from`` (2) to ``seal_open_full`` (3) × that (:func:`open_share`; lips that touch at
+rest read 1.3-1.8 × by how their loop is sampled and are held as at rest, to the bit). A neutral
+modelled with the lips apart (a relaxed jaw, as scans and many rigs are: MakeHuman with 0.15 of
+its jawOpen at rest, 5.9 mm apart at its rig's pairs) then seals in the sum: 0.27 mm over its
+rig's sealed gap, 4.08 in ``"rest"``. Below the band the chin stays where the gradients put it
 (the jaw stays open: with the eyes' 0.5 band the chin was pulled back up, 17 mm off on ICT). An
 inbetween of the closing shape at weight ``w`` gets ``w`` × that. Each shape stays one fixed
 shape (sums with every other shape are linear); point-cache frames keep the ordinary transfer.
@@ -51,7 +66,8 @@ import scipy.sparse as sp
 from facedt_usd.errors import JobError
 from facedt_usd.transfer.contacts import ContactRows, Margins, contact_rows
 
-__all__ = ["SealPair", "find_seal_pairs", "seal_bias", "seal_checks"]
+__all__ = ["SealPair", "find_seal_pairs", "seal_bias", "seal_checks", "contact_gap",
+           "open_share", "closing_field"]
 
 log = logging.getLogger(__name__)
 
@@ -162,18 +178,87 @@ def find_seal_pairs(lips: Margins, source_offsets: np.ndarray, shapes, spec: str
     return pairs
 
 
+def contact_gap(source: Margins, target: Margins) -> np.ndarray:
+    """(k,) the gap along the height the target's margin pairs close to in a seal: the
+    source's rest gap (the median over its pairs, >= 0: one pair of a coarse loop may sit a
+    segment off) scaled by the ratio of the mouth widths, or by the ratio of the loops' edge
+    lengths where the target's loop is the coarser (the two arcs of a closed slit lie about an
+    edge apart: ICT's 0.29 of its edge; a 1,200-vertex mask's closed lips 0.014 of the mouth
+    width apart against ICT's 0.009, its loop's edges 6 x ICT's in proportion); or the
+    target's own rest gap where that is smaller (lips that touch at rest, the corners)."""
+    sigma = target.size / source.size
+    src = sigma * float(np.median(np.maximum(source.rest_gap, 0.0)))
+    return np.minimum(np.maximum(target.rest_gap, 0.0), src)
+
+
+def open_share(source: Margins, target: Margins, ramp=(2.0, 3.0)) -> float:
+    """How much of their excess gap the target's lips close in a seal, in [0, 1]: 0 while their
+    median rest gap is below ``ramp[0]`` × the median :func:`contact_gap` scale (the source's
+    closed gap, scaled), 1 from ``ramp[1]`` ×, linear between. Lips that touch at rest differ
+    from the source's closed gap by how their loop is sampled (MakeHuman 1.3 ×, a 1,200-vertex
+    mask 1.6 ×, the stylized ICT heads 1.5-1.8 ×); closing that difference pressed the mask's
+    coarse lips 0.8 mm past each other. MakeHuman with 0.08 of its jawOpen at rest stands 5.7 ×
+    apart, with 0.15 8 ×."""
+    sigma = target.size / source.size
+    closed = sigma * float(np.median(np.maximum(source.rest_gap, 0.0)))
+    if not closed > 0:
+        return 0.0
+    r = float(np.median(np.maximum(target.rest_gap, 0.0))) / closed
+    lo, hi = float(ramp[0]), float(ramp[1])
+    return float(np.clip((r - lo) / max(hi - lo, 1e-12), 0.0, 1.0))
+
+
+def closing_field(source: Margins, target: Margins, opening: np.ndarray,
+                  ramp=(2.0, 3.0)) -> np.ndarray:
+    """(n, 3) a motion of the target's skin that closes its lips from their rest gap to
+    :func:`contact_gap` (× :func:`open_share`), the way the opening shape opens them: ``-λ(τ)``
+    × the transferred opening shape ``opening`` (n, 3) on the lips' margin points and band
+    vertices (0 elsewhere), ``λ`` the excess gap over the opening's own relative motion along
+    the height at each width fraction (in [0, 1]). A neutral with the lips apart is taken as
+    the closed lips partly opened: a relaxed jaw has dropped the lower lip down *and back*,
+    and closing along the height alone left MakeHuman's lower lip 3.4 mm behind the upper one
+    at its rig's pairs (its rig: 0.8 mm)."""
+    o = np.asarray(opening, dtype=np.float64)
+    n = len(o)
+    field = np.zeros((n, 3))
+    share = open_share(source, target, ramp)
+    if not share > 0:
+        return field
+    excess = share * (np.maximum(target.rest_gap, 0.0) - contact_gap(source, target))
+    opens = target.relative(o[None])[0] @ target.height  # (k,) the opening's own opening
+    floor = 1e-3 * target.size
+    lam = np.clip(np.where(opens > floor, excess / np.maximum(opens, floor), 0.0), 0.0, 1.0)
+    # the pairs' segment ends: each the weighted mean λ of the pairs on it; band vertices at
+    # their width fraction
+    num, den = np.zeros(n), np.zeros(n)
+    for ids, w in ((target.upper, target.upper_w), (target.lower, target.lower_w)):
+        num += np.bincount(ids.ravel(), weights=(w * lam[:, None]).ravel(), minlength=n)
+        den += np.bincount(ids.ravel(), weights=w.ravel(), minlength=n)
+    scale = np.zeros(n)
+    at = den > 0
+    scale[at] = num[at] / den[at]
+    for side in ("upper", "lower"):
+        if target.band and side in target.band:
+            bid, btau = target.band[side][0], target.band[side][1]
+            scale[bid] = np.interp(btau, target.tau, lam)
+    return -scale[:, None] * o
+
+
 def seal_bias(rows, pair: SealPair, shapes, source_offsets: np.ndarray,
-              target_offsets: np.ndarray) -> tuple:
+              target_offsets: np.ndarray, closing: np.ndarray | None = None) -> tuple:
     """The closing shape's rows (and its inbetweens') and their contact bias.
 
     rows : ContactRows with a ``lips`` region (the seal solver's); shapes : (name, weight) per
     row; source_offsets : (c, ns, 3), target_offsets : (c, nt, 3) the skin's ordinary transfer
-    (the opening shape's result is read there). Returns (rows (b,) int, bias (b, r, 3)): solve
-    those rows with the seal solver and add ``solve_contact_bias(bias)``.
+    (the opening shape's result is read there); closing : (nt, 3) :func:`closing_field`, or
+    None (``seal_mode = "rest"``). Returns (rows (b,) int, bias (b, r, 3)): solve those rows
+    with the seal solver and add ``solve_contact_bias(bias)``.
     """
     lips = rows.regions["lips"]
     d = np.asarray(source_offsets)
     state = -(rows.target @ np.asarray(target_offsets[pair.opening]))  # (r, 3): back to rest
+    if closing is not None:  # and on, to the closed lips
+        state = state + rows.target @ np.asarray(closing)
     which = [k for k, (n, w) in enumerate(shapes) if n == pair.closing_name and w is not None]
     ids = np.array(which, dtype=np.int64)
     want = rows.want(d[ids])  # (b, r, 3)
@@ -192,39 +277,54 @@ def _crossing(m: Margins, offsets: np.ndarray) -> float:
 
 def seal_checks(source: Margins, target: Margins, pairs, source_offsets, target_offsets,
                 to_mm: float, max_crossing_mm: float = 0.3,
-                mode: str = "rest") -> list:
+                mode: str = "closed", ramp=(2.0, 3.0)) -> list:
     """The self-check of every seal pair: one dict per pair for the report.
 
-    ``mode``: ``rest`` (the closing shape was re-solved: the sum holds the target's lips as at
-    rest) or ``source`` (the ordinary transfer: the target keeps the source's sealed state);
+    ``mode``: ``closed`` (the closing shape was re-solved: the sum closes the target's lips to
+    :func:`contact_gap`), ``rest`` (re-solved: the sum holds them as at rest) or ``source`` (the
+    ordinary transfer: the target keeps the source's sealed state);
     ``gap_change_mm`` / ``source_gap_change_mm``:
     mean change of the lip gap along the height at the margin pairs after opening + closing
     (0 = as at rest; negative = pressed past; the source's scaled by the mouth widths);
-    ``crossing_mm``, ``source_crossing_mm`` (scaled): deepest upper-below-lower beyond the
-    pair's own crossing at rest. Warns when the
-    target's lips stay open by more than ``max_crossing_mm``, or cross deeper than it (beyond
-    the source's own crossing in ``source`` mode).
+    ``gap_mm``: the mean gap left along the height (the rest gap plus that change; negative =
+    crossed), ``closed_gap_mm`` the mean gap ``closed`` closes to (:func:`contact_gap`, by
+    :func:`open_share` of ``ramp``, the ``seal_open_*`` settings), ``rest_gap_mm`` the mean rest
+    gap; ``crossing_mm``, ``source_crossing_mm`` (scaled): deepest upper-below-lower beyond the
+    pair's own crossing at rest. Warns when the target's lips stay open by more than
+    ``max_crossing_mm`` beyond what the mode asks (``closed``: the contact gap; ``rest``: the
+    rest gap), or cross deeper than it (beyond the source's own crossing in ``source`` mode).
     """
     out = []
     ratio = target.size / source.size
+    rest = np.maximum(target.rest_gap, 0.0)
+    closed = rest - open_share(source, target, ramp) * (rest - contact_gap(source, target))
     for p in pairs:
         ds = np.asarray(source_offsets[p.opening] + source_offsets[p.closing])[None]
         dt = np.asarray(target_offsets[p.opening] + target_offsets[p.closing])[None]
         gs = float((source.relative(ds)[0] @ source.height).mean() * ratio * to_mm)
-        gt = float((target.relative(dt)[0] @ target.height).mean() * to_mm)
+        change = target.relative(dt)[0] @ target.height
+        gt = float(change.mean() * to_mm)
+        left = float((target.rest_gap + change).mean() * to_mm)
+        closed_mm = float(closed.mean() * to_mm)
         xs_mm = _crossing(source, ds) * ratio * to_mm
         xt_mm = _crossing(target, dt) * to_mm
         label = f"{p.opening_name} + {p.closing_name}"
         warnings = []
-        if gt > max_crossing_mm:
-            warnings.append(f"lips: {label} leaves them {gt:.2f} mm open")
+        if mode == "closed" and left - closed_mm > max_crossing_mm:
+            warnings.append(f"lips: {label} leaves them {left:.2f} mm open (closed lips: "
+                            f"{closed_mm:.2f} mm)")
+        elif mode != "closed" and gt > max_crossing_mm:
+            warnings.append(f"lips: {label} leaves them {gt:.2f} mm more open than at rest")
         allowed = max_crossing_mm + (xs_mm if mode == "source" else 0.0)
         if xt_mm > allowed:
             warnings.append(f"lips: {label} crosses them by {xt_mm:.2f} mm")
         entry = {"opening": p.opening_name, "closing": p.closing_name,
                  "residual": round(p.residual, 4), "opening_width": round(p.opening_width, 4),
                  "mode": mode, "gap_change_mm": round(gt, 4),
-                 "source_gap_change_mm": round(gs, 4), "crossing_mm": round(xt_mm, 4),
+                 "source_gap_change_mm": round(gs, 4), "gap_mm": round(left, 4),
+                 "closed_gap_mm": round(closed_mm, 4),
+                 "rest_gap_mm": round(float(target.rest_gap.mean() * to_mm), 4),
+                 "crossing_mm": round(xt_mm, 4),
                  "source_crossing_mm": round(xs_mm, 4)}
         entry.update({"status": "warning" if warnings else "ok", "warnings": warnings})
         out.append(entry)
@@ -271,7 +371,8 @@ def apply_seals(source: dict, target: dict, source_offsets: np.ndarray,
         log.info("%s: %s + %s seal the lips (residual %.2f): %s", source_name, p.opening_name,
                  p.closing_name, p.residual, "the source's sealed state kept (seal_mode = "
                  "source)" if tcfg.seal_mode == "source" else
-                 f"{p.closing_name} re-solved to hold the lips as at rest")
+                 f"{p.closing_name} re-solved to hold the lips as at rest" if
+                 tcfg.seal_mode == "rest" else f"{p.closing_name} re-solved to close the lips")
     if not pairs or tcfg.seal_mode == "source":
         return pairs
     regions = {r.strip() for r in tcfg.contact_regions.split(",") if r.strip()} | {"lips"}
@@ -285,7 +386,18 @@ def apply_seals(source: dict, target: dict, source_offsets: np.ndarray,
                                   (tcfg.contact_absolute_from, tcfg.contact_absolute_full)),
                      "lips",
                      tcfg.seal_weight / tcfg.contact_weight)
-    work = [seal_bias(rows, p, shapes, source_offsets, target_offsets) for p in pairs]
+    if tcfg.seal_mode == "closed":
+        t_l = tgt["lips"]
+        log.info("%s: the target's lips stand %.3f of the mouth width apart at rest (the "
+                 "source's closed lips %.3f, scaled): the seal closes %.2f of the difference",
+                 source_name, float(np.median(t_l.rest_gap)) / t_l.size,
+                 float(np.median(contact_gap(src["lips"], t_l))) / t_l.size,
+                 open_share(src["lips"], t_l, (tcfg.seal_open_from, tcfg.seal_open_full)))
+    work = [seal_bias(rows, p, shapes, source_offsets, target_offsets,
+                      closing_field(src["lips"], tgt["lips"], target_offsets[p.opening],
+                                    (tcfg.seal_open_from, tcfg.seal_open_full))
+                      if tcfg.seal_mode == "closed" else None)
+            for p in pairs]
     ids = np.concatenate([w[0] for w in work])
     bias = np.concatenate([w[1] for w in work])
     # the closing shapes' own static anchors: held where the source is still in them

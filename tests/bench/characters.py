@@ -10,6 +10,11 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
   (the eye regions scaled about the eye centres), ``mouth1.3`` / ``mouth0.75`` (the mouth
   widened / narrowed),
   ``long`` / ``short`` (the face below the eyes stretched ×1.25 / ×0.8 in height);
+* ``mh-parted`` / ``mh-partedN``: MakeHuman modelled with its mouth a little open, as many
+  neutrals are (:func:`parted_variant`: the rest is its rig's jawOpen at 0.15 / N %, jawOpen
+  opens the rest of the way, so the rig's jawOpen + mouthClose is its sealed pose as before);
+  ``mh-sleepy`` / ``mh-sleepyN`` the same with both blinks at 0.3 / N % (lids half shut at
+  rest: a blink closes the rest of the way);
 * ``mh-denseN``: MakeHuman with its skin midpoint-subdivided N times (:func:`dense_variant`:
   the same surface, rig and pairs at 4^N the density; ``mh-dense3`` is 545k triangles);
 * ``mask``: a coarse face mask of MakeHuman / the ICT head, as another studio's face rig may
@@ -214,12 +219,34 @@ def warp_fn(ch, kind, k):
 def variant(ch, kind, k, folder):
     """Write the warped character as a char_case folder (neutral.usda, shapes.npz,
     contacts.json)."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
-
     w = warp_fn(ch, kind, k)
     rest = ch["points"]
     new = w(rest)
     offs = np.array([w(rest + o) - new for o in ch["offsets"]])
+    return write_variant(ch, new, offs, folder)
+
+
+def parted_variant(ch, folder, weight=0.15, shapes=("jawopen",)):
+    """The character modelled with its mouth a little open, as many neutrals are: the rest is
+    the rig's jawOpen at ``weight``, and jawOpen opens the rest of the way (``1 - weight``), so
+    the rig's jawOpen + mouthClose is the same sealed pose as before and every other shape the
+    same offsets. ``shapes``: other shapes so put into the rest (both blinks: a sleepy
+    neutral, whose blinks close the rest of the way)."""
+    idx = {n.lower(): i for i, n in enumerate(ch["names"])}
+    new = ch["points"].copy()
+    offs = ch["offsets"].copy()
+    for name in shapes:
+        j = idx[name]
+        new += weight * ch["offsets"][j]
+        offs[j] = (1.0 - weight) * ch["offsets"][j]
+    return write_variant(ch, new, offs, folder)
+
+
+def write_variant(ch, new, offs, folder):
+    """Write a character's new rest ``new`` (n, 3) and rig ``offs`` (s, n, 3) as a char_case
+    folder (neutral.usda, shapes.npz, contacts.json)."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, "neutral.usda")
     if ch["stage"] is not None:  # MakeHuman: same prims, warped points (in order of the npz)
@@ -936,8 +963,8 @@ def timing():
 def main():
     ap = argparse.ArgumentParser()
     cases = ["makehuman"] + [f"mh-{k}" for k in WARPS] + [f"ict-{k}" for k in WARPS] + \
-        ["mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3", "mh-glasses", "mh-rims",
-         "mh-lashes", "mh-anime", "mh-anime1", "mh-anime1s"]
+        ["mh-parted", "mh-sleepy", "mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3",
+         "mh-glasses", "mh-rims", "mh-lashes", "mh-anime", "mh-anime1", "mh-anime1s"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")
@@ -982,6 +1009,14 @@ def main():
                 folder = lashes_variant(os.path.join(out, case, "char"))
             elif warp in ("glasses", "rims") and base == "mh":
                 folder = glasses_variant(os.path.join(out, case, "char"), warp == "glasses")
+            elif warp.startswith("parted"):  # parted: jawOpen 0.15 at rest, partedN: N %
+                folder = parted_variant(chars[base], os.path.join(out, case, "char"),
+                                        float(warp[6:] or 15) / 100.0)
+            elif warp.startswith("sleepy"):  # sleepy: both blinks 0.3 at rest, sleepyN: N %
+                blinks = tuple(n.lower() for n in chars[base]["names"]
+                               if n.lower().startswith("eyeblink"))
+                folder = parted_variant(chars[base], os.path.join(out, case, "char"),
+                                        float(warp[6:] or 30) / 100.0, blinks)
             elif warp.startswith("dense") and base == "mh":
                 folder = dense_variant(os.path.join(out, case, "char"), int(warp[5:] or 1))
             else:

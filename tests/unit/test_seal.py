@@ -1,5 +1,6 @@
 """Lips that seal: seal pairs found from the source's lip motion, the closing shape re-solved so
-that opening + closing holds the target's lips as at rest, the seal's self-check."""
+that opening + closing holds the target's lips as at rest (closed, where they stand apart at
+rest), the seal's self-check."""
 
 import numpy as np
 import pytest
@@ -9,7 +10,13 @@ from facedt_usd.errors import JobError, UsageError
 from facedt_usd.transfer import TransferSolver, triangle_map
 from facedt_usd.transfer.contacts import _margins, find_margins, region_closure
 from facedt_usd.transfer.pieces import static_anchors
-from facedt_usd.transfer.seal import apply_seals, find_seal_pairs, seal_checks
+from facedt_usd.transfer.seal import (
+    apply_seals,
+    contact_gap,
+    find_seal_pairs,
+    open_share,
+    seal_checks,
+)
 
 from .test_contacts import eye_mesh
 
@@ -112,10 +119,12 @@ def test_explicit_seal_pairs_by_name(lips):
 
 
 def test_opening_plus_closing_holds_the_target_lips_at_rest(lips):
+    """``seal_mode = rest``: the sum holds the target's lips as at rest (the fixture's lips are
+    an open slit on both faces; ``closed``, the default, is the test below)."""
     src, tgt, s_mg, t_mg, _, offs = lips
     m = t_mg["lips"]
     plain = _plain(lips)
-    sealed, found = _sealed(lips)
+    sealed, found = _sealed(lips, seal_mode="rest")
     assert [(p.opening_name, p.closing_name) for p in found] == [("jawOpen", "mouthClose")]
     # the source's sum presses the upper lip past the lower one; transferred as it is, the
     # target's lips cross
@@ -133,6 +142,67 @@ def test_opening_plus_closing_holds_the_target_lips_at_rest(lips):
     assert np.abs(half).max() < 0.1 * np.abs(rel0).max()
     # and the closing shape still closes what the opening opened, it is no rest pose
     assert (m.relative(sealed[1][None])[0] @ m.height).mean() < -0.2
+
+
+def _parted(half_height):
+    """The lips fixture with the target's lips ``half_height`` apart at rest (the source's:
+    0.05)."""
+    src, srim = eye_mesh(27, 3, 0.05, "src")
+    tgt, trim = eye_mesh(20, 4, half_height, "tgt")
+    s_mg = find_margins(src, mouth_landmarks(src, srim))
+    t_mg = find_margins(tgt, mouth_landmarks(tgt, trim))
+    pairs = triangle_map(src.points, src.triangles, tgt.points, tgt.triangles, 0.02)
+    return src, tgt, s_mg, t_mg, pairs, shapes(src, 0.05)
+
+
+def test_lips_apart_at_rest_close_to_the_source_closed_gap():
+    """A neutral with the lips further apart than the source's (a relaxed jaw) seals in
+    opening + closing (``closed``): its margins end the source's rest gap apart, scaled; held
+    as at rest (``rest``) they stay open; the self-check tells which."""
+    case = _parted(0.2)
+    src, tgt, s_mg, t_mg, _, offs = case
+    m = t_mg["lips"]
+    closed = contact_gap(s_mg["lips"], m)
+    assert open_share(s_mg["lips"], m) == 1.0  # open at rest well beyond the source's lips
+    rest, _ = _sealed(case, seal_mode="rest")
+    shut, found = _sealed(case)
+    gap_rest = m.rest_gap + m.relative((rest[0] + rest[1])[None])[0] @ m.height
+    gap_shut = m.rest_gap + m.relative((shut[0] + shut[1])[None])[0] @ m.height
+    mid = (m.tau > 0.2) & (m.tau < 0.8)
+    np.testing.assert_allclose(gap_rest[mid], m.rest_gap[mid], atol=0.1 * closed.mean())
+    np.testing.assert_allclose(gap_shut[mid], closed[mid], atol=0.15 * closed.mean())
+    _, x = region_closure(m, (shut[0] + shut[1])[None], 0.2)
+    assert x[0] < 0.002, x
+    # only the closing shape changed; the half-weight inbetween closes half of it
+    np.testing.assert_array_equal(shut[[0, 2]], rest[[0, 2]])
+    half = m.relative((0.5 * shut[0] + shut[3])[None])[0] @ m.height
+    np.testing.assert_allclose(half[mid], 0.5 * (gap_shut - m.rest_gap)[mid],
+                               atol=0.1 * closed.mean())
+    ok = seal_checks(s_mg["lips"], m, found, offs, shut, 10.0)
+    still = seal_checks(s_mg["lips"], m, found, offs, rest, 10.0, mode="rest")
+    wrong = seal_checks(s_mg["lips"], m, found, offs, rest, 10.0)
+    assert ok[0]["status"] == "ok", ok
+    assert abs(ok[0]["gap_mm"] - ok[0]["closed_gap_mm"]) < 0.3
+    assert still[0]["status"] == "ok" and still[0]["gap_mm"] > 2 * still[0]["closed_gap_mm"]
+    assert wrong[0]["status"] == "warning" and "open" in wrong[0]["warnings"][0], wrong
+
+
+@pytest.mark.parametrize("half_height", [0.035, 0.07])
+def test_lips_about_as_far_apart_as_the_source_are_held_as_at_rest(half_height):
+    """Lips that stand at rest less than ``seal_open_from`` (2) × the source's closed gap apart
+    (a closed slit sampled by another loop): ``closed`` is ``rest``, to the bit; further apart,
+    the share closed ramps up to 1 at ``seal_open_full``."""
+    case = _parted(half_height)
+    src, tgt, s_mg, t_mg, _, offs = case
+    assert open_share(s_mg["lips"], t_mg["lips"]) == 0.0
+    rest, _ = _sealed(case, seal_mode="rest")
+    shut, _ = _sealed(case)
+    np.testing.assert_array_equal(shut, rest)
+    wide = open_share(s_mg["lips"], t_mg["lips"], (1.0, 100.0))
+    if half_height > 0.05:  # further apart than the source's: a share of a wide ramp
+        assert 0.0 < wide < 0.1, wide
+    else:
+        assert wide == 0.0
 
 
 def test_seal_mode_source_keeps_the_ordinary_transfer(lips):
