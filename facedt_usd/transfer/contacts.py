@@ -155,12 +155,16 @@ def skin_visibility(mesh: FaceMesh, skin_vertices: np.ndarray, occluders: np.nda
     return vertex_visibility(raster, mesh.points)[skin_vertices]
 
 
-def _axes(q: np.ndarray):
+def _axes(q: np.ndarray, image_height: bool = False):
     """Centre (3,), width axis (+X), height axis (+Y), depth axis of a closed loop (m, 3).
 
     Principal axes of the loop as a curve (its edges weighted by their length, so an unevenly
     tessellated loop does not tilt them); the height is the minor axis at the smaller angle to
-    the image plane (the front view's XY plane), as the landmark correction picks it.
+    the image plane (the front view's XY plane), as the landmark correction picks it, or with
+    ``image_height`` the direction across the width in the image plane (the mouth: a jaw
+    dropped at rest puts the lower lip's margin behind the upper one, and the loop's minor axis
+    tilted 37° towards the depth on MakeHuman with half its jawOpen at rest: the lips' gap and
+    their closing were measured along it).
     """
     a, b = q, np.roll(q, -1, axis=0)
     mid = 0.5 * (a + b)
@@ -171,8 +175,10 @@ def _axes(q: np.ndarray):
     cov = ((mid - mu).T * wts) @ (mid - mu) + (e.T * wts) @ e / 12.0
     _, vec = np.linalg.eigh(cov)
     w = vec[:, 2] * (1.0 if vec[0, 2] >= 0 else -1.0)
-    e2, e3 = vec[:, 1], vec[:, 0]
-    h = e2 if abs(e2[2]) <= abs(e3[2]) else e3
+    h = np.cross([0.0, 0.0, 1.0], w) if image_height else np.zeros(3)
+    if not np.linalg.norm(h) > 1e-9:
+        e2, e3 = vec[:, 1], vec[:, 0]
+        h = e2 if abs(e2[2]) <= abs(e3[2]) else e3
     h = h - (h @ w) * w
     h = h / max(np.linalg.norm(h), 1e-300)
     h = h * (1.0 if h[1] >= 0 else -1.0)
@@ -218,12 +224,12 @@ def _side_heights(adjacency, visible, loop, arcs, hh_of):
 
 
 def _margins(points: np.ndarray, loop: np.ndarray, n_pairs: int, inset: float,
-             adjacency=None, visible=None):
+             adjacency=None, visible=None, image_height: bool = False):
     """Margins of one loop, or None when it does not split into two arcs. With the skin's
     ``adjacency`` the upper arc is the one whose neighbours beyond the loop lie higher (lips
-    that touch at rest), else the higher arc."""
+    that touch at rest), else the higher arc; ``image_height``: see :func:`_axes`."""
     q = points[loop]
-    mu, w, h, d = _axes(q)
+    mu, w, h, d = _axes(q, image_height)
     s = (q - mu) @ w
     lo, hi = int(np.argmin(s)), int(np.argmax(s))
     size = float(s[hi] - s[lo])
@@ -442,7 +448,7 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
         if loop is None:
             continue
         mg = _margins(skin.points, np.asarray(loop, dtype=np.int64), n_pairs, inset,
-                      adjacency, visible)
+                      adjacency, visible, image_height=name == "lips")
         if mg is None:
             continue
         if kind != "loop":
