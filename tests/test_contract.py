@@ -142,10 +142,16 @@ def test_a_failed_rerun_removes_the_earlier_layers(shot, reference, tmp_path):
 
 def test_sigint_is_held_back_while_outputs_are_renamed():
     done = []
-    with pytest.raises(KeyboardInterrupt):
-        with _sigint_held():
-            os.kill(os.getpid(), signal.SIGINT)
-            done.append("renames finished")  # not cut short by the signal
+    # Python's own handler, whatever the test run inherited (a job started in the background
+    # by a non-interactive shell starts with SIGINT ignored)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with _sigint_held():
+                os.kill(os.getpid(), signal.SIGINT)
+                done.append("renames finished")  # not cut short by the signal
+    finally:
+        signal.signal(signal.SIGINT, before)
     assert done == ["renames finished"]
 
 
@@ -361,8 +367,11 @@ def test_a_signal_mid_run_leaves_only_an_interrupted_report(tmp_path, sig, code)
 
     example = Path(__file__).resolve().parents[1] / "examples" / "demo" / "shot.usda"
     out = tmp_path / "out"
+    # SIGINT as a terminal delivers it, whatever the test run inherited (a job started in the
+    # background by a non-interactive shell starts with it ignored, and so would the child)
     proc = subprocess.Popen([sys.executable, "-m", "facedt_usd", "process", str(example), "-o",
-                             str(out)], stderr=subprocess.PIPE, text=True)
+                             str(out)], stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         for line in proc.stderr:
             if line.split()[:1] == ["transfer"]:
