@@ -14,7 +14,8 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
   neutrals are (:func:`parted_variant`: the rest is its rig's jawOpen at 0.15 / N %, jawOpen
   opens the rest of the way, so the rig's jawOpen + mouthClose is its sealed pose as before);
   ``mh-sleepy`` / ``mh-sleepyN`` the same with both blinks at 0.3 / N % (lids half shut at
-  rest: a blink closes the rest of the way);
+  rest: a blink closes the rest of the way), ``mh-wide`` / ``mh-wideN`` with both eyeWides
+  (a startled neutral);
 * ``mh-denseN``: MakeHuman with its skin midpoint-subdivided N times (:func:`dense_variant`:
   the same surface, rig and pairs at 4^N the density; ``mh-dense3`` is 545k triangles);
 * ``mask``: a coarse face mask of MakeHuman / the ICT head, as another studio's face rig may
@@ -1012,11 +1013,13 @@ def main():
             elif warp.startswith("parted"):  # parted: jawOpen 0.15 at rest, partedN: N %
                 folder = parted_variant(chars[base], os.path.join(out, case, "char"),
                                         float(warp[6:] or 15) / 100.0)
-            elif warp.startswith("sleepy"):  # sleepy: both blinks 0.3 at rest, sleepyN: N %
-                blinks = tuple(n.lower() for n in chars[base]["names"]
-                               if n.lower().startswith("eyeblink"))
+            elif warp.startswith(("sleepy", "wide")):  # both blinks (eyeWides) 0.3 / N %
+                kind, share = ("eyeblink", warp[6:]) if warp.startswith("sleepy") else \
+                    ("eyewide", warp[4:])
+                eyes = tuple(n.lower() for n in chars[base]["names"]
+                             if n.lower().startswith(kind))
                 folder = parted_variant(chars[base], os.path.join(out, case, "char"),
-                                        float(warp[6:] or 30) / 100.0, blinks)
+                                        float(share or 30) / 100.0, eyes)
             elif warp.startswith("dense") and base == "mh":
                 folder = dense_variant(os.path.join(out, case, "char"), int(warp[5:] or 1))
             else:
