@@ -467,6 +467,10 @@ class TransferConfig:
         this many times the source's closed gap (scaled) apart: not at all below
         ``seal_open_from`` (2: lips that touch at rest read 1.3-1.8 × by how their loop is
         sampled), fully from ``seal_open_full`` (3), linearly between.
+    seal_closed_floor : float
+        ``closed``: the source's closed gap counts as at least this × the target's mouth width
+        (0.01: lips that touch at rest read 0.009-0.011 apart; a source whose lips cross a
+        little at rest gave 0, and every target's lips then read as apart).
     check_tolerance : float
         Self-check: a shape warns when the source closes a region by more than half its gap
         and the target's closure differs from the source's by more than this (0.15).
@@ -519,6 +523,7 @@ class TransferConfig:
     seal_residual: float = 0.5
     seal_open_from: float = 2.0
     seal_open_full: float = 3.0
+    seal_closed_floor: float = 0.01
     check_tolerance: float = 0.15
     check_max_crossing_mm: float = 0.3
     check_fold_ratio: float = 2.0
@@ -552,7 +557,7 @@ class TransferConfig:
             "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm",
             "check_fold_ratio", "check_fold_slack", "check_dense_band",
             "seal_weight", "seal_band", "seal_opening",
-            "seal_residual", "dense_from"))
+            "seal_residual", "seal_closed_floor", "dense_from"))
         if self.dense_to <= 0 or self.dense_min_vertices < 0 or self.dense_relax < 0:
             raise UsageError("transfer.dense_to must be > 0, transfer.dense_min_vertices and "
                              f"dense_relax >= 0, got {self.dense_to}, "

@@ -195,3 +195,37 @@ def test_glasses_on_the_target_are_looked_through_and_stay_still(demo, tmp_path)
     if UsdSkel.BindingAPI(authored).GetBlendShapesAttr().Get():  # shapes that move nothing
         for dense, _ in read_offsets(out.path("wrapper"), "/Shot/Target/Glasses").values():
             assert not dense.any()
+
+
+def test_a_target_modelled_with_its_lips_apart_seals_in_jawopen_plus_mouthclose(demo,
+                                                                                 tmp_path):
+    """The demo's target with a third of its own transferred jawOpen put into its neutral (a
+    relaxed jaw, as scans and many rigs are): jawOpen + mouthClose brings its lips to the
+    source's closed gap (``seal_mode = closed``, the default), where held as at rest they stay
+    open (``rest``); the seal's self-check reports which. (The demo's source lips cross a
+    little at rest: their closed gap is the floor, ``seal_closed_floor``.)"""
+    report, _ = demo
+    jaw = read_offsets(report.path("wrapper"), "/Shot/Target/Head")["jawOpen"][0]
+    stage = Usd.Stage.Open(str(SHOT))
+    head = UsdGeom.Mesh(stage.GetPrimAtPath("/Shot/Target/Head"))
+    rest = np.asarray(head.GetPointsAttr().Get(), dtype=np.float64)
+    layer = tmp_path / "parted.usda"
+    parted = Usd.Stage.CreateNew(str(layer))
+    parted.GetRootLayer().subLayerPaths.append(str(SHOT))
+    UsdGeom.SetStageMetersPerUnit(parted, UsdGeom.GetStageMetersPerUnit(stage))
+    UsdGeom.SetStageUpAxis(parted, UsdGeom.GetStageUpAxis(stage))
+    UsdGeom.Mesh(parted.OverridePrim("/Shot/Target/Head")).CreatePointsAttr().Set(
+        (rest + 0.3 * jaw).astype(np.float32))
+    parted.GetRootLayer().Save()
+    seals = {}
+    for mode in ("closed", "rest"):
+        got = api.process(str(layer), str(tmp_path / mode),
+                          options={"output.review": False, "transfer.seal_mode": mode})
+        assert got.exit_code == 0
+        seals[mode] = got.targets["/Shot/Target/Head"]["seals"][0]
+    closed, held = seals["closed"], seals["rest"]
+    assert (closed["opening"], closed["closing"]) == ("jawOpen", "mouthClose")
+    assert closed["rest_gap_mm"] > 3 * closed["closed_gap_mm"] > 0, closed
+    assert closed["gap_mm"] - closed["closed_gap_mm"] < 0.3, closed
+    assert closed["crossing_mm"] < 0.3 and closed["status"] == "ok", closed
+    assert held["gap_mm"] > closed["rest_gap_mm"] - 0.3 and held["status"] == "ok", held

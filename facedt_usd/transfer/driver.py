@@ -425,7 +425,8 @@ def _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress, hold_ma
                                 tcfg.check_dense_band)
         seals = seal_checks(s_mg["lips"], t_mg["lips"], seal_pairs, skin_offs, skin_t,
                             mm_per_unit, tcfg.check_max_crossing_mm, tcfg.seal_mode,
-                            (tcfg.seal_open_from, tcfg.seal_open_full)) if seal_pairs else []
+                            (tcfg.seal_open_from, tcfg.seal_open_full),
+                            tcfg.seal_closed_floor) if seal_pairs else []
         _add_folds(checks, fold_checks(sp_.skin, tp_.skin, skin_offs, skin_t,
                                        ratio=tcfg.check_fold_ratio,
                                        slack=tcfg.check_fold_slack))

@@ -40,10 +40,11 @@ target's lips stand open at rest beyond the source's closed lips:
 with ``g = -λ u_i`` (:func:`closing_field`) a part of the transferred opening shape taken back
 on the lips (their margins and bands): at each width fraction the part that closes the margin
 pair's gap along the height from its rest gap ``γ_t`` to the source's closed gap
-(:func:`contact_gap`: the median of the source's rest gaps ``γ_s``, × the ratio of the mouth
-widths), times a share ramping from 0 to 1 as the target's median rest gap goes from
-``seal_open_from`` (2) to ``seal_open_full`` (3) × that (:func:`open_share`; lips that touch at
-rest read 1.3-1.8 × by how their loop is sampled and are held as at rest, to the bit). A neutral
+(:func:`closed_scale`: the median of the source's rest gaps ``γ_s``, × the ratio of the mouth
+widths, at least ``seal_closed_floor`` × the width), times a share ramping from 0 to 1 as
+the target's median rest gap goes from ``seal_open_from`` (2) to ``seal_open_full`` (3) × that
+(:func:`open_share`; lips that touch at rest read 1.1-1.8 × by how their loop is sampled and
+are held as at rest, to the bit). A neutral
 modelled with the lips apart (a relaxed jaw, as scans and many rigs are: MakeHuman with 0.15 of
 its jawOpen at rest, 5.9 mm apart at its rig's pairs) then seals in the sum: 0.27 mm over its
 rig's sealed gap, 4.08 in ``"rest"``. Below the band the chin stays where the gradients put it
@@ -66,8 +67,8 @@ import scipy.sparse as sp
 from facedt_usd.errors import JobError
 from facedt_usd.transfer.contacts import ContactRows, Margins, contact_rows
 
-__all__ = ["SealPair", "find_seal_pairs", "seal_bias", "seal_checks", "contact_gap",
-           "open_share", "closing_field"]
+__all__ = ["SealPair", "find_seal_pairs", "seal_bias", "seal_checks", "closed_scale",
+           "contact_gap", "open_share", "closing_field"]
 
 log = logging.getLogger(__name__)
 
@@ -178,29 +179,33 @@ def find_seal_pairs(lips: Margins, source_offsets: np.ndarray, shapes, spec: str
     return pairs
 
 
-def contact_gap(source: Margins, target: Margins) -> np.ndarray:
-    """(k,) the gap along the height the target's margin pairs close to in a seal: the
-    source's rest gap (the median over its pairs, >= 0: one pair of a coarse loop may sit a
-    segment off) scaled by the ratio of the mouth widths, or by the ratio of the loops' edge
-    lengths where the target's loop is the coarser (the two arcs of a closed slit lie about an
-    edge apart: ICT's 0.29 of its edge; a 1,200-vertex mask's closed lips 0.014 of the mouth
-    width apart against ICT's 0.009, its loop's edges 6 x ICT's in proportion); or the
-    target's own rest gap where that is smaller (lips that touch at rest, the corners)."""
+def closed_scale(source: Margins, target: Margins, floor: float = 0.01) -> float:
+    """The gap along the height at which the target's lips count as closed: the source's rest
+    gap at its margin pairs (the median, >= 0: one pair of a coarse loop may sit a segment off)
+    scaled by the ratio of the mouth widths, and at least ``floor`` × the target's mouth width
+    (``TransferConfig.seal_closed_floor``): lips that touch at rest read 0.009-0.011 of the
+    width apart on ICT's and MakeHuman's loops, the demo's source lips cross a little (the
+    median -0.002), and a closed gap of 0 made any target's lips read as apart."""
     sigma = target.size / source.size
     src = sigma * float(np.median(np.maximum(source.rest_gap, 0.0)))
-    return np.minimum(np.maximum(target.rest_gap, 0.0), src)
+    return max(src, float(floor) * target.size)
 
 
-def open_share(source: Margins, target: Margins, ramp=(2.0, 3.0)) -> float:
+def contact_gap(source: Margins, target: Margins, floor: float = 0.01) -> np.ndarray:
+    """(k,) the gap along the height the target's margin pairs close to in a seal:
+    :func:`closed_scale`, or the target's own rest gap where that is smaller (lips that touch
+    at rest, the corners)."""
+    return np.minimum(np.maximum(target.rest_gap, 0.0), closed_scale(source, target, floor))
+
+
+def open_share(source: Margins, target: Margins, ramp=(2.0, 3.0), floor: float = 0.01) -> float:
     """How much of their excess gap the target's lips close in a seal, in [0, 1]: 0 while their
-    median rest gap is below ``ramp[0]`` × the median :func:`contact_gap` scale (the source's
-    closed gap, scaled), 1 from ``ramp[1]`` ×, linear between. Lips that touch at rest differ
-    from the source's closed gap by how their loop is sampled (MakeHuman 1.3 ×, a 1,200-vertex
-    mask 1.6 ×, the stylized ICT heads 1.5-1.8 ×); closing that difference pressed the mask's
-    coarse lips 0.8 mm past each other. MakeHuman with 0.08 of its jawOpen at rest stands 5.7 ×
-    apart, with 0.15 8 ×."""
-    sigma = target.size / source.size
-    closed = sigma * float(np.median(np.maximum(source.rest_gap, 0.0)))
+    median rest gap is below ``ramp[0]`` × :func:`closed_scale`, 1 from ``ramp[1]`` ×, linear
+    between. Lips that touch at rest differ from the source's closed gap by how their loop is
+    sampled (MakeHuman 1.3 ×, a 1,200-vertex mask 1.6 ×, the stylized ICT heads 1.5-1.8 ×);
+    closing that difference pressed the mask's coarse lips 0.8 mm past each other. MakeHuman
+    with 0.08 of its jawOpen at rest stands 5 × apart, with 0.15 7 ×."""
+    closed = closed_scale(source, target, floor)
     if not closed > 0:
         return 0.0
     r = float(np.median(np.maximum(target.rest_gap, 0.0))) / closed
@@ -209,7 +214,7 @@ def open_share(source: Margins, target: Margins, ramp=(2.0, 3.0)) -> float:
 
 
 def closing_field(source: Margins, target: Margins, opening: np.ndarray,
-                  ramp=(2.0, 3.0)) -> np.ndarray:
+                  ramp=(2.0, 3.0), floor: float = 0.01) -> np.ndarray:
     """(n, 3) a motion of the target's skin that closes its lips from their rest gap to
     :func:`contact_gap` (× :func:`open_share`), the way the opening shape opens them: ``-λ(τ)``
     × the transferred opening shape ``opening`` (n, 3) on the lips' margin points and band
@@ -221,10 +226,10 @@ def closing_field(source: Margins, target: Margins, opening: np.ndarray,
     o = np.asarray(opening, dtype=np.float64)
     n = len(o)
     field = np.zeros((n, 3))
-    share = open_share(source, target, ramp)
+    share = open_share(source, target, ramp, floor)
     if not share > 0:
         return field
-    excess = share * (np.maximum(target.rest_gap, 0.0) - contact_gap(source, target))
+    excess = share * (np.maximum(target.rest_gap, 0.0) - contact_gap(source, target, floor))
     opens = target.relative(o[None])[0] @ target.height  # (k,) the opening's own opening
     floor = 1e-3 * target.size
     lam = np.clip(np.where(opens > floor, excess / np.maximum(opens, floor), 0.0), 0.0, 1.0)
@@ -277,7 +282,7 @@ def _crossing(m: Margins, offsets: np.ndarray) -> float:
 
 def seal_checks(source: Margins, target: Margins, pairs, source_offsets, target_offsets,
                 to_mm: float, max_crossing_mm: float = 0.3,
-                mode: str = "closed", ramp=(2.0, 3.0)) -> list:
+                mode: str = "closed", ramp=(2.0, 3.0), floor: float = 0.01) -> list:
     """The self-check of every seal pair: one dict per pair for the report.
 
     ``mode``: ``closed`` (the closing shape was re-solved: the sum closes the target's lips to
@@ -297,7 +302,8 @@ def seal_checks(source: Margins, target: Margins, pairs, source_offsets, target_
     out = []
     ratio = target.size / source.size
     rest = np.maximum(target.rest_gap, 0.0)
-    closed = rest - open_share(source, target, ramp) * (rest - contact_gap(source, target))
+    closed = rest - open_share(source, target, ramp, floor) * (
+        rest - contact_gap(source, target, floor))
     for p in pairs:
         ds = np.asarray(source_offsets[p.opening] + source_offsets[p.closing])[None]
         dt = np.asarray(target_offsets[p.opening] + target_offsets[p.closing])[None]
@@ -391,11 +397,13 @@ def apply_seals(source: dict, target: dict, source_offsets: np.ndarray,
         log.info("%s: the target's lips stand %.3f of the mouth width apart at rest (the "
                  "source's closed lips %.3f, scaled): the seal closes %.2f of the difference",
                  source_name, float(np.median(t_l.rest_gap)) / t_l.size,
-                 float(np.median(contact_gap(src["lips"], t_l))) / t_l.size,
-                 open_share(src["lips"], t_l, (tcfg.seal_open_from, tcfg.seal_open_full)))
+                 closed_scale(src["lips"], t_l, tcfg.seal_closed_floor) / t_l.size,
+                 open_share(src["lips"], t_l, (tcfg.seal_open_from, tcfg.seal_open_full),
+                            tcfg.seal_closed_floor))
     work = [seal_bias(rows, p, shapes, source_offsets, target_offsets,
                       closing_field(src["lips"], tgt["lips"], target_offsets[p.opening],
-                                    (tcfg.seal_open_from, tcfg.seal_open_full))
+                                    (tcfg.seal_open_from, tcfg.seal_open_full),
+                                    tcfg.seal_closed_floor)
                       if tcfg.seal_mode == "closed" else None)
             for p in pairs]
     ids = np.concatenate([w[0] for w in work])
