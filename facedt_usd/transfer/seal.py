@@ -20,12 +20,10 @@ best cancels it, ``ρ = ‖r_i + r_j‖ / ‖r_i‖`` smallest (ICT's mouthClose
 ``"jawOpen+mouthClose,..."`` names.
 
 **Seal rows** (``TransferConfig.seal_mode = "closed"`` or ``"rest"``). Every shape but the
-closing ones keeps
-the ordinary transfer (the lip rows stay off there: on MakeHuman they cost the median cosine
-to its rig 0.764 → 0.711). The closing shapes are solved once more, with the lip rows on (a
-second factorization with the static anchors of the closing shapes alone, the lip rows weighted
-``TransferConfig.seal_weight``) and the rows'
-wanted relative motion set to
+closing ones keeps the ordinary transfer (the lip rows stay off there: on MakeHuman they cost
+the median cosine to its rig 0.764 → 0.711). The closing shapes are solved once more, with the
+lip rows on (a second factorization with the static anchors of the closing shapes alone, the lip
+rows weighted ``TransferConfig.seal_weight``) and the rows' wanted relative motion set to
 
     C u_j = - C u_i
 
@@ -41,16 +39,17 @@ with ``g = -λ u_i`` (:func:`closing_field`) a part of the transferred opening s
 on the lips (their margins and bands): at each width fraction the part that closes the margin
 pair's gap along the height from its rest gap ``γ_t`` to the source's closed gap
 (:func:`closed_scale`: the median of the source's rest gaps ``γ_s``, × the ratio of the mouth
-widths, at least ``seal_closed_floor`` × the width), times a share ramping from 0 to 1 as
-the target's median rest gap goes from ``seal_open_from`` (2) to ``seal_open_full`` (3) × that
-(:func:`open_share`; lips that touch at rest read 1.1-1.8 × by how their loop is sampled and
-are held as at rest, to the bit). A neutral
-modelled with the lips apart (a relaxed jaw, as scans and many rigs are: MakeHuman with 0.15 of
-its jawOpen at rest, 5.9 mm apart at its rig's pairs) then seals in the sum: 0.27 mm over its
-rig's sealed gap, 4.08 in ``"rest"``. Below the band the chin stays where the gradients put it
-(the jaw stays open: with the eyes' 0.5 band the chin was pulled back up, 17 mm off on ICT). An
-inbetween of the closing shape at weight ``w`` gets ``w`` × that. Each shape stays one fixed
-shape (sums with every other shape are linear); point-cache frames keep the ordinary transfer.
+widths, at least ``seal_closed_floor`` × the width), times a share ramping from 0 to 1 as the
+target's median rest gap goes from ``seal_open_from`` (2) to ``seal_open_full`` (3) × that
+(:func:`open_share`; lips that touch at rest read 1.1-1.8 × by how their loop is sampled and are
+held as at rest, to the bit). A neutral modelled with the lips apart (a relaxed jaw, as scans
+and many rigs are: MakeHuman with 0.15 of its jawOpen at rest, 5.9 mm apart at its rig's pairs)
+then seals in the sum: −0.01 mm from its rig's sealed gap, 4.08 over it in ``"rest"`` (the lip
+margins measure their height in the image plane, ``contacts._axes``). Below the band the chin
+stays where the gradients put it (the jaw stays open: with the eyes' 0.5 band the chin was
+pulled back up, 17 mm off on ICT). An inbetween of the closing shape at weight ``w`` gets ``w``
+× that. Each shape stays one fixed shape (sums with every other shape are linear); point-cache
+frames keep the ordinary transfer.
 ``seal_mode = "source"`` keeps the ordinary transfer (the target keeps the source's sealed
 state: right for a target of the source's rig family, which no geometry here tells apart).
 """
