@@ -15,7 +15,7 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
   opens the rest of the way, so the rig's jawOpen + mouthClose is its sealed pose as before);
   ``mh-sleepy`` / ``mh-sleepyN`` the same with both blinks at 0.3 / N % (lids half shut at
   rest: a blink closes the rest of the way), ``mh-wide`` / ``mh-wideN`` with both eyeWides
-  (a startled neutral);
+  (a startled neutral); ``mh-parted-mask`` the coarse mask (below) of ``mh-parted``;
 * ``mh-denseN``: MakeHuman with its skin midpoint-subdivided N times (:func:`dense_variant`:
   the same surface, rig and pairs at 4^N the density; ``mh-dense3`` is 545k triangles);
 * ``mask``: a coarse face mask of MakeHuman / the ICT head, as another studio's face rig may
@@ -227,12 +227,12 @@ def variant(ch, kind, k, folder):
     return write_variant(ch, new, offs, folder)
 
 
-def parted_variant(ch, folder, weight=0.15, shapes=("jawopen",)):
+def parted_character(ch, weight=0.15, shapes=("jawopen",)):
     """The character modelled with its mouth a little open, as many neutrals are: the rest is
     the rig's jawOpen at ``weight``, and jawOpen opens the rest of the way (``1 - weight``), so
     the rig's jawOpen + mouthClose is the same sealed pose as before and every other shape the
     same offsets. ``shapes``: other shapes so put into the rest (both blinks: a sleepy
-    neutral, whose blinks close the rest of the way)."""
+    neutral, whose blinks close the rest of the way). Returns the character dict."""
     idx = {n.lower(): i for i, n in enumerate(ch["names"])}
     new = ch["points"].copy()
     offs = ch["offsets"].copy()
@@ -240,7 +240,13 @@ def parted_variant(ch, folder, weight=0.15, shapes=("jawopen",)):
         j = idx[name]
         new += weight * ch["offsets"][j]
         offs[j] = (1.0 - weight) * ch["offsets"][j]
-    return write_variant(ch, new, offs, folder)
+    return {**ch, "points": new, "offsets": offs}
+
+
+def parted_variant(ch, folder, weight=0.15, shapes=("jawopen",)):
+    """:func:`parted_character` written as a char_case folder."""
+    p = parted_character(ch, weight, shapes)
+    return write_variant(ch, p["points"], p["offsets"], folder)
 
 
 def write_variant(ch, new, offs, folder):
@@ -997,6 +1003,9 @@ def main():
                 chars[base] = load_mh() if base == "mh" else load_ict()
             if warp == "mask":
                 folder = mask_variant(chars[base], os.path.join(out, case, "char"))
+            elif warp == "parted-mask":  # the coarse mask of the parted character
+                folder = mask_variant(parted_character(chars[base]),
+                                      os.path.join(out, case, "char"))
             elif warp.startswith("scan"):  # scan (25°), scan45: turned 45°
                 folder = scan_variant(chars[base], os.path.join(out, case, "char"),
                                       turn=float(warp[4:] or 25))
