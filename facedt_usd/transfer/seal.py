@@ -201,7 +201,7 @@ def open_share(source: Margins, target: Margins, ramp=(2.0, 3.0), floor: float =
     """How much of their excess gap the target's lips close in a seal, in [0, 1]: 0 while their
     median rest gap is below ``ramp[0]`` × :func:`closed_scale`, 1 from ``ramp[1]`` ×, linear
     between. Lips that touch at rest differ from the source's closed gap by how their loop is
-    sampled (MakeHuman 1.3 ×, a 1,200-vertex mask 1.6 ×, the stylized ICT heads 1.5-1.8 ×);
+    sampled (MakeHuman 1.1 ×, a 1,200-vertex mask 1.4 ×, the stylized ICT heads 1.4-1.8 ×);
     closing that difference pressed the mask's coarse lips 0.8 mm past each other. MakeHuman
     with 0.08 of its jawOpen at rest stands 5 × apart, with 0.15 7 ×."""
     closed = closed_scale(source, target, floor)
@@ -230,8 +230,8 @@ def closing_field(source: Margins, target: Margins, opening: np.ndarray,
         return field
     excess = share * (np.maximum(target.rest_gap, 0.0) - contact_gap(source, target, floor))
     opens = target.relative(o[None])[0] @ target.height  # (k,) the opening's own opening
-    floor = 1e-3 * target.size
-    lam = np.clip(np.where(opens > floor, excess / np.maximum(opens, floor), 0.0), 0.0, 1.0)
+    tiny = 1e-3 * target.size
+    lam = np.clip(np.where(opens > tiny, excess / np.maximum(opens, tiny), 0.0), 0.0, 1.0)
     # the pairs' segment ends: each the weighted mean λ of the pairs on it; band vertices at
     # their width fraction
     num, den = np.zeros(n), np.zeros(n)
