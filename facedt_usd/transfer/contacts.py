@@ -175,8 +175,8 @@ def _axes(q: np.ndarray, image_height: bool = False):
     cov = ((mid - mu).T * wts) @ (mid - mu) + (e.T * wts) @ e / 12.0
     _, vec = np.linalg.eigh(cov)
     w = vec[:, 2] * (1.0 if vec[0, 2] >= 0 else -1.0)
-    h = np.cross([0.0, 0.0, 1.0], w) if image_height else np.zeros(3)
-    if not np.linalg.norm(h) > 1e-9:
+    h = np.cross([0.0, 0.0, 1.0], w)  # in the image plane, across the width
+    if not image_height or not np.linalg.norm(h) > 1e-9:
         e2, e3 = vec[:, 1], vec[:, 0]
         h = e2 if abs(e2[2]) <= abs(e3[2]) else e3
     h = h - (h @ w) * w

@@ -67,7 +67,7 @@ from facedt_usd.errors import JobError
 from facedt_usd.transfer.contacts import ContactRows, Margins, contact_rows
 
 __all__ = ["SealPair", "find_seal_pairs", "seal_bias", "seal_checks", "closed_scale",
-           "contact_gap", "open_share", "closing_field"]
+           "contact_gap", "open_share", "closing_excess", "closing_field"]
 
 log = logging.getLogger(__name__)
 
@@ -212,23 +212,30 @@ def open_share(source: Margins, target: Margins, ramp=(2.0, 3.0), floor: float =
     return float(np.clip((r - lo) / max(hi - lo, 1e-12), 0.0, 1.0))
 
 
-def closing_field(source: Margins, target: Margins, opening: np.ndarray,
-                  ramp=(2.0, 3.0), floor: float = 0.01) -> np.ndarray:
-    """(n, 3) a motion of the target's skin that closes its lips from their rest gap to
-    :func:`contact_gap` (× :func:`open_share`), the way the opening shape opens them: ``-λ(τ)``
-    × the transferred opening shape ``opening`` (n, 3) on the lips' margin points and band
-    vertices (0 elsewhere), ``λ`` the excess gap over the opening's own relative motion along
-    the height at each width fraction (in [0, 1]). A neutral with the lips apart is taken as
-    the closed lips partly opened: a relaxed jaw has dropped the lower lip down *and back*,
-    and closing along the height alone left MakeHuman's lower lip 3.4 mm behind the upper one
-    at its rig's pairs (its rig: 0.8 mm)."""
-    o = np.asarray(opening, dtype=np.float64)
-    n = len(o)
-    field = np.zeros((n, 3))
+def closing_excess(source: Margins, target: Margins, ramp=(2.0, 3.0),
+                   floor: float = 0.01) -> np.ndarray:
+    """(k,) how far ``closed`` closes each of the target's margin pairs along the height: the
+    part of its rest gap beyond :func:`contact_gap`, × :func:`open_share` (0 for lips that touch
+    at rest). The pair's closed gap is its rest gap (>= 0) minus this."""
     share = open_share(source, target, ramp, floor)
     if not share > 0:
-        return field
-    excess = share * (np.maximum(target.rest_gap, 0.0) - contact_gap(source, target, floor))
+        return np.zeros(len(target.tau))
+    return share * (np.maximum(target.rest_gap, 0.0) - contact_gap(source, target, floor))
+
+
+def closing_field(target: Margins, opening: np.ndarray, excess: np.ndarray) -> np.ndarray:
+    """(n, 3) a motion of the target's skin that closes its margin pairs by ``excess`` (k,)
+    (:func:`closing_excess`), the way the opening shape opens them: ``-λ(τ)`` × the
+    transferred opening shape ``opening`` (n, 3) on the lips' margin points and band vertices
+    (0 elsewhere), ``λ`` the excess over the opening's own relative motion along the height at
+    each width fraction (in [0, 1]). A neutral with the lips apart is taken as the closed lips
+    partly opened: a relaxed jaw has dropped the lower lip down *and back*, and closing along
+    the height alone left MakeHuman's lower lip 3.4 mm behind the upper one at its rig's pairs
+    (its rig: 0.8 mm)."""
+    o = np.asarray(opening, dtype=np.float64)
+    n = len(o)
+    if not (np.asarray(excess) > 0).any():
+        return np.zeros((n, 3))
     opens = target.relative(o[None])[0] @ target.height  # (k,) the opening's own opening
     tiny = 1e-3 * target.size
     lam = np.clip(np.where(opens > tiny, excess / np.maximum(opens, tiny), 0.0), 0.0, 1.0)
@@ -262,7 +269,7 @@ def seal_bias(rows, pair: SealPair, shapes, source_offsets: np.ndarray,
     d = np.asarray(source_offsets)
     state = -(rows.target @ np.asarray(target_offsets[pair.opening]))  # (r, 3): back to rest
     if closing is not None:  # and on, to the closed lips
-        state = state + rows.target @ np.asarray(closing)
+        state = state + rows.target @ closing
     which = [k for k, (n, w) in enumerate(shapes) if n == pair.closing_name and w is not None]
     ids = np.array(which, dtype=np.int64)
     want = rows.want(d[ids])  # (b, r, 3)
@@ -291,18 +298,17 @@ def seal_checks(source: Margins, target: Margins, pairs, source_offsets, target_
     mean change of the lip gap along the height at the margin pairs after opening + closing
     (0 = as at rest; negative = pressed past; the source's scaled by the mouth widths);
     ``gap_mm``: the mean gap left along the height (the rest gap plus that change; negative =
-    crossed), ``closed_gap_mm`` the mean gap ``closed`` closes to (:func:`contact_gap`, by
-    :func:`open_share` of ``ramp``, the ``seal_open_*`` settings), ``rest_gap_mm`` the mean rest
-    gap; ``crossing_mm``, ``source_crossing_mm`` (scaled): deepest upper-below-lower beyond the
-    pair's own crossing at rest. Warns when the target's lips stay open by more than
+    crossed), ``closed_gap_mm`` the mean gap ``closed`` closes to (the rest gap less
+    :func:`closing_excess` of ``ramp`` and ``floor``, the ``seal_open_*`` and
+    ``seal_closed_floor`` settings), ``rest_gap_mm`` the mean rest gap; ``crossing_mm``,
+    ``source_crossing_mm`` (scaled): deepest upper-below-lower beyond the pair's own crossing
+    at rest. Warns when the target's lips stay open by more than
     ``max_crossing_mm`` beyond what the mode asks (``closed``: the contact gap; ``rest``: the
     rest gap), or cross deeper than it (beyond the source's own crossing in ``source`` mode).
     """
     out = []
     ratio = target.size / source.size
-    rest = np.maximum(target.rest_gap, 0.0)
-    closed = rest - open_share(source, target, ramp, floor) * (
-        rest - contact_gap(source, target, floor))
+    closed = np.maximum(target.rest_gap, 0.0) - closing_excess(source, target, ramp, floor)
     for p in pairs:
         ds = np.asarray(source_offsets[p.opening] + source_offsets[p.closing])[None]
         dt = np.asarray(target_offsets[p.opening] + target_offsets[p.closing])[None]
@@ -391,19 +397,17 @@ def apply_seals(source: dict, target: dict, source_offsets: np.ndarray,
                                   (tcfg.contact_absolute_from, tcfg.contact_absolute_full)),
                      "lips",
                      tcfg.seal_weight / tcfg.contact_weight)
+    excess = None
     if tcfg.seal_mode == "closed":
         t_l = tgt["lips"]
-        log.info("%s: the target's lips stand %.3f of the mouth width apart at rest (the "
-                 "source's closed lips %.3f, scaled): the seal closes %.2f of the difference",
-                 source_name, float(np.median(t_l.rest_gap)) / t_l.size,
-                 closed_scale(src["lips"], t_l, tcfg.seal_closed_floor) / t_l.size,
-                 open_share(src["lips"], t_l, (tcfg.seal_open_from, tcfg.seal_open_full),
-                            tcfg.seal_closed_floor))
+        excess = closing_excess(src["lips"], t_l, (tcfg.seal_open_from, tcfg.seal_open_full),
+                                tcfg.seal_closed_floor)
+        log.info("%s: the target's lips stand %.3f of the mouth width apart at rest; the seal "
+                 "closes them by %.3f", source_name, float(np.median(t_l.rest_gap)) / t_l.size,
+                 float(np.median(excess)) / t_l.size)
     work = [seal_bias(rows, p, shapes, source_offsets, target_offsets,
-                      closing_field(src["lips"], tgt["lips"], target_offsets[p.opening],
-                                    (tcfg.seal_open_from, tcfg.seal_open_full),
-                                    tcfg.seal_closed_floor)
-                      if tcfg.seal_mode == "closed" else None)
+                      None if excess is None else
+                      closing_field(tgt["lips"], target_offsets[p.opening], excess))
             for p in pairs]
     ids = np.concatenate([w[0] for w in work])
     bias = np.concatenate([w[1] for w in work])
