@@ -33,6 +33,11 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
 * ``mh-lashes``: MakeHuman with an eyelash strip on each upper lid, a prim each
   (:func:`lashes_variant`; the column "lashes / lid": how far they move in the blink against
   the lid, 1 = with it);
+* ``mh-maya`` / ``mh-houdini``: MakeHuman as those DCCs write it (:func:`dcc_variant`:
+  centimetres, a group with pivots, rotateXYZ and scale, catmullClark, face-varying normals,
+  an indexed st, ``_GEO`` names, a proxy-purpose copy of the skin and an invisible helper /
+  metres, clockwise polygons (``leftHanded``), a matrix transform, ``N`` and ``Cd`` primvars;
+  ``mh-unreal``: centimetres, Z up, looking down +X, a ``st0`` primvar);
 * ``mh-glasses`` / ``mh-rims``: MakeHuman wearing glasses (:func:`glasses_variant`: closed
   lenses in rims, or the rims alone, a prim of their own touching nothing of the face);
 * ``mh-anime``: the VRoid-like anime head of ``examples/stylized/make_stylized.py`` made from
@@ -431,6 +436,136 @@ def lashes_variant(folder, gap_mm=0.3):
     stage.GetRootLayer().Save()
     for f in ("shapes.npz", "contacts.json"):
         shutil.copy(MH / f, os.path.join(folder, f))
+    return folder
+
+
+DCC_FLAVOURS = {
+    # Maya: centimetres, the head under a group with pivots, rotateXYZ and scale, smooth-mesh
+    # preview (catmullClark), face-varying normals, an indexed st, `_GEO` names, a proxy-purpose
+    # copy of the skin and an invisible helper
+    "maya": dict(mpu=0.01, up="Y"),
+    # Houdini: metres, polygons wound clockwise (`orientation = leftHanded`), one
+    # `xformOp:transform` matrix, vertex normals and a constant `Cd` as primvars
+    "houdini": dict(mpu=1.0, up="Y"),
+    # Unreal: centimetres, Z up, the character looking down +X (its forward axis), turned by
+    # the group's rotateXYZ, a texture set `st0`
+    "unreal": dict(mpu=0.01, up="Z"),
+}
+
+
+def _vertex_normals(pts, counts, idx):
+    """(n, 3) float32 area-weighted vertex normals of polygons wound counter-clockwise."""
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    tris = np.array([(idx[s], idx[s + t], idx[s + t + 1]) for s, c in zip(starts, counts)
+                     for t in range(1, c - 1)])
+    fn = np.cross(pts[tris[:, 1]] - pts[tris[:, 0]], pts[tris[:, 2]] - pts[tris[:, 0]])
+    vn = np.zeros_like(pts)
+    for c in range(3):
+        np.add.at(vn, tris[:, c], fn)
+    return (vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)).astype(np.float32)
+
+
+def dcc_variant(folder, flavour):
+    """MakeHuman as another DCC writes it (:data:`DCC_FLAVOURS`): the same surfaces and rig in
+    the flavour's units, prims, winding, primvars and transforms. The skin keeps its name and
+    vertex order (char_case reads ``Skin``) and its local points are MakeHuman's in the new
+    units, so the rig's offsets stay in the skin's local space: the transform above it (turned
+    25° / -15°, scaled 1.2 for Maya) is the stage's business, as in a DCC's export."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+    spec = DCC_FLAVOURS[flavour]
+    z = np.load(MH / "shapes.npz", allow_pickle=True)
+    k = float(z["meters_per_unit"]) / spec["mpu"]  # new units per MakeHuman unit
+    src = Usd.Stage.Open(str(MH / "neutral.usda"))
+    os.makedirs(folder, exist_ok=True)
+    stage = Usd.Stage.Open(Sdf.Layer.CreateNew(os.path.join(folder, "neutral.usda")))
+    UsdGeom.SetStageUpAxis(stage, spec["up"])
+    UsdGeom.SetStageMetersPerUnit(stage, spec["mpu"])
+    face = UsdGeom.Xform.Define(stage, "/Face")
+    stage.SetDefaultPrim(face.GetPrim())
+    if flavour == "maya":  # a group with pivots, as Maya writes it
+        face.AddTranslateOp().Set(Gf.Vec3d(12.0, 160.0, -4.0))
+        face.AddTranslateOp(opSuffix="pivot").Set(Gf.Vec3d(0.0, 70.0 * k / 10.0, 0.0))
+        face.AddRotateXYZOp().Set(Gf.Vec3f(0.0, 25.0, 0.0))
+        face.AddScaleOp().Set(Gf.Vec3f(1.2, 1.2, 1.2))
+        face.AddTranslateOp(opSuffix="pivot", isInverseOp=True)
+    elif flavour == "unreal":  # Y up, looking down +Z -> Z up, looking down +X
+        face.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 90.0))
+        face.AddRotateXYZOp().Set(Gf.Vec3f(90.0, 0.0, 90.0))
+    else:
+        m = Gf.Matrix4d().SetRotate(Gf.Rotation(Gf.Vec3d(0, 1, 0), -15.0))
+        m.SetTranslateOnly(Gf.Vec3d(0.4, 0.0, -0.2))
+        face.AddTransformOp().Set(m)
+    for prim in src.GetPrimAtPath("/Face").GetChildren():
+        mesh = UsdGeom.Mesh(prim)
+        if not mesh:
+            continue
+        name = prim.GetName()
+        if flavour == "maya" and name != "Skin":
+            name = name[0].lower() + name[1:] + "_GEO"
+        pts = np.array(mesh.GetPointsAttr().Get(), np.float64) * k
+        counts = np.array(mesh.GetFaceVertexCountsAttr().Get(), np.int64)
+        idx = np.array(mesh.GetFaceVertexIndicesAttr().Get(), np.int64)
+        out = UsdGeom.Mesh.Define(stage, f"/Face/{name}")
+        if prim.GetCustomData():
+            out.GetPrim().SetCustomData(prim.GetCustomData())
+        out.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
+        out.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(counts.astype(np.int32)))
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        if flavour == "houdini":  # clockwise polygons, each reversed from its first corner
+            idx = np.concatenate([np.r_[idx[s], idx[s + 1:s + c][::-1]]
+                                  for s, c in zip(starts, counts)])
+            out.CreateOrientationAttr(UsdGeom.Tokens.leftHanded)
+        out.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
+        pv = UsdGeom.PrimvarsAPI(out)
+        nrm = _vertex_normals(pts, counts, np.array(mesh.GetFaceVertexIndicesAttr().Get()))
+        if flavour == "maya":
+            out.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.catmullClark)
+            pv.CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray,
+                             UsdGeom.Tokens.faceVarying).Set(Vt.Vec3fArray.FromNumpy(nrm[idx]))
+            st = pv.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                  UsdGeom.Tokens.faceVarying)
+            st.Set(Vt.Vec2fArray.FromNumpy((pts[:, :2] / max(np.ptp(pts), 1e-9))
+                                           .astype(np.float32)))
+            st.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
+        elif flavour == "unreal":
+            out.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+            pv.CreatePrimvar("st0", Sdf.ValueTypeNames.TexCoord2fArray,
+                             UsdGeom.Tokens.vertex).Set(Vt.Vec2fArray.FromNumpy(
+                                 (pts[:, :2] / max(np.ptp(pts), 1e-9)).astype(np.float32)))
+        else:
+            out.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+            pv.CreatePrimvar("N", Sdf.ValueTypeNames.Normal3fArray,
+                             UsdGeom.Tokens.vertex).Set(Vt.Vec3fArray.FromNumpy(nrm))
+            pv.CreatePrimvar("Cd", Sdf.ValueTypeNames.Color3fArray,
+                             UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(0.8, 0.6, 0.5)]))
+        if flavour == "maya" and name == "Skin":
+            proxy = UsdGeom.Mesh.Define(stage, "/Face/Skin_proxy")  # a stand-in: not a target
+            for a in ("points", "faceVertexCounts", "faceVertexIndices"):
+                proxy.GetPrim().CreateAttribute(a, out.GetPrim().GetAttribute(a).GetTypeName()) \
+                    .Set(out.GetPrim().GetAttribute(a).Get())
+            proxy.CreatePurposeAttr(UsdGeom.Tokens.proxy)
+    if flavour == "maya":  # an invisible rig helper: a small cube beside the head
+        helper = UsdGeom.Mesh.Define(stage, "/Face/cluster_helper_GEO")
+        c = np.array([[x, y, z_] for x in (0, 1) for y in (0, 1) for z_ in (0, 1)], float)
+        helper.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(
+            (c * 2.0 + [15.0, 70.0 * k / 10.0, 0.0]).astype(np.float32)))
+        helper.CreateFaceVertexCountsAttr([4] * 6)
+        helper.CreateFaceVertexIndicesAttr([0, 1, 3, 2, 4, 6, 7, 5, 0, 4, 5, 1, 2, 3, 7, 6,
+                                            0, 2, 6, 4, 1, 5, 7, 3])
+        helper.CreateVisibilityAttr(UsdGeom.Tokens.invisible)
+    stage.GetRootLayer().Save()
+    extra = {}
+    if "piece_names" in z:
+        extra = dict(piece_names=np.array([n if n == "Skin" or flavour != "maya"
+                                           else n[0].lower() + n[1:] + "_GEO"
+                                           for n in map(str, z["piece_names"])]),
+                     piece_start=z["piece_start"])
+    np.savez(os.path.join(folder, "shapes.npz"), names=z["names"],
+             offsets=z["offsets"].astype(np.float64) * k, points=z["points"].astype(np.float64) * k,
+             skin_mask=z["skin_mask"], meters_per_unit=spec["mpu"], **extra)
+    con = json.load(open(MH / "contacts.json"))
+    json.dump(con, open(os.path.join(folder, "contacts.json"), "w"))
     return folder
 
 
@@ -971,7 +1106,8 @@ def main():
     ap = argparse.ArgumentParser()
     cases = ["makehuman"] + [f"mh-{k}" for k in WARPS] + [f"ict-{k}" for k in WARPS] + \
         ["mh-parted", "mh-sleepy", "mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3",
-         "mh-glasses", "mh-rims", "mh-lashes", "mh-anime", "mh-anime1", "mh-anime1s"]
+         "mh-glasses", "mh-rims", "mh-lashes", "mh-anime", "mh-anime1", "mh-anime1s",
+         "mh-maya", "mh-houdini", "mh-unreal"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")
@@ -1015,6 +1151,8 @@ def main():
             elif warp in ("anime", "anime1", "anime1s"):
                 folder = stylized_variant(base, "anime", os.path.join(out, case, "char"),
                                           one_mesh=warp != "anime", subsets=warp == "anime1s")
+            elif warp in DCC_FLAVOURS and base == "mh":
+                folder = dcc_variant(os.path.join(out, case, "char"), warp)
             elif warp == "lashes" and base == "mh":
                 folder = lashes_variant(os.path.join(out, case, "char"))
             elif warp in ("glasses", "rims") and base == "mh":
