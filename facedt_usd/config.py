@@ -471,6 +471,12 @@ class TransferConfig:
         ``closed``: the source's closed gap counts as at least this × the target's mouth width
         (0.01: lips that touch at rest read 0.009-0.011 apart; a source whose lips cross a
         little at rest gave 0, and every target's lips then read as apart).
+    seal_cover : float
+        ``closed``: the lips' rest gap counts only where the camera sees it open: a pair's gap
+        is hidden where skin lies more than this × the mouth width in front of it (0.02). A
+        mouth hole cut at the back of the lips (the rim where a mouth bag begins, behind lips
+        that touch) then reads as closed lips, not as lips 8 mm apart to be closed
+        (docs/transfer.md "A mouth hole behind the lips").
     check_tolerance : float
         Self-check: a shape warns when the source closes a region by more than half its gap
         and the target's closure differs from the source's by more than this (0.15).
@@ -524,6 +530,7 @@ class TransferConfig:
     seal_open_from: float = 2.0
     seal_open_full: float = 3.0
     seal_closed_floor: float = 0.01
+    seal_cover: float = 0.02
     check_tolerance: float = 0.15
     check_max_crossing_mm: float = 0.3
     check_fold_ratio: float = 2.0
@@ -557,7 +564,7 @@ class TransferConfig:
             "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm",
             "check_fold_ratio", "check_fold_slack", "check_dense_band",
             "seal_weight", "seal_band", "seal_opening",
-            "seal_residual", "seal_closed_floor", "dense_from"))
+            "seal_residual", "seal_closed_floor", "seal_cover", "dense_from"))
         if self.dense_to <= 0 or self.dense_min_vertices < 0 or self.dense_relax < 0:
             raise UsageError("transfer.dense_to must be > 0, transfer.dense_min_vertices and "
                              f"dense_relax >= 0, got {self.dense_to}, "

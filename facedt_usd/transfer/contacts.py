@@ -72,6 +72,7 @@ import scipy.sparse as sp
 from facedt_usd.mesh import FaceMesh
 
 __all__ = ["REGIONS", "Margins", "ContactRows", "find_margins", "lid_path", "skin_visibility",
+           "seen_open",
            "contact_rows", "closure_checks", "region_closure"]
 
 log = logging.getLogger(__name__)
@@ -96,7 +97,9 @@ class Margins:
     size (negative for the skin on the opening's side: the lid's back, a rim hanging in front
     of the loop) and depth in front of the margin / size; kind : ``"loop"`` (a boundary or
     visible-rim loop of the correction) or ``"landmarks"`` (lids without an opening: the skin's
-    edge path through the six lid landmarks, :func:`lid_path`).
+    edge path through the six lid landmarks, :func:`lid_path`); open_gap : (k,) the part of
+    ``rest_gap`` seen open from the front (:func:`seen_open`; the lips only, else None): lips
+    that touch in front of a loop lying behind them read 0.
     """
 
     upper: np.ndarray
@@ -115,6 +118,13 @@ class Margins:
     lower_arc: np.ndarray = None
     band: dict = None
     kind: str = "loop"
+    open_gap: np.ndarray = None
+
+    @property
+    def seen_gap(self) -> np.ndarray:
+        """(k,) the rest gap seen from the front: ``open_gap`` where measured, else
+        ``rest_gap``."""
+        return self.rest_gap if self.open_gap is None else self.open_gap
 
     def relative(self, offsets: np.ndarray) -> np.ndarray:
         """(..., k, 3) motion of the upper points minus the lower ones for offsets (..., n, 3)."""
@@ -253,6 +263,52 @@ def _margins(points: np.ndarray, loop: np.ndarray, n_pairs: int, inset: float,
     gap = (pu - pl) @ h
     return Margins(loop[up], uw, loop[dn], dw, taus, gap, w, h, d, size, loop, mu,
                    loop[np.asarray(upper)], loop[np.asarray(lower)])
+
+
+def seen_open(skin: FaceMesh, mg: Margins, cover: float = 0.02, samples: int = 16):
+    """(k,) the part of each pair's rest gap seen open from the front (+Z).
+
+    Each pair's segment from its upper to its lower point is sampled at ``samples`` points; a
+    sample is covered when the skin lies in front of it by more than ``cover`` × the region's
+    width along the view (a ray cast through the skin's triangles). The pair's open gap is its
+    rest gap × the uncovered share. A mouth hole cut at the back of the lips (the rim where a
+    mouth bag begins, several millimetres behind lips that touch) reads 0; lips apart at rest,
+    their loop on the edges the camera sees, keep their rest gap. Negative rest gaps (pairs
+    that cross at rest) are kept as they are.
+    """
+    pts = skin.points
+    up = (pts[mg.upper] * mg.upper_w[..., None]).sum(1)
+    lo = (pts[mg.lower] * mg.lower_w[..., None]).sum(1)
+    t = (np.arange(samples) + 0.5) / samples
+    q = (up[:, None] + t[None, :, None] * (lo - up)[:, None]).reshape(-1, 3)  # (k*s, 3)
+    gap = np.asarray(mg.rest_gap, dtype=np.float64)
+    if not len(q) or not (gap > 0).any():
+        return gap.copy()
+    tris = skin.triangles
+    tp = pts[tris]  # (t, 3, 3)
+    box_lo, box_hi = q[:, :2].min(0), q[:, :2].max(0)
+    near = np.all((tp[:, :, :2].max(1) >= box_lo) & (tp[:, :, :2].min(1) <= box_hi), axis=1)
+    tp = tp[near]
+    covered = np.zeros(len(q), dtype=bool)
+    if len(tp):
+        a, b, c = tp[:, 0], tp[:, 1], tp[:, 2]
+        v0, v1 = (b - a)[:, :2], (c - a)[:, :2]
+        den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
+        ok = np.abs(den) > 1e-18
+        a, v0, v1, den = a[ok], v0[ok], v1[ok], den[ok]
+        za, zb, zc = a[:, 2], b[ok][:, 2], c[ok][:, 2]
+        tol = float(cover) * mg.size
+        for start in range(0, len(q), 64):  # (64, t) at a time
+            p = q[start:start + 64]
+            d = p[:, None, :2] - a[None, :, :2]
+            wb = (d[..., 0] * v1[:, 1] - d[..., 1] * v1[:, 0]) / den
+            wc = (v0[:, 0] * d[..., 1] - v0[:, 1] * d[..., 0]) / den
+            inside = (wb >= 0) & (wc >= 0) & (wb + wc <= 1)
+            z = za + wb * (zb - za) + wc * (zc - za)
+            front = inside & (z > p[:, None, 2] + tol)
+            covered[start:start + 64] = front.any(axis=1)
+    share = 1.0 - covered.reshape(len(gap), samples).mean(axis=1)
+    return np.where(gap > 0, gap * share, gap)
 
 
 def _edge_graph(skin: FaceMesh) -> sp.csr_matrix:
@@ -414,7 +470,7 @@ def lid_path(skin: FaceMesh, ids: np.ndarray, graph: sp.csr_matrix | None = None
 def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
                  inset: float = 0.1, visible: np.ndarray | None = None,
                  band: float = 0.3, hidden: float = 0.0, lid_paths: bool = True,
-                 crease: float = 0.0) -> dict:
+                 crease: float = 0.0, lip_cover: float = 0.02) -> dict:
     """Region name (``eye_left``, ``eye_right``, ``lips``) -> :class:`Margins`, for the regions
     whose loop the face's landmarks find.
 
@@ -427,7 +483,9 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
     skin (× the width; 0: visible vertices only); lid_paths : an eye with no loop (lids
     without an opening) takes the edge path through its six landmarks (:func:`lid_path`,
     ``kind == "landmarks"``); crease : how much the path prefers concave edges (the crease
-    where a lid meets the eye's surface; :func:`_crease_graph`, 0 = edge lengths alone).
+    where a lid meets the eye's surface; :func:`_crease_graph`, 0 = edge lengths alone);
+    lip_cover : how far in front of the lips' loop (× the mouth width) skin hides their gap
+    (:func:`seen_open`).
     """
     ids = np.asarray(landmarks, dtype=np.int64)
     if ids.shape != (68,):
@@ -451,6 +509,8 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
                       adjacency, visible, image_height=name == "lips")
         if mg is None:
             continue
+        if name == "lips":
+            mg = replace(mg, open_gap=seen_open(skin, mg, lip_cover))
         if kind != "loop":
             mg = replace(mg, kind=kind)
             log.info("%s: %s has no lid opening: its margins are the skin's path through its "

@@ -174,7 +174,8 @@ def _skin_margins(mesh: FaceMesh, pieces: Pieces, landmarks, tcfg: TransferConfi
     vis = skin_visibility(mesh, pieces.skin_vertices, draw)
     return find_margins(pieces.skin, skin_ids, tcfg.contact_pairs, visible=vis,
                         band=tcfg.contact_band, hidden=tcfg.contact_band_hidden,
-                        lid_paths=tcfg.contact_lid_paths, crease=tcfg.contact_lid_crease)
+                        lid_paths=tcfg.contact_lid_paths, crease=tcfg.contact_lid_crease,
+                        lip_cover=tcfg.seal_cover)
 
 
 def _skin_solver(source, sp_: Pieces, tp_: Pieces, corr: Correspondence, skin_offs,

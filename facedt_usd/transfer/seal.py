@@ -37,7 +37,9 @@ target's lips stand open at rest beyond the source's closed lips:
 
 with ``g = -λ u_i`` (:func:`closing_field`) a part of the transferred opening shape taken back
 on the lips (their margins and bands): at each width fraction the part that closes the margin
-pair's gap along the height from its rest gap ``γ_t`` to the source's closed gap
+pair's gap along the height from its rest gap ``γ_t`` (as far as the camera sees it open,
+:func:`~facedt_usd.transfer.contacts.seen_open`: lips that touch in front of a mouth hole cut
+behind them are closed lips, ``TransferConfig.seal_cover``) to the source's closed gap
 (:func:`closed_scale`: the median of the source's rest gaps ``γ_s``, × the ratio of the mouth
 widths, at least ``seal_closed_floor`` × the width), times a share ramping from 0 to 1 as the
 target's median rest gap goes from ``seal_open_from`` (2) to ``seal_open_full`` (3) × that
@@ -186,7 +188,7 @@ def closed_scale(source: Margins, target: Margins, floor: float = 0.01) -> float
     width apart on ICT's and MakeHuman's loops, the demo's source lips cross a little (the
     median -0.002), and a closed gap of 0 made any target's lips read as apart."""
     sigma = target.size / source.size
-    src = sigma * float(np.median(np.maximum(source.rest_gap, 0.0)))
+    src = sigma * float(np.median(np.maximum(source.seen_gap, 0.0)))
     return max(src, float(floor) * target.size)
 
 
@@ -194,7 +196,7 @@ def contact_gap(source: Margins, target: Margins, floor: float = 0.01) -> np.nda
     """(k,) the gap along the height the target's margin pairs close to in a seal:
     :func:`closed_scale`, or the target's own rest gap where that is smaller (lips that touch
     at rest, the corners)."""
-    return np.minimum(np.maximum(target.rest_gap, 0.0), closed_scale(source, target, floor))
+    return np.minimum(np.maximum(target.seen_gap, 0.0), closed_scale(source, target, floor))
 
 
 def open_share(source: Margins, target: Margins, ramp=(2.0, 3.0), floor: float = 0.01) -> float:
@@ -207,7 +209,7 @@ def open_share(source: Margins, target: Margins, ramp=(2.0, 3.0), floor: float =
     closed = closed_scale(source, target, floor)
     if not closed > 0:
         return 0.0
-    r = float(np.median(np.maximum(target.rest_gap, 0.0))) / closed
+    r = float(np.median(np.maximum(target.seen_gap, 0.0))) / closed
     lo, hi = float(ramp[0]), float(ramp[1])
     return float(np.clip((r - lo) / max(hi - lo, 1e-12), 0.0, 1.0))
 
@@ -220,7 +222,7 @@ def closing_excess(source: Margins, target: Margins, ramp=(2.0, 3.0),
     share = open_share(source, target, ramp, floor)
     if not share > 0:
         return np.zeros(len(target.tau))
-    return share * (np.maximum(target.rest_gap, 0.0) - contact_gap(source, target, floor))
+    return share * (np.maximum(target.seen_gap, 0.0) - contact_gap(source, target, floor))
 
 
 def closing_field(target: Margins, opening: np.ndarray, excess: np.ndarray) -> np.ndarray:
@@ -308,14 +310,14 @@ def seal_checks(source: Margins, target: Margins, pairs, source_offsets, target_
     """
     out = []
     ratio = target.size / source.size
-    closed = np.maximum(target.rest_gap, 0.0) - closing_excess(source, target, ramp, floor)
+    closed = np.maximum(target.seen_gap, 0.0) - closing_excess(source, target, ramp, floor)
     for p in pairs:
         ds = np.asarray(source_offsets[p.opening] + source_offsets[p.closing])[None]
         dt = np.asarray(target_offsets[p.opening] + target_offsets[p.closing])[None]
         gs = float((source.relative(ds)[0] @ source.height).mean() * ratio * to_mm)
         change = target.relative(dt)[0] @ target.height
         gt = float(change.mean() * to_mm)
-        left = float((target.rest_gap + change).mean() * to_mm)
+        left = float((target.seen_gap + change).mean() * to_mm)
         closed_mm = float(closed.mean() * to_mm)
         xs_mm = _crossing(source, ds) * ratio * to_mm
         xt_mm = _crossing(target, dt) * to_mm
@@ -334,7 +336,7 @@ def seal_checks(source: Margins, target: Margins, pairs, source_offsets, target_
                  "mode": mode, "gap_change_mm": round(gt, 4),
                  "source_gap_change_mm": round(gs, 4), "gap_mm": round(left, 4),
                  "closed_gap_mm": round(closed_mm, 4),
-                 "rest_gap_mm": round(float(target.rest_gap.mean() * to_mm), 4),
+                 "rest_gap_mm": round(float(target.seen_gap.mean() * to_mm), 4),
                  "crossing_mm": round(xt_mm, 4),
                  "source_crossing_mm": round(xs_mm, 4)}
         entry.update({"status": "warning" if warnings else "ok", "warnings": warnings})
@@ -403,7 +405,7 @@ def apply_seals(source: dict, target: dict, source_offsets: np.ndarray,
         excess = closing_excess(src["lips"], t_l, (tcfg.seal_open_from, tcfg.seal_open_full),
                                 tcfg.seal_closed_floor)
         log.info("%s: the target's lips stand %.3f of the mouth width apart at rest; the seal "
-                 "closes them by %.3f", source_name, float(np.median(t_l.rest_gap)) / t_l.size,
+                 "closes them by %.3f", source_name, float(np.median(t_l.seen_gap)) / t_l.size,
                  float(np.median(excess)) / t_l.size)
     work = [seal_bias(rows, p, shapes, source_offsets, target_offsets,
                       None if excess is None else

@@ -43,12 +43,12 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
 * ``mh-anime``: the VRoid-like anime head of ``examples/stylized/make_stylized.py`` made from
   MakeHuman *with its rig* (:func:`stylized_variant`: eyes x1.6 wide and x2.1 tall, nose x0.35,
   mouth x0.7, short chin, skin open at the back, eye-white shells, irises, highlights, lash
-  lines and brows as meshes of their own); ``ict-anime`` (not in the default list) the same
-  from the ICT model's mean face: its Face piece's eye holes are the sockets' rims behind the
-  lids, and its warped blink leaves them a slit apart mid-lid, so its rig's lid pairs lie at
-  the corners only; ``mh-anime1`` the same head as one mesh, its parts unnamed pieces of the
-  Skin (a face exported as one mesh), ``mh-anime1s`` with a face GeomSubset per part named
-  after it (a material per part);
+  lines and brows as meshes of their own); ``ict-anime`` the same from the ICT model's mean
+  face: its Face piece's eye and mouth holes are cut at the back of the lids and lips (the
+  sockets' rims, where the eye and mouth bags begin), and its warped blink leaves them a slit
+  apart mid-lid, so its rig's lid pairs lie at the corners only; ``mh-anime1`` the same head
+  as one mesh, its parts unnamed pieces of the Skin (a face exported as one mesh),
+  ``mh-anime1s`` with a face GeomSubset per part named after it (a material per part);
 
 Every case is scored by ``/work/shared/tools/char_case.py`` (blink closure at the rig's lid pairs,
 1 = as closed as the rig's own blink; lid gap excess over the rig's closed gap; lip gap after
@@ -1102,12 +1102,63 @@ def timing():
                   f"{t.get('contacts_s', 0):.2f} | {t['factorize_s']:.2f} | {t['solve_s']:.2f} |")
 
 
+def build_case(case, out, chars):
+    """The char_case folder of one case name (``makehuman``, ``mh-eyes1.5``, ``ict-mask`` ...)
+    under ``out``/``case``/char (MakeHuman's own folder for ``makehuman``); ``chars`` caches the
+    loaded characters between calls."""
+    base, _, warp = case.partition("-")
+    if base == "makehuman" and not warp:
+        folder = str(MH)
+    else:
+        if base not in chars and warp not in ("anime", "anime1", "anime1s"):
+            chars[base] = load_mh() if base == "mh" else load_ict()
+        if not warp:  # the character as it is (the ICT head with its own rig and pairs)
+            ch = chars[base]
+            folder = write_variant(ch, ch["points"], ch["offsets"], os.path.join(out, case, "char"))
+        elif warp == "mask":
+            folder = mask_variant(chars[base], os.path.join(out, case, "char"))
+        elif warp == "parted-mask":  # the coarse mask of the parted character
+            folder = mask_variant(parted_character(chars[base]),
+                                  os.path.join(out, case, "char"))
+        elif warp.startswith("scan"):  # scan (25°), scan45: turned 45°
+            folder = scan_variant(chars[base], os.path.join(out, case, "char"),
+                                  turn=float(warp[4:] or 25))
+        elif warp.startswith("cut"):  # cut0, cut10, cut25: cracked scans, turned
+            folder = scan_variant(chars[base], os.path.join(out, case, "char"),
+                                  turn=float(warp[3:] or 0), jump=2.5)
+        elif warp in ("anime", "anime1", "anime1s"):
+            folder = stylized_variant(base, "anime", os.path.join(out, case, "char"),
+                                      one_mesh=warp != "anime", subsets=warp == "anime1s")
+        elif warp in DCC_FLAVOURS and base == "mh":
+            folder = dcc_variant(os.path.join(out, case, "char"), warp)
+        elif warp == "lashes" and base == "mh":
+            folder = lashes_variant(os.path.join(out, case, "char"))
+        elif warp in ("glasses", "rims") and base == "mh":
+            folder = glasses_variant(os.path.join(out, case, "char"), warp == "glasses")
+        elif warp.startswith("parted"):  # parted: jawOpen 0.15 at rest, partedN: N %
+            folder = parted_variant(chars[base], os.path.join(out, case, "char"),
+                                    float(warp[6:] or 15) / 100.0)
+        elif warp.startswith(("sleepy", "wide")):  # both blinks (eyeWides) 0.3 / N %
+            kind, share = ("eyeblink", warp[6:]) if warp.startswith("sleepy") else \
+                ("eyewide", warp[4:])
+            eyes = tuple(n.lower() for n in chars[base]["names"]
+                         if n.lower().startswith(kind))
+            folder = parted_variant(chars[base], os.path.join(out, case, "char"),
+                                    float(share or 30) / 100.0, eyes)
+        elif warp.startswith("dense") and base == "mh":
+            folder = dense_variant(os.path.join(out, case, "char"), int(warp[5:] or 1))
+        else:
+            kind, k = WARPS[warp]
+            folder = variant(chars[base], kind, k, os.path.join(out, case, "char"))
+    return folder
+
+
 def main():
     ap = argparse.ArgumentParser()
     cases = ["makehuman"] + [f"mh-{k}" for k in WARPS] + [f"ict-{k}" for k in WARPS] + \
         ["mh-parted", "mh-sleepy", "mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3",
          "mh-glasses", "mh-rims", "mh-lashes", "mh-anime", "mh-anime1", "mh-anime1s",
-         "mh-maya", "mh-houdini", "mh-unreal"]
+         "ict-anime", "mh-maya", "mh-houdini", "mh-unreal"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")
@@ -1130,48 +1181,8 @@ def main():
     rows = []
     chars = {}
     for case in a.cases.split(","):
-        base, _, warp = case.partition("-")
         t0 = time.perf_counter()
-        if base == "makehuman" and not warp:
-            folder = str(MH)
-        else:
-            if base not in chars and warp not in ("anime", "anime1", "anime1s"):
-                chars[base] = load_mh() if base == "mh" else load_ict()
-            if warp == "mask":
-                folder = mask_variant(chars[base], os.path.join(out, case, "char"))
-            elif warp == "parted-mask":  # the coarse mask of the parted character
-                folder = mask_variant(parted_character(chars[base]),
-                                      os.path.join(out, case, "char"))
-            elif warp.startswith("scan"):  # scan (25°), scan45: turned 45°
-                folder = scan_variant(chars[base], os.path.join(out, case, "char"),
-                                      turn=float(warp[4:] or 25))
-            elif warp.startswith("cut"):  # cut0, cut10, cut25: cracked scans, turned
-                folder = scan_variant(chars[base], os.path.join(out, case, "char"),
-                                      turn=float(warp[3:] or 0), jump=2.5)
-            elif warp in ("anime", "anime1", "anime1s"):
-                folder = stylized_variant(base, "anime", os.path.join(out, case, "char"),
-                                          one_mesh=warp != "anime", subsets=warp == "anime1s")
-            elif warp in DCC_FLAVOURS and base == "mh":
-                folder = dcc_variant(os.path.join(out, case, "char"), warp)
-            elif warp == "lashes" and base == "mh":
-                folder = lashes_variant(os.path.join(out, case, "char"))
-            elif warp in ("glasses", "rims") and base == "mh":
-                folder = glasses_variant(os.path.join(out, case, "char"), warp == "glasses")
-            elif warp.startswith("parted"):  # parted: jawOpen 0.15 at rest, partedN: N %
-                folder = parted_variant(chars[base], os.path.join(out, case, "char"),
-                                        float(warp[6:] or 15) / 100.0)
-            elif warp.startswith(("sleepy", "wide")):  # both blinks (eyeWides) 0.3 / N %
-                kind, share = ("eyeblink", warp[6:]) if warp.startswith("sleepy") else \
-                    ("eyewide", warp[4:])
-                eyes = tuple(n.lower() for n in chars[base]["names"]
-                             if n.lower().startswith(kind))
-                folder = parted_variant(chars[base], os.path.join(out, case, "char"),
-                                        float(share or 30) / 100.0, eyes)
-            elif warp.startswith("dense") and base == "mh":
-                folder = dense_variant(os.path.join(out, case, "char"), int(warp[5:] or 1))
-            else:
-                kind, k = WARPS[warp]
-                folder = variant(chars[base], kind, k, os.path.join(out, case, "char"))
+        folder = build_case(case, out, chars)
         r = score(folder, os.path.join(out, case, "out"), facedt)
         rows.append((case, r))
         print(f"{case}: {r} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)

@@ -7,8 +7,9 @@ import pytest
 
 from facedt_usd.config import TransferConfig
 from facedt_usd.errors import JobError, UsageError
+from facedt_usd.mesh import FaceMesh
 from facedt_usd.transfer import TransferSolver, triangle_map
-from facedt_usd.transfer.contacts import _margins, find_margins, region_closure
+from facedt_usd.transfer.contacts import _margins, find_margins, region_closure, seen_open
 from facedt_usd.transfer.pieces import static_anchors
 from facedt_usd.transfer.seal import (
     apply_seals,
@@ -185,6 +186,66 @@ def test_lips_apart_at_rest_close_to_the_source_closed_gap():
     assert abs(ok[0]["gap_mm"] - ok[0]["closed_gap_mm"]) < 0.3
     assert still[0]["status"] == "ok" and still[0]["gap_mm"] > 2 * still[0]["closed_gap_mm"]
     assert wrong[0]["status"] == "warning" and "open" in wrong[0]["warnings"][0], wrong
+
+
+def _lips_in_front(mesh, half_height, slit, depth=0.15):
+    """``mesh`` with two lips in front of its opening: sheets (a piece of the same mesh)
+    ``depth`` in front of the opening's surface, over its width, from ``slit`` / 2 above and
+    below its middle to beyond its rim: lips that touch (``slit`` 0) in front of a mouth hole
+    cut behind them, or stand ``slit`` apart there."""
+    p = mesh.points
+    n = 12
+    x = np.linspace(-0.8, 0.8, 2 * n)
+    z = 0.3 + depth  # the opening's surface peaks at 0.3 at its middle
+    pts, tris = [], []
+    for sign in (1.0, -1.0):
+        y = sign * np.linspace(slit / 2, half_height + 0.1, n)
+        gx, gy = np.meshgrid(x, y)
+        base = len(p) + sum(len(q) for q in pts)
+        pts.append(np.c_[gx.ravel(), gy.ravel(), np.full(gx.size, z)])
+        for i in range(n - 1):
+            for j in range(2 * n - 1):
+                a = base + i * 2 * n + j
+                quad = [[a, a + 1, a + 2 * n + 1], [a, a + 2 * n + 1, a + 2 * n]]
+                tris += quad if sign > 0 else [t[::-1] for t in quad]
+    return FaceMesh.from_triangles(np.vstack([p] + pts), np.vstack([mesh.triangles, tris]),
+                                   name=mesh.name)
+
+
+def test_only_the_gap_the_camera_sees_open_counts():
+    """``seen_open``: a loop whose gap lies bare keeps its rest gap; lips that touch in front
+    of it hide all of it; lips standing a slit apart in front of it show that slit."""
+    tgt, rim = eye_mesh(20, 4, 0.2, "tgt")
+    bare = find_margins(tgt, mouth_landmarks(tgt, rim))["lips"]
+    np.testing.assert_array_equal(bare.open_gap, bare.rest_gap)
+    shut = _lips_in_front(tgt, 0.2, 0.0)
+    m = find_margins(shut, mouth_landmarks(shut, rim))["lips"]
+    np.testing.assert_array_equal(m.upper, bare.upper)  # the same loop, behind the lips
+    assert np.all(m.open_gap == 0.0) and np.all(m.rest_gap > 0.1), m.open_gap
+    slit = _lips_in_front(tgt, 0.2, 0.12)
+    mid = (bare.tau > 0.3) & (bare.tau < 0.7)
+    seen = seen_open(slit, m)[mid] / m.rest_gap[mid]
+    np.testing.assert_allclose(seen, 0.12 / m.rest_gap[mid], atol=1.5 / 16)
+
+
+def test_lips_that_touch_in_front_of_a_mouth_hole_behind_them_are_held_as_at_rest():
+    """A mouth hole cut at the back of the lips (where a mouth bag begins) stands far apart,
+    but the lips in front of it touch: ``closed`` holds them as at rest, to the bit, and the
+    self-check reads the lips the camera sees (no gap left, none asked)."""
+    src, srim = eye_mesh(27, 3, 0.05, "src")
+    hole, trim = eye_mesh(20, 4, 0.2, "tgt")
+    tgt = _lips_in_front(hole, 0.2, 0.0)
+    s_mg = find_margins(src, mouth_landmarks(src, srim))
+    t_mg = find_margins(tgt, mouth_landmarks(tgt, trim))
+    pairs = triangle_map(src.points, src.triangles, tgt.points, tgt.triangles, 0.02)
+    case = (src, tgt, s_mg, t_mg, pairs, shapes(src, 0.05))
+    assert open_share(s_mg["lips"], t_mg["lips"]) == 0.0
+    rest, _ = _sealed(case, seal_mode="rest")
+    shut, found = _sealed(case)
+    np.testing.assert_array_equal(shut, rest)
+    check = seal_checks(s_mg["lips"], t_mg["lips"], found, case[5], shut, 10.0)[0]
+    assert check["status"] == "ok" and abs(check["rest_gap_mm"]) < 1e-9, check
+    assert abs(check["gap_mm"]) < 0.3, check
 
 
 @pytest.mark.parametrize("half_height", [0.035, 0.07])
