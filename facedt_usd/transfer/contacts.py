@@ -165,16 +165,19 @@ def skin_visibility(mesh: FaceMesh, skin_vertices: np.ndarray, occluders: np.nda
     return vertex_visibility(raster, mesh.points)[skin_vertices]
 
 
-def _axes(q: np.ndarray, image_height: bool = False):
+def _axes(q: np.ndarray):
     """Centre (3,), width axis (+X), height axis (+Y), depth axis of a closed loop (m, 3).
 
-    Principal axes of the loop as a curve (its edges weighted by their length, so an unevenly
-    tessellated loop does not tilt them); the height is the minor axis at the smaller angle to
-    the image plane (the front view's XY plane), as the landmark correction picks it, or with
-    ``image_height`` the direction across the width in the image plane (the mouth: a jaw
-    dropped at rest puts the lower lip's margin behind the upper one, and the loop's minor axis
-    tilted 37° towards the depth on MakeHuman with half its jawOpen at rest: the lips' gap and
-    their closing were measured along it).
+    The width is the loop's principal axis as a curve (its edges weighted by their length, so
+    an unevenly tessellated loop does not tilt it); the height is the direction across the
+    width in the image plane (the front view's XY plane): a margin pair's gap and its closing
+    are what a front view shows. The loop's own minor axis, used before for the lids, leans
+    into the depth wherever the loop does: a jaw dropped at rest puts the lower lip's margin
+    behind the upper one (37° on MakeHuman with half its jawOpen at rest), and a narrow eye's
+    loop wraps round the eyeball (a half-shut neutral: MakeHuman's blink 0.40 of its rig's at
+    its pairs along that axis, 0.70 in the image plane), and where it leaned moved with the few
+    rim vertices the front view gains or loses when a face is turned (the same head turned
+    15°-25°: 0.74-0.79 per eye against 0.77-0.78; docs/transfer.md "The lids' height").
     """
     a, b = q, np.roll(q, -1, axis=0)
     mid = 0.5 * (a + b)
@@ -186,7 +189,7 @@ def _axes(q: np.ndarray, image_height: bool = False):
     _, vec = np.linalg.eigh(cov)
     w = vec[:, 2] * (1.0 if vec[0, 2] >= 0 else -1.0)
     h = np.cross([0.0, 0.0, 1.0], w)  # in the image plane, across the width
-    if not image_height or not np.linalg.norm(h) > 1e-9:
+    if not np.linalg.norm(h) > 1e-9:  # a loop whose width runs along the view: its own axis
         e2, e3 = vec[:, 1], vec[:, 0]
         h = e2 if abs(e2[2]) <= abs(e3[2]) else e3
     h = h - (h @ w) * w
@@ -234,12 +237,12 @@ def _side_heights(adjacency, visible, loop, arcs, hh_of):
 
 
 def _margins(points: np.ndarray, loop: np.ndarray, n_pairs: int, inset: float,
-             adjacency=None, visible=None, image_height: bool = False):
+             adjacency=None, visible=None):
     """Margins of one loop, or None when it does not split into two arcs. With the skin's
     ``adjacency`` the upper arc is the one whose neighbours beyond the loop lie higher (lips
-    that touch at rest), else the higher arc; ``image_height``: see :func:`_axes`."""
+    that touch at rest), else the higher arc; the axes: :func:`_axes`."""
     q = points[loop]
-    mu, w, h, d = _axes(q, image_height)
+    mu, w, h, d = _axes(q)
     s = (q - mu) @ w
     lo, hi = int(np.argmin(s)), int(np.argmax(s))
     size = float(s[hi] - s[lo])
@@ -506,7 +509,7 @@ def find_margins(skin: FaceMesh, landmarks: np.ndarray, n_pairs: int = 16,
         if loop is None:
             continue
         mg = _margins(skin.points, np.asarray(loop, dtype=np.int64), n_pairs, inset,
-                      adjacency, visible, image_height=name == "lips")
+                      adjacency, visible)
         if mg is None:
             continue
         if name == "lips":

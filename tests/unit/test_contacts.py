@@ -456,25 +456,26 @@ def test_opening_side_band_skin_is_matched_by_its_fraction_of_the_gap(eyes):
                                    [-0.5, 0.2])
 
 
-def test_an_open_mouth_s_gap_is_measured_across_the_width_in_the_image_plane():
-    """A jaw dropped at rest puts the lower lip's margin behind the upper one: the loop tilts
-    towards the depth, and its minor axis with it. The lips' height is the image plane's
-    direction across the width, so the rest gap is the gap a front view shows; the lids keep
-    their loop's own axis (a loop round an eyeball)."""
+def test_a_gap_is_measured_across_the_width_in_the_image_plane():
+    """A loop that leans into the depth (a jaw dropped at rest puts the lower lip's margin
+    behind the upper one; a narrow eye's loop wraps round its eyeball) has a minor axis that
+    leans with it. A margin's height is the image plane's direction across the width, so the
+    rest gap is the gap a front view shows, whichever way the loop leans."""
     from facedt_usd.transfer.contacts import _margins
 
     t = np.linspace(0.0, 2.0 * np.pi, 48, endpoint=False)
     x = 0.5 * np.cos(t)
     up = np.sin(t) > 0
-    y = np.where(up, 0.02, -0.18) * np.abs(np.sin(t))  # the lower lip dropped 0.18 ...
-    z = np.where(up, 0.0, -0.14) * np.abs(np.sin(t))  # ... and back 0.14: a 38 deg tilt
-    pts = np.c_[x, y, z]
-    loop = np.arange(len(pts))
-    lips = _margins(pts, loop, 16, 0.1, image_height=True)
-    tilted = _margins(pts, loop, 16, 0.1)
-    np.testing.assert_allclose(lips.height, [0.0, 1.0, 0.0], atol=1e-9)
-    assert abs(tilted.height[2]) > 0.3  # the loop's own minor axis leans into the depth
-    mid = np.abs(lips.tau - 0.5) < 0.05
-    # the front view's gap at the middle: 0.02 + 0.18 (the tilted axis mixes in the depth)
-    np.testing.assert_allclose(lips.rest_gap[mid], 0.2, atol=0.01)
-    assert (np.abs(tilted.rest_gap[mid] - 0.2) > 0.02).all(), tilted.rest_gap[mid]
+    for drop, back in ((-0.18, -0.14), (-0.03, 0.12)):  # a dropped jaw; a lid round a ball
+        y = np.where(up, 0.02, drop) * np.abs(np.sin(t))
+        z = np.where(up, 0.0, back) * np.abs(np.sin(t))
+        pts = np.c_[x, y, z]
+        m = _margins(pts, np.arange(len(pts)), 16, 0.1)
+        np.testing.assert_allclose(m.height, [0.0, 1.0, 0.0], atol=1e-9)
+        mid = np.abs(m.tau - 0.5) < 0.05
+        np.testing.assert_allclose(m.rest_gap[mid], 0.02 - drop, atol=0.01)
+        # the loop's own minor axis nearest the image plane, along which the lids' gap was
+        # measured before, leans 20-36° into the depth
+        vec = np.linalg.eigh(np.cov((pts - pts.mean(0)).T))[1]
+        own = min((vec[:, 0], vec[:, 1]), key=lambda v: abs(v[2]))
+        assert abs(own[2]) > 0.3, own
