@@ -73,6 +73,13 @@ class LandmarkConfig:
         (degrees; the eye line against the camera's) is squared up: its canonical frame is
         turned so that it looks along +Z for the transfer (contacts, margins and their
         visibility are measured from the front). 0 = always; a large value turns nothing.
+    pose_turn_min_deg : float
+        After the source is fitted onto a target by a similarity from their landmarks, a target
+        that sits turned against the source by more than this (degrees; pitch, roll and what
+        yaw is left: a head looking down or tilted, which the eye line cannot square up) is
+        turned to the source's pose for the transfer, so that both faces' lids and lips are
+        seen from the same front (5.0; two upright faces of different proportions differ by
+        0.6-3.6°; a large value turns nothing; docs/pipeline.md "Canonical frame").
     correction_fit_weight : float
         Weight of a boundary loop's misfit to the detected eye/mouth contour when the correction
         picks the loop (default 2.0; 0 = the loop nearest the points' centre and width, which
@@ -201,6 +208,7 @@ class LandmarkConfig:
     subset: str = "inner"
     try_orientations: bool = False
     frontal_turn_min_deg: float = 2.0
+    pose_turn_min_deg: float = 5.0
     correction_fit_weight: float = 2.0
     min_found_fraction: float = 0.5
     skin_snap: float = 0.01
@@ -712,7 +720,8 @@ class Config:
             raise UsageError("landmarks.min_found_fraction must be within (0, 1], got "
                              f"{lm.min_found_fraction}")
         _non_negative("landmarks", lm, ("correction_fit_weight", "skin_snap", "region_max_move",
-                                          "frontal_turn_min_deg", "correction_closed_min_facing",
+                                          "frontal_turn_min_deg", "pose_turn_min_deg",
+                                          "correction_closed_min_facing",
                                           "lip_edge_radius", "lip_edge_depth",
                                           "seed_eye_max_offset", "detect_max_triangles",
                                           "detect_window", "correction_window", "frame_below",

@@ -387,6 +387,46 @@ def _part_labels(face: FaceInput):
     return lab
 
 
+def _posed_as_source(report, tgt: PreparedFace, align: np.ndarray,
+                     min_deg: float) -> PreparedFace:
+    """``tgt`` with its canonical frame turned to the source's pose, when the rotation of the
+    similarity ``align`` (4, 4) row-vector, source canonical -> target canonical, from their
+    landmarks) exceeds ``min_deg``; else ``tgt`` itself. The yaw squaring of the landmark step
+    (:func:`_squared_up`) reads the eye line alone: a head looking down or tilted stays so, and
+    its lids and lips were then seen from above or aslant, the source's from its front."""
+    lin = np.asarray(align, dtype=np.float64)[:3, :3]
+    det = float(np.linalg.det(lin))
+    if not det > 0:
+        return tgt
+    rot = lin / np.cbrt(det)
+    u, _, vt = np.linalg.svd(rot)  # the nearest rotation (the fit is one already, to round-off)
+    rot = u @ vt
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(rot) - 1.0) / 2.0, -1.0, 1.0))))
+    if not angle > min_deg:
+        return tgt
+    pitch = float(np.degrees(np.arctan2(rot[1, 2], rot[2, 2])))
+    roll = float(np.degrees(np.arctan2(rot[0, 1], rot[0, 0])))
+    report.add("info", tgt.input.prim_path,
+               f"the face sits turned {angle:.1f} deg against the source (pitch {pitch:+.1f}, "
+               f"roll {roll:+.1f}: a head looking down or up, or tilted); the transfer turns "
+               "it to the source's pose (the landmarks and the review images keep the view it "
+               "was found in)", "landmarks")
+    frame = turned(tgt.frame, rot.T)  # target canonical @ rot.T: the source's pose
+    mesh = tgt.mesh.with_points(frame.to_canonical(tgt.input.points))
+    return PreparedFace(tgt.input, mesh, frame, tgt.landmarks, tgt.review_name)
+
+
+def _aligned(report, src: PreparedFace, tgt: PreparedFace, s_ids, t_ids, min_deg: float):
+    """(target, (4, 4) similarity source canonical -> target canonical) from the landmark
+    pairs ``s_ids`` / ``t_ids`` (k,), the target turned to the source's pose first when it
+    sits turned against it (:func:`_posed_as_source`)."""
+    align = align_similarity(src.mesh.points[s_ids], tgt.mesh.points[t_ids])
+    posed = _posed_as_source(report, tgt, align, min_deg)
+    if posed is tgt:
+        return tgt, align
+    return posed, align_similarity(src.mesh.points[s_ids], posed.mesh.points[t_ids])
+
+
 def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
                     tgt: PreparedFace) -> TargetResult:
     """Align the source onto one target, build the correspondence, transfer every shape,
@@ -395,9 +435,7 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
     Raises CorrespondenceError (too few landmark pairs), JobError (nothing to transfer),
     TransferError.
     """
-
     cfg, report = ctx.config, ctx.report
-
     s_ids, t_ids = src.landmarks.vertex_ids, tgt.landmarks.vertex_ids
     use = src.landmarks.used & tgt.landmarks.used & (s_ids >= 0) & (t_ids >= 0)
     use = _drop_duplicate_pairs(use, s_ids, t_ids, tgt.input.prim_path, report)
@@ -405,7 +443,8 @@ def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,
         raise CorrespondenceError(
             f"only {int(use.sum())} landmark pairs are usable (need 6); check the review images "
             "or give landmark ids", prim=tgt.input.prim_path)
-    align = align_similarity(src.mesh.points[s_ids[use]], tgt.mesh.points[t_ids[use]])
+    tgt, align = _aligned(report, src, tgt, s_ids[use], t_ids[use],
+                          cfg.landmarks.pose_turn_min_deg)
     src_pts = src.mesh.points @ align[:3, :3] + align[3, :3]
     src_mesh = src.mesh.with_points(src_pts)
     lin = src.frame.matrix[:3, :3] @ align[:3, :3]

@@ -98,6 +98,34 @@ def test_a_target_turned_to_look_along_x_gets_the_landmarks_it_gets_facing_front
                                   report.faces["/Shot/Target/Head"]["vertex_ids"])
 
 
+def test_a_target_looking_down_is_turned_to_the_source_s_pose(demo, tmp_path):
+    """The demo's target pitched 15 degrees (a head looking down: the eye line that squares up
+    a turned face does not see it): the transfer turns it to the source's pose, so its lids
+    are seen from the front as the source's are and its blinks close as the upright target's
+    do, with no shape warned (seen from above, its blinks closed 0.81 / 0.82 and two shapes
+    warned)."""
+    from pxr import Sdf
+
+    report, _ = demo
+    text = Sdf.Layer.FindOrOpen(str(SHOT)).ExportToString()
+    shot = tmp_path / "shot.usda"
+    shot.write_text(text.replace("@./", f"@{SHOT.parent.as_posix()}/"))
+    stage = Usd.Stage.Open(str(shot))
+    UsdGeom.Xformable(stage.GetPrimAtPath("/Shot/Target")).AddRotateXOp().Set(15.0)
+    stage.GetRootLayer().Save()
+    got = api.process(str(shot), str(tmp_path / "out"), options={"output.review": False})
+    assert got.exit_code == 0
+    said = [f.message for f in got.findings if "against the source" in f.message]
+    assert len(said) == 1 and "pitch +15" in said[0], said
+    shapes = got.targets["/Shot/Target/Head"]["shapes"]
+    upright = report.targets["/Shot/Target/Head"]["shapes"]
+    for name, eye in (("eyeBlink_L", "eye_left"), ("eyeBlink_R", "eye_right")):
+        assert abs(shapes[name]["checks"][eye]["closure"]
+                   - upright[name]["checks"][eye]["closure"]) < 0.01, name
+    assert all(s["checks"]["status"] == "ok" for s in shapes.values()), \
+        [n for n, s in shapes.items() if s["checks"]["status"] != "ok"]
+
+
 def test_a_mirrored_target_closes_its_lids_and_is_drawn_front_side_out(tmp_path):
     """The demo's target under a mirroring scale (a mirrored character): its landmarks swap
     sides with it, and its lid margins are found (they were not while its skin was culled as

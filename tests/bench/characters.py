@@ -37,7 +37,9 @@ The shipped ICT head (57 shapes) is the source; each target is a character with 
   centimetres, a group with pivots, rotateXYZ and scale, catmullClark, face-varying normals,
   an indexed st, ``_GEO`` names, a proxy-purpose copy of the skin and an invisible helper /
   metres, clockwise polygons (``leftHanded``), a matrix transform, ``N`` and ``Cd`` primvars;
-  ``mh-unreal``: centimetres, Z up, looking down +X, a ``st0`` primvar);
+  ``mh-unreal``: centimetres, Z up, looking down +X, a ``st0`` primvar); ``mh-pitchN`` /
+  ``mh-rollN`` / ``mh-yawN``: MakeHuman turned N degrees about its centre (looking down for a
+  positive pitch, its head tilted, turned);
 * ``mh-glasses`` / ``mh-rims``: MakeHuman wearing glasses (:func:`glasses_variant`: closed
   lenses in rims, or the rims alone, a prim of their own touching nothing of the face);
 * ``mh-anime``: the VRoid-like anime head of ``examples/stylized/make_stylized.py`` made from
@@ -450,6 +452,9 @@ DCC_FLAVOURS = {
     # Unreal: centimetres, Z up, the character looking down +X (its forward axis), turned by
     # the group's rotateXYZ, a texture set `st0`
     "unreal": dict(mpu=0.01, up="Z"),
+    # MakeHuman as it is, its head turned about its centre by the group's rotateXYZ (a scan or
+    # a rest pose looking down, a tilted head): cases ``mh-pitchN``, ``mh-rollN``, ``mh-yawN``
+    "pose": dict(mpu=0.1, up="Y"),
 }
 
 
@@ -465,12 +470,13 @@ def _vertex_normals(pts, counts, idx):
     return (vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)).astype(np.float32)
 
 
-def dcc_variant(folder, flavour):
+def dcc_variant(folder, flavour, rotate=(0.0, 0.0, 0.0)):
     """MakeHuman as another DCC writes it (:data:`DCC_FLAVOURS`): the same surfaces and rig in
     the flavour's units, prims, winding, primvars and transforms. The skin keeps its name and
     vertex order (char_case reads ``Skin``) and its local points are MakeHuman's in the new
     units, so the rig's offsets stay in the skin's local space: the transform above it (turned
-    25° / -15°, scaled 1.2 for Maya) is the stage's business, as in a DCC's export."""
+    25° / -15°, scaled 1.2 for Maya; ``rotate`` (x, y, z) degrees about the head's centre for
+    ``pose``) is the stage's business, as in a DCC's export."""
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
     spec = DCC_FLAVOURS[flavour]
@@ -492,6 +498,11 @@ def dcc_variant(folder, flavour):
     elif flavour == "unreal":  # Y up, looking down +Z -> Z up, looking down +X
         face.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 90.0))
         face.AddRotateXYZOp().Set(Gf.Vec3f(90.0, 0.0, 90.0))
+    elif flavour == "pose":  # turned about the head's centre
+        centre = (z["points"].min(0) + z["points"].max(0)) / 2.0 * k
+        face.AddTranslateOp(opSuffix="pivot").Set(Gf.Vec3d(*map(float, centre)))
+        face.AddRotateXYZOp().Set(Gf.Vec3f(*map(float, rotate)))
+        face.AddTranslateOp(opSuffix="pivot", isInverseOp=True)
     else:
         m = Gf.Matrix4d().SetRotate(Gf.Rotation(Gf.Vec3d(0, 1, 0), -15.0))
         m.SetTranslateOnly(Gf.Vec3d(0.4, 0.0, -0.2))
@@ -528,6 +539,8 @@ def dcc_variant(folder, flavour):
             st.Set(Vt.Vec2fArray.FromNumpy((pts[:, :2] / max(np.ptp(pts), 1e-9))
                                            .astype(np.float32)))
             st.SetIndices(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
+        elif flavour == "pose":
+            out.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         elif flavour == "unreal":
             out.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
             pv.CreatePrimvar("st0", Sdf.ValueTypeNames.TexCoord2fArray,
@@ -1131,6 +1144,11 @@ def build_case(case, out, chars):
                                       one_mesh=warp != "anime", subsets=warp == "anime1s")
         elif warp in DCC_FLAVOURS and base == "mh":
             folder = dcc_variant(os.path.join(out, case, "char"), warp)
+        elif warp.startswith(("pitch", "roll", "yaw")) and base == "mh":  # pitch15, roll-10
+            axis = next(a for a in ("pitch", "roll", "yaw") if warp.startswith(a))
+            deg = float(warp[len(axis):])
+            rot = {"pitch": (deg, 0.0, 0.0), "yaw": (0.0, deg, 0.0), "roll": (0.0, 0.0, deg)}
+            folder = dcc_variant(os.path.join(out, case, "char"), "pose", rot[axis])
         elif warp == "lashes" and base == "mh":
             folder = lashes_variant(os.path.join(out, case, "char"))
         elif warp in ("glasses", "rims") and base == "mh":
@@ -1158,7 +1176,7 @@ def main():
     cases = ["makehuman"] + [f"mh-{k}" for k in WARPS] + [f"ict-{k}" for k in WARPS] + \
         ["mh-parted", "mh-sleepy", "mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3",
          "mh-glasses", "mh-rims", "mh-lashes", "mh-anime", "mh-anime1", "mh-anime1s",
-         "ict-anime", "mh-maya", "mh-houdini", "mh-unreal"]
+         "ict-anime", "mh-maya", "mh-houdini", "mh-unreal", "mh-pitch15", "mh-roll10"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")
