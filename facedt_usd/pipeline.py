@@ -387,23 +387,22 @@ def _part_labels(face: FaceInput):
     return lab
 
 
-def _posed_as_source(report, tgt: PreparedFace, align: np.ndarray,
-                     min_deg: float) -> PreparedFace:
-    """``tgt`` with its canonical frame turned to the source's pose, when the rotation of the
-    similarity ``align`` (4, 4) row-vector, source canonical -> target canonical, from their
-    landmarks) exceeds ``min_deg``; else ``tgt`` itself. The yaw squaring of the landmark step
+def _posed_as_source(report, tgt: PreparedFace, align: np.ndarray, min_deg: float):
+    """(target, rotation (3, 3) or None): ``tgt`` with its canonical frame turned to the
+    source's pose, and the row-vector rotation that turned it, when the rotation of the
+    similarity ``align`` ((4, 4) row-vector, source canonical -> target canonical, from their
+    landmarks; :func:`align_similarity` gives a proper rotation times a scale) exceeds
+    ``min_deg``; else ``(tgt, None)``. The yaw squaring of the landmark step
     (:func:`_squared_up`) reads the eye line alone: a head looking down or tilted stays so, and
     its lids and lips were then seen from above or aslant, the source's from its front."""
     lin = np.asarray(align, dtype=np.float64)[:3, :3]
     det = float(np.linalg.det(lin))
     if not det > 0:
-        return tgt
+        return tgt, None
     rot = lin / np.cbrt(det)
-    u, _, vt = np.linalg.svd(rot)  # the nearest rotation (the fit is one already, to round-off)
-    rot = u @ vt
     angle = float(np.degrees(np.arccos(np.clip((np.trace(rot) - 1.0) / 2.0, -1.0, 1.0))))
     if not angle > min_deg:
-        return tgt
+        return tgt, None
     pitch = float(np.degrees(np.arctan2(rot[1, 2], rot[2, 2])))
     roll = float(np.degrees(np.arctan2(rot[0, 1], rot[0, 0])))
     report.add("info", tgt.input.prim_path,
@@ -413,18 +412,19 @@ def _posed_as_source(report, tgt: PreparedFace, align: np.ndarray,
                "was found in)", "landmarks")
     frame = turned(tgt.frame, rot.T)  # target canonical @ rot.T: the source's pose
     mesh = tgt.mesh.with_points(frame.to_canonical(tgt.input.points))
-    return PreparedFace(tgt.input, mesh, frame, tgt.landmarks, tgt.review_name)
+    return PreparedFace(tgt.input, mesh, frame, tgt.landmarks, tgt.review_name), rot.T
 
 
 def _aligned(report, src: PreparedFace, tgt: PreparedFace, s_ids, t_ids, min_deg: float):
     """(target, (4, 4) similarity source canonical -> target canonical) from the landmark
     pairs ``s_ids`` / ``t_ids`` (k,), the target turned to the source's pose first when it
-    sits turned against it (:func:`_posed_as_source`)."""
+    sits turned against it (:func:`_posed_as_source`; the similarity then turned with it)."""
     align = align_similarity(src.mesh.points[s_ids], tgt.mesh.points[t_ids])
-    posed = _posed_as_source(report, tgt, align, min_deg)
-    if posed is tgt:
-        return tgt, align
-    return posed, align_similarity(src.mesh.points[s_ids], posed.mesh.points[t_ids])
+    tgt, turn = _posed_as_source(report, tgt, align, min_deg)
+    if turn is not None:
+        align = align.copy()
+        align[:, :3] = align[:, :3] @ turn
+    return tgt, align
 
 
 def transfer_target(job: Job, ctx: RunContext, src: PreparedFace,

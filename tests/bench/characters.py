@@ -79,6 +79,7 @@ import glob
 import json
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -299,8 +300,6 @@ def dense_variant(folder, levels):
     four; the new vertices appended, their rig offsets the mean of their edge's ends), as a
     char_case folder: the same surface, rig and contact pairs (the original vertices keep
     their ids) at 4^levels the density, as a scanned or subdivided head may come."""
-    import shutil
-
     from pxr import Usd, UsdGeom, Vt
 
     from tests.bench.scale import subdivide
@@ -373,8 +372,6 @@ def glasses_variant(folder, lenses=True):
     """MakeHuman wearing glasses: a ``Glasses`` prim beside its Skin (two rims and, with
     ``lenses``, two closed lenses 2.2 eyeball radii in front of the eyeballs' centres,
     touching nothing of the face), its rig and pairs its own (the skin is unchanged)."""
-    import shutil
-
     from pxr import Usd, UsdGeom, Vt
 
     os.makedirs(folder, exist_ok=True)
@@ -414,8 +411,6 @@ def lashes_variant(folder, gap_mm=0.3):
     (``EyeLeftLashes`` / ``EyeRightLashes``), rooted ``gap_mm`` in front of the rig's upper lid
     pair vertices and reaching 2 mm up and 2.5 mm forward; its rig and pairs its own (the
     strips are not in the rig: :func:`lashes` measures how they follow the lids)."""
-    import shutil
-
     from pxr import Usd, UsdGeom, Vt
 
     os.makedirs(folder, exist_ok=True)
@@ -458,16 +453,10 @@ DCC_FLAVOURS = {
 }
 
 
-def _vertex_normals(pts, counts, idx):
-    """(n, 3) float32 area-weighted vertex normals of polygons wound counter-clockwise."""
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    tris = np.array([(idx[s], idx[s + t], idx[s + t + 1]) for s, c in zip(starts, counts)
-                     for t in range(1, c - 1)])
-    fn = np.cross(pts[tris[:, 1]] - pts[tris[:, 0]], pts[tris[:, 2]] - pts[tris[:, 0]])
-    vn = np.zeros_like(pts)
-    for c in range(3):
-        np.add.at(vn, tris[:, c], fn)
-    return (vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)).astype(np.float32)
+def _maya_name(name: str) -> str:
+    """A piece's name as Maya's exports write it (``TeethLower`` -> ``teethLower_GEO``); the
+    skin keeps its name (char_case reads ``Skin``)."""
+    return name if name == "Skin" else name[0].lower() + name[1:] + "_GEO"
 
 
 def dcc_variant(folder, flavour, rotate=(0.0, 0.0, 0.0)):
@@ -478,6 +467,9 @@ def dcc_variant(folder, flavour, rotate=(0.0, 0.0, 0.0)):
     25° / -15°, scaled 1.2 for Maya; ``rotate`` (x, y, z) degrees about the head's centre for
     ``pose``) is the stage's business, as in a DCC's export."""
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+    from facedt_usd.geometry import vertex_normals
+    from facedt_usd.mesh import FaceMesh
 
     spec = DCC_FLAVOURS[flavour]
     z = np.load(MH / "shapes.npz", allow_pickle=True)
@@ -511,12 +503,10 @@ def dcc_variant(folder, flavour, rotate=(0.0, 0.0, 0.0)):
         mesh = UsdGeom.Mesh(prim)
         if not mesh:
             continue
-        name = prim.GetName()
-        if flavour == "maya" and name != "Skin":
-            name = name[0].lower() + name[1:] + "_GEO"
+        name = _maya_name(prim.GetName()) if flavour == "maya" else prim.GetName()
         pts = np.array(mesh.GetPointsAttr().Get(), np.float64) * k
         counts = np.array(mesh.GetFaceVertexCountsAttr().Get(), np.int64)
-        idx = np.array(mesh.GetFaceVertexIndicesAttr().Get(), np.int64)
+        idx = idx0 = np.array(mesh.GetFaceVertexIndicesAttr().Get(), np.int64)
         out = UsdGeom.Mesh.Define(stage, f"/Face/{name}")
         if prim.GetCustomData():
             out.GetPrim().SetCustomData(prim.GetCustomData())
@@ -529,7 +519,7 @@ def dcc_variant(folder, flavour, rotate=(0.0, 0.0, 0.0)):
             out.CreateOrientationAttr(UsdGeom.Tokens.leftHanded)
         out.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
         pv = UsdGeom.PrimvarsAPI(out)
-        nrm = _vertex_normals(pts, counts, np.array(mesh.GetFaceVertexIndicesAttr().Get()))
+        nrm = vertex_normals(pts, FaceMesh(pts, counts, idx0).triangles).astype(np.float32)
         if flavour == "maya":
             out.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.catmullClark)
             pv.CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray,
@@ -570,15 +560,13 @@ def dcc_variant(folder, flavour, rotate=(0.0, 0.0, 0.0)):
     stage.GetRootLayer().Save()
     extra = {}
     if "piece_names" in z:
-        extra = dict(piece_names=np.array([n if n == "Skin" or flavour != "maya"
-                                           else n[0].lower() + n[1:] + "_GEO"
+        extra = dict(piece_names=np.array([_maya_name(n) if flavour == "maya" else n
                                            for n in map(str, z["piece_names"])]),
                      piece_start=z["piece_start"])
     np.savez(os.path.join(folder, "shapes.npz"), names=z["names"],
              offsets=z["offsets"].astype(np.float64) * k, points=z["points"].astype(np.float64) * k,
              skin_mask=z["skin_mask"], meters_per_unit=spec["mpu"], **extra)
-    con = json.load(open(MH / "contacts.json"))
-    json.dump(con, open(os.path.join(folder, "contacts.json"), "w"))
+    shutil.copy(MH / "contacts.json", os.path.join(folder, "contacts.json"))
     return folder
 
 
