@@ -179,7 +179,12 @@ class LandmarkConfig:
         its face a few pixels across) is looked at again through square windows at the top of
         its front view, their sides these fractions of its height (default 0.4, 0.25, 0.15;
         empty = off); the best window that passes ``min_confidence`` and the view check is
-        kept (docs/landmarks.md, "Whole characters").
+        kept; when none does, those of each other axis view in turn (a character facing +X,
+        or standing along Z in a Y-up shot; docs/landmarks.md, "Whole characters").
+    head_window_aspect : float
+        The other axis views' windows are tried only in a view where the drawn mesh stands at
+        least this tall against its width (0.8: a character lying across a view has no head
+        at its top there; a T-pose is about as wide as tall).
     frame_below : float
         A face whose eyes lie less than this fraction of the image apart (small in the frame:
         a bust, a whole character) is detected again through a square window of
@@ -232,6 +237,7 @@ class LandmarkConfig:
     correction_window: float = 0.35
     facing_min: float = 0.3
     head_windows: tuple = (0.4, 0.25, 0.15)
+    head_window_aspect: float = 0.8
     frame_below: float = 0.1
     face_window: float = 5.0
     worn_touch: float = 0.03
@@ -404,6 +410,12 @@ class TransferConfig:
         visible skin only). It then moves with the lid instead of dragging it (MakeHuman's
         blink closes 0.76 of its rig's instead of 0.74, ICT's eyes 1.5× larger 0.97-0.99
         instead of 0.92-0.94; 0.1 and 0.3 traded one for the other; docs/transfer.md).
+    contact_view : float
+        The contacts' visibility render (which skin the margins' rims and bands take as seen)
+        frames the whole face mesh unless it spans more than this × its landmarks' extent
+        (a head on a body, a bust): then a square of that size round the landmarks, so the
+        depth test keeps a head's scale (2.5; a head with its neck spans 1.8-2.3; 0 = always
+        the whole mesh: a head on a T-posed body then closed 0.14 of its rig's blink).
     contact_lid_paths : bool
         An eye whose lids have no opening in the mesh (a scan with the eyeballs fused to the
         lids; the landmark correction finds no loop there) takes as its margins the skin's edge
@@ -524,6 +536,7 @@ class TransferConfig:
     contact_band: float = 0.5
     contact_band_weight: float = 1.0
     contact_band_hidden: float = 0.2
+    contact_view: float = 2.5
     contact_lid_paths: bool = True
     contact_lid_crease: float = 16.0
     contact_regions: str = "eye_left,eye_right"
@@ -566,7 +579,8 @@ class TransferConfig:
             "piece_on_skin",
             "weld_tolerance",
             "sparse_tolerance", "contact_weight",
-            "contact_band", "contact_band_weight", "contact_band_hidden", "contact_absolute",
+            "contact_band", "contact_band_weight", "contact_band_hidden", "contact_view",
+            "contact_absolute",
             "contact_lid_crease",
             "contact_gap_floor_eyes",
             "contact_gap_floor_lips", "check_tolerance", "check_max_crossing_mm",
@@ -725,7 +739,8 @@ class Config:
                                           "lip_edge_radius", "lip_edge_depth",
                                           "seed_eye_max_offset", "detect_max_triangles",
                                           "detect_window", "correction_window", "frame_below",
-                                          "worn_touch", "worn_lying", "facing_min"))
+                                          "worn_touch", "worn_lying", "facing_min",
+                                          "head_window_aspect"))
         if not all(0.0 < f <= 1.0 for f in lm.head_windows):
             raise UsageError("landmarks.head_windows must be fractions in (0, 1], got "
                              f"{lm.head_windows}")

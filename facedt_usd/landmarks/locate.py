@@ -275,9 +275,11 @@ def _better(cand: _View, cur) -> bool:
 
 
 def _head_windows(draw, detector, config, name, checker, tried, points, tris):
-    """The best valid view through square windows at the top of the front (+Z) view, their
-    sides ``config.head_windows`` x the drawn mesh's height, each centred across on the part
-    of the mesh in its height (a whole character's head is the top of it). points (n, 3) and
+    """The best valid view through square windows at the top of a view, their sides
+    ``config.head_windows`` x the drawn mesh's height in it, each centred across on the part
+    of the mesh in its height (a whole character's head is the top of it): those of the front
+    (+Z) view first, then, when none passes, those of each other axis view in turn (a character
+    standing with its face to +X, or along Z in a Y-up shot) until one does. points (n, 3) and
     tris (d, 3): what the detection renders draw. Returns a _View or None."""
     if not len(config.head_windows) or not len(tris):
         return None
@@ -286,14 +288,33 @@ def _head_windows(draw, detector, config, name, checker, tried, points, tris):
         # the back of a face, which no window of it cures
         return None
     best = None
-    for f, square in _head_squares(points[np.unique(tris)], config.head_windows):
-        cand = _attempt(draw, detector, config, name, checker, tried,
-                        f"+Z top {f:g}", np.eye(3), square)
-        if cand.det is not None and not _inside_frame(cand.det.points, cand.raster):
-            tried[-1]["refused"] = "the face it shows is cut by the window"
-            continue
-        best = cand if _better(cand, best) else best
+    drawn = points[np.unique(tris)]
+    for view, rot in _window_views(drawn, config):
+        for f, square in _head_squares(drawn @ rot, config.head_windows):
+            cand = _attempt(draw, detector, config, name, checker, tried,
+                            f"{view} top {f:g}", rot, square)
+            if cand.det is not None and not _inside_frame(cand.det.points, cand.raster):
+                tried[-1]["refused"] = "the face it shows is cut by the window"
+                continue
+            best = cand if _better(cand, best) else best
+        if best is not None and best.conf >= config.min_confidence:
+            break
     return best
+
+
+def _window_views(drawn, config) -> list:
+    """[(name, (3, 3) rotation)] of the views whose tops the head windows look at: the front
+    (+Z), then every other axis view whose up is +Y or +Z (a character stands along +Y, or
+    along +Z when a Z-up export is read as Y-up; one upside down is not looked for) in which
+    the drawn points (n, 3) stand at least ``config.head_window_aspect`` as tall as wide (one
+    lying across a view has no head at its top there)."""
+    out = [("+Z", np.eye(3))]
+    for view, rot in candidate_views()[1:]:
+        up = np.asarray(rot)[:, 1]
+        ext = np.ptp(drawn @ rot, axis=0)
+        if max(up[1], up[2]) > 0.5 and ext[1] >= config.head_window_aspect * ext[0]:
+            out.append((view, rot))
+    return out
 
 
 def _head_squares(points, fractions) -> list:
@@ -1065,7 +1086,8 @@ def _dense_head_crops(mesh, canonical_points, detector, config, render_config,
 
     Crops: the triangles whose corners all lie in a square at the top of the front (+Z) view,
     sides ``config.head_windows`` x the drawn mesh's height (each centred across on the part
-    of the mesh in its height, as :func:`_head_windows` frames them), at every depth. Each crop
+    of the mesh in its height, as :func:`_head_windows` frames them), at every depth; when none
+    is found, those at the top of each other axis view of :func:`_window_views` in turn. Each crop
     is a mesh of its own: its detection copy is decimated for the crop, and its own view search
     frames it. The crop found with the highest confidence gives the result (as the windows of
     :func:`_head_windows` compete), its vertex and face ids turned back into the mesh's.
@@ -1073,24 +1095,30 @@ def _dense_head_crops(mesh, canonical_points, detector, config, render_config,
     """
     pts = np.asarray(canonical_points, dtype=np.float64)
     drawn = _drawn_mask(mesh, triangle_mask)
-    corners = pts[mesh.triangles][..., :2]
     inner = replace(config, head_windows=())
+    on = pts[np.unique(mesh.triangles[drawn])]
     best = None
-    for f, (lo, hi) in _head_squares(pts[np.unique(mesh.triangles[drawn])],
-                                     config.head_windows):
-        inside = ((corners >= lo) & (corners <= hi)).all(axis=(1, 2))
-        crop = _crop(mesh, inside & drawn, drawn)
-        if crop is None:
-            continue
-        log.info("%s: no view of the decimated copy shows a face; trying the top %g of it "
-                 "(%d of %d triangles)", mesh.name, f, len(crop[2]), len(mesh.triangles))
-        try:
-            res = _on_crop(crop + (drawn, None), pts, detector, inner, render_config,
-                           try_orientations, visibility_mask, f" (top {f:g} of the mesh)")
-        except LandmarkError:
-            continue
-        if best is None or res.confidence > best.confidence:
-            best = res
+    for view, rot in _window_views(on, config):
+        corners = (pts @ rot)[mesh.triangles][..., :2]
+        where = "" if view == "+Z" else f" of view {view}"
+        for f, (lo, hi) in _head_squares(on @ rot, config.head_windows):
+            inside = ((corners >= lo) & (corners <= hi)).all(axis=(1, 2))
+            crop = _crop(mesh, inside & drawn, drawn)
+            if crop is None:
+                continue
+            log.info("%s: no view of the decimated copy shows a face; trying the top %g%s of "
+                     "it (%d of %d triangles)", mesh.name, f, where, len(crop[2]),
+                     len(mesh.triangles))
+            try:
+                res = _on_crop(crop + (drawn, None), pts, detector, inner, render_config,
+                               try_orientations, visibility_mask,
+                               f" (top {f:g}{where} of the mesh)")
+            except LandmarkError:
+                continue
+            if best is None or res.confidence > best.confidence:
+                best = res
+        if best is not None:
+            break
     return best
 
 

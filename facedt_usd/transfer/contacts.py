@@ -71,9 +71,8 @@ import scipy.sparse as sp
 
 from facedt_usd.mesh import FaceMesh
 
-__all__ = ["REGIONS", "Margins", "ContactRows", "find_margins", "lid_path", "skin_visibility",
-           "seen_open",
-           "contact_rows", "closure_checks", "region_closure"]
+__all__ = ["REGIONS", "Margins", "ContactRows", "face_window", "find_margins", "lid_path",
+           "skin_visibility", "seen_open", "contact_rows", "closure_checks", "region_closure"]
 
 log = logging.getLogger(__name__)
 
@@ -150,19 +149,41 @@ def _loops(skin: FaceMesh, ids68: np.ndarray, visible) -> dict:
     return correct_eyes_mouth(skin, skin.points, ids68, visible=visible, regions=names).loops
 
 
-def skin_visibility(mesh: FaceMesh, skin_vertices: np.ndarray, occluders: np.ndarray):
+def skin_visibility(mesh: FaceMesh, skin_vertices: np.ndarray, occluders: np.ndarray,
+                    face_points: np.ndarray | None = None, window: float = 0.0):
     """(k,) bool: skin vertex seen from the front (+Z) with the closed pieces in place.
 
     mesh : the whole face (canonical); skin_vertices : (k,) its skin's vertex ids;
     occluders : (t,) bool triangles drawn (the skin and the pieces that close on themselves:
     eyeballs and teeth hide the socket and the mouth bag behind the lid and lip lines, open
     shells such as eyelashes or tear films are left out so they do not hide the margins).
+    face_points : (m, 3) the face's landmark points, window : float. The render frames the
+    whole drawn mesh unless it is more than ``window`` × the landmarks' extent across (a head
+    on a body): then a square of that size centred on the landmarks, so the pixels, and with
+    them the depth test's slack, keep a head's scale (:func:`face_window`).
     """
     from facedt_usd.landmarks.correct import vertex_visibility
     from facedt_usd.raster import render
 
-    raster = render(mesh.points, mesh.triangles[occluders])
+    tris = mesh.triangles[occluders]
+    bounds = face_window(mesh.points[np.unique(tris)], face_points, window)
+    raster = render(mesh.points, tris, bounds=bounds)
     return vertex_visibility(raster, mesh.points)[skin_vertices]
+
+
+def face_window(drawn: np.ndarray, face_points: np.ndarray | None, window: float):
+    """((xmin, ymin), (xmax, ymax)) canonical window of ``window`` × the landmarks' extent
+    (the larger of width and height) centred on them, or None (frame the drawn points) when
+    the drawn points (n, 3) span no more than that, ``window`` is 0 or there are fewer than
+    two landmark points (m, 3)."""
+    if face_points is None or window <= 0 or len(face_points) < 2 or len(drawn) == 0:
+        return None
+    f = np.asarray(face_points, dtype=np.float64)[:, :2]
+    size = float(np.ptp(f, axis=0).max()) * float(window)
+    if size <= 0 or float(np.ptp(np.asarray(drawn)[:, :2], axis=0).max()) <= size:
+        return None
+    c = (f.min(axis=0) + f.max(axis=0)) / 2.0
+    return (tuple(c - size / 2.0), tuple(c + size / 2.0))
 
 
 def _axes(q: np.ndarray):

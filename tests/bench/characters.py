@@ -453,6 +453,112 @@ DCC_FLAVOURS = {
 }
 
 
+# the body below MakeHuman's neck, rings (drop, half width, half depth) in neck-loop units:
+# the loop's half width / depth scale; the drop in head heights (the skin's height)
+_BUST = ((0.08, 1.0, 1.0), (0.2, 1.9, 1.25), (0.3, 3.2, 1.5), (0.45, 3.4, 1.7),
+         (0.9, 3.0, 1.6), (1.3, 2.6, 1.45), (1.6, 2.8, 1.55))
+_LEGS = ((2.6, 2.3, 1.25), (3.9, 2.0, 1.0))
+
+
+#: the whole character's turn (rotateXYZ on the face's group, degrees) per case
+BODY_TURNS = {"bodyx": (0.0, 90.0, 0.0),  # its face to +X
+              "bodyz": (90.0, 0.0, 90.0)}  # standing along Z, its face to +X (Z up, in Y up)
+
+
+def body_variant(folder, arms=False, rotate=None, src=None):
+    """MakeHuman's head on a body, one Skin mesh: the neck's open border extruded down into
+    shoulders and a torso (``mh-bust``), and with legs and arms held out in a T (``mh-body``),
+    as a full character's export writes its head. The face fills a fifth (a twelfth across the
+    arms) of the front view. The rig's offsets are 0 on the body. ``rotate``: (x, y, z)
+    degrees of a rotateXYZ on the face's group (:data:`BODY_TURNS`); ``src``: the stage to
+    extend (default MakeHuman's neutral.usda; its rigged face.usda makes a source whose
+    sparse blend shapes keep their point indices), written as ``folder``/neutral.usda."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+    from facedt_usd.mesh import FaceMesh
+
+    z = np.load(MH / "shapes.npz", allow_pickle=True)
+    os.makedirs(folder, exist_ok=True)
+    dst = os.path.join(folder, "neutral.usda")
+    Sdf.Layer.FindOrOpen(str(src or MH / "neutral.usda")).Export(dst)
+    stage = Usd.Stage.Open(dst)
+    skin = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Skin"))
+    pts = np.array(skin.GetPointsAttr().Get(), np.float64)
+    counts = list(skin.GetFaceVertexCountsAttr().Get())
+    idx = list(skin.GetFaceVertexIndicesAttr().Get())
+    fm = FaceMesh(pts, np.array(counts), np.array(idx))
+    loop = min(fm.boundary_loops, key=lambda lp: pts[lp, 1].mean())  # the neck's border
+    c = pts[loop].mean(0)
+    height = float(np.ptp(pts[:, 1]))
+    rel = pts[loop] - c
+    # wound so that the quads below face out as the skin's faces do: the border's edges run
+    # against the skin's polygon that holds them
+    a, b = int(loop[0]), int(loop[1])
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    for s, k in zip(starts, counts):
+        poly = idx[s:s + k]
+        if any(poly[i] == a and poly[(i + 1) % k] == b for i in range(k)):
+            loop = loop[::-1]
+            rel = rel[::-1]
+            break
+    rings = _BUST + (_LEGS if arms else ())
+    new_pts, prev = [], np.asarray(loop, np.int64)
+    n0 = len(pts)
+    for drop, sx, sz in rings:  # each ring level, the border's tilt flattened
+        ring = c + rel * [sx, 0.2, sz] - [0.0, drop * height, 0.0]
+        ids = n0 + sum(len(r) for r in new_pts) + np.arange(len(ring))
+        new_pts.append(ring)
+        for i in range(len(ring)):
+            i1 = (i + 1) % len(ring)
+            counts.append(4)
+            idx += [int(prev[i]), int(prev[i1]), int(ids[i1]), int(ids[i])]
+        prev = ids
+    body = np.concatenate(new_pts)
+    if arms:  # two tubes held out from the shoulders, each its own piece of the mesh
+        n = 16
+        half_w = float(np.ptp(pts[loop, 0])) / 2.0
+        for side in (-1.0, 1.0):
+            base = n0 + len(body)
+            tube = []
+            for x in np.linspace(2.6 * half_w, 9.0 * half_w, 6):
+                t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+                r = 0.45 * half_w
+                y0 = c[1] - 0.27 * height
+                tube.append(np.stack([np.full(n, side * x), y0 + r * np.cos(t),
+                                      c[2] + r * np.sin(t)], 1))
+            tube = np.concatenate(tube)
+            for j in range(5):
+                for i in range(n):
+                    i1 = (i + 1) % n
+                    q = [base + j * n + i, base + j * n + i1, base + (j + 1) * n + i1,
+                         base + (j + 1) * n + i]
+                    counts.append(4)
+                    idx += q if side > 0 else q[::-1]
+            body = np.concatenate([body, tube])
+    allp = np.concatenate([pts, body]).astype(np.float32)
+    skin.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(allp))
+    skin.GetFaceVertexCountsAttr().Set(Vt.IntArray(counts))
+    skin.GetFaceVertexIndicesAttr().Set(Vt.IntArray([int(i) for i in idx]))
+    skin.GetExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.stack([allp.min(0), allp.max(0)])))
+    if rotate is not None:
+        UsdGeom.Xformable(stage.GetPrimAtPath("/Face")).AddRotateXYZOp().Set(Gf.Vec3f(*rotate))
+    stage.GetRootLayer().Save()
+    nb = len(body)
+    sm = np.asarray(z["skin_mask"], bool)
+    at = int(np.flatnonzero(sm)[-1]) + 1  # the body's vertices right after the skin's
+    extra = {}
+    if "piece_names" in z:  # the pieces after the skin start later
+        ps = np.array(z["piece_start"], np.int64)
+        extra = dict(piece_names=z["piece_names"], piece_start=np.where(ps >= at, ps + nb, ps))
+    np.savez(os.path.join(folder, "shapes.npz"), names=z["names"],
+             offsets=np.insert(z["offsets"].astype(np.float64), [at] * nb, 0.0, axis=1),
+             points=np.insert(z["points"].astype(np.float64), [at] * nb, body, axis=0),
+             skin_mask=np.insert(sm, [at] * nb, True), meters_per_unit=z["meters_per_unit"],
+             **extra)
+    shutil.copy(MH / "contacts.json", os.path.join(folder, "contacts.json"))
+    return folder
+
+
 def _maya_name(name: str) -> str:
     """A piece's name as Maya's exports write it (``TeethLower`` -> ``teethLower_GEO``); the
     skin keeps its name (char_case reads ``Skin``)."""
@@ -1137,6 +1243,9 @@ def build_case(case, out, chars):
             deg = float(warp[len(axis):])
             rot = {"pitch": (deg, 0.0, 0.0), "yaw": (0.0, deg, 0.0), "roll": (0.0, 0.0, deg)}
             folder = dcc_variant(os.path.join(out, case, "char"), "pose", rot[axis])
+        elif warp in ("bust", "body", *BODY_TURNS) and base == "mh":
+            folder = body_variant(os.path.join(out, case, "char"), arms=warp != "bust",
+                                  rotate=BODY_TURNS.get(warp))
         elif warp == "lashes" and base == "mh":
             folder = lashes_variant(os.path.join(out, case, "char"))
         elif warp in ("glasses", "rims") and base == "mh":
@@ -1164,7 +1273,8 @@ def main():
     cases = ["makehuman"] + [f"mh-{k}" for k in WARPS] + [f"ict-{k}" for k in WARPS] + \
         ["mh-parted", "mh-sleepy", "mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3",
          "mh-glasses", "mh-rims", "mh-lashes", "mh-anime", "mh-anime1", "mh-anime1s",
-         "ict-anime", "mh-maya", "mh-houdini", "mh-unreal", "mh-pitch15", "mh-roll10"]
+         "ict-anime", "mh-maya", "mh-houdini", "mh-unreal", "mh-pitch15", "mh-roll10",
+         "mh-bust", "mh-body", "mh-bodyx", "mh-bodyz"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")

@@ -18,7 +18,7 @@ blink and jawOpen + mouthClose, :func:`characters.build_case`):
 * ``exit`` and the report's seal pair, and the shapes whose self-check warns.
 
 usage: python tests/bench/reverse.py [--cases ict,ict-mask,ict-eyes1.5,mh-anime] [--out DIR]
-       [--facedt COMMAND]
+       [--facedt COMMAND] [--source head|bust|body]
 
 Two rigs of different artists disagree on more than their proportions (where the lids meet,
 how far the lips press): read the figures as the ICT-source tables are read, against the same
@@ -143,12 +143,20 @@ def main():
     ap.add_argument("--cases", default="ict,ict-mask,ict-eyes1.5,ict-short,mh-anime")
     ap.add_argument("--out", default=None)
     ap.add_argument("--facedt", default=characters.FACEDT)
+    ap.add_argument("--source", default="head", choices=("head", "bust", "body"),
+                    help="MakeHuman's rig as it is, or its head on a body "
+                         "(characters.body_variant: shoulders and a torso / legs and T arms)")
     a = ap.parse_args()
     out = a.out or tempfile.mkdtemp(prefix="facedt-reverse-")
+    source = SOURCE
+    if a.source != "head":
+        source = Path(characters.body_variant(os.path.join(out, f"source-{a.source}"),
+                                              arms=a.source == "body", src=SOURCE)) / \
+            "neutral.usda"
     chars, rows = {}, []
     for case in a.cases.split(","):
         folder = characters.build_case(case, out, chars)
-        r = run_case(folder, os.path.join(out, case, "out"), a.facedt)
+        r = run_case(folder, os.path.join(out, case, "out"), a.facedt, source)
         rows.append((case, r))
         print(f"{case}: {r}", file=sys.stderr)
     print("| case (from MakeHuman) | " + " | ".join(COLUMNS) + " |")

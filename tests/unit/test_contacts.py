@@ -11,9 +11,11 @@ from facedt_usd.transfer import TransferSolver, triangle_map
 from facedt_usd.transfer.contacts import (
     closure_checks,
     contact_rows,
+    face_window,
     find_margins,
     lid_path,
     region_closure,
+    skin_visibility,
 )
 from facedt_usd.transfer.pieces import static_anchors
 
@@ -479,3 +481,36 @@ def test_a_gap_is_measured_across_the_width_in_the_image_plane():
         vec = np.linalg.eigh(np.cov((pts - pts.mean(0)).T))[1]
         own = min((vec[:, 0], vec[:, 1]), key=lambda v: abs(v[2]))
         assert abs(own[2]) > 0.3, own
+
+
+def _grid(x0, x1, y0, y1, z, n):
+    """(n*n, 3) points and (2 (n-1)^2, 3) counter-clockwise (+Z facing) triangles of a plane."""
+    xs, ys = np.meshgrid(np.linspace(x0, x1, n), np.linspace(y0, y1, n))
+    pts = np.c_[xs.ravel(), ys.ravel(), np.full(n * n, z)]
+    i = np.arange(n * n).reshape(n, n)
+    a, b, c, d = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, 1:].ravel(), i[1:, :-1].ravel()
+    return pts, np.r_[np.c_[a, b, c], np.c_[a, c, d]]
+
+
+def test_a_head_on_a_body_is_seen_at_a_head_s_scale():
+    # a 100 mm face plate, skin 4 mm behind it (a lid's back behind the eyeball), and a body
+    # 2 m across below: framed whole, a pixel is ~4 mm and the depth test's slack (3 px)
+    # sees through the plate
+    face, ft = _grid(-50, 50, -50, 50, 0.0, 11)
+    back, bt = _grid(-20, 20, -20, 20, -4.0, 5)
+    body, yt = _grid(-1000, 1000, -2000, -120, -60.0, 5)
+    pts = np.r_[face, back, body]
+    tris = np.r_[ft, bt + len(face), yt + len(face) + len(back)]
+    mesh = FaceMesh(pts, np.full(len(tris), 3), tris.ravel())
+    skin = np.arange(len(pts))
+    draw = np.ones(len(tris), dtype=bool)
+    marks = face[[0, 10, 110, 120]]
+    hidden = np.arange(len(face), len(face) + len(back))
+    assert skin_visibility(mesh, skin, draw)[hidden].all()  # the whole mesh: seen through
+    seen = skin_visibility(mesh, skin, draw, marks, 2.5)
+    assert not seen[hidden].any()
+    assert seen[:len(face)].all()
+    # a head that fills its view is framed as it always was
+    assert face_window(np.r_[face, back], marks, 2.5) is None
+    lo, hi = face_window(pts, marks, 2.5)
+    assert np.allclose(lo, (-125, -125)) and np.allclose(hi, (125, 125))

@@ -146,12 +146,13 @@ def test_low_confidence_everywhere_raises():
     assert "/Synth/Face" in msg and "primvars:facedt:landmarks" in msg and "review image" in msg
     # +Z, 15 other axis views, the view along the way the sheet faces with either up of the
     # axis views looking that way (+Z up+Y, +Z up-Y) and 6 yaw/pitch steps round each, 3 head
-    # windows
-    assert det.calls == 33
+    # windows of the +Z view and 3 of each of the 3 other upright axis views the sheet stands
+    # in as tall as wide (-Z, +X and -X edge-on)
+    assert det.calls == 33 + 9
     det = BoxDetector(scale=0.1)
     with pytest.raises(LandmarkError):
         locate_landmarks(mesh, mesh.points, det, LandmarkConfig(facing_min=0.0), RC)
-    assert det.calls == 25  # no facing view
+    assert det.calls == 25 + 9  # no facing view
 
 
 def test_wrong_front_finds_the_face():
@@ -393,6 +394,40 @@ def test_a_face_on_top_of_a_whole_character_is_found_through_a_head_window():
         eye = p[res.vertex_ids[base:base + 6]]
         assert np.linalg.norm(eye.mean(0)[:2] - (cx, cy)) < 0.1
     assert res.correction["eye_right"].startswith("corrected")  # the face is the skin there
+
+
+def test_a_whole_character_facing_x_is_found_through_a_window_of_its_axis_view():
+    from facedt_usd.mesh import FaceMesh
+
+    mesh, n_face = _face_on_a_body()
+    turned = mesh.points @ np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    body = FaceMesh.from_triangles(turned, mesh.triangles, name="/Synth/Character")
+    res = locate_landmarks(body, turned, SquareFaceDetector(), LandmarkConfig(), RC)
+    assert res.view.startswith("+X top") and res.confidence > 0.5
+    assert not any(v["view"].startswith(("-Y up", "+Y up")) for v in res.views_tried
+                   if "top" in v["view"])  # lying across those views: no window there
+    assert (res.vertex_ids[36:48] < n_face).all()
+    for base, (cx, cy) in ((36, EYES[0]), (42, EYES[1])):
+        eye = mesh.points[res.vertex_ids[base:base + 6]]  # the same vertices as unturned
+        assert np.linalg.norm(eye.mean(0)[:2] - (cx, cy)) < 0.1
+    # a dense one: the crop at the top of the front view, at every depth, holds the head
+    dense = locate_landmarks(body, turned, SquareFaceDetector(),
+                             LandmarkConfig(detect_max_triangles=1000), RC)
+    assert dense.view.startswith("+X (top"), dense.view
+    assert ((dense.vertex_ids[36:48] >= 0) & (dense.vertex_ids[36:48] < n_face)).all()
+
+
+def test_a_whole_character_standing_along_z_is_found_at_the_top_of_an_axis_view():
+    from facedt_usd.mesh import FaceMesh
+
+    mesh, n_face = _face_on_a_body()
+    lying = mesh.points @ np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+    body = FaceMesh.from_triangles(lying, mesh.triangles, name="/Synth/Character")
+    for cfg, view in ((LandmarkConfig(), "-Y up+Z top"),
+                      (LandmarkConfig(detect_max_triangles=1000), "of view -Y up+Z of")):
+        res = locate_landmarks(body, lying, SquareFaceDetector(), cfg, RC)
+        assert view in res.view, res.view
+        assert ((res.vertex_ids[36:48] >= 0) & (res.vertex_ids[36:48] < n_face)).all()
 
 
 def test_seeds_on_a_small_face_frame_the_seeded_view_on_it():
