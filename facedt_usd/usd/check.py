@@ -3,7 +3,9 @@ pxr.UsdValidation.
 
 :func:`verify_outputs` opens the wrapper, and in the stage's *session layer only* (nothing is
 saved) drives every authored shape and inbetween to its weight, one per time code, runs
-``UsdSkel.BakeSkinning`` and compares the baked points with ``rest + offsets``. It then bakes the
+``UsdSkel.BakeSkinning`` and compares the baked points with ``rest + offsets`` (a target skinned
+to joints has its joint influences blocked there: the blend shapes are checked alone, the rig's
+skinning is its own). It then bakes the
 real animation (when the target's SkelAnimation has time samples) and compares every frame with
 the pure-numpy evaluation of :mod:`facedt_usd.usd.evaluate`. BakeSkinning reports success even
 when it skinned nothing, so only the comparison counts.
@@ -57,6 +59,25 @@ def _open(path):
     return stage
 
 
+def _unskinned(stage, path: str) -> bool:
+    """Block the joint influences of the mesh at ``path`` in the session layer; True when it
+    had any. UsdSkel applies blend shapes to the rest points and then skins them with the
+    joints; a rigged character's skeleton (its animation, or a rest pose that is not its bind
+    pose) moves the skinned points away from ``rest + offsets`` whatever the shapes are. With
+    no influences UsdSkel evaluates the blend shapes alone, which are what was authored: the
+    skinning is the rig's own and is left as it is."""
+    prim = stage.GetPrimAtPath(path)
+    if not prim or not prim.HasAPI(UsdSkel.BindingAPI):
+        return False
+    binding = UsdSkel.BindingAPI(prim)
+    found = False
+    for pv in (binding.GetJointIndicesPrimvar(), binding.GetJointWeightsPrimvar()):
+        if pv and pv.GetAttr().HasAuthoredValue():
+            pv.GetAttr().Block()
+            found = True
+    return found
+
+
 def _anim_of(stage, res: TargetResult):
     prim = stage.GetPrimAtPath(res.prim_path)
     if not prim or not prim.HasAPI(UsdSkel.BindingAPI):
@@ -88,6 +109,7 @@ def _as_data(res: TargetResult):
 
 def _check_probes(wrapper_path, results, tol) -> dict:
     stage = _open(wrapper_path)
+    skinned = {res.prim_path for res in results if _unskinned(stage, res.prim_path)}
     probes: dict = {}  # anim path -> list of (name, weight)
     targets = []
     for res in results:
@@ -140,11 +162,15 @@ def _check_probes(wrapper_path, results, tol) -> dict:
                                      f"points (tolerance {tol:.3g})", prim=res.prim_path)
         out[res.prim_path] = {"shapes_checked": len(res.shapes),
                               "probes_checked": len(probes[apath]), "max_error": worst}
+        if res.prim_path in skinned:
+            out[res.prim_path]["joint_skinning"] = "left out: the rig's own"
     return out
 
 
 def _check_animation(wrapper_path, results, tol, report) -> None:
     stage = _open(wrapper_path)
+    for res in results:
+        _unskinned(stage, res.prim_path)
     jobs = []
     for res in results:
         if not res.shapes:

@@ -465,14 +465,17 @@ BODY_TURNS = {"bodyx": (0.0, 90.0, 0.0),  # its face to +X
               "bodyz": (90.0, 0.0, 90.0)}  # standing along Z, its face to +X (Z up, in Y up)
 
 
-def body_variant(folder, arms=False, rotate=None, src=None):
+def body_variant(folder, arms=False, rotate=None, src=None, separate=False):
     """MakeHuman's head on a body, one Skin mesh: the neck's open border extruded down into
     shoulders and a torso (``mh-bust``), and with legs and arms held out in a T (``mh-body``),
     as a full character's export writes its head. The face fills a fifth (a twelfth across the
     arms) of the front view. The rig's offsets are 0 on the body. ``rotate``: (x, y, z)
     degrees of a rotateXYZ on the face's group (:data:`BODY_TURNS`); ``src``: the stage to
     extend (default MakeHuman's neutral.usda; its rigged face.usda makes a source whose
-    sparse blend shapes keep their point indices), written as ``folder``/neutral.usda."""
+    sparse blend shapes keep their point indices), written as ``folder``/neutral.usda.
+    ``separate``: the body a Mesh of its own (``/Face/Body``, its neck border's vertices its
+    own copies of the skin's), as exports that split a character into head and body write it
+    (``mh-body2``); the skin is then MakeHuman's as it is."""
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
     from facedt_usd.mesh import FaceMesh
@@ -535,13 +538,29 @@ def body_variant(folder, arms=False, rotate=None, src=None):
                     counts.append(4)
                     idx += q if side > 0 else q[::-1]
             body = np.concatenate([body, tube])
+    if rotate is not None:
+        UsdGeom.Xformable(stage.GetPrimAtPath("/Face")).AddRotateXYZOp().Set(Gf.Vec3f(*rotate))
+    if separate:  # the body's polygons (those added) on a mesh of their own
+        n_old = len(skin.GetFaceVertexCountsAttr().Get())
+        own = np.concatenate([pts[loop], body]).astype(np.float32)
+        remap = np.full(n0 + len(body), -1, np.int64)
+        remap[loop] = np.arange(len(loop))
+        remap[n0:] = len(loop) + np.arange(len(body))
+        start = int(np.sum(counts[:n_old]))
+        out = UsdGeom.Mesh.Define(stage, "/Face/Body")
+        out.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(own))
+        out.CreateFaceVertexCountsAttr(Vt.IntArray(counts[n_old:]))
+        out.CreateFaceVertexIndicesAttr(Vt.IntArray([int(remap[i]) for i in idx[start:]]))
+        out.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        stage.GetRootLayer().Save()
+        shutil.copy(MH / "shapes.npz", os.path.join(folder, "shapes.npz"))
+        shutil.copy(MH / "contacts.json", os.path.join(folder, "contacts.json"))
+        return folder
     allp = np.concatenate([pts, body]).astype(np.float32)
     skin.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(allp))
     skin.GetFaceVertexCountsAttr().Set(Vt.IntArray(counts))
     skin.GetFaceVertexIndicesAttr().Set(Vt.IntArray([int(i) for i in idx]))
     skin.GetExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.stack([allp.min(0), allp.max(0)])))
-    if rotate is not None:
-        UsdGeom.Xformable(stage.GetPrimAtPath("/Face")).AddRotateXYZOp().Set(Gf.Vec3f(*rotate))
     stage.GetRootLayer().Save()
     nb = len(body)
     sm = np.asarray(z["skin_mask"], bool)
@@ -556,6 +575,60 @@ def body_variant(folder, arms=False, rotate=None, src=None):
              skin_mask=np.insert(sm, [at] * nb, True), meters_per_unit=z["meters_per_unit"],
              **extra)
     shutil.copy(MH / "contacts.json", os.path.join(folder, "contacts.json"))
+    return folder
+
+
+def skinned_variant(folder):
+    """MakeHuman rigged as a game or film character's head is (``mh-skinned``): the face's
+    group a SkelRoot with a root / neck / head skeleton, every mesh skinned to the neck and
+    the head (blended over 0.6 units below the head joint), and an animation that turns the
+    head 20° about +Y over frames 1-24. The points, rig and pairs are MakeHuman's."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+
+    os.makedirs(folder, exist_ok=True)
+    dst = os.path.join(folder, "neutral.usda")
+    Sdf.Layer.FindOrOpen(str(MH / "neutral.usda")).Export(dst)
+    stage = Usd.Stage.Open(dst)
+    face = stage.GetPrimAtPath("/Face")
+    face.SetTypeName("SkelRoot")
+    skel = UsdSkel.Skeleton.Define(stage, "/Face/Rig")
+    joints = Vt.TokenArray(["root", "root/neck", "root/neck/head"])
+    skel.CreateJointsAttr(joints)
+
+    def at(t):
+        return Gf.Matrix4d(1.0).SetTranslateOnly(Gf.Vec3d(*t))
+
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray([at((0, 0, 0)), at((0, 5.7, 0.3)),
+                                                    at((0, 6.5, 0.4))]))
+    local = [(0.0, 0.0, 0.0), (0.0, 5.7, 0.3), (0.0, 0.8, 0.1)]
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray([at(t) for t in local]))
+    anim = UsdSkel.Animation.Define(stage, "/Face/Rig/Anim")
+    anim.CreateJointsAttr(joints)
+    anim.CreateTranslationsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*t) for t in local]))
+    anim.CreateScalesAttr().Set(Vt.Vec3hArray([Gf.Vec3h(1.0)] * 3))
+    for f in range(1, 25):
+        turn = Gf.Rotation(Gf.Vec3d(0, 1, 0), 20.0 * np.sin(f / 24.0 * np.pi)).GetQuat()
+        anim.CreateRotationsAttr().Set(Vt.QuatfArray([Gf.Quatf(1.0), Gf.Quatf(1.0),
+                                                      Gf.Quatf(turn)]), float(f))
+    UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets(
+        [anim.GetPath()])
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(24)
+    for prim in face.GetChildren():
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        p = np.array(UsdGeom.Mesh(prim).GetPointsAttr().Get(), np.float64)
+        w = np.clip((p[:, 1] - 6.2) / 0.6, 0.0, 1.0)
+        binding = UsdSkel.BindingAPI.Apply(prim)
+        binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+        binding.CreateJointIndicesPrimvar(False, 2).Set(
+            Vt.IntArray(np.tile([2, 1], len(p)).tolist()))
+        binding.CreateJointWeightsPrimvar(False, 2).Set(
+            Vt.FloatArray.FromNumpy(np.stack([w, 1.0 - w], 1).astype(np.float32).ravel()))
+        binding.CreateGeomBindTransformAttr().Set(Gf.Matrix4d(1.0))
+    stage.GetRootLayer().Save()
+    for name in ("shapes.npz", "contacts.json"):
+        shutil.copy(MH / name, os.path.join(folder, name))
     return folder
 
 
@@ -1243,9 +1316,11 @@ def build_case(case, out, chars):
             deg = float(warp[len(axis):])
             rot = {"pitch": (deg, 0.0, 0.0), "yaw": (0.0, deg, 0.0), "roll": (0.0, 0.0, deg)}
             folder = dcc_variant(os.path.join(out, case, "char"), "pose", rot[axis])
-        elif warp in ("bust", "body", *BODY_TURNS) and base == "mh":
+        elif warp in ("bust", "body", "body2", *BODY_TURNS) and base == "mh":
             folder = body_variant(os.path.join(out, case, "char"), arms=warp != "bust",
-                                  rotate=BODY_TURNS.get(warp))
+                                  rotate=BODY_TURNS.get(warp), separate=warp == "body2")
+        elif warp == "skinned" and base == "mh":
+            folder = skinned_variant(os.path.join(out, case, "char"))
         elif warp == "lashes" and base == "mh":
             folder = lashes_variant(os.path.join(out, case, "char"))
         elif warp in ("glasses", "rims") and base == "mh":
@@ -1274,7 +1349,7 @@ def main():
         ["mh-parted", "mh-sleepy", "mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3",
          "mh-glasses", "mh-rims", "mh-lashes", "mh-anime", "mh-anime1", "mh-anime1s",
          "ict-anime", "mh-maya", "mh-houdini", "mh-unreal", "mh-pitch15", "mh-roll10",
-         "mh-bust", "mh-body", "mh-bodyx", "mh-bodyz"]
+         "mh-bust", "mh-body", "mh-bodyx", "mh-bodyz", "mh-body2", "mh-skinned"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")

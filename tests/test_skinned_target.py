@@ -1,0 +1,85 @@
+"""A target that its rig skins to joints (a game or film character's head, bound to a neck and
+a head joint whose animation turns it): the output is verified (the blend shapes checked
+alone, the rig's skinning left to it), and in UsdSkel the transferred shapes ride the joints
+(applied before the skinning, as UsdSkel defines)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from facedt_usd import api
+from tests.test_pipeline import make_shot, read_offsets
+
+pytest.importorskip("pxr")
+
+from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt  # noqa: E402
+
+TURN = 30.0  # degrees the head joint turns about +Y at frame 2
+
+
+def _rig_target(shot):
+    """Skin /World/Tgt/Face to a root and a head joint: the upper half of the face to the
+    head, the lower to the root, the head turned by :data:`TURN` at frame 2."""
+    stage = Usd.Stage.Open(str(shot))
+    stage.GetPrimAtPath("/World/Tgt").SetTypeName("SkelRoot")
+    skel = UsdSkel.Skeleton.Define(stage, "/World/Tgt/Rig")
+    joints = Vt.TokenArray(["root", "root/head"])
+    skel.CreateJointsAttr(joints)
+    ident = Gf.Matrix4d(1.0)
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray([ident, ident]))
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray([ident, ident]))
+    anim = UsdSkel.Animation.Define(stage, "/World/Tgt/Rig/Anim")
+    anim.CreateJointsAttr(joints)
+    anim.CreateTranslationsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(0.0)] * 2))
+    anim.CreateScalesAttr().Set(Vt.Vec3hArray([Gf.Vec3h(1.0)] * 2))
+    turned = Gf.Quatf(Gf.Rotation(Gf.Vec3d(0, 1, 0), TURN).GetQuat())
+    rot = anim.CreateRotationsAttr()
+    rot.Set(Vt.QuatfArray([Gf.Quatf(1.0)] * 2), 1.0)
+    rot.Set(Vt.QuatfArray([Gf.Quatf(1.0), turned]), 2.0)
+    UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets(
+        [anim.GetPath()])
+    face = stage.GetPrimAtPath("/World/Tgt/Face")
+    pts = np.asarray(UsdGeom.Mesh(face).GetPointsAttr().Get(), np.float64)
+    head = pts[:, 1] > 0.0
+    binding = UsdSkel.BindingAPI.Apply(face)
+    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    binding.CreateJointIndicesPrimvar(False, 1).Set(Vt.IntArray(head.astype(int).tolist()))
+    binding.CreateJointWeightsPrimvar(False, 1).Set(Vt.FloatArray([1.0] * len(pts)))
+    binding.CreateGeomBindTransformAttr().Set(ident)
+    stage.GetRootLayer().Save()
+    return head
+
+
+def test_a_target_skinned_to_joints_is_verified_and_its_shapes_ride_the_joints(tmp_path):
+    shot = make_shot(tmp_path)
+    head = _rig_target(shot)
+    out = tmp_path / "out"
+    report = api.process(str(shot), str(out))
+    assert report.exit_code == 0
+    verify = report.outputs["verify"]["/World/Tgt/Face"]
+    assert verify["joint_skinning"] == "left out: the rig's own"
+    assert verify["max_error"] < 1e-4 and verify["shapes_checked"] == 3
+    wrapper = str(next(out.glob("*.facedt.usda")))
+    offsets = read_offsets(wrapper, "/World/Tgt/Face")
+    # in UsdSkel, with the rig's skinning: a shape at weight 1 with the head turned moves the
+    # head's points by the shape's offsets turned with the head
+    stage = Usd.Stage.Open(wrapper)
+    stage.SetEditTarget(Usd.EditTarget(stage.GetSessionLayer()))
+    anim = UsdSkel.Animation(stage.GetPrimAtPath("/World/Tgt/Rig/Anim"))
+    names = [str(n) for n in anim.GetBlendShapesAttr().Get()]
+    name = max(offsets, key=lambda n: float(np.abs(offsets[n][0][head]).max()))
+    w = np.zeros(len(names), np.float32)
+    weights = anim.GetBlendShapeWeightsAttr()
+    weights.Clear()
+    weights.Set(Vt.FloatArray.FromNumpy(w), 2.0)
+    w[names.index(name)] = 1.0
+    weights.Set(Vt.FloatArray.FromNumpy(w), 3.0)
+    assert UsdSkel.BakeSkinning(stage.Traverse(), Gf.Interval(2.0, 3.0))
+    attr = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Tgt/Face")).GetPointsAttr()
+    moved = np.asarray(attr.Get(3.0), np.float64) - np.asarray(attr.Get(2.0), np.float64)
+    turn = np.array(Gf.Matrix3d(Gf.Rotation(Gf.Vec3d(0, 1, 0), TURN)))  # row vectors
+    off = offsets[name][0]
+    assert np.abs(off[head]).max() > 1e-3
+    np.testing.assert_allclose(moved[head], off[head] @ turn, atol=1e-5)
+    np.testing.assert_allclose(moved[~head], off[~head], atol=1e-5)
