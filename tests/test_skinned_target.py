@@ -1,7 +1,9 @@
-"""A target that its rig skins to joints (a game or film character's head, bound to a neck and
-a head joint whose animation turns it): the output is verified (the blend shapes checked
-alone, the rig's skinning left to it), and in UsdSkel the transferred shapes ride the joints
-(applied before the skinning, as UsdSkel defines)."""
+"""Targets whose points move on their own: one its rig skins to joints (a game or film
+character's head, bound to a neck and a head joint whose animation turns it), one whose points
+are a cache (an export that wrote its animation as points). The output is verified (the blend
+shapes checked alone, the rig's skinning and the cache left to them), and in UsdSkel the
+transferred shapes ride the joints (applied before the skinning, as UsdSkel defines) and add to
+the cache's points."""
 
 from __future__ import annotations
 
@@ -83,3 +85,50 @@ def test_a_target_skinned_to_joints_is_verified_and_its_shapes_ride_the_joints(t
     assert np.abs(off[head]).max() > 1e-3
     np.testing.assert_allclose(moved[head], off[head] @ turn, atol=1e-5)
     np.testing.assert_allclose(moved[~head], off[~head], atol=1e-5)
+
+
+def _bake_pair(wrapper, name, time):
+    """(points at ``time`` with every channel at 0, with ``name`` at 1), baked by UsdSkel."""
+    stage = Usd.Stage.Open(wrapper)
+    stage.SetEditTarget(Usd.EditTarget(stage.GetSessionLayer()))
+    mesh = stage.GetPrimAtPath("/World/Tgt/Face")
+    anim = UsdSkel.BindingAPI(UsdSkel.BindingAPI(mesh).GetInheritedSkeleton().GetPrim()) \
+        .GetInheritedAnimationSource()
+    anim = UsdSkel.Animation(anim)
+    names = [str(n) for n in anim.GetBlendShapesAttr().Get()]
+    weights = anim.GetBlendShapeWeightsAttr()
+    weights.Clear()
+    w = np.zeros(len(names), np.float32)
+    weights.Set(Vt.FloatArray.FromNumpy(w), time)
+    w[names.index(name)] = 1.0
+    weights.Set(Vt.FloatArray.FromNumpy(w), time + 1.0)
+    attr = UsdGeom.Mesh(mesh).GetPointsAttr()
+    cache = attr.Get(time)
+    if attr.GetNumTimeSamples():  # the cache's points of ``time`` at the next frame as well
+        attr.Set(cache, time + 1.0)
+    assert UsdSkel.BakeSkinning(stage.Traverse(), Gf.Interval(time, time + 1.0))
+    return (np.asarray(attr.Get(time), np.float64), np.asarray(attr.Get(time + 1.0), np.float64),
+            np.asarray(cache, np.float64))
+
+
+def test_a_target_whose_points_are_a_cache_is_verified_and_its_shapes_add_to_it(tmp_path):
+    shot = make_shot(tmp_path)
+    stage = Usd.Stage.Open(str(shot))
+    attr = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Tgt/Face")).GetPointsAttr()
+    rest = np.asarray(attr.Get(), np.float32)
+    attr.Set(Vt.Vec3fArray.FromNumpy(rest), 1.0)
+    attr.Set(Vt.Vec3fArray.FromNumpy(rest * np.float32(1.02)), 10.0)  # a breath
+    stage.GetRootLayer().Save()
+    out = tmp_path / "out"
+    report = api.process(str(shot), str(out), source="/World/Src/Face",
+                         targets=["/World/Tgt/Face"])
+    assert report.exit_code == 0
+    verify = report.outputs["verify"]["/World/Tgt/Face"]
+    assert verify["points_animation"] == "held at rest: the mesh's own"
+    assert "joint_skinning" not in verify and verify["max_error"] < 1e-4
+    wrapper = str(next(out.glob("*.facedt.usda")))
+    offsets = read_offsets(wrapper, "/World/Tgt/Face")
+    name = max(offsets, key=lambda n: float(np.abs(offsets[n][0]).max()))
+    off, on, cache = _bake_pair(wrapper, name, 10.0)
+    np.testing.assert_allclose(off, cache, atol=1e-5)  # the breath, as the cache has it
+    np.testing.assert_allclose(on - off, offsets[name][0], atol=1e-5)

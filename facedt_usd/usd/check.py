@@ -4,8 +4,9 @@ pxr.UsdValidation.
 :func:`verify_outputs` opens the wrapper, and in the stage's *session layer only* (nothing is
 saved) drives every authored shape and inbetween to its weight, one per time code, runs
 ``UsdSkel.BakeSkinning`` and compares the baked points with ``rest + offsets`` (a target skinned
-to joints has its joint influences blocked there: the blend shapes are checked alone, the rig's
-skinning is its own). It then bakes the
+to joints has its joint influences blocked there, a target with animated points is held at its
+rest points: the blend shapes are checked alone, the rig's skinning and the mesh's own cache
+are theirs, :func:`_shapes_alone`). It then bakes the
 real animation (when the target's SkelAnimation has time samples) and compares every frame with
 the pure-numpy evaluation of :mod:`facedt_usd.usd.evaluate`. BakeSkinning reports success even
 when it skinned nothing, so only the comparison counts.
@@ -59,23 +60,37 @@ def _open(path):
     return stage
 
 
-def _unskinned(stage, path: str) -> bool:
-    """Block the joint influences of the mesh at ``path`` in the session layer; True when it
-    had any. UsdSkel applies blend shapes to the rest points and then skins them with the
-    joints; a rigged character's skeleton (its animation, or a rest pose that is not its bind
-    pose) moves the skinned points away from ``rest + offsets`` whatever the shapes are. With
-    no influences UsdSkel evaluates the blend shapes alone, which are what was authored: the
-    skinning is the rig's own and is left as it is."""
+def _shapes_alone(stage, path: str) -> dict:
+    """Hold, in the session layer, what of the mesh at ``path`` moves its points besides the
+    blend shapes, so that UsdSkel evaluates the authored shapes alone; returns {report key:
+    what was held} (empty for a plain mesh).
+
+    * Joint influences (``joint_skinning``): UsdSkel applies blend shapes to the rest points
+      and then skins them; a rigged character's skeleton (its animation, or a rest pose that is
+      not its bind pose) moves the skinned points away from ``rest + offsets`` whatever the
+      shapes are. Blocked, UsdSkel evaluates the blend shapes alone; the skinning is the rig's.
+    * Animated points (``points_animation``): blend shapes add to the points of each time;
+      a mesh whose points are a cache of their own is held at its rest points (a default
+      in the session layer is stronger than the layers' samples).
+    """
     prim = stage.GetPrimAtPath(path)
-    if not prim or not prim.HasAPI(UsdSkel.BindingAPI):
-        return False
-    binding = UsdSkel.BindingAPI(prim)
-    found = False
-    for pv in (binding.GetJointIndicesPrimvar(), binding.GetJointWeightsPrimvar()):
-        if pv and pv.GetAttr().HasAuthoredValue():
-            pv.GetAttr().Block()
-            found = True
-    return found
+    if not prim:
+        return {}
+    held = {}
+    if prim.HasAPI(UsdSkel.BindingAPI):
+        binding = UsdSkel.BindingAPI(prim)
+        for pv in (binding.GetJointIndicesPrimvar(), binding.GetJointWeightsPrimvar()):
+            if pv and pv.GetAttr().HasAuthoredValue():
+                pv.GetAttr().Block()
+                held["joint_skinning"] = "left out: the rig's own"
+    attr = UsdGeom.Mesh(prim).GetPointsAttr()
+    n = attr.GetNumTimeSamples()
+    if n:  # (one sample and no default, as some exports write frame 1: the same points)
+        rest = points_at_default(attr)
+        attr.Set(Vt.Vec3fArray.FromNumpy(rest.astype(np.float32)))
+        if n > 1:
+            held["points_animation"] = "held at rest: the mesh's own"
+    return held
 
 
 def _anim_of(stage, res: TargetResult):
@@ -109,7 +124,7 @@ def _as_data(res: TargetResult):
 
 def _check_probes(wrapper_path, results, tol) -> dict:
     stage = _open(wrapper_path)
-    skinned = {res.prim_path for res in results if _unskinned(stage, res.prim_path)}
+    held = {res.prim_path: _shapes_alone(stage, res.prim_path) for res in results}
     probes: dict = {}  # anim path -> list of (name, weight)
     targets = []
     for res in results:
@@ -162,15 +177,14 @@ def _check_probes(wrapper_path, results, tol) -> dict:
                                      f"points (tolerance {tol:.3g})", prim=res.prim_path)
         out[res.prim_path] = {"shapes_checked": len(res.shapes),
                               "probes_checked": len(probes[apath]), "max_error": worst}
-        if res.prim_path in skinned:
-            out[res.prim_path]["joint_skinning"] = "left out: the rig's own"
+        out[res.prim_path].update(held[res.prim_path])
     return out
 
 
 def _check_animation(wrapper_path, results, tol, report) -> None:
     stage = _open(wrapper_path)
     for res in results:
-        _unskinned(stage, res.prim_path)
+        _shapes_alone(stage, res.prim_path)
     jobs = []
     for res in results:
         if not res.shapes:
