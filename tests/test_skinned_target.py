@@ -20,9 +20,10 @@ from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt  # noqa: E402
 TURN = 30.0  # degrees the head joint turns about +Y at frame 2
 
 
-def _rig_target(shot):
+def _rig_target(shot, rigid=False):
     """Skin /World/Tgt/Face to a root and a head joint: the upper half of the face to the
-    head, the lower to the root, the head turned by :data:`TURN` at frame 2."""
+    head, the lower to the root, the head turned by :data:`TURN` at frame 2 (``rigid``: the
+    whole face to the head, by constant influences its parent prim authors for its subtree)."""
     stage = Usd.Stage.Open(str(shot))
     stage.GetPrimAtPath("/World/Tgt").SetTypeName("SkelRoot")
     skel = UsdSkel.Skeleton.Define(stage, "/World/Tgt/Rig")
@@ -46,16 +47,23 @@ def _rig_target(shot):
     head = pts[:, 1] > 0.0
     binding = UsdSkel.BindingAPI.Apply(face)
     binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
-    binding.CreateJointIndicesPrimvar(False, 1).Set(Vt.IntArray(head.astype(int).tolist()))
-    binding.CreateJointWeightsPrimvar(False, 1).Set(Vt.FloatArray([1.0] * len(pts)))
     binding.CreateGeomBindTransformAttr().Set(ident)
+    if rigid:
+        head[:] = True
+        parent = UsdSkel.BindingAPI.Apply(stage.GetPrimAtPath("/World/Tgt"))
+        parent.CreateJointIndicesPrimvar(True, 1).Set(Vt.IntArray([1]))
+        parent.CreateJointWeightsPrimvar(True, 1).Set(Vt.FloatArray([1.0]))
+    else:
+        binding.CreateJointIndicesPrimvar(False, 1).Set(Vt.IntArray(head.astype(int).tolist()))
+        binding.CreateJointWeightsPrimvar(False, 1).Set(Vt.FloatArray([1.0] * len(pts)))
     stage.GetRootLayer().Save()
     return head
 
 
-def test_a_target_skinned_to_joints_is_verified_and_its_shapes_ride_the_joints(tmp_path):
+@pytest.mark.parametrize("rigid", [False, True], ids=["per-point", "inherited-rigid"])
+def test_a_target_skinned_to_joints_is_verified_and_its_shapes_ride_the_joints(tmp_path, rigid):
     shot = make_shot(tmp_path)
-    head = _rig_target(shot)
+    head = _rig_target(shot, rigid)
     out = tmp_path / "out"
     report = api.process(str(shot), str(out))
     assert report.exit_code == 0
@@ -77,14 +85,22 @@ def test_a_target_skinned_to_joints_is_verified_and_its_shapes_ride_the_joints(t
     weights.Set(Vt.FloatArray.FromNumpy(w), 2.0)
     w[names.index(name)] = 1.0
     weights.Set(Vt.FloatArray.FromNumpy(w), 3.0)
-    assert UsdSkel.BakeSkinning(stage.Traverse(), Gf.Interval(2.0, 3.0))
-    attr = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Tgt/Face")).GetPointsAttr()
-    moved = np.asarray(attr.Get(3.0), np.float64) - np.asarray(attr.Get(2.0), np.float64)
+    assert UsdSkel.BakeSkinning(stage.Traverse(), Gf.Interval(1.0, 3.0))
+    mesh = stage.GetPrimAtPath("/World/Tgt/Face")
+    attr, xf = UsdGeom.Mesh(mesh).GetPointsAttr(), UsdGeom.Xformable(mesh)
+
+    def world(t):  # a rigid binding is baked into the prim's transform, the others into points
+        m = np.array(xf.ComputeLocalToWorldTransform(t))
+        return np.asarray(attr.Get(t), np.float64) @ m[:3, :3] + m[3, :3]
+
+    moved = world(3.0) - world(2.0)
+    lin = np.array(xf.ComputeLocalToWorldTransform(1.0))[:3, :3]  # the head not turned
     turn = np.array(Gf.Matrix3d(Gf.Rotation(Gf.Vec3d(0, 1, 0), TURN)))  # row vectors
     off = offsets[name][0]
     assert np.abs(off[head]).max() > 1e-3
-    np.testing.assert_allclose(moved[head], off[head] @ turn, atol=1e-5)
-    np.testing.assert_allclose(moved[~head], off[~head], atol=1e-5)
+    np.testing.assert_allclose(moved[head], off[head] @ turn @ lin, atol=2e-5)
+    if (~head).any():
+        np.testing.assert_allclose(moved[~head], off[~head] @ lin, atol=2e-5)
 
 
 def _bake_pair(wrapper, name, time):

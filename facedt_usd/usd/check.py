@@ -77,12 +77,9 @@ def _shapes_alone(stage, path: str) -> dict:
     if not prim:
         return {}
     held = {}
-    if prim.HasAPI(UsdSkel.BindingAPI):
-        binding = UsdSkel.BindingAPI(prim)
-        for pv in (binding.GetJointIndicesPrimvar(), binding.GetJointWeightsPrimvar()):
-            if pv and pv.GetAttr().HasAuthoredValue():
-                pv.GetAttr().Block()
-                held["joint_skinning"] = "left out: the rig's own"
+    for attr in _influences(stage, prim):
+        attr.Block()
+        held["joint_skinning"] = "left out: the rig's own"
     attr = UsdGeom.Mesh(prim).GetPointsAttr()
     n = attr.GetNumTimeSamples()
     if n:  # (one sample and no default, as some exports write frame 1: the same points)
@@ -91,6 +88,22 @@ def _shapes_alone(stage, path: str) -> dict:
         if n > 1:
             held["points_animation"] = "held at rest: the mesh's own"
     return held
+
+
+def _influences(stage, prim) -> list:
+    """The joint influence attributes (indices, weights) UsdSkel skins ``prim`` with: its own
+    or inherited from an ancestor (constant primvars bind a whole subtree rigidly), as
+    UsdSkel's skinning query resolves them; [] when it is not skinned to joints."""
+    root = UsdSkel.Root.Find(prim)
+    if not root:
+        return []
+    cache = UsdSkel.Cache()
+    cache.Populate(root, Usd.TraverseInstanceProxies())
+    query = cache.GetSkinningQuery(prim)
+    if not query or not query.HasJointInfluences():
+        return []
+    return [pv.GetAttr() for pv in (query.GetJointIndicesPrimvar(), query.GetJointWeightsPrimvar())
+            if pv and pv.GetAttr().HasAuthoredValue()]
 
 
 def _anim_of(stage, res: TargetResult):
