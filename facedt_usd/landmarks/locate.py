@@ -288,9 +288,8 @@ def _head_windows(draw, detector, config, name, checker, tried, points, tris):
         # the back of a face, which no window of it cures
         return None
     best = None
-    drawn = points[np.unique(tris)]
-    for view, rot in _window_views(drawn, config):
-        for f, square in _head_squares(drawn @ rot, config.head_windows):
+    for view, rot, drawn in _window_views(points[np.unique(tris)], config):
+        for f, square in _head_squares(drawn, config.head_windows):
             cand = _attempt(draw, detector, config, name, checker, tried,
                             f"{view} top {f:g}", rot, square)
             if cand.det is not None and not _inside_frame(cand.det.points, cand.raster):
@@ -303,17 +302,19 @@ def _head_windows(draw, detector, config, name, checker, tried, points, tris):
 
 
 def _window_views(drawn, config) -> list:
-    """[(name, (3, 3) rotation)] of the views whose tops the head windows look at: the front
-    (+Z), then every other axis view whose up is +Y or +Z (a character stands along +Y, or
-    along +Z when a Z-up export is read as Y-up; one upside down is not looked for) in which
-    the drawn points (n, 3) stand at least ``config.head_window_aspect`` as tall as wide (one
-    lying across a view has no head at its top there)."""
-    out = [("+Z", np.eye(3))]
+    """[(name, (3, 3) rotation, the drawn points (n, 3) in that view)] of the views whose tops
+    the head windows look at: the front (+Z), then every other axis view whose up is +Y or +Z
+    (a character stands along +Y, or along +Z when a Z-up export is read as Y-up; one upside
+    down is not looked for) in which the drawn points stand at least
+    ``config.head_window_aspect`` as tall as wide (one lying across a view has no head at its
+    top there)."""
+    out = [("+Z", np.eye(3), drawn)]
     for view, rot in candidate_views()[1:]:
         up = np.asarray(rot)[:, 1]
-        ext = np.ptp(drawn @ rot, axis=0)
+        seen = drawn @ rot
+        ext = np.ptp(seen, axis=0)
         if max(up[1], up[2]) > 0.5 and ext[1] >= config.head_window_aspect * ext[0]:
-            out.append((view, rot))
+            out.append((view, rot, seen))
     return out
 
 
@@ -1096,12 +1097,11 @@ def _dense_head_crops(mesh, canonical_points, detector, config, render_config,
     pts = np.asarray(canonical_points, dtype=np.float64)
     drawn = _drawn_mask(mesh, triangle_mask)
     inner = replace(config, head_windows=())
-    on = pts[np.unique(mesh.triangles[drawn])]
     best = None
-    for view, rot in _window_views(on, config):
+    for view, rot, on in _window_views(pts[np.unique(mesh.triangles[drawn])], config):
         corners = (pts @ rot)[mesh.triangles][..., :2]
         where = "" if view == "+Z" else f" of view {view}"
-        for f, (lo, hi) in _head_squares(on @ rot, config.head_windows):
+        for f, (lo, hi) in _head_squares(on, config.head_windows):
             inside = ((corners >= lo) & (corners <= hi)).all(axis=(1, 2))
             crop = _crop(mesh, inside & drawn, drawn)
             if crop is None:

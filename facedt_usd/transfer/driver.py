@@ -171,8 +171,7 @@ def _skin_margins(mesh: FaceMesh, pieces: Pieces, landmarks, tcfg: TransferConfi
         c = mesh.components[other[0]]
         if off or not closed[c]:
             draw[comp == c] = False
-    face = ids[(ids >= 0) & (ids < mesh.n_points)]
-    vis = skin_visibility(mesh, pieces.skin_vertices, draw, mesh.points[face],
+    vis = skin_visibility(mesh, pieces.skin_vertices, draw, mesh.points[ids[ok]],
                           tcfg.contact_view)
     return find_margins(pieces.skin, skin_ids, tcfg.contact_pairs, visible=vis,
                         band=tcfg.contact_band, hidden=tcfg.contact_band_hidden,

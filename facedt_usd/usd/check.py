@@ -6,7 +6,7 @@ saved) drives every authored shape and inbetween to its weight, one per time cod
 ``UsdSkel.BakeSkinning`` and compares the baked points with ``rest + offsets`` (a target skinned
 to joints has its joint influences blocked there, a target with animated points is held at its
 rest points: the blend shapes are checked alone, the rig's skinning and the mesh's own cache
-are theirs, :func:`_shapes_alone`). It then bakes the
+are theirs, :func:`_open_shapes_alone`). It then bakes the
 real animation (when the target's SkelAnimation has time samples) and compares every frame with
 the pure-numpy evaluation of :mod:`facedt_usd.usd.evaluate`. BakeSkinning reports success even
 when it skinned nothing, so only the comparison counts.
@@ -60,50 +60,47 @@ def _open(path):
     return stage
 
 
-def _shapes_alone(stage, path: str) -> dict:
-    """Hold, in the session layer, what of the mesh at ``path`` moves its points besides the
-    blend shapes, so that UsdSkel evaluates the authored shapes alone; returns {report key:
-    what was held} (empty for a plain mesh).
+def _open_shapes_alone(path, results):
+    """(the wrapper opened as :func:`_open` does, {target prim: what was held}): for each target
+    mesh of ``results``, what moves its points besides the blend shapes is held in the session
+    layer, so that UsdSkel evaluates the authored shapes alone ({report key: what was held},
+    empty for a plain mesh).
 
     * Joint influences (``joint_skinning``): UsdSkel applies blend shapes to the rest points
       and then skins them; a rigged character's skeleton (its animation, or a rest pose that is
       not its bind pose) moves the skinned points away from ``rest + offsets`` whatever the
-      shapes are. Blocked, UsdSkel evaluates the blend shapes alone; the skinning is the rig's.
+      shapes are. The influences UsdSkel's skinning query resolves for the mesh (its own, or
+      constant ones inherited from an ancestor: a rigid binding of a subtree) are blocked;
+      UsdSkel then evaluates the blend shapes alone; the skinning is the rig's.
     * Animated points (``points_animation``): blend shapes add to the points of each time;
       a mesh whose points are a cache of their own is held at its rest points (a default
       in the session layer is stronger than the layers' samples).
     """
-    prim = stage.GetPrimAtPath(path)
-    if not prim:
-        return {}
+    stage = _open(path)
+    cache, populated = UsdSkel.Cache(), set()
     held = {}
-    for attr in _influences(stage, prim):
-        attr.Block()
-        held["joint_skinning"] = "left out: the rig's own"
-    attr = UsdGeom.Mesh(prim).GetPointsAttr()
-    n = attr.GetNumTimeSamples()
-    if n:  # (one sample and no default, as some exports write frame 1: the same points)
-        rest = points_at_default(attr)
-        attr.Set(Vt.Vec3fArray.FromNumpy(rest.astype(np.float32)))
-        if n > 1:
-            held["points_animation"] = "held at rest: the mesh's own"
-    return held
-
-
-def _influences(stage, prim) -> list:
-    """The joint influence attributes (indices, weights) UsdSkel skins ``prim`` with: its own
-    or inherited from an ancestor (constant primvars bind a whole subtree rigidly), as
-    UsdSkel's skinning query resolves them; [] when it is not skinned to joints."""
-    root = UsdSkel.Root.Find(prim)
-    if not root:
-        return []
-    cache = UsdSkel.Cache()
-    cache.Populate(root, Usd.TraverseInstanceProxies())
-    query = cache.GetSkinningQuery(prim)
-    if not query or not query.HasJointInfluences():
-        return []
-    return [pv.GetAttr() for pv in (query.GetJointIndicesPrimvar(), query.GetJointWeightsPrimvar())
-            if pv and pv.GetAttr().HasAuthoredValue()]
+    for res in results:
+        prim = stage.GetPrimAtPath(res.prim_path)
+        out = held[res.prim_path] = {}
+        if not prim:
+            continue
+        root = UsdSkel.Root.Find(prim)
+        if root and root.GetPath() not in populated:  # one traversal per SkelRoot
+            cache.Populate(root, Usd.TraverseInstanceProxies())
+            populated.add(root.GetPath())
+        query = cache.GetSkinningQuery(prim) if root else None
+        if query and query.HasJointInfluences():
+            for pv in (query.GetJointIndicesPrimvar(), query.GetJointWeightsPrimvar()):
+                if pv and pv.GetAttr().HasAuthoredValue():
+                    pv.GetAttr().Block()
+                    out["joint_skinning"] = "left out: the rig's own"
+        attr = UsdGeom.Mesh(prim).GetPointsAttr()
+        n = attr.GetNumTimeSamples()
+        if n:  # (one sample and no default, as some exports write frame 1: the same points)
+            attr.Set(Vt.Vec3fArray.FromNumpy(points_at_default(attr).astype(np.float32)))
+            if n > 1:
+                out["points_animation"] = "held at rest: the mesh's own"
+    return stage, held
 
 
 def _anim_of(stage, res: TargetResult):
@@ -136,8 +133,7 @@ def _as_data(res: TargetResult):
 
 
 def _check_probes(wrapper_path, results, tol) -> dict:
-    stage = _open(wrapper_path)
-    held = {res.prim_path: _shapes_alone(stage, res.prim_path) for res in results}
+    stage, held = _open_shapes_alone(wrapper_path, results)
     probes: dict = {}  # anim path -> list of (name, weight)
     targets = []
     for res in results:
@@ -195,9 +191,7 @@ def _check_probes(wrapper_path, results, tol) -> dict:
 
 
 def _check_animation(wrapper_path, results, tol, report) -> None:
-    stage = _open(wrapper_path)
-    for res in results:
-        _shapes_alone(stage, res.prim_path)
+    stage, _ = _open_shapes_alone(wrapper_path, results)
     jobs = []
     for res in results:
         if not res.shapes:

@@ -476,34 +476,29 @@ def body_variant(folder, arms=False, rotate=None, src=None, separate=False):
     ``separate``: the body a Mesh of its own (``/Face/Body``, its neck border's vertices its
     own copies of the skin's), as exports that split a character into head and body write it
     (``mh-body2``); the skin is then MakeHuman's as it is."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+    from pxr import Gf, UsdGeom, Vt
 
     from facedt_usd.mesh import FaceMesh
 
     z = np.load(MH / "shapes.npz", allow_pickle=True)
-    os.makedirs(folder, exist_ok=True)
-    dst = os.path.join(folder, "neutral.usda")
-    Sdf.Layer.FindOrOpen(str(src or MH / "neutral.usda")).Export(dst)
-    stage = Usd.Stage.Open(dst)
+    stage = _mh_stage(folder, src)
     skin = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Skin"))
     pts = np.array(skin.GetPointsAttr().Get(), np.float64)
     counts = list(skin.GetFaceVertexCountsAttr().Get())
     idx = list(skin.GetFaceVertexIndicesAttr().Get())
+    n_old = len(counts)
     fm = FaceMesh(pts, np.array(counts), np.array(idx))
     loop = min(fm.boundary_loops, key=lambda lp: pts[lp, 1].mean())  # the neck's border
-    c = pts[loop].mean(0)
-    height = float(np.ptp(pts[:, 1]))
-    rel = pts[loop] - c
     # wound so that the quads below face out as the skin's faces do: the border's edges run
     # against the skin's polygon that holds them
     a, b = int(loop[0]), int(loop[1])
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    for s, k in zip(starts, counts):
-        poly = idx[s:s + k]
-        if any(poly[i] == a and poly[(i + 1) % k] == b for i in range(k)):
-            loop = loop[::-1]
-            rel = rel[::-1]
-            break
+    if any(any(poly[i] == a and poly[(i + 1) % k] == b for i in range(k))
+           for poly, k in ((idx[s:s + k], k) for s, k in zip(starts, counts))):
+        loop = loop[::-1]
+    c = pts[loop].mean(0)
+    height = float(np.ptp(pts[:, 1]))
+    rel = pts[loop] - c
     rings = _BUST + (_LEGS if arms else ())
     new_pts, prev = [], np.asarray(loop, np.int64)
     n0 = len(pts)
@@ -520,16 +515,13 @@ def body_variant(folder, arms=False, rotate=None, src=None, separate=False):
     if arms:  # two tubes held out from the shoulders, each its own piece of the mesh
         n = 16
         half_w = float(np.ptp(pts[loop, 0])) / 2.0
+        t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+        r, y0 = 0.45 * half_w, c[1] - 0.27 * height
         for side in (-1.0, 1.0):
             base = n0 + len(body)
-            tube = []
-            for x in np.linspace(2.6 * half_w, 9.0 * half_w, 6):
-                t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
-                r = 0.45 * half_w
-                y0 = c[1] - 0.27 * height
-                tube.append(np.stack([np.full(n, side * x), y0 + r * np.cos(t),
-                                      c[2] + r * np.sin(t)], 1))
-            tube = np.concatenate(tube)
+            tube = np.concatenate([np.stack([np.full(n, side * x), y0 + r * np.cos(t),
+                                             c[2] + r * np.sin(t)], 1)
+                                   for x in np.linspace(2.6 * half_w, 9.0 * half_w, 6)])
             for j in range(5):
                 for i in range(n):
                     i1 = (i + 1) % n
@@ -541,7 +533,6 @@ def body_variant(folder, arms=False, rotate=None, src=None, separate=False):
     if rotate is not None:
         UsdGeom.Xformable(stage.GetPrimAtPath("/Face")).AddRotateXYZOp().Set(Gf.Vec3f(*rotate))
     if separate:  # the body's polygons (those added) on a mesh of their own
-        n_old = len(skin.GetFaceVertexCountsAttr().Get())
         own = np.concatenate([pts[loop], body]).astype(np.float32)
         remap = np.full(n0 + len(body), -1, np.int64)
         remap[loop] = np.arange(len(loop))
@@ -553,9 +544,7 @@ def body_variant(folder, arms=False, rotate=None, src=None, separate=False):
         out.CreateFaceVertexIndicesAttr(Vt.IntArray([int(remap[i]) for i in idx[start:]]))
         out.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         stage.GetRootLayer().Save()
-        shutil.copy(MH / "shapes.npz", os.path.join(folder, "shapes.npz"))
-        shutil.copy(MH / "contacts.json", os.path.join(folder, "contacts.json"))
-        return folder
+        return _mh_rig(folder, "shapes.npz", "contacts.json")
     allp = np.concatenate([pts, body]).astype(np.float32)
     skin.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(allp))
     skin.GetFaceVertexCountsAttr().Set(Vt.IntArray(counts))
@@ -574,7 +563,24 @@ def body_variant(folder, arms=False, rotate=None, src=None, separate=False):
              points=np.insert(z["points"].astype(np.float64), [at] * nb, body, axis=0),
              skin_mask=np.insert(sm, [at] * nb, True), meters_per_unit=z["meters_per_unit"],
              **extra)
-    shutil.copy(MH / "contacts.json", os.path.join(folder, "contacts.json"))
+    return _mh_rig(folder, "contacts.json")
+
+
+def _mh_stage(folder, src=None):
+    """A stage of ``folder``/neutral.usda, a copy of ``src`` (MakeHuman's neutral.usda when
+    None), opened to be edited."""
+    from pxr import Sdf, Usd
+
+    os.makedirs(folder, exist_ok=True)
+    dst = os.path.join(folder, "neutral.usda")
+    Sdf.Layer.FindOrOpen(str(src or MH / "neutral.usda")).Export(dst)
+    return Usd.Stage.Open(dst)
+
+
+def _mh_rig(folder, *names):
+    """``folder`` with MakeHuman's rig files ``names`` (shapes.npz, contacts.json) copied in."""
+    for name in names:
+        shutil.copy(MH / name, os.path.join(folder, name))
     return folder
 
 
@@ -583,12 +589,9 @@ def skinned_variant(folder):
     group a SkelRoot with a root / neck / head skeleton, every mesh skinned to the neck and
     the head (blended over 0.6 units below the head joint), and an animation that turns the
     head 20° about +Y over frames 1-24. The points, rig and pairs are MakeHuman's."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+    from pxr import Gf, UsdGeom, UsdSkel, Vt
 
-    os.makedirs(folder, exist_ok=True)
-    dst = os.path.join(folder, "neutral.usda")
-    Sdf.Layer.FindOrOpen(str(MH / "neutral.usda")).Export(dst)
-    stage = Usd.Stage.Open(dst)
+    stage = _mh_stage(folder)
     face = stage.GetPrimAtPath("/Face")
     face.SetTypeName("SkelRoot")
     skel = UsdSkel.Skeleton.Define(stage, "/Face/Rig")
@@ -627,9 +630,7 @@ def skinned_variant(folder):
             Vt.FloatArray.FromNumpy(np.stack([w, 1.0 - w], 1).astype(np.float32).ravel()))
         binding.CreateGeomBindTransformAttr().Set(Gf.Matrix4d(1.0))
     stage.GetRootLayer().Save()
-    for name in ("shapes.npz", "contacts.json"):
-        shutil.copy(MH / name, os.path.join(folder, name))
-    return folder
+    return _mh_rig(folder, "shapes.npz", "contacts.json")
 
 
 def _maya_name(name: str) -> str:
