@@ -20,12 +20,21 @@ from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt  # noqa: E402
 TURN = 30.0  # degrees the head joint turns about +Y at frame 2
 
 
-def _rig_target(shot, rigid=False):
+#: (row vectors) a bind transform that holds units and an up axis: points written ten times
+#: larger and turned to Z-up, taken back by the mesh's geomBindTransform
+BIND = np.array([[0.1, 0.0, 0.0], [0.0, 0.0, -0.1], [0.0, 0.1, 0.0]])
+
+
+def _rig_target(shot, rigid=False, bind=None, skel_root=True):
     """Skin /World/Tgt/Face to a root and a head joint: the upper half of the face to the
     head, the lower to the root, the head turned by :data:`TURN` at frame 2 (``rigid``: the
-    whole face to the head, by constant influences its parent prim authors for its subtree)."""
+    whole face to the head, by constant influences its parent prim authors for its subtree;
+    ``bind`` (3, 3): the face's points written as ``points @ inv(bind)`` and its
+    geomBindTransform ``bind``, so that UsdSkel draws the same face; ``skel_root`` False:
+    /World/Tgt stays an Xform, so that the shot does not skin the face)."""
     stage = Usd.Stage.Open(str(shot))
-    stage.GetPrimAtPath("/World/Tgt").SetTypeName("SkelRoot")
+    if skel_root:
+        stage.GetPrimAtPath("/World/Tgt").SetTypeName("SkelRoot")
     skel = UsdSkel.Skeleton.Define(stage, "/World/Tgt/Rig")
     joints = Vt.TokenArray(["root", "root/head"])
     skel.CreateJointsAttr(joints)
@@ -47,7 +56,14 @@ def _rig_target(shot, rigid=False):
     head = pts[:, 1] > 0.0
     binding = UsdSkel.BindingAPI.Apply(face)
     binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
-    binding.CreateGeomBindTransformAttr().Set(ident)
+    if bind is None:
+        binding.CreateGeomBindTransformAttr().Set(ident)
+    else:
+        g = np.eye(4)
+        g[:3, :3] = bind
+        binding.CreateGeomBindTransformAttr().Set(Gf.Matrix4d(*g.ravel().tolist()))
+        UsdGeom.Mesh(face).GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(
+            (pts @ np.linalg.inv(bind)).astype(np.float32)))
     if rigid:
         head[:] = True
         parent = UsdSkel.BindingAPI.Apply(stage.GetPrimAtPath("/World/Tgt"))
@@ -101,6 +117,52 @@ def test_a_target_skinned_to_joints_is_verified_and_its_shapes_ride_the_joints(t
     np.testing.assert_allclose(moved[head], off[head] @ turn @ lin, atol=2e-5)
     if (~head).any():
         np.testing.assert_allclose(moved[~head], off[~head] @ lin, atol=2e-5)
+
+
+def test_a_skinned_target_is_read_at_the_size_and_turn_its_bind_transform_gives(tmp_path):
+    """A target whose points are in another space than UsdSkel draws them in (ten times larger
+    and Z-up, its geomBindTransform taking them back, the prim at the identity) is the same
+    face as the plain rig: the same shapes in the points' own space and the same millimetres
+    in the report (read through the prim's transform alone, they were ten times larger)."""
+    runs = {}
+    for name, bind in (("plain", None), ("bind", BIND)):
+        folder = tmp_path / name
+        folder.mkdir()
+        shot = make_shot(folder)
+        _rig_target(shot, bind=bind)
+        report = api.process(str(shot), str(folder / "out"))
+        assert report.exit_code == 0, (report.error, report.findings)
+        wrapper = str(next((folder / "out").glob("*.facedt.usda")))
+        runs[name] = (report.targets["/World/Tgt/Face"]["shapes"],
+                      read_offsets(wrapper, "/World/Tgt/Face"))
+    (plain, plain_off), (bound, bound_off) = runs["plain"], runs["bind"]
+    assert set(plain) == set(bound) == set(plain_off)
+    for name in plain:
+        np.testing.assert_allclose(bound[name]["max_displacement_mm"],
+                                   plain[name]["max_displacement_mm"], rtol=1e-3)
+        np.testing.assert_allclose(bound_off[name][0] @ BIND, plain_off[name][0], atol=1e-5)
+
+
+def test_skinning_the_shot_does_not_evaluate_is_named_before_the_output_evaluates_it(tmp_path):
+    """A face bound to joints with no SkelRoot above it (a typed ``def Xform`` over an asset's
+    SkelRoot) is drawn unskinned by the shot; the SkelRoot the blend shapes need makes UsdSkel
+    skin it in the output. The input rules say so (a warning naming the skeleton and the fix),
+    and say nothing of a rig the shot already skins."""
+    from facedt_usd.usd.read import inspect_job
+
+    for skel_root in (False, True):
+        folder = tmp_path / str(skel_root)
+        folder.mkdir()
+        shot = make_shot(folder)
+        _rig_target(shot, skel_root=skel_root)
+        job, problems = inspect_job(str(shot), authoring=True)
+        assert job is not None
+        said = [p for p in problems if p.rule == "target-skel-root"]
+        if skel_root:
+            assert said == []
+        else:
+            assert [(p.severity, p.prim) for p in said] == [("warning", "/World/Tgt/Face")]
+            assert "/World/Tgt/Rig" in said[0].message and "def SkelRoot" in said[0].message
 
 
 def _bake_pair(wrapper, name, time):

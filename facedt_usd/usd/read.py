@@ -47,6 +47,7 @@ from facedt_usd.errors import FaceDTError, InputError, JobError, MeshError
 from facedt_usd.job import BlendShapeData, FaceInput, Inbetween, Job, SubsetName
 from facedt_usd.landmarks.ids import LandmarkIds
 from facedt_usd.parts import merge_parts
+from facedt_usd.usd.placement import Placement
 from facedt_usd.usd.rules import (
     STAGE_RULES,
     JobPlan,
@@ -227,8 +228,7 @@ def _merged(stage, path: str, parts: list[FaceInput], cache, with_shapes: bool) 
     prim = stage.GetPrimAtPath(path)
     if prim.IsA(UsdGeom.Mesh):
         return parts[0]
-    r2w = np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4)
-    face = merge_parts(parts, path, r2w)
+    face = merge_parts(parts, path, cache.local_to_world(prim))
     if with_shapes and not face.blend_shapes and face.time_samples is None:
         raise JobError("no mesh under this prim has blend shapes or a point cache: nothing to "
                        "transfer (meshes: " + ", ".join(p.prim_path for p in parts) + ")",
@@ -239,9 +239,11 @@ def _merged(stage, path: str, parts: list[FaceInput], cache, with_shapes: bool) 
 
 
 def read_face(stage: Usd.Stage, path: str, with_shapes: bool = False,
-              expressions: str | None = None, xform_cache=None) -> FaceInput:
+              expressions: str | None = None, placement: Placement | None = None) -> FaceInput:
     """Read one face: a Mesh prim, or a prim whose Mesh descendants make the face (merged,
-    see :mod:`facedt_usd.parts`). Points at the default time, in the prim's local space.
+    see :mod:`facedt_usd.parts`). Points at the default time, in the prim's local space;
+    ``local_to_world`` as :class:`~facedt_usd.usd.placement.Placement` gives it (a skinned
+    mesh at its bind pose).
 
     Raises
     ------
@@ -259,7 +261,7 @@ def read_face(stage: Usd.Stage, path: str, with_shapes: bool = False,
         raise JobError(f"is a {prim.GetTypeName() or 'typeless prim'}, not a Mesh, and holds "
                        "no Mesh: name the face mesh itself or the prim that holds its meshes",
                        prim=path)
-    cache = xform_cache or UsdGeom.XformCache(Usd.TimeCode.Default())
+    cache = placement or Placement(stage)
     parts, problems = _checked(_read_parts(stage, path, with_shapes, expressions, cache))
     raise_for(problems)
     return _merged(stage, path, parts, cache, with_shapes)
@@ -337,7 +339,7 @@ def _read_mesh(stage, prim, path, with_shapes, expressions, cache, require_shape
     points = np.zeros((0, 3)) if points is None else points
     counts = _np(mesh.GetFaceVertexCountsAttr().Get(), np.int64)
     indices = _np(mesh.GetFaceVertexIndicesAttr().Get(), np.int64)
-    l2w = np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4)
+    l2w = cache.local_to_world(prim)
     subsets = _subset_names(prim, counts, indices, len(points))
     holes = mesh.GetHoleIndicesAttr().Get()
     if holes is not None and len(holes):
@@ -522,7 +524,7 @@ def inspect_job(path, source: str | None = None, targets: list[str] | None = Non
     problems = STAGE_RULES.run(subject)
     if errors_of(problems):
         return None, problems
-    cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    cache = subject.placement  # the layer-units rule's
     faces = []
     for i, face_path in enumerate([plan.source, *plan.targets]):
         try:

@@ -19,6 +19,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
 from facedt_usd.checks import Rule, RuleSet
 from facedt_usd.errors import AuthoringError, InputError, JobError
+from facedt_usd.usd.placement import Placement
 from facedt_usd.usd.schema import FRONT_TOKENS, check_schema_version
 
 __all__ = ["JobPlan", "StageSubject", "STAGE_RULES", "face_meshes", "drawn_meshes",
@@ -50,13 +51,19 @@ class JobPlan:
 class StageSubject:
     """What the stage rules look at: the stage, its file, the plan, whether blend shapes will
     be authored on the targets. ``units`` collects the ``layer-units`` rule's
-    :class:`~facedt_usd.usd.units.FaceUnits` per face path, for the reader to reuse."""
+    :class:`~facedt_usd.usd.units.FaceUnits` per face path, for the reader to reuse;
+    ``placement`` the stage's :class:`~facedt_usd.usd.placement.Placement` (shared with it)."""
 
     stage: Usd.Stage
     path: str
     plan: JobPlan
     authoring: bool = False
     units: dict = field(default_factory=dict)
+    placement: Placement | None = None
+
+    def __post_init__(self):
+        if self.placement is None:
+            self.placement = Placement(self.stage)
 
 
 def drawn_meshes(meshes, name: str = "") -> list:
@@ -424,6 +431,22 @@ class OwnOutputRule(Rule):
                                     "tool's own output; give the original shot instead")
 
 
+def inert_skinning(mesh) -> str | None:
+    """The path of the Skeleton that ``mesh``'s authored joint influences (its own
+    ``primvars:skel:jointIndices`` or an ancestor's) bind it to, or None: what UsdSkel skins
+    once a SkelRoot is above the mesh."""
+    skel = UsdSkel.BindingAPI(mesh).GetInheritedSkeleton()
+    if not skel:
+        return None
+    p = mesh
+    while p and not p.IsPseudoRoot():
+        attr = p.GetAttribute("primvars:skel:jointIndices")
+        if attr and attr.HasAuthoredValue():
+            return str(skel.GetPath())
+        p = p.GetParent()
+    return None
+
+
 class TargetSkelRootRule(Rule):
     name = "target-skel-root"
     description = ("blend shapes authored on each target can evaluate (a SkelRoot above it or a "
@@ -440,10 +463,26 @@ class TargetSkelRootRule(Rule):
                 continue
             prim = s.stage.GetPrimAtPath(path)
             root = None if prim.IsA(UsdGeom.Mesh) else prim
+            inert = []
             for m in meshes:
                 problem = skel_root_problem(m, root)
                 if problem:
                     yield self.fail(m.GetPath(), problem)
+                elif not UsdSkel.Root.Find(m):
+                    skel = inert_skinning(m)
+                    inert += [(m, skel)] if skel else []
+            if inert:
+                m, skel = inert[0]
+                retyped = root if root is not None else m.GetParent()
+                yield self.warn(path, (
+                    f"{len(inert)} of its meshes ({m.GetName()}...) carry joint skinning "
+                    f"(skel:jointIndices, bound to {skel}) that this shot does not evaluate: no "
+                    "SkelRoot is above them (a typed `def Xform` that references an asset "
+                    "hides the asset's SkelRoot). The blend shapes need one, so the output "
+                    f"retypes {retyped.GetPath()} to SkelRoot and UsdSkel skins them there: the "
+                    "output draws them posed by their skeleton (its animation, their bind "
+                    "transforms), unlike this shot. Reference the asset with a typeless `def` "
+                    "or `def SkelRoot` to see them skinned in the shot as well"))
 
 
 class LayerUnitsRule(Rule):
@@ -455,9 +494,8 @@ class LayerUnitsRule(Rule):
     def check(self, s: StageSubject):
         from facedt_usd.usd.units import face_units
 
-        cache = UsdGeom.XformCache(Usd.TimeCode.Default())
         for _, path, meshes in _faces(s):
-            units = s.units[path] = face_units(s.stage, meshes, cache)
+            units = s.units[path] = face_units(s.stage, meshes, s.placement)
             if units.mismatch:
                 report = self.warn if units.believed else self.note
                 yield report(path, units.message())

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 from pxr import Usd, UsdGeom
 
+from facedt_usd.usd.placement import Placement
+
 __all__ = ["FaceUnits", "face_units", "authored_meters_per_unit"]
 
 #: relative difference under which two scales (or two unit sizes) count as equal
@@ -109,17 +111,18 @@ def _is_face_sized(extent_m: float) -> bool:
     return FACE_EXTENT_M[0] <= extent_m <= FACE_EXTENT_M[1]
 
 
-def face_units(stage: Usd.Stage, meshes, cache=None) -> FaceUnits:
+def face_units(stage: Usd.Stage, meshes, placement: Placement | None = None) -> FaceUnits:
     """Units of the face made of the Mesh prims ``meshes`` (see the module docstring): those
     of the layer stack that gives the largest mesh its points.
 
-    cache : a UsdGeom.XformCache of the shot at the default time (made when None).
+    placement : the shot's :class:`~facedt_usd.usd.placement.Placement` (made when None): the
+    meshes' transforms as drawn at rest (a skinned mesh's ``geomBindTransform`` and skeleton).
     """
     stage_mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
     plain = FaceUnits(stage_mpu, stage_mpu)
     if not meshes:
         return plain
-    cache = cache or UsdGeom.XformCache(Usd.TimeCode.Default())
+    placement = placement or Placement(stage)
     sized = []
     for m in meshes:
         pts = UsdGeom.Mesh(m).GetPointsAttr().Get(Usd.TimeCode.Default())
@@ -134,16 +137,16 @@ def face_units(stage: Usd.Stage, meshes, cache=None) -> FaceUnits:
     layer_mpu = authored_meters_per_unit(root_layer) if root_layer else None
     if layer_mpu is None or layer_mpu <= 0 or abs(layer_mpu / stage_mpu - 1.0) <= _SAME:
         return plain
-    in_shot = _scale(cache.GetLocalToWorldTransform(mesh_prim))
+    to_world = placement.local_to_world(mesh_prim)
+    in_shot = _scale(to_world)
     asset = Usd.Stage.Open(root_layer, Usd.Stage.LoadNone)
     prim = asset.GetPrimAtPath(node.path) if asset else None
-    in_asset = (_scale(UsdGeom.XformCache(Usd.TimeCode.Default()).GetLocalToWorldTransform(prim))
-                if prim else 1.0)
+    in_asset = _scale(Placement(asset).local_to_world(prim)) if prim else 1.0
     found = in_shot / max(in_asset, 1e-300)
     wanted = layer_mpu / stage_mpu
     if abs(found / wanted - 1.0) <= _SAME:
         return plain
-    extent = _extent(points, cache.GetLocalToWorldTransform(mesh_prim))  # shot world units
+    extent = _extent(points, to_world)  # shot world units
     mpu = layer_mpu / max(found, 1e-300)
     # where neither makes it a face the stage's are kept (the review compares the faces' sizes)
     believed = _is_face_sized(extent * mpu)

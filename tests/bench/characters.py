@@ -584,11 +584,23 @@ def _mh_rig(folder, *names):
     return folder
 
 
-def skinned_variant(folder):
+#: (``mh-skinned-bind``) the row-vector turn from a Z-up space (face to -Y) to MakeHuman's
+#: Y-up one (face to +Z), and the scale from millimetres to its decimetres
+BIND_TURN = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+BIND_SCALE = 0.01
+
+
+def skinned_variant(folder, bind_space=False):
     """MakeHuman rigged as a game or film character's head is (``mh-skinned``): the face's
     group a SkelRoot with a root / neck / head skeleton, every mesh skinned to the neck and
     the head (blended over 0.6 units below the head joint), and an animation that turns the
-    head 20° about +Y over frames 1-24. The points, rig and pairs are MakeHuman's."""
+    head 20° about +Y over frames 1-24. The points, rig and pairs are MakeHuman's.
+
+    ``bind_space`` (``mh-skinned-bind``): every mesh's points written in millimetres in a Z-up
+    space, its ``geomBindTransform`` taking them back (:data:`BIND_SCALE` ·
+    :data:`BIND_TURN`) and its prim transform the identity, as some game exports write a
+    skinned mesh. UsdSkel draws the same face as ``mh-skinned``; the rig's points and offsets
+    are written in the new space (``meters_per_unit`` 0.001), the pairs are the same."""
     from pxr import Gf, UsdGeom, UsdSkel, Vt
 
     stage = _mh_stage(folder)
@@ -628,9 +640,24 @@ def skinned_variant(folder):
             Vt.IntArray(np.tile([2, 1], len(p)).tolist()))
         binding.CreateJointWeightsPrimvar(False, 2).Set(
             Vt.FloatArray.FromNumpy(np.stack([w, 1.0 - w], 1).astype(np.float32).ravel()))
-        binding.CreateGeomBindTransformAttr().Set(Gf.Matrix4d(1.0))
+        g = np.eye(4)
+        if bind_space:
+            g[:3, :3] = BIND_SCALE * BIND_TURN
+            local = (p @ BIND_TURN.T / BIND_SCALE).astype(np.float32)
+            UsdGeom.Mesh(prim).GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(local))
+            UsdGeom.Mesh(prim).GetExtentAttr().Set(Vt.Vec3fArray.FromNumpy(
+                np.stack([local.min(0), local.max(0)])))
+        binding.CreateGeomBindTransformAttr().Set(Gf.Matrix4d(*g.ravel().tolist()))
     stage.GetRootLayer().Save()
-    return _mh_rig(folder, "shapes.npz", "contacts.json")
+    if not bind_space:
+        return _mh_rig(folder, "shapes.npz", "contacts.json")
+    z = dict(np.load(MH / "shapes.npz", allow_pickle=True))
+    to_local = BIND_TURN.T / BIND_SCALE
+    z["points"] = z["points"].astype(np.float64) @ to_local
+    z["offsets"] = z["offsets"].astype(np.float64) @ to_local
+    z["meters_per_unit"] = np.asarray(float(z["meters_per_unit"]) * BIND_SCALE)
+    np.savez(os.path.join(folder, "shapes.npz"), **z)
+    return _mh_rig(folder, "contacts.json")
 
 
 def _maya_name(name: str) -> str:
@@ -1320,8 +1347,8 @@ def build_case(case, out, chars):
         elif warp in ("bust", "body", "body2", *BODY_TURNS) and base == "mh":
             folder = body_variant(os.path.join(out, case, "char"), arms=warp != "bust",
                                   rotate=BODY_TURNS.get(warp), separate=warp == "body2")
-        elif warp == "skinned" and base == "mh":
-            folder = skinned_variant(os.path.join(out, case, "char"))
+        elif warp in ("skinned", "skinned-bind") and base == "mh":
+            folder = skinned_variant(os.path.join(out, case, "char"), warp == "skinned-bind")
         elif warp == "lashes" and base == "mh":
             folder = lashes_variant(os.path.join(out, case, "char"))
         elif warp in ("glasses", "rims") and base == "mh":
@@ -1350,7 +1377,8 @@ def main():
         ["mh-parted", "mh-sleepy", "mh-mask", "ict-mask", "mh-scan", "ict-scan", "mh-dense3",
          "mh-glasses", "mh-rims", "mh-lashes", "mh-anime", "mh-anime1", "mh-anime1s",
          "ict-anime", "mh-maya", "mh-houdini", "mh-unreal", "mh-pitch15", "mh-roll10",
-         "mh-bust", "mh-body", "mh-bodyx", "mh-bodyz", "mh-body2", "mh-skinned"]
+         "mh-bust", "mh-body", "mh-bodyx", "mh-bodyz", "mh-body2", "mh-skinned",
+         "mh-skinned-bind"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")

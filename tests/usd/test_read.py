@@ -263,3 +263,82 @@ def test_the_automatic_job_takes_no_proxy_or_hidden_mesh_as_a_target(fixtures, t
     layer.Export(str(path))
     job = read_job(path)
     assert [t.prim_path for t in job.targets] == ["/World/Tgt/Face"]
+
+
+def _skinned_stage(tmp_path, under_skel_root=True):
+    """Two meshes skinned to one joint: ``Face`` with its points in a space its
+    ``geomBindTransform`` (scale 0.1, turned 90° about +X, moved) takes back and its prim moved
+    by a transform UsdSkel ignores, ``Eye`` with none (G the identity); the Skeleton prim moved
+    and turned; rest pose = bind pose. ``under_skel_root`` False: the group a plain Xform, so
+    that nothing skins them."""
+    from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / "skinned.usda"))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    root = (UsdSkel.Root if under_skel_root else UsdGeom.Xform).Define(stage, "/Char")
+    UsdGeom.Xformable(root).AddTranslateOp().Set(Gf.Vec3d(1.0, 2.0, 3.0))
+    skel = UsdSkel.Skeleton.Define(stage, "/Char/Rig")
+    UsdGeom.Xformable(skel).AddRotateYOp().Set(30.0)
+    skel.CreateJointsAttr(Vt.TokenArray(["head"]))
+    bind = Gf.Matrix4d(1.0).SetTranslate(Gf.Vec3d(0.0, 5.0, 0.0))
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray([bind]))
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray([bind]))
+    g = (Gf.Matrix4d(1.0).SetScale(0.1)
+         * Gf.Matrix4d(1.0).SetRotate(Gf.Rotation(Gf.Vec3d(1, 0, 0), 90.0)))
+    g.SetTranslateOnly(Gf.Vec3d(0.0, 0.0, 7.0))
+    rng = np.random.default_rng(3)
+    for name, own in (("Face", g), ("Eye", None)):
+        mesh = UsdGeom.Mesh.Define(stage, f"/Char/{name}")
+        mesh.AddTranslateOp().Set(Gf.Vec3d(10.0, 0.0, 0.0))
+        pts = rng.normal(size=(6, 3)).astype(np.float32)
+        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts))
+        mesh.CreateFaceVertexCountsAttr(Vt.IntArray([3, 3, 3, 3]))
+        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray([0, 1, 2, 0, 2, 3, 3, 4, 5, 1, 4, 2]))
+        binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+        binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+        binding.CreateJointIndicesPrimvar(False, 1).Set(Vt.IntArray([0] * 6))
+        binding.CreateJointWeightsPrimvar(False, 1).Set(Vt.FloatArray([1.0] * 6))
+        if own is not None:
+            binding.CreateGeomBindTransformAttr().Set(own)
+    stage.GetRootLayer().Save()
+    return stage
+
+
+def _drawn(stage, path):
+    """(n, 3) world points of ``path`` as UsdSkel draws them (baked, on a copy in memory)."""
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    copy = Usd.Stage.Open(stage.GetRootLayer().identifier)
+    copy.SetEditTarget(Usd.EditTarget(copy.GetSessionLayer()))
+    UsdSkel.BakeSkinning(copy.Traverse())
+    prim = copy.GetPrimAtPath(path)
+    m = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+    return np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get(), np.float64) @ m[:3, :3] + m[3, :3]
+
+
+@pytest.mark.parametrize("skinned", [True, False], ids=["under-skel-root", "not-skinned"])
+def test_skinned_meshes_are_read_where_usdskel_draws_them(tmp_path, skinned):
+    """A skinned mesh's rest is ``points · geomBindTransform · skeleton-to-world``: the prim's
+    own transform is UsdSkel's to ignore (an export that writes the prim at the identity and
+    the units or up axis into the bind transform is read at the size and turn every viewer
+    shows). Without a SkelRoot nothing skins the meshes and their transforms are read."""
+    from pxr import Usd, UsdGeom
+
+    from facedt_usd.usd.read import read_face
+
+    stage = _skinned_stage(tmp_path, skinned)
+    for path in ("/Char/Face", "/Char/Eye"):
+        face = read_face(stage, path)
+        world = face.points @ face.local_to_world[:3, :3] + face.local_to_world[3, :3]
+        if skinned:
+            np.testing.assert_allclose(world, _drawn(stage, path), atol=1e-5)
+        else:
+            prim = stage.GetPrimAtPath(path)
+            m = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(
+                Usd.TimeCode.Default()))
+            np.testing.assert_allclose(face.local_to_world, m, atol=1e-12)
+    both = read_face(stage, "/Char")  # a face of the two prims, merged in /Char's space
+    world = both.points @ both.local_to_world[:3, :3] + both.local_to_world[3, :3]
+    if skinned:
+        np.testing.assert_allclose(world, np.concatenate(
+            [_drawn(stage, "/Char/Eye"), _drawn(stage, "/Char/Face")]), atol=1e-5)

@@ -1,0 +1,64 @@
+"""Where a mesh's points stand in the shot, as a viewer draws the face at rest (pxr).
+
+For a plain mesh that is its local-to-world transform (``UsdGeom.XformCache`` at the default
+time). A mesh skinned to joints is drawn by UsdSkel, which ignores the prim's own transform:
+the points are taken into the skeleton's space by the binding's ``geomBindTransform`` (G, the
+identity when none is authored; inherited from an ancestor's binding), skinned there, and drawn
+through the Skeleton prim's local-to-world (S). At the bind pose the skinning is the identity,
+so the face's rest is ``points · G · S`` (row vectors). Exporters usually write G equal to the
+mesh's world transform at bind, and then both agree; some write the prim at the identity and
+the units or up axis into G (points in millimetres with G = 0.1, a Z-up mesh turned by G), and
+reading the prim's transform alone would take the face at another size and orientation than
+every viewer shows.
+
+The bind pose is the rest on purpose: blend shapes apply to the points before skinning, the
+rig's animation (or a rest pose that is not its bind pose) is the rig's own, and the output
+checks leave the joint influences out (:mod:`facedt_usd.usd.check`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pxr import Usd, UsdGeom, UsdSkel
+
+__all__ = ["Placement"]
+
+_PRED = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
+
+
+class Placement:
+    """Local-to-world transforms of a stage's prims at the default time, skinned meshes at
+    their bind pose (see the module docstring). One per stage; caches as it goes.
+    """
+
+    def __init__(self, stage: Usd.Stage):
+        self.stage = stage
+        self.xforms = UsdGeom.XformCache(Usd.TimeCode.Default())
+        self._skel = UsdSkel.Cache()
+        self._populated = set()
+
+    def skinning(self, prim):
+        """The UsdSkel skinning query with joint influences that draws Mesh ``prim``, or None."""
+        if not prim or not prim.IsA(UsdGeom.PointBased):
+            return None
+        root = UsdSkel.Root.Find(prim)
+        if not root:
+            return None
+        if root.GetPath() not in self._populated:  # one traversal per SkelRoot
+            self._skel.Populate(root, _PRED)
+            self._populated.add(root.GetPath())
+        query = self._skel.GetSkinningQuery(prim)
+        return query if query and query.HasJointInfluences() else None
+
+    def local_to_world(self, prim) -> np.ndarray:
+        """(4, 4) float64 row-vector transform taking ``prim``'s local points to the world as
+        drawn at rest: ``G · S`` for a mesh skinned to a skeleton, the prim's transform
+        otherwise."""
+        query = self.skinning(prim)
+        skel = UsdSkel.BindingAPI(prim).GetInheritedSkeleton() if query else None
+        if skel:
+            g = np.array(query.GetGeomBindTransform(Usd.TimeCode.Default()), np.float64)
+            s = np.array(self.xforms.GetLocalToWorldTransform(skel.GetPrim()), np.float64)
+            return (g.reshape(4, 4) @ s.reshape(4, 4))
+        return np.array(self.xforms.GetLocalToWorldTransform(prim),
+                        dtype=np.float64).reshape(4, 4)
