@@ -24,7 +24,7 @@ from facedt_usd.job import Job, TargetResult
 from facedt_usd.outputs import replacing
 from facedt_usd.parts import split_ids
 from facedt_usd.usd.schema import CORRESPONDENCE_API, SCHEMA_VERSION, register
-from facedt_usd.usd.values import inherited_animation, points_at_default
+from facedt_usd.usd.values import enclosing_instance, inherited_animation, points_at_default
 
 __all__ = ["write_outputs", "write_landmarks_only", "output_paths", "file_sha256",
            "skel_root_problem", "input_asset_path", "verification_layer", "INPUT_PATH_MODES"]
@@ -93,13 +93,19 @@ class _Session:
         self.channels: dict = {}  # SkelAnimation path -> the channel names this run added
 
     def prim(self, path: str):
+        """The prim at ``path``, made editable: a prim inside an instance (an instance proxy,
+        which takes no overs) has its instance made non-instanceable by an over in the delta
+        (the ``instances`` input rule said so before any work); the prototype and its other
+        instances are untouched."""
         p = self.stage.GetPrimAtPath(path)
         if not p:
             raise AuthoringError("prim not found on the input stage", prim=path)
-        if p.IsInstanceProxy():
-            raise AuthoringError(
-                "is inside an instance: overs cannot be authored there; set instanceable = "
-                "false on the instance (or transfer onto its prototype's asset)", prim=path)
+        while p.IsInstanceProxy():  # nested instances: the outermost first
+            instance = enclosing_instance(p)
+            instance.SetInstanceable(False)
+            log.info("%s: made non-instanceable in the delta layer to author %s",
+                     instance.GetPath(), path)
+            p = self.stage.GetPrimAtPath(path)
         return p
 
 

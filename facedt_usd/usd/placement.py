@@ -14,6 +14,13 @@ every viewer shows.
 The bind pose is the rest on purpose: blend shapes apply to the points before skinning, the
 rig's animation (or a rest pose that is not its bind pose) is the rig's own, and the output
 checks leave the joint influences out (:mod:`facedt_usd.usd.check`).
+
+Transforms written as time samples alone (an animated character's root, a DCC that writes
+every channel at frame 1): USD gives such an op no value at the default time, so the default
+time's transform leaves it out (the identity in its place: a head keyed at scale 0.01 would be
+read a hundred times larger). As for points (:func:`facedt_usd.usd.values.points_at_default`),
+an op without a default value is read at its first time sample; a chain whose ops all have
+defaults is read by ``UsdGeom.XformCache`` as before, to the bit.
 """
 
 from __future__ import annotations
@@ -60,5 +67,51 @@ class Placement:
             g = np.array(query.GetGeomBindTransform(Usd.TimeCode.Default()), np.float64)
             s = np.array(self.xforms.GetLocalToWorldTransform(skel.GetPrim()), np.float64)
             return (g.reshape(4, 4) @ s.reshape(4, 4))
-        return np.array(self.xforms.GetLocalToWorldTransform(prim),
-                        dtype=np.float64).reshape(4, 4)
+        return self._plain(prim)
+
+    def _plain(self, prim) -> np.ndarray:
+        """(4, 4) local-to-world of ``prim`` at the default time, an op without a default value
+        at its first time sample."""
+        if not any(_sampled_only(p) for p in _chain(prim)):
+            return np.array(self.xforms.GetLocalToWorldTransform(prim),
+                            dtype=np.float64).reshape(4, 4)
+        m = np.eye(4)
+        for p in _chain(prim):  # from the prim up: each ancestor's transform after it
+            m = m @ _local(p)
+        return m
+
+
+def _chain(prim) -> list:
+    """``prim`` and the ancestors whose transforms apply to it (up to the root, or to the first
+    prim that resets the transform stack, that one included), nearest first."""
+    out = []
+    p = prim
+    while p and not p.IsPseudoRoot():
+        out.append(p)
+        if p.IsA(UsdGeom.Xformable) and UsdGeom.Xformable(p).GetResetXformStack():
+            break
+        p = p.GetParent()
+    return out
+
+
+def _ops(prim) -> list:
+    return UsdGeom.Xformable(prim).GetOrderedXformOps() if prim.IsA(UsdGeom.Xformable) else []
+
+
+def _sampled_only(prim) -> bool:
+    """Whether an op of ``prim`` has time samples and no default value."""
+    return any(op.GetAttr().GetNumTimeSamples() and
+               op.GetAttr().Get(Usd.TimeCode.Default()) is None for op in _ops(prim))
+
+
+def _local(prim) -> np.ndarray:
+    """(4, 4) row-vector local transform of ``prim``: its ops in order, each at the default
+    time, or at its first time sample when it has no default value."""
+    m = np.eye(4)
+    for op in _ops(prim):
+        attr = op.GetAttr()
+        time = Usd.TimeCode.Default()
+        if attr.Get(time) is None and attr.GetNumTimeSamples():
+            time = Usd.TimeCode(attr.GetTimeSamples()[0])
+        m = np.array(op.GetOpTransform(time), dtype=np.float64).reshape(4, 4) @ m
+    return m

@@ -485,6 +485,33 @@ class TargetSkelRootRule(Rule):
                     "or `def SkelRoot` to see them skinned in the shot as well"))
 
 
+class InstancesRule(Rule):
+    name = "instances"
+    description = ("faces inside instances: the output makes their instance non-instanceable "
+                   "to author on them")
+    error = AuthoringError
+
+    def check(self, s: StageSubject):
+        if not s.authoring:
+            return
+        from facedt_usd.usd.values import enclosing_instance
+
+        said = set()
+        for role, path, meshes in _faces(s):
+            for m in meshes:
+                instance = enclosing_instance(m)
+                if instance is None or instance.GetPath() in said:
+                    continue
+                said.add(instance.GetPath())
+                yield self.warn(instance.GetPath(), (
+                    f"the {role} {m.GetPath()} lies inside this instance, whose prims take no "
+                    "overs: the output's delta layer makes it non-instanceable (instanceable = "
+                    "false) to author the shapes and correspondence there. The prototype and "
+                    "its other instances stay instanced; this one no longer shares their "
+                    "prototype. To keep it instanced, transfer onto the asset the instance "
+                    "references"))
+
+
 class LayerUnitsRule(Rule):
     name = "layer-units"
     description = ("each face is in the stage's units, or the shot scales the asset layer it "
@@ -503,5 +530,5 @@ class LayerUnitsRule(Rule):
 
 STAGE_RULES = RuleSet([LayersRule(), SchemaVersionRule(), JobPrimRule(), FacePrimsRule(),
                        RolesRule(), OwnOutputRule(), PointCacheRule(), BlendShapesRule(),
-                       TargetSkelRootRule(), LayerUnitsRule()])
+                       TargetSkelRootRule(), InstancesRule(), LayerUnitsRule()])
 """The stage rules in run order."""

@@ -4,7 +4,8 @@
 mesh's points at frame 1 only, and the reader, the author and the output checks must agree on
 which points are the rest pose. The SkelAnimation that drives a mesh's blend shapes, found
 alike by the reader (a target's own channels), the author (the source's weights) and the
-checks (our channels).
+checks (our channels). The instance a prim lies in, found alike by the input rule that warns
+of it and the author that makes it editable.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from pxr import Usd, UsdSkel
 
-__all__ = ["points_at_default", "inherited_animation"]
+__all__ = ["points_at_default", "inherited_animation", "enclosing_instance"]
 
 
 def points_at_default(attr) -> np.ndarray | None:
@@ -34,3 +35,15 @@ def inherited_animation(prim):
         return None
     source = UsdSkel.BindingAPI(skel.GetPrim()).GetInheritedAnimationSource()
     return UsdSkel.Animation(source) if source and source.IsA(UsdSkel.Animation) else None
+
+
+def enclosing_instance(prim):
+    """The outermost instance prim (``instanceable``, not itself inside an instance) that an
+    instance proxy ``prim`` lies in, or None for a prim outside instances."""
+    found = None
+    p = prim
+    while p and not p.IsPseudoRoot():
+        if p.IsInstance() and not p.IsInstanceProxy():
+            found = p
+        p = p.GetParent()
+    return found if prim.IsInstanceProxy() else None

@@ -342,3 +342,40 @@ def test_skinned_meshes_are_read_where_usdskel_draws_them(tmp_path, skinned):
     if skinned:
         np.testing.assert_allclose(world, np.concatenate(
             [_drawn(stage, "/Char/Eye"), _drawn(stage, "/Char/Face")]), atol=1e-5)
+
+
+def test_transforms_written_as_time_samples_alone_are_read_at_their_first_sample(tmp_path):
+    """USD gives an op with time samples and no default value no value at the default time
+    (the identity in its place): a head whose group is keyed at scale 0.5 and a turn (frames
+    1-3, as an animated export writes it) is read as at its first sample, as its points are;
+    an op with a default keeps it, a prim that resets the transform stack drops its parents."""
+    from pxr import Gf, Usd, UsdGeom
+
+    from facedt_usd.usd.read import read_face
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / "keyed.usda"))
+    top = UsdGeom.Xform.Define(stage, "/Shot")
+    top.AddTranslateOp().Set(Gf.Vec3d(0.0, 1.0, 0.0))
+    group = UsdGeom.Xform.Define(stage, "/Shot/Char")
+    turn, scale = group.AddRotateXYZOp(), group.AddScaleOp()
+    for t in (1.0, 2.0, 3.0):
+        turn.Set(Gf.Vec3f(0.0, 10.0 * t, 0.0), t)
+        scale.Set(Gf.Vec3f(0.5), t)
+    pts = np.random.default_rng(5).normal(size=(6, 3))
+    for name, reset in (("Face", False), ("Loose", True)):
+        mesh = UsdGeom.Mesh.Define(stage, f"/Shot/Char/{name}")
+        mesh.CreatePointsAttr([Gf.Vec3f(*p) for p in pts])
+        mesh.CreateFaceVertexCountsAttr([3, 3, 3, 3])
+        mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 0, 2, 3, 3, 4, 5, 1, 4, 2])
+        mesh.AddTranslateOp().Set(Gf.Vec3d(2.0, 0.0, 0.0))
+        if reset:
+            mesh.SetResetXformStack(True)
+    stage.GetRootLayer().Save()
+    first = UsdGeom.XformCache(Usd.TimeCode(1.0))
+    face = read_face(stage, "/Shot/Char/Face")
+    want = np.array(first.GetLocalToWorldTransform(stage.GetPrimAtPath("/Shot/Char/Face")))
+    np.testing.assert_allclose(face.local_to_world, want, atol=1e-12)
+    assert abs(np.cbrt(np.linalg.det(face.local_to_world[:3, :3])) - 0.5) < 1e-9
+    loose = read_face(stage, "/Shot/Char/Loose")
+    np.testing.assert_allclose(loose.local_to_world[3, :3], [2.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(loose.local_to_world[:3, :3], np.eye(3), atol=1e-12)
