@@ -171,11 +171,15 @@ def test_unwritable_outdir_and_bad_results(fixtures, tmp_path):
                                          r.source_prim)], str(tmp_path / "o"), PROV)
 
 
-def test_instance_proxy_target_refused(fixtures, tmp_path):
-    # an instance proxy cannot take overs: a clear AuthoringError, not a crash
+def test_an_instance_proxy_target_is_authored_on_its_instance_made_editable(fixtures, tmp_path):
+    # an instance proxy takes no overs: the delta makes its instance non-instanceable
     job = read_job(fixtures / "instanced.usda")
-    with pytest.raises(AuthoringError):
-        write_outputs(job, fake_results(job), str(tmp_path), PROV)
+    out = write_outputs(job, fake_results(job), str(tmp_path), PROV)
+    stage = Usd.Stage.Open(out["wrapper"])
+    face = stage.GetPrimAtPath("/World/Inst/Geo/Face")
+    assert not face.IsInstanceProxy() and not stage.GetPrimAtPath("/World/Inst").IsInstance()
+    assert UsdSkel.BindingAPI(face).GetBlendShapesAttr().Get()
+    check_valid(out)
 
 
 def test_landmarks_only(fixtures, tmp_path):
