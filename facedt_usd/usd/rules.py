@@ -526,6 +526,10 @@ class LayerUnitsRule(Rule):
             if units.mismatch:
                 report = self.warn if units.believed else self.note
                 yield report(path, units.message())
+            elif units.unlikely:
+                authored = s.stage.GetRootLayer().pseudoRoot.HasInfo(
+                    UsdGeom.Tokens.metersPerUnit)
+                yield self.warn(path, units.size_message(authored))
 
 
 STAGE_RULES = RuleSet([LayersRule(), SchemaVersionRule(), JobPrimRule(), FacePrimsRule(),

@@ -98,7 +98,10 @@ ICT = DATA / "blender-export" / "ict_head_57_shapekeys.usdc"
 
 WARPS = {"eyes1.5": ("eyes", 1.5), "eyes2": ("eyes", 2.0), "eyes0.7": ("eyes", 0.7),
          "mouth1.3": ("mouth", 1.3),
-         "mouth0.75": ("mouth", 0.75), "long": ("face", 1.25), "short": ("face", 0.8)}
+         "mouth0.75": ("mouth", 0.75), "long": ("face", 1.25), "short": ("face", 0.8),
+         # asymmetric faces: one eye 1.4x (the first of _centres' pair), the mouth pushed
+         # sideways by 0.15 of its width (a crooked, stylized or scarred character)
+         "eyeone1.4": ("eye1", 1.4), "crooked": ("crooked", 0.15)}
 
 
 # --------------------------------------------------------------------------- characters
@@ -197,14 +200,23 @@ def warp_fn(ch, kind, k):
     """Smooth injective warp (n, 3) -> (n, 3) in the character's local frame (X across, Y up)."""
     eyes, mouth, mw = _centres(ch)
     iod = float(np.linalg.norm(eyes[0] - eyes[1]))
-    if kind == "eyes":
+    if kind in ("eyes", "eye1"):
         r = 0.35 * iod
+        which = eyes if kind == "eyes" else eyes[:1]
 
         def w(p):
             out = p.copy()
-            for c in eyes:
+            for c in which:
                 d = p - c
                 out += (k - 1.0) * d * np.exp(-(d * d).sum(-1, keepdims=True) / r ** 2)
+            return out
+    elif kind == "crooked":
+        r = 0.6 * mw
+
+        def w(p):
+            d = p - mouth
+            out = p.copy()
+            out[..., 0] += k * mw * np.exp(-(d * d).sum(-1) / r ** 2)
             return out
     elif kind == "mouth":
         r = 0.6 * mw

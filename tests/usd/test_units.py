@@ -96,3 +96,31 @@ def test_a_face_in_the_root_layer_or_an_asset_without_units_is_the_stages(tmp_pa
     lay.Save()
     st2 = _shot(tmp_path, tmp_path / "plain.usda", 1.0)
     assert not _units(st2).mismatch
+
+
+@pytest.mark.parametrize("size, mpu, authored, warned", [
+    (0.25, 0.01, True, True),    # a head written in metres into a centimetre stage: 2.5 mm
+    (0.25, None, False, True),   # the same, the stage authoring no metersPerUnit (USD's cm)
+    (25.0, 1.0, True, True),     # in centimetres into a metre stage: 25 m
+    (25.0, 0.01, True, False),   # as it should be
+    (2.0, 0.01, True, False),    # a 2 cm creature (or a test blob) is not flagged
+])
+def test_a_face_of_no_size_in_the_stage_s_own_units_is_warned_of(tmp_path, size, mpu, authored,
+                                                                   warned):
+    _asset(tmp_path / "head.usda", 0.01, size)
+    layer = Sdf.Layer.FindOrOpen(str(tmp_path / "head.usda"))
+    layer.pseudoRoot.ClearInfo("metersPerUnit")  # the asset in the stage's units
+    layer.Save()
+    st = _shot(tmp_path, tmp_path / "head.usda", mpu or 0.01)
+    if mpu is None:
+        st.GetRootLayer().pseudoRoot.ClearInfo("metersPerUnit")
+    u = _units(st)
+    assert not u.mismatch and u.extent_m == pytest.approx(size * (mpu or 0.01))
+    found = _findings(st)
+    assert bool(found) == warned
+    if warned:
+        (p,) = found
+        assert p.severity == "warning" and p.prim == "/Shot/Target"
+        assert ("stage authors none" in p.message) == (not authored)
+        assert "metersPerUnit 1 makes it 250 mm" in p.message or \
+            "metersPerUnit 0.01 makes it 250 mm" in p.message
