@@ -25,7 +25,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from facedt_usd.config import CorrespondenceConfig, TransferConfig
 from facedt_usd.errors import CorrespondenceError
@@ -272,7 +271,7 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
         return carry(p, sp_.skin.points, corr.deformed_source)
 
     s_tris, t_tris = _PieceTriangles(source), _PieceTriangles(target)
-    skin_tree = None  # one tree of the target skin for every piece that follows it
+    following = []  # the pieces that follow the skin, moved together after the loop
     for i, ids in enumerate(tp_.others):
         js = match[i]
         entry = {"piece": f"component@{int(ids[0])}", "target_vertices": int(len(ids)),
@@ -291,14 +290,20 @@ def _transfer_pieces(source, target, sp_: Pieces, tp_: Pieces, corr, offs, skin_
                                           tcfg.piece_part_share, how[i] == "inside")
             entry["rigid_residual"] = rel
         else:
-            rule = "follow_skin"
-            if skin_tree is None:
-                skin_tree = cKDTree(tp_.skin.points)
-            moved = follow_skin(target.points, tp_.skin.points, skin_t, ids, tree=skin_tree)
-        for k in range(len(out)):  # out[:, ids] = moved, the rows moved as blocks
-            put_rows(out[k], ids, moved[k])
+            rule, moved = "follow_skin", None
+            following.append(ids)
+        if moved is not None:
+            for k in range(len(out)):  # out[:, ids] = moved, the rows moved as blocks
+                put_rows(out[k], ids, moved[k])
         entry["rule"] = rule
         report.append(entry)
+    if following:  # one query for every such piece (a groom of cards is thousands of them):
+        # each vertex's motion is its own k nearest skin vertices', the same numbers as piece
+        # by piece
+        ids = np.concatenate(following)
+        moved = follow_skin(target.points, tp_.skin.points, skin_t, ids)
+        for k in range(len(out)):
+            put_rows(out[k], ids, moved[k])
     return report, match
 
 

@@ -723,15 +723,16 @@ def low_motion_guides(source_skin: FaceMesh, source_offsets: np.ndarray, under, 
     return ids, sv[ids], w[ids], weight * (1.0 - m[ids] / limit) ** 2
 
 
-def follow_skin(points_t, skin_t_points, skin_offsets, ids, k=4, tree: cKDTree | None = None):
+def follow_skin(points_t, skin_t_points, skin_offsets, ids, k=4):
     """(s, len(ids), 3) displacement interpolated from the k nearest target skin vertices.
 
     points_t : (n, 3) target points, skin_t_points : (k_s, 3) target skin, skin_offsets :
-    (s, k_s, 3) transferred skin offsets, ids : (p,) target vertices of the piece; tree :
-    optional cKDTree of ``skin_t_points`` (one tree for every piece of a target).
+    (s, k_s, 3) transferred skin offsets, ids : (p,) target vertices (of one piece or of
+    several: each vertex's motion is its own, so every piece that follows the skin is moved in
+    one call).
     """
     k = min(k, len(skin_t_points))
-    tree = cKDTree(skin_t_points) if tree is None else tree
+    tree = cKDTree(skin_t_points)
     d, i = knn(tree, points_t[ids], k)
     d, i = d.reshape(len(ids), k), i.reshape(len(ids), k)
     w = 1.0 / np.maximum(d, 1e-12)

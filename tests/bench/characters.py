@@ -418,6 +418,70 @@ def glasses_variant(folder, lenses=True):
     return folder
 
 
+def beard_variant(folder, kind="full", copies=1):
+    """MakeHuman with facial hair as hair cards, a prim of its own (``Beard`` or ``Moustache``):
+    a quad 1.2 mm wide rooted 0.2 mm off the skin on every other skin vertex of the region,
+    growing outward and down (``full``: 9 mm long, over the chin, the jaw and the lower cheeks
+    up to the mouth corners' height, the lips' red and 0.15 of the mouth's width round it left
+    bare; ``moustache``: 7 mm, between the nose and the upper lip, hanging over the upper lip's
+    red), as a groom exported as cards is; ``copies`` > 1 (``mh-beardN``): N cards per root,
+    each moved by its own 0.3 mm jitter (a dense groom, 154 × N cards). Its rig and pairs are
+    MakeHuman's (the skin is unchanged)."""
+    from pxr import Usd, UsdGeom, Vt
+
+    from facedt_usd.mesh import FaceMesh
+
+    os.makedirs(folder, exist_ok=True)
+    Usd.Stage.Open(str(MH / "neutral.usda")).Flatten().Export(os.path.join(folder, "neutral.usda"))
+    stage = Usd.Stage.Open(os.path.join(folder, "neutral.usda"))
+    skin_mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Face/Skin"))
+    skin = np.array(skin_mesh.GetPointsAttr().Get(), np.float64)
+    normals = FaceMesh(skin, np.array(skin_mesh.GetFaceVertexCountsAttr().Get()),
+                       np.array(skin_mesh.GetFaceVertexIndicesAttr().Get())).vertex_normals()
+    con = json.load(open(MH / "contacts.json"))
+    mm = 1e-3 / float(UsdGeom.GetStageMetersPerUnit(stage))  # stage units per millimetre
+    lips = skin[np.array(con["lips"]["pairs_upper_lower"]).ravel()]
+    mouth, width = lips.mean(0), float(np.ptp(lips[:, 0]))
+    top_lip = float(lips[:, 1].max())
+    eyes_y = float(np.mean([skin[np.array(con[e]["pairs_upper_lower"]).ravel()][:, 1].mean()
+                            for e in ("eye_left", "eye_right")]))
+    nose_y = top_lip + 0.35 * (eyes_y - top_lip)
+    front = normals[:, 2] > 0.2
+    d_lips = np.min(np.linalg.norm(skin[:, None, :2] - lips[None, :, :2], axis=2), axis=1)
+    if kind == "full":
+        region = front & (skin[:, 1] < mouth[1]) & (d_lips > 0.15 * width) & \
+            (np.abs(skin[:, 0] - mouth[0]) < 1.6 * width) & (skin[:, 1] > mouth[1] - 1.6 * width)
+        length, name = 9.0, "Beard"
+    else:
+        region = front & (skin[:, 1] > top_lip) & (skin[:, 1] < nose_y) & \
+            (np.abs(skin[:, 0] - mouth[0]) < 0.6 * width) & (d_lips > 0.02 * width)
+        length, name = 7.0, "Moustache"
+    roots = np.flatnonzero(region)[::2]
+    pts = []
+    for v in roots:
+        n = normals[v]
+        grow = 0.45 * n + np.array([0.0, -1.0, 0.0])
+        grow /= np.linalg.norm(grow)
+        side = np.cross(grow, n)
+        side = side / max(np.linalg.norm(side), 1e-12) * 0.6 * mm
+        base = skin[v] + 0.2 * mm * n
+        tip = base + length * mm * grow
+        pts += [base - side, base + side, tip + side, tip - side]
+    cards = np.array(pts).reshape(-1, 4, 3)
+    rng = np.random.default_rng(0)
+    cards = np.concatenate([cards] + [cards + rng.normal(scale=0.3 * mm, size=(len(cards), 1, 3))
+                                      for _ in range(copies - 1)])
+    mesh = UsdGeom.Mesh.Define(stage, f"/Face/{name}")
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(cards.reshape(-1, 3).astype(np.float32)))
+    mesh.CreateFaceVertexCountsAttr([4] * len(cards))
+    mesh.CreateFaceVertexIndicesAttr(list(range(4 * len(cards))))
+    mesh.CreateDoubleSidedAttr(True)
+    stage.GetRootLayer().Save()
+    for f in ("shapes.npz", "contacts.json"):
+        shutil.copy(MH / f, os.path.join(folder, f))
+    return folder
+
+
 def lashes_variant(folder, gap_mm=0.3):
     """MakeHuman with an eyelash strip on each upper lid: a prim of its own per eye
     (``EyeLeftLashes`` / ``EyeRightLashes``), rooted ``gap_mm`` in front of the rig's upper lid
@@ -1363,6 +1427,10 @@ def build_case(case, out, chars):
             folder = skinned_variant(os.path.join(out, case, "char"), warp == "skinned-bind")
         elif warp == "lashes" and base == "mh":
             folder = lashes_variant(os.path.join(out, case, "char"))
+        elif (warp.startswith("beard") or warp == "moustache") and base == "mh":
+            folder = beard_variant(os.path.join(out, case, "char"),
+                                   "moustache" if warp == "moustache" else "full",
+                                   int(warp[5:] or 1) if warp.startswith("beard") else 1)
         elif warp in ("glasses", "rims") and base == "mh":
             folder = glasses_variant(os.path.join(out, case, "char"), warp == "glasses")
         elif warp.startswith("parted"):  # parted: jawOpen 0.15 at rest, partedN: N %
@@ -1390,7 +1458,7 @@ def main():
          "mh-glasses", "mh-rims", "mh-lashes", "mh-anime", "mh-anime1", "mh-anime1s",
          "ict-anime", "mh-maya", "mh-houdini", "mh-unreal", "mh-pitch15", "mh-roll10",
          "mh-bust", "mh-body", "mh-bodyx", "mh-bodyz", "mh-body2", "mh-skinned",
-         "mh-skinned-bind"]
+         "mh-skinned-bind", "mh-beard", "mh-moustache"]
     ap.add_argument("--cases", default=",".join(cases))
     ap.add_argument("--out", default=None)
     ap.add_argument("--timing", action="store_true")

@@ -591,3 +591,42 @@ def test_a_tiny_part_still_gets_a_rigid_fit():
     target = np.array([[0.0, -0.6, 0.0], [0.05, -0.6, 0.0]])
     got = move_part(piece, offs, target, piece, lambda p: p)
     np.testing.assert_allclose(got[0], [[0.0, -0.1, 0.0]] * 2, atol=1e-9)
+
+
+def test_a_groom_of_cards_follows_the_skin_card_by_card():
+    """Facial hair exported as cards (``Beard``: hundreds of small quads rooted on the skin,
+    each a piece of its own): every card vertex moves as its 4 nearest target skin vertices do
+    (inverse-distance weights), whatever the number of cards (they are moved in one query,
+    not one per card: a groom of 3,080 cards took 19.6 s piece by piece, 1.4 s together)."""
+    from scipy.spatial import cKDTree
+
+    from facedt_usd.transfer.pieces import follow_skin
+
+    src, ss = face((13,), 2, name="src")
+    g = grid(25)
+    rng = np.random.default_rng(2)
+    roots = g[0][rng.choice(len(g[0]), 300, replace=False)]
+    card = np.array([[0.0, 0.0, 0.01], [0.02, 0.0, 0.01], [0.02, -0.01, 0.06],
+                     [0.0, -0.01, 0.06]])
+    quads = np.array([[0, 1, 2], [0, 2, 3]])
+    tgt, ts = assemble([g] + [(r + card, quads) for r in roots], "tgt")
+    labels = np.full(tgt.n_points, None, dtype=object)
+    labels[ts[1]:] = "Beard"
+    offs = source_shapes(src, ss)
+    out = transfer_shapes(src, tgt, markers(src, ss[1]), markers(tgt, ts[1]), offs,
+                          CorrespondenceConfig(), TransferConfig(sparse_tolerance=1e-7),
+                          target_labels=labels)
+    cards = [q for q in out.pieces if q["rule"] == "follow_skin"]
+    assert len(cards) == 300 and all(q["matched_by"] == "hair" for q in cards)
+    skin = np.arange(ts[1])
+    skin_off = out.target_offsets[:, skin]
+    assert np.abs(skin_off).max() > 1e-3  # the bump moves the skin under some cards
+    d, i = cKDTree(tgt.points[skin]).query(tgt.points[ts[1]:], 4)
+    w = 1.0 / np.maximum(d, 1e-12)
+    w /= w.sum(1, keepdims=True)
+    want = np.einsum("pk,spkj->spj", w, skin_off[:, i])
+    np.testing.assert_allclose(out.target_offsets[:, ts[1]:], want, rtol=1e-12, atol=1e-15)
+    for q in (0, 123, 299):  # one card alone, as the helper moves it
+        ids = np.arange(ts[1] + 4 * q, ts[1] + 4 * q + 4)
+        alone = follow_skin(tgt.points, tgt.points[skin], skin_off, ids)
+        np.testing.assert_array_equal(out.target_offsets[:, ids], alone)
