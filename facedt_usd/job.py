@@ -89,6 +89,10 @@ class FaceInput:
         Per vertex, the name of the face ``GeomSubset`` its polygons belong to (the
         ``materialBind`` family when the mesh has one; None where none), for meshes split by
         two or more: a one-mesh export keeps its parts' names there (``Eyelashes``, ``Brows``).
+    placed_by : str
+        What ``local_to_world`` comes from: ``"xformOps"`` (the prim's and its ancestors'
+        transforms) or ``"geomBindTransform"`` (a mesh UsdSkel skins: its bind transform and
+        its skeleton's transform), for the messages that ask to fix it.
     """
 
     prim_path: str
@@ -104,6 +108,7 @@ class FaceInput:
     meters_per_unit: float | None = None
     existing_shapes: tuple = ()
     subsets: np.ndarray | None = None
+    placed_by: str = "xformOps"
 
     @property
     def name(self) -> str:

@@ -165,6 +165,26 @@ def test_skinning_the_shot_does_not_evaluate_is_named_before_the_output_evaluate
             assert "/World/Tgt/Rig" in said[0].message and "def SkelRoot" in said[0].message
 
 
+def test_a_skinned_target_whose_bind_transform_collapses_it_is_refused_naming_it(tmp_path):
+    """A geomBindTransform of zero scale draws the skinned face as a point: refused before
+    any work (exit 5), the message naming the bind transform, not the prim's xformOps."""
+    import hashlib
+
+    from facedt_usd.errors import MeshError
+
+    shot = make_shot(tmp_path)
+    _rig_target(shot)
+    stage = Usd.Stage.Open(str(shot))
+    UsdSkel.BindingAPI(stage.GetPrimAtPath("/World/Tgt/Face")).GetGeomBindTransformAttr().Set(
+        Gf.Matrix4d(Gf.Vec4d(1.0, 0.0, 1.0, 1.0)))
+    stage.GetRootLayer().Save()
+    before = hashlib.sha256(shot.read_bytes()).hexdigest()
+    with pytest.raises(MeshError, match="geomBindTransform") as e:
+        api.process(str(shot), str(tmp_path / "out"))
+    assert e.value.exit_code == 5 and str(e.value).startswith("/World/Tgt/Face:")
+    assert hashlib.sha256(shot.read_bytes()).hexdigest() == before
+
+
 def _bake_pair(wrapper, name, time):
     """(points at ``time`` with every channel at 0, with ``name`` at 1), baked by UsdSkel."""
     stage = Usd.Stage.Open(wrapper)

@@ -93,12 +93,18 @@ class TransformRule(Rule):
 
     def check(self, face: FaceInput):
         m = np.asarray(face.local_to_world, np.float64)
+        if face.placed_by == "geomBindTransform":
+            fix = ("fix the mesh's primvars:skel:geomBindTransform (or the one it inherits) or "
+                   "the transform of the Skeleton it is bound to (UsdSkel draws a skinned mesh "
+                   "through them, not through its own xformOps)")
+        else:
+            fix = "fix the xformOps of the mesh or its ancestors"
         if m.shape != (4, 4) or not np.isfinite(m).all():
             yield self.fail(face.prim_path, "the local-to-world transform is not a finite 4x4 "
-                            "matrix: fix the xformOps of the mesh or its ancestors")
+                            f"matrix: {fix}")
         elif abs(np.linalg.det(m[:3, :3])) < 1e-20:
             yield self.fail(face.prim_path, "the local-to-world transform has zero scale on "
-                            "some axis: fix the xformOp:scale of the mesh or its ancestors")
+                            f"some axis: {fix.replace('xformOps', 'xformOp:scale', 1)}")
 
 
 def _clean(face: FaceInput):

@@ -57,6 +57,12 @@ class Placement:
         query = self._skel.GetSkinningQuery(prim)
         return query if query and query.HasJointInfluences() else None
 
+    def placed_by(self, prim) -> str:
+        """``"geomBindTransform"`` for a mesh UsdSkel skins, else ``"xformOps"``
+        (``FaceInput.placed_by``)."""
+        skinned = self.skinning(prim) and UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
+        return "geomBindTransform" if skinned else "xformOps"
+
     def local_to_world(self, prim) -> np.ndarray:
         """(4, 4) float64 row-vector transform taking ``prim``'s local points to the world as
         drawn at rest: ``G · S`` for a mesh skinned to a skeleton, the prim's transform

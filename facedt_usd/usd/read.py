@@ -374,7 +374,8 @@ def _read_mesh(stage, prim, path, with_shapes, expressions, cache, require_shape
     return FaceInput(prim_path=path, points=points, face_vertex_counts=counts,
                      face_vertex_indices=indices, local_to_world=l2w, blend_shapes=shapes,
                      landmarks=landmarks, time_samples=time_samples, seeds=seeds,
-                     existing_shapes=((path, names),) if names else (), subsets=subsets)
+                     existing_shapes=((path, names),) if names else (), subsets=subsets,
+                     placed_by=cache.placed_by(prim))
 
 
 def existing_shape_names(prim) -> tuple:
