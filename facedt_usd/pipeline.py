@@ -299,6 +299,12 @@ def _drop_duplicate_pairs(use: np.ndarray, s_ids: np.ndarray, t_ids: np.ndarray,
 def _report_contacts(report: Report, prim: str, out, layout) -> None:
     """The seals and the lid paths of a target's transfer ``out`` into the report."""
     _report_seals(report, prim, out.seals)
+    for opening, closing in out.unsealed:
+        report.add("warning", prim, f"seal {opening} + {closing}: the source seals its lips in "
+                   "this pair, but the target's lip margins were not found (see the mouth "
+                   "correction in the review): the pair is transferred without its seal and "
+                   "may leave the lips open; check the mouth landmarks, or give them "
+                   "(--landmarks-json, or seeds)", "transfer")
     _report_lid_paths(report, prim, out.pieces,
                       [(e["shape"].name, out.checks[e["row"]]) for e in layout]
                       if out.checks is not None else [])

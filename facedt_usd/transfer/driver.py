@@ -55,7 +55,7 @@ from facedt_usd.transfer.pieces import (
     split_pieces,
     static_anchors,
 )
-from facedt_usd.transfer.seal import apply_seals, seal_checks
+from facedt_usd.transfer.seal import apply_seals, find_seal_pairs, seal_checks
 from facedt_usd.transfer.solver import TransferSolver
 
 __all__ = ["TransferOutput", "transfer_shapes"]
@@ -75,6 +75,9 @@ class TransferOutput:
     checks : list, one self-check dict per shape (see
         :func:`facedt_usd.transfer.contacts.closure_checks`), or None without landmarks
     seals : list, one dict per seal pair (:func:`facedt_usd.transfer.seal.seal_checks`)
+    unsealed : tuple of (opening name, closing name): the source's seal pairs that the target
+        could not take because its lip margins were not found (the pair is transferred without
+        its seal)
     closest_source_vertex : (nt,) int64 for every target vertex, the source vertex (source
         numbering) nearest to it on the fitted source skin; -1 off the target's skin
     closest_distance : (nt,) float64 that distance (canonical units); -1 off the skin
@@ -89,6 +92,7 @@ class TransferOutput:
     closest_source_vertex: np.ndarray | None = None
     closest_distance: np.ndarray | None = None
     seals: list | None = None
+    unsealed: tuple = ()
 
 
 def _closest_on_skins(corr: Correspondence, sp_, tp_) -> tuple[np.ndarray, np.ndarray]:
@@ -424,6 +428,13 @@ def _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress, hold_ma
 
     seal_pairs = apply_seals(s_mg, t_mg, skin_offs, skin_t, rows_of, tcfg, seal_solver,
                              source.name) if t_mg else []
+    unsealed = ()
+    if ("lips" in s_mg and "lips" not in t_mg and landmarks is not None
+            and tcfg.contact_weight > 0 and tcfg.seal_pairs.strip()):
+        # the source seals its lips in these pairs and the target cannot: said, not silent
+        unsealed = tuple((p.opening_name, p.closing_name) for p in find_seal_pairs(
+            s_mg["lips"], skin_offs, rows_of, tcfg.seal_pairs, tcfg.seal_opening,
+            tcfg.seal_residual, source.name))
     timings["seal_s"] = time.perf_counter() - t4
     checks = seals = None
     if landmarks is not None:
@@ -462,4 +473,5 @@ def _transfer_checked(source, target, sm, tm, offs, cfg, tcfg, progress, hold_ma
              "target_pieces": len(tp_.others), "source_pieces": len(sp_.others)}
     timings["total_s"] = time.perf_counter() - t0
     closest, dist = _closest_on_skins(corr, sp_, tp_)
-    return TransferOutput(out, corr, report, timings, stats, checks, closest, dist, seals)
+    return TransferOutput(out, corr, report, timings, stats, checks, closest, dist, seals,
+                          unsealed)

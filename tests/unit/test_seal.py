@@ -369,3 +369,40 @@ def test_a_vertex_a_lip_row_holds_is_never_a_static_anchor(lips):
     assert len(anchors) and not np.isin(held, anchors).any()
     _, without, _, _ = _skin_solver(src, sp_, tp_, corr, close, tcfg, None)
     assert np.isin(held, without).any()
+
+
+def test_a_target_whose_lips_are_not_found_says_the_source_s_seal_is_not_applied():
+    """The source seals its lips in jawOpen + mouthClose, but the target's lip margins are not
+    found (its mouth landmarks missing or refused, as behind a scan's floaters): the pair is
+    transferred without its seal, and the output says so rather than leave the lips open in
+    silence (``TransferOutput.unsealed``; a warning in the report)."""
+    from facedt_usd.config import CorrespondenceConfig
+    from facedt_usd.pipeline import _report_contacts
+    from facedt_usd.report import Report
+    from facedt_usd.transfer import transfer_shapes
+
+    src, srim = eye_mesh(27, 3, 0.05, "src")
+    tgt, trim = eye_mesh(20, 4, 0.05, "tgt")
+    offs = shapes(src, 0.05)
+    s_lm = mouth_landmarks(src, srim)
+    probes = np.array([[-0.9, -0.9], [0.9, -0.9], [-0.9, 0.9], [0.9, 0.9], [0.0, 0.6],
+                       [0.0, -0.6], [0.8, 0.0], [-0.8, 0.0]])
+
+    def markers(mesh):
+        return np.array([int(np.argmin(np.linalg.norm(mesh.points[:, :2] - q, axis=1)))
+                         for q in probes])
+
+    cfg = TransferConfig(sparse_tolerance=1e-7)
+    for t_lm, want in ((mouth_landmarks(tgt, trim), ()),
+                       (np.full(68, -1), (("jawOpen", "mouthClose"),))):
+        out = transfer_shapes(src, tgt, markers(src), markers(tgt), offs[:2],
+                              CorrespondenceConfig(), cfg, landmarks=(s_lm, t_lm),
+                              shapes=NAMES[:2])
+        assert out.unsealed == want
+        assert bool(out.seals) == (not want)
+        report = Report()
+        report.targets["/T"] = {}
+        _report_contacts(report, "/T", out, [])
+        said = [f["message"] for f in report.to_dict()["findings"]
+                if "lip margins were not found" in f["message"]]
+        assert len(said) == len(want)
