@@ -71,8 +71,7 @@ class Placement:
         skel = UsdSkel.BindingAPI(prim).GetInheritedSkeleton() if query else None
         if skel:
             g = np.array(query.GetGeomBindTransform(Usd.TimeCode.Default()), np.float64)
-            s = np.array(self.xforms.GetLocalToWorldTransform(skel.GetPrim()), np.float64)
-            return (g.reshape(4, 4) @ s.reshape(4, 4))
+            return g.reshape(4, 4) @ self._plain(skel.GetPrim())
         return self._plain(prim)
 
     def _plain(self, prim) -> np.ndarray:
