@@ -303,8 +303,9 @@ def _report_contacts(report: Report, prim: str, out, layout) -> None:
         report.add("warning", prim, f"seal {opening} + {closing}: the source seals its lips in "
                    "this pair, but the target's lip margins were not found (see the mouth "
                    "correction in the review): the pair is transferred without its seal and "
-                   "may leave the lips open; check the mouth landmarks, or give them "
-                   "(--landmarks-json, or seeds)", "transfer")
+                   "may leave the lips open; check the mouth landmarks (give them with "
+                   "--landmarks-json if they are wrong; on a raw scan with loose specks round "
+                   "the face, delete the loose parts)", "transfer")
     _report_lid_paths(report, prim, out.pieces,
                       [(e["shape"].name, out.checks[e["row"]]) for e in layout]
                       if out.checks is not None else [])

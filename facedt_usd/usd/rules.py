@@ -474,15 +474,19 @@ class TargetSkelRootRule(Rule):
             if inert:
                 m, skel = inert[0]
                 retyped = root if root is not None else m.GetParent()
+                one = len(inert) == 1
+                which = (f"its mesh {m.GetName()} carries" if one else
+                         f"{len(inert)} of its meshes ({m.GetName()}...) carry")
+                it, its = ("it", "its") if one else ("them", "their")
                 yield self.warn(path, (
-                    f"{len(inert)} of its meshes ({m.GetName()}...) carry joint skinning "
-                    f"(skel:jointIndices, bound to {skel}) that this shot does not evaluate: no "
-                    "SkelRoot is above them (a typed `def Xform` that references an asset "
-                    "hides the asset's SkelRoot). The blend shapes need one, so the output "
-                    f"retypes {retyped.GetPath()} to SkelRoot and UsdSkel skins them there: the "
-                    "output draws them posed by their skeleton (its animation, their bind "
-                    "transforms), unlike this shot. Reference the asset with a typeless `def` "
-                    "or `def SkelRoot` to see them skinned in the shot as well"))
+                    f"{which} joint skinning (skel:jointIndices, bound to {skel}) that this "
+                    f"shot does not evaluate: no SkelRoot is above {it} (a typed `def Xform` "
+                    "that references an asset hides the asset's SkelRoot). The blend shapes "
+                    f"need one, so the output retypes {retyped.GetPath()} to SkelRoot and "
+                    f"UsdSkel skins {it} there: the output draws {it} posed by the skeleton "
+                    f"(its animation, {its} bind transforms), unlike this shot. Reference the "
+                    f"asset with a typeless `def` or `def SkelRoot` to see {it} skinned in the "
+                    "shot as well"))
 
 
 class InstancesRule(Rule):
