@@ -24,6 +24,7 @@ from facedt_usd.checks import Rule, RuleSet
 from facedt_usd.errors import AuthoringError
 from facedt_usd.job import BlendShapeData, TargetResult
 from facedt_usd.usd.evaluate import evaluate_points
+from facedt_usd.usd.placement import Placement
 from facedt_usd.usd.schema import register
 from facedt_usd.usd.values import inherited_animation, points_at_default
 
@@ -77,19 +78,15 @@ def _open_shapes_alone(path, results):
       in the session layer is stronger than the layers' samples).
     """
     stage = _open(path)
-    cache, populated = UsdSkel.Cache(), set()
+    placement = Placement(stage)  # its UsdSkel cache: one traversal per SkelRoot
     held = {}
     for res in results:
         prim = stage.GetPrimAtPath(res.prim_path)
         out = held[res.prim_path] = {}
         if not prim:
             continue
-        root = UsdSkel.Root.Find(prim)
-        if root and root.GetPath() not in populated:  # one traversal per SkelRoot
-            cache.Populate(root, Usd.TraverseInstanceProxies())
-            populated.add(root.GetPath())
-        query = cache.GetSkinningQuery(prim) if root else None
-        if query and query.HasJointInfluences():
+        query = placement.skinning(prim)
+        if query is not None:
             for pv in (query.GetJointIndicesPrimvar(), query.GetJointWeightsPrimvar()):
                 if pv and pv.GetAttr().HasAuthoredValue():
                     pv.GetAttr().Block()

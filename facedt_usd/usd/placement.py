@@ -57,22 +57,27 @@ class Placement:
         query = self._skel.GetSkinningQuery(prim)
         return query if query and query.HasJointInfluences() else None
 
+    def _bound(self, prim):
+        """(skinning query, Skeleton) of a mesh UsdSkel skins to a skeleton, else None."""
+        query = self.skinning(prim)
+        skel = UsdSkel.BindingAPI(prim).GetInheritedSkeleton() if query else None
+        return (query, skel) if skel else None
+
     def placed_by(self, prim) -> str:
         """``"geomBindTransform"`` for a mesh UsdSkel skins, else ``"xformOps"``
         (``FaceInput.placed_by``)."""
-        skinned = self.skinning(prim) and UsdSkel.BindingAPI(prim).GetInheritedSkeleton()
-        return "geomBindTransform" if skinned else "xformOps"
+        return "geomBindTransform" if self._bound(prim) else "xformOps"
 
     def local_to_world(self, prim) -> np.ndarray:
         """(4, 4) float64 row-vector transform taking ``prim``'s local points to the world as
         drawn at rest: ``G · S`` for a mesh skinned to a skeleton, the prim's transform
         otherwise."""
-        query = self.skinning(prim)
-        skel = UsdSkel.BindingAPI(prim).GetInheritedSkeleton() if query else None
-        if skel:
-            g = np.array(query.GetGeomBindTransform(Usd.TimeCode.Default()), np.float64)
-            return g.reshape(4, 4) @ self._plain(skel.GetPrim())
-        return self._plain(prim)
+        bound = self._bound(prim)
+        if bound is None:
+            return self._plain(prim)
+        query, skel = bound
+        g = np.array(query.GetGeomBindTransform(Usd.TimeCode.Default()), np.float64)
+        return g.reshape(4, 4) @ self._plain(skel.GetPrim())
 
     def _plain(self, prim) -> np.ndarray:
         """(4, 4) local-to-world of ``prim`` at the default time, an op without a default value

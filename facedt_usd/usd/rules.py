@@ -523,7 +523,7 @@ class LayerUnitsRule(Rule):
     error = JobError
 
     def check(self, s: StageSubject):
-        from facedt_usd.usd.units import face_units
+        from facedt_usd.usd.units import authored_meters_per_unit, face_units
 
         for _, path, meshes in _faces(s):
             units = s.units[path] = face_units(s.stage, meshes, s.placement)
@@ -531,8 +531,7 @@ class LayerUnitsRule(Rule):
                 report = self.warn if units.believed else self.note
                 yield report(path, units.message())
             elif units.unlikely:
-                authored = s.stage.GetRootLayer().pseudoRoot.HasInfo(
-                    UsdGeom.Tokens.metersPerUnit)
+                authored = authored_meters_per_unit(s.stage.GetRootLayer()) is not None
                 yield self.warn(path, units.size_message(authored))
 
 
